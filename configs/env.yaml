@@ -1,0 +1,64 @@
+# TrolleyQueue-v0 defaults (units in trolley_env/config.py). Copy and edit; unknown keys are errors.
+control_hz: 10
+robot:
+  length: 0.6
+  width: 0.5
+  mass: 40.0
+  drive_force_max: 250.0
+  track_width: 0.44
+  lateral_grip: 0.8
+  speed_gain: 8.0
+  lateral_gain: 30.0
+trolley:
+  length: 0.79
+  width: 0.56
+  mass: 15.0
+  rolling_resistance: 0.02
+coupling:
+  free_play: 0.01
+  stiffness: 40000.0
+  damping: 400.0
+  holding_force: 180.0
+limits:
+  v_max: 0.6
+  w_max: 1.0
+physics:
+  rate_hz: 120
+  solver_iterations: 10
+  gravity: 9.81
+termination:
+  distance_tolerance: 0.05
+  angle_limit_deg: 60.0
+  time_limit_s: null
+reward:
+  progress: 1.0
+  tracking: 0.5
+  heading: 0.2
+  formation: 1.0
+  effort: 0.02
+  success: 20.0
+  failure: 20.0
+observation:
+  lookahead_points: 5
+  lookahead_spacing: 0.5
+start:
+  position_noise: 0.05
+  yaw_noise_deg: 2.0
+cost:
+  safe_angle_deg: 50.0
+  safe_distance: 0.03
+planner:
+  grid_resolution: 0.1
+  yaw_bins: 72
+  steer_deg: 30.0
+  steer_samples: 5
+  step_length: 0.6
+  margin: 0.15
+  waypoint_spacing: 0.1
+  rs_expansion_every: 5
+  forward_only: true
+  max_expansions: 20000
+  smoothing_iterations: 50
+render:
+  width: 480
+  height: 360

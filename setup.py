@@ -1,0 +1,46 @@
+"""trolley-env: two robots carrying a queue of nested luggage trolleys, as a Gymnasium environment."""
+
+from pathlib import Path
+
+from setuptools import setup
+
+README = Path(__file__).with_name("README.md")
+
+setup(
+    name="trolley-env",
+    version="0.1.0",
+    description="PyBullet Gymnasium environment and reference controllers for collaborative trolley transport",
+    long_description=README.read_text() if README.exists() else "",
+    long_description_content_type="text/markdown",
+    license="MIT",
+    python_requires=">=3.10",
+    packages=[
+        "trolley_env",
+        "trolley_env.planning",
+        "trolley_env.backends",
+        "trolley_env.configs",
+        "baselines",
+        "agents",
+    ],
+    # The YAML configs and built-in scenarios live in the top-level configs/ folder and ship inside the
+    # package as trolley_env.configs, so they are found after a plain (non-editable) install too.
+    package_dir={"trolley_env.configs": "configs"},
+    package_data={"trolley_env.configs": ["*.yaml", "scenarios/*.yaml"]},
+    install_requires=[
+        "numpy>=1.24",
+        "scipy>=1.10",
+        "gymnasium>=1.0",
+        "pybullet>=3.2.5",
+        "pyyaml>=6.0",
+        "rsplan>=1.0.10",
+        "casadi>=3.6",
+        "matplotlib>=3.7",
+        "tqdm>=4.60",
+    ],
+    extras_require={
+        # PPO: install torch==2.13.0 (the CPU build) first, see README.
+        "rl": ["stable-baselines3>=2.3", "torch>=2.3"],
+        "real": ["eclipse-zenoh>=1.0"],
+        "test": ["pytest>=7", "pytest-timeout>=2", "psutil>=5", "osqp>=0.6", "stable-baselines3>=2.3"],
+    },
+)

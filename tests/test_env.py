@@ -1,0 +1,210 @@
+"""TrolleyQueue-v0: the Gymnasium contract, physics outcomes, bad input and resource use."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import trolley_env  # noqa: F401  (registers the envs)
+from trolley_env.config import ConfigError
+from trolley_env.planning import Path as RefPath
+from trolley_env.scenarios import builtin_names, load_scenario
+
+SCENARIOS = builtin_names() + ["random"]
+
+
+def make(scenario: str = "straight", **kwargs):  # type: ignore[no-untyped-def]
+    return gym.make("TrolleyQueue-v0", scenario=scenario, **kwargs)
+
+
+def run(env: gym.Env, action, steps: int) -> tuple[dict, int]:  # type: ignore[type-arg]
+    """Apply a constant action until the episode ends; return the last info and step count."""
+    info: dict = {}
+    for k in range(1, steps + 1):
+        _, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
+        if terminated or truncated:
+            return info, k
+    return info, steps
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_gymnasium_check_env(scenario: str) -> None:
+    env = make(scenario)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+    messages = [str(w.message) for w in caught]
+    assert messages == [], messages
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_sb3_check_env(scenario: str) -> None:
+    env = make(scenario)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_check_env(env.unwrapped, warn=True)
+    env.close()
+    messages = [str(w.message) for w in caught]
+    assert messages == [], messages
+
+
+def test_reset_info_and_spaces() -> None:
+    env = make("right_angle")
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    assert obs.dtype == np.float32 and obs.shape == (36,)
+    assert isinstance(info["path"], RefPath) and info["path"].poses.shape[1] == 3
+    assert info["state"].shape == (6,) and info["phi"].shape == (2,)
+    assert abs(info["L_error"]) < 1e-3
+    assert "termination" not in info and info["is_success"] is False
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert set(info["reward_terms"]) == {"progress", "tracking", "heading", "formation", "effort", "success", "failure"}
+    assert reward == pytest.approx(sum(info["reward_terms"].values()))
+    assert info["cost"] in (0.0, 1.0)
+    env.close()
+
+
+def test_determinism_under_seed() -> None:
+    actions = np.random.default_rng(1).uniform(-0.3, 1.0, (30, 4)).astype(np.float32)
+    traces = []
+    for _ in range(2):
+        env = make("random")
+        obs, _ = env.reset(seed=42)
+        trace = [obs]
+        for a in actions:
+            trace.append(env.step(a)[0])
+        traces.append(np.array(trace))
+        env.close()
+    np.testing.assert_array_equal(traces[0], traces[1])
+    env = make("random")
+    other, _ = env.reset(seed=43)
+    env.close()
+    assert not np.array_equal(other, traces[0][0])
+
+
+def test_straight_drive_keeps_formation() -> None:
+    env = make("straight")
+    env.reset(seed=0)
+    worst = 0.0
+    for _ in range(60):
+        _, _, terminated, truncated, info = env.step(np.array([0.8, 0.0, 0.8, 0.0], np.float32))
+        worst = max(worst, abs(info["L_error"]))
+        if terminated:
+            break
+    env.close()
+    assert worst < 0.05
+    assert info.get("termination") in (None, "goal_reached")
+    assert info["progress"] > 2.0
+
+
+def test_driving_apart_breaks_distance() -> None:
+    env = make("straight")
+    env.reset(seed=0)
+    info, _ = run(env, [1.0, 0.0, -1.0, 0.0], 100)
+    env.close()
+    assert info["termination"] == "distance_break"
+    assert abs(info["L_error"]) > 0.05
+
+
+def test_spinning_one_robot_breaks_angle() -> None:
+    env = make("straight")
+    env.reset(seed=0)
+    info, _ = run(env, [0.0, 1.0, 0.0, 0.0], 100)
+    env.close()
+    assert info["termination"] == "angle_break"
+    assert abs(info["phi"][0]) > math.radians(60)
+
+
+def test_reversing_into_wall_collides() -> None:
+    env = make("straight")
+    env.reset(seed=0)
+    info, _ = run(env, [-1.0, 0.0, -1.0, 0.0], 200)
+    env.close()
+    assert info["termination"] == "collision"
+    assert info["is_success"] is False and info["cost"] == 1.0
+
+
+def test_time_limit_truncates() -> None:
+    env = make("straight", config={"termination": {"time_limit_s": 1.0}})
+    env.reset(seed=0)
+    steps = 0
+    while True:
+        steps += 1
+        _, _, terminated, truncated, _ = env.step(np.zeros(4, np.float32))
+        if terminated or truncated:
+            break
+    env.close()
+    assert truncated and not terminated and steps == 10
+
+
+@pytest.mark.parametrize("bad", [np.array([np.nan, 0, 0, 0]), np.array([0, np.inf, 0, 0]), [0.0, 0.0, 0.0]])
+def test_bad_actions_raise(bad) -> None:  # type: ignore[no-untyped-def]
+    env = make("straight")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(bad)
+    env.close()
+
+
+def test_out_of_range_action_is_clipped_and_flagged() -> None:
+    env = make("straight")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([3.0, 0.0, 0.5, 0.0], np.float32))
+    assert info["action_clipped"] is True
+    assert info["command"][0] == pytest.approx(env.unwrapped.config.limits.v_max)
+    _, _, _, _, info = env.step(np.array([0.5, 0.0, 0.5, 0.0], np.float32))
+    assert info["action_clipped"] is False
+    env.close()
+
+
+def test_rgb_array_frames() -> None:
+    env = make("u_turn", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    env.close()
+    cfg = env.unwrapped.config.render
+    assert frame.shape == (cfg.height, cfg.width, 3) and frame.dtype == np.uint8
+    assert frame.std() > 5.0  # not a blank image
+    assert env.metadata["render_fps"] == 10
+
+
+def test_scenario_file_and_options(tmp_path: Path) -> None:
+    spec = load_scenario("straight").to_dict()
+    spec.update(name="short", goal=[3.0, 0.0, 0.0], trolleys=3)
+    path = tmp_path / "short.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    env = make(str(path))
+    _, info = env.reset(seed=0)
+    assert info["scenario"].name == "short" and info["scenario"].trolleys == 3
+    _, info = env.reset(seed=0, options={"scenario": "u_turn"})
+    assert info["scenario"].name == "u_turn"
+    env.close()
+
+
+def test_bad_config_and_scenario_fail_at_make() -> None:
+    with pytest.raises(ConfigError, match=r"robot\.mass"):
+        make("straight", config={"robot": {"mass": 0}})
+    with pytest.raises(ConfigError, match="no_such"):
+        make("no_such")
+    with pytest.raises(ValueError, match="render_mode"):
+        make("straight", render_mode="ascii")
+
+
+def test_random_scenarios_vary() -> None:
+    env = make("random")
+    seen = set()
+    for seed in range(4):
+        _, info = env.reset(seed=seed)
+        seen.add((info["scenario"].name, info["scenario"].trolleys))
+        assert info["path"].length > 1.0
+    env.close()
+    assert len(seen) == 4

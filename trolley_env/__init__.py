@@ -1,0 +1,11 @@
+"""trolley-env: two differential-drive robots carrying a queue of nested luggage trolleys.
+
+``import trolley_env`` registers ``TrolleyQueue-v0`` (PyBullet) and ``TrolleyQueueReal-v0`` with Gymnasium.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+__version__ = "0.1.0"
+
+if "TrolleyQueue-v0" not in registry:
+    register(id="TrolleyQueue-v0", entry_point="trolley_env.env:TrolleyQueueEnv")

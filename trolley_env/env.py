@@ -1,0 +1,344 @@
+"""``TrolleyQueue-v0``: two robots carry a queue of nested trolleys along a planned path."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path as FilePath
+from typing import Any, Callable, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from trolley_env import model
+from trolley_env.backends.base import Backend, Measurement
+from trolley_env.config import EnvConfig, load_config
+from trolley_env.planning import Path, PlanningError, plan
+from trolley_env.scenarios import Scenario, load_scenario, random_hall
+from trolley_env.tracking import PathProgress
+
+#: How many random halls ``scenario="random"`` draws before giving up on a plannable one.
+RANDOM_ATTEMPTS = 20
+
+BackendFactory = Callable[[EnvConfig, "str | None"], Backend]
+
+
+def _default_backend(config: EnvConfig, render_mode: str | None) -> Backend:
+    from trolley_env.backends.pybullet_sim import PyBulletBackend
+
+    return PyBulletBackend(config, gui=render_mode == "human")
+
+
+class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """Two differential-drive robots carry a queue of nested luggage trolleys to a goal.
+
+    ## Description
+    Robot 0 (the leader) clamps the front of the queue, robot 1 (the follower) the back. The
+    queue is a chain of trolley bodies in PyBullet with compliant nested couplings and a yaw hinge
+    at each robot (DESIGN.md 2). A Hybrid A* path for the system pose (the robots' midpoint and
+    the queue direction) is planned at reset; the task is to follow it to the goal without
+    breaking the formation: the queue splits when the robots' distance ``L`` drifts more than
+    5 cm from ``L_ref(N)``, and a grasp device breaks when a robot turns more than 60 deg against
+    the queue. Both robots are commanded in the *travel frame* (the leader physically faces
+    backward, which the backend hides).
+
+    ## Action Space
+    ``Box(-1, 1, (4,), float32)``, scaled by the limits in ``config.limits``:
+
+    | index | action | unit after scaling | default limit |
+    |-------|--------|--------------------|---------------|
+    | 0 | leader speed ``v0`` | m/s | 0.6 |
+    | 1 | leader yaw rate ``w0`` | rad/s | 1.0 |
+    | 2 | follower speed ``v1`` | m/s | 0.6 |
+    | 3 | follower yaw rate ``w1`` | rad/s | 1.0 |
+
+    Out-of-range actions are clipped (``info["action_clipped"]``); non-finite or wrong-shaped
+    actions raise ``ValueError``.
+
+    ## Observation Space
+    ``Box((16 + 4 K,), float32)`` with ``K = config.observation.lookahead_points`` (36 by default);
+    all positions in the system frame (x along the queue toward the leader, y to its left):
+
+    | index | observation | unit |
+    |-------|-------------|------|
+    | 0 | lateral offset of the midpoint from the path (left +) | m |
+    | 1 | heading error ``psi - path_yaw`` | rad |
+    | 2 | distance error ``(L - L_ref) / distance_tolerance`` (+-1 breaks) | - |
+    | 3 | leader steering angle ``phi_0`` | rad |
+    | 4 | follower steering angle ``phi_1`` | rad |
+    | 5-8 | measured ``v0, w0, v1, w1`` over their limits | - |
+    | 9-12 | previous (clipped) action | - |
+    | 13-14 | goal position | m |
+    | 15 | path progress, arc length done over path length | - |
+    | 16.. | K lookahead path points, ``[x, y, sin dyaw, cos dyaw]`` each, spaced ``lookahead_spacing`` m | m, - |
+
+    ## Rewards
+    The sum of these terms, each reported in ``info["reward_terms"]`` (weights in ``config.reward``):
+    ``progress`` (arc length gained per step over ``v_max dt``), ``tracking`` (minus squared
+    lateral error), ``heading`` (minus squared heading error), ``formation`` (minus squared
+    normalised distance error and steering angles over the break limit), ``effort`` (minus mean
+    squared action), ``success`` (once, at the goal), ``failure`` (once, at a break or collision).
+
+    ## Starting State
+    The system pose at the scenario's start, perturbed uniformly by ``config.start`` (position
+    +-5 cm, yaw +-2 deg by default), with the robots exactly ``L_ref`` apart and the queue straight.
+
+    ## Episode End
+    Terminated with ``info["termination"]`` one of ``goal_reached`` (midpoint within the goal
+    radius), ``distance_break`` (``|L - L_ref| > 0.05 m``), ``angle_break`` (``|phi_i| > 60 deg``)
+    or ``collision`` (any part touches an obstacle or wall). Truncated at the time limit
+    (``config.termination.time_limit_s``; by default 3 x path length / v_max + 20 s).
+
+    ## Info
+    ``state`` (6,), ``L_error`` (m), ``phi`` (2,) rad, ``termination`` (when terminated),
+    ``is_success``, ``cost`` (1.0 outside the soft safe set of ``config.cost``, else 0.0),
+    ``reward_terms``, ``action_clipped``, ``command`` (the applied ``[v0, w0, v1, w1]``),
+    ``progress`` (m), ``time`` (s); at reset also ``path`` (a :class:`~trolley_env.planning.Path`)
+    and ``scenario`` (a :class:`~trolley_env.scenarios.Scenario`).
+
+    ## Arguments
+    ``gym.make("TrolleyQueue-v0", scenario="u_turn", render_mode=None, config=None)``:
+
+    * ``scenario``: a built-in name (``straight``, ``right_angle``, ``u_turn``, each also with
+      ``_mirror``), a YAML path, a :class:`Scenario`, or ``"random"`` for a new seeded airport hall
+      at every reset. ``reset(options={"scenario": ...})`` switches scenario.
+    * ``render_mode``: ``None``, ``"rgb_array"`` (H x W x 3 uint8 frames) or ``"human"`` (PyBullet GUI).
+    * ``config``: an :class:`~trolley_env.config.EnvConfig`, a mapping, or a YAML path.
+    * ``backend``: a factory ``(config, render_mode) -> Backend``; PyBullet by default.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        scenario: str | FilePath | Scenario = "straight",
+        render_mode: str | None = None,
+        config: EnvConfig | dict[str, Any] | str | FilePath | None = None,
+        backend: BackendFactory | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.config = load_config(config)
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": self.config.control_hz}
+        self._random = scenario == "random"
+        self._scenario: Scenario | None = None if self._random else load_scenario(scenario)
+        self._plans: dict[Scenario, Path] = {}
+        limits = self.config.limits
+        self._scale = np.array([limits.v_max, limits.w_max, limits.v_max, limits.w_max])
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.observation_space = self._make_observation_space()
+        self._backend = (backend or _default_backend)(self.config, render_mode)
+        self._path: Path | None = None
+        self._progress: PathProgress | None = None
+        self._measurement: Measurement | None = None
+        self._prev_action = np.zeros(4)
+        self._current: Scenario = self._scenario or load_scenario("straight")
+        self._l_ref = 0.0
+        self._steps = 0
+        self._max_steps = 0
+
+    # ------------------------------------------------------------------ spaces
+    def _make_observation_space(self) -> spaces.Box:
+        k = self.config.observation.lookahead_points
+        reach = k * self.config.observation.lookahead_spacing + 20.0
+        high = np.concatenate(
+            [
+                [20.0, np.pi, 10.0, np.pi, np.pi],
+                [3.0] * 4,
+                [1.0] * 4,
+                [100.0, 100.0, 1.0],
+                np.tile([reach, reach, 1.0, 1.0], k),
+            ]
+        ).astype(np.float32)
+        low = -high
+        low[15] = 0.0
+        return spaces.Box(low, high, dtype=np.float32)
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        if "scenario" in options:
+            self._random = options["scenario"] == "random"
+            self._scenario = None if self._random else load_scenario(options["scenario"])
+        scenario, path = self._scenario_and_path()
+        self._l_ref = model.reference_distance(scenario.trolleys)
+        start = self._start_state(scenario)
+        self._measurement = self._backend.reset(scenario, start)
+        self._path = path
+        self._progress = PathProgress(path)
+        self._progress.update(model.system_pose(self._measurement.state))
+        self._prev_action = np.zeros(4)
+        self._steps = 0
+        limit = self.config.termination.time_limit_s
+        if limit is None:
+            limit = 3.0 * path.length / self.config.limits.v_max + 20.0
+        self._max_steps = int(math.ceil(limit * self.config.control_hz))
+        self._current = scenario
+        info = self._info(self._measurement, termination=None)
+        info.update(path=path, scenario=scenario)
+        return self._observation(), info
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        if self._measurement is None or self._progress is None:
+            raise RuntimeError("call reset() before step()")
+        a = self._validate_action(action)
+        clipped = np.clip(a, -1.0, 1.0)
+        command = clipped * self._scale
+        s_before = self._progress.errors(model.system_pose(self._measurement.state)).s
+        self._measurement = self._backend.step(command)
+        self._steps += 1
+        pose = model.system_pose(self._measurement.state)
+        errors = self._progress.update(pose)
+        termination = self._termination(self._measurement, pose)
+        terms = self._reward_terms(errors, errors.s - s_before, clipped, termination)
+        self._prev_action = clipped
+        terminated = termination is not None
+        truncated = not terminated and self._steps >= self._max_steps
+        info = self._info(self._measurement, termination)
+        info.update(reward_terms=terms, action_clipped=bool(np.any(clipped != a)), command=command)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), float(sum(terms.values())), terminated, truncated, info
+
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
+            return None
+        frame = self._backend.render()
+        return frame if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        backend = getattr(self, "_backend", None)
+        if backend is not None:
+            backend.close()
+        super().close()
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def path(self) -> Path | None:
+        """The reference path of the current episode."""
+        return self._path
+
+    @property
+    def backend(self) -> Backend:
+        """The backend that moves the robots."""
+        return self._backend
+
+    @property
+    def reference_distance(self) -> float:
+        """``L_ref`` (m) of the current episode's queue."""
+        return self._l_ref
+
+    def _scenario_and_path(self) -> tuple[Scenario, Path]:
+        if not self._random:
+            assert self._scenario is not None
+            if self._scenario not in self._plans:
+                self._plans = {self._scenario: plan(self._scenario, self.config)}
+            return self._scenario, self._plans[self._scenario]
+        errors = []
+        for _ in range(RANDOM_ATTEMPTS):
+            scenario = random_hall(self.np_random)
+            try:
+                return scenario, plan(scenario, self.config)
+            except PlanningError as err:
+                errors.append(str(err))
+        raise PlanningError(f"no plannable random hall in {RANDOM_ATTEMPTS} draws; last: {errors[-1]}")
+
+    def _start_state(self, scenario: Scenario) -> NDArray[np.float64]:
+        noise = self.config.start
+        dxy = self.np_random.uniform(-noise.position_noise, noise.position_noise, 2)
+        dyaw = math.radians(self.np_random.uniform(-noise.yaw_noise_deg, noise.yaw_noise_deg))
+        pose = np.array([scenario.start[0] + dxy[0], scenario.start[1] + dxy[1], scenario.start[2] + dyaw])
+        return model.state_from_pose(pose, self._l_ref)
+
+    def _validate_action(self, action: Any) -> NDArray[np.float64]:
+        a = np.asarray(action, dtype=float)
+        if a.shape != (4,):
+            raise ValueError(f"action must have shape (4,) = [v0, w0, v1, w1], got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            bad = [name for name, ok in zip(("v0", "w0", "v1", "w1"), np.isfinite(a)) if not ok]
+            raise ValueError(f"action has non-finite entries {bad}: {a.tolist()}")
+        return a
+
+    def _termination(self, m: Measurement, pose: NDArray[np.float64]) -> str | None:
+        term = self.config.termination
+        if m.collision:
+            return "collision"
+        if abs(model.distance(m.state) - self._l_ref) > term.distance_tolerance:
+            return "distance_break"
+        if np.max(np.abs(model.steering_angles(m.state))) > math.radians(term.angle_limit_deg):
+            return "angle_break"
+        goal = self._current.goal
+        if math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= self._current.goal_radius:
+            return "goal_reached"
+        return None
+
+    def _reward_terms(
+        self, errors: Any, progress: float, action: NDArray[np.float64], termination: str | None
+    ) -> dict[str, float]:
+        w = self.config.reward
+        m = self._measurement
+        assert m is not None
+        l_err = (model.distance(m.state) - self._l_ref) / self.config.termination.distance_tolerance
+        phi = model.steering_angles(m.state) / math.radians(self.config.termination.angle_limit_deg)
+        return {
+            "progress": w.progress * progress / (self.config.limits.v_max * self.config.dt),
+            "tracking": -w.tracking * errors.lateral**2,
+            "heading": -w.heading * errors.heading**2,
+            "formation": -w.formation * (l_err**2 + float(np.mean(phi**2))),
+            "effort": -w.effort * float(np.mean(action**2)),
+            "success": w.success if termination == "goal_reached" else 0.0,
+            "failure": -w.failure if termination not in (None, "goal_reached") else 0.0,
+        }
+
+    def _info(self, m: Measurement, termination: str | None) -> dict[str, Any]:
+        phi = model.steering_angles(m.state)
+        l_error = float(model.distance(m.state) - self._l_ref)
+        cost_cfg = self.config.cost
+        unsafe = abs(l_error) > cost_cfg.safe_distance or np.max(np.abs(phi)) > math.radians(cost_cfg.safe_angle_deg)
+        assert self._progress is not None
+        info: dict[str, Any] = {
+            "state": m.state.copy(),
+            "L_error": l_error,
+            "phi": phi,
+            "is_success": termination == "goal_reached",
+            "cost": float(unsafe or termination not in (None, "goal_reached")),
+            "progress": float(self._progress.path.s[self._progress.index]),
+            "time": m.time,
+        }
+        if termination is not None:
+            info["termination"] = termination
+        return info
+
+    def _observation(self) -> NDArray[np.float32]:
+        m, progress, path = self._measurement, self._progress, self._path
+        assert m is not None and progress is not None and path is not None
+        pose = model.system_pose(m.state)
+        errors = progress.errors(pose)
+        cfg = self.config
+        goal = self._current.goal
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        gx, gy = goal[0] - pose[0], goal[1] - pose[1]
+        obs = np.concatenate(
+            [
+                [
+                    errors.lateral,
+                    errors.heading,
+                    (model.distance(m.state) - self._l_ref) / cfg.termination.distance_tolerance,
+                ],
+                model.steering_angles(m.state),
+                m.velocity / self._scale,
+                self._prev_action,
+                [c * gx + s * gy, -s * gx + c * gy, errors.s / max(path.length, 1e-9)],
+                progress.lookahead(pose, cfg.observation.lookahead_points, cfg.observation.lookahead_spacing).ravel(),
+            ]
+        )
+        space = self.observation_space
+        return np.clip(obs, space.low, space.high).astype(np.float32)

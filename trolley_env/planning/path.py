@@ -1,0 +1,65 @@
+"""The reference path: a sequence of system poses with arc length and direction."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trolley_env.model import wrap_angle
+
+
+@dataclass(frozen=True, eq=False)
+class Path:
+    """A planned path for the system pose ``p = [alpha, beta, psi]``.
+
+    Attributes:
+        poses: ``(K, 3)`` poses ``(x m, y m, yaw rad)``, roughly evenly spaced.
+        s: ``(K,)`` cumulative arc length (m), ``s[0] = 0``.
+        direction: ``(K,)`` +1 driving forward (leader first), -1 reversing.
+    """
+
+    poses: NDArray[np.float64]
+    s: NDArray[np.float64]
+    direction: NDArray[np.int8]
+
+    def __post_init__(self) -> None:
+        poses = np.asarray(self.poses, dtype=float)
+        if poses.ndim != 2 or poses.shape[1] != 3 or len(poses) < 2:
+            raise ValueError(f"Path.poses must have shape (K >= 2, 3), got {poses.shape}")
+        if np.asarray(self.s).shape != (len(poses),) or np.asarray(self.direction).shape != (len(poses),):
+            raise ValueError("Path.s and Path.direction must have one entry per pose")
+        for name in ("poses", "s", "direction"):
+            arr = np.array(getattr(self, name))
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @classmethod
+    def from_poses(cls, poses: NDArray[np.float64], direction: NDArray[np.int8] | None = None) -> "Path":
+        """A path through ``poses`` ``(K, 3)``, arc length from the xy polyline."""
+        poses = np.asarray(poses, dtype=float)
+        steps = np.hypot(*np.diff(poses[:, :2], axis=0).T)
+        s = np.concatenate([[0.0], np.cumsum(steps)])
+        if direction is None:
+            direction = np.ones(len(poses), dtype=np.int8)
+        return cls(poses, s, np.asarray(direction, dtype=np.int8))
+
+    @property
+    def length(self) -> float:
+        """Total arc length (m)."""
+        return float(self.s[-1])
+
+    def nearest_index(self, xy: NDArray[np.float64], start: int = 0, window: int | None = None) -> int:
+        """Index of the pose nearest to ``xy`` (m), searching ``[start, start + window)``."""
+        stop = len(self.poses) if window is None else min(len(self.poses), start + window)
+        d = np.sum((self.poses[start:stop, :2] - np.asarray(xy)[:2]) ** 2, axis=1)
+        return start + int(np.argmin(d))
+
+    def pose_at(self, s: float | NDArray[np.float64]) -> NDArray[np.float64]:
+        """Poses at arc length(s) ``s`` (m), linear in xy and in wrapped yaw, clamped to the ends."""
+        s_arr = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        x = np.interp(s_arr, self.s, self.poses[:, 0])
+        y = np.interp(s_arr, self.s, self.poses[:, 1])
+        yaw = np.interp(s_arr, self.s, np.unwrap(self.poses[:, 2]))
+        return np.stack([x, y, np.asarray(wrap_angle(yaw))], axis=-1)

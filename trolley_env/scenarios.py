@@ -1,0 +1,299 @@
+"""Scenarios: start and goal poses, the map, and the number of trolleys.
+
+A scenario file is YAML (DESIGN.md 5)::
+
+    name: s_curve
+    trolleys: 5
+    start: [0.0, 0.0, 0.0]        # system pose x, y (m), yaw (deg)
+    goal: [12.0, 4.0, 0.0]
+    goal_radius: 0.3              # m
+    map:                          # optional; open floor when absent
+      bounds: [-2.0, -6.0, 18.0, 6.0]   # xmin, ymin, xmax, ymax (m); the border is a wall
+      obstacles:
+        - {type: box, center: [6.0, 8.0], size: [2.0, 1.0], yaw: 0.0}   # yaw in deg
+        - {type: cylinder, center: [9.0, 1.0], radius: 0.4}
+
+Inside Python every angle is in radians. Built-in scenarios (``straight``, ``right_angle``,
+``u_turn``) ship as YAML files in the package's ``configs/scenarios``; append ``_mirror`` to any
+name to reflect it about the x axis (left turns become right turns).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+
+from trolley_env.config import ConfigError, read_yaml
+
+MIN_TROLLEYS = 3
+MAX_TROLLEYS = 8
+#: Longest queue a scenario may ask for.
+MAX_QUEUE = 12
+
+
+@dataclass(frozen=True)
+class BoxObstacle:
+    """A rectangular obstacle: centre (m), full side lengths (m), yaw (rad)."""
+
+    center: tuple[float, float]
+    size: tuple[float, float]
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class CylinderObstacle:
+    """A round obstacle (a pillar): centre (m) and radius (m)."""
+
+    center: tuple[float, float]
+    radius: float
+
+
+Obstacle = Union[BoxObstacle, CylinderObstacle]
+
+
+@dataclass(frozen=True)
+class MapSpec:
+    """The floor: ``bounds = (xmin, ymin, xmax, ymax)`` (m, walls) or None for open floor."""
+
+    bounds: tuple[float, float, float, float] | None = None
+    obstacles: tuple[Obstacle, ...] = ()
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A transport task. ``start`` and ``goal`` are system poses ``(x m, y m, yaw rad)``."""
+
+    name: str
+    trolleys: int
+    start: tuple[float, float, float]
+    goal: tuple[float, float, float]
+    goal_radius: float = 0.3
+    map: MapSpec = MapSpec()
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.trolleys, int) and 1 <= self.trolleys <= MAX_QUEUE):
+            raise ConfigError(f"trolleys: must be an integer in [1, {MAX_QUEUE}], got {self.trolleys!r}")
+        if not (math.isfinite(self.goal_radius) and self.goal_radius > 0):
+            raise ConfigError(f"goal_radius: must be a number > 0, got {self.goal_radius!r}")
+        for key in ("start", "goal"):
+            if not all(math.isfinite(v) for v in getattr(self, key)):
+                raise ConfigError(f"{key}: must be finite numbers, got {getattr(self, key)!r}")
+        b = self.map.bounds
+        if b is not None and not (b[0] < b[2] and b[1] < b[3]):
+            raise ConfigError(f"map.bounds: need xmin < xmax and ymin < ymax, got {list(b)}")
+
+    def with_trolleys(self, n: int) -> "Scenario":
+        """The same task with ``n`` trolleys."""
+        return dataclasses.replace(self, trolleys=int(n), name=f"{self.name}_n{n}")
+
+    def mirrored(self) -> "Scenario":
+        """The task reflected about the x axis: every left turn becomes a right turn."""
+
+        def pose(p: tuple[float, float, float]) -> tuple[float, float, float]:
+            return (p[0], -p[1], -p[2])
+
+        def obstacle(o: Obstacle) -> Obstacle:
+            if isinstance(o, BoxObstacle):
+                return BoxObstacle((o.center[0], -o.center[1]), o.size, -o.yaw)
+            return CylinderObstacle((o.center[0], -o.center[1]), o.radius)
+
+        b = self.map.bounds
+        bounds = None if b is None else (b[0], -b[3], b[2], -b[1])
+        new_map = MapSpec(bounds, tuple(obstacle(o) for o in self.map.obstacles))
+        return dataclasses.replace(
+            self, name=f"{self.name}_mirror", start=pose(self.start), goal=pose(self.goal), map=new_map
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The YAML form (angles in degrees); ``scenario_from_dict(s.to_dict()) == s``."""
+        out: dict[str, Any] = {
+            "name": self.name,
+            "trolleys": self.trolleys,
+            "start": [self.start[0], self.start[1], math.degrees(self.start[2])],
+            "goal": [self.goal[0], self.goal[1], math.degrees(self.goal[2])],
+            "goal_radius": self.goal_radius,
+        }
+        if self.map.bounds is not None or self.map.obstacles:
+            obstacles: list[dict[str, Any]] = []
+            for o in self.map.obstacles:
+                if isinstance(o, BoxObstacle):
+                    obstacles.append(
+                        {"type": "box", "center": list(o.center), "size": list(o.size), "yaw": math.degrees(o.yaw)}
+                    )
+                else:
+                    obstacles.append({"type": "cylinder", "center": list(o.center), "radius": o.radius})
+            out["map"] = {"bounds": None if self.map.bounds is None else list(self.map.bounds), "obstacles": obstacles}
+        return out
+
+
+def _numbers(value: Any, n: int, name: str) -> tuple[float, ...]:
+    ok = isinstance(value, (list, tuple)) and len(value) == n
+    ok = ok and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    if not ok:
+        raise ConfigError(f"{name}: must be a list of {n} numbers, got {value!r}")
+    out = tuple(float(v) for v in value)
+    if not all(math.isfinite(v) for v in out):
+        raise ConfigError(f"{name}: must be finite, got {value!r}")
+    return out
+
+
+def _keys(data: Any, allowed: set[str], required: set[str], name: str) -> None:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{name}: must be a mapping, got {data!r}")
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ConfigError(f"{name}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+    missing = sorted(required - set(data))
+    if missing:
+        raise ConfigError(f"{name}: missing key(s) {', '.join(missing)}")
+
+
+def _pose(value: Any, name: str) -> tuple[float, float, float]:
+    x, y, yaw_deg = _numbers(value, 3, name)
+    return (x, y, math.radians(yaw_deg))
+
+
+def _obstacle(data: Any, name: str) -> Obstacle:
+    if not isinstance(data, dict) or data.get("type") not in ("box", "cylinder"):
+        raise ConfigError(f"{name}.type: must be 'box' or 'cylinder', got {data!r}")
+    if data["type"] == "box":
+        _keys(data, {"type", "center", "size", "yaw"}, {"type", "center", "size"}, name)
+        size = _numbers(data["size"], 2, f"{name}.size")
+        if min(size) <= 0:
+            raise ConfigError(f"{name}.size: must be > 0, got {list(size)}")
+        yaw = _numbers([data.get("yaw", 0.0)], 1, f"{name}.yaw")[0]
+        return BoxObstacle(_numbers(data["center"], 2, f"{name}.center"), size, math.radians(yaw))  # type: ignore[arg-type]
+    _keys(data, {"type", "center", "radius"}, {"type", "center", "radius"}, name)
+    radius = _numbers([data["radius"]], 1, f"{name}.radius")[0]
+    if radius <= 0:
+        raise ConfigError(f"{name}.radius: must be > 0, got {radius}")
+    return CylinderObstacle(_numbers(data["center"], 2, f"{name}.center"), radius)  # type: ignore[arg-type]
+
+
+def scenario_from_dict(data: Any) -> Scenario:
+    """Parse the YAML mapping of a scenario strictly (unknown keys and bad values name the field)."""
+    _keys(data, {"name", "trolleys", "start", "goal", "goal_radius", "map"}, {"start", "goal"}, "scenario")
+    trolleys = data.get("trolleys", 5)
+    if not isinstance(trolleys, int) or isinstance(trolleys, bool):
+        raise ConfigError(f"trolleys: must be an integer, got {trolleys!r}")
+    map_data = data.get("map") or {}
+    _keys(map_data, {"bounds", "obstacles"}, set(), "map")
+    bounds_raw = map_data.get("bounds")
+    bounds = None if bounds_raw is None else _numbers(bounds_raw, 4, "map.bounds")
+    obstacles_raw = map_data.get("obstacles") or []
+    if not isinstance(obstacles_raw, list):
+        raise ConfigError(f"map.obstacles: must be a list, got {obstacles_raw!r}")
+    obstacles = tuple(_obstacle(o, f"map.obstacles[{i}]") for i, o in enumerate(obstacles_raw))
+    goal_radius = _numbers([data.get("goal_radius", 0.3)], 1, "goal_radius")[0]
+    name = data.get("name", "custom")
+    if not isinstance(name, str):
+        raise ConfigError(f"name: must be a string, got {name!r}")
+    return Scenario(
+        name=name,
+        trolleys=trolleys,
+        start=_pose(data["start"], "start"),
+        goal=_pose(data["goal"], "goal"),
+        goal_radius=goal_radius,
+        map=MapSpec(bounds, obstacles),  # type: ignore[arg-type]
+    )
+
+
+def _builtin_dir() -> Path:
+    return Path(str(resources.files("trolley_env.configs") / "scenarios"))
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios (without the ``_mirror`` variants)."""
+    return sorted(p.stem for p in _builtin_dir().glob("*.yaml"))
+
+
+def load_scenario(spec: "str | Path | Scenario | dict[str, Any]") -> Scenario:
+    """A scenario from a built-in name (``u_turn``, ``u_turn_mirror``), a YAML path, or a mapping."""
+    if isinstance(spec, Scenario):
+        return spec
+    if isinstance(spec, dict):
+        return scenario_from_dict(spec)
+    text = str(spec)
+    path = Path(text)
+    if path.suffix in (".yaml", ".yml") or path.is_file():
+        try:
+            return scenario_from_dict(read_yaml(path))
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {err}") from None
+    mirror = text.endswith("_mirror")
+    base = text[: -len("_mirror")] if mirror else text
+    if base not in builtin_names():
+        raise ConfigError(
+            f"unknown scenario {text!r}: not a file, and not a built-in ({', '.join(builtin_names())}, "
+            "each also as NAME_mirror, or 'random')"
+        )
+    scenario = scenario_from_dict(read_yaml(_builtin_dir() / f"{base}.yaml"))
+    return scenario.mirrored() if mirror else scenario
+
+
+def random_hall(
+    rng: np.random.Generator,
+    trolleys: int | None = None,
+    size: tuple[float, float] = (24.0, 16.0),
+    n_pillars: tuple[int, int] = (2, 6),
+    n_counters: tuple[int, int] = (1, 3),
+) -> Scenario:
+    """A random airport hall: walls, pillars (cylinders) and counters (boxes), start and goal.
+
+    Start and goal keep a clear disc (radius: system length plus 1 m) free of obstacles, so the
+    scenario is well posed; whether it is plannable is for the planner to say. ``rng`` drives
+    every draw, so the same seed gives the same hall. Trolley counts are uniform in 3..8 when
+    ``trolleys`` is None.
+    """
+    n = int(rng.integers(MIN_TROLLEYS, MAX_TROLLEYS + 1)) if trolleys is None else int(trolleys)
+    width, height = size
+    bounds = (0.0, 0.0, width, height)
+    clear = 0.193 * n + 2.0
+    margin = clear + 0.2
+
+    def sample_pose() -> tuple[float, float, float]:
+        x = float(rng.uniform(margin, width - margin))
+        y = float(rng.uniform(margin, height - margin))
+        return (x, y, float(rng.uniform(-np.pi, np.pi)))
+
+    start = sample_pose()
+    goal = sample_pose()
+    for _ in range(50):
+        if math.dist(start[:2], goal[:2]) > 0.4 * width:
+            break
+        goal = sample_pose()
+
+    def clear_of_poses(center: tuple[float, float], reach: float) -> bool:
+        return all(math.dist(center, p[:2]) > clear + reach for p in (start, goal))
+
+    obstacles: list[Obstacle] = []
+    for _ in range(int(rng.integers(n_pillars[0], n_pillars[1] + 1))):
+        for _attempt in range(20):
+            c = (float(rng.uniform(1.0, width - 1.0)), float(rng.uniform(1.0, height - 1.0)))
+            r = float(rng.uniform(0.25, 0.5))
+            if clear_of_poses(c, r):
+                obstacles.append(CylinderObstacle(c, r))
+                break
+    for _ in range(int(rng.integers(n_counters[0], n_counters[1] + 1))):
+        for _attempt in range(20):
+            c = (float(rng.uniform(2.0, width - 2.0)), float(rng.uniform(2.0, height - 2.0)))
+            s = (float(rng.uniform(1.0, 4.0)), float(rng.uniform(0.5, 1.2)))
+            yaw = float(rng.choice([0.0, 0.5 * np.pi]))
+            if clear_of_poses(c, 0.5 * math.hypot(*s)):
+                obstacles.append(BoxObstacle(c, s, yaw))
+                break
+    seed_tag = int(rng.integers(0, 1_000_000))
+    return Scenario(
+        name=f"random_hall_{seed_tag:06d}",
+        trolleys=n,
+        start=start,
+        goal=goal,
+        goal_radius=0.3,
+        map=MapSpec(bounds, tuple(obstacles)),
+    )

@@ -1,0 +1,79 @@
+"""Where the system stands relative to its reference path: progress, errors, lookahead."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trolley_env.model import wrap_angle
+from trolley_env.planning.path import Path
+
+
+@dataclass(frozen=True)
+class PathErrors:
+    """Errors of a system pose against the path at its nearest point.
+
+    Attributes:
+        index: index of the nearest path pose.
+        s: arc length of that pose (m).
+        lateral: signed lateral offset, positive left of the path (m).
+        heading: ``wrap(psi - path_yaw)`` (rad).
+    """
+
+    index: int
+    s: float
+    lateral: float
+    heading: float
+
+
+class PathProgress:
+    """Tracks the nearest path point as the system moves, searching a window around the last one.
+
+    The window keeps the search O(window) and stops the nearest point from jumping to another
+    branch of a path that passes near itself (a U-turn).
+    """
+
+    def __init__(self, path: Path, back: int = 10, ahead: int = 60) -> None:
+        self.path = path
+        self.back = back
+        self.ahead = ahead
+        self.index = 0
+
+    def update(self, pose: NDArray[np.float64]) -> PathErrors:
+        """Move the nearest index to ``pose`` ``(3,)`` and return the errors there."""
+        start = max(0, self.index - self.back)
+        self.index = self.path.nearest_index(pose[:2], start, self.back + self.ahead)
+        return self.errors(pose)
+
+    def errors(self, pose: NDArray[np.float64]) -> PathErrors:
+        """Errors of ``pose`` ``(3,)`` at the current nearest index."""
+        ref = self.path.poses[self.index]
+        dx, dy = pose[0] - ref[0], pose[1] - ref[1]
+        lateral = -np.sin(ref[2]) * dx + np.cos(ref[2]) * dy
+        return PathErrors(
+            index=self.index,
+            s=float(self.path.s[self.index]),
+            lateral=float(lateral),
+            heading=float(wrap_angle(pose[2] - ref[2])),
+        )
+
+    def lookahead(self, pose: NDArray[np.float64], count: int, spacing: float) -> NDArray[np.float64]:
+        """``(count, 4)`` path points ahead of the nearest one, in the system frame of ``pose``.
+
+        Each row is ``[x (m), y (m), sin(dyaw), cos(dyaw)]`` with ``dyaw`` the path yaw relative to
+        the system yaw; points beyond the end repeat the end pose.
+        """
+        s = self.path.s[self.index] + spacing * np.arange(1, count + 1)
+        pts = self.path.pose_at(s)
+        return to_frame(pose, pts)
+
+
+def to_frame(pose: NDArray[np.float64], points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Express poses ``(K, 3)`` in the frame of ``pose`` ``(3,)``: rows ``[x, y, sin, cos]``."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    dx = points[:, 0] - pose[0]
+    dy = points[:, 1] - pose[1]
+    dyaw = points[:, 2] - pose[2]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.sin(dyaw), np.cos(dyaw)], axis=-1)
