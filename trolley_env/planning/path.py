@@ -34,6 +34,7 @@ class Path:
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        object.__setattr__(self, "_unwrapped_yaw", np.unwrap(self.poses[:, 2]))
 
     @classmethod
     def from_poses(cls, poses: NDArray[np.float64], direction: NDArray[np.int8] | None = None) -> "Path":
@@ -61,5 +62,5 @@ class Path:
         s_arr = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
         x = np.interp(s_arr, self.s, self.poses[:, 0])
         y = np.interp(s_arr, self.s, self.poses[:, 1])
-        yaw = np.interp(s_arr, self.s, np.unwrap(self.poses[:, 2]))
+        yaw = np.interp(s_arr, self.s, self._unwrapped_yaw)
         return np.stack([x, y, np.asarray(wrap_angle(yaw))], axis=-1)

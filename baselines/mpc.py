@@ -1,0 +1,395 @@
+"""The MPC path tracker of the paper's eq. 7, in CasADi.
+
+Each control step the tracker picks the look-ahead pose ``g_m`` on the planned path and solves
+
+    min_U   ||p_N - g_m||_Q^2 + sum_k ||u_k||_R^2                       (7a)
+    s.t.    u_min <= u_k <= u_max,  k = 0..N-1                           (7b, 7c)
+            L_N^2 = L_ref^2                                              (7d)
+
+over the controls ``U = [u_0 .. u_{N-1}]`` of the Euler unicycle model (eq. 6), where
+``p = [alpha, beta, psi]`` is the system pose (the robots' midpoint and the queue yaw) and ``L`` the
+inter-robot distance. Only ``u_0`` is applied.
+
+Choices made here, where eq. 7 leaves room or where this code differs from it:
+
+* **Single shooting**: the predicted states are expressions of ``U`` and the initial state, so the
+  NLP has ``4 N`` variables and one constraint.
+* **Wrapped yaw error**: the yaw part of the pose error is ``|d_N / L_N - (cos g_psi, sin g_psi)|^2
+  = 2 (1 - cos(psi_N - g_psi))``, with ``d_N`` the follower-to-leader vector. It equals the squared
+  yaw error for small errors, has no branch cut at ``+-pi`` and needs no ``atan2``.
+* **Terminal equality in squared form**: ``L_N^2 - L_ref^2 = 0``, smooth everywhere.
+* **Forward motion** (deviation from eq. 7b): the default lower speed bound is ``v_min = 0``, not
+  ``-v_max``; the paper's robots drive forward along the path. Set ``v_min = -v_max`` for eq. 7b.
+* **Look-ahead in metres**: ``g_m`` lies ``lookahead`` metres of arc length past the projection of
+  the midpoint on the path (the paper's ``s`` waypoints times the waypoint spacing). Since eq. 7 has
+  only a terminal pose cost, ``lookahead ~ v_max N dt`` keeps the target reachable within the horizon.
+  Near the path end the target stops at the end pose, so the plan slows down and stops there.
+* **Solver**: ``sqpmethod`` with a Gauss-Newton Hessian (the cost is a sum of squares; the exact
+  Lagrangian Hessian is indefinite, and ``qrqp`` then fails and takes hundreds of ms doing so),
+  warm-started from the previous solution (primal and dual) shifted by one step. Its QP solver is
+  ``daqp`` by default rather than the ``qrqp`` that DESIGN.md 3.2 measured: on this dense 40-variable
+  QP ``daqp`` takes ~0.03 ms per QP against ~0.2-0.25 ms, with the same solutions (tests and
+  ``benchmarks/bench_mpc.py`` compare both; ``qpsol="qrqp"`` selects it). When it fails, IPOPT (exact Hessian)
+  retries; when both fail the tracker falls back to the previous plan shifted (zero-padded, so it
+  ends in a stop) or to a stop, and counts it (DESIGN.md 6). The control loop never sees an exception
+  from the solver; only bad input (a non-finite or wrong-shaped state) raises ``ValueError``.
+* No stage cost is added: eq. 7 tracks well enough on the kinematic model (cross-track error ~3 mm on
+  a 4 m radius arc, ~1.3 cm on a 1.75 m one, the planner's tightest turn, at up to 0.6 m/s). Between
+  the first and the last step ``L`` is free, as in the paper; the DT-CLF filter holds it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from trolley_env import model
+from trolley_env.config import ConfigError
+from trolley_env.planning.path import Path
+
+FloatArray = NDArray[np.float64]
+
+#: NLP solvers the tracker can use as its primary solver or its fallback.
+SOLVERS = ("sqpmethod", "ipopt")
+#: QP solvers for sqpmethod, with their quiet options; ``{n}`` gets the iteration limit.
+QP_SOLVERS: dict[str, dict[str, object]] = {
+    "daqp": {"error_on_fail": False, "daqp": {"iter_limit": "{n}"}},
+    "qrqp": {
+        "print_iter": False,
+        "print_header": False,
+        "print_info": False,
+        "error_on_fail": False,
+        "max_iter": "{n}",
+    },
+}
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Settings of the eq. 7 tracker. Weights are diagonal; ``Q`` acts on the terminal pose error."""
+
+    horizon: int = 10  #: prediction horizon N (steps)
+    dt: float = 0.1  #: prediction step (s); the control period
+    lookahead: float = 0.6  #: arc length from the midpoint's projection on the path to g_m (m)
+    q_mpc: tuple[float, float, float] = (30.0, 30.0, 30.0)  #: Q_MPC on [x (1/m^2), y (1/m^2), psi (1/rad^2)]
+    r_mpc: tuple[float, float, float, float] = (0.1, 0.1, 0.1, 0.1)  #: R_MPC on [v0, w0, v1, w1] (s^2/m^2, s^2/rad^2)
+    v_max: float = 0.6  #: upper speed bound of each robot (m/s)
+    v_min: float = 0.0  #: lower speed bound (m/s); 0 drives forward only, -v_max is eq. 7b
+    w_max: float = 1.0  #: yaw-rate bound |w| (rad/s)
+    solver: str = "sqpmethod"  #: primary NLP solver: "sqpmethod" or "ipopt"
+    qpsol: str = "daqp"  #: QP solver of sqpmethod: "daqp" (dense dual active set) or "qrqp"
+    fallback_solver: str | None = "ipopt"  #: retried when the primary fails; None: straight to the plan fallback
+    max_iter: int = 30  #: SQP iterations of sqpmethod
+    qp_max_iter: int = 200  #: active-set iterations of one QP solve
+    ipopt_max_iter: int = 100  #: IPOPT iterations
+    tol: float = 1e-4  #: primal (m^2) and dual tolerance of sqpmethod
+    warm_start: bool = True  #: start each solve from the previous solution (primal, dual) shifted one step
+    search_back: float = 0.5  #: with a progress hint, search the nearest pose from this far behind it (m)
+    search_ahead: float = 3.0  #: ... to this far ahead of it (m)
+
+    def __post_init__(self) -> None:
+        positive = {"horizon": self.horizon, "dt": self.dt, "v_max": self.v_max, "w_max": self.w_max}
+        positive.update(max_iter=self.max_iter, qp_max_iter=self.qp_max_iter, tol=self.tol)
+        positive.update(ipopt_max_iter=self.ipopt_max_iter, search_ahead=self.search_ahead)
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name}: must be a finite number > 0, got {value!r}")
+        for name, value in {"lookahead": self.lookahead, "search_back": self.search_back}.items():
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name}: must be a finite number >= 0, got {value!r}")
+        for name, weights in {"q_mpc": self.q_mpc, "r_mpc": self.r_mpc}.items():
+            if not all(math.isfinite(w) and w > 0 for w in weights):
+                raise ConfigError(f"{name}: weights must be finite and > 0, got {weights!r}")
+        if not (math.isfinite(self.v_min) and -self.v_max <= self.v_min < self.v_max):
+            raise ConfigError(f"v_min: must lie in [-v_max, v_max), got {self.v_min!r}")
+        for name, value in {"solver": self.solver, "fallback_solver": self.fallback_solver}.items():
+            if value not in SOLVERS and not (name == "fallback_solver" and value is None):
+                raise ConfigError(f"{name}: must be one of {', '.join(SOLVERS)}, got {value!r}")
+        if self.qpsol not in QP_SOLVERS or not ca.has_conic(self.qpsol):
+            raise ConfigError(f"qpsol: must be an available one of {', '.join(QP_SOLVERS)}, got {self.qpsol!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class MpcResult:
+    """One solve of :meth:`MpcTracker.solve`.
+
+    Attributes:
+        u0: ``(4,)`` command ``[v0, w0, v1, w1]`` (m/s, rad/s) to apply now, within the bounds.
+        controls: ``(N, 4)`` the whole planned control sequence.
+        states: ``(N + 1, 6)`` predicted states under ``controls``, ``states[0]`` the input state.
+        target: ``(3,)`` the look-ahead pose ``g_m`` (m, m, rad).
+        nearest_index: index of the path pose nearest to the midpoint (pass it back as the hint).
+        solve_time_ms: wall time of the whole :meth:`MpcTracker.solve` call (ms).
+        success: True when an NLP solver converged; False means a plan fallback was applied.
+        status: return status of the last solver tried.
+        solver: the solver whose solution is used ("sqpmethod", "ipopt"), or "" for a plan fallback.
+        fallback: "" when a solver succeeded, else "shifted" (previous plan shifted) or "stop".
+        iterations: iterations of the last solver tried.
+    """
+
+    u0: FloatArray
+    controls: FloatArray
+    states: FloatArray
+    target: FloatArray
+    nearest_index: int
+    solve_time_ms: float
+    success: bool
+    status: str
+    solver: str
+    fallback: str
+    iterations: int
+
+
+def symbolic_step(x: ca.SX | ca.MX, u: ca.SX | ca.MX, dt: float) -> ca.SX | ca.MX:
+    """Euler unicycle step of eq. 4/6 on CasADi symbols: ``x (6,)``, ``u (4,)`` -> ``(6,)``.
+
+    The same model as :func:`trolley_env.model.step`, without the heading wrap (the cost is
+    wrap-free).
+    """
+    return ca.vertcat(
+        x[0] + u[0] * ca.cos(x[2]) * dt,
+        x[1] + u[0] * ca.sin(x[2]) * dt,
+        x[2] + u[1] * dt,
+        x[3] + u[2] * ca.cos(x[5]) * dt,
+        x[4] + u[2] * ca.sin(x[5]) * dt,
+        x[5] + u[3] * dt,
+    )
+
+
+def _build_problem(cfg: MpcConfig) -> tuple[dict[str, ca.SX], ca.Function, ca.Function, ca.Function]:
+    """The eq. 7 NLP, its Gauss-Newton Lagrangian Hessian, the rollout and the warm-start shift.
+
+    ``rollout(p, vec(U)) -> X (6, N + 1)``; ``shift(vec(U), lam_x)`` drops the first step and repeats
+    the last one (it runs on CasADi matrices: converting numpy arrays costs ~20 us each).
+
+    Decision vector: ``vec(U)``, ``U (4, N)``, column-major, i.e. ``[u_0, u_1, ...]``. Parameters
+    ``[x0 (6), g_m (3), L_ref]``.
+    """
+    n = cfg.horizon
+    controls = ca.SX.sym("U", 4, n)
+    params = ca.SX.sym("p", 10)
+    x, goal, l_ref = params[:6], params[6:9], params[9]
+    states = [x]
+    for k in range(n):
+        x = symbolic_step(x, controls[:, k], cfg.dt)
+        states.append(x)
+    d = x[0:2] - x[3:5]
+    length_sq = ca.sumsqr(d)
+    q, r = np.sqrt(cfg.q_mpc), np.sqrt(cfg.r_mpc)
+    residual = ca.vertcat(
+        q[0] * (0.5 * (x[0] + x[3]) - goal[0]),
+        q[1] * (0.5 * (x[1] + x[4]) - goal[1]),
+        q[2] * (d / ca.sqrt(length_sq) - ca.vertcat(ca.cos(goal[2]), ca.sin(goal[2]))),
+        ca.vec(ca.diag(r) @ controls),
+    )
+    w = ca.vec(controls)
+    jac = ca.jacobian(residual, w)
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g")
+    hessian = ca.Function("gn_hess", [w, params, lam_f, lam_g], [ca.densify(2.0 * lam_f * (jac.T @ jac))])
+    rollout = ca.Function("rollout", [params, w], [ca.horzcat(*states)])
+    lam = ca.SX.sym("lam", w.shape[0])
+    shift = ca.Function("shift", [w, lam], [ca.vertcat(w[4:], w[-4:]), ca.vertcat(lam[4:], lam[-4:])])
+    nlp = {"x": w, "p": params, "f": ca.sumsqr(residual), "g": length_sq - l_ref**2}
+    return nlp, hessian, rollout, shift
+
+
+def _make_solver(name: str, nlp: dict[str, ca.SX], hessian: ca.Function, cfg: MpcConfig) -> ca.Function:
+    """A quiet CasADi ``nlpsol`` that reports failure in its stats instead of raising."""
+    opts: dict[str, object] = {"print_time": False, "error_on_fail": False}
+    if name == "sqpmethod":
+        opts.update(
+            qpsol=cfg.qpsol,
+            qpsol_options=_with_limit(QP_SOLVERS[cfg.qpsol], cfg.qp_max_iter),
+            hess_lag=hessian,
+            max_iter=cfg.max_iter,
+            tol_pr=cfg.tol,
+            tol_du=cfg.tol,
+            print_header=False,
+            print_iteration=False,
+            print_status=False,
+        )
+    else:
+        opts["ipopt"] = {
+            "print_level": 0,
+            "sb": "yes",
+            "max_iter": cfg.ipopt_max_iter,
+            "warm_start_init_point": "yes",
+            "warm_start_bound_push": 1e-6,
+            "warm_start_mult_bound_push": 1e-6,
+            "mu_init": 1e-3,
+        }
+    return ca.nlpsol(f"mpc_{name}", name, nlp, opts)
+
+
+def _with_limit(options: dict[str, object], limit: int) -> dict[str, object]:
+    """``options`` with every ``"{n}"`` placeholder, also in nested dicts, replaced by ``limit``."""
+    return {
+        k: _with_limit(v, limit) if isinstance(v, dict) else (limit if v == "{n}" else v) for k, v in options.items()
+    }
+
+
+def _checked_state(state: ArrayLike) -> FloatArray:
+    arr = np.asarray(state, dtype=float)
+    if arr.shape != (6,):
+        raise ValueError(f"state must have shape (6,), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"state must be finite, got {arr.tolist()}")
+    return arr
+
+
+class MpcTracker:
+    """Eq. 7 MPC path tracker with warm starts and a counted fallback.
+
+    Args:
+        config: tracker settings (defaults: N = 10, dt = 0.1 s, v_max = 0.6 m/s, w_max = 1 rad/s).
+        l_ref: reference inter-robot distance (m), e.g. ``model.reference_distance(n_trolleys)``.
+
+    The solvers are built once here (~50 ms); :meth:`solve` then takes about half a millisecond.
+    ``l_ref`` stays a public attribute: it is a parameter of each solve, not of the built solver.
+    Paths are driven forward (``Path.direction`` is not used): with the default ``v_min = 0`` the
+    tracker cannot reverse.
+    """
+
+    def __init__(self, config: MpcConfig | None = None, l_ref: float = model.reference_distance(5)) -> None:
+        if not (math.isfinite(l_ref) and l_ref > 0):
+            raise ValueError(f"l_ref must be a finite distance > 0 (m), got {l_ref!r}")
+        self.config = config or MpcConfig()
+        self.l_ref = float(l_ref)
+        cfg = self.config
+        nlp, hessian, self._rollout, self._shift = _build_problem(cfg)
+        names = [cfg.solver] + ([cfg.fallback_solver] if cfg.fallback_solver not in (None, cfg.solver) else [])
+        self._solvers = {name: _make_solver(name, nlp, hessian, cfg) for name in names}
+        self._lbx = np.tile([cfg.v_min, -cfg.w_max, cfg.v_min, -cfg.w_max], cfg.horizon)
+        self._ubx = np.tile([cfg.v_max, cfg.w_max, cfg.v_max, cfg.w_max], cfg.horizon)
+        self._bounds = {"lbx": ca.DM(self._lbx), "ubx": ca.DM(self._ubx), "lbg": ca.DM(0.0), "ubg": ca.DM(0.0)}
+        self.solve_count = 0  #: calls of :meth:`solve`
+        self.solver_fallback_count = 0  #: solves rescued by the fallback solver
+        self.fallback_count = 0  #: solves where no solver succeeded (shifted plan or stop applied)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous plan (the warm start and the fallback plan), e.g. at an episode start."""
+        self._plan: FloatArray | None = None  # (N, 4), the controls of the last step
+        self._warm: dict[str, ca.DM] | None = None  # the last solution: x, lam_x, lam_g
+
+    def solve(self, state: ArrayLike, path: Path, progress_hint: int | None = None) -> MpcResult:
+        """Plan from ``state`` ``(6,)`` along ``path``; returns the command and the prediction.
+
+        ``progress_hint`` is the previous result's ``nearest_index``: the nearest pose is then sought
+        from ``search_back`` behind to ``search_ahead`` ahead of it, which keeps the tracker on its own
+        leg where the path passes near itself. Without it the whole path is searched.
+
+        Raises:
+            ValueError: ``state`` is not a finite array of shape ``(6,)``.
+        """
+        start = time.perf_counter()
+        x0 = _checked_state(state)
+        if not isinstance(path, Path):
+            path = Path.from_poses(np.asarray(path, dtype=float))
+        pose = model.system_pose(x0)
+        index, target = self._target(path, pose, progress_hint)
+        self.solve_count += 1
+        params = ca.DM(np.concatenate([x0, target, [self.l_ref]]))
+        inputs = {"p": params, **self._bounds, **self._initial_guess(pose, target)}
+        solver_name, status, iterations, controls = "", "", 0, None
+        for name, solver in self._solvers.items():
+            try:
+                out = solver.call(inputs)
+                stats = solver.stats()
+            except RuntimeError as err:  # a solver plugin's error is a failed solve, not a crash
+                status, iterations = f"error: {err}".splitlines()[0], 0
+                continue
+            status, iterations = str(stats.get("return_status", "")), int(stats.get("iter_count", 0))
+            w = np.array(out["x"].nonzeros())
+            if stats.get("success", False) and np.all(np.isfinite(w)):
+                solver_name, controls = name, np.clip(w, self._lbx, self._ubx).reshape(-1, 4)
+                self._warm = {"x": out["x"], "lam_x": out["lam_x"], "lam_g": out["lam_g"]}
+                break
+        if solver_name and solver_name != self.config.solver:
+            self.solver_fallback_count += 1
+        fallback = ""
+        if controls is None:
+            fallback, controls = self._fallback_plan()
+        self._plan = controls
+        exact = solver_name and np.array_equal(controls.ravel(), w)  # the solver's x: no conversion needed
+        states = self._rollout(params, self._warm["x"] if exact else ca.DM(controls.ravel())).full().T
+        return MpcResult(
+            u0=controls[0].copy(),
+            controls=controls,
+            states=states,
+            target=target,
+            nearest_index=index,
+            solve_time_ms=(time.perf_counter() - start) * 1e3,
+            success=bool(solver_name),
+            status=status,
+            solver=solver_name,
+            fallback=fallback,
+            iterations=iterations,
+        )
+
+    def _target(self, path: Path, pose: FloatArray, hint: int | None) -> tuple[int, FloatArray]:
+        """Nearest path index to system ``pose`` (3,) and the look-ahead pose ``g_m`` (3,)."""
+        if hint is None:
+            index = path.nearest_index(pose[:2])
+        else:
+            hint = min(max(int(hint), 0), len(path.s) - 1)
+            lo = int(np.searchsorted(path.s, path.s[hint] - self.config.search_back))
+            hi = int(np.searchsorted(path.s, path.s[hint] + self.config.search_ahead, side="right"))
+            index = path.nearest_index(pose[:2], start=lo, window=max(hi - lo, 1))
+        # Arc length of the midpoint's projection on the segment at the nearest pose: a smooth s.
+        last = len(path.s) - 1
+        i = min(index, last - 1)
+        step = path.poses[i + 1, :2] - path.poses[i, :2]
+        seg_len = float(np.hypot(*step))
+        along = float(np.dot(pose[:2] - path.poses[i, :2], step)) / seg_len if seg_len > 0 else 0.0
+        s_now = min(max(path.s[i] + along, path.s[max(index - 1, 0)]), path.s[min(index + 1, last)])
+        return index, np.asarray(path.pose_at(s_now + self.config.lookahead), dtype=float)
+
+    def _initial_guess(self, pose: FloatArray, target: FloatArray) -> dict[str, ca.DM]:
+        """Warm start (the previous solution shifted one step) or a cold guess (straight at the target)."""
+        cfg = self.config
+        if cfg.warm_start and self._warm is not None:
+            guess, lam_x = self._shift(self._warm["x"], self._warm["lam_x"])
+            return {"x0": guess, "lam_x0": lam_x, "lam_g0": self._warm["lam_g"]}
+        reach = float(np.hypot(*(target[:2] - pose[:2])))
+        v = min(max(reach / (cfg.horizon * cfg.dt), cfg.v_min), cfg.v_max)
+        return {
+            "x0": ca.DM(np.tile([v, 0.0, v, 0.0], cfg.horizon)),
+            "lam_x0": ca.DM.zeros(4 * cfg.horizon),
+            "lam_g0": ca.DM(0.0),
+        }
+
+    def _fallback_plan(self) -> tuple[str, FloatArray]:
+        """The previous plan shifted one step and padded with a stop, or a stop; counted."""
+        self.fallback_count += 1
+        self._warm = None  # the next solve starts cold
+        if self._plan is None:
+            return "stop", np.zeros((self.config.horizon, 4))
+        shifted = np.vstack([self._plan[1:], np.zeros((1, 4))])
+        return ("shifted" if np.any(shifted[0] != 0.0) else "stop"), shifted
+
+
+def track_kinematic(
+    tracker: MpcTracker, path: Path, state: ArrayLike, max_steps: int = 1000, goal_radius: float = 0.3
+) -> tuple[FloatArray, list[MpcResult]]:
+    """Run ``tracker`` in closed loop on the kinematic model :func:`trolley_env.model.step`.
+
+    Stops when the midpoint is within ``goal_radius`` (m) of the path end or after ``max_steps``.
+    Returns the visited states ``(T + 1, 6)`` and the ``T`` solve results.
+    """
+    x = _checked_state(state)
+    states, results, hint = [x], [], None
+    for _ in range(max_steps):
+        result = tracker.solve(x, path, hint)
+        hint = result.nearest_index
+        x = model.step(x, result.u0, tracker.config.dt)
+        states.append(x)
+        results.append(result)
+        if np.hypot(*(model.system_pose(x)[:2] - path.poses[-1, :2])) <= goal_radius:
+            break
+    return np.array(states), results
