@@ -37,10 +37,10 @@ def run(env: gym.Env, action, steps: int) -> tuple[dict, int]:  # type: ignore[t
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_gymnasium_check_env(scenario: str) -> None:
-    env = make(scenario)
+    env = make(scenario, render_mode="rgb_array")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        gym_check_env(env.unwrapped, skip_render_check=True)
+        gym_check_env(env.unwrapped)
     env.close()
     messages = [str(w.message) for w in caught]
     assert messages == [], messages
@@ -195,7 +195,7 @@ def test_bad_config_and_scenario_fail_at_make() -> None:
         make("straight", config={"robot": {"mass": 0}})
     with pytest.raises(ConfigError, match="no_such"):
         make("no_such")
-    with pytest.raises(ValueError, match="render_mode"):
+    with pytest.raises(ValueError, match="render_mode"), pytest.warns(UserWarning, match="render_mode"):
         make("straight", render_mode="ascii")
 
 

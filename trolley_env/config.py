@@ -51,7 +51,7 @@ class RobotConfig:
     lateral_grip: float = 0.8  #: lateral friction coefficient of the wheels (-)
     speed_gain: float = 8.0  #: wheel-speed loop proportional gain, force = (mass / 2) * gain * error (1/s)
     speed_integral_gain: float = 8.0  #: wheel-speed loop integral gain (1/s^2); 0 for P only
-    lateral_gain: float = 60.0  #: tyre force against sideways slip, mass * gain * slip speed (1/s); < rate_hz
+    lateral_gain: float = 60.0  #: sideways tyre: F = -mass (gain v_slip + gain^2 / 4 z_slip) (1/s); < rate_hz
 
     def __post_init__(self) -> None:
         _positive(self, "length", "width", "mass", "drive_force_max", "track_width")
@@ -184,14 +184,14 @@ class PlannerConfig:
     heuristic_resolution: float = 0.25  #: cell size of the holonomic-heuristic grid (m)
     cell_size: float = 0.3  #: position cell of the search's closed set (m)
     yaw_bins: int = 72  #: heading cells of the search's closed set
-    steer_deg: float = 40.0  #: planning steering angle phi_plan (deg), below the CBF's 50 deg
+    steer_deg: float = 40.0  #: planning steering angle phi_plan (deg): 10 deg below the CBF's 50 for tracking
     steer_samples: int = 5  #: curvatures per primitive fan, straight included (odd)
     step_length: float = 0.6  #: arc length of one motion primitive (m)
     margin: float = 0.15  #: footprint inflation (m)
     waypoint_spacing: float = 0.1  #: spacing of the returned path poses (m)
-    rs_expansion_every: int = 5  #: try a Reeds-Shepp shot every n expansions (every one near the goal)
+    rs_expansion_every: int = 5  #: try an analytic shot every n expansions (every one within 2 R of the goal)
     forward_only: bool = True  #: the leader leads: no reversing
-    max_expansions: int = 20000  #: give up after this many node expansions
+    max_expansions: int = 10000  #: give up after this many node expansions (about 0.1-0.5 ms each)
     smoothing_iterations: int = 50  #: most shortcut attempts of the path smoothing (0 disables)
     heuristic_weight: float = 1.5  #: weight on the heuristic (1 = A*, more = greedier, faster)
     turn_cost: float = 0.2  #: extra cost per metre driven at full curvature (-)

@@ -1,0 +1,447 @@
+"""The PyBullet backend's physics: checks that fail when the physics is wrong, not just when it crashes."""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import math
+import sys
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+import psutil
+import pybullet
+import pytest
+
+from trolley_env import model
+from trolley_env.backends.base import Backend, BackendError, Measurement
+from trolley_env.backends.pybullet_sim import PyBulletBackend
+from trolley_env.backends.queue_dynamics import jacobian_transpose
+from trolley_env.config import EnvConfig, RobotConfig
+from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario
+
+TOLERANCE = 0.05  # m, the formation's distance tolerance
+ANGLE_LIMIT = math.radians(60.0)
+
+
+def open_floor(n: int = 5, start: tuple[float, float, float] = (0.0, 0.0, 0.0), **kwargs: object) -> Scenario:
+    return Scenario("open", n, start, (20.0, 0.0, 0.0), **kwargs)  # type: ignore[arg-type]
+
+
+def start_state(scenario: Scenario, phi: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    return model.state_from_pose(scenario.start, model.reference_distance(scenario.trolleys), phi)
+
+
+def drive(backend: PyBulletBackend, u: Sequence[float], seconds: float) -> list[Measurement]:
+    """Hold travel-frame command ``u`` for ``seconds`` (10 Hz control steps)."""
+    return [backend.step(np.asarray(u, dtype=float)) for _ in range(round(seconds * 10))]
+
+
+def distance_error(m: Measurement, n: int) -> float:
+    return abs(float(model.distance(m.state)) - model.reference_distance(n))
+
+
+@pytest.fixture
+def backend() -> Iterator[PyBulletBackend]:
+    sim = PyBulletBackend(EnvConfig())
+    yield sim
+    sim.close()
+
+
+def make(config: EnvConfig) -> PyBulletBackend:
+    return PyBulletBackend(config)
+
+
+def test_implements_the_backend_protocol(backend: PyBulletBackend) -> None:
+    assert isinstance(backend, Backend)
+
+
+@pytest.mark.parametrize("n", [1, 3, 5, 8])
+def test_reset_places_robots_at_start(backend: PyBulletBackend, n: int) -> None:
+    scenario = open_floor(n, start=(1.5, -2.0, 0.7))
+    for phi in [(0.0, 0.0), (0.3, -0.4)]:
+        x = start_state(scenario, phi)
+        m = backend.reset(scenario, x)
+        assert m.time == 0.0 and not m.collision
+        np.testing.assert_allclose(m.state[[0, 1, 3, 4]], x[[0, 1, 3, 4]], atol=1e-4)
+        np.testing.assert_allclose(model.wrap_angle(m.state[[2, 5]] - x[[2, 5]]), 0.0, atol=1e-4)
+        assert distance_error(m, n) < 1e-3
+        np.testing.assert_allclose(model.steering_angles(m.state), phi, atol=1e-4)
+        np.testing.assert_allclose(m.velocity, 0.0, atol=1e-9)
+
+
+def test_leader_chassis_faces_backward(backend: PyBulletBackend) -> None:
+    """The leader's chassis yaw is th0 - pi and it drives chassis-backward when v0 > 0."""
+    scenario = open_floor(5, start=(0.0, 0.0, 0.4))
+    backend.reset(scenario, start_state(scenario))
+    m = drive(backend, [0.4, 0.0, 0.4, 0.0], 2.0)[-1]
+    p = backend.client
+    leader = p.getLinkState(backend.body, 2, computeLinkVelocity=1)
+    chassis_yaw = p.getEulerFromQuaternion(leader[5])[2]
+    assert abs(model.wrap_angle(chassis_yaw - (m.state[2] - math.pi))) < 1e-4
+    forward = np.array([math.cos(chassis_yaw), math.sin(chassis_yaw)])
+    assert np.dot(leader[6][:2], forward) < -0.3  # chassis moves backward
+    assert m.velocity[0] > 0.3 and m.velocity[2] > 0.3  # both travel forward
+
+
+def test_straight_drive_keeps_formation(backend: PyBulletBackend) -> None:
+    scenario = open_floor(5, start=(0.0, 0.0, 0.3))
+    x0 = start_state(scenario)
+    backend.reset(scenario, x0)
+    trace = drive(backend, [0.5, 0.0, 0.5, 0.0], 10.0)
+    assert max(distance_error(m, 5) for m in trace) < TOLERANCE
+    travelled = np.hypot(*(model.system_pose(trace[-1].state)[:2] - model.system_pose(x0)[:2]))
+    assert 0.85 * 5.0 < travelled < 5.0 + 0.05  # a bit less than v t: the robots must first speed up
+    heading = model.system_pose(trace[-1].state)[2]
+    assert abs(model.wrap_angle(heading - 0.3)) < math.radians(1.0)
+    assert np.max(np.abs(model.steering_angles(trace[-1].state))) < math.radians(1.0)
+
+
+@pytest.mark.parametrize("radius", [3.0, -3.0])
+def test_steady_turn_settles_on_the_kinematic_steering_angles(backend: PyBulletBackend, radius: float) -> None:
+    """The kinematic model's steady turn (phi = +-atan((L / 2) / R)) is one in the physics too."""
+    scenario = open_floor(5)
+    length = model.reference_distance(5)
+    phi = math.atan(0.5 * length / radius)
+    backend.reset(scenario, start_state(scenario, (phi, -phi)))
+    trace = drive(backend, model.steady_turn_control(length, radius, 0.5), 8.0)
+    assert max(distance_error(m, 5) for m in trace) < TOLERANCE
+    angles = np.array([model.steering_angles(m.state) for m in trace])
+    np.testing.assert_allclose(angles, np.tile([phi, -phi], (len(trace), 1)), atol=math.radians(2.0))
+    turned = model.wrap_angle(model.system_pose(trace[-1].state)[2] - scenario.start[2])
+    assert turned == pytest.approx(0.5 / radius * 8.0, abs=0.15)  # omega t, less the actuators' rise
+
+
+def test_velocity_tracks_command_after_a_rise(backend: PyBulletBackend) -> None:
+    scenario = open_floor(5)
+    backend.reset(scenario, start_state(scenario))
+    u = np.array([0.5, 0.3, 0.5, 0.3])
+    trace = drive(backend, u, 4.0)
+    first = trace[0].velocity
+    assert np.all(first > 0.05) and np.all(first < 0.8 * u), "the actuators respond, but not instantly"
+    np.testing.assert_allclose(trace[-1].velocity, u, atol=0.03)
+
+
+def test_driving_apart_breaks_the_queue(backend: PyBulletBackend) -> None:
+    scenario = open_floor(5)
+    backend.reset(scenario, start_state(scenario))
+    trace = drive(backend, [0.6, 0.0, -0.6, 0.0], 3.0)
+    assert distance_error(trace[-1], 5) > TOLERANCE
+    diag = backend.diagnostics()
+    holding = backend.config.coupling.holding_force
+    assert np.max(diag["coupling_tension"]) == pytest.approx(holding)
+    assert np.max(diag["coupling_slip"]) > 0.01
+
+
+def test_strong_fasteners_hold_the_queue_together() -> None:
+    """With a holding force above the drives' force, pulling apart only takes up play and spring."""
+    config = dataclasses.replace(EnvConfig(), coupling=dataclasses.replace(EnvConfig().coupling, holding_force=2000.0))
+    sim = make(config)
+    try:
+        scenario = open_floor(5)
+        sim.reset(scenario, start_state(scenario))
+        trace = drive(sim, [0.6, 0.0, -0.6, 0.0], 3.0)
+        play = 4 * (config.coupling.free_play + config.robot.drive_force_max / config.coupling.stiffness)
+        assert 0.02 < distance_error(trace[-1], 5) < play
+    finally:
+        sim.close()
+
+
+@pytest.mark.parametrize("robot", [0, 1])
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_spinning_in_place_breaks_the_angle(backend: PyBulletBackend, robot: int, direction: float) -> None:
+    scenario = open_floor(5)
+    backend.reset(scenario, start_state(scenario))
+    u = np.zeros(4)
+    u[2 * robot + 1] = direction * 1.0
+    trace = drive(backend, u, 2.0)
+    phi = np.array([model.steering_angles(m.state) for m in trace])
+    assert np.max(np.abs(phi[:, robot])) > ANGLE_LIMIT
+    assert np.sign(phi[-1, robot]) == direction
+    assert np.max(np.abs(phi[:, 1 - robot])) < math.radians(10.0)  # the free hinge barely turns the queue
+    assert max(distance_error(m, 5) for m in trace) < TOLERANCE
+
+
+@pytest.mark.parametrize(
+    "obstacle",
+    [BoxObstacle((3.2, 0.0), (0.6, 2.0), 0.3), CylinderObstacle((3.2, 0.0), 0.3), None],
+    ids=["box", "cylinder", "wall"],
+)
+def test_driving_into_an_obstacle_collides(backend: PyBulletBackend, obstacle: object) -> None:
+    if obstacle is None:
+        spec = MapSpec(bounds=(-3.0, -2.0, 3.5, 2.0))
+    else:
+        spec = MapSpec(obstacles=(obstacle,))  # type: ignore[arg-type]
+    scenario = open_floor(5, map=spec)
+    assert not backend.reset(scenario, start_state(scenario)).collision
+    trace = drive(backend, [0.5, 0.0, 0.5, 0.0], 8.0)
+    hit = [m.collision for m in trace]
+    assert any(hit)
+    first = hit.index(True)
+    assert 1.0 < trace[first].state[0] + 0.3 < 3.6  # the leader's back reached the obstacle's face
+
+
+def test_starting_inside_an_obstacle_reports_collision(backend: PyBulletBackend) -> None:
+    scenario = open_floor(5, map=MapSpec(obstacles=(CylinderObstacle((0.0, 0.0), 0.2),)))
+    assert backend.reset(scenario, start_state(scenario)).collision
+    clear = open_floor(5, map=MapSpec(obstacles=(CylinderObstacle((0.0, 1.0), 0.2),)))
+    assert not backend.reset(clear, start_state(clear)).collision
+
+
+def test_heavier_queue_accelerates_slower() -> None:
+    speeds = {}
+    for n in (3, 8):
+        sim = make(EnvConfig())
+        scenario = open_floor(n)
+        sim.reset(scenario, start_state(scenario))
+        speeds[n] = [m.velocity[0] for m in drive(sim, [0.5, 0.0, 0.5, 0.0], 4.0)]
+        sim.close()
+    assert speeds[8][2] < speeds[3][2] - 0.05  # after 0.3 s
+    assert abs(speeds[8][-1] - 0.5) < 0.03 and abs(speeds[3][-1] - 0.5) < 0.03
+
+
+def with_grip(grip: float) -> EnvConfig:
+    return dataclasses.replace(EnvConfig(), robot=dataclasses.replace(RobotConfig(), lateral_grip=grip))
+
+
+def grip_limit(grip: float) -> float:
+    """Sideways tyre force limit (N) of a robot on a floor with friction coefficient ``grip``."""
+    return grip * RobotConfig().mass * EnvConfig().physics.gravity
+
+
+def lateral_trace(grip: float) -> tuple[np.ndarray, np.ndarray]:
+    """|sideways slip speed| (m/s) and |tyre force| (N) of both robots, per step, in a sharp S turn at speed."""
+    sim = make(with_grip(grip))
+    try:
+        scenario = open_floor(5)
+        sim.reset(scenario, start_state(scenario))
+        drive(sim, [0.6, 0.0, 0.6, 0.0], 5.0)
+        speeds, forces = [], []
+        for _ in range(9):
+            sim.step(np.array([0.6, 1.0, 0.6, -1.0]))
+            d = sim.diagnostics()
+            speeds.append(d["lateral_speed"])
+            forces.append(d["lateral_force"])
+        return np.abs(speeds), np.abs(forces)
+    finally:
+        sim.close()
+
+
+def test_sharp_turn_at_speed_skids_within_the_grip_limit() -> None:
+    slip_grippy, force_grippy = lateral_trace(RobotConfig().lateral_grip)
+    slip_icy, force_icy = lateral_trace(0.1)
+    assert np.max(force_grippy) <= grip_limit(RobotConfig().lateral_grip) + 1e-6
+    assert np.max(force_icy) <= grip_limit(0.1) + 1e-6  # the friction circle caps the tyre force
+    assert np.max(force_icy) > 0.95 * grip_limit(0.1)  # and this turn saturates it
+    assert np.max(slip_icy) > 2.0 * np.max(slip_grippy)  # so on a slippery floor the robots skid
+
+
+@pytest.mark.parametrize("grip", [RobotConfig().lateral_grip, 0.4])
+def test_sideways_push_holds_below_grip_and_slides_above(grip: float) -> None:
+    """The follower pushes the queue into the side of the leader, turned 90 deg, with its full force."""
+    sim = make(with_grip(grip))
+    try:
+        scenario = open_floor(5)
+        m0 = sim.reset(scenario, start_state(scenario, (0.5 * math.pi, 0.0)))
+        forces = []
+        for _ in range(30):
+            m = sim.step(np.array([0.0, 0.0, 0.6, 0.0]))
+            forces.append(abs(sim.diagnostics()["lateral_force"][0]))
+        pushed = float(np.hypot(*(m.state[:2] - m0.state[:2])))
+        assert max(forces) <= grip_limit(grip) + 1e-6
+        push = RobotConfig().drive_force_max  # the follower's traction limit, below the default grip
+        if grip_limit(grip) > push:
+            assert pushed < 0.02 and abs(sim.diagnostics()["lateral_speed"][0]) < 1e-3  # holds, no creep
+            assert forces[-1] == pytest.approx(push, rel=0.05)
+        else:
+            assert pushed > 0.08  # slides
+    finally:
+        sim.close()
+
+
+def test_jacobian_transpose_matches_pybullet(backend: PyBulletBackend) -> None:
+    """tau = J^T F by hand equals PyBullet's own Jacobians, for random poses and loads."""
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 5):
+        scenario = open_floor(n)
+        backend.reset(scenario, start_state(scenario))
+        geo = backend._geometry  # white box: the chain layout
+        assert geo is not None
+        p, body, dof = backend.client, backend.body, geo.n_joints
+        for _ in range(3):
+            q = rng.uniform(-1.0, 1.0, dof)
+            q[4 : 4 + geo.n_couplings] *= 0.05
+            p.resetJointStatesMultiDof(body, list(range(dof)), [[v] for v in q], [[0.0]] * dof)
+            links = p.getLinkStates(body, list(range(dof)), computeForwardKinematics=1)
+            queue_yaw = q[2] + math.pi + q[3]
+            slide = np.concatenate(([0.0], np.cumsum(q[4 : 4 + geo.n_couplings])))
+            axial = geo.trolley_offsets + slide
+            robot1_axial = geo.robot1_offset + slide[-1]
+            e = np.array([math.cos(queue_yaw), math.sin(queue_yaw)])
+            for k, s in enumerate(axial):  # forward kinematics agrees with PyBullet
+                np.testing.assert_allclose(links[3 + k][0][:2], q[:2] + s * e, atol=1e-5)
+            np.testing.assert_allclose(links[geo.hinge1][4][:2], q[:2] + robot1_axial * e, atol=1e-5)
+            f0, f1 = rng.normal(size=3) * 50, rng.normal(size=3) * 50
+            ft = rng.normal(size=(n, 2)) * 20
+            tau = jacobian_transpose(geo, queue_yaw, axial, robot1_axial, tuple(f0), ft[:, 0], ft[:, 1], tuple(f1))
+            expected = np.zeros(dof)
+            loads = [(2, f0)] + [(3 + k, np.array([*ft[k], 0.0])) for k in range(n)] + [(geo.hinge1, f1)]
+            for link, (fx, fy, tz) in loads:  # at each body's centre (PyBullet wants it in the link frame)
+                centre = list(links[link][2])
+                jl, ja = p.calculateJacobian(body, link, centre, list(q), [0.0] * dof, [0.0] * dof)
+                expected += np.array(jl).T @ [fx, fy, 0.0] + np.array(ja).T @ [0.0, 0.0, tz]
+            np.testing.assert_allclose(tau, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_fast_reset_reuses_the_world_and_leaks_no_memory(backend: PyBulletBackend) -> None:
+    scenario = open_floor(5, map=MapSpec(bounds=(-5.0, -5.0, 5.0, 5.0)))
+    x = start_state(scenario)
+    process = psutil.Process()
+    for _ in range(50):  # warm up
+        backend.reset(scenario, x)
+        backend.step(np.full(4, 0.1))
+    builds = backend.world_builds
+    rss = process.memory_info().rss
+    for _ in range(1000):
+        backend.reset(scenario, x)
+        backend.step(np.full(4, 0.1))
+    growth_mb = (process.memory_info().rss - rss) / 2**20
+    assert backend.world_builds == builds, "an unchanged scenario must not rebuild the world"
+    assert growth_mb < 5.0, f"RSS grew {growth_mb:.1f} MB over 1000 resets"
+    backend.reset(scenario.with_trolleys(6), start_state(scenario.with_trolleys(6)))
+    assert backend.world_builds == builds + 1
+
+
+def test_rebuilding_worlds_leaks_no_memory(backend: PyBulletBackend) -> None:
+    process = psutil.Process()
+    scenarios = [open_floor(n, map=MapSpec((-5.0, -5.0, 5.0, 5.0), (CylinderObstacle((4, 4), 0.3),))) for n in (3, 8)]
+
+    def cycle(times: int) -> None:
+        for k in range(times):
+            s = scenarios[k % 2]
+            backend.reset(s, start_state(s))
+            backend.step(np.zeros(4))
+
+    cycle(50)
+    rss = process.memory_info().rss
+    cycle(200)
+    assert (process.memory_info().rss - rss) / 2**20 < 5.0
+
+
+def connected(client_id: int) -> bool:
+    return bool(pybullet.getConnectionInfo(physicsClientId=client_id)["isConnected"])
+
+
+def open_connections(upto: int = 64) -> int:
+    return sum(connected(i) for i in range(upto))
+
+
+def test_construct_close_leaks_no_connections() -> None:
+    scenario = open_floor(3)
+    gc.collect()
+    before = open_connections()
+    for _ in range(20):
+        sim = PyBulletBackend(EnvConfig())
+        cid = sim.client._client  # the BulletClient's connection id
+        sim.reset(scenario, start_state(scenario))
+        assert connected(cid) and open_connections() == before + 1
+        sim.close()
+        assert not connected(cid)
+        sim.close()  # idempotent
+    assert open_connections() == before
+    dropped = PyBulletBackend(EnvConfig())  # never closed: the finalizer releases it
+    cid = dropped.client._client
+    del dropped
+    gc.collect()
+    assert not connected(cid) and open_connections() == before
+
+
+def test_closed_backend_raises(backend: PyBulletBackend) -> None:
+    scenario = open_floor(3)
+    backend.reset(scenario, start_state(scenario))
+    backend.close()
+    for call in (
+        lambda: backend.step(np.zeros(4)),
+        backend.render,
+        lambda: backend.reset(scenario, start_state(scenario)),
+    ):
+        with pytest.raises(BackendError):
+            call()
+
+
+@pytest.mark.parametrize(
+    "command",
+    [[np.nan, 0, 0, 0], [0, np.inf, 0, 0], [0.1, 0.1, 0.1], np.zeros((2, 2)), "fast", [0, 0, 0, None]],
+    ids=["nan", "inf", "short", "matrix", "text", "none"],
+)
+def test_bad_commands_raise_value_error(backend: PyBulletBackend, command: object) -> None:
+    scenario = open_floor(3)
+    backend.reset(scenario, start_state(scenario))
+    with pytest.raises(ValueError):
+        backend.step(command)  # type: ignore[arg-type]
+
+
+def test_gui_without_display_runs_headless_instead_of_exiting(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the display check is for X11")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    sim = PyBulletBackend(EnvConfig(), gui=True)
+    try:
+        assert not sim.gui_open and "no display" in caplog.text
+        scenario = open_floor(3)
+        sim.reset(scenario, start_state(scenario))
+        sim.step(np.full(4, 0.2))
+        assert sim.render() is None  # human mode: nothing to return
+    finally:
+        sim.close()
+
+
+def test_step_before_reset_and_bad_start_raise() -> None:
+    sim = PyBulletBackend(EnvConfig())
+    try:
+        with pytest.raises(BackendError):
+            sim.step(np.zeros(4))
+        with pytest.raises(ValueError):
+            sim.reset(open_floor(3), np.array([0.0, 0.0, np.nan, -1.0, 0.0, 0.0]))
+        with pytest.raises(ValueError):
+            sim.reset(open_floor(3), np.zeros(5))
+    finally:
+        sim.close()
+
+
+def test_render_shows_the_system(backend: PyBulletBackend) -> None:
+    config = backend.config.render
+    for spec in (MapSpec(bounds=(-4.0, -3.0, 6.0, 3.0), obstacles=(BoxObstacle((3.0, 2.0), (1.0, 0.5)),)), MapSpec()):
+        scenario = open_floor(5, map=spec, start=(1.0, 0.5, 0.2))
+        backend.reset(scenario, start_state(scenario))
+        frame = backend.render()
+        assert frame is not None
+        assert frame.shape == (config.height, config.width, 3) and frame.dtype == np.uint8
+        assert frame.std() > 10.0, "blank frame"
+        pixels = frame.reshape(-1, 3).astype(int)
+        red = (pixels[:, 0] > 150) & (pixels[:, 1] < 100) & (pixels[:, 2] < 100)
+        blue = (pixels[:, 2] > 150) & (pixels[:, 0] < 100)
+        assert red.sum() > 20 and blue.sum() > 20, "both robots visible"
+
+
+def rollout(backend: PyBulletBackend, scenario: Scenario, steps: int) -> np.ndarray:
+    backend.reset(scenario, start_state(scenario, (0.1, -0.1)))
+    t = np.arange(steps) * 0.1
+    commands = np.stack([0.5 + 0.1 * np.sin(t), 0.4 * np.sin(t), 0.5 - 0.1 * np.cos(t), -0.3 * np.cos(t)], axis=1)
+    trace = [backend.step(u) for u in commands]
+    return np.array([np.concatenate([m.state, m.velocity, [m.time]]) for m in trace])
+
+
+def test_same_commands_give_the_same_states(backend: PyBulletBackend) -> None:
+    scenario = open_floor(5, map=MapSpec(obstacles=(CylinderObstacle((3.0, 2.5), 0.4),)))
+    first = rollout(backend, scenario, 30)
+    again = rollout(backend, scenario, 30)  # fast-path reset
+    other = PyBulletBackend(EnvConfig())
+    try:
+        fresh = rollout(other, scenario, 30)
+    finally:
+        other.close()
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(first, fresh)

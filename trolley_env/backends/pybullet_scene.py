@@ -1,0 +1,202 @@
+"""Building the PyBullet world: the system's multibody chain, obstacles, walls, and the camera.
+
+The system is one multibody with a fixed (massless, shapeless) base at the origin and the links
+
+====  ==================  ===========  =================================================
+link  body                joint        joint coordinate
+====  ==================  ===========  =================================================
+0     dummy               prismatic x  robot 0's x (m)
+1     dummy               prismatic y  robot 0's y (m)
+2     robot 0 chassis     revolute z   robot 0's chassis yaw (rad)
+3     trolley 1           revolute z   clamp hinge 0, at robot 0's rotation centre (rad)
+4..   trolleys 2..N       prismatic    slide toward the leader along the queue axis (m)
+N+3   robot 1 chassis     revolute z   clamp hinge 1, at robot 1's rotation centre (rad)
+====  ==================  ===========  =================================================
+
+Each trolley's and robot 1's link frame points along the queue axis (follower to leader); trolley 1's
+frame sits at the hinge, its body ``gap + length / 2`` behind it. The robots' link frames are at
+their rotation centres. Gravity is off (everything is planar), so no body touches a floor.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pybullet
+
+from trolley_env.backends.queue_dynamics import ChainGeometry
+from trolley_env.config import EnvConfig, RenderConfig
+from trolley_env.scenarios import BoxObstacle, MapSpec
+
+#: Heights (m) of the boxes; all collision shapes overlap in z, the visuals stack for the top view.
+ROBOT_HEIGHT, TROLLEY_HEIGHT, OBSTACLE_HEIGHT, WALL_THICKNESS = 0.45, 0.35, 1.0, 0.2
+ROBOT_COLOURS = ((0.85, 0.25, 0.15, 1.0), (0.15, 0.35, 0.85, 1.0))
+MARKER_COLOUR = (1.0, 0.9, 0.2, 1.0)
+TROLLEY_COLOURS = ((0.62, 0.62, 0.65, 1.0), (0.5, 0.5, 0.53, 1.0))
+OBSTACLE_COLOUR = (0.2, 0.2, 0.22, 1.0)
+_IDENTITY = (0.0, 0.0, 0.0, 1.0)
+
+
+def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+
+
+def _robot_visual(client: Any, config: EnvConfig, colour: tuple[float, ...]) -> int:
+    """A robot box with a yellow marker at its chassis front (+x)."""
+    r = config.robot
+    half = [0.5 * r.length, 0.5 * r.width, 0.5 * ROBOT_HEIGHT]
+    marker = [0.06, 0.4 * r.width, 0.02]
+    return client.createVisualShapeArray(
+        shapeTypes=[pybullet.GEOM_BOX, pybullet.GEOM_BOX],
+        halfExtents=[half, marker],
+        rgbaColors=[colour, MARKER_COLOUR],
+        visualFramePositions=[[0, 0, half[2]], [half[0] - marker[0], 0, ROBOT_HEIGHT + marker[2]]],
+    )
+
+
+def build_system(client: Any, config: EnvConfig, geometry: ChainGeometry) -> int:
+    """Create the system multibody in its zero pose (robot 0 at the origin, chassis yaw 0); its id."""
+    r, t = config.robot, config.trolley
+    robot_half = [0.5 * r.length, 0.5 * r.width, 0.5 * ROBOT_HEIGHT]
+    trolley_half = [0.5 * t.length, 0.5 * t.width, 0.5 * TROLLEY_HEIGHT]
+    head = geometry.trolley_offsets[0]  # trolley 1's centre in its (hinge) link frame
+    robot_col = client.createCollisionShape(
+        pybullet.GEOM_BOX, halfExtents=robot_half, collisionFramePosition=[0, 0, robot_half[2]]
+    )
+    head_col = client.createCollisionShape(
+        pybullet.GEOM_BOX, halfExtents=trolley_half, collisionFramePosition=[head, 0, trolley_half[2]]
+    )
+    trolley_col = client.createCollisionShape(
+        pybullet.GEOM_BOX, halfExtents=trolley_half, collisionFramePosition=[0, 0, trolley_half[2]]
+    )
+    trolley_vis = []
+    for k in range(geometry.n_trolleys):  # alternate shades so nested trolleys stay distinguishable
+        x = head if k == 0 else 0.0
+        trolley_vis.append(
+            client.createVisualShape(
+                pybullet.GEOM_BOX,
+                halfExtents=trolley_half,
+                rgbaColor=TROLLEY_COLOURS[k % 2],
+                visualFramePosition=[x, 0, trolley_half[2] + 0.01 * (k % 2)],
+            )
+        )
+    n = geometry.n_trolleys
+    tiny = 1e-3  # kg, the two massless dummy links
+    pitch = geometry.pitch
+    slides = [[head - pitch, 0, 0]] + [[-pitch, 0, 0]] * (n - 2) if n > 1 else []
+    robot1 = geometry.robot1_offset - (geometry.trolley_offsets[-1] if n > 1 else 0.0)
+    link_positions = [[0, 0, 0]] * 4 + slides + [[robot1, 0, 0]]
+    body = client.createMultiBody(
+        baseMass=0.0,
+        baseCollisionShapeIndex=-1,
+        baseVisualShapeIndex=-1,
+        basePosition=[0, 0, 0],
+        baseOrientation=_IDENTITY,
+        linkMasses=[tiny, tiny, r.mass] + [t.mass] * n + [r.mass],
+        linkCollisionShapeIndices=[-1, -1, robot_col, head_col] + [trolley_col] * (n - 1) + [robot_col],
+        linkVisualShapeIndices=[-1, -1, _robot_visual(client, config, ROBOT_COLOURS[0])]
+        + trolley_vis
+        + [_robot_visual(client, config, ROBOT_COLOURS[1])],
+        linkPositions=link_positions,
+        linkOrientations=[_IDENTITY] * 3 + [_yaw_quaternion(math.pi)] + [_IDENTITY] * n,
+        linkInertialFramePositions=[[0, 0, 0]] * 3 + [[head, 0, 0]] + [[0, 0, 0]] * n,
+        linkInertialFrameOrientations=[_IDENTITY] * (n + 4),
+        linkParentIndices=list(range(n + 4)),  # link k's parent is link k - 1 (0: the base)
+        linkJointTypes=[pybullet.JOINT_PRISMATIC, pybullet.JOINT_PRISMATIC, pybullet.JOINT_REVOLUTE]
+        + [pybullet.JOINT_REVOLUTE]
+        + [pybullet.JOINT_PRISMATIC] * (n - 1)
+        + [pybullet.JOINT_REVOLUTE],
+        linkJointAxis=[[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1]] + [[1, 0, 0]] * (n - 1) + [[0, 0, 1]],
+    )
+    robot_yaw_inertia = r.mass * (r.length**2 + r.width**2) / 12.0
+    trolley_yaw_inertia = t.mass * (t.length**2 + t.width**2) / 12.0
+    inertia = [[tiny * 1e-3] * 3] * 2 + [[robot_yaw_inertia] * 3] + [[trolley_yaw_inertia] * 3] * n
+    inertia.append([robot_yaw_inertia] * 3)
+    client.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0)
+    for link, diagonal in enumerate(inertia):
+        client.changeDynamics(
+            body, link, localInertiaDiagonal=diagonal, jointDamping=0.0, lateralFriction=0.0, restitution=0.0
+        )
+    joints = list(range(geometry.n_joints))
+    # Release the default velocity motors: all joint efforts come from TORQUE_CONTROL.
+    client.setJointMotorControlArray(body, joints, pybullet.VELOCITY_CONTROL, forces=[0.0] * len(joints))
+    return body
+
+
+def _static_box(client: Any, center: tuple[float, float], half: tuple[float, float], yaw: float) -> int:
+    extents = [half[0], half[1], 0.5 * OBSTACLE_HEIGHT]
+    return client.createMultiBody(
+        baseMass=0.0,
+        baseCollisionShapeIndex=client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=extents),
+        baseVisualShapeIndex=client.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=extents, rgbaColor=OBSTACLE_COLOUR
+        ),
+        basePosition=[center[0], center[1], 0.5 * OBSTACLE_HEIGHT],
+        baseOrientation=_yaw_quaternion(yaw),
+    )
+
+
+def build_obstacles(client: Any, spec: MapSpec) -> list[int]:
+    """Static (mass 0) bodies for the map's obstacles and, with bounds, four walls outside them; their ids."""
+    ids = []
+    for obstacle in spec.obstacles:
+        if isinstance(obstacle, BoxObstacle):
+            half = (0.5 * obstacle.size[0], 0.5 * obstacle.size[1])
+            ids.append(_static_box(client, obstacle.center, half, obstacle.yaw))
+            continue
+        kwargs = {"radius": obstacle.radius, "height": OBSTACLE_HEIGHT}
+        ids.append(
+            client.createMultiBody(
+                baseMass=0.0,
+                baseCollisionShapeIndex=client.createCollisionShape(pybullet.GEOM_CYLINDER, **kwargs),
+                baseVisualShapeIndex=client.createVisualShape(
+                    pybullet.GEOM_CYLINDER, length=OBSTACLE_HEIGHT, radius=obstacle.radius, rgbaColor=OBSTACLE_COLOUR
+                ),
+                basePosition=[obstacle.center[0], obstacle.center[1], 0.5 * OBSTACLE_HEIGHT],
+            )
+        )
+    if spec.bounds is not None:
+        x0, y0, x1, y1 = spec.bounds
+        t = WALL_THICKNESS
+        cx, cy, hx, hy = 0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (x1 - x0) + t, 0.5 * (y1 - y0) + t
+        for center, half in (
+            ((cx, y0 - 0.5 * t), (hx, 0.5 * t)),
+            ((cx, y1 + 0.5 * t), (hx, 0.5 * t)),
+            ((x0 - 0.5 * t, cy), (0.5 * t, hy)),
+            ((x1 + 0.5 * t, cy), (0.5 * t, hy)),
+        ):
+            ids.append(_static_box(client, center, half, 0.0))
+    return ids
+
+
+def view_window(render: RenderConfig, spec: MapSpec, focus: tuple[float, float]) -> tuple[float, float, float, float]:
+    """The top view's ``(center x, center y, half width, half height)`` (m), with the frame's aspect.
+
+    It fits the map bounds plus walls and ``render.margin``, or, on open floor, follows ``focus``
+    (m, the system's midpoint) ``render.follow_span`` wide.
+    """
+    aspect = render.width / render.height
+    if spec.bounds is not None:
+        x0, y0, x1, y1 = spec.bounds
+        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+        half_w = 0.5 * (x1 - x0) + render.margin + WALL_THICKNESS
+        half_h = 0.5 * (y1 - y0) + render.margin + WALL_THICKNESS
+    else:
+        cx, cy = focus
+        half_w, half_h = 0.5 * render.follow_span, 0.5 * render.follow_span / aspect
+    return cx, cy, max(half_w, half_h * aspect), max(half_h, half_w / aspect)
+
+
+def camera_matrices(window: tuple[float, float, float, float], aspect: float) -> tuple[list[float], list[float]]:
+    """Top-down ``(view, projection)`` matrices (column-major 4x4) for a :func:`view_window`.
+
+    A narrow-angle camera 100 m up: nearly orthographic (1 m of height shifts a box's top by 1 %),
+    which TinyRenderer draws (it does not take a true orthographic matrix). +x right, +y up.
+    """
+    cx, cy, _, half_h = window
+    height = 100.0
+    fov = math.degrees(2.0 * math.atan(half_h / height))
+    view = pybullet.computeViewMatrix([cx, cy, height], [cx, cy, 0.0], [0.0, 1.0, 0.0])
+    projection = pybullet.computeProjectionMatrixFOV(fov, aspect, height - 5.0, height + 5.0)
+    return list(view), list(projection)

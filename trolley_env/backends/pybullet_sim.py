@@ -1,0 +1,315 @@
+"""PyBullet simulation backend: actuator-limited robots carrying a compliant queue of trolleys.
+
+Reduced model (DESIGN.md 2)
+---------------------------
+The whole system is ONE planar multibody chain with a fixed dummy base (layout in
+:mod:`trolley_env.backends.pybullet_scene`)::
+
+    base -> prismatic x -> prismatic y -> revolute z (robot 0 chassis)
+         -> revolute hinge 0 (trolley 1) -> prismatic couplings (trolleys 2..N)
+         -> revolute hinge 1 (robot 1 chassis)
+
+PyBullet's Featherstone solver integrates the exact rigid-body dynamics of this chain (masses and
+yaw inertias of the boxes); gravity is zero in PyBullet and there is no floor contact. Every other
+force is computed in :mod:`trolley_env.backends.queue_dynamics` from the joint state and applied
+as generalized forces with one ``TORQUE_CONTROL`` call per physics step (the default velocity
+motors are released at build time):
+
+* robots: a box chassis (``robot.length x width``, ``robot.mass``) driven by two force-limited
+  PI wheel-speed loops (``drive_force_max``, ``track_width``, ``speed_gain``,
+  ``speed_integral_gain``) and tyres with a friction circle of ``lateral_grip * m * g`` (a stiff,
+  damped bristle spring below it, ``lateral_gain``, so a robot pushed sideways holds; past it the
+  tyre slides), so heavy loads slow the robots and sharp manoeuvres skid. The leader faces
+  backward: commands and measurements convert through :func:`model.travel_to_chassis`;
+* trolleys: boxes (``trolley.length x width``, ``trolley.mass``) with rolling resistance
+  ``rolling_resistance * m * g`` opposing their velocity, faded out below ``rolling_speed_eps``;
+* nested couplings: free play, a stiff spring and damper, and an elasto-plastic fastener that
+  slips at ``holding_force`` (pulling the robots apart splits the queue);
+* clamp hinges: free in yaw at each robot's rotation centre (their angles are ``-phi_0``, ``phi_1``),
+  with no mechanical stop: the env ends the episode at the 60 deg limit.
+
+With zero coupling displacement the robots stand exactly ``reference_distance(N)`` apart
+(:func:`model.queue_layout`). ``L`` and ``phi`` are measured: each step reports the robot links'
+world poses and velocities read back from PyBullet, converted to the travel frame. Obstacles and the
+map's walls are static bodies; any contact point between the system and them sets ``collision``.
+
+A step costs three PyBullet calls per physics step (read joint states, write torques, step) plus
+one contact query; a world is rebuilt only when the map or the trolley count changes. Frames come
+from a near-orthographic top camera and TinyRenderer (~10 ms for 480 x 360): leader red, follower
+blue (yellow bar: chassis front), trolleys grey, obstacles dark, floor white.
+
+Stability: the couplings, the tyres and the wheel loops are explicit forces, stable with margin
+at 120 Hz (checked at 60 and 240 Hz too); keep ``robot.lateral_gain`` below ``physics.rate_hz``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import sys
+from typing import Any
+
+import numpy as np
+import pybullet
+from numpy.typing import NDArray
+from pybullet_utils.bullet_client import BulletClient
+
+from trolley_env import model
+from trolley_env.backends import pybullet_scene as scene
+from trolley_env.backends.base import BackendError, Measurement
+from trolley_env.backends.queue_dynamics import JOINT_YAW0, ChainGeometry, QueueDynamics
+from trolley_env.config import EnvConfig
+from trolley_env.scenarios import MapSpec, Scenario
+
+FloatArray = NDArray[np.float64]
+_LOG = logging.getLogger(__name__)
+
+
+def _finite_vector(value: Any, size: int, name: str) -> FloatArray:
+    """``value`` as a float array of shape ``(size,)``, or ValueError naming ``name``."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def _display_available() -> bool:
+    """False on Linux without an X display (PyBullet's GUI needs X11 there)."""
+    return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY"))
+
+
+def _touching(contacts: tuple[tuple[Any, ...], ...]) -> bool:
+    """True if any of PyBullet's ``contacts`` (of the system, as body A) touches another body.
+
+    A contact counts when its distance is <= 0; self-contacts cannot occur (self-collision is off).
+    """
+    return any(c[8] <= 0.0 and c[2] != c[1] for c in contacts)
+
+
+def _yaw(quaternion: tuple[float, float, float, float]) -> float:
+    """Yaw (rad) of an ``(x, y, z, w)`` quaternion."""
+    x, y, z, w = quaternion
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class PyBulletBackend:
+    """The simulated system behind ``TrolleyQueue-v0`` (see the module docstring for the model).
+
+    Args:
+        config: environment configuration (robot, trolley, coupling, physics, render, control rate).
+        gui: open the PyBullet GUI instead of a headless (DIRECT) connection.
+
+    With ``gui=True`` but no display (headless Linux, where PyBullet's GUI would exit the process)
+    the backend logs a warning and simulates headless; :meth:`render` still returns None.
+    """
+
+    def __init__(self, config: EnvConfig, gui: bool = False) -> None:
+        self.config = config
+        self.gui = gui
+        self._client: Any = None  # set first, so __del__ works even if connecting fails
+        #: True when the GUI window is really open (``gui`` requested and a display available).
+        self.gui_open = gui and _display_available()
+        if gui and not self.gui_open:
+            # PyBullet would print "cannot connect to X server" and exit the whole process.
+            _LOG.warning("no display (DISPLAY is not set): the PyBullet GUI is off, simulating headless")
+        self._client = BulletClient(pybullet.GUI if self.gui_open else pybullet.DIRECT)
+        self._world: tuple[MapSpec, int] | None = None
+        self._body = -1
+        self._geometry: ChainGeometry | None = None
+        self._dynamics: QueueDynamics | None = None
+        self._joints: list[int] = []
+        self._time = 0.0
+        self._last: Measurement | None = None
+        self.world_builds = 0  #: how many times the world was (re)built, for tests and benchmarks
+
+    # ------------------------------------------------------------------ life cycle
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+        return self._client is None
+
+    @property
+    def client(self) -> Any:
+        """The PyBullet client (a ``BulletClient``), for inspection and tests."""
+        return self._require_client()
+
+    @property
+    def body(self) -> int:
+        """PyBullet id of the system multibody (-1 before the first reset)."""
+        return self._body
+
+    def close(self) -> None:
+        """Release the PyBullet connection (idempotent)."""
+        client, self._client = self._client, None
+        if client is not None:
+            with contextlib.suppress(pybullet.error):  # already gone (e.g. the GUI window was closed)
+                client.disconnect()
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):  # never raise from a finalizer
+            self.close()
+
+    def _require_client(self) -> Any:
+        if self._client is None:
+            raise BackendError("the PyBullet backend is closed")
+        return self._client
+
+    # ------------------------------------------------------------------ world
+    def _build(self, scenario: Scenario) -> None:
+        """(Re)build the world for ``scenario``'s map and trolley count."""
+        p = self._require_client()
+        geometry = ChainGeometry.build(scenario.trolleys, self.config.trolley.length)  # raises before any change
+        self._world, self._dynamics = None, None  # a failed build leaves no stale world behind
+        p.resetSimulation()
+        p.setGravity(0.0, 0.0, 0.0)
+        physics = self.config.physics
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=1.0 / physics.rate_hz,
+            numSolverIterations=physics.solver_iterations,
+            numSubSteps=0,
+            deterministicOverlappingPairs=1,
+        )
+        if self.gui_open:
+            p.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
+        self._body = scene.build_system(p, self.config, geometry)
+        scene.build_obstacles(p, scenario.map)
+        self._geometry = geometry
+        self._dynamics = QueueDynamics(self.config, geometry)
+        self._joints = list(range(geometry.n_joints))
+        self._world = (scenario.map, scenario.trolleys)
+        self.world_builds += 1
+
+    def reset(self, scenario: Scenario, start_state: FloatArray) -> Measurement:
+        """Place the system at rest with the robots at travel-frame ``start_state`` (6,), straight queue.
+
+        The world is reused when the map and trolley count match the last reset (only the joint
+        states and the controller and coupling states are reset), rebuilt otherwise.
+        """
+        p = self._require_client()
+        state = _finite_vector(start_state, 6, "start_state")
+        if self._world != (scenario.map, scenario.trolleys):
+            self._build(scenario)
+        assert self._geometry is not None and self._dynamics is not None
+        q = self._geometry.joint_positions(state)
+        n = len(q)
+        p.resetJointStatesMultiDof(
+            self._body, self._joints, targetValues=[[v] for v in q], targetVelocities=[[0.0]] * n
+        )
+        self._dynamics.reset(q)
+        self._time = 0.0
+        p.performCollisionDetection()
+        self._last = self._measure(_touching(p.getContactPoints(bodyA=self._body)))
+        return self._last
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, command: FloatArray) -> Measurement:
+        """Apply travel-frame ``command = [v0, w0, v1, w1]`` (m/s, rad/s) for one control period.
+
+        Raises:
+            ValueError: the command is not 4 finite numbers.
+            BackendError: the backend is closed or was never reset.
+        """
+        p = self._require_client()
+        u = _finite_vector(command, 4, "command")
+        dynamics = self._dynamics
+        if dynamics is None:
+            raise BackendError("step() before reset()")
+        dynamics.set_command(u)
+        body, joints = self._body, self._joints
+        get_states, set_torques, simulate = p.getJointStates, p.setJointMotorControlArray, p.stepSimulation
+        contacts, forces = p.getContactPoints, dynamics.generalized_forces
+        torque_mode = pybullet.TORQUE_CONTROL
+        collision = False
+        for _ in range(self.config.substeps):
+            states = get_states(body, joints)
+            tau = forces([s[0] for s in states], [s[1] for s in states])
+            set_torques(body, joints, torque_mode, forces=tau)
+            simulate()
+            if not collision:
+                collision = _touching(contacts(bodyA=body))
+        self._time += self.config.dt
+        self._last = self._measure(collision)
+        return self._last
+
+    def stop(self) -> None:
+        """Command zero velocity; the robots brake under their actuator limits in the next steps."""
+        self._require_client()
+        if self._dynamics is not None:
+            self._dynamics.set_command(np.zeros(4))
+
+    def _measure(self, collision: bool) -> Measurement:
+        """The robots' travel-frame state and velocity read from PyBullet's link states."""
+        assert self._geometry is not None
+        links = self._client.getLinkStates(
+            self._body, [JOINT_YAW0, self._geometry.hinge1], computeLinkVelocity=1, computeForwardKinematics=1
+        )
+        state, velocity = np.empty(6), np.empty(4)
+        for i, link in enumerate(links):
+            (x, y, _), orientation, (vx, vy, _), (_, _, rate) = link[4], link[5], link[6], link[7]
+            yaw = _yaw(orientation)
+            forward = vx * math.cos(yaw) + vy * math.sin(yaw)
+            theta, speed, rate = model.chassis_to_travel(yaw, forward, rate, faces_backward=(i == 0))
+            state[3 * i : 3 * i + 3] = (x, y, theta)
+            velocity[2 * i : 2 * i + 2] = (speed, rate)
+        return Measurement(state=state, velocity=velocity, time=self._time, collision=bool(collision))
+
+    # ------------------------------------------------------------------ inspection
+    def diagnostics(self) -> dict[str, FloatArray]:
+        """Internal forces of the last physics step (for tests and debugging).
+
+        Keys: ``coupling_tension`` (N - 1,) N, tension > 0; ``coupling_slip`` (N - 1,) m;
+        ``lateral_speed`` (2,) m/s sideways slip of each robot; ``lateral_force`` (2,) N;
+        ``wheel_forces`` (2, 2) N, (left, right) traction per robot, chassis frame.
+        """
+        if self._dynamics is None:
+            raise BackendError("diagnostics() before reset()")
+        drives, couplings = self._dynamics.drives, self._dynamics.couplings
+        return {
+            "coupling_tension": np.array(couplings.tension),
+            "coupling_slip": np.array(couplings.slip),
+            "lateral_speed": np.array([d.lateral_speed for d in drives]),
+            "lateral_force": np.array([d.lateral_force for d in drives]),
+            "wheel_forces": np.array([d.wheel_forces for d in drives]),
+        }
+
+    # ------------------------------------------------------------------ rendering
+    def render(self) -> NDArray[np.uint8] | None:
+        """A top-down ``(H, W, 3)`` uint8 frame (TinyRenderer), or None in GUI mode (the GUI shows it).
+
+        The floor is the white background (a floor body would cost TinyRenderer ~30 ms a frame).
+        """
+        p = self._require_client()
+        if self._last is None or self._world is None:
+            raise BackendError("render() before reset()")
+        midpoint = model.system_pose(self._last.state)[:2]
+        render = self.config.render
+        window = scene.view_window(render, self._world[0], (float(midpoint[0]), float(midpoint[1])))
+        if self.gui:
+            if not self.gui_open:
+                return None
+            p.resetDebugVisualizerCamera(
+                cameraDistance=2.0 * max(window[2], window[3]),
+                cameraYaw=0.0,
+                cameraPitch=-89.0,
+                cameraTargetPosition=[window[0], window[1], 0.0],
+            )
+            return None
+        view, projection = scene.camera_matrices(window, render.width / render.height)
+        _, _, rgba, _, _ = p.getCameraImage(
+            render.width,
+            render.height,
+            viewMatrix=view,
+            projectionMatrix=projection,
+            renderer=pybullet.ER_TINY_RENDERER,
+            flags=pybullet.ER_NO_SEGMENTATION_MASK,
+            shadow=0,
+        )
+        frame = np.asarray(rgba, dtype=np.uint8).reshape(render.height, render.width, 4)
+        return np.ascontiguousarray(frame[:, :, :3])
