@@ -48,17 +48,23 @@ cost:
   safe_angle_deg: 50.0
   safe_distance: 0.03
 planner:
-  grid_resolution: 0.1
+  grid_resolution: 0.05
+  heuristic_resolution: 0.25
+  cell_size: 0.3
   yaw_bins: 72
-  steer_deg: 30.0
+  steer_deg: 40.0
   steer_samples: 5
   step_length: 0.6
   margin: 0.15
   waypoint_spacing: 0.1
   rs_expansion_every: 5
   forward_only: true
-  max_expansions: 20000
+  max_expansions: 10000
   smoothing_iterations: 50
+  heuristic_weight: 1.5
+  turn_cost: 0.2
+  reverse_cost: 1.0
+  switch_cost: 2.0
 render:
   width: 480
   height: 360

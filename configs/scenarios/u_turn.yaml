@@ -10,4 +10,4 @@ goal_radius: 0.3                # m
 map:
   bounds: [-4.0, -2.0, 4.5, 4.7]
   obstacles:
-    - {type: box, center: [-1.5, 1.35], size: [5.0, 0.3], yaw: 0.0}   # the divider between the lanes
+    - {type: box, center: [-1.75, 1.35], size: [4.5, 0.3], yaw: 0.0}   # the divider between the lanes
