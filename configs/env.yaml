@@ -8,12 +8,14 @@ robot:
   track_width: 0.44
   lateral_grip: 0.8
   speed_gain: 8.0
-  lateral_gain: 30.0
+  speed_integral_gain: 8.0
+  lateral_gain: 60.0
 trolley:
   length: 0.79
   width: 0.56
   mass: 15.0
   rolling_resistance: 0.02
+  rolling_speed_eps: 0.02
 coupling:
   free_play: 0.01
   stiffness: 40000.0
@@ -68,3 +70,5 @@ planner:
 render:
   width: 480
   height: 360
+  margin: 0.5
+  follow_span: 8.0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path as FilePath
+from dataclasses import dataclass
 from typing import Any, Callable, SupportsFloat
 
 import gymnasium as gym
@@ -16,7 +17,7 @@ from trolley_env.backends.base import Backend, Measurement
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.planning import Path, PlanningError, plan
 from trolley_env.scenarios import Scenario, load_scenario, random_hall
-from trolley_env.tracking import PathProgress
+from trolley_env.tracking import PathErrors, PathProgress
 
 #: How many random halls ``scenario="random"`` draws before giving up on a plannable one.
 RANDOM_ATTEMPTS = 20
@@ -133,6 +134,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._path: Path | None = None
         self._progress: PathProgress | None = None
         self._measurement: Measurement | None = None
+        self._snapshot: _Snapshot | None = None
+        self._obs_low = self.observation_space.low.astype(float)
+        self._obs_high = self.observation_space.high.astype(float)
         self._prev_action = np.zeros(4)
         self._current: Scenario = self._scenario or load_scenario("straight")
         self._l_ref = 0.0
@@ -166,42 +170,40 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._random = options["scenario"] == "random"
             self._scenario = None if self._random else load_scenario(options["scenario"])
         scenario, path = self._scenario_and_path()
+        self._current = scenario
         self._l_ref = model.reference_distance(scenario.trolleys)
-        start = self._start_state(scenario)
-        self._measurement = self._backend.reset(scenario, start)
+        self._measurement = self._backend.reset(scenario, self._start_state(scenario))
         self._path = path
         self._progress = PathProgress(path)
-        self._progress.update(model.system_pose(self._measurement.state))
+        self._snapshot = self._digest(self._measurement)
         self._prev_action = np.zeros(4)
         self._steps = 0
         limit = self.config.termination.time_limit_s
         if limit is None:
             limit = 3.0 * path.length / self.config.limits.v_max + 20.0
         self._max_steps = int(math.ceil(limit * self.config.control_hz))
-        self._current = scenario
-        info = self._info(self._measurement, termination=None)
+        info = self._info(None)
         info.update(path=path, scenario=scenario)
         return self._observation(), info
 
     def step(
         self, action: NDArray[np.float32]
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
-        if self._measurement is None or self._progress is None:
+        if self._snapshot is None:
             raise RuntimeError("call reset() before step()")
         a = self._validate_action(action)
         clipped = np.clip(a, -1.0, 1.0)
         command = clipped * self._scale
-        s_before = self._progress.errors(model.system_pose(self._measurement.state)).s
+        s_before = self._snapshot.errors.s
         self._measurement = self._backend.step(command)
         self._steps += 1
-        pose = model.system_pose(self._measurement.state)
-        errors = self._progress.update(pose)
-        termination = self._termination(self._measurement, pose)
-        terms = self._reward_terms(errors, errors.s - s_before, clipped, termination)
+        self._snapshot = self._digest(self._measurement)
+        termination = self._termination()
+        terms = self._reward_terms(self._snapshot.errors.s - s_before, clipped, termination)
         self._prev_action = clipped
         terminated = termination is not None
         truncated = not terminated and self._steps >= self._max_steps
-        info = self._info(self._measurement, termination)
+        info = self._info(termination)
         info.update(reward_terms=terms, action_clipped=bool(np.any(clipped != a)), command=command)
         if self.render_mode == "human":
             self.render()
@@ -267,50 +269,59 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(f"action has non-finite entries {bad}: {a.tolist()}")
         return a
 
-    def _termination(self, m: Measurement, pose: NDArray[np.float64]) -> str | None:
-        term = self.config.termination
-        if m.collision:
+    def _digest(self, m: Measurement) -> "_Snapshot":
+        """Everything the step derives from one measurement, computed once."""
+        assert self._progress is not None
+        pose = model.system_pose(m.state)
+        return _Snapshot(
+            pose=pose,
+            phi=model.steering_angles(m.state),
+            l_error=float(model.distance(m.state) - self._l_ref),
+            errors=self._progress.update(pose),
+        )
+
+    def _termination(self) -> str | None:
+        snap, term = self._snapshot, self.config.termination
+        assert snap is not None and self._measurement is not None
+        if self._measurement.collision:
             return "collision"
-        if abs(model.distance(m.state) - self._l_ref) > term.distance_tolerance:
+        if abs(snap.l_error) > term.distance_tolerance:
             return "distance_break"
-        if np.max(np.abs(model.steering_angles(m.state))) > math.radians(term.angle_limit_deg):
+        if np.max(np.abs(snap.phi)) > math.radians(term.angle_limit_deg):
             return "angle_break"
         goal = self._current.goal
-        if math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= self._current.goal_radius:
+        if math.hypot(snap.pose[0] - goal[0], snap.pose[1] - goal[1]) <= self._current.goal_radius:
             return "goal_reached"
         return None
 
-    def _reward_terms(
-        self, errors: Any, progress: float, action: NDArray[np.float64], termination: str | None
-    ) -> dict[str, float]:
-        w = self.config.reward
-        m = self._measurement
-        assert m is not None
-        l_err = (model.distance(m.state) - self._l_ref) / self.config.termination.distance_tolerance
-        phi = model.steering_angles(m.state) / math.radians(self.config.termination.angle_limit_deg)
+    def _reward_terms(self, progress: float, action: NDArray[np.float64], termination: str | None) -> dict[str, float]:
+        w, snap, term = self.config.reward, self._snapshot, self.config.termination
+        assert snap is not None
+        l_err = snap.l_error / term.distance_tolerance
+        phi = snap.phi / math.radians(term.angle_limit_deg)
         return {
             "progress": w.progress * progress / (self.config.limits.v_max * self.config.dt),
-            "tracking": -w.tracking * errors.lateral**2,
-            "heading": -w.heading * errors.heading**2,
+            "tracking": -w.tracking * snap.errors.lateral**2,
+            "heading": -w.heading * snap.errors.heading**2,
             "formation": -w.formation * (l_err**2 + float(np.mean(phi**2))),
             "effort": -w.effort * float(np.mean(action**2)),
             "success": w.success if termination == "goal_reached" else 0.0,
             "failure": -w.failure if termination not in (None, "goal_reached") else 0.0,
         }
 
-    def _info(self, m: Measurement, termination: str | None) -> dict[str, Any]:
-        phi = model.steering_angles(m.state)
-        l_error = float(model.distance(m.state) - self._l_ref)
-        cost_cfg = self.config.cost
-        unsafe = abs(l_error) > cost_cfg.safe_distance or np.max(np.abs(phi)) > math.radians(cost_cfg.safe_angle_deg)
-        assert self._progress is not None
+    def _info(self, termination: str | None) -> dict[str, Any]:
+        snap, m, cost_cfg = self._snapshot, self._measurement, self.config.cost
+        assert snap is not None and m is not None
+        unsafe = abs(snap.l_error) > cost_cfg.safe_distance or np.max(np.abs(snap.phi)) > math.radians(
+            cost_cfg.safe_angle_deg
+        )
         info: dict[str, Any] = {
             "state": m.state.copy(),
-            "L_error": l_error,
-            "phi": phi,
+            "L_error": snap.l_error,
+            "phi": snap.phi.copy(),
             "is_success": termination == "goal_reached",
             "cost": float(unsafe or termination not in (None, "goal_reached")),
-            "progress": float(self._progress.path.s[self._progress.index]),
+            "progress": snap.errors.s,
             "time": m.time,
         }
         if termination is not None:
@@ -318,27 +329,34 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return info
 
     def _observation(self) -> NDArray[np.float32]:
-        m, progress, path = self._measurement, self._progress, self._path
-        assert m is not None and progress is not None and path is not None
-        pose = model.system_pose(m.state)
-        errors = progress.errors(pose)
-        cfg = self.config
-        goal = self._current.goal
+        snap, m, progress, path = self._snapshot, self._measurement, self._progress, self._path
+        assert snap is not None and m is not None and progress is not None and path is not None
+        cfg, pose, goal = self.config, snap.pose, self._current.goal
         c, s = math.cos(pose[2]), math.sin(pose[2])
         gx, gy = goal[0] - pose[0], goal[1] - pose[1]
-        obs = np.concatenate(
-            [
-                [
-                    errors.lateral,
-                    errors.heading,
-                    (model.distance(m.state) - self._l_ref) / cfg.termination.distance_tolerance,
-                ],
-                model.steering_angles(m.state),
-                m.velocity / self._scale,
-                self._prev_action,
-                [c * gx + s * gy, -s * gx + c * gy, errors.s / max(path.length, 1e-9)],
-                progress.lookahead(pose, cfg.observation.lookahead_points, cfg.observation.lookahead_spacing).ravel(),
-            ]
-        )
-        space = self.observation_space
-        return np.clip(obs, space.low, space.high).astype(np.float32)
+        head = [
+            snap.errors.lateral,
+            snap.errors.heading,
+            snap.l_error / cfg.termination.distance_tolerance,
+            snap.phi[0],
+            snap.phi[1],
+            *(m.velocity / self._scale),
+            *self._prev_action,
+            c * gx + s * gy,
+            -s * gx + c * gy,
+            snap.errors.s / max(path.length, 1e-9),
+        ]
+        ahead = progress.lookahead(pose, cfg.observation.lookahead_points, cfg.observation.lookahead_spacing)
+        obs = np.concatenate([head, ahead.ravel()])
+        return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class _Snapshot:
+    """What the env derives from a measurement: system pose (3,), steering angles (2,) rad,
+    distance error ``L - L_ref`` (m) and the path errors."""
+
+    pose: NDArray[np.float64]
+    phi: NDArray[np.float64]
+    l_error: float
+    errors: PathErrors
