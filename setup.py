@@ -20,7 +20,6 @@ setup(
         "trolley_env.backends",
         "trolley_env.configs",
         "baselines",
-        "agents",
     ],
     # The YAML configs and built-in scenarios live in the top-level configs/ folder and ship inside the
     # package as trolley_env.configs, so they are found after a plain (non-editable) install too.
