@@ -1,0 +1,167 @@
+"""Tests of trolley_env/model.py: derivatives against finite differences, the corrected CBF sign, poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trolley_env import model
+
+EPS = 1e-6  # finite-difference step (s)
+PHI_MAX = np.radians(50.0)
+
+
+def flow_derivative(fn, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Central difference of ``fn`` along the continuous kinematics: ``(fn(x + eps f) - fn(x - eps f)) / 2 eps``.
+
+    ``model.step(x, u, +-eps)`` is ``x +- eps B(x) u``, so this is the directional derivative
+    ``d fn / dx . x_dot`` to O(eps^2), independent of the closed-form rates under test.
+    """
+    ahead, behind = model.step(x, u, EPS), model.step(x, u, -EPS)
+    return (np.asarray(fn(ahead)) - np.asarray(fn(behind))) / (2 * EPS)
+
+
+def turning_case(robot: int, direction: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A state with robot ``robot`` steered to side ``direction`` (+1 left, -1 right) and a command turning
+    the same way, both robots moving (some backwards)."""
+    pose = [rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-np.pi, np.pi)]
+    phi = rng.uniform(-0.3, 0.3, 2)
+    phi[robot] = direction * rng.uniform(0.2, 0.9)
+    x = model.state_from_pose(pose, rng.uniform(1.5, 2.6), phi)
+    u = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-1, 1), rng.uniform(-0.6, 0.6), rng.uniform(-1, 1)])
+    u[1 + 2 * robot] = direction * rng.uniform(0.2, 1.0)
+    return x, u
+
+
+CASES = [(robot, direction) for robot in (0, 1) for direction in (1, -1)]
+
+
+@pytest.mark.parametrize(("robot", "direction"), CASES)
+def test_queue_yaw_and_distance_rates_match_finite_differences(robot: int, direction: int) -> None:
+    rng = np.random.default_rng([0, robot, direction + 1])
+    for _ in range(200):
+        x, u = turning_case(robot, direction, rng)
+        psi_fd = flow_derivative(lambda s, x=x: np.unwrap([model.queue_yaw(x), model.queue_yaw(s)])[1], x, u)
+        assert model.queue_yaw_rate(x, u) == pytest.approx(float(psi_fd), abs=1e-7)
+        assert model.distance_rate(x, u) == pytest.approx(
+            float(flow_derivative(model.distance, x, u)), abs=1e-7
+        )
+
+
+@pytest.mark.parametrize(("robot", "direction"), CASES)
+def test_barrier_rate_matches_finite_differences(robot: int, direction: int) -> None:
+    rng = np.random.default_rng([1, robot, direction + 1])
+    for _ in range(200):
+        x, u = turning_case(robot, direction, rng)
+        fd = flow_derivative(lambda s: model.barrier(s, PHI_MAX), x, u)
+        np.testing.assert_allclose(model.barrier_rate(x, u), fd, atol=1e-7)
+
+
+@pytest.mark.parametrize(("robot", "direction"), CASES)
+def test_cbf_rows_give_minus_the_barrier_rate(robot: int, direction: int) -> None:
+    """``h_i_dot = -A_i u``, checked against the finite difference, so ``A_i u <= gamma h_i`` is eq. 18."""
+    rng = np.random.default_rng([2, robot, direction + 1])
+    for _ in range(200):
+        x, u = turning_case(robot, direction, rng)
+        rows = model.cbf_rows(x)
+        fd = flow_derivative(lambda s: model.barrier(s, PHI_MAX), x, u)
+        np.testing.assert_allclose(-rows @ u, fd, atol=1e-7)
+        # Each condition involves only its own robot's yaw rate (eqs. 25): w_j's column is zero.
+        assert rows[0, 3] == 0.0 and rows[1, 1] == 0.0
+
+
+def test_cbf_rows_batch_matches_single() -> None:
+    rng = np.random.default_rng(3)
+    xs = np.stack([turning_case(i % 2, 1 - 2 * (i % 3 == 0), rng)[0] for i in range(20)])
+    np.testing.assert_allclose(model.cbf_rows(xs), np.stack([model.cbf_rows(x) for x in xs]))
+
+
+def _heading(theta: float) -> np.ndarray:
+    return np.array([np.cos(theta), np.sin(theta)])
+
+
+def paper_leader_barrier_rate(x: np.ndarray, u: np.ndarray) -> float:
+    """The leader's ``h_0_dot`` with eqs. 21-23 exactly as printed (``i = 0``, ``j = 1``).
+
+    ``psi_dot = (v_i / L) psi^{-perp} . theta_i + (v_j / L) psi^{perp} . theta_j`` with ``z^{-perp}`` the
+    rotation by -pi/2, and ``h_i_dot = -phi_i (psi_dot - w_i)`` in the paper's ``phi = psi - theta``.
+    """
+    psi, length = model.queue_yaw(x), model.distance(x)
+    minus_perp = np.array([np.sin(psi), -np.cos(psi)])
+    perp = -minus_perp
+    psi_dot = (u[0] * minus_perp @ _heading(x[2]) + u[2] * perp @ _heading(x[5])) / length
+    phi_paper = model.wrap_angle(psi - x[2])
+    return float(-phi_paper * (psi_dot - u[1]))
+
+
+def paper_follower_barrier_rate(x: np.ndarray, u: np.ndarray) -> float:
+    """The follower's ``h_1_dot`` with eqs. 21-23 as printed (``i = 1``, ``j = 0``)."""
+    psi, length = model.queue_yaw(x), model.distance(x)
+    minus_perp = np.array([np.sin(psi), -np.cos(psi)])
+    psi_dot = (u[2] * minus_perp @ _heading(x[5]) - u[0] * minus_perp @ _heading(x[2])) / length
+    phi_paper = model.wrap_angle(psi - x[5])
+    return float(-phi_paper * (psi_dot - u[3]))
+
+
+def test_paper_printed_sign_fails_for_the_leader_only() -> None:
+    """DESIGN.md 3.4: eqs. 21-22 as printed are right for the follower; for the leader the sign flips.
+
+    The finite difference of the kinematics (the ground truth) must reject the printed leader formula
+    whenever the leader moves while steered, and accept the printed follower formula and the model's rows.
+    """
+    rng = np.random.default_rng(4)
+    wrong = 0
+    for _ in range(200):
+        x, u = turning_case(0, 1 if rng.random() < 0.5 else -1, rng)
+        truth = flow_derivative(lambda s: model.barrier(s, PHI_MAX), x, u)
+        assert paper_follower_barrier_rate(x, u) == pytest.approx(truth[1], abs=1e-7)
+        assert -(model.cbf_rows(x) @ u)[0] == pytest.approx(truth[0], abs=1e-7)
+        # As printed, the leader's psi_dot has the wrong sign: h_0_dot is off by -2 phi_0 psi_dot.
+        error = paper_leader_barrier_rate(x, u) - truth[0]
+        psi_dot = model.queue_yaw_rate(x, u)
+        assert error == pytest.approx(-2 * model.steering_angles(x)[0] * psi_dot, abs=1e-6)
+        wrong += abs(error) > 1e-3
+    assert wrong > 180
+
+
+def test_paper_sign_would_fail_the_finite_difference_check() -> None:
+    """The same check as above, for one hand-made case, with the numbers spelled out."""
+    x = model.state_from_pose([0.0, 0.0, 0.0], 1.98, [np.radians(40.0), 0.0])
+    u = np.array([0.5, 0.0, 0.0, 0.0])  # only the leader drives, straight along its heading
+    truth = flow_derivative(lambda s: model.barrier(s, PHI_MAX), x, u)[0]
+    # The leader pulls the queue toward its heading: phi_0 shrinks, h_0 grows.
+    assert truth > 0
+    assert paper_leader_barrier_rate(x, u) == pytest.approx(-truth, rel=1e-6)
+    assert model.barrier_rate(x, u)[0] == pytest.approx(truth, rel=1e-6)
+
+
+def test_state_from_pose_round_trip() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        pose = np.array([rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-np.pi, np.pi)])
+        length, phi = rng.uniform(0.5, 3.0), rng.uniform(-1.4, 1.4, 2)
+        x = model.state_from_pose(pose, length, phi)
+        got = model.system_pose(x)
+        np.testing.assert_allclose(got[:2], pose[:2], atol=1e-12)
+        assert model.wrap_angle(got[2] - pose[2]) == pytest.approx(0.0, abs=1e-12)
+        assert model.distance(x) == pytest.approx(length, abs=1e-12)
+        np.testing.assert_allclose(model.steering_angles(x), phi, atol=1e-12)
+        assert model.distance_error_sq(x, 1.98) == pytest.approx(length**2 - 1.98**2, abs=1e-12)
+
+
+def test_reference_distance() -> None:
+    assert model.reference_distance(5) == pytest.approx(1.98)
+    assert model.reference_distance(8) == pytest.approx(2.559)
+    assert model.reference_distance(3) == pytest.approx(1.98 - 2 * 0.193)
+    for bad in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="n_trolleys"):
+            model.reference_distance(bad)
+
+
+def test_step_is_euler_of_state_derivative() -> None:
+    rng = np.random.default_rng(6)
+    x, u = turning_case(1, 1, rng)
+    nxt = model.step(x, u, 0.1)
+    expected = x + 0.1 * model.state_derivative(x, u)
+    np.testing.assert_allclose(nxt[[0, 1, 3, 4]], expected[[0, 1, 3, 4]])
+    np.testing.assert_allclose(model.wrap_angle(nxt[[2, 5]] - expected[[2, 5]]), 0.0, atol=1e-12)
