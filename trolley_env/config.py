@@ -22,21 +22,21 @@ class ConfigError(ValueError):
     """A configuration or scenario file has an unknown key, a wrong type or an invalid value."""
 
 
-def _check(condition: bool, name: str, message: str) -> None:
+def check_field(condition: bool, name: str, message: str) -> None:
     if not condition:
         raise ConfigError(f"{name}: {message}")
 
 
-def _positive(obj: Any, *names: str) -> None:
+def check_positive(obj: Any, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
-        _check(math.isfinite(value) and value > 0, name, f"must be a finite number > 0, got {value!r}")
+        check_field(math.isfinite(value) and value > 0, name, f"must be a finite number > 0, got {value!r}")
 
 
-def _non_negative(obj: Any, *names: str) -> None:
+def check_non_negative(obj: Any, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
-        _check(math.isfinite(value) and value >= 0, name, f"must be a finite number >= 0, got {value!r}")
+        check_field(math.isfinite(value) and value >= 0, name, f"must be a finite number >= 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -54,9 +54,9 @@ class RobotConfig:
     lateral_gain: float = 60.0  #: sideways tyre: F = -mass (gain v_slip + gain^2 / 4 z_slip) (1/s); < rate_hz
 
     def __post_init__(self) -> None:
-        _positive(self, "length", "width", "mass", "drive_force_max", "track_width")
-        _positive(self, "lateral_grip", "speed_gain", "lateral_gain")
-        _non_negative(self, "speed_integral_gain")
+        check_positive(self, "length", "width", "mass", "drive_force_max", "track_width")
+        check_positive(self, "lateral_grip", "speed_gain", "lateral_gain")
+        check_non_negative(self, "speed_integral_gain")
 
 
 @dataclass(frozen=True)
@@ -70,8 +70,8 @@ class TrolleyConfig:
     rolling_speed_eps: float = 0.02  #: speed below which rolling resistance fades to zero (m/s)
 
     def __post_init__(self) -> None:
-        _positive(self, "length", "width", "mass", "rolling_speed_eps")
-        _non_negative(self, "rolling_resistance")
+        check_positive(self, "length", "width", "mass", "rolling_speed_eps")
+        check_non_negative(self, "rolling_resistance")
 
 
 @dataclass(frozen=True)
@@ -84,8 +84,8 @@ class CouplingConfig:
     holding_force: float = 180.0  #: fastener holding force; past it the trolleys slide apart (N)
 
     def __post_init__(self) -> None:
-        _non_negative(self, "free_play", "damping")
-        _positive(self, "stiffness", "holding_force")
+        check_non_negative(self, "free_play", "damping")
+        check_positive(self, "stiffness", "holding_force")
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ class LimitsConfig:
     w_max: float = 1.0  #: maximum yaw rate (rad/s)
 
     def __post_init__(self) -> None:
-        _positive(self, "v_max", "w_max")
+        check_positive(self, "v_max", "w_max")
 
 
 @dataclass(frozen=True)
@@ -108,7 +108,7 @@ class PhysicsConfig:
     gravity: float = 9.81  #: used for normal forces (rolling resistance, grip) (m/s^2)
 
     def __post_init__(self) -> None:
-        _positive(self, "rate_hz", "solver_iterations", "gravity")
+        check_positive(self, "rate_hz", "solver_iterations", "gravity")
 
 
 @dataclass(frozen=True)
@@ -120,10 +120,10 @@ class TerminationConfig:
     time_limit_s: float | None = None  #: episode time limit (s); None: 3 x path length / v_max + 20 s
 
     def __post_init__(self) -> None:
-        _positive(self, "distance_tolerance", "angle_limit_deg")
-        _check(self.angle_limit_deg < 180, "angle_limit_deg", "must be below 180 deg")
+        check_positive(self, "distance_tolerance", "angle_limit_deg")
+        check_field(self.angle_limit_deg < 180, "angle_limit_deg", "must be below 180 deg")
         if self.time_limit_s is not None:
-            _positive(self, "time_limit_s")
+            check_positive(self, "time_limit_s")
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ class RewardConfig:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            _non_negative(self, f.name)
+            check_non_negative(self, f.name)
 
 
 @dataclass(frozen=True)
@@ -151,7 +151,7 @@ class ObservationConfig:
     lookahead_spacing: float = 0.5  #: arc length between them (m)
 
     def __post_init__(self) -> None:
-        _positive(self, "lookahead_points", "lookahead_spacing")
+        check_positive(self, "lookahead_points", "lookahead_spacing")
 
 
 @dataclass(frozen=True)
@@ -162,7 +162,7 @@ class StartConfig:
     yaw_noise_deg: float = 2.0  #: uniform +- noise on the system yaw (deg)
 
     def __post_init__(self) -> None:
-        _non_negative(self, "position_noise", "yaw_noise_deg")
+        check_non_negative(self, "position_noise", "yaw_noise_deg")
 
 
 @dataclass(frozen=True)
@@ -173,7 +173,7 @@ class CostConfig:
     safe_distance: float = 0.03  #: |L - L_ref| above this costs (m)
 
     def __post_init__(self) -> None:
-        _positive(self, "safe_angle_deg", "safe_distance")
+        check_positive(self, "safe_angle_deg", "safe_distance")
 
 
 @dataclass(frozen=True)
@@ -199,13 +199,13 @@ class PlannerConfig:
     switch_cost: float = 2.0  #: cost of a change of driving direction (m), when reversing is allowed
 
     def __post_init__(self) -> None:
-        _positive(self, "grid_resolution", "heuristic_resolution", "cell_size", "yaw_bins", "steer_deg")
-        _positive(self, "steer_samples", "step_length", "waypoint_spacing", "rs_expansion_every", "max_expansions")
-        _non_negative(self, "margin", "smoothing_iterations", "turn_cost", "reverse_cost", "switch_cost")
-        _check(self.steer_deg < 60, "steer_deg", "must be below the 60 deg mechanical limit")
-        _check(self.steer_samples % 2 == 1, "steer_samples", f"must be odd, got {self.steer_samples}")
-        _check(self.heuristic_weight >= 1, "heuristic_weight", f"must be >= 1, got {self.heuristic_weight!r}")
-        _check(
+        check_positive(self, "grid_resolution", "heuristic_resolution", "cell_size", "yaw_bins", "steer_deg")
+        check_positive(self, "steer_samples", "step_length", "waypoint_spacing", "rs_expansion_every", "max_expansions")
+        check_non_negative(self, "margin", "smoothing_iterations", "turn_cost", "reverse_cost", "switch_cost")
+        check_field(self.steer_deg < 60, "steer_deg", "must be below the 60 deg mechanical limit")
+        check_field(self.steer_samples % 2 == 1, "steer_samples", f"must be odd, got {self.steer_samples}")
+        check_field(self.heuristic_weight >= 1, "heuristic_weight", f"must be >= 1, got {self.heuristic_weight!r}")
+        check_field(
             self.step_length > math.sqrt(2.0) * self.cell_size,
             "step_length",
             f"must exceed the cell diagonal sqrt(2) * cell_size = {math.sqrt(2.0) * self.cell_size:.3f} m",
@@ -222,8 +222,8 @@ class RenderConfig:
     follow_span: float = 8.0  #: on open floor: the frame follows the system, this wide (m)
 
     def __post_init__(self) -> None:
-        _positive(self, "width", "height", "follow_span")
-        _non_negative(self, "margin")
+        check_positive(self, "width", "height", "follow_span")
+        check_non_negative(self, "margin")
 
 
 @dataclass(frozen=True)
@@ -245,8 +245,8 @@ class EnvConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
 
     def __post_init__(self) -> None:
-        _positive(self, "control_hz")
-        _check(
+        check_positive(self, "control_hz")
+        check_field(
             self.physics.rate_hz % self.control_hz == 0,
             "physics.rate_hz",
             f"must be an integer multiple of control_hz={self.control_hz}, got {self.physics.rate_hz}",
@@ -278,24 +278,24 @@ def _convert(value: Any, hint: Any, name: str) -> Any:
     if dataclasses.is_dataclass(hint):
         return from_dict(hint, value, name)
     if hint is bool:
-        _check(isinstance(value, bool), name, f"must be true or false, got {value!r}")
+        check_field(isinstance(value, bool), name, f"must be true or false, got {value!r}")
         return value
     if hint is int:
-        _check(isinstance(value, int) and not isinstance(value, bool), name, f"must be an integer, got {value!r}")
+        check_field(isinstance(value, int) and not isinstance(value, bool), name, f"must be an integer, got {value!r}")
         return value
     if hint is float:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        _check(ok, name, f"must be a number, got {value!r}")
+        check_field(ok, name, f"must be a number, got {value!r}")
         return float(value)
     if hint is str:
-        _check(isinstance(value, str), name, f"must be a string, got {value!r}")
+        check_field(isinstance(value, str), name, f"must be a string, got {value!r}")
         return value
     if origin is tuple:
         args = typing.get_args(hint)
-        _check(isinstance(value, (list, tuple)), name, f"must be a list, got {value!r}")
+        check_field(isinstance(value, (list, tuple)), name, f"must be a list, got {value!r}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_convert(v, args[0], f"{name}[{i}]") for i, v in enumerate(value))
-        _check(len(value) == len(args), name, f"must have {len(args)} entries, got {len(value)}")
+        check_field(len(value) == len(args), name, f"must have {len(args)} entries, got {len(value)}")
         return tuple(_convert(v, a, f"{name}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
     raise TypeError(f"{name}: unsupported annotation {hint!r}")  # a bug in this module, not in input
 
@@ -303,7 +303,7 @@ def _convert(value: Any, hint: Any, name: str) -> Any:
 def from_dict(cls: type[T], data: Any, prefix: str = "") -> T:
     """Build dataclass ``cls`` from a mapping, strictly: unknown keys and bad values name the field."""
     where = prefix or cls.__name__
-    _check(isinstance(data, dict), where, f"must be a mapping, got {type(data).__name__}")
+    check_field(isinstance(data, dict), where, f"must be a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - names)

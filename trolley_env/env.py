@@ -191,7 +191,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         if self._snapshot is None:
             raise RuntimeError("call reset() before step()")
-        a = self._validate_action(action)
+        a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
         clipped = np.clip(a, -1.0, 1.0)
         command = clipped * self._scale
         s_before = self._snapshot.errors.s
@@ -259,15 +259,6 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         dyaw = math.radians(self.np_random.uniform(-noise.yaw_noise_deg, noise.yaw_noise_deg))
         pose = np.array([scenario.start[0] + dxy[0], scenario.start[1] + dxy[1], scenario.start[2] + dyaw])
         return model.state_from_pose(pose, self._l_ref)
-
-    def _validate_action(self, action: Any) -> NDArray[np.float64]:
-        a = np.asarray(action, dtype=float)
-        if a.shape != (4,):
-            raise ValueError(f"action must have shape (4,) = [v0, w0, v1, w1], got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            bad = [name for name, ok in zip(("v0", "w0", "v1", "w1"), np.isfinite(a)) if not ok]
-            raise ValueError(f"action has non-finite entries {bad}: {a.tolist()}")
-        return a
 
     def _digest(self, m: Measurement) -> "_Snapshot":
         """Everything the step derives from one measurement, computed once."""

@@ -40,6 +40,23 @@ def reference_distance(n_trolleys: int) -> float:
     return L_REF_5_TROLLEYS + L_REF_PER_TROLLEY * (int(n_trolleys) - 5)
 
 
+def finite_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
+    """``value`` as a float array of shape ``(size,)``; ``ValueError`` naming ``name`` otherwise.
+
+    The one check that guards every entry point that moves robots (env actions, backend
+    commands, safety-filter inputs) against NaN, infinities and wrong shapes.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
 def _state(x: ArrayLike) -> FloatArray:
     arr = np.asarray(x, dtype=float)
     if arr.shape[-1:] != (6,):

@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trolley_env import model
-from trolley_env.config import _check, _positive
+from trolley_env.config import check_field, check_positive
 from trolley_env.qp import (
     Projection,
     Quadratic2,
@@ -79,20 +79,20 @@ class SafetyConfig:
     tolerance: float = 1e-9  #: feasibility tolerance on e (m^2) and on the CBF rows (rad^2/s)
 
     def __post_init__(self) -> None:
-        _positive(self, "c", "gamma", "phi_max_deg", "dt", "v_max", "w_max", "tolerance")
-        _check(self.c <= 1.0, "c", f"must be in (0, 1], got {self.c!r}")
-        _check(self.phi_max_deg < 180.0, "phi_max_deg", f"must be below 180 deg, got {self.phi_max_deg!r}")
-        _check(self.mode in MODES, "mode", f"must be one of {', '.join(MODES)}, got {self.mode!r}")
+        check_positive(self, "c", "gamma", "phi_max_deg", "dt", "v_max", "w_max", "tolerance")
+        check_field(self.c <= 1.0, "c", f"must be in (0, 1], got {self.c!r}")
+        check_field(self.phi_max_deg < 180.0, "phi_max_deg", f"must be below 180 deg, got {self.phi_max_deg!r}")
+        check_field(self.mode in MODES, "mode", f"must be one of {', '.join(MODES)}, got {self.mode!r}")
         for name, size in (("r_clf", 2), ("r_cbf", 4)):
             values = getattr(self, name)
-            _check(len(values) == size, name, f"must have {size} entries, got {len(values)}")
-            _check(
+            check_field(len(values) == size, name, f"must have {size} entries, got {len(values)}")
+            check_field(
                 all(math.isfinite(v) and v > 0 for v in values), name, f"entries must be > 0, got {values!r}"
             )
         ok = len(self.eta) == 2 and all(len(row) == 2 for row in self.eta)
-        _check(ok, "eta", f"must be 2 x 2, got {self.eta!r}")
+        check_field(ok, "eta", f"must be 2 x 2, got {self.eta!r}")
         ok = all(math.isfinite(v) and v > 0 for row in self.eta for v in row)
-        _check(ok, "eta", f"entries must be > 0, got {self.eta!r}")
+        check_field(ok, "eta", f"entries must be > 0, got {self.eta!r}")
 
     @cached_property
     def phi_max(self) -> float:
@@ -237,18 +237,6 @@ def decentralized_split(
     )
 
 
-def _vector(value: ArrayLike, size: int, name: str) -> FloatArray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
-    if arr.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return arr
-
-
 def _cbf_stage(
     target: list[float], rows: list[list[float]], rhs: list[float], cfg: SafetyConfig
 ) -> tuple[list[float], tuple[bool, bool], bool, float]:
@@ -300,8 +288,8 @@ def certify(
     cfg = SafetyConfig() if config is None else config
     if not isinstance(cfg, SafetyConfig):
         raise TypeError(f"config must be a SafetyConfig, got {type(cfg).__name__}")
-    x = _vector(state, 6, "state")
-    u_nom = _vector(u_nominal, 4, "u_nominal")
+    x = model.finite_vector(state, 6, "state")
+    u_nom = model.finite_vector(u_nominal, 4, "u_nominal")
     if isinstance(l_ref, bool) or not isinstance(l_ref, (int, float, np.floating, np.integer)):
         raise ValueError(f"l_ref must be a number (m), got {l_ref!r}")  # noqa: TRY004 (bad input: ValueError)
     if not (math.isfinite(l_ref) and l_ref > 0):

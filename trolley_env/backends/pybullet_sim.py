@@ -67,19 +67,6 @@ FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
 
 
-def _finite_vector(value: Any, size: int, name: str) -> FloatArray:
-    """``value`` as a float array of shape ``(size,)``, or ValueError naming ``name``."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
-    if arr.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return arr
-
-
 def _display_available() -> bool:
     """False on Linux without an X display (PyBullet's GUI needs X11 there)."""
     return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY"))
@@ -193,7 +180,7 @@ class PyBulletBackend:
         states and the controller and coupling states are reset), rebuilt otherwise.
         """
         p = self._require_client()
-        state = _finite_vector(start_state, 6, "start_state")
+        state = model.finite_vector(start_state, 6, "start_state")
         if self._world != (scenario.map, scenario.trolleys):
             self._build(scenario)
         assert self._geometry is not None and self._dynamics is not None
@@ -217,7 +204,7 @@ class PyBulletBackend:
             BackendError: the backend is closed or was never reset.
         """
         p = self._require_client()
-        u = _finite_vector(command, 4, "command")
+        u = model.finite_vector(command, 4, "command")
         dynamics = self._dynamics
         if dynamics is None:
             raise BackendError("step() before reset()")
