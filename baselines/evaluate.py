@@ -1,0 +1,337 @@
+"""Evaluate the reference policy (MPC -> DT-CLF -> CBF) on a scenario: the paper's metrics as JSON.
+
+    python -m baselines.evaluate --scenario u_turn [--no-cbf] [--no-clf] [--centralized-cbf]
+        [--trolleys N] [--seed K] [--episodes N] [--json FILE] [--plot DIR]
+        [--controller FILE] [--env-config FILE]
+
+Prints one JSON object (also written to ``--json FILE``) with the keys of DESIGN.md 5::
+
+    success, termination, steps, sim_time_s, distance_error_cm{mean, std, max}, phi_max_deg[2],
+    timing_ms{planner, mpc{median, p99}, clf{median, p99}, cbf{median, p99}}
+
+``distance_error_cm`` is over ``|L - L_ref|`` measured after every control step (the paper's mean and
+standard deviation of the absolute error); ``phi_max_deg`` is the largest ``|phi_i|`` per robot. A stage
+that is switched off has ``null`` timings. Extra keys: ``scenario``, ``trolleys``, ``modules``,
+``timing_ms.step`` (the whole control step; every timing also has ``max``), ``fallbacks`` (event counts),
+``filter_residuals`` (the worst CLF/CBF residuals after the filter, and the steps where each condition did
+not hold: the CBF may undo the CLF's correction), ``within_safe_band`` (``|phi_i| <= phi_max`` throughout).
+With ``--episodes N > 1`` the top-level values pool all episodes (``success``: all succeeded;
+``termination``: the first failure's, else ``goal_reached``; ``steps``, ``sim_time_s``: totals) and
+``episodes``, ``success_rate``, ``terminations`` and ``per_episode`` are added. ``--plot DIR`` writes the
+figure panels as PNG (:mod:`baselines.plots`).
+
+Bad input (an unknown scenario, a bad config, an unplannable scenario) prints ``error: ...`` and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+from collections import Counter
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path as FilePath
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+import trolley_env  # noqa: F401  (registers TrolleyQueue-v0)
+from baselines.policy import ControllerConfig, ReferencePolicy, load_controller_config
+from trolley_env.backends.base import BackendError
+from trolley_env.config import ConfigError, EnvConfig, load_config
+from trolley_env.env import RANDOM_ATTEMPTS
+from trolley_env.planning import Path, PlanningError
+from trolley_env.scenarios import Scenario, load_scenario, random_hall
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeLog:
+    """One closed-loop episode. ``T`` control steps; measurements at ``T + 1`` times (reset included).
+
+    Attributes:
+        scenario: the scenario driven.
+        seed: the reset seed.
+        l_ref: reference distance (m).
+        dt: control period (s).
+        path: the reference path.
+        times: ``(T + 1,)`` simulation time (s).
+        states: ``(T + 1, 6)`` measured states.
+        l_error: ``(T + 1,)`` measured ``L - L_ref`` (m).
+        phi: ``(T + 1, 2)`` measured steering angles (rad).
+        commands: ``(T, 4)`` commands the env applied (m/s, rad/s).
+        records: the policy's per-step records stacked (``ReferencePolicy.record_arrays``), ``(T, ...)``.
+        counts: the policy's event counts.
+        termination: the env's termination reason, or ``time_limit`` when truncated.
+        success: the goal was reached.
+        planner_ms: wall time of planning the path (ms).
+        controller: the controller config used.
+    """
+
+    scenario: Scenario
+    seed: int
+    l_ref: float
+    dt: float
+    path: Path
+    times: FloatArray
+    states: FloatArray
+    l_error: FloatArray
+    phi: FloatArray
+    commands: FloatArray
+    records: dict[str, NDArray[Any]]
+    counts: dict[str, int]
+    termination: str
+    success: bool
+    planner_ms: float | None
+    controller: ControllerConfig
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps ``T``."""
+        return len(self.commands)
+
+
+def reset_env(env: gym.Env[Any, Any], seed: int, random_trolleys: int | None = None) -> tuple[Any, dict[str, Any]]:
+    """``env.reset(seed=seed)``; with ``random_trolleys``, on a random hall with that many trolleys.
+
+    The env's own ``scenario="random"`` draws the trolley count; here halls are drawn from ``seed`` until
+    one is plannable (at most ``RANDOM_ATTEMPTS``).
+    """
+    if random_trolleys is None:
+        return env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    message = ""
+    for _ in range(RANDOM_ATTEMPTS):
+        try:
+            return env.reset(seed=seed, options={"scenario": random_hall(rng, random_trolleys)})
+        except PlanningError as err:
+            message = str(err)
+    raise PlanningError(
+        f"no plannable random hall with {random_trolleys} trolleys in {RANDOM_ATTEMPTS} draws; last: {message}"
+    )
+
+
+def run_episode(
+    env: gym.Env[Any, Any], policy: ReferencePolicy, seed: int, random_trolleys: int | None = None
+) -> EpisodeLog:
+    """Reset ``env`` with ``seed``, run ``policy`` until the episode ends, and log it.
+
+    Raises:
+        PlanningError: the scenario cannot be planned.
+    """
+    obs, info = reset_env(env, seed, random_trolleys)
+    policy.reset(info, env, plan=True)
+    scenario: Scenario = info["scenario"]
+    infos = [info]
+    commands = []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+        infos.append(info)
+        commands.append(info["command"])
+    assert policy.path is not None
+    termination = info.get("termination", "time_limit" if truncated else "none")
+    return EpisodeLog(
+        scenario=scenario,
+        seed=seed,
+        l_ref=policy.l_ref,
+        dt=policy.env_config.dt,
+        path=policy.path,
+        times=np.array([i["time"] for i in infos]),
+        states=np.array([i["state"] for i in infos]),
+        l_error=np.array([i["L_error"] for i in infos]),
+        phi=np.array([i["phi"] for i in infos]),
+        commands=np.array(commands).reshape(-1, 4),
+        records=policy.record_arrays(),
+        counts=dict(policy.counts),
+        termination=str(termination),
+        success=bool(info["is_success"]),
+        planner_ms=policy.planner_ms,
+        controller=policy.config,
+    )
+
+
+def _stats(values: NDArray[Any] | Sequence[float]) -> dict[str, float] | None:
+    """Median and 99th percentile (and max) of the finite ``values``; None when there are none."""
+    arr = np.asarray(values, dtype=float)
+    arr = arr[np.isfinite(arr)]
+    if arr.size == 0:
+        return None
+    return {"median": float(np.median(arr)), "p99": float(np.percentile(arr, 99)), "max": float(np.max(arr))}
+
+
+def _metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
+    """The pooled metrics of ``logs`` (all DESIGN.md 5 keys but success and termination, plus extras)."""
+    err_cm = 100.0 * np.abs(np.concatenate([log.l_error[1:] for log in logs]))
+    phi_deg = np.degrees(np.abs(np.concatenate([log.phi[1:] for log in logs]).reshape(-1, 2)))
+
+    def pooled(name: str) -> NDArray[Any]:
+        return np.concatenate([np.asarray(log.records[name], dtype=float).reshape(log.steps, -1) for log in logs])
+
+    planner = [log.planner_ms for log in logs if log.planner_ms is not None]
+    counts: Counter[str] = Counter()
+    for log in logs:
+        counts.update(log.counts)
+    safety = logs[0].controller.safety
+    cbf_res, clf_res = pooled("cbf_residuals"), pooled("clf_residual")
+    return {
+        "steps": int(sum(log.steps for log in logs)),
+        "sim_time_s": round(float(sum(log.times[-1] for log in logs)), 6),
+        "distance_error_cm": {
+            "mean": float(np.mean(err_cm)) if err_cm.size else 0.0,
+            "std": float(np.std(err_cm)) if err_cm.size else 0.0,
+            "max": float(np.max(err_cm)) if err_cm.size else 0.0,
+        },
+        "phi_max_deg": np.max(phi_deg, axis=0).tolist() if phi_deg.size else [0.0, 0.0],
+        "timing_ms": {
+            "planner": float(np.median(planner)) if planner else None,
+            "mpc": _stats(pooled("mpc_ms")),
+            "clf": _stats(pooled("clf_ms")),
+            "cbf": _stats(pooled("cbf_ms")),
+            "step": _stats(pooled("step_ms")),
+        },
+        "within_safe_band": bool(phi_deg.size == 0 or np.max(phi_deg) <= safety.phi_max_deg),
+        "filter_residuals": {
+            "clf_max": float(np.nanmax(clf_res)) if np.isfinite(clf_res).any() else None,
+            "cbf_max": float(np.nanmax(cbf_res)) if np.isfinite(cbf_res).any() else None,
+            "clf_violated_steps": int(np.sum(~pooled("clf_satisfied").astype(bool))),
+            "cbf_violated_steps": int(np.sum(~pooled("cbf_satisfied").astype(bool))),
+        },
+        "fallbacks": {
+            key: int(counts[key])
+            for key in ("mpc_fallback", "mpc_solver_rescue", "clf_infeasible", "cbf_infeasible", "stop_fallback")
+        },
+    }
+
+
+def summarize(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
+    """The JSON object of one episode, or of several pooled (module docstring)."""
+    if not logs:
+        raise ValueError("no episodes to summarize")
+    first = logs[0]
+    safety = first.controller.safety
+    failures = [log.termination for log in logs if not log.success]
+    names = sorted({log.scenario.name for log in logs})
+    out: dict[str, Any] = {
+        "success": not failures,
+        "termination": failures[0] if failures else "goal_reached",
+        **_metrics(logs),
+        "scenario": names[0] if len(names) == 1 else names,
+        "trolleys": first.scenario.trolleys,
+        "l_ref_m": first.l_ref,
+        "modules": {"clf": safety.enable_clf, "cbf": safety.enable_cbf, "cbf_mode": safety.mode},
+        "seed": first.seed,
+    }
+    if len(logs) > 1:
+        out["episodes"] = len(logs)
+        out["success_rate"] = float(np.mean([log.success for log in logs]))
+        out["terminations"] = dict(Counter(log.termination for log in logs))
+        out["per_episode"] = [summarize([log]) for log in logs]
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI's argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="python -m baselines.evaluate", description=__doc__.splitlines()[0] if __doc__ else None
+    )
+    parser.add_argument(
+        "--scenario", required=True, help="built-in name (u_turn, u_turn_mirror, ...), YAML file or random"
+    )
+    parser.add_argument("--no-cbf", action="store_true", help="switch the CBF stage off")
+    parser.add_argument("--no-clf", action="store_true", help="switch the DT-CLF stage off")
+    parser.add_argument("--centralized-cbf", action="store_true", help="the centralized CBF-QP (eq. 27)")
+    parser.add_argument("--trolleys", type=int, help="number of trolleys (default: the scenario's)")
+    parser.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (episode i: seed + i)")
+    parser.add_argument("--episodes", type=int, default=1, help="number of episodes")
+    parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
+    parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
+    parser.add_argument("--controller", metavar="FILE", help="controller YAML (default: configs/controller.yaml)")
+    parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the env defaults)")
+    return parser
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """Send what C code prints on file descriptor 1 to stderr (PyBullet's ``argv[0]=`` at connect), so
+    stdout carries only the JSON."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def make_env(scenario: str, trolleys: int | None, env_config: EnvConfig) -> tuple[gym.Env[Any, Any], int | None]:
+    """The env for ``scenario`` with ``trolleys``, and the trolley count random halls must be drawn with."""
+    spec: str | Scenario = scenario
+    if scenario != "random":
+        spec = load_scenario(scenario)
+        if trolleys is not None:
+            spec = spec.with_trolleys(trolleys)
+    with _stdout_to_stderr():
+        env = gym.make("TrolleyQueue-v0", scenario=spec, config=env_config)
+    return env, trolleys if scenario == "random" else None
+
+
+def evaluate(
+    scenario: str,
+    controller: ControllerConfig,
+    env_config: EnvConfig,
+    trolleys: int | None = None,
+    seed: int = 0,
+    episodes: int = 1,
+    progress: bool = True,
+) -> list[EpisodeLog]:
+    """Run ``episodes`` episodes of the reference policy on ``scenario`` and return their logs."""
+    if episodes < 1:
+        raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
+    env, random_trolleys = make_env(scenario, trolleys, env_config)
+    try:
+        policy = ReferencePolicy(controller, env_config)
+        quiet = not progress or episodes == 1
+        bar = tqdm(range(episodes), desc=scenario, unit="episode", disable=quiet, file=sys.stderr)
+        return [run_episode(env, policy, seed + i, random_trolleys) for i in bar]
+    finally:
+        env.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The CLI; returns the exit status (0 ok, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    try:
+        env_config = load_config(args.env_config)
+        controller = load_controller_config(args.controller).with_modules(
+            clf=not args.no_clf, cbf=not args.no_cbf, centralized=args.centralized_cbf
+        )
+        logs = evaluate(args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes)
+        result = summarize(logs)
+        text = json.dumps(result, indent=2)
+        if args.json:
+            out = FilePath(args.json)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(text + "\n")
+        if args.plot:
+            from baselines.plots import plot_episode
+
+            for i, log in enumerate(logs):
+                plot_episode(log, FilePath(args.plot) / (f"episode_{i:03d}" if len(logs) > 1 else ""))
+    except (ConfigError, PlanningError, BackendError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

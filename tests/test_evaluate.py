@@ -1,0 +1,121 @@
+"""Tests of the evaluation CLI (baselines/evaluate.py) and its figures (baselines/plots.py)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path as FilePath
+from typing import Any
+
+import numpy as np
+import pytest
+
+from baselines.evaluate import evaluate, main, summarize
+from baselines.policy import load_controller_config
+from trolley_env.config import EnvConfig
+
+REPO = FilePath(__file__).resolve().parents[1]
+PANELS = ("path.png", "distance_error.png", "steering.png", "controls.png", "overview.png")
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "baselines.evaluate", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+
+
+def assert_design_schema(result: dict[str, Any]) -> None:
+    """The keys and types of DESIGN.md 5."""
+    assert isinstance(result["success"], bool)
+    assert isinstance(result["termination"], str)
+    assert isinstance(result["steps"], int) and result["steps"] > 0
+    assert isinstance(result["sim_time_s"], float) and result["sim_time_s"] > 0
+    assert set(result["distance_error_cm"]) == {"mean", "std", "max"}
+    assert len(result["phi_max_deg"]) == 2
+    timing = result["timing_ms"]
+    assert isinstance(timing["planner"], float) and timing["planner"] > 0
+    for module in ("mpc", "clf", "cbf"):
+        assert {"median", "p99"} <= set(timing[module]), module
+        assert 0 < timing[module]["median"] <= timing[module]["p99"]
+
+
+def test_cli_writes_the_design_json(tmp_path: FilePath) -> None:
+    out = tmp_path / "sub" / "result.json"
+    proc = run_cli("--scenario", "straight", "--seed", "3", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(out.read_text())
+    assert json.loads(proc.stdout) == result  # stdout carries only the JSON (no PyBullet banner)
+    assert_design_schema(result)
+    assert result["success"] and result["termination"] == "goal_reached"
+    assert result["scenario"] == "straight" and result["seed"] == 3 and result["trolleys"] == 5
+    assert result["modules"] == {"clf": True, "cbf": True, "cbf_mode": "decentralized"}
+    assert result["sim_time_s"] == pytest.approx(0.1 * result["steps"])
+    assert result["distance_error_cm"]["max"] < 2.0 and max(result["phi_max_deg"]) <= 50.0
+
+
+def test_bad_scenario_exits_with_a_message() -> None:
+    proc = run_cli("--scenario", "no_such_place")
+    assert proc.returncode == 2
+    assert "error: unknown scenario 'no_such_place'" in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.stdout == ""
+
+
+def test_unplannable_scenario_exits_with_the_planner_reason(
+    tmp_path: FilePath, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scenario = tmp_path / "blocked.yaml"
+    scenario.write_text(
+        "name: blocked\nstart: [0.0, 0.0, 0.0]\ngoal: [6.0, 0.0, 0.0]\n"
+        "map:\n  bounds: [-3.0, -3.0, 9.0, 3.0]\n  obstacles:\n"
+        "    - {type: box, center: [6.0, 0.0], size: [1.0, 1.0]}\n"
+    )
+    assert main(["--scenario", str(scenario)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: goal pose") and "in collision" in err and "Traceback" not in err
+
+
+def test_bad_file_arguments_exit_with_a_message(tmp_path: FilePath, capsys: pytest.CaptureFixture[str]) -> None:
+    controller = tmp_path / "controller.yaml"
+    controller.write_text("safety:\n  gama: 5.0\n")
+    assert main(["--scenario", "straight", "--controller", str(controller)]) == 2
+    assert "safety.gama" in capsys.readouterr().err
+    assert main(["--scenario", str(tmp_path / "missing.yaml")]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_switches_episodes_and_plots(tmp_path: FilePath, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "r.json"
+    argv = ["--scenario", "right_angle_mirror", "--trolleys", "3", "--no-cbf", "--centralized-cbf", "--episodes", "2"]
+    assert main([*argv, "--json", str(out), "--plot", str(tmp_path / "fig")]) == 0
+    result = json.loads(out.read_text())
+    assert_design_schema({**result, "timing_ms": {**result["timing_ms"], "cbf": {"median": 1, "p99": 1}}})
+    assert result["timing_ms"]["cbf"] is None  # switched off
+    assert result["modules"] == {"clf": True, "cbf": False, "cbf_mode": "centralized"}
+    assert result["scenario"] == "right_angle_mirror_n3" and result["trolleys"] == 3
+    assert result["episodes"] == 2 and len(result["per_episode"]) == 2
+    assert result["steps"] == sum(e["steps"] for e in result["per_episode"])
+    assert result["success_rate"] == 1.0 and result["terminations"] == {"goal_reached": 2}
+    assert "2/2" in capsys.readouterr().err  # the progress bar
+    for episode in ("episode_000", "episode_001"):
+        for panel in PANELS:
+            data = (tmp_path / "fig" / episode / panel).read_bytes()
+            assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, (episode, panel)
+
+
+def test_summary_statistics_are_those_of_the_absolute_distance_error() -> None:
+    logs = evaluate("u_turn", load_controller_config(), EnvConfig(), seed=1, progress=False)
+    result, log = summarize(logs), logs[0]
+    err_cm = 100.0 * np.abs(log.l_error[1:])
+    assert result["steps"] == log.steps == len(err_cm) == len(log.records["u_safe"])
+    assert result["distance_error_cm"]["mean"] == pytest.approx(np.mean(err_cm))
+    assert result["distance_error_cm"]["std"] == pytest.approx(np.std(err_cm))
+    assert result["distance_error_cm"]["max"] == pytest.approx(np.max(err_cm))
+    np.testing.assert_allclose(result["phi_max_deg"], np.degrees(np.max(np.abs(log.phi[1:]), axis=0)))
+    np.testing.assert_allclose(log.commands, log.records["u_safe"], atol=1e-6)  # the env applied u_safe
+    assert result["within_safe_band"] and result["fallbacks"]["mpc_fallback"] == 0
