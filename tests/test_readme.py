@@ -1,0 +1,26 @@
+"""The README's Python examples run as written and do what their comments say."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def python_blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def test_readme_examples_run() -> None:
+    blocks = python_blocks()
+    assert len(blocks) == 2
+    quick: dict = {}
+    exec(compile(blocks[0], "README quickstart", "exec"), quick)
+    assert quick["path"].poses.shape[1] == 3 and quick["path"].length > 1.0
+    assert quick["frame"].shape == (360, 480, 3) and quick["frame"].dtype == np.uint8
+    policy: dict = {}
+    exec(compile(blocks[1], "README policy", "exec"), policy)
+    assert policy["info"]["termination"] == "goal_reached"
