@@ -19,11 +19,8 @@ from scipy.optimize import linprog
 
 from trolley_env import model
 from trolley_env.config import ConfigError, EnvConfig
-from trolley_env.qp import (
-    Quadratic2,
-    project_onto_polytope,
-    project_onto_quadratic_band,
-)
+from trolley_env.qp import project_onto_polytope
+from trolley_env.qp_band import Quadratic2, project_onto_quadratic_band
 from trolley_env.safety import SafetyConfig, certify, clf_quadratic, decentralized_split
 
 L_REF = model.reference_distance(5)

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path as FilePath
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable, SupportsFloat
+from pathlib import Path as FilePath
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -260,7 +261,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         pose = np.array([scenario.start[0] + dxy[0], scenario.start[1] + dxy[1], scenario.start[2] + dyaw])
         return model.state_from_pose(pose, self._l_ref)
 
-    def _digest(self, m: Measurement) -> "_Snapshot":
+    def _digest(self, m: Measurement) -> _Snapshot:
         """Everything the step derives from one measurement, computed once."""
         assert self._progress is not None
         pose = model.system_pose(m.state)

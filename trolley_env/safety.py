@@ -42,12 +42,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from trolley_env import model
 from trolley_env.config import check_field, check_positive
-from trolley_env.qp import (
-    Projection,
-    Quadratic2,
-    project_onto_polytope,
-    project_onto_quadratic_band,
-)
+from trolley_env.qp import Projection, project_onto_polytope
+from trolley_env.qp_band import Quadratic2, project_onto_quadratic_band
 
 if TYPE_CHECKING:
     from trolley_env.config import EnvConfig

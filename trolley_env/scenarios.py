@@ -88,11 +88,11 @@ class Scenario:
         if b is not None and not (b[0] < b[2] and b[1] < b[3]):
             raise ConfigError(f"map.bounds: need xmin < xmax and ymin < ymax, got {list(b)}")
 
-    def with_trolleys(self, n: int) -> "Scenario":
+    def with_trolleys(self, n: int) -> Scenario:
         """The same task with ``n`` trolleys."""
         return dataclasses.replace(self, trolleys=int(n), name=f"{self.name}_n{n}")
 
-    def mirrored(self) -> "Scenario":
+    def mirrored(self) -> Scenario:
         """The task reflected about the x axis: every left turn becomes a right turn."""
 
         def pose(p: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -213,7 +213,7 @@ def builtin_names() -> list[str]:
     return sorted(p.stem for p in _builtin_dir().glob("*.yaml"))
 
 
-def load_scenario(spec: "str | Path | Scenario | dict[str, Any]") -> Scenario:
+def load_scenario(spec: str | Path | Scenario | dict[str, Any]) -> Scenario:
     """A scenario from a built-in name (``u_turn``, ``u_turn_mirror``), a YAML path, or a mapping."""
     if isinstance(spec, Scenario):
         return spec

@@ -37,7 +37,7 @@ class Path:
         object.__setattr__(self, "_unwrapped_yaw", np.unwrap(self.poses[:, 2]))
 
     @classmethod
-    def from_poses(cls, poses: NDArray[np.float64], direction: NDArray[np.int8] | None = None) -> "Path":
+    def from_poses(cls, poses: NDArray[np.float64], direction: NDArray[np.int8] | None = None) -> Path:
         """A path through ``poses`` ``(K, 3)``, arc length from the xy polyline."""
         poses = np.asarray(poses, dtype=float)
         steps = np.hypot(*np.diff(poses[:, :2], axis=0).T)
