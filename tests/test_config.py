@@ -48,6 +48,10 @@ def test_shipped_env_yaml_is_the_defaults() -> None:
         ({"planner": {"forward_only": "yes"}}, "planner.forward_only"),
         ({"termination": {"angle_limit_deg": 200}}, "angle_limit_deg"),
         ({"limits": []}, "limits"),
+        ({"robot": {"lateral_gain": 500}}, "robot.lateral_gain"),
+        ({"cost": {"safe_angle_deg": 70}}, "cost.safe_angle_deg"),
+        ({"cost": {"safe_distance": 0.08}}, "cost.safe_distance"),
+        ({"termination": {"angle_limit_deg": 35}, "cost": {"safe_angle_deg": 30}}, "planner.steer_deg"),
     ],
 )
 def test_bad_values_name_the_field(data: dict, field: str) -> None:
@@ -64,5 +68,6 @@ def test_bad_yaml_file_names_file(tmp_path: Path) -> None:
     unknown.write_text(yaml.safe_dump({"coupling": {"stifness": 1.0}}))
     with pytest.raises(ConfigError, match=r"unknown\.yaml.*coupling\.stifness"):
         load_config(unknown)
-    with pytest.raises(ConfigError, match="no such file"):
+    with pytest.raises(ConfigError, match="no such file") as err:
         load_config(tmp_path / "missing.yaml")
+    assert str(err.value).count("missing.yaml") == 1  # the path is named once

@@ -101,7 +101,7 @@ def test_straight_drive_keeps_formation() -> None:
         if terminated:
             break
     env.close()
-    assert worst < 0.05
+    assert worst < 0.005  # the break is at 0.05 m; a straight drive stays well inside the free play
     assert info.get("termination") in (None, "goal_reached")
     assert info["progress"] > 2.0
 
@@ -188,6 +188,29 @@ def test_scenario_file_and_options(tmp_path: Path) -> None:
     _, info = env.reset(seed=0, options={"scenario": "u_turn"})
     assert info["scenario"].name == "u_turn"
     env.close()
+
+
+def test_bad_reset_options_leave_the_env_usable() -> None:
+    env = make("random")
+    env.reset(seed=0)
+    with pytest.raises(ConfigError, match="nope"):
+        env.reset(options={"scenario": "nope"})
+    with pytest.raises(ValueError, match="scenaro"):
+        env.reset(options={"scenaro": "u_turn"})
+    _, info = env.reset(seed=1)  # still a random hall, and it works
+    assert info["scenario"].name.startswith("random_hall")
+    env.close()
+
+
+def test_mirrored_scenarios_pass_check_env() -> None:
+    for name in ("right_angle_mirror", "u_turn_mirror"):
+        env = make(name)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            gym_check_env(env.unwrapped, skip_render_check=True)
+            sb3_check_env(env.unwrapped, warn=True)
+        env.close()
+        assert [str(w.message) for w in caught] == []
 
 
 def test_bad_config_and_scenario_fail_at_make() -> None:

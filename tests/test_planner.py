@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from trolley_env.config import ConfigError, EnvConfig, PlannerConfig
-from trolley_env.model import wrap_angle
+from trolley_env.model import reference_distance, wrap_angle
 from trolley_env.planning import (
     Footprint,
     OccupancyMap,
@@ -303,3 +303,23 @@ def test_planner_config_validation() -> None:
         PlannerConfig(cell_size=0.5, step_length=0.6)
     with pytest.raises(ConfigError, match="heuristic_weight"):
         PlannerConfig(heuristic_weight=0.5)
+
+
+@pytest.mark.parametrize("n", [3, 5, 8])
+def test_footprint_covers_robots_steered_to_the_break_angle(n: int) -> None:
+    """The planner's covering circles contain each robot's chassis turned up to 60 deg on its hinge."""
+    cfg = EnvConfig()
+    footprint = Footprint.for_system(n, cfg)
+    centres = footprint.circle_centers(np.zeros(3))
+    half = 0.5 * reference_distance(n)
+    hx, hy = 0.5 * cfg.robot.length, 0.5 * cfg.robot.width
+    for end in (half, -half):
+        for phi in np.radians(np.linspace(-60, 60, 13)):
+            for sx in (-hx, hx):
+                for sy in (-hy, hy):
+                    corner = np.array(
+                        [end + sx * np.cos(phi) - sy * np.sin(phi), sx * np.sin(phi) + sy * np.cos(phi)]
+                    )
+                    # inside the inflated circles with at least a fifth of the margin to spare
+                    gap = footprint.radius - np.min(np.linalg.norm(centres - corner, axis=1))
+                    assert gap >= 0.2 * cfg.planner.margin

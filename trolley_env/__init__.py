@@ -1,6 +1,6 @@
 """trolley-env: two differential-drive robots carrying a queue of nested luggage trolleys.
 
-``import trolley_env`` registers ``TrolleyQueue-v0`` (PyBullet) and ``TrolleyQueueReal-v0`` with Gymnasium.
+``import trolley_env`` registers ``TrolleyQueue-v0`` (the PyBullet simulation) with Gymnasium.
 """
 
 from gymnasium.envs.registration import register, registry

@@ -251,6 +251,26 @@ class EnvConfig:
             "physics.rate_hz",
             f"must be an integer multiple of control_hz={self.control_hz}, got {self.physics.rate_hz}",
         )
+        check_field(
+            self.robot.lateral_gain < self.physics.rate_hz,
+            "robot.lateral_gain",
+            f"must be below physics.rate_hz={self.physics.rate_hz} for a stable tyre model, got {self.robot.lateral_gain}",
+        )
+        check_field(
+            self.cost.safe_angle_deg <= self.termination.angle_limit_deg,
+            "cost.safe_angle_deg",
+            f"must not exceed termination.angle_limit_deg={self.termination.angle_limit_deg}",
+        )
+        check_field(
+            self.cost.safe_distance <= self.termination.distance_tolerance,
+            "cost.safe_distance",
+            f"must not exceed termination.distance_tolerance={self.termination.distance_tolerance}",
+        )
+        check_field(
+            self.planner.steer_deg < self.termination.angle_limit_deg,
+            "planner.steer_deg",
+            f"must be below termination.angle_limit_deg={self.termination.angle_limit_deg}",
+        )
 
     @property
     def dt(self) -> float:
@@ -338,8 +358,9 @@ def load_config(source: str | Path | dict[str, Any] | EnvConfig | None = None) -
         return source
     if isinstance(source, dict):
         return from_dict(EnvConfig, source)
+    data = read_yaml(source)  # its errors name the file already
     try:
-        return from_dict(EnvConfig, read_yaml(source))
+        return from_dict(EnvConfig, data)
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}") from None
 

@@ -71,7 +71,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | 4 | follower steering angle ``phi_1`` | rad |
     | 5-8 | measured ``v0, w0, v1, w1`` over their limits | - |
     | 9-12 | previous (clipped) action | - |
-    | 13-14 | goal position | m |
+    | 13-14 | goal position relative to the midpoint, clipped to +-100 | m |
     | 15 | path progress, arc length done over path length | - |
     | 16.. | K lookahead path points, ``[x, y, sin dyaw, cos dyaw]`` each, spaced ``lookahead_spacing`` m | m, - |
 
@@ -167,9 +167,13 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}
+        unknown = sorted(set(options) - {"scenario"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
         if "scenario" in options:
-            self._random = options["scenario"] == "random"
-            self._scenario = None if self._random else load_scenario(options["scenario"])
+            # Load first: a bad scenario raises and leaves the env as it was.
+            new = None if options["scenario"] == "random" else load_scenario(options["scenario"])
+            self._random, self._scenario = new is None, new
         scenario, path = self._scenario_and_path()
         self._current = scenario
         self._l_ref = model.reference_distance(scenario.trolleys)

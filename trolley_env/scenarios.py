@@ -30,6 +30,7 @@ from typing import Any, Union
 import numpy as np
 
 from trolley_env.config import ConfigError, read_yaml
+from trolley_env.model import reference_distance
 
 MIN_TROLLEYS = 3
 MAX_TROLLEYS = 8
@@ -222,8 +223,9 @@ def load_scenario(spec: str | Path | Scenario | dict[str, Any]) -> Scenario:
     text = str(spec)
     path = Path(text)
     if path.suffix in (".yaml", ".yml") or path.is_file():
+        data = read_yaml(path)  # its errors name the file already
         try:
-            return scenario_from_dict(read_yaml(path))
+            return scenario_from_dict(data)
         except ConfigError as err:
             raise ConfigError(f"{path}: {err}") from None
     mirror = text.endswith("_mirror")
@@ -243,10 +245,12 @@ def random_hall(
     size: tuple[float, float] = (24.0, 16.0),
     n_pillars: tuple[int, int] = (2, 6),
     n_counters: tuple[int, int] = (1, 3),
+    robot_length: float = 0.6,
 ) -> Scenario:
     """A random airport hall: walls, pillars (cylinders) and counters (boxes), start and goal.
 
-    Start and goal keep a clear disc (radius: system length plus 1 m) free of obstacles, so the
+    Start and goal keep a clear disc (radius: the system length ``L_ref + robot_length`` plus 1 m,
+    in m) free of obstacles, so the
     scenario is well posed; whether it is plannable is for the planner to say. ``rng`` drives
     every draw, so the same seed gives the same hall. Trolley counts are uniform in 3..8 when
     ``trolleys`` is None.
@@ -254,7 +258,7 @@ def random_hall(
     n = int(rng.integers(MIN_TROLLEYS, MAX_TROLLEYS + 1)) if trolleys is None else int(trolleys)
     width, height = size
     bounds = (0.0, 0.0, width, height)
-    clear = 0.193 * n + 2.0
+    clear = reference_distance(n) + robot_length + 1.0
     margin = clear + 0.2
 
     def sample_pose() -> tuple[float, float, float]:
