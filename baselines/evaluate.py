@@ -1,6 +1,6 @@
 """Evaluate the reference policy (MPC -> DT-CLF -> CBF) on a scenario: the paper's metrics as JSON.
 
-    python -m baselines.evaluate --scenario u_turn [--no-cbf] [--no-clf] [--centralized-cbf]
+    python -m baselines.evaluate --scenario u_turn [--no-cbf | --centralized-cbf] [--no-clf]
         [--trolleys N] [--seed K] [--episodes N] [--json FILE] [--plot DIR]
         [--controller FILE] [--env-config FILE]
 
@@ -20,7 +20,9 @@ With ``--episodes N > 1`` the top-level values pool all episodes (``success``: a
 ``episodes``, ``success_rate``, ``terminations`` and ``per_episode`` are added. ``--plot DIR`` writes the
 figure panels as PNG (:mod:`baselines.plots`).
 
-Bad input (an unknown scenario, a bad config, an unplannable scenario) prints ``error: ...`` and exits 2.
+Bad input (an unknown scenario, a bad config, an unplannable scenario, a ``--json FILE`` that cannot be
+written) prints ``error: ...`` and exits 2; so do bad arguments (``--no-cbf`` with ``--centralized-cbf``,
+``--trolleys`` outside what a scenario accepts), with the usage line.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.env import RANDOM_ATTEMPTS
 from trolley_env.planning import Path, PlanningError
-from trolley_env.scenarios import Scenario, load_scenario, random_hall
+from trolley_env.scenarios import MAX_QUEUE, Scenario, load_scenario, random_hall
 
 FloatArray = NDArray[np.float64]
 
@@ -73,6 +75,7 @@ class EpisodeLog:
         success: the goal was reached.
         planner_ms: wall time of planning the path (ms).
         controller: the controller config used.
+        env_config: the environment config used (geometry, limits, termination thresholds).
     """
 
     scenario: Scenario
@@ -91,6 +94,7 @@ class EpisodeLog:
     success: bool
     planner_ms: float | None
     controller: ControllerConfig
+    env_config: EnvConfig
 
     @property
     def steps(self) -> int:
@@ -155,6 +159,7 @@ def run_episode(
         success=bool(info["is_success"]),
         planner_ms=policy.planner_ms,
         controller=policy.config,
+        env_config=policy.env_config,
     )
 
 
@@ -237,6 +242,17 @@ def summarize(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     return out
 
 
+def _trolley_count(text: str) -> int:
+    """``--trolleys``: the queue lengths a scenario accepts (:data:`trolley_env.scenarios.MAX_QUEUE`)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if not 1 <= n <= MAX_QUEUE:
+        raise argparse.ArgumentTypeError(f"must be an integer in [1, {MAX_QUEUE}], got {n}")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The CLI's argument parser."""
     parser = argparse.ArgumentParser(
@@ -245,10 +261,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--scenario", required=True, help="built-in name (u_turn, u_turn_mirror, ...), YAML file or random"
     )
-    parser.add_argument("--no-cbf", action="store_true", help="switch the CBF stage off")
+    cbf = parser.add_mutually_exclusive_group()  # the CBF mode means nothing with the CBF off
+    cbf.add_argument("--no-cbf", action="store_true", help="switch the CBF stage off")
+    cbf.add_argument("--centralized-cbf", action="store_true", help="the centralized CBF-QP (eq. 27)")
     parser.add_argument("--no-clf", action="store_true", help="switch the DT-CLF stage off")
-    parser.add_argument("--centralized-cbf", action="store_true", help="the centralized CBF-QP (eq. 27)")
-    parser.add_argument("--trolleys", type=int, help="number of trolleys (default: the scenario's)")
+    parser.add_argument(
+        "--trolleys", type=_trolley_count, help=f"number of trolleys, 1..{MAX_QUEUE} (default: the scenario's)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (episode i: seed + i)")
     parser.add_argument("--episodes", type=int, default=1, help="number of episodes")
     parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
@@ -306,6 +325,15 @@ def evaluate(
         env.close()
 
 
+def _write_json(out: FilePath, text: str) -> None:
+    """Write ``text`` to ``out`` (parent folders created); ``OSError`` naming ``--json`` otherwise."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+    except OSError as err:
+        raise OSError(f"--json {out}: cannot write: {err.strerror or err}") from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The CLI; returns the exit status (0 ok, 2 bad input)."""
     args = build_parser().parse_args(argv)
@@ -318,9 +346,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = summarize(logs)
         text = json.dumps(result, indent=2)
         if args.json:
-            out = FilePath(args.json)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(text + "\n")
+            _write_json(FilePath(args.json), text)
         if args.plot:
             from baselines.plots import plot_episode
 

@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trolley_env import model
-from trolley_env.config import ConfigError
+from trolley_env.config import check_field, check_non_negative, check_positive
 from trolley_env.planning.path import Path
 
 FloatArray = NDArray[np.float64]
@@ -93,25 +93,27 @@ class MpcConfig:
     search_ahead: float = 3.0  #: ... to this far ahead of it (m)
 
     def __post_init__(self) -> None:
-        positive = {"horizon": self.horizon, "dt": self.dt, "v_max": self.v_max, "w_max": self.w_max}
-        positive.update(max_iter=self.max_iter, qp_max_iter=self.qp_max_iter, tol=self.tol)
-        positive.update(ipopt_max_iter=self.ipopt_max_iter, search_ahead=self.search_ahead)
-        for name, value in positive.items():
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"{name}: must be a finite number > 0, got {value!r}")
-        for name, value in {"lookahead": self.lookahead, "search_back": self.search_back}.items():
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigError(f"{name}: must be a finite number >= 0, got {value!r}")
-        for name, weights in {"q_mpc": self.q_mpc, "r_mpc": self.r_mpc}.items():
-            if not all(math.isfinite(w) and w > 0 for w in weights):
-                raise ConfigError(f"{name}: weights must be finite and > 0, got {weights!r}")
-        if not (math.isfinite(self.v_min) and -self.v_max <= self.v_min < self.v_max):
-            raise ConfigError(f"v_min: must lie in [-v_max, v_max), got {self.v_min!r}")
-        for name, value in {"solver": self.solver, "fallback_solver": self.fallback_solver}.items():
-            if value not in SOLVERS and not (name == "fallback_solver" and value is None):
-                raise ConfigError(f"{name}: must be one of {', '.join(SOLVERS)}, got {value!r}")
-        if self.qpsol not in QP_SOLVERS or not ca.has_conic(self.qpsol):
-            raise ConfigError(f"qpsol: must be an available one of {', '.join(QP_SOLVERS)}, got {self.qpsol!r}")
+        check_positive(self, "horizon", "dt", "v_max", "w_max", "max_iter", "qp_max_iter", "tol")
+        check_positive(self, "ipopt_max_iter", "search_ahead")
+        check_non_negative(self, "lookahead", "search_back")
+        for name in ("q_mpc", "r_mpc"):
+            weights = getattr(self, name)
+            check_field(
+                all(math.isfinite(w) and w > 0 for w in weights), name, f"weights must be finite and > 0, got {weights!r}"
+            )
+        check_field(
+            math.isfinite(self.v_min) and -self.v_max <= self.v_min < self.v_max,
+            "v_min",
+            f"must lie in [-v_max, v_max), got {self.v_min!r}",
+        )
+        for name, allowed in (("solver", SOLVERS), ("fallback_solver", (*SOLVERS, None))):
+            value = getattr(self, name)
+            check_field(value in allowed, name, f"must be one of {', '.join(SOLVERS)}, got {value!r}")
+        check_field(
+            self.qpsol in QP_SOLVERS and ca.has_conic(self.qpsol),
+            "qpsol",
+            f"must be an available one of {', '.join(QP_SOLVERS)}, got {self.qpsol!r}",
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -233,15 +235,6 @@ def _with_limit(options: dict[str, object], limit: int) -> dict[str, object]:
     }
 
 
-def _checked_state(state: ArrayLike) -> FloatArray:
-    arr = np.asarray(state, dtype=float)
-    if arr.shape != (6,):
-        raise ValueError(f"state must have shape (6,), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"state must be finite, got {arr.tolist()}")
-    return arr
-
-
 class MpcTracker:
     """Eq. 7 MPC path tracker with warm starts and a counted fallback.
 
@@ -288,7 +281,7 @@ class MpcTracker:
             ValueError: ``state`` is not a finite array of shape ``(6,)``.
         """
         start = time.perf_counter()
-        x0 = _checked_state(state)
+        x0 = model.finite_vector(state, 6, "state")
         if not isinstance(path, Path):
             path = Path.from_poses(np.asarray(path, dtype=float))
         pose = model.system_pose(x0)
@@ -382,7 +375,7 @@ def track_kinematic(
     Stops when the midpoint is within ``goal_radius`` (m) of the path end or after ``max_steps``.
     Returns the visited states ``(T + 1, 6)`` and the ``T`` solve results.
     """
-    x = _checked_state(state)
+    x = model.finite_vector(state, 6, "state")
     states, results, hint = [x], [], None
     for _ in range(max_steps):
         result = tracker.solve(x, path, hint)

@@ -32,8 +32,6 @@ if TYPE_CHECKING:
 #: Robot colours: leader, follower.
 COLORS = ("tab:blue", "tab:orange")
 LABELS = ("leader (robot 0)", "follower (robot 1)")
-#: Width of the drawn queue (m), the default trolley width.
-QUEUE_WIDTH = 0.56
 
 
 def _box_corners(center: tuple[float, float], size: tuple[float, float], yaw: float) -> np.ndarray:
@@ -45,8 +43,12 @@ def _box_corners(center: tuple[float, float], size: tuple[float, float], yaw: fl
 
 
 def draw_path(ax: Axes, log: EpisodeLog, snapshots: int = 6) -> None:
-    """Map, planned path, robot traces and the queue (as a box between the hinges) at ``snapshots`` instants."""
+    """Map, planned path, robot traces and the queue (as a box between the hinges) at ``snapshots`` instants.
+
+    The queue box is as wide as a trolley of the episode's env config.
+    """
     scenario = log.scenario
+    queue_width = log.env_config.trolley.width
     bounds = scenario.map.bounds
     if bounds is not None:
         ax.add_patch(Rectangle(bounds[:2], bounds[2] - bounds[0], bounds[3] - bounds[1], fill=False, lw=2, ec="k"))
@@ -64,7 +66,7 @@ def draw_path(ax: Axes, log: EpisodeLog, snapshots: int = 6) -> None:
     for k in np.linspace(0, len(log.states) - 1, snapshots).round().astype(int):
         x = log.states[k]
         pose = model.system_pose(x)
-        queue = _box_corners(pose[:2], (model.distance(x), QUEUE_WIDTH), pose[2])
+        queue = _box_corners(pose[:2], (model.distance(x), queue_width), pose[2])
         ax.add_patch(Polygon(queue, fc="0.85", ec="0.3", alpha=0.6))
         ax.plot([x[0], x[3]], [x[1], x[4]], "k-", lw=0.8)
         ax.plot(x[0], x[1], "o", color=COLORS[0], ms=4)
@@ -91,9 +93,14 @@ def draw_distance(ax: Axes, log: EpisodeLog) -> None:
     ax.legend(loc="upper right", fontsize=7)
 
 
-def draw_steering(ax: Axes, log: EpisodeLog, break_deg: float = 60.0) -> None:
-    """Both steering angles (deg) with the safe band +-phi_max and the break line."""
+def draw_steering(ax: Axes, log: EpisodeLog, break_deg: float | None = None) -> None:
+    """Both steering angles (deg) with the safe band +-phi_max and the break line.
+
+    ``break_deg`` defaults to the episode's env config ``termination.angle_limit_deg``.
+    """
     phi_max = log.controller.safety.phi_max_deg
+    if break_deg is None:
+        break_deg = log.env_config.termination.angle_limit_deg
     ax.axhspan(-phi_max, phi_max, color="tab:green", alpha=0.12, label=f"safe region (+-{phi_max:g} deg)")
     for bound in (-phi_max, phi_max):
         ax.axhline(bound, color="tab:green", lw=1)

@@ -8,8 +8,6 @@ mean / max distance error (cm), max ``|phi|`` per robot (deg), median / p99 time
 and the whole control step (ms).
 
     python benchmarks/bench_closed_loop.py [--only u_turn] [--seed 0] [--episodes 1] [--json FILE]
-
-(Run it from the repository root with ``PYTHONPATH=.`` while the editable install does not register the env.)
 """
 
 from __future__ import annotations

@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from dataclasses import asdict, dataclass
 
 import gymnasium as gym
 import numpy as np
 import psutil
+from common import machine_info
 
 import trolley_env  # noqa: F401  (registers the env)
 
@@ -45,7 +44,7 @@ class Row:
 
 def raw_physics_rate(env: gym.Env, steps: int = 3000) -> float:  # type: ignore[type-arg]
     """stepSimulation calls per second on the env's current world, no Python forces."""
-    client = env.unwrapped.backend._client  # the backend's BulletClient
+    client = env.unwrapped.backend.client  # the backend's BulletClient
     t0 = time.perf_counter()
     for _ in range(steps):
         client.stepSimulation()
@@ -89,10 +88,6 @@ def bench_scenario(name: str, steps: int, seed: int) -> Row:
     return row
 
 
-def machine() -> dict[str, object]:
-    return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "python": platform.python_version()}
-
-
 def main(argv: list[str] | None = None) -> list[Row]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=["straight", "right_angle", "u_turn", "random"])
@@ -111,7 +106,7 @@ def main(argv: list[str] | None = None) -> list[Row]:
         )
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"machine": machine(), "rows": [asdict(r) for r in rows]}, fh, indent=2)
+            json.dump({"machine": machine_info(), "rows": [asdict(r) for r in rows]}, fh, indent=2)
     return rows
 
 

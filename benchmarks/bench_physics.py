@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
 import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import pybullet
+from common import machine_info
 
 from trolley_env import model
 from trolley_env.backends.pybullet_sim import PyBulletBackend
@@ -126,11 +125,8 @@ def main(argv: list[str] | None = None) -> dict:
     rows = [
         bench_one(config, scenario_for(s, n), args.steps, args.repeats) for s in args.scenarios for n in args.trolleys
     ]
-    machine = {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
-        "python": platform.python_version(),
+    machine = machine_info()
+    physics = {
         "pybullet_api": pybullet.getAPIVersion(),
         "physics_hz": config.physics.rate_hz,
         "control_hz": config.control_hz,
@@ -141,8 +137,8 @@ def main(argv: list[str] | None = None) -> dict:
         f"{'raw phys/s':>12}{'raw/phys':>10}{'step ms':>9}{'reset us':>10}{'coll':>6}"
     )
     print(
-        f"PyBullet backend, {machine['physics_hz']} Hz physics, {machine['control_hz']} Hz control, "
-        f"{machine['cpus']} CPUs, {machine['platform']}"
+        f"PyBullet backend, {physics['physics_hz']} Hz physics, {physics['control_hz']} Hz control, "
+        f"{machine['cores']} CPUs, {machine['platform']}"
     )
     print(header)
     print("-" * len(header))
@@ -154,7 +150,7 @@ def main(argv: list[str] | None = None) -> dict:
         )
     rss = rss_mb()
     print(f"RSS: {rss:.0f} MB")
-    result = {"machine": machine, "rss_mb": rss, "rows": [asdict(r) for r in rows]}
+    result = {"machine": machine, "physics": physics, "rss_mb": rss, "rows": [asdict(r) for r in rows]}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)

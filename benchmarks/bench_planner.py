@@ -14,11 +14,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import platform
 import time
 
 import numpy as np
+from common import machine_info
 
 from trolley_env.config import EnvConfig
 from trolley_env.planning import PlanningError, plan_with_stats
@@ -82,9 +81,8 @@ def main() -> None:
             rows.append(summarize(name, [run(scenario, config) for _ in range(args.repeats)]))
     halls = [run(random_hall(np.random.default_rng(seed)), config) for seed in range(args.halls)]
     rows.append(summarize(f"random_hall x{args.halls}", halls))
-    cpu = platform.processor() or platform.machine()
-    machine = f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    print(f"Hybrid A* planning time ({machine})")
+    machine = machine_info()
+    print(f"Hybrid A* planning time ({machine['cpu']}, {machine['cores']} cores, Python {machine['python']})")
     print_table(rows)
     if args.json:
         out = {"machine": machine, "planner": dataclasses.asdict(config.planner), "results": rows}

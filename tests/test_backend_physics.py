@@ -89,7 +89,8 @@ def test_straight_drive_keeps_formation(backend: PyBulletBackend) -> None:
     x0 = start_state(scenario)
     backend.reset(scenario, x0)
     trace = drive(backend, [0.5, 0.0, 0.5, 0.0], 10.0)
-    assert max(distance_error(m, 5) for m in trace) < TOLERANCE
+    # the break is at TOLERANCE; driving straight stays deep inside the couplings' free play
+    assert max(distance_error(m, 5) for m in trace) < 0.1 * TOLERANCE
     travelled = np.hypot(*(model.system_pose(trace[-1].state)[:2] - model.system_pose(x0)[:2]))
     assert 0.85 * 5.0 < travelled < 5.0 + 0.05  # a bit less than v t: the robots must first speed up
     heading = model.system_pose(trace[-1].state)[2]
@@ -283,7 +284,7 @@ def test_jacobian_transpose_matches_pybullet(backend: PyBulletBackend) -> None:
             np.testing.assert_allclose(links[geo.hinge1][4][:2], q[:2] + robot1_axial * e, atol=1e-5)
             f0, f1 = rng.normal(size=3) * 50, rng.normal(size=3) * 50
             ft = rng.normal(size=(n, 2)) * 20
-            tau = jacobian_transpose(geo, queue_yaw, axial, robot1_axial, tuple(f0), ft[:, 0], ft[:, 1], tuple(f1))
+            tau = jacobian_transpose(queue_yaw, axial, robot1_axial, tuple(f0), ft[:, 0], ft[:, 1], tuple(f1))
             expected = np.zeros(dof)
             loads = [(2, f0)] + [(3 + k, np.array([*ft[k], 0.0])) for k in range(n)] + [(geo.hinge1, f1)]
             for link, (fx, fy, tz) in loads:  # at each body's centre (PyBullet wants it in the link frame)

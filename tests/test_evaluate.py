@@ -11,9 +11,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+import baselines.evaluate
 from baselines.evaluate import evaluate, main, summarize
-from baselines.policy import load_controller_config
-from trolley_env.config import EnvConfig
+from baselines.policy import ControllerConfig, load_controller_config
+from trolley_env.config import ConfigError, EnvConfig
+from trolley_env.scenarios import MAX_QUEUE
 
 REPO = FilePath(__file__).resolve().parents[1]
 PANELS = ("path.png", "distance_error.png", "steering.png", "controls.png", "overview.png")
@@ -89,14 +91,62 @@ def test_bad_file_arguments_exit_with_a_message(tmp_path: FilePath, capsys: pyte
     assert "no such file" in capsys.readouterr().err
 
 
+def test_no_cbf_with_centralized_cbf_is_a_usage_error() -> None:
+    proc = run_cli("--scenario", "straight", "--no-cbf", "--centralized-cbf")
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert "error: argument --centralized-cbf: not allowed with argument --no-cbf" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("scenario", ["straight", "random"])
+@pytest.mark.parametrize("value", ["0", str(MAX_QUEUE + 1), "three"])
+def test_trolleys_outside_the_scenario_range_is_a_usage_error(
+    scenario: str, value: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--scenario", scenario, "--trolleys", value])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "error: argument --trolleys: must be an integer" in err and f"got {value}" in err.replace("'", "")
+    if value != "three":
+        assert f"in [1, {MAX_QUEUE}]" in err
+
+
+@pytest.mark.parametrize("trolleys", ["1", str(MAX_QUEUE)])
+def test_trolleys_the_scenario_accepts_are_passed_on(trolleys: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: dict[str, Any] = {}
+
+    def fake_evaluate(scenario: str, controller: ControllerConfig, env_config: EnvConfig, n: int | None, *_: Any) -> Any:
+        seen.update(trolleys=n, mode=controller.safety.mode, cbf=controller.safety.enable_cbf)
+        raise ConfigError("stop here")
+
+    monkeypatch.setattr(baselines.evaluate, "evaluate", fake_evaluate)
+    assert main(["--scenario", "straight", "--trolleys", trolleys, "--centralized-cbf"]) == 2
+    assert seen == {"trolleys": int(trolleys), "mode": "centralized", "cbf": True}
+
+
+def test_unwritable_json_exits_with_a_message(
+    tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(baselines.evaluate, "evaluate", lambda *args, **kwargs: [])
+    monkeypatch.setattr(baselines.evaluate, "summarize", lambda logs: {"success": True})
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    for target in (tmp_path, blocker / "result.json"):  # a folder; a path through a file
+        assert main(["--scenario", "straight", "--json", str(target)]) == 2
+        captured = capsys.readouterr()
+        assert captured.err.startswith(f"error: --json {target}: cannot write") and "Traceback" not in captured.err
+        assert captured.out == ""
+
+
 def test_switches_episodes_and_plots(tmp_path: FilePath, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "r.json"
-    argv = ["--scenario", "right_angle_mirror", "--trolleys", "3", "--no-cbf", "--centralized-cbf", "--episodes", "2"]
+    argv = ["--scenario", "right_angle_mirror", "--trolleys", "3", "--no-cbf", "--episodes", "2"]
     assert main([*argv, "--json", str(out), "--plot", str(tmp_path / "fig")]) == 0
     result = json.loads(out.read_text())
     assert_design_schema({**result, "timing_ms": {**result["timing_ms"], "cbf": {"median": 1, "p99": 1}}})
     assert result["timing_ms"]["cbf"] is None  # switched off
-    assert result["modules"] == {"clf": True, "cbf": False, "cbf_mode": "centralized"}
+    assert result["modules"] == {"clf": True, "cbf": False, "cbf_mode": "decentralized"}
     assert result["scenario"] == "right_angle_mirror_n3" and result["trolleys"] == 3
     assert result["episodes"] == 2 and len(result["per_episode"]) == 2
     assert result["steps"] == sum(e["steps"] for e in result["per_episode"])

@@ -87,14 +87,14 @@ class ChainGeometry:
         ``L_ref`` is shared evenly by the couplings (with one trolley there is no coupling, and
         robot 1 lands ``L_ref`` behind robot 0 along the line between the two given positions).
         """
-        x0, y0, th0, x1, y1, th1 = (float(v) for v in state)
-        psi = math.atan2(y0 - y1, x0 - x1)
+        x0, y0, th0, _, _, th1 = (float(v) for v in state)
+        psi = model.queue_yaw(state)
         q = np.zeros(self.n_joints)
         q[JOINT_X], q[JOINT_Y] = x0, y0
         q[JOINT_YAW0] = model.wrap_angle(th0 - math.pi)
         q[JOINT_HINGE0] = model.wrap_angle(psi - th0)
         if self.n_couplings:
-            extension = math.hypot(x0 - x1, y0 - y1) + self.robot1_offset
+            extension = model.distance(state) + self.robot1_offset
             q[4 : 4 + self.n_couplings] = -extension / self.n_couplings
         q[self.hinge1] = model.wrap_angle(th1 - psi)
         return q
@@ -286,7 +286,7 @@ class QueueDynamics:
             queue_rate + qd[geo.hinge1],
             self.dt,
         )
-        tau = jacobian_transpose(geo, queue_yaw, axial, s1, robot0, fx, fy, robot1)
+        tau = jacobian_transpose(queue_yaw, axial, s1, robot0, fx, fy, robot1)
         coupling = self.couplings.force
         for j in range(geo.n_couplings):
             tau[4 + j] += coupling(j, -q[4 + j], -qd[4 + j])
@@ -294,7 +294,6 @@ class QueueDynamics:
 
 
 def jacobian_transpose(
-    geometry: ChainGeometry,
     queue_yaw: float,
     trolley_axial: Sequence[float],
     robot1_axial: float,
@@ -306,7 +305,6 @@ def jacobian_transpose(
     """Map planar body loads to the chain's generalized forces, ``tau = J(q)^T F``, length N + 4.
 
     Args:
-        geometry: the chain layout.
         queue_yaw: yaw (rad) of the queue axis ``e`` (follower to leader).
         trolley_axial: ``N`` axial positions (m) of the trolley centres relative to robot 0 along ``e``.
         robot1_axial: axial position (m) of robot 1's rotation centre relative to robot 0.
