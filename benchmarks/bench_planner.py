@@ -2,7 +2,9 @@
 
 Each built-in scenario (and its mirror image) is planned ``--repeats`` times after one warm-up
 call; each random hall ``random_hall(np.random.default_rng(seed))`` for seeds ``0 .. --halls - 1``
-is planned once. Prints one row per built-in and one for all halls: success rate, median and max
+is planned once, and so is a dense hall of the same seed (10-14 pillars, 4-6 counters), which makes
+the search expand nodes rather than finish with one analytic shot. Prints one row per built-in and
+one per hall family: success rate, median and max
 wall time of ``plan`` (ms, map building included), median node expansions and path length.
 Targets (issue 2): median under 50 ms on each built-in, under 1 s on random halls.
 
@@ -81,6 +83,11 @@ def main() -> None:
             rows.append(summarize(name, [run(scenario, config) for _ in range(args.repeats)]))
     halls = [run(random_hall(np.random.default_rng(seed)), config) for seed in range(args.halls)]
     rows.append(summarize(f"random_hall x{args.halls}", halls))
+    dense = [
+        run(random_hall(np.random.default_rng(seed), n_pillars=(10, 14), n_counters=(4, 6)), config)
+        for seed in range(args.halls)
+    ]
+    rows.append(summarize(f"dense_hall x{args.halls}", dense))
     machine = machine_info()
     print(f"Hybrid A* planning time ({machine['cpu']}, {machine['cores']} cores, Python {machine['python']})")
     print_table(rows)
