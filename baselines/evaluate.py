@@ -1,7 +1,7 @@
 """Evaluate the reference policy (MPC -> DT-CLF -> CBF) on a scenario: the paper's metrics as JSON.
 
     python -m baselines.evaluate --scenario u_turn [--no-cbf | --centralized-cbf] [--no-clf]
-        [--trolleys N] [--seed K] [--episodes N] [--json FILE] [--plot DIR]
+        [--trolleys N] [--seed K] [--episodes N] [--json FILE] [--plot DIR] [--video FILE.gif]
         [--controller FILE] [--env-config FILE]
 
 Prints one JSON object (also written to ``--json FILE``) with the keys of DESIGN.md 5::
@@ -18,11 +18,15 @@ not hold: the CBF may undo the CLF's correction), ``within_safe_band`` (``|phi_i
 With ``--episodes N > 1`` the top-level values pool all episodes (``success``: all succeeded;
 ``termination``: the first failure's, else ``goal_reached``; ``steps``, ``sim_time_s``: totals) and
 ``episodes``, ``success_rate``, ``terminations`` and ``per_episode`` are added. ``--plot DIR`` writes the
-figure panels as PNG (:mod:`baselines.plots`).
+figure panels as PNG (:mod:`baselines.plots`). ``--video FILE.gif`` records the episode (the first one only
+with ``--episodes N > 1``) as the env's ``render_mode="rgb_array"`` frames, one after reset and one per
+control step, played at the env's ``render_fps``, and writes it as an animated GIF after the run
+(:mod:`baselines.video`); without it the env does not render.
 
 Bad input (an unknown scenario, a bad config, an unplannable scenario, a ``--json FILE`` that cannot be
-written) prints ``error: ...`` and exits 2; so do bad arguments (``--no-cbf`` with ``--centralized-cbf``,
-``--trolleys`` outside what a scenario accepts), with the usage line.
+written, a ``--video FILE`` that is not ``.gif`` or cannot be written) prints ``error: ...`` and exits 2;
+so do bad arguments (``--no-cbf`` with ``--centralized-cbf``, ``--trolleys`` outside what a scenario
+accepts), with the usage line.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ from tqdm import tqdm
 
 import trolley_env  # noqa: F401  (registers TrolleyQueue-v0)
 from baselines.policy import ControllerConfig, ReferencePolicy, load_controller_config
+from baselines.video import Recording, check_video_path, write_video
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.env import RANDOM_ATTEMPTS
@@ -123,9 +128,16 @@ def reset_env(env: gym.Env[Any, Any], seed: int, random_trolleys: int | None = N
 
 
 def run_episode(
-    env: gym.Env[Any, Any], policy: ReferencePolicy, seed: int, random_trolleys: int | None = None
+    env: gym.Env[Any, Any],
+    policy: ReferencePolicy,
+    seed: int,
+    random_trolleys: int | None = None,
+    frames: list[NDArray[np.uint8]] | None = None,
 ) -> EpisodeLog:
     """Reset ``env`` with ``seed``, run ``policy`` until the episode ends, and log it.
+
+    With ``frames``, ``env.render()`` (an ``rgb_array`` env) is appended to it after reset and after
+    every step (``T + 1`` frames).
 
     Raises:
         PlanningError: the scenario cannot be planned.
@@ -135,11 +147,15 @@ def run_episode(
     scenario: Scenario = info["scenario"]
     infos = [info]
     commands = []
+    if frames is not None:
+        frames.append(_frame(env))
     terminated = truncated = False
     while not (terminated or truncated):
         obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
         infos.append(info)
         commands.append(info["command"])
+        if frames is not None:
+            frames.append(_frame(env))
     assert policy.path is not None
     termination = info.get("termination", "time_limit" if truncated else "none")
     return EpisodeLog(
@@ -161,6 +177,14 @@ def run_episode(
         controller=policy.config,
         env_config=policy.env_config,
     )
+
+
+def _frame(env: gym.Env[Any, Any]) -> NDArray[np.uint8]:
+    """``env.render()`` of an ``rgb_array`` env."""
+    frame = env.render()
+    if frame is None:
+        raise BackendError(f"render() returned no frame (render_mode={env.render_mode!r}, expected 'rgb_array')")
+    return np.asarray(frame, dtype=np.uint8)
 
 
 def _stats(values: NDArray[Any] | Sequence[float]) -> dict[str, float] | None:
@@ -272,6 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, default=1, help="number of episodes")
     parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
     parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
+    parser.add_argument("--video", metavar="FILE", help="record the (first) episode as an animated GIF (.gif)")
     parser.add_argument("--controller", metavar="FILE", help="controller YAML (default: configs/controller.yaml)")
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the env defaults)")
     return parser
@@ -291,7 +316,9 @@ def _stdout_to_stderr() -> Iterator[None]:
         os.close(saved)
 
 
-def make_env(scenario: str, trolleys: int | None, env_config: EnvConfig) -> tuple[gym.Env[Any, Any], int | None]:
+def make_env(
+    scenario: str, trolleys: int | None, env_config: EnvConfig, render_mode: str | None = None
+) -> tuple[gym.Env[Any, Any], int | None]:
     """The env for ``scenario`` with ``trolleys``, and the trolley count random halls must be drawn with."""
     spec: str | Scenario = scenario
     if scenario != "random":
@@ -299,7 +326,7 @@ def make_env(scenario: str, trolleys: int | None, env_config: EnvConfig) -> tupl
         if trolleys is not None:
             spec = spec.with_trolleys(trolleys)
     with _stdout_to_stderr():
-        env = gym.make("TrolleyQueue-v0", scenario=spec, config=env_config)
+        env = gym.make("TrolleyQueue-v0", scenario=spec, config=env_config, render_mode=render_mode)
     return env, trolleys if scenario == "random" else None
 
 
@@ -311,16 +338,24 @@ def evaluate(
     seed: int = 0,
     episodes: int = 1,
     progress: bool = True,
+    recording: Recording | None = None,
 ) -> list[EpisodeLog]:
-    """Run ``episodes`` episodes of the reference policy on ``scenario`` and return their logs."""
+    """Run ``episodes`` episodes of the reference policy on ``scenario`` and return their logs.
+
+    With ``recording``, the env renders (``rgb_array``) and the first episode's frames and the env's
+    ``render_fps`` are stored in it; otherwise the env has no render mode.
+    """
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
-    env, random_trolleys = make_env(scenario, trolleys, env_config)
+    env, random_trolleys = make_env(scenario, trolleys, env_config, None if recording is None else "rgb_array")
     try:
         policy = ReferencePolicy(controller, env_config)
         quiet = not progress or episodes == 1
         bar = tqdm(range(episodes), desc=scenario, unit="episode", disable=quiet, file=sys.stderr)
-        return [run_episode(env, policy, seed + i, random_trolleys) for i in bar]
+        if recording is not None:
+            recording.fps = float(env.metadata["render_fps"])
+        frames = None if recording is None else recording.frames
+        return [run_episode(env, policy, seed + i, random_trolleys, frames if i == 0 else None) for i in bar]
     finally:
         env.close()
 
@@ -342,7 +377,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         controller = load_controller_config(args.controller).with_modules(
             clf=not args.no_clf, cbf=not args.no_cbf, centralized=args.centralized_cbf
         )
-        logs = evaluate(args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes)
+        video = None if args.video is None else check_video_path(args.video)  # a bad suffix fails before the run
+        recording = None if video is None else Recording()
+        logs = evaluate(
+            args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes, recording=recording
+        )
         result = summarize(logs)
         text = json.dumps(result, indent=2)
         if args.json:
@@ -352,6 +391,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             for i, log in enumerate(logs):
                 plot_episode(log, FilePath(args.plot) / (f"episode_{i:03d}" if len(logs) > 1 else ""))
+        if video is not None and recording is not None:  # both or neither
+            write_video(recording.frames, video, recording.fps)
     except (ConfigError, PlanningError, BackendError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -10,10 +10,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+from PIL import Image, ImageSequence
 
 import baselines.evaluate
 from baselines.evaluate import evaluate, main, summarize
 from baselines.policy import ControllerConfig, load_controller_config
+from baselines.video import Recording
 from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.scenarios import MAX_QUEUE
 
@@ -116,7 +118,9 @@ def test_trolleys_outside_the_scenario_range_is_a_usage_error(
 def test_trolleys_the_scenario_accepts_are_passed_on(trolleys: str, monkeypatch: pytest.MonkeyPatch) -> None:
     seen: dict[str, Any] = {}
 
-    def fake_evaluate(scenario: str, controller: ControllerConfig, env_config: EnvConfig, n: int | None, *_: Any) -> Any:
+    def fake_evaluate(
+        scenario: str, controller: ControllerConfig, env_config: EnvConfig, n: int | None, *_: Any, **__: Any
+    ) -> Any:
         seen.update(trolleys=n, mode=controller.safety.mode, cbf=controller.safety.enable_cbf)
         raise ConfigError("stop here")
 
@@ -169,3 +173,70 @@ def test_summary_statistics_are_those_of_the_absolute_distance_error() -> None:
     np.testing.assert_allclose(result["phi_max_deg"], np.degrees(np.max(np.abs(log.phi[1:]), axis=0)))
     np.testing.assert_allclose(log.commands, log.records["u_safe"], atol=1e-6)  # the env applied u_safe
     assert result["within_safe_band"] and result["fallbacks"]["mpc_fallback"] == 0
+
+
+def short_scenario(tmp_path: FilePath) -> FilePath:
+    """A 2 m straight run with one trolley: a few dozen control steps."""
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(
+        "name: short\ntrolleys: 1\nstart: [0.0, 0.0, 0.0]\ngoal: [2.0, 0.0, 0.0]\n"
+        "map:\n  bounds: [-2.0, -2.0, 4.5, 2.0]\n  obstacles: []\n"
+    )
+    return scenario
+
+
+def test_video_records_the_episode_as_a_gif(tmp_path: FilePath) -> None:
+    out = tmp_path / "sub" / "short.gif"
+    proc = run_cli("--scenario", str(short_scenario(tmp_path)), "--video", str(out))
+    assert proc.returncode == 0, proc.stderr
+    steps = json.loads(proc.stdout)["steps"]
+    render = EnvConfig().render
+    with Image.open(out) as gif:
+        assert gif.format == "GIF" and gif.size == (render.width, render.height)
+        assert gif.n_frames > 5
+        frames = [np.asarray(frame.convert("RGB")) for frame in ImageSequence.Iterator(gif)]
+        durations = [frame.info["duration"] for frame in ImageSequence.Iterator(gif)]
+    assert all(frame.shape == (render.height, render.width, 3) for frame in frames)
+    assert not np.array_equal(frames[0], frames[-1])  # the robots moved
+    # one frame at reset and one per step, at render_fps = 10 (identical neighbours are merged by the GIF)
+    assert sum(durations) == 100 * (steps + 1)
+
+
+def test_without_video_the_env_does_not_render(tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch) -> None:
+    modes: list[str | None] = []
+    make_env = baselines.evaluate.make_env
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        env, trolleys = make_env(*args, **kwargs)
+        modes.append(env.render_mode)
+        return env, trolleys
+
+    monkeypatch.setattr(baselines.evaluate, "make_env", spy)
+    assert main(["--scenario", str(short_scenario(tmp_path))]) == 0
+    recording = Recording()
+    evaluate(str(short_scenario(tmp_path)), load_controller_config(), EnvConfig(), episodes=2, recording=recording)
+    assert modes == [None, "rgb_array"]
+    assert recording.fps == 10.0 and 5 < len(recording.frames) < 100  # the first episode only
+
+
+def test_bad_video_file_exits_with_a_message(
+    tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def fake_evaluate(*args: Any, recording: Recording | None = None, **kwargs: Any) -> list[Any]:
+        assert recording is not None
+        recording.frames.append(np.zeros((4, 6, 3), np.uint8))
+        return []
+
+    monkeypatch.setattr(baselines.evaluate, "evaluate", fake_evaluate)
+    monkeypatch.setattr(baselines.evaluate, "summarize", lambda logs: {"success": True})
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    cases = {
+        tmp_path / "out.mp4": "unsupported format '.mp4'",
+        blocker / "out.gif": "cannot write",  # a path through a file
+    }
+    for target, message in cases.items():
+        assert main(["--scenario", "straight", "--video", str(target)]) == 2
+        captured = capsys.readouterr()
+        assert captured.err.startswith(f"error: --video {target}: {message}"), captured.err
+        assert "Traceback" not in captured.err and captured.out == ""
