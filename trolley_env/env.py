@@ -126,7 +126,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.metadata = {**self.metadata, "render_fps": self.config.control_hz}
         self._random = scenario == "random"
         self._scenario: Scenario | None = None if self._random else load_scenario(scenario)
-        self._plans: dict[Scenario, Path] = {}
+        self._cached_plan: tuple[Scenario, Path] | None = None  # a fixed scenario plans once
         limits = self.config.limits
         self._scale = np.array([limits.v_max, limits.w_max, limits.v_max, limits.w_max])
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
@@ -139,7 +139,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._obs_low = self.observation_space.low.astype(float)
         self._obs_high = self.observation_space.high.astype(float)
         self._prev_action = np.zeros(4)
-        self._current: Scenario = self._scenario or load_scenario("straight")
+        self._current: Scenario | None = None  # the episode's scenario, set at reset
         self._l_ref = 0.0
         self._steps = 0
         self._max_steps = 0
@@ -246,9 +246,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _scenario_and_path(self) -> tuple[Scenario, Path]:
         if not self._random:
             assert self._scenario is not None
-            if self._scenario not in self._plans:
-                self._plans = {self._scenario: plan(self._scenario, self.config)}
-            return self._scenario, self._plans[self._scenario]
+            if self._cached_plan is None or self._cached_plan[0] != self._scenario:
+                self._cached_plan = (self._scenario, plan(self._scenario, self.config))
+            return self._cached_plan
         errors = []
         for _ in range(RANDOM_ATTEMPTS):
             scenario = random_hall(self.np_random)
@@ -277,16 +277,16 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         )
 
     def _termination(self) -> str | None:
-        snap, term = self._snapshot, self.config.termination
-        assert snap is not None and self._measurement is not None
+        snap, term, scenario = self._snapshot, self.config.termination, self._current
+        assert snap is not None and self._measurement is not None and scenario is not None
         if self._measurement.collision:
             return "collision"
         if abs(snap.l_error) > term.distance_tolerance:
             return "distance_break"
         if np.max(np.abs(snap.phi)) > math.radians(term.angle_limit_deg):
             return "angle_break"
-        goal = self._current.goal
-        if math.hypot(snap.pose[0] - goal[0], snap.pose[1] - goal[1]) <= self._current.goal_radius:
+        goal = scenario.goal
+        if math.hypot(snap.pose[0] - goal[0], snap.pose[1] - goal[1]) <= scenario.goal_radius:
             return "goal_reached"
         return None
 
@@ -327,6 +327,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _observation(self) -> NDArray[np.float32]:
         snap, m, progress, path = self._snapshot, self._measurement, self._progress, self._path
         assert snap is not None and m is not None and progress is not None and path is not None
+        assert self._current is not None
         cfg, pose, goal = self.config, snap.pose, self._current.goal
         c, s = math.cos(pose[2]), math.sin(pose[2])
         gx, gy = goal[0] - pose[0], goal[1] - pose[1]
