@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from baselines.mpc import MpcConfig, MpcResult, MpcTracker
 from trolley_env import model
-from trolley_env.config import ConfigError, EnvConfig, from_dict, read_yaml
+from trolley_env.config import EnvConfig, load_yaml_config
 from trolley_env.planning import Path, plan_with_stats
 from trolley_env.safety import SafetyConfig, SafetyReport, certify
 
@@ -95,15 +95,9 @@ def load_controller_config(
     Raises:
         ConfigError: unknown key, wrong type or invalid value, named by its dotted path.
     """
-    if isinstance(source, ControllerConfig):
-        return source
     if isinstance(source, Mapping):
-        return from_dict(ControllerConfig, dict(source))
-    path = default_controller_path() if source is None else FilePath(source)
-    try:
-        return from_dict(ControllerConfig, read_yaml(path))
-    except ConfigError as err:
-        raise ConfigError(f"{path}: {err}") from None
+        source = dict(source)
+    return load_yaml_config(ControllerConfig, default_controller_path() if source is None else source)
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,8 +173,7 @@ class ReferencePolicy:
     ) -> None:
         self.env_config = env_config or EnvConfig()
         self.config = load_controller_config(config).for_env(self.env_config)
-        lim = self.env_config.limits
-        self._scale = np.array([lim.v_max, lim.w_max, lim.v_max, lim.w_max])
+        self._scale = np.array(self.env_config.limits.command_scale)
         self.tracker = MpcTracker(self.config.mpc, model.reference_distance(5))
         self.records: list[StepRecord] = []
         self.counts: Counter[str] = Counter()

@@ -69,6 +69,9 @@ def test_unknown_or_bad_keys_name_the_field(tmp_path: FilePath) -> None:
         load_controller_config({"safety": {"mode": "distributed"}})
     with pytest.raises(ConfigError, match="safety.gamma"):
         load_controller_config({"safety": {"gamma": -1.0}})
+    with pytest.raises(ConfigError, match="no such file") as err:
+        load_controller_config(tmp_path / "missing.yaml")
+    assert str(err.value).count("missing.yaml") == 1  # the path is named once
 
 
 def test_for_env_takes_dt_and_limits_from_the_env() -> None:

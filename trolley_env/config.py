@@ -98,6 +98,11 @@ class LimitsConfig:
     def __post_init__(self) -> None:
         check_positive(self, "v_max", "w_max")
 
+    @property
+    def command_scale(self) -> tuple[float, float, float, float]:
+        """What a normalised action ``[-1, 1]^4`` is multiplied by: ``(v_max, w_max, v_max, w_max)``."""
+        return (self.v_max, self.w_max, self.v_max, self.w_max)
+
 
 @dataclass(frozen=True)
 class PhysicsConfig:
@@ -350,19 +355,27 @@ def read_yaml(path: str | Path) -> Any:
         raise ConfigError(f"{path}: invalid YAML: {err}") from None
 
 
-def load_config(source: str | Path | dict[str, Any] | EnvConfig | None = None) -> EnvConfig:
-    """An :class:`EnvConfig` from a YAML path, a mapping, an existing config, or defaults (None)."""
+def load_yaml_config(cls: type[T], source: str | Path | dict[str, Any] | T | None = None) -> T:
+    """A ``cls`` config from a YAML path, a mapping, an existing ``cls``, or its defaults (None).
+
+    Strict like :func:`from_dict`; errors from a file name the file once.
+    """
     if source is None:
-        return EnvConfig()
-    if isinstance(source, EnvConfig):
+        return cls()
+    if isinstance(source, cls):
         return source
     if isinstance(source, dict):
-        return from_dict(EnvConfig, source)
+        return from_dict(cls, source)
     data = read_yaml(source)  # its errors name the file already
     try:
-        return from_dict(EnvConfig, data)
+        return from_dict(cls, data)
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}") from None
+
+
+def load_config(source: str | Path | dict[str, Any] | EnvConfig | None = None) -> EnvConfig:
+    """An :class:`EnvConfig` from a YAML path, a mapping, an existing config, or defaults (None)."""
+    return load_yaml_config(EnvConfig, source)
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
