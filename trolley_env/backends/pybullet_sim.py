@@ -49,6 +49,7 @@ import logging
 import math
 import os
 import sys
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -65,6 +66,20 @@ from trolley_env.scenarios import MapSpec, Scenario
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """Send what C code prints on file descriptor 1 to stderr, so a program's stdout stays its own."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _display_available() -> bool:
@@ -106,7 +121,8 @@ class PyBulletBackend:
         if gui and not self.gui_open:
             # PyBullet would print "cannot connect to X server" and exit the whole process.
             _LOG.warning("no display (DISPLAY is not set): the PyBullet GUI is off, simulating headless")
-        self._client = BulletClient(pybullet.GUI if self.gui_open else pybullet.DIRECT)
+        with _stdout_to_stderr():  # PyBullet prints "argv[0]=" on stdout at connect
+            self._client = BulletClient(pybullet.GUI if self.gui_open else pybullet.DIRECT)
         self._world: tuple[MapSpec, int] | None = None
         self._body = -1
         self._geometry: ChainGeometry | None = None
