@@ -32,12 +32,10 @@ accepts), with the usage line.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import os
 import sys
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 from typing import Any
@@ -52,9 +50,8 @@ from baselines.policy import ControllerConfig, ReferencePolicy, load_controller_
 from baselines.video import Recording, check_video_path, write_video
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
-from trolley_env.env import RANDOM_ATTEMPTS
 from trolley_env.planning import Path, PlanningError
-from trolley_env.scenarios import MAX_QUEUE, Scenario, load_scenario, random_hall
+from trolley_env.scenarios import MAX_QUEUE, RandomHalls, Scenario, load_scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -107,31 +104,10 @@ class EpisodeLog:
         return len(self.commands)
 
 
-def reset_env(env: gym.Env[Any, Any], seed: int, random_trolleys: int | None = None) -> tuple[Any, dict[str, Any]]:
-    """``env.reset(seed=seed)``; with ``random_trolleys``, on a random hall with that many trolleys.
-
-    The env's own ``scenario="random"`` draws the trolley count; here halls are drawn from ``seed`` until
-    one is plannable (at most ``RANDOM_ATTEMPTS``).
-    """
-    if random_trolleys is None:
-        return env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    message = ""
-    for _ in range(RANDOM_ATTEMPTS):
-        try:
-            return env.reset(seed=seed, options={"scenario": random_hall(rng, random_trolleys)})
-        except PlanningError as err:
-            message = str(err)
-    raise PlanningError(
-        f"no plannable random hall with {random_trolleys} trolleys in {RANDOM_ATTEMPTS} draws; last: {message}"
-    )
-
-
 def run_episode(
     env: gym.Env[Any, Any],
     policy: ReferencePolicy,
     seed: int,
-    random_trolleys: int | None = None,
     frames: list[NDArray[np.uint8]] | None = None,
 ) -> EpisodeLog:
     """Reset ``env`` with ``seed``, run ``policy`` until the episode ends, and log it.
@@ -142,7 +118,7 @@ def run_episode(
     Raises:
         PlanningError: the scenario cannot be planned.
     """
-    obs, info = reset_env(env, seed, random_trolleys)
+    obs, info = env.reset(seed=seed)
     policy.reset(info, env, plan=True)
     scenario: Scenario = info["scenario"]
     infos = [info]
@@ -302,32 +278,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-@contextlib.contextmanager
-def _stdout_to_stderr() -> Iterator[None]:
-    """Send what C code prints on file descriptor 1 to stderr (PyBullet's ``argv[0]=`` at connect), so
-    stdout carries only the JSON."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        os.dup2(2, 1)
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
 def make_env(
     scenario: str, trolleys: int | None, env_config: EnvConfig, render_mode: str | None = None
-) -> tuple[gym.Env[Any, Any], int | None]:
-    """The env for ``scenario`` with ``trolleys``, and the trolley count random halls must be drawn with."""
-    spec: str | Scenario = scenario
-    if scenario != "random":
+) -> gym.Env[Any, Any]:
+    """The env for ``scenario`` (a name, a file or ``random``) with ``trolleys`` (None: the scenario's)."""
+    spec: Scenario | RandomHalls
+    if scenario == "random":
+        spec = RandomHalls(trolleys)
+    else:
         spec = load_scenario(scenario)
         if trolleys is not None:
             spec = spec.with_trolleys(trolleys)
-    with _stdout_to_stderr():
-        env = gym.make("TrolleyQueue-v0", scenario=spec, config=env_config, render_mode=render_mode)
-    return env, trolleys if scenario == "random" else None
+    return gym.make("TrolleyQueue-v0", scenario=spec, config=env_config, render_mode=render_mode)
 
 
 def evaluate(
@@ -347,7 +309,7 @@ def evaluate(
     """
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
-    env, random_trolleys = make_env(scenario, trolleys, env_config, None if recording is None else "rgb_array")
+    env = make_env(scenario, trolleys, env_config, None if recording is None else "rgb_array")
     try:
         policy = ReferencePolicy(controller, env_config)
         quiet = not progress or episodes == 1
@@ -355,7 +317,7 @@ def evaluate(
         if recording is not None:
             recording.fps = float(env.metadata["render_fps"])
         frames = None if recording is None else recording.frames
-        return [run_episode(env, policy, seed + i, random_trolleys, frames if i == 0 else None) for i in bar]
+        return [run_episode(env, policy, seed + i, frames if i == 0 else None) for i in bar]
     finally:
         env.close()
 

@@ -16,7 +16,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.config import ConfigError
 from trolley_env.planning import Path as RefPath
-from trolley_env.scenarios import builtin_names, load_scenario
+from trolley_env.model import reference_distance
+from trolley_env.scenarios import RandomHalls, builtin_names, load_scenario
 
 SCENARIOS = builtin_names() + ["random"]
 
@@ -222,6 +223,20 @@ def test_bad_config_and_scenario_fail_at_make() -> None:
         make("straight", render_mode="ascii")
 
 
+def test_random_halls_with_a_fixed_queue_length() -> None:
+    env = make(RandomHalls(trolleys=4))
+    names = set()
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        assert info["scenario"].trolleys == 4
+        assert env.unwrapped.reference_distance == pytest.approx(reference_distance(4))
+        names.add(info["scenario"].name)
+    env.close()
+    assert len(names) == 3
+    with pytest.raises(ConfigError, match="trolleys"):
+        RandomHalls(trolleys=0)
+
+
 def test_random_scenarios_vary() -> None:
     env = make("random")
     seen = set()
@@ -231,3 +246,12 @@ def test_random_scenarios_vary() -> None:
         assert info["path"].length > 1.0
     env.close()
     assert len(seen) == 4
+
+
+def test_making_an_env_prints_nothing_on_stdout(capfd: pytest.CaptureFixture[str]) -> None:
+    """PyBullet's connect message goes to stderr: a tool printing JSON on stdout keeps it clean."""
+    env = make("straight")
+    env.reset(seed=0)
+    env.close()
+    out, _ = capfd.readouterr()
+    assert out == ""

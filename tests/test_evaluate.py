@@ -17,6 +17,7 @@ from baselines.evaluate import evaluate, main, summarize
 from baselines.policy import ControllerConfig, load_controller_config
 from baselines.video import Recording
 from trolley_env.config import ConfigError, EnvConfig
+from trolley_env.model import reference_distance
 from trolley_env.scenarios import MAX_QUEUE
 
 REPO = FilePath(__file__).resolve().parents[1]
@@ -207,9 +208,9 @@ def test_without_video_the_env_does_not_render(tmp_path: FilePath, monkeypatch: 
     make_env = baselines.evaluate.make_env
 
     def spy(*args: Any, **kwargs: Any) -> Any:
-        env, trolleys = make_env(*args, **kwargs)
+        env = make_env(*args, **kwargs)
         modes.append(env.render_mode)
-        return env, trolleys
+        return env
 
     monkeypatch.setattr(baselines.evaluate, "make_env", spy)
     assert main(["--scenario", str(short_scenario(tmp_path))]) == 0
@@ -240,3 +241,14 @@ def test_bad_video_file_exits_with_a_message(
         captured = capsys.readouterr()
         assert captured.err.startswith(f"error: --video {target}: {message}"), captured.err
         assert "Traceback" not in captured.err and captured.out == ""
+
+
+def test_random_halls_with_a_fixed_queue_length(tmp_path: FilePath, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "random.json"
+    assert main(["--scenario", "random", "--trolleys", "4", "--episodes", "2", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out) == result  # stdout carries only the JSON
+    assert result["trolleys"] == 4 and result["l_ref_m"] == pytest.approx(reference_distance(4))
+    names = [episode["scenario"] for episode in result["per_episode"]]
+    assert len(set(names)) == 2 and all(name.startswith("random_hall") for name in names)
+    assert all(episode["trolleys"] == 4 for episode in result["per_episode"])

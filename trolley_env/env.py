@@ -17,7 +17,7 @@ from trolley_env import model
 from trolley_env.backends.base import Backend, Measurement
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.planning import Path, PlanningError, plan
-from trolley_env.scenarios import Scenario, load_scenario, random_hall
+from trolley_env.scenarios import RandomHalls, Scenario, load_scenario, random_hall
 from trolley_env.tracking import PathErrors, PathProgress
 
 #: How many random halls ``scenario="random"`` draws before giving up on a plannable one.
@@ -104,7 +104,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     * ``scenario``: a built-in name (``straight``, ``right_angle``, ``u_turn``, each also with
       ``_mirror``), a YAML path, a :class:`Scenario`, or ``"random"`` for a new seeded airport hall
-      at every reset. ``reset(options={"scenario": ...})`` switches scenario.
+      at every reset (``RandomHalls(trolleys=N)`` fixes the queue length).
+      ``reset(options={"scenario": ...})`` switches scenario.
     * ``render_mode``: ``None``, ``"rgb_array"`` (H x W x 3 uint8 frames) or ``"human"`` (PyBullet GUI).
     * ``config``: an :class:`~trolley_env.config.EnvConfig`, a mapping, or a YAML path.
     * ``backend``: a factory ``(config, render_mode) -> Backend``; PyBullet by default.
@@ -114,7 +115,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def __init__(
         self,
-        scenario: str | FilePath | Scenario = "straight",
+        scenario: str | FilePath | Scenario | RandomHalls = "straight",
         render_mode: str | None = None,
         config: EnvConfig | dict[str, Any] | str | FilePath | None = None,
         backend: BackendFactory | None = None,
@@ -124,11 +125,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.config = load_config(config)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.config.control_hz}
-        self._random = scenario == "random"
-        self._scenario: Scenario | None = None if self._random else load_scenario(scenario)
+        self._scenario: Scenario | RandomHalls = _scenario_spec(scenario)
         self._cached_plan: tuple[Scenario, Path] | None = None  # a fixed scenario plans once
-        limits = self.config.limits
-        self._scale = np.array([limits.v_max, limits.w_max, limits.v_max, limits.w_max])
+        self._scale = np.array(self.config.limits.command_scale)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self.observation_space = self._make_observation_space()
         self._backend = (backend or _default_backend)(self.config, render_mode)
@@ -171,9 +170,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
         if "scenario" in options:
-            # Load first: a bad scenario raises and leaves the env as it was.
-            new = None if options["scenario"] == "random" else load_scenario(options["scenario"])
-            self._random, self._scenario = new is None, new
+            self._scenario = _scenario_spec(options["scenario"])  # a bad one raises, leaving the env as it was
         scenario, path = self._scenario_and_path()
         self._current = scenario
         self._l_ref = model.reference_distance(scenario.trolleys)
@@ -244,14 +241,14 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return self._l_ref
 
     def _scenario_and_path(self) -> tuple[Scenario, Path]:
-        if not self._random:
-            assert self._scenario is not None
-            if self._cached_plan is None or self._cached_plan[0] != self._scenario:
-                self._cached_plan = (self._scenario, plan(self._scenario, self.config))
+        spec = self._scenario
+        if isinstance(spec, Scenario):
+            if self._cached_plan is None or self._cached_plan[0] != spec:
+                self._cached_plan = (spec, plan(spec, self.config))
             return self._cached_plan
         errors = []
         for _ in range(RANDOM_ATTEMPTS):
-            scenario = random_hall(self.np_random)
+            scenario = random_hall(self.np_random, spec.trolleys)
             try:
                 return scenario, plan(scenario, self.config)
             except PlanningError as err:
@@ -346,6 +343,13 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         ahead = progress.lookahead(pose, cfg.observation.lookahead_points, cfg.observation.lookahead_spacing)
         obs = np.concatenate([head, ahead.ravel()])
         return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
+
+
+def _scenario_spec(spec: str | FilePath | Scenario | RandomHalls) -> Scenario | RandomHalls:
+    """``"random"`` and :class:`RandomHalls` as random halls, anything else through :func:`load_scenario`."""
+    if isinstance(spec, RandomHalls):
+        return spec
+    return RandomHalls() if spec == "random" else load_scenario(spec)
 
 
 @dataclass(frozen=True)

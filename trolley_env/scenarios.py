@@ -133,6 +133,21 @@ class Scenario:
         return out
 
 
+@dataclass(frozen=True)
+class RandomHalls:
+    """Not one scenario but a family: a new :func:`random_hall` at every reset of the env.
+
+    ``trolleys`` fixes the queue length (None: uniform in 3..8). ``scenario="random"`` means
+    ``RandomHalls()``.
+    """
+
+    trolleys: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.trolleys is not None and not (isinstance(self.trolleys, int) and 1 <= self.trolleys <= MAX_QUEUE):
+            raise ConfigError(f"trolleys: must be an integer in [1, {MAX_QUEUE}] or None, got {self.trolleys!r}")
+
+
 def _numbers(value: Any, n: int, name: str) -> tuple[float, ...]:
     ok = isinstance(value, (list, tuple)) and len(value) == n
     ok = ok and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
