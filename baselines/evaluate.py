@@ -211,7 +211,14 @@ def _metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
         },
         "fallbacks": {
             key: int(counts[key])
-            for key in ("mpc_fallback", "mpc_solver_rescue", "clf_infeasible", "cbf_infeasible", "stop_fallback")
+            for key in (
+                "mpc_fallback",
+                "mpc_solver_rescue",
+                "clf_infeasible",
+                "cbf_infeasible",
+                "cbf_split_fallback",
+                "stop_fallback",
+            )
         },
     }
 

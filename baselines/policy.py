@@ -161,7 +161,7 @@ class ReferencePolicy:
         tracker: the :class:`~baselines.mpc.MpcTracker` (built once; ~50 ms).
         records: the current episode's :class:`StepRecord` s, one per :meth:`act`.
         counts: event counters of the episode (``mpc_fallback``, ``mpc_solver_rescue``, ``clf_infeasible``,
-            ``cbf_infeasible``, ``stop_fallback``), reset by :meth:`reset`.
+            ``cbf_infeasible``, ``cbf_split_fallback``, ``stop_fallback``), reset by :meth:`reset`.
         path, l_ref: the reference path and distance (m) of the current episode.
         planner_ms: wall time (ms) of this policy's own planning call at :meth:`reset` (``plan=True``), else None.
     """
@@ -266,6 +266,8 @@ class ReferencePolicy:
             self.counts["clf_infeasible"] += 1
         if self.config.safety.enable_cbf and not report.cbf_feasible:
             self.counts["cbf_infeasible"] += 1
+        if report.cbf_fallback:
+            self.counts["cbf_split_fallback"] += 1
 
     def _stop(
         self, start: float, state: FloatArray, reason: str, result: MpcResult | None = None

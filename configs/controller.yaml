@@ -31,6 +31,7 @@ safety:
   r_cbf: [10.0, 1.0, 10.0, 1.0]
   eta: [[1.0, 1.0], [1.0, 1.0]]   # decentralized split weights (eqs. 30-32): equal halves
   mode: decentralized             # or centralized (eq. 27); --centralized-cbf
+  split_fallback: centralized     # a robot's share infeasible but the constraints not: centralized QP that step
   enable_clf: true                # --no-clf
   enable_cbf: true                # --no-cbf
   tolerance: 1.0e-9

@@ -32,13 +32,13 @@ termination:
   distance_tolerance: 0.05
   angle_limit_deg: 60.0
   time_limit_s: null
-reward:
-  progress: 1.0
-  tracking: 0.5
-  heading: 0.2
-  formation: 1.0
-  effort: 0.02
-  success: 20.0
+reward:                 # why each weight is what it is: README, "Reward"
+  progress: 1.0         # 1 per step at full speed along the path
+  tracking: 0.05        # 1/m^2: 1 m off the path costs 5% of full-speed progress
+  heading: 0.05         # 1/rad^2
+  formation: 0.2        # on (L_err / 5 cm)^2 + mean (phi / 60 deg)^2
+  effort: 0.01
+  success: 50.0
   failure: 20.0
 observation:
   lookahead_points: 5

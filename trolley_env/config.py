@@ -135,13 +135,13 @@ class TerminationConfig:
 class RewardConfig:
     """Weights of the reward terms; each term is reported separately in ``info['reward_terms']``."""
 
-    progress: float = 1.0  #: per metre of path progress, scaled by 1 / (v_max dt) (-)
-    tracking: float = 0.5  #: penalty weight on squared lateral error (1/m^2)
-    heading: float = 0.2  #: penalty weight on squared heading error (1/rad^2)
-    formation: float = 1.0  #: penalty weight on normalised squared distance and angle errors
-    effort: float = 0.02  #: penalty weight on the squared normalised action
-    success: float = 20.0  #: bonus when the goal is reached
-    failure: float = 20.0  #: penalty when the formation breaks or the system collides
+    progress: float = 1.0  #: per metre of path progress, scaled by 1 / (v_max dt): 1 per step at full speed (-)
+    tracking: float = 0.05  #: penalty weight on squared lateral error (1/m^2)
+    heading: float = 0.05  #: penalty weight on squared heading error (1/rad^2)
+    formation: float = 0.2  #: penalty weight on normalised squared distance and angle errors (-)
+    effort: float = 0.01  #: penalty weight on the squared normalised action (-)
+    success: float = 50.0  #: bonus when the goal is reached (-)
+    failure: float = 20.0  #: penalty when the formation breaks or the system collides (-)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -315,6 +315,9 @@ def _convert(value: Any, hint: Any, name: str) -> Any:
     if hint is str:
         check_field(isinstance(value, str), name, f"must be a string, got {value!r}")
         return value
+    if origin is dict:  # a free-form mapping (e.g. keyword arguments checked by their consumer)
+        check_field(isinstance(value, dict), name, f"must be a mapping, got {value!r}")
+        return dict(value)
     if origin is tuple:
         args = typing.get_args(hint)
         check_field(isinstance(value, (list, tuple)), name, f"must be a list, got {value!r}")

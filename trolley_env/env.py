@@ -26,6 +26,23 @@ RANDOM_ATTEMPTS = 20
 BackendFactory = Callable[[EnvConfig, "str | None"], Backend]
 
 
+@dataclass(frozen=True, eq=False)
+class Command:
+    """A physical travel-frame command ``[v0, w0, v1, w1]`` (m/s, rad/s), shape ``(4,)``, float64.
+
+    ``env.step(Command(u))`` applies ``u`` exactly, with no round trip through the float32 normalised
+    action: what a safety filter certified is what the backend receives. Entries outside the limits
+    are clipped (and flagged, as for normalised actions); non-finite or wrong-shaped ``u`` raise
+    ``ValueError``. :class:`~trolley_env.wrappers.SafetyShield` steps its env this way; wrappers between
+    the shield and the env must pass the action through unchanged.
+    """
+
+    u: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "u", model.finite_vector(self.u, 4, "Command.u [v0, w0, v1, w1]"))
+
+
 def _default_backend(config: EnvConfig, render_mode: str | None) -> Backend:
     from trolley_env.backends.pybullet_sim import PyBulletBackend
 
@@ -56,7 +73,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | 3 | follower yaw rate ``w1`` | rad/s | 1.0 |
 
     Out-of-range actions are clipped (``info["action_clipped"]``); non-finite or wrong-shaped
-    actions raise ``ValueError``.
+    actions raise ``ValueError``. ``step(Command(u))`` takes a physical float64 command instead
+    (:class:`Command`), applied exactly: the safety shield uses it.
 
     ## Observation Space
     ``Box((16 + 4 K,), float32)`` with ``K = config.observation.lookahead_points`` (36 by default);
@@ -189,13 +207,17 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return self._observation(), info
 
     def step(
-        self, action: NDArray[np.float32]
+        self, action: NDArray[np.float32] | Command
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         if self._snapshot is None:
             raise RuntimeError("call reset() before step()")
-        a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
-        clipped = np.clip(a, -1.0, 1.0)
-        command = clipped * self._scale
+        if isinstance(action, Command):  # physical, applied exactly (inside the limits)
+            command = np.clip(action.u, -self._scale, self._scale)
+            a, clipped = action.u / self._scale, command / self._scale
+        else:
+            a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
+            clipped = np.clip(a, -1.0, 1.0)
+            command = clipped * self._scale
         s_before = self._snapshot.errors.s
         self._measurement = self._backend.step(command)
         self._steps += 1
@@ -206,7 +228,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         terminated = termination is not None
         truncated = not terminated and self._steps >= self._max_steps
         info = self._info(termination)
-        info.update(reward_terms=terms, action_clipped=bool(np.any(clipped != a)), command=command)
+        info.update(reward_terms=terms, action_clipped=bool(np.any(clipped != a)), command=command.copy())
         if self.render_mode == "human":
             self.render()
         return self._observation(), float(sum(terms.values())), terminated, truncated, info

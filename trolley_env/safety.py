@@ -21,7 +21,10 @@
 
 The CBF may undo the CLF's correction: the report gives both constraints' values for the final command.
 Infeasibility never raises: each stage returns its least-violating command (the CLF band widened to the
-nearest reachable ``e_{k+1}``, a uniform slack on the CBF rows), inside the bounds, and flags it. Inputs that
+nearest reachable ``e_{k+1}``, a uniform slack on the CBF rows), inside the bounds, and flags it. The
+decentralized CBF tells two infeasibilities apart (``report.cbf_infeasibility``): ``"split"``, a robot's
+share cannot be met although the centralized constraints can (the centralized QP then decides the step,
+``split_fallback="centralized"``, the default), and ``"constraint"``, the rows cannot be met together. Inputs that
 are not finite or have the wrong shape raise ``ValueError`` naming the argument.
 
 All model formulas come from :mod:`trolley_env.model`; this module only assembles and solves.
@@ -50,6 +53,7 @@ if TYPE_CHECKING:
 
 FloatArray = NDArray[np.float64]
 MODES = ("decentralized", "centralized")
+SPLIT_FALLBACKS = ("centralized", "least_violating")
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,11 @@ class SafetyConfig:
     #: eta[i][k] / (eta[i][0] + eta[i][1]) of gamma h_i; default equal halves
     eta: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 1.0), (1.0, 1.0))
     mode: str = "decentralized"  #: 'decentralized' (eq. 33, one QP per robot) or 'centralized' (eq. 27)
+    #: what the decentralized CBF does when a robot's share is infeasible although the constraints together
+    #: are not (a split infeasibility, e.g. phi0 = 55 deg with the follower aligned: the follower's columns of
+    #: the leader's row are zero, yet it gets a share of a negative right-hand side): 'centralized' solves the
+    #: centralized QP for that step; 'least_violating' keeps each robot's least-violating command
+    split_fallback: str = "centralized"
     enable_clf: bool = True  #: run the DT-CLF stage
     enable_cbf: bool = True  #: run the CBF stage
     tolerance: float = 1e-9  #: feasibility tolerance on e (m^2) and on the CBF rows (rad^2/s)
@@ -79,6 +88,11 @@ class SafetyConfig:
         check_field(self.c <= 1.0, "c", f"must be in (0, 1], got {self.c!r}")
         check_field(self.phi_max_deg < 180.0, "phi_max_deg", f"must be below 180 deg, got {self.phi_max_deg!r}")
         check_field(self.mode in MODES, "mode", f"must be one of {', '.join(MODES)}, got {self.mode!r}")
+        check_field(
+            self.split_fallback in SPLIT_FALLBACKS,
+            "split_fallback",
+            f"must be one of {', '.join(SPLIT_FALLBACKS)}, got {self.split_fallback!r}",
+        )
         for name, size in (("r_clf", 2), ("r_cbf", 4)):
             values = getattr(self, name)
             check_field(len(values) == size, name, f"must have {size} entries, got {len(values)}")
@@ -144,6 +158,10 @@ class SafetyReport:
     cbf_active: tuple[bool, bool]  #: constraint i (or a robot's share of it) binds in the CBF solution
     clf_feasible: bool  #: the DT-CLF condition can be met within the bounds (else least-violating)
     cbf_feasible: bool  #: the CBF QP(s) were feasible (decentralized: both robots') (else least-violating)
+    #: why the CBF stage was infeasible: "" (it was not), "split" (a robot's decentralized share was, the
+    #: centralized constraints were not) or "constraint" (the constraints cannot be met together in the bounds)
+    cbf_infeasibility: str
+    cbf_fallback: bool  #: a split infeasibility was resolved by the centralized QP (``split_fallback``)
     clf_relaxation: float  #: how far the CLF band was widened when infeasible (m^2), else 0
     cbf_relaxation: float  #: the uniform slack added to the CBF rows when infeasible (rad^2/s), else 0
     correction: float  #: |u_safe - u_nominal| (Euclidean norm over the four entries)
@@ -233,13 +251,28 @@ def decentralized_split(
     )
 
 
-def _cbf_stage(
-    target: list[float], rows: list[list[float]], rhs: list[float], cfg: SafetyConfig
-) -> tuple[list[float], tuple[bool, bool], bool, float]:
-    """Solve eq. 27 or eqs. 33: ``(u, active rows, feasible, slack)``."""
+@dataclass(frozen=True)
+class _CbfOutcome:
+    u: list[float]
+    active: tuple[bool, bool]
+    feasible: bool
+    relaxation: float
+    infeasibility: str = ""  # "", "split" or "constraint"
+    fallback: bool = False
+
+
+def _cbf_stage(target: list[float], rows: list[list[float]], rhs: list[float], cfg: SafetyConfig) -> _CbfOutcome:
+    """Solve eq. 27 or eqs. 33, telling a split infeasibility from an infeasible constraint."""
+    central = None
     if cfg.mode == "centralized":
-        sol = project_onto_polytope(target, cfg.r_cbf, rows, rhs, cfg.lower, cfg.upper, cfg.tolerance)
-        return list(sol.x), (sol.active[0], sol.active[1]), sol.feasible, sol.relaxation
+        central = project_onto_polytope(target, cfg.r_cbf, rows, rhs, cfg.lower, cfg.upper, cfg.tolerance)
+        return _CbfOutcome(
+            list(central.x),
+            (central.active[0], central.active[1]),
+            central.feasible,
+            central.relaxation,
+            "" if central.feasible else "constraint",
+        )
     u: list[float] = []
     solutions: list[Projection] = []
     for k, (rows_k, rhs_k) in enumerate(decentralized_split(rows, rhs, cfg.shares)):
@@ -253,7 +286,21 @@ def _cbf_stage(
         solutions[0].active[0] or solutions[1].active[0],
         solutions[0].active[1] or solutions[1].active[1],
     )
-    return u, active, all(s.feasible for s in solutions), max(s.relaxation for s in solutions)
+    outcome = _CbfOutcome(u, active, all(s.feasible for s in solutions), max(s.relaxation for s in solutions))
+    if outcome.feasible:
+        return outcome
+    central = project_onto_polytope(target, cfg.r_cbf, rows, rhs, cfg.lower, cfg.upper, cfg.tolerance)
+    reason = "split" if central.feasible else "constraint"
+    if cfg.split_fallback == "centralized":
+        return _CbfOutcome(
+            list(central.x),
+            (central.active[0], central.active[1]),
+            central.feasible,
+            central.relaxation,
+            reason,
+            fallback=central.feasible,
+        )
+    return dataclasses.replace(outcome, infeasibility=reason)
 
 
 def certify(
@@ -318,9 +365,8 @@ def certify(
     rows = model.cbf_rows(x).tolist()
     barrier = model.barrier(x, cfg.phi_max).tolist()
     rhs = [cfg.gamma * h for h in barrier]
-    u_safe, cbf_active, cbf_feasible, cbf_relaxation = list(u_clf), (False, False), True, 0.0
-    if cfg.enable_cbf:
-        u_safe, cbf_active, cbf_feasible, cbf_relaxation = _cbf_stage(u_clf, rows, rhs, cfg)
+    cbf = _cbf_stage(u_clf, rows, rhs, cfg) if cfg.enable_cbf else _CbfOutcome(list(u_clf), (False, False), True, 0.0)
+    u_safe = cbf.u
     t_end = time.perf_counter()
 
     e_next = quad(u_safe[0], u_safe[2])
@@ -337,11 +383,13 @@ def certify(
         clf_residual=e_next * e_next - (1.0 - cfg.c) * e_now * e_now,
         cbf_residuals=(residual_0, residual_1),
         clf_active=u_clf != target,
-        cbf_active=cbf_active,
+        cbf_active=cbf.active,
         clf_feasible=clf_feasible,
-        cbf_feasible=cbf_feasible,
+        cbf_feasible=cbf.feasible,
+        cbf_infeasibility=cbf.infeasibility,
+        cbf_fallback=cbf.fallback,
         clf_relaxation=clf_relaxation,
-        cbf_relaxation=cbf_relaxation,
+        cbf_relaxation=cbf.relaxation,
         correction=math.sqrt(sum((a - b) ** 2 for a, b in zip(u_safe, nominal))),
         clf_time_ms=(t_cbf - t_clf) * 1e3,
         cbf_time_ms=(t_end - t_cbf) * 1e3,

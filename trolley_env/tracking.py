@@ -13,11 +13,11 @@ from trolley_env.planning.path import Path
 
 @dataclass(frozen=True)
 class PathErrors:
-    """Errors of a system pose against the path at its nearest point.
+    """Errors of a system pose against the path at the midpoint's projection onto the path.
 
     Attributes:
-        index: index of the nearest path pose.
-        s: arc length of that pose (m).
+        index: index of the path segment (pose ``index`` to ``index + 1``) the projection lies on.
+        s: arc length of the projection (m), continuous in the pose.
         lateral: signed lateral offset, positive left of the path (m).
         heading: ``wrap(psi - path_yaw)`` (rad).
     """
@@ -29,10 +29,12 @@ class PathErrors:
 
 
 class PathProgress:
-    """Tracks the nearest path point as the system moves, searching a window around the last one.
+    """Tracks the midpoint's projection onto the path as the system moves.
 
-    The window keeps the search O(window) and stops the nearest point from jumping to another
-    branch of a path that passes near itself (a U-turn).
+    Each update projects the midpoint onto the path's segments (:meth:`Path.project`) in a window
+    around the last segment: the arc length ``s``, the errors and the lookahead move continuously
+    with the pose, the search stays O(window), and the projection cannot jump to another branch of
+    a path that passes near itself (a U-turn).
     """
 
     def __init__(self, path: Path, back: int = 10, ahead: int = 60) -> None:
@@ -40,32 +42,33 @@ class PathProgress:
         self.back = back
         self.ahead = ahead
         self.index = 0
+        self.s = 0.0
 
     def update(self, pose: NDArray[np.float64]) -> PathErrors:
-        """Move the nearest index to ``pose`` ``(3,)`` and return the errors there."""
+        """Move the projection to ``pose`` ``(3,)`` and return the errors there."""
         start = max(0, self.index - self.back)
-        self.index = self.path.nearest_index(pose[:2], start, self.back + self.ahead)
+        self.index, self.s = self.path.project(pose[:2], start, self.back + self.ahead)
         return self.errors(pose)
 
     def errors(self, pose: NDArray[np.float64]) -> PathErrors:
-        """Errors of ``pose`` ``(3,)`` at the current nearest index."""
-        ref = self.path.poses[self.index]
+        """Errors of ``pose`` ``(3,)`` against the path pose at the current projection."""
+        ref = self.path.pose_at(self.s)
         dx, dy = pose[0] - ref[0], pose[1] - ref[1]
         lateral = -np.sin(ref[2]) * dx + np.cos(ref[2]) * dy
         return PathErrors(
             index=self.index,
-            s=float(self.path.s[self.index]),
+            s=self.s,
             lateral=float(lateral),
             heading=float(wrap_angle(pose[2] - ref[2])),
         )
 
     def lookahead(self, pose: NDArray[np.float64], count: int, spacing: float) -> NDArray[np.float64]:
-        """``(count, 4)`` path points ahead of the nearest one, in the system frame of ``pose``.
+        """``(count, 4)`` path points ahead of the projection, in the system frame of ``pose``.
 
         Each row is ``[x (m), y (m), sin(dyaw), cos(dyaw)]`` with ``dyaw`` the path yaw relative to
         the system yaw; points beyond the end repeat the end pose.
         """
-        s = self.path.s[self.index] + spacing * np.arange(1, count + 1)
+        s = self.s + spacing * np.arange(1, count + 1)
         pts = self.path.pose_at(s)
         return to_frame(pose, pts)
 

@@ -57,6 +57,27 @@ class Path:
         d = np.sum((self.poses[start:stop, :2] - np.asarray(xy)[:2]) ** 2, axis=1)
         return start + int(np.argmin(d))
 
+    def project(self, xy: NDArray[np.float64], start: int = 0, window: int | None = None) -> tuple[int, float]:
+        """Project ``xy`` (m) onto the path's segments ``[start, start + window)``: ``(segment, s)``.
+
+        Returns the index ``i`` of the nearest segment (from pose ``i`` to ``i + 1``) and the arc length
+        ``s`` (m) of the foot point on it, clamped to the segment, so ``s`` moves continuously with ``xy``
+        (the nearest *pose*'s arc length jumps by the waypoint spacing).
+        """
+        last = len(self.poses) - 1
+        stop = last if window is None else min(last, start + window)
+        start = min(max(start, 0), last - 1)
+        stop = max(stop, start + 1)
+        a = self.poses[start:stop, :2]
+        seg = self.poses[start + 1 : stop + 1, :2] - a
+        seg_sq = np.maximum(np.sum(seg * seg, axis=1), 1e-18)
+        rel = np.asarray(xy, dtype=float)[:2] - a
+        t = np.clip(np.sum(rel * seg, axis=1) / seg_sq, 0.0, 1.0)
+        gap = rel - t[:, None] * seg
+        k = int(np.argmin(np.sum(gap * gap, axis=1)))
+        i = start + k
+        return i, float(self.s[i] + t[k] * (self.s[i + 1] - self.s[i]))
+
     def pose_at(self, s: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Poses at arc length(s) ``s`` (m), linear in xy and in wrapped yaw, clamped to the ends."""
         s_arr = np.clip(np.asarray(s, dtype=float), 0.0, self.length)

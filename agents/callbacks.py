@@ -1,0 +1,139 @@
+"""Training callbacks: held-out evaluation with formation-break and shield statistics, curriculum, progress."""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from tqdm import tqdm
+
+from agents.config import TrainConfig
+
+#: Terminations that count as a formation break.
+BREAKS = ("distance_break", "angle_break")
+#: Columns of ``eval_history.csv``.
+HISTORY_COLUMNS = (
+    "timesteps",
+    "episodes",
+    "success_rate",
+    "break_rate",
+    "collision_rate",
+    "timeout_rate",
+    "intervention_rate",
+    "mean_return",
+    "mean_length",
+)
+
+
+class TrolleyEvalCallback(EvalCallback):
+    """``EvalCallback`` on fixed held-out seeds that also logs break, collision and intervention rates.
+
+    Before every evaluation the eval env is reseeded with ``eval_seed``, so each evaluation drives the
+    same episodes. Each evaluation appends a row to ``history_path`` (CSV, :data:`HISTORY_COLUMNS`) and
+    records ``eval/success_rate``, ``eval/break_rate``, ``eval/collision_rate``,
+    ``eval/intervention_rate`` in the logger (TensorBoard).
+    """
+
+    def __init__(self, *args: Any, eval_seed: int, history_path: Path, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.eval_seed = eval_seed
+        self.history_path = history_path
+        self._ends: list[dict[str, Any]] = []
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        if locals_["done"]:
+            info = locals_["info"]
+            shield = info.get("shield", {})
+            self._ends.append(
+                {
+                    "termination": info.get("termination", "time_limit"),
+                    "intervention_rate": shield.get("episode_intervention_rate", float("nan")),
+                }
+            )
+
+    def _on_step(self) -> bool:
+        evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
+        if evaluating:
+            self.eval_env.seed(self.eval_seed)
+            self._ends = []
+        keep_going = super()._on_step()
+        if evaluating:
+            self._record()
+        return keep_going
+
+    def _record(self) -> None:
+        ends = self._ends
+        n = max(len(ends), 1)
+        reasons = [e["termination"] for e in ends]
+        rates = [e["intervention_rate"] for e in ends]
+        row = {
+            "timesteps": self.num_timesteps,
+            "episodes": len(ends),
+            "success_rate": reasons.count("goal_reached") / n,
+            "break_rate": sum(r in BREAKS for r in reasons) / n,
+            "collision_rate": reasons.count("collision") / n,
+            "timeout_rate": reasons.count("time_limit") / n,
+            "intervention_rate": float(np.nanmean(rates)) if np.isfinite(rates).any() else float("nan"),
+            "mean_return": float(np.mean(self.evaluations_results[-1])) if self.evaluations_results else float("nan"),
+            "mean_length": float(np.mean(self.evaluations_length[-1])) if self.evaluations_length else float("nan"),
+        }
+        for key in ("break_rate", "collision_rate", "intervention_rate"):
+            self.logger.record(f"eval/{key}", row[key])
+        new = not self.history_path.exists()
+        with self.history_path.open("a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=HISTORY_COLUMNS)
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+        print(
+            f"eval @ {row['timesteps']:,}: success {row['success_rate']:.0%}, breaks {row['break_rate']:.0%}, "
+            f"collisions {row['collision_rate']:.0%}, interventions {row['intervention_rate']:.0%}",
+            file=sys.stderr,
+        )
+
+
+class CurriculumCallback(BaseCallback):
+    """Switches the training envs' scenarios (``ScenarioMix.set_scenarios``) at the curriculum's stage bounds."""
+
+    def __init__(self, config: TrainConfig) -> None:
+        super().__init__()
+        self.config = config
+        self._current: tuple[str, ...] | None = None
+
+    def _on_step(self) -> bool:
+        wanted = self.config.stage_scenarios(self.num_timesteps)
+        if wanted != self._current:
+            if self._current is not None:
+                self.training_env.env_method("set_scenarios", list(wanted))
+                print(f"curriculum @ {self.num_timesteps:,}: {', '.join(wanted)}", file=sys.stderr)
+            self._current = wanted
+        return True
+
+
+class ProgressCallback(BaseCallback):
+    """A tqdm bar over the environment steps with the recent training success rate (stderr)."""
+
+    def __init__(self, total: int) -> None:
+        super().__init__()
+        self.total = total
+        self.bar: tqdm[Any] | None = None
+
+    def _on_training_start(self) -> None:
+        self.bar = tqdm(total=self.total, unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=5.0)
+        self.bar.update(self.num_timesteps)
+
+    def _on_step(self) -> bool:
+        assert self.bar is not None
+        self.bar.update(self.training_env.num_envs)
+        if self.n_calls % 200 == 0 and self.model.ep_success_buffer:
+            self.bar.set_postfix(success=f"{np.mean(self.model.ep_success_buffer):.0%}")
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.close()

@@ -1,0 +1,161 @@
+"""The PPO training configuration (``configs/ppo.yaml``, ``configs/ppo_shielded.yaml``): frozen, strict.
+
+Every field has a default and a unit where it has one; :func:`load_train_config` reads a YAML file
+strictly (an unknown key, a wrong type or a bad value is a :class:`~trolley_env.config.ConfigError`
+naming the field). ``ppo`` holds flat stable-baselines3 ``PPO`` keyword arguments, as in
+rl-baselines3-zoo, checked against ``PPO.__init__``'s signature.
+"""
+
+from __future__ import annotations
+
+import inspect
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from trolley_env.config import ConfigError, check_field, load_yaml_config, read_yaml
+
+#: PPO arguments the training script sets itself.
+RESERVED_PPO_KEYS = ("policy", "env", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model")
+#: ``policy_kwargs.activation_fn`` names and the torch modules they stand for.
+ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu")
+
+
+@dataclass(frozen=True)
+class ShieldSettings:
+    """Whether the policy trains (and is evaluated by default) inside :class:`~trolley_env.wrappers.SafetyShield`."""
+
+    enabled: bool = True  #: wrap every training and evaluation env in the shield
+    penalty: float = 0.0  #: reward -= penalty * correction^2 (normalised units) (-)
+    #: SafetyConfig fields for the shield (a mapping; empty: the paper's parameters and the env's limits)
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_field(self.penalty >= 0, "penalty", f"must be >= 0, got {self.penalty!r}")
+
+
+@dataclass(frozen=True)
+class NormalizeSettings:
+    """``VecNormalize`` settings (statistics saved in the run folder as ``vecnormalize.pkl``)."""
+
+    observation: bool = True  #: normalise observations with running mean and variance
+    reward: bool = False  #: normalise rewards by the running return's std
+    clip_obs: float = 10.0  #: clip normalised observations to +-clip_obs (-)
+
+    def __post_init__(self) -> None:
+        check_field(self.clip_obs > 0, "clip_obs", f"must be > 0, got {self.clip_obs!r}")
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """The ``EvalCallback`` on held-out seeds during training."""
+
+    every_steps: int = 100_000  #: evaluate every this many environment steps (all workers together)
+    episodes: int = 30  #: episodes per evaluation
+    #: reset seed of the first evaluation episode; the episodes use seeds seed, seed + 1, ... and the same
+    #: episodes at every evaluation. Training envs are seeded from ``TrainConfig.seed`` (far below this).
+    seed: int = 10_000_000
+
+    def __post_init__(self) -> None:
+        check_field(self.every_steps > 0, "every_steps", f"must be > 0, got {self.every_steps!r}")
+        check_field(self.episodes > 0, "episodes", f"must be > 0, got {self.episodes!r}")
+
+
+@dataclass(frozen=True)
+class CurriculumStage:
+    """Train on ``scenarios`` until ``until_steps`` environment steps (None: to the end)."""
+
+    scenarios: tuple[str, ...]
+    until_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        check_field(len(self.scenarios) > 0, "scenarios", "must name at least one scenario")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything ``python -m agents.train_ppo`` needs; see ``configs/ppo_shielded.yaml``."""
+
+    env_id: str = "TrolleyQueue-v0"  #: the Gymnasium id
+    #: built-in names, YAML paths, or "random" (a new airport hall with 3-8 trolleys every reset); each
+    #: reset draws one of them uniformly. Ignored when ``curriculum`` is set.
+    scenarios: tuple[str, ...] = ("random",)
+    curriculum: tuple[CurriculumStage, ...] = ()  #: stages of scenarios by training step; empty: none
+    env_config: str | None = None  #: env YAML (a path); None: the env defaults
+    shield: ShieldSettings = field(default_factory=ShieldSettings)
+    normalize: NormalizeSettings = field(default_factory=NormalizeSettings)
+    eval: EvalSettings = field(default_factory=EvalSettings)
+    timesteps: int = 1_000_000  #: total environment steps (-)
+    n_envs: int = 4  #: SubprocVecEnv workers
+    seed: int = 0  #: PPO's seed; training env i is seeded with seed * 1000 + i
+    checkpoint_every: int = 200_000  #: save model + normalisation every this many steps
+    ppo: dict[str, Any] = field(default_factory=dict)  #: flat stable-baselines3 PPO keyword arguments
+
+    def __post_init__(self) -> None:
+        check_field(len(self.scenarios) > 0, "scenarios", "must name at least one scenario")
+        for name in ("timesteps", "n_envs", "checkpoint_every"):
+            value = getattr(self, name)
+            check_field(value > 0, name, f"must be > 0, got {value!r}")
+        check_field(self.seed >= 0, "seed", f"must be >= 0, got {self.seed!r}")
+        check_field(
+            self.seed * 1000 + self.n_envs < self.eval.seed,
+            "seed",
+            f"training seeds seed * 1000 + i must stay below eval.seed={self.eval.seed}",
+        )
+        for i, stage in enumerate(self.curriculum):
+            last = i == len(self.curriculum) - 1
+            ok = (stage.until_steps is None) == last
+            check_field(ok, f"curriculum[{i}].until_steps", "only the last stage has no until_steps")
+        bounds = [s.until_steps for s in self.curriculum[:-1]]
+        check_field(bounds == sorted(bounds), "curriculum", "until_steps must increase")
+        check_ppo_kwargs(self.ppo)
+
+    def stage_scenarios(self, step: int) -> tuple[str, ...]:
+        """The scenarios to train on at environment step ``step``."""
+        for stage in self.curriculum:
+            if stage.until_steps is None or step < stage.until_steps:
+                return stage.scenarios
+        return self.scenarios
+
+    @property
+    def all_scenarios(self) -> tuple[str, ...]:
+        """Every scenario the run trains on (the default evaluation set)."""
+        if not self.curriculum:
+            return self.scenarios
+        return tuple(dict.fromkeys(s for stage in self.curriculum for s in stage.scenarios))
+
+
+def check_ppo_kwargs(ppo: dict[str, Any]) -> None:
+    """Raise :class:`ConfigError` for a ``ppo`` key PPO does not take, or one the script sets itself."""
+    from stable_baselines3 import PPO
+
+    allowed = set(inspect.signature(PPO.__init__).parameters) - {"self", *RESERVED_PPO_KEYS}
+    unknown = sorted(set(ppo) - allowed)
+    if unknown:
+        raise ConfigError(f"ppo: unknown or reserved key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+    kwargs = ppo.get("policy_kwargs", {})
+    check_field(isinstance(kwargs, dict), "ppo.policy_kwargs", f"must be a mapping, got {kwargs!r}")
+    act = kwargs.get("activation_fn")
+    if act is not None:
+        check_field(act in ACTIVATIONS, "ppo.policy_kwargs.activation_fn", f"must be one of {ACTIVATIONS}, got {act!r}")
+
+
+def ppo_kwargs(config: TrainConfig) -> dict[str, Any]:
+    """The ``ppo`` mapping as PPO keyword arguments (``activation_fn`` names turned into torch modules)."""
+    import torch.nn as nn
+
+    kwargs = dict(config.ppo)
+    policy_kwargs = dict(kwargs.get("policy_kwargs", {}))
+    if "activation_fn" in policy_kwargs:
+        modules = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU}
+        policy_kwargs["activation_fn"] = modules[policy_kwargs["activation_fn"]]
+    if policy_kwargs:
+        kwargs["policy_kwargs"] = policy_kwargs
+    return kwargs
+
+
+def load_train_config(source: str | Path | dict[str, Any] | TrainConfig) -> TrainConfig:
+    """A :class:`TrainConfig` from a YAML path, a mapping or a config (strict; errors name the field)."""
+    if isinstance(source, (str, Path)):
+        read_yaml(source)  # a missing file or bad YAML names the file
+    return load_yaml_config(TrainConfig, source)

@@ -1,0 +1,87 @@
+"""Building the env stacks PPO trains and is evaluated on: scenario mixes, the shield, ``Monitor``.
+
+One training env is ``Monitor(SafetyShield(ScenarioMix(gym.make(env_id))))``: ``Monitor`` outside the
+shield (it logs the penalized reward and sees ``info["shield"]``), the shield directly around the env
+(``ScenarioMix`` only switches the scenario at reset and passes actions through).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.monitor import Monitor
+
+import trolley_env  # noqa: F401  (registers the envs)
+from trolley_env.config import EnvConfig, load_config
+from trolley_env.scenarios import RandomHalls, Scenario, load_scenario
+from trolley_env.wrappers import SafetyShield
+
+from agents.config import TrainConfig
+
+#: Keys of ``info`` that ``Monitor`` copies into the episode record (and so into SB3's ``ep_info_buffer``).
+MONITOR_KEYS = ("is_success",)
+
+
+def scenario_spec(name: str) -> Scenario | RandomHalls:
+    """``random`` (3-8 trolleys), ``random:N`` (N trolleys), a built-in name or a YAML path."""
+    if name == "random":
+        return RandomHalls()
+    if name.startswith("random:"):
+        return RandomHalls(int(name.split(":", 1)[1]))
+    return load_scenario(name)
+
+
+class ScenarioMix(gym.Wrapper[Any, Any, Any, Any]):
+    """Draws one of ``scenarios`` uniformly at every reset, from its own RNG (seeded by ``reset(seed=...)``).
+
+    ``set_scenarios`` switches the set (a curriculum stage); a single scenario is set once and kept.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], scenarios: Sequence[str]) -> None:
+        super().__init__(env)
+        self._rng = np.random.default_rng()
+        self.set_scenarios(scenarios)
+
+    def set_scenarios(self, scenarios: Sequence[str]) -> None:
+        """Use ``scenarios`` (names as in :func:`scenario_spec`) from the next reset on."""
+        if not scenarios:
+            raise ValueError("ScenarioMix needs at least one scenario")
+        self._specs = [scenario_spec(s) for s in scenarios]
+        self._switch = True
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        options = dict(options or {})
+        if "scenario" not in options and (self._switch or len(self._specs) > 1):
+            options["scenario"] = self._specs[int(self._rng.integers(len(self._specs)))]
+            self._switch = False
+        return self.env.reset(seed=seed, options=options)
+
+
+def make_env(
+    config: TrainConfig,
+    scenarios: Sequence[str],
+    shield: bool,
+    env_config: EnvConfig | None = None,
+    render_mode: str | None = None,
+) -> gym.Env[Any, Any]:
+    """One env of the stack (module docstring), ``Monitor`` outermost."""
+    env_config = env_config or load_config(config.env_config)
+    env: gym.Env[Any, Any] = gym.make(config.env_id, config=env_config, render_mode=render_mode)
+    env = ScenarioMix(env, scenarios)
+    if shield:
+        env = SafetyShield(env, config=config.shield.config, penalty=config.shield.penalty)
+    return Monitor(env, info_keywords=MONITOR_KEYS)
+
+
+def env_factory(config: TrainConfig, scenarios: Sequence[str], shield: bool) -> Callable[[], gym.Env[Any, Any]]:
+    """A picklable thunk for ``SubprocVecEnv``."""
+
+    def thunk() -> gym.Env[Any, Any]:
+        return make_env(config, scenarios, shield)
+
+    return thunk

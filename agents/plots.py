@@ -1,0 +1,47 @@
+"""Learning curves of PPO runs (matplotlib Agg, no display): success and break rate against timesteps."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+
+def read_history(path: Path) -> dict[str, np.ndarray]:
+    """``eval_history.csv`` as columns of floats."""
+    with Path(path).open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return {}
+    return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
+
+
+def plot_learning_curve(histories: Mapping[str, Path], out: Path) -> Path:
+    """Success and formation-break rate on the held-out evaluation episodes against timesteps, one line per run.
+
+    ``histories`` maps a label to an ``eval_history.csv``; runs whose label shares the text before
+    ``"_seed"`` get one colour.
+    """
+    fig = Figure(figsize=(10.0, 4.0), layout="constrained")
+    ax_s, ax_b = fig.subplots(1, 2, sharex=True)
+    groups: dict[str, int] = {}
+    for label, path in histories.items():
+        data = read_history(path)
+        if not data:
+            continue
+        color = f"C{groups.setdefault(label.split('_seed')[0], len(groups))}"
+        steps = data["timesteps"] / 1e3
+        ax_s.plot(steps, 100 * data["success_rate"], color=color, marker=".", lw=1.2, label=label)
+        ax_b.plot(steps, 100 * data["break_rate"], color=color, marker=".", lw=1.2, label=label)
+    for ax, title in ((ax_s, "success rate (%)"), (ax_b, "formation-break rate (%)")):
+        ax.set_xlabel("timesteps (thousands)")
+        ax.set_title(title + ", held-out episodes")
+        ax.set_ylim(-3, 103)
+        ax.grid(alpha=0.3)
+    ax_s.legend(fontsize=7, loc="lower right")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    return out

@@ -1,0 +1,165 @@
+"""Train stable-baselines3 PPO on ``TrolleyQueue-v0``, inside the safety shield or not.
+
+    python -m agents.train_ppo --config configs/ppo_shielded.yaml [--timesteps N] [--out DIR]
+        [--seed K] [--n-envs N]
+
+One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everything evaluation needs:
+
+* ``model.zip`` and ``vecnormalize.pkl`` (the observation statistics), written at the end;
+* ``config.yaml`` (the resolved :class:`~agents.config.TrainConfig`), ``env_config.yaml``, ``command.txt``;
+* ``eval_history.csv`` (success, break, collision and intervention rates on held-out seeds) and
+  ``evaluations.npz`` (SB3's), ``best_model.zip``, ``learning_curve.png``;
+* ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard).
+
+Training envs run in a ``SubprocVecEnv`` (one process per worker; ``--n-envs 1`` runs in-process), each
+``Monitor(SafetyShield(ScenarioMix(env)))`` (:mod:`agents.envs`). A bad config prints ``error: ...`` and
+exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import yaml
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+
+from agents.callbacks import CurriculumCallback, ProgressCallback, TrolleyEvalCallback
+from agents.config import TrainConfig, load_train_config, ppo_kwargs
+from agents.envs import env_factory
+from trolley_env.config import ConfigError, config_to_dict, load_config
+from trolley_env.planning import PlanningError
+
+MODEL_FILE = "model.zip"
+NORMALIZE_FILE = "vecnormalize.pkl"
+CONFIG_FILE = "config.yaml"
+HISTORY_FILE = "eval_history.csv"
+
+
+def _vec_env(config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool, seed: int) -> VecEnv:
+    thunks = [env_factory(config, scenarios, shield) for _ in range(n_envs)]
+    venv: VecEnv = SubprocVecEnv(thunks, start_method="forkserver") if n_envs > 1 else DummyVecEnv(thunks)
+    venv.seed(seed)
+    return venv
+
+
+def _normalized(venv: VecEnv, config: TrainConfig, training: bool) -> VecEnv:
+    norm = config.normalize
+    if not (norm.observation or norm.reward):
+        return venv
+    return VecNormalize(
+        venv,
+        training=training,
+        norm_obs=norm.observation,
+        norm_reward=norm.reward and training,
+        clip_obs=norm.clip_obs,
+        gamma=float(config.ppo.get("gamma", 0.99)),
+    )
+
+
+def train(config: TrainConfig, out: Path, command: str = "") -> PPO:
+    """Train PPO with ``config``, writing the run folder ``out`` (module docstring); returns the model."""
+    out.mkdir(parents=True, exist_ok=True)
+    env_config = load_config(config.env_config)
+    (out / CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
+    (out / "env_config.yaml").write_text(yaml.safe_dump(config_to_dict(env_config), sort_keys=False))
+    if command:
+        (out / "command.txt").write_text(command + "\n")
+    history = out / HISTORY_FILE
+    history.unlink(missing_ok=True)
+
+    shield = config.shield.enabled
+    train_env = _normalized(
+        _vec_env(config, config.n_envs, config.stage_scenarios(0), shield, config.seed * 1000), config, True
+    )
+    eval_env = _normalized(_vec_env(config, 1, config.all_scenarios, shield, config.eval.seed), config, False)
+    try:
+        model = PPO(
+            "MlpPolicy",
+            train_env,
+            seed=config.seed,
+            tensorboard_log=str(out / "tb"),
+            verbose=0,
+            device="cpu",
+            **ppo_kwargs(config),
+        )
+        every = max(config.eval.every_steps // config.n_envs, 1)
+        callbacks = [
+            TrolleyEvalCallback(
+                eval_env,
+                n_eval_episodes=config.eval.episodes,
+                eval_freq=every,
+                log_path=str(out),
+                best_model_save_path=str(out),
+                deterministic=True,
+                eval_seed=config.eval.seed,
+                history_path=history,
+                verbose=0,
+            ),
+            CheckpointCallback(
+                max(config.checkpoint_every // config.n_envs, 1),
+                str(out / "checkpoints"),
+                name_prefix="ppo",
+                save_vecnormalize=True,
+            ),
+            ProgressCallback(config.timesteps),
+        ]
+        if config.curriculum:
+            callbacks.append(CurriculumCallback(config))
+        start = time.perf_counter()
+        model.learn(config.timesteps, callback=CallbackList(callbacks), tb_log_name="ppo")
+        minutes = (time.perf_counter() - start) / 60.0
+        model.save(out / MODEL_FILE)
+        if isinstance(train_env, VecNormalize):
+            train_env.save(str(out / NORMALIZE_FILE))
+        (out / "training_time.txt").write_text(f"{minutes:.2f} min for {model.num_timesteps} steps\n")
+        print(f"trained {model.num_timesteps:,} steps in {minutes:.1f} min -> {out}", file=sys.stderr)
+    finally:
+        train_env.close()
+        eval_env.close()
+    if history.exists():
+        from agents.plots import plot_learning_curve
+
+        plot_learning_curve({out.name: history}, out / "learning_curve.png")
+    return model
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m agents.train_ppo", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="training YAML (configs/ppo.yaml, configs/ppo_shielded.yaml)")
+    parser.add_argument("--timesteps", type=int, help="total environment steps (overrides the config)")
+    parser.add_argument("--out", help="run folder (default: runs/<config name>_seed<K>)")
+    parser.add_argument("--seed", type=int, help="PPO and env seed (overrides the config)")
+    parser.add_argument("--n-envs", type=int, help="parallel env workers (overrides the config)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The CLI; returns the exit status (0 ok, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    try:
+        config = load_train_config(args.config)
+        overrides = {
+            k: v
+            for k, v in (("timesteps", args.timesteps), ("seed", args.seed), ("n_envs", args.n_envs))
+            if v is not None
+        }
+        if overrides:
+            config = load_train_config({**config_to_dict(config), **overrides})
+        out = Path(args.out or f"runs/{Path(args.config).stem}_seed{config.seed}")
+        command = "python -m agents.train_ppo " + shlex.join(sys.argv[1:] if argv is None else list(argv))
+        train(config, out, command)
+    except (ConfigError, PlanningError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

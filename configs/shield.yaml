@@ -1,0 +1,23 @@
+# SafetyShield defaults (trolley_env/wrappers.py): SafetyConfig fields; dt, v_max and w_max always follow
+# the env. The paper's parameters (c = 0.5, phi_max = 50 deg, eta) except where measured otherwise:
+#
+# * mode centralized, r_cbf [10, 1, 10, 1]: the decentralized split gives the follower a share of the
+#   leader's row, whose only follower term is v1 (through psi_dot); keeping that share changes v1 alone,
+#   undoes the DT-CLF's speed balance and pulls the queue apart. Measured with biased random actions on
+#   8-trolley random halls (30 episodes, benchmarks/bench_shield.py --stress): decentralized 30/30
+#   distance_break (even with r_cbf [10, 1, 10, 1]); centralized with r_cbf [10, 1, 10, 1]: 0 breaks.
+#   Speed corrections cost 10x yaw-rate corrections, so the CBF steers and leaves v to the DT-CLF.
+# * gamma 3 (the paper: 5): the wheels lag the command, so the plant overshoots the CBF's approach to
+#   the 50 deg bound; on the same stress test gamma 5 peaked at 59.8 deg (0.2 deg from the break),
+#   gamma 3 at 54.2 deg.
+c: 0.5
+gamma: 3.0
+phi_max_deg: 50.0
+r_clf: [1.0, 1.0]
+r_cbf: [10.0, 1.0, 10.0, 1.0]
+eta: [[1.0, 1.0], [1.0, 1.0]]
+mode: centralized
+split_fallback: centralized
+enable_clf: true
+enable_cbf: true
+tolerance: 1.0e-9

@@ -1,0 +1,190 @@
+"""``SafetyShield``: the paper's DT-CLF + CBF filter around any policy's actions.
+
+::
+
+    env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="random"), penalty=0.5)
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(policy(obs))
+    info["shield"]["intervened"], info["shield"]["u_safe"]
+
+Each step the shield scales the policy's normalised action to a physical command ``u_nominal``
+(clipped to the limits, as the env would), filters it with :func:`trolley_env.safety.certify`, the same
+filter as the reference stack, on the state of the last ``info["state"]`` (never the observation, so the
+shield works under ``VecNormalize``, inside SB3 vector envs and around the real-robot env), and steps
+the env with :class:`~trolley_env.env.Command` ``(u_safe)``: the certified float64 command reaches the
+backend exactly. The policy keeps its own action (SB3 stores what it sampled); put ``Monitor`` *outside*
+the shield so it logs the penalized reward.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path as FilePath
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from trolley_env import model
+from trolley_env.config import ConfigError, from_dict, read_yaml
+from trolley_env.env import Command
+from trolley_env.safety import SafetyConfig, SafetyReport, certify
+
+ShieldConfigSource = SafetyConfig | Mapping[str, Any] | str | FilePath | None
+
+
+def default_shield_path() -> FilePath:
+    """The packaged ``configs/shield.yaml``."""
+    return FilePath(str(resources.files("trolley_env.configs") / "shield.yaml"))
+
+
+def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyConfig:
+    """The shield's :class:`SafetyConfig`: ``dt`` and the limits from ``env``'s config, the rest from ``source``.
+
+    ``source`` is a :class:`SafetyConfig` (used as given), a YAML file of :class:`SafetyConfig` fields
+    (missing fields take the paper's parameters, :meth:`SafetyConfig.from_env`), a mapping of fields
+    that override the packaged ``configs/shield.yaml``, or None for that file (the paper's parameters
+    with the centralized CBF and gamma 3, measured there). Strict: an unknown key is a
+    :class:`ConfigError` naming it.
+    ``dt``, ``v_max`` and ``w_max`` always follow the env (a filter on another period or other limits
+    would certify the wrong step), so a mapping or file may not set them.
+    """
+    env_config = getattr(env.unwrapped, "config", None)
+    if env_config is None:
+        raise TypeError(f"SafetyShield needs a TrolleyQueue env (with .config), got {env.unwrapped!r}")
+    if isinstance(source, SafetyConfig):
+        return source
+    if source is None or isinstance(source, Mapping):
+        data = {**read_yaml(default_shield_path()), **dict(source or {})}
+    else:
+        data = read_yaml(source)
+    if not isinstance(data, dict):
+        raise ConfigError(f"shield config must be a mapping of SafetyConfig fields, got {type(data).__name__}")
+    fixed = sorted({"dt", "v_max", "w_max"} & set(data))
+    if fixed:
+        raise ConfigError(f"shield config: {', '.join(fixed)} follow the env's config and cannot be set here")
+    defaults = dataclasses.asdict(SafetyConfig.from_env(env_config))
+    where = "" if source is None or isinstance(source, Mapping) else f"{source}: "
+    try:
+        return from_dict(SafetyConfig, {**defaults, **data})
+    except ConfigError as err:
+        raise ConfigError(f"{where}{err}") from None
+
+
+class SafetyShield(
+    gym.Wrapper[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]],
+    gym.utils.RecordConstructorArgs,
+):
+    """Filters every action through the DT-CLF and the CBF before the env applies it (module docstring).
+
+    Args:
+        env: a ``TrolleyQueue-v0`` or ``TrolleyQueueReal-v0`` env (any wrappers around it must pass the
+            :class:`~trolley_env.env.Command` action through unchanged, e.g. ``gym.make``'s own).
+        config: the filter's parameters (see :func:`shield_config`): DT-CLF and CBF on/off
+            (``enable_clf``, ``enable_cbf``), ``mode`` centralized/decentralized, and ``split_fallback``,
+            what the decentralized CBF does when one robot's share is infeasible while the constraints
+            together are not (default: solve the centralized QP for that step).
+        penalty: the reward loses ``penalty * correction^2`` (``info["reward_terms"]["shield"]``), with
+            ``correction`` the L2 norm of ``u_safe - u_nominal`` in normalised action units.
+
+    ``info["shield"]`` on every step:
+
+    | key | meaning |
+    |---|---|
+    | ``intervened`` | the filter changed the (clipped) command |
+    | ``u_nominal``, ``u_safe`` | ``(4,)`` physical commands before and after the filter (m/s, rad/s) |
+    | ``correction`` | ``|u_safe - u_nominal|`` over the limits (normalised units) |
+    | ``clf_active``, ``cbf_active`` | the DT-CLF changed the command; ``(2,)`` CBF rows binding |
+    | ``feasible`` | both stages could meet their constraints |
+    | ``infeasible`` | ``[]`` or the reasons: ``clf``, ``cbf_split`` (a robot's share, resolved by the
+      ``split_fallback``), ``cbf_constraint`` (the CBF rows cannot be met together: least violating) |
+    | ``clf_satisfied``, ``cbf_satisfied`` | the conditions hold for ``u_safe`` on the model |
+
+    At the episode's end it also has ``episode_intervention_rate`` (share of steps with an intervention)
+    and ``episode_mean_correction``. Reset info has ``info["shield"]`` with the config used.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], config: ShieldConfigSource = None, penalty: float = 0.0) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, config=config, penalty=penalty)
+        gym.Wrapper.__init__(self, env)
+        if not (isinstance(penalty, (int, float)) and math.isfinite(penalty) and penalty >= 0):
+            raise ValueError(f"penalty must be a finite number >= 0, got {penalty!r}")
+        self.safety_config = shield_config(config, env)
+        self.penalty = float(penalty)
+        self._scale = np.array(env.unwrapped.config.limits.command_scale)
+        self._state: NDArray[np.float64] | None = None
+        self._l_ref = 0.0
+        self._steps = 0
+        self._interventions = 0
+        self._correction_sum = 0.0
+        #: The last step's :class:`~trolley_env.safety.SafetyReport` (None before the first step).
+        self.last_report: SafetyReport | None = None
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._take_state(info)
+        self._l_ref = float(self.env.unwrapped.reference_distance)
+        self._steps = self._interventions = 0
+        self._correction_sum = 0.0
+        self.last_report = None
+        info["shield"] = {"config": dataclasses.asdict(self.safety_config), "penalty": self.penalty}
+        return obs, info
+
+    def certify(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[np.float64], SafetyReport]:
+        """``(u_nominal, u_safe, report)`` for a normalised ``action`` (4,) at the current state, without stepping.
+
+        Raises:
+            RuntimeError: before :meth:`reset`.
+            ValueError: ``action`` is not 4 finite numbers.
+        """
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
+        u_nominal = np.clip(a, -1.0, 1.0) * self._scale
+        u_safe, report = certify(self._state, u_nominal, self._l_ref, self.safety_config)
+        return u_nominal, u_safe, report
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        u_nominal, u_safe, report = self.certify(action)
+        obs, reward, terminated, truncated, info = self.env.step(Command(u_safe))
+        self._take_state(info)
+        self.last_report = report
+        correction = float(np.linalg.norm((u_safe - u_nominal) / self._scale))
+        self._steps += 1
+        self._interventions += int(report.intervened)
+        self._correction_sum += correction
+        infeasible = [] if report.clf_feasible else ["clf"]
+        if report.cbf_infeasibility:
+            infeasible.append(f"cbf_{report.cbf_infeasibility}")
+        shield: dict[str, Any] = {
+            "intervened": report.intervened,
+            "u_nominal": u_nominal,
+            "u_safe": u_safe.copy(),
+            "correction": correction,
+            "clf_active": report.clf_active,
+            "cbf_active": np.array(report.cbf_active),
+            "feasible": report.clf_feasible and report.cbf_feasible,
+            "infeasible": infeasible,
+            "clf_satisfied": report.clf_satisfied,
+            "cbf_satisfied": report.cbf_satisfied,
+        }
+        if terminated or truncated:
+            shield["episode_intervention_rate"] = self._interventions / self._steps
+            shield["episode_mean_correction"] = self._correction_sum / self._steps
+        info["shield"] = shield
+        penalty = -self.penalty * correction**2
+        info["reward_terms"] = {**info.get("reward_terms", {}), "shield": penalty}
+        return obs, float(reward) + penalty, terminated, truncated, info
+
+    def _take_state(self, info: Mapping[str, Any]) -> None:
+        if "state" not in info:
+            raise KeyError("SafetyShield needs info['state'] from the env it wraps")
+        self._state = np.asarray(info["state"], dtype=float)
