@@ -36,7 +36,6 @@ import json
 import sys
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path as FilePath
 from typing import Any
 
@@ -46,6 +45,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 import trolley_env  # noqa: F401  (registers TrolleyQueue-v0)
+from baselines.episode import EpisodeLog, distance_phi_stats, episode_log, rollout
 from baselines.policy import ControllerConfig, ReferencePolicy, load_controller_config
 from baselines.video import Recording, check_video_path, write_video
 from trolley_env.backends.base import BackendError
@@ -56,54 +56,6 @@ from trolley_env.scenarios import MAX_QUEUE, RandomHalls, Scenario, load_scenari
 FloatArray = NDArray[np.float64]
 
 
-@dataclass(frozen=True, eq=False)
-class EpisodeLog:
-    """One closed-loop episode. ``T`` control steps; measurements at ``T + 1`` times (reset included).
-
-    Attributes:
-        scenario: the scenario driven.
-        seed: the reset seed.
-        l_ref: reference distance (m).
-        dt: control period (s).
-        path: the reference path.
-        times: ``(T + 1,)`` simulation time (s).
-        states: ``(T + 1, 6)`` measured states.
-        l_error: ``(T + 1,)`` measured ``L - L_ref`` (m).
-        phi: ``(T + 1, 2)`` measured steering angles (rad).
-        commands: ``(T, 4)`` commands the env applied (m/s, rad/s).
-        records: the policy's per-step records stacked (``ReferencePolicy.record_arrays``), ``(T, ...)``.
-        counts: the policy's event counts.
-        termination: the env's termination reason, or ``time_limit`` when truncated.
-        success: the goal was reached.
-        planner_ms: wall time of planning the path (ms).
-        controller: the controller config used.
-        env_config: the environment config used (geometry, limits, termination thresholds).
-    """
-
-    scenario: Scenario
-    seed: int
-    l_ref: float
-    dt: float
-    path: Path
-    times: FloatArray
-    states: FloatArray
-    l_error: FloatArray
-    phi: FloatArray
-    commands: FloatArray
-    records: dict[str, NDArray[Any]]
-    counts: dict[str, int]
-    termination: str
-    success: bool
-    planner_ms: float | None
-    controller: ControllerConfig
-    env_config: EnvConfig
-
-    @property
-    def steps(self) -> int:
-        """Number of control steps ``T``."""
-        return len(self.commands)
-
-
 def run_episode(
     env: gym.Env[Any, Any],
     policy: ReferencePolicy,
@@ -112,55 +64,27 @@ def run_episode(
 ) -> EpisodeLog:
     """Reset ``env`` with ``seed``, run ``policy`` until the episode ends, and log it.
 
-    With ``frames``, ``env.render()`` (an ``rgb_array`` env) is appended to it after reset and after
-    every step (``T + 1`` frames).
+    The policy tracks the env's own path (planned once per scenario; ``planner_ms`` is the env's planning
+    time at a reset that planned). With ``frames``, ``env.render()`` (an ``rgb_array`` env) is appended to
+    it after reset and after every step (``T + 1`` frames).
 
     Raises:
         PlanningError: the scenario cannot be planned.
     """
-    obs, info = env.reset(seed=seed)
-    policy.reset(info, env, plan=True)
-    scenario: Scenario = info["scenario"]
-    infos = [info]
-    commands = []
-    if frames is not None:
-        frames.append(_frame(env))
-    terminated = truncated = False
-    while not (terminated or truncated):
-        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
-        infos.append(info)
-        commands.append(info["command"])
-        if frames is not None:
-            frames.append(_frame(env))
-    assert policy.path is not None
-    termination = info.get("termination", "time_limit" if truncated else "none")
-    return EpisodeLog(
-        scenario=scenario,
-        seed=seed,
-        l_ref=policy.l_ref,
-        dt=policy.env_config.dt,
-        path=policy.path,
-        times=np.array([i["time"] for i in infos]),
-        states=np.array([i["state"] for i in infos]),
-        l_error=np.array([i["L_error"] for i in infos]),
-        phi=np.array([i["phi"] for i in infos]),
-        commands=np.array(commands).reshape(-1, 4),
-        records=policy.record_arrays(),
-        counts=dict(policy.counts),
-        termination=str(termination),
-        success=bool(info["is_success"]),
-        planner_ms=policy.planner_ms,
+    run = rollout(env, policy.act, seed, frames, on_reset=lambda info: policy.reset(info, env))
+    records = policy.record_arrays()
+    return episode_log(
+        run,
+        seed,
+        policy.env_config,
+        policy.l_ref,
+        records["u_mpc"] if policy.records else np.empty((0, 4)),
+        records,
+        policy.counts,
+        policy.config.safety,
+        "MPC",
         controller=policy.config,
-        env_config=policy.env_config,
     )
-
-
-def _frame(env: gym.Env[Any, Any]) -> NDArray[np.uint8]:
-    """``env.render()`` of an ``rgb_array`` env."""
-    frame = env.render()
-    if frame is None:
-        raise BackendError(f"render() returned no frame (render_mode={env.render_mode!r}, expected 'rgb_array')")
-    return np.asarray(frame, dtype=np.uint8)
 
 
 def _stats(values: NDArray[Any] | Sequence[float]) -> dict[str, float] | None:
@@ -174,8 +98,7 @@ def _stats(values: NDArray[Any] | Sequence[float]) -> dict[str, float] | None:
 
 def _metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     """The pooled metrics of ``logs`` (all DESIGN.md 5 keys but success and termination, plus extras)."""
-    err_cm = 100.0 * np.abs(np.concatenate([log.l_error[1:] for log in logs]))
-    phi_deg = np.degrees(np.abs(np.concatenate([log.phi[1:] for log in logs]).reshape(-1, 2)))
+    distance, phi_max = distance_phi_stats(logs)
 
     def pooled(name: str) -> NDArray[Any]:
         return np.concatenate([np.asarray(log.records[name], dtype=float).reshape(log.steps, -1) for log in logs])
@@ -184,17 +107,13 @@ def _metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     counts: Counter[str] = Counter()
     for log in logs:
         counts.update(log.counts)
-    safety = logs[0].controller.safety
+    safety = logs[0].safety
     cbf_res, clf_res = pooled("cbf_residuals"), pooled("clf_residual")
     return {
         "steps": int(sum(log.steps for log in logs)),
         "sim_time_s": round(float(sum(log.times[-1] for log in logs)), 6),
-        "distance_error_cm": {
-            "mean": float(np.mean(err_cm)) if err_cm.size else 0.0,
-            "std": float(np.std(err_cm)) if err_cm.size else 0.0,
-            "max": float(np.max(err_cm)) if err_cm.size else 0.0,
-        },
-        "phi_max_deg": np.max(phi_deg, axis=0).tolist() if phi_deg.size else [0.0, 0.0],
+        "distance_error_cm": distance,
+        "phi_max_deg": phi_max,
         "timing_ms": {
             "planner": float(np.median(planner)) if planner else None,
             "mpc": _stats(pooled("mpc_ms")),
@@ -202,7 +121,7 @@ def _metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
             "cbf": _stats(pooled("cbf_ms")),
             "step": _stats(pooled("step_ms")),
         },
-        "within_safe_band": bool(phi_deg.size == 0 or np.max(phi_deg) <= safety.phi_max_deg),
+        "within_safe_band": bool(max(phi_max) <= safety.phi_max_deg),
         "filter_residuals": {
             "clf_max": float(np.nanmax(clf_res)) if np.isfinite(clf_res).any() else None,
             "cbf_max": float(np.nanmax(cbf_res)) if np.isfinite(cbf_res).any() else None,
@@ -228,7 +147,7 @@ def summarize(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     if not logs:
         raise ValueError("no episodes to summarize")
     first = logs[0]
-    safety = first.controller.safety
+    safety = first.safety
     failures = [log.termination for log in logs if not log.success]
     names = sorted({log.scenario.name for log in logs})
     out: dict[str, Any] = {

@@ -27,7 +27,7 @@ from trolley_env import model
 from trolley_env.scenarios import BoxObstacle
 
 if TYPE_CHECKING:
-    from baselines.evaluate import EpisodeLog
+    from baselines.episode import EpisodeLog
 
 #: Robot colours: leader, follower.
 COLORS = ("tab:blue", "tab:orange")
@@ -98,7 +98,7 @@ def draw_steering(ax: Axes, log: EpisodeLog, break_deg: float | None = None) -> 
 
     ``break_deg`` defaults to the episode's env config ``termination.angle_limit_deg``.
     """
-    phi_max = log.controller.safety.phi_max_deg
+    phi_max = log.safety.phi_max_deg
     if break_deg is None:
         break_deg = log.env_config.termination.angle_limit_deg
     ax.axhspan(-phi_max, phi_max, color="tab:green", alpha=0.12, label=f"safe region (+-{phi_max:g} deg)")
@@ -117,12 +117,12 @@ def draw_steering(ax: Axes, log: EpisodeLog, break_deg: float | None = None) -> 
 
 
 def draw_control(ax: Axes, log: EpisodeLog, column: int) -> None:
-    """Linear (``column`` 0) or angular (1) command of both robots: sent (solid) and the MPC's (dotted)."""
+    """Linear (``column`` 0) or angular (1) command of both robots: sent (solid) and the policy's (dotted)."""
     times = log.times[:-1]
-    u_mpc = np.asarray(log.records["u_mpc"]).reshape(-1, 4)
     for i in (0, 1):
-        ax.plot(times, log.commands[:, 2 * i + column], color=COLORS[i], lw=1.2, label=f"{LABELS[i].split()[0]} sent")
-        ax.plot(times, u_mpc[:, 2 * i + column], color=COLORS[i], lw=0.8, ls=":", label=f"{LABELS[i].split()[0]} MPC")
+        name = LABELS[i].split()[0]
+        ax.plot(times, log.commands[:, 2 * i + column], color=COLORS[i], lw=1.2, label=f"{name} sent")
+        ax.plot(times, log.nominal[:, 2 * i + column], color=COLORS[i], lw=0.8, ls=":", label=f"{name} {log.policy}")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("v (m/s)" if column == 0 else "w (rad/s)")
     ax.set_title("linear velocity" if column == 0 else "angular velocity")
@@ -167,7 +167,7 @@ def plot_episode(log: EpisodeLog, directory: str | FilePath) -> list[FilePath]:
 
 def _caption(log: EpisodeLog) -> str:
     """A short text summary of the episode for the overview figure."""
-    safety = log.controller.safety
+    safety = log.safety
     err = 100.0 * np.abs(log.l_error[1:])
     phi = np.degrees(np.max(np.abs(log.phi), axis=0))
     stages = [name for name, on in (("CLF", safety.enable_clf), ("CBF", safety.enable_cbf)) if on]
@@ -175,7 +175,7 @@ def _caption(log: EpisodeLog) -> str:
         [
             f"scenario     {log.scenario.name}",
             f"trolleys     {log.scenario.trolleys} (L_ref {log.l_ref:.3f} m)",
-            f"filter       MPC -> {' -> '.join(stages) or 'none'} ({safety.mode})",
+            f"filter       {log.policy} -> {' -> '.join(stages) or 'none'} ({safety.mode})",
             f"termination  {log.termination}",
             f"steps        {log.steps} ({log.times[-1]:.1f} s)",
             f"|L - L_ref|  mean {np.mean(err):.2f} / max {np.max(err):.2f} cm" if err.size else "",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path as FilePath
@@ -114,8 +115,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``state`` (6,), ``L_error`` (m), ``phi`` (2,) rad, ``termination`` (when terminated),
     ``is_success``, ``cost`` (1.0 outside the soft safe set of ``config.cost``, else 0.0),
     ``reward_terms``, ``action_clipped``, ``command`` (the applied ``[v0, w0, v1, w1]``),
-    ``progress`` (m), ``time`` (s); at reset also ``path`` (a :class:`~trolley_env.planning.Path`)
-    and ``scenario`` (a :class:`~trolley_env.scenarios.Scenario`).
+    ``progress`` (m), ``time`` (s); at reset also ``path`` (a :class:`~trolley_env.planning.Path`),
+    ``scenario`` (a :class:`~trolley_env.scenarios.Scenario`) and ``planner_ms`` (the planning time
+    of this reset, ms; None when a fixed scenario's plan was reused).
 
     ## Arguments
     ``gym.make("TrolleyQueue-v0", scenario="u_turn", render_mode=None, config=None)``:
@@ -189,7 +191,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
         if "scenario" in options:
             self._scenario = _scenario_spec(options["scenario"])  # a bad one raises, leaving the env as it was
-        scenario, path = self._scenario_and_path()
+        start = time.perf_counter()
+        scenario, path, planned = self._scenario_and_path()
+        planner_ms = (time.perf_counter() - start) * 1e3 if planned else None
         self._current = scenario
         self._l_ref = model.reference_distance(scenario.trolleys)
         self._measurement = self._backend.reset(scenario, self._start_state(scenario))
@@ -203,7 +207,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             limit = 3.0 * path.length / self.config.limits.v_max + 20.0
         self._max_steps = int(math.ceil(limit * self.config.control_hz))
         info = self._info(None)
-        info.update(path=path, scenario=scenario)
+        info.update(path=path, scenario=scenario, planner_ms=planner_ms)
         return self._observation(), info
 
     def step(
@@ -262,17 +266,20 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """``L_ref`` (m) of the current episode's queue."""
         return self._l_ref
 
-    def _scenario_and_path(self) -> tuple[Scenario, Path]:
+    def _scenario_and_path(self) -> tuple[Scenario, Path, bool]:
+        """The episode's scenario, its path, and whether this call planned it (False: the cached plan)."""
         spec = self._scenario
         if isinstance(spec, Scenario):
-            if self._cached_plan is None or self._cached_plan[0] != spec:
+            planned = self._cached_plan is None or self._cached_plan[0] != spec
+            if planned:
                 self._cached_plan = (spec, plan(spec, self.config))
-            return self._cached_plan
+            assert self._cached_plan is not None
+            return (*self._cached_plan, planned)
         errors = []
         for _ in range(RANDOM_ATTEMPTS):
             scenario = random_hall(self.np_random, spec.trolleys)
             try:
-                return scenario, plan(scenario, self.config)
+                return scenario, plan(scenario, self.config), True
             except PlanningError as err:
                 errors.append(str(err))
         raise PlanningError(f"no plannable random hall in {RANDOM_ATTEMPTS} draws; last: {errors[-1]}")

@@ -104,8 +104,10 @@ class SafetyShield(
       ``split_fallback``), ``cbf_constraint`` (the CBF rows cannot be met together: least violating) |
     | ``clf_satisfied``, ``cbf_satisfied`` | the conditions hold for ``u_safe`` on the model |
 
-    At the episode's end it also has ``episode_intervention_rate`` (share of steps with an intervention)
-    and ``episode_mean_correction``. Reset info has ``info["shield"]`` with the config used.
+    At the episode's end it also has ``episode_intervention_rate`` (share of steps with an intervention),
+    ``episode_cbf_rate`` (share of steps the CBF stage changed the command; the DT-CLF corrects by
+    millimetres per second whenever the distance error does not halve, so it is active on most steps of
+    a moving system) and ``episode_mean_correction``. Reset info has ``info["shield"]`` with the config used.
     """
 
     def __init__(self, env: gym.Env[Any, Any], config: ShieldConfigSource = None, penalty: float = 0.0) -> None:
@@ -120,6 +122,7 @@ class SafetyShield(
         self._l_ref = 0.0
         self._steps = 0
         self._interventions = 0
+        self._cbf_interventions = 0
         self._correction_sum = 0.0
         #: The last step's :class:`~trolley_env.safety.SafetyReport` (None before the first step).
         self.last_report: SafetyReport | None = None
@@ -130,7 +133,7 @@ class SafetyShield(
         obs, info = self.env.reset(seed=seed, options=options)
         self._take_state(info)
         self._l_ref = float(self.env.unwrapped.reference_distance)
-        self._steps = self._interventions = 0
+        self._steps = self._interventions = self._cbf_interventions = 0
         self._correction_sum = 0.0
         self.last_report = None
         info["shield"] = {"config": dataclasses.asdict(self.safety_config), "penalty": self.penalty}
@@ -160,6 +163,7 @@ class SafetyShield(
         correction = float(np.linalg.norm((u_safe - u_nominal) / self._scale))
         self._steps += 1
         self._interventions += int(report.intervened)
+        self._cbf_interventions += int(bool(np.any(report.u_safe != report.u_clf)))
         self._correction_sum += correction
         infeasible = [] if report.clf_feasible else ["clf"]
         if report.cbf_infeasibility:
@@ -178,6 +182,7 @@ class SafetyShield(
         }
         if terminated or truncated:
             shield["episode_intervention_rate"] = self._interventions / self._steps
+            shield["episode_cbf_rate"] = self._cbf_interventions / self._steps
             shield["episode_mean_correction"] = self._correction_sum / self._steps
         info["shield"] = shield
         penalty = -self.penalty * correction**2

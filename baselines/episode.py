@@ -1,0 +1,181 @@
+"""One closed-loop episode as data: :class:`EpisodeLog`, collected by :func:`run_episode` from any policy.
+
+Both evaluation CLIs (:mod:`baselines.evaluate` for the reference stack, :mod:`agents.evaluate` for PPO)
+log episodes this way, and :mod:`baselines.plots` draws the same figures from either.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from trolley_env.backends.base import BackendError
+from trolley_env.config import EnvConfig
+from trolley_env.planning import Path
+from trolley_env.safety import SafetyConfig
+from trolley_env.scenarios import Scenario
+
+FloatArray = NDArray[np.float64]
+#: ``act(obs, info) -> action``: the policy, given the observation and the last info.
+Act = Callable[[Any, Mapping[str, Any]], Any]
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeLog:
+    """One closed-loop episode. ``T`` control steps; measurements at ``T + 1`` times (reset included).
+
+    Attributes:
+        scenario: the scenario driven.
+        seed: the reset seed.
+        l_ref: reference distance (m).
+        dt: control period (s).
+        path: the reference path.
+        times: ``(T + 1,)`` simulation time (s).
+        states: ``(T + 1, 6)`` measured states.
+        l_error: ``(T + 1,)`` measured ``L - L_ref`` (m).
+        phi: ``(T + 1, 2)`` measured steering angles (rad).
+        commands: ``(T, 4)`` commands the env applied (m/s, rad/s).
+        nominal: ``(T, 4)`` the policy's own commands before any safety filter (m/s, rad/s).
+        rewards: ``(T,)`` rewards.
+        records: per-step records of the policy or the shield, stacked: ``(T, ...)`` arrays.
+        counts: the policy's event counts.
+        termination: the env's termination reason, or ``time_limit`` when truncated.
+        success: the goal was reached.
+        planner_ms: wall time of planning the path at this reset (ms), None when a cached plan was reused.
+        safety: the safety filter between the policy and the env (both stages off: none).
+        policy: the nominal policy's name for figures (``"MPC"``, ``"PPO"``).
+        env_config: the environment config used (geometry, limits, termination thresholds).
+    """
+
+    scenario: Scenario
+    seed: int
+    l_ref: float
+    dt: float
+    path: Path
+    times: FloatArray
+    states: FloatArray
+    l_error: FloatArray
+    phi: FloatArray
+    commands: FloatArray
+    nominal: FloatArray
+    rewards: FloatArray
+    records: dict[str, NDArray[Any]]
+    counts: dict[str, int]
+    termination: str
+    success: bool
+    planner_ms: float | None
+    safety: SafetyConfig
+    policy: str
+    env_config: EnvConfig
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps ``T``."""
+        return len(self.commands)
+
+
+@dataclass
+class Rollout:
+    """What :func:`rollout` saw: the reset info, every step's info and reward."""
+
+    reset_info: dict[str, Any]
+    infos: list[dict[str, Any]]
+    rewards: list[float]
+    truncated: bool
+
+
+def rollout(
+    env: gym.Env[Any, Any],
+    act: Act,
+    seed: int,
+    frames: list[NDArray[np.uint8]] | None = None,
+    on_reset: Callable[[dict[str, Any]], None] | None = None,
+) -> Rollout:
+    """Reset ``env`` with ``seed`` (then call ``on_reset(info)``) and step ``act(obs, info)`` until the end.
+
+    With ``frames``, ``env.render()`` (an ``rgb_array`` env) is appended after reset and every step.
+    """
+    obs, info = env.reset(seed=seed)
+    if on_reset is not None:
+        on_reset(info)
+    reset_info, infos, rewards = info, [], []
+    if frames is not None:
+        frames.append(_frame(env))
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, reward, terminated, truncated, info = env.step(act(obs, info))
+        infos.append(info)
+        rewards.append(float(reward))
+        if frames is not None:
+            frames.append(_frame(env))
+    return Rollout(reset_info, infos, rewards, bool(truncated and not terminated))
+
+
+def episode_log(
+    run: Rollout,
+    seed: int,
+    env_config: EnvConfig,
+    l_ref: float,
+    nominal: Sequence[Any],
+    records: dict[str, NDArray[Any]],
+    counts: Mapping[str, int],
+    safety: SafetyConfig,
+    policy: str,
+    **extras: Any,
+) -> EpisodeLog:
+    """The :class:`EpisodeLog` of a :class:`Rollout`."""
+    every = [run.reset_info, *run.infos]
+    last = every[-1]
+    termination = last.get("termination", "time_limit" if run.truncated else "none")
+    return EpisodeLog(
+        scenario=run.reset_info["scenario"],
+        seed=seed,
+        l_ref=l_ref,
+        dt=env_config.dt,
+        path=run.reset_info["path"],
+        times=np.array([i["time"] for i in every]),
+        states=np.array([i["state"] for i in every]),
+        l_error=np.array([i["L_error"] for i in every]),
+        phi=np.array([i["phi"] for i in every]),
+        commands=np.array([i["command"] for i in run.infos]).reshape(-1, 4),
+        nominal=np.asarray(nominal, dtype=float).reshape(-1, 4),
+        rewards=np.array(run.rewards),
+        records=records,
+        counts=dict(counts),
+        termination=str(termination),
+        success=bool(last["is_success"]),
+        planner_ms=run.reset_info.get("planner_ms"),
+        safety=safety,
+        policy=policy,
+        env_config=env_config,
+        extras=extras,
+    )
+
+
+def _frame(env: gym.Env[Any, Any]) -> NDArray[np.uint8]:
+    """``env.render()`` of an ``rgb_array`` env."""
+    frame = env.render()
+    if frame is None:
+        raise BackendError(f"render() returned no frame (render_mode={env.render_mode!r}, expected 'rgb_array')")
+    return np.asarray(frame, dtype=np.uint8)
+
+
+def distance_phi_stats(logs: Sequence[EpisodeLog]) -> tuple[dict[str, float], list[float]]:
+    """Pooled ``|L - L_ref|`` statistics (cm: mean, std, max) and the largest ``|phi_i|`` per robot (deg).
+
+    Over the measurements after every control step (the reset's is left out).
+    """
+    err_cm = 100.0 * np.abs(np.concatenate([log.l_error[1:] for log in logs]))
+    phi_deg = np.degrees(np.abs(np.concatenate([log.phi[1:] for log in logs]).reshape(-1, 2)))
+    distance = {
+        "mean": float(np.mean(err_cm)) if err_cm.size else 0.0,
+        "std": float(np.std(err_cm)) if err_cm.size else 0.0,
+        "max": float(np.max(err_cm)) if err_cm.size else 0.0,
+    }
+    return distance, (np.max(phi_deg, axis=0).tolist() if phi_deg.size else [0.0, 0.0])

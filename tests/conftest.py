@@ -1,0 +1,67 @@
+"""Shared test helpers: a kinematic backend (the unicycle model, no physics) and a recording PyBullet backend."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from trolley_env import model
+from trolley_env.backends.base import Measurement
+from trolley_env.config import EnvConfig
+from trolley_env.scenarios import Scenario
+
+
+class KinematicBackend:
+    """Moves the robots exactly along the Euler model ``x_{k+1} = x + B(x) u dt`` (paper eq. 4).
+
+    For tests of the safety filter on the model it was written for; never a substitute for PyBullet.
+    ``commands`` records every command the env sent.
+    """
+
+    can_place = True
+
+    def __init__(self, config: EnvConfig, render_mode: str | None = None) -> None:
+        self.dt = config.dt
+        self.state = np.zeros(6)
+        self.time = 0.0
+        self.commands: list[NDArray[np.float64]] = []
+
+    def reset(self, scenario: Scenario, start_state: NDArray[np.float64]) -> Measurement:
+        self.state = np.array(start_state, dtype=float)
+        self.time = 0.0
+        self.commands = []
+        return Measurement(self.state.copy(), np.zeros(4), 0.0)
+
+    def step(self, command: NDArray[np.float64]) -> Measurement:
+        self.commands.append(np.array(command, dtype=float))
+        self.state = model.step(self.state, command, self.dt)
+        self.time += self.dt
+        return Measurement(self.state.copy(), np.array(command, dtype=float), self.time)
+
+    def render(self) -> None:
+        return None
+
+    def stop(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.fixture
+def kinematic_backend() -> Any:
+    """A factory for ``gym.make(..., backend=...)`` that keeps the backends it built in ``.built``."""
+
+    class Factory:
+        def __init__(self) -> None:
+            self.built: list[KinematicBackend] = []
+
+        def __call__(self, config: EnvConfig, render_mode: str | None) -> KinematicBackend:
+            backend = KinematicBackend(config, render_mode)
+            self.built.append(backend)
+            return backend
+
+    return Factory()
