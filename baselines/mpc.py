@@ -33,8 +33,10 @@ Choices made here, where eq. 7 leaves room or where this code differs from it:
   retries; when both fail the tracker falls back to the previous plan shifted (zero-padded, so it
   ends in a stop) or to a stop, and counts it (DESIGN.md 6). The control loop never sees an exception
   from the solver; only bad input (a non-finite or wrong-shaped state) raises ``ValueError``.
-* No stage cost is added: eq. 7 tracks well enough on the kinematic model (cross-track error ~3 mm on
-  a 4 m radius arc, ~1.3 cm on a 1.75 m one, the planner's tightest turn, at up to 0.6 m/s). Between
+* No stage cost is added: eq. 7 tracks well enough on the kinematic model (quarter-circle arcs at up to
+  0.6 m/s, 5 trolleys: cross-track error ~3 mm at 4 m radius, ~3.7 cm at 1.75 m, ~11 cm at 1.18 m, the
+  planner's tightest turn ``(L_ref / 2) / tan(40 deg)``, where the unfiltered command steers up to
+  ~54 deg and the CBF has to hold the robots at 50 deg; ``tests/test_mpc.py``). Between
   the first and the last step ``L`` is free, as in the paper; the DT-CLF filter holds it.
 """
 

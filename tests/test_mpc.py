@@ -111,6 +111,19 @@ def test_arc_is_tracked_with_small_lateral_error(fresh: MpcTracker) -> None:
     assert np.degrees(np.abs(model.steering_angles(states)).max()) < 30.0
 
 
+def test_tightest_planner_turn_is_tracked(fresh: MpcTracker) -> None:
+    """The planner's minimum radius (L_ref / 2) / tan(40 deg), ~1.18 m for 5 trolleys: reached, within 15 cm."""
+    from trolley_env.config import EnvConfig
+
+    radius = (L_REF / 2) / np.tan(np.radians(EnvConfig().planner.steer_deg))
+    assert radius == pytest.approx(1.18, abs=0.01)
+    path = arc(radius, np.pi / 2)
+    states, _ = track_kinematic(fresh, path, model.state_from_pose(path.poses[0], L_REF), 300)
+    assert goal_distance(path, states[-1]) <= 0.3
+    assert np.abs(lateral_errors(path, states)).max() < 0.15
+    assert np.degrees(np.abs(model.steering_angles(states)).max()) < 60.0  # unfiltered; the CBF holds 50 deg
+
+
 def test_wrapped_yaw_tracking_across_pi(tracker: MpcTracker) -> None:
     """An arc whose heading crosses +-pi is tracked exactly like the same arc turned to heading 0."""
     errors = []

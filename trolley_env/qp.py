@@ -43,7 +43,8 @@ class Projection:
     relaxation: float = 0.0
 
 
-def _clip(value: float, low: float, high: float) -> float:
+def clip(value: float, low: float, high: float) -> float:
+    """``value`` clipped to ``[low, high]`` (plain floats; shared by the solvers here and in :mod:`qp_band`)."""
     return low if value < low else high if value > high else value  # noqa: FURB136 (faster than min/max)
 
 
@@ -105,7 +106,7 @@ def _polytope_candidates(
 ) -> tuple[Vector, tuple[bool, ...]] | None:
     """The exact projection and its active rows, or None when the rows cannot be met in the box."""
     m = len(rows)
-    x0 = tuple(_clip(tj, lj, hj) for tj, lj, hj in zip(t, lo, hi))
+    x0 = tuple(clip(tj, lj, hj) for tj, lj, hj in zip(t, lo, hi))
     excess = [_dot(a, x0) - b for a, b in zip(rows, rhs)]
     if all(e <= tol for e in excess):
         return x0, (False,) * m
@@ -136,7 +137,7 @@ def _project_onto_hyperplane(
     scaled = [aj / wj for aj, wj in zip(a, w)]
 
     def point(lam: float) -> Vector:
-        return tuple(_clip(tj - lam * sj, lj, hj) for tj, sj, lj, hj in zip(t, scaled, lo, hi))
+        return tuple(clip(tj - lam * sj, lj, hj) for tj, sj, lj, hj in zip(t, scaled, lo, hi))
 
     breaks = sorted(
         lam
@@ -198,7 +199,7 @@ def _project_onto_two_hyperplanes(
         return tuple(-1 if z[j] < lo[j] else 1 if z[j] > hi[j] else 0 for j in range(n))
 
     def point(z: Sequence[float]) -> Vector:
-        return tuple(_clip(z[j], lo[j], hi[j]) for j in range(n))
+        return tuple(clip(z[j], lo[j], hi[j]) for j in range(n))
 
     pattern = pattern_of(t)
     for _ in range(2 * n + 2):

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trolley_env.qp import Projection, _clip
+from trolley_env.qp import Projection, clip
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,7 @@ def project_onto_quadratic_band(
     scale = (math.sqrt(weights[0]), math.sqrt(weights[1]))
 
     def finish(x: Sequence[float], feasible: bool = True, relaxation: float = 0.0) -> Projection:
-        x = (_clip(x[0], lower[0], upper[0]), _clip(x[1], lower[1], upper[1]))
+        x = (clip(x[0], lower[0], upper[0]), clip(x[1], lower[1], upper[1]))
         v = q(*x)
         return Projection(x, feasible, (v <= lo + tol, v >= hi - tol), relaxation)
 
@@ -121,7 +121,7 @@ def project_onto_quadratic_band(
         return weights[0] * (x[0] - t0) ** 2 + weights[1] * (x[1] - t1) ** 2
 
     def violation(x: Sequence[float]) -> float:
-        v = q(_clip(x[0], lower[0], upper[0]), _clip(x[1], lower[1], upper[1]))
+        v = q(clip(x[0], lower[0], upper[0]), clip(x[1], lower[1], upper[1]))
         return max(lo - v, v - hi)
 
     admissible = [p for p in candidates if in_box_tol(p) and violation(p) <= tol]
@@ -147,7 +147,7 @@ def _quadratic_range(
         for value in (lower[fixed], upper[fixed]):
             a, b, _ = q.on_line(fixed, value)
             if a > 0.0:
-                s = _clip(-b / a, lower[free], upper[free])
+                s = clip(-b / a, lower[free], upper[free])
                 points.append((value, s) if fixed == 0 else (s, value))
     values = [q(*p) for p in points]
     i_min = min(range(len(points)), key=values.__getitem__)
@@ -200,7 +200,7 @@ def _edge_candidates(
                 pieces = [(left, min(right, below_lo[0])), (max(left, below_lo[1]), right)]
             for p_left, p_right in pieces:
                 if p_left <= p_right:
-                    s = _clip(target[free], p_left, p_right)
+                    s = clip(target[free], p_left, p_right)
                     out.append((value, s) if fixed == 0 else (s, value))
     return out
 

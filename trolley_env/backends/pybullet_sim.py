@@ -34,12 +34,13 @@ world poses and velocities read back from PyBullet, converted to the travel fram
 map's walls are static bodies; any contact point between the system and them sets ``collision``.
 
 A step costs three PyBullet calls per physics step (read joint states, write torques, step) plus
-one contact query; a world is rebuilt only when the map or the trolley count changes. Frames come
+one contact query per physics step until a contact is found; a world is rebuilt only when the map or the trolley count changes. Frames come
 from a near-orthographic top camera and TinyRenderer (~10 ms for 480 x 360): leader red, follower
 blue (yellow bar: chassis front), trolleys grey, obstacles dark, floor white.
 
 Stability: the couplings, the tyres and the wheel loops are explicit forces, stable with margin
-at 120 Hz (checked at 60 and 240 Hz too); keep ``robot.lateral_gain`` below ``physics.rate_hz``.
+at 120 Hz, and at 240 Hz; ``robot.lateral_gain`` must stay below ``physics.rate_hz`` (checked at load),
+so 60 Hz physics needs a softer tyre, e.g. ``lateral_gain: 30``.
 """
 
 from __future__ import annotations

@@ -196,11 +196,6 @@ class OccupancyMap:
         return self.clearance.shape  # type: ignore[return-value]
 
     @property
-    def occupied(self) -> NDArray[np.bool_]:
-        """``(H, W)`` True where the cell centre lies in an obstacle or outside the bounds."""
-        return self.clearance <= 0.0
-
-    @property
     def tolerance(self) -> float:
         """Worst-case gap (m) between a cell centre's clearance and any point's in the cell."""
         return self.resolution / math.sqrt(2.0)
