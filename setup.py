@@ -20,11 +20,12 @@ setup(
         "trolley_env.backends",
         "trolley_env.configs",
         "baselines",
+        "agents",
     ],
     # The YAML configs and built-in scenarios live in the top-level configs/ folder and ship inside the
     # package as trolley_env.configs, so they are found after a plain (non-editable) install too.
     package_dir={"trolley_env.configs": "configs"},
-    package_data={"trolley_env.configs": ["*.yaml", "scenarios/*.yaml"]},
+    package_data={"trolley_env.configs": ["*.yaml", "scenarios/*.yaml"], "agents": ["pretrained/*/*"]},
     install_requires=[
         "numpy>=1.24",
         "scipy>=1.10",

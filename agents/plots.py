@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -45,3 +46,23 @@ def plot_learning_curve(histories: Mapping[str, Path], out: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m agents.plots --out FILE.png RUN [RUN ...]``: the learning curves of run folders in one figure."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m agents.plots", description=main.__doc__)
+    parser.add_argument("runs", nargs="+", type=Path, help="run folders with an eval_history.csv")
+    parser.add_argument("--out", type=Path, required=True, help="PNG to write")
+    args = parser.parse_args(argv)
+    missing = [str(run) for run in args.runs if not (run / "eval_history.csv").is_file()]
+    if missing:
+        print(f"error: no eval_history.csv in {', '.join(missing)}", file=sys.stderr)
+        return 2
+    plot_learning_curve({run.name: run / "eval_history.csv" for run in args.runs}, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
