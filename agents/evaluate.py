@@ -112,6 +112,7 @@ def run_episode(
         records = {
             "intervened": np.array([s["intervened"] for s in shielded]),
             "correction": np.array([s["correction"] for s in shielded]),
+            "cbf_changed": np.array([s["cbf_changed"] for s in shielded]),
         }
     else:
         nominal = [i["command"] for i in run.infos]  # no filter: what the env applied (clipped)

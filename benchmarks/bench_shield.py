@@ -29,6 +29,7 @@ from common import machine_info
 from tqdm import tqdm
 
 import trolley_env  # noqa: F401  (registers the envs)
+from trolley_env.safety import SafetyConfig, clf_quadratic
 from trolley_env.scenarios import RandomHalls
 from trolley_env.wrappers import SafetyShield
 
@@ -45,6 +46,19 @@ STRESS_CASES: dict[str, dict[str, Any] | None] = {
 BREAKS = ("distance_break", "angle_break")
 
 
+def clf_holds(state: np.ndarray, u: np.ndarray, l_ref: float, cfg: SafetyConfig) -> bool:
+    """The DT-CLF condition ``V(e_{k+1}) <= (1 - c) V(e_k)`` for command ``u`` (with the filter's tolerance)."""
+    quad = clf_quadratic(state, l_ref, cfg.dt)
+    e_now, e_next = quad.k, quad(float(u[0]), float(u[2]))
+    tol = cfg.tolerance
+    return e_next**2 - (1.0 - cfg.c) * e_now**2 <= tol * (2.0 * abs(e_now) + tol)
+
+
+def roundtrip(u_safe: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """What the env applied before ``Command``: the certified command as a float32 normalised action."""
+    return np.clip((u_safe / scale).astype(np.float32), -1.0, 1.0).astype(float) * scale
+
+
 def run_case(name: str, scenario: Any, shield: dict[str, Any] | None, episodes: int, biased: bool) -> dict[str, Any]:
     env = gym.make("TrolleyQueue-v0", scenario=scenario)
     if shield is not None:
@@ -52,10 +66,11 @@ def run_case(name: str, scenario: Any, shield: dict[str, Any] | None, episodes: 
     rng = np.random.default_rng(1)
     ends: Counter[str] = Counter()
     phi_max = l_max = 0.0
-    steps = intervened = cbf = 0
+    steps = intervened = cbf = checked = exact_fail = rounded_fail = 0
+    scale = np.array(env.unwrapped.config.limits.command_scale)
     start = time.perf_counter()
     for seed in tqdm(range(episodes), desc=name, unit="ep", file=sys.stderr, leave=False):
-        env.reset(seed=seed)
+        _, info = env.reset(seed=seed)
         sign, yaw = rng.choice([-1.0, 1.0]), rng.uniform(-1, 1, 2)
         done = False
         while not done:
@@ -65,8 +80,14 @@ def run_case(name: str, scenario: Any, shield: dict[str, Any] | None, episodes: 
                     yaw = rng.uniform(-1, 1, 2)
             else:
                 action = rng.uniform(-1, 1, 4)
+            state = info["state"]
             _, _, terminated, truncated, info = env.step(action.astype(np.float32))
             steps += 1
+            if isinstance(env, SafetyShield) and info["shield"]["clf_satisfied"]:
+                cfg, l_ref = env.safety_config, env.unwrapped.reference_distance
+                checked += 1
+                exact_fail += not clf_holds(state, info["command"], l_ref, cfg)
+                rounded_fail += not clf_holds(state, roundtrip(info["shield"]["u_safe"], scale), l_ref, cfg)
             phi_max = max(phi_max, float(np.max(np.abs(info["phi"]))))
             l_max = max(l_max, abs(info["L_error"]))
             if "shield" in info:
@@ -86,6 +107,10 @@ def run_case(name: str, scenario: Any, shield: dict[str, Any] | None, episodes: 
         "intervention_rate": intervened / steps if shield is not None else None,
         "cbf_rate": cbf / steps if shield is not None else None,
         "steps_per_s": steps / seconds,
+        # of the certified commands that meet the DT-CLF: the share that the applied command fails (exact
+        # path) and that a float32 normalised round trip would have failed
+        "clf_fail_applied": exact_fail / checked if checked else None,
+        "clf_fail_float32_roundtrip": rounded_fail / checked if checked else None,
     }
 
 
@@ -111,7 +136,13 @@ def main() -> None:
             f"{r['test']:<19} {r['case']:<40} {r['breaks']:>4}/{r['episodes']:<4} {r['phi_max_deg']:>8.1f} "
             f"{r['distance_error_max_cm']:>9.2f} {rate:>7} {cbf:>5} {r['steps_per_s']:>8.0f}"
         )
-        print(f"{'':<19} {'':<40} {json.dumps(r['terminations'])}")
+        extra = ""
+        if r["clf_fail_applied"] is not None:
+            extra = (
+                f"  DT-CLF fails: applied {r['clf_fail_applied']:.1%},"
+                f" float32 round trip {r['clf_fail_float32_roundtrip']:.1%}"
+            )
+        print(f"{'':<19} {'':<40} {json.dumps(r['terminations'])}{extra}")
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": machine_info(), "rows": rows}, indent=2) + "\n")
 

@@ -32,3 +32,4 @@ ppo:                           # flat stable-baselines3 PPO keyword arguments
   policy_kwargs:
     net_arch: [64, 64]
     activation_fn: tanh
+    log_std_init: -1.0           # initial action std 0.37 (SB3 default 1.0: +-1 noise on every command)

@@ -16,7 +16,7 @@ def python_blocks() -> list[str]:
 
 def test_readme_examples_run() -> None:
     blocks = python_blocks()
-    assert len(blocks) == 2
+    assert len(blocks) == 3
     quick: dict = {}
     exec(compile(blocks[0], "README quickstart", "exec"), quick)
     assert quick["path"].poses.shape[1] == 3 and quick["path"].length > 1.0
@@ -24,3 +24,7 @@ def test_readme_examples_run() -> None:
     policy: dict = {}
     exec(compile(blocks[1], "README policy", "exec"), policy)
     assert policy["info"]["termination"] == "goal_reached"
+    shield: dict = {}
+    exec(compile(blocks[2], "README shield", "exec"), shield)
+    assert shield["info"].get("termination") not in ("distance_break", "angle_break")
+    assert shield["info"]["shield"]["u_safe"].shape == (4,)

@@ -27,6 +27,7 @@ SHIELD_KEYS = {
     "correction",
     "clf_active",
     "cbf_active",
+    "cbf_changed",
     "feasible",
     "infeasible",
     "clf_satisfied",

@@ -99,6 +99,7 @@ class SafetyShield(
     | ``u_nominal``, ``u_safe`` | ``(4,)`` physical commands before and after the filter (m/s, rad/s) |
     | ``correction`` | ``|u_safe - u_nominal|`` over the limits (normalised units) |
     | ``clf_active``, ``cbf_active`` | the DT-CLF changed the command; ``(2,)`` CBF rows binding |
+    | ``cbf_changed`` | the CBF stage changed the command |
     | ``feasible`` | both stages could meet their constraints |
     | ``infeasible`` | ``[]`` or the reasons: ``clf``, ``cbf_split`` (a robot's share, resolved by the
       ``split_fallback``), ``cbf_constraint`` (the CBF rows cannot be met together: least violating) |
@@ -163,7 +164,8 @@ class SafetyShield(
         correction = float(np.linalg.norm((u_safe - u_nominal) / self._scale))
         self._steps += 1
         self._interventions += int(report.intervened)
-        self._cbf_interventions += int(bool(np.any(report.u_safe != report.u_clf)))
+        cbf_changed = bool(np.any(report.u_safe != report.u_clf))
+        self._cbf_interventions += int(cbf_changed)
         self._correction_sum += correction
         infeasible = [] if report.clf_feasible else ["clf"]
         if report.cbf_infeasibility:
@@ -175,6 +177,7 @@ class SafetyShield(
             "correction": correction,
             "clf_active": report.clf_active,
             "cbf_active": np.array(report.cbf_active),
+            "cbf_changed": cbf_changed,
             "feasible": report.clf_feasible and report.cbf_feasible,
             "infeasible": infeasible,
             "clf_satisfied": report.clf_satisfied,

@@ -1,0 +1,122 @@
+"""PPO with and without the shield against the reference stack: the README's comparison table.
+
+Rows: a PPO run trained without the shield (evaluated without and inside it), a run trained inside the
+shield (evaluated inside and without it), and the reference stack (MPC -> DT-CLF -> CBF). Columns per
+scenario set: the built-in scenarios and their mirrors (``--builtin-episodes`` each) and ``--halls``
+random halls (3-8 trolleys). Every policy drives the same episodes: seeds ``--seed + i``, by default
+1,000,000 on, which no training run used (training: ``seed * 1000 + worker``; training-time evaluation:
+10,000,000 on). Reported: success, formation breaks, collisions, time-outs, the shield's intervention
+rate and its CBF share, mean and max ``|L - L_ref|`` (cm), max ``|phi|`` (deg) and mean time to goal (s).
+
+    python benchmarks/bench_ppo.py --shielded agents/pretrained/ppo_shielded --unshielded runs/ppo_seed0
+        [--halls 100] [--builtin-episodes 10] [--seed 1000000] [--only NAME] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from common import machine_info
+
+from agents.callbacks import BREAKS
+from agents.evaluate import DEFAULT_SEED, load_policy
+from agents.evaluate import evaluate as evaluate_ppo
+from baselines.episode import EpisodeLog, distance_phi_stats
+from baselines.evaluate import evaluate as evaluate_reference
+from baselines.policy import load_controller_config
+from trolley_env.config import load_config
+from trolley_env.scenarios import builtin_names
+
+
+def scenario_sets(builtin_episodes: int, halls: int) -> dict[str, list[tuple[str, int]]]:
+    """Scenario set -> ``(scenario, episodes)``."""
+    names = [name for base in builtin_names() for name in (base, f"{base}_mirror")]
+    return {"built-ins": [(name, builtin_episodes) for name in names], "random halls": [("random", halls)]}
+
+
+def metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
+    """The table's columns for ``logs``."""
+    reasons = Counter(log.termination for log in logs)
+    n = len(logs)
+    distance, phi = distance_phi_stats(logs)
+    shielded = [log for log in logs if "intervened" in log.records]
+    steps = sum(log.steps for log in shielded)
+    goal_times = [float(log.times[-1]) for log in logs if log.success]
+    return {
+        "episodes": n,
+        "success_rate": reasons["goal_reached"] / n,
+        "breaks": sum(reasons[b] for b in BREAKS),
+        "collisions": reasons["collision"],
+        "timeouts": reasons["time_limit"],
+        "terminations": dict(reasons),
+        "intervention_rate": sum(int(np.sum(log.records["intervened"])) for log in shielded) / steps if steps else None,
+        "cbf_rate": sum(int(np.sum(log.records["cbf_changed"])) for log in shielded) / steps if steps else None,
+        "distance_error_cm": distance,
+        "phi_max_deg": max(phi),
+        "time_to_goal_s": float(np.mean(goal_times)) if goal_times else None,
+    }
+
+
+def run_row(name: str, run: Any, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
+    """One table row: ``run`` is ``("ppo", folder, shield)`` or ``("reference",)``."""
+    row: dict[str, Any] = {"policy": name}
+    for label, items in sets.items():
+        logs: list[EpisodeLog] = []
+        for scenario, episodes in items:
+            if run[0] == "reference":
+                env_config = load_config(None)
+                logs += evaluate_reference(scenario, load_controller_config(), env_config, seed=seed, episodes=episodes)
+            else:
+                policy = load_policy(run[1])
+                env_config = load_config(policy.config.env_config)
+                logs += evaluate_ppo(policy, [scenario], run[2], env_config, episodes, seed)
+        row[label] = metrics(logs)
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--shielded", type=Path, required=True, help="run folder of PPO trained inside the shield")
+    parser.add_argument("--unshielded", type=Path, required=True, help="run folder of PPO trained without it")
+    parser.add_argument("--halls", type=int, default=100)
+    parser.add_argument("--builtin-episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    parser.add_argument("--only", help="run only the row whose name contains this")
+    parser.add_argument("--json", metavar="FILE")
+    args = parser.parse_args()
+    runs: dict[str, Any] = {
+        "PPO trained without shield, no shield": ("ppo", args.unshielded, False),
+        "PPO trained without shield, in shield": ("ppo", args.unshielded, True),
+        "PPO trained in shield, in shield": ("ppo", args.shielded, True),
+        "PPO trained in shield, no shield": ("ppo", args.shielded, False),
+        "reference stack (MPC + DT-CLF + CBF)": ("reference",),
+    }
+    sets = scenario_sets(args.builtin_episodes, args.halls)
+    rows = [run_row(name, run, sets, args.seed) for name, run in runs.items() if not args.only or args.only in name]
+    print(f"{'policy':<40} {'set':<13} {'success':>8} {'breaks':>6} {'coll.':>5} {'t/o':>4} {'interv.':>7} "
+          f"{'CBF':>5} {'|dL| cm mean/max':>16} {'max phi':>7} {'t goal s':>8}")
+    for row in rows:
+        for label in sets:
+            m = row[label]
+            interv = "-" if m["intervention_rate"] is None else f"{m['intervention_rate']:.0%}"
+            cbf = "-" if m["cbf_rate"] is None else f"{m['cbf_rate']:.0%}"
+            t_goal = "-" if m["time_to_goal_s"] is None else f"{m['time_to_goal_s']:.1f}"
+            d = m["distance_error_cm"]
+            print(
+                f"{row['policy']:<40} {label:<13} {m['success_rate']:>8.0%} {m['breaks']:>6} {m['collisions']:>5} "
+                f"{m['timeouts']:>4} {interv:>7} {cbf:>5} {d['mean']:>7.2f} / {d['max']:<6.2f} {m['phi_max_deg']:>7.1f} {t_goal:>8}"
+            )
+    if args.json:
+        out = {"machine": machine_info(), "seed": args.seed, "shielded": str(args.shielded),
+               "unshielded": str(args.unshielded), "rows": rows}
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
