@@ -43,6 +43,8 @@ reward:
 observation:
   lookahead_points: 5
   lookahead_spacing: 0.5
+  velocity_source: truth
+  velocity_filter_tau_s: 0.05
 start:
   position_noise: 0.05
   yaw_noise_deg: 2.0

@@ -154,9 +154,18 @@ class ObservationConfig:
 
     lookahead_points: int = 5  #: reference-path points in the observation
     lookahead_spacing: float = 0.5  #: arc length between them (m)
+    #: measured velocities in the simulation: "truth" (PyBullet's) or "pose_estimate" (filtered pose
+    #: differences, :mod:`trolley_env.velocity`, what the real robots always use)
+    velocity_source: str = "truth"
+    velocity_filter_tau_s: float = 0.05  #: time constant of the pose-difference velocity filter (s)
 
     def __post_init__(self) -> None:
         check_positive(self, "lookahead_points", "lookahead_spacing")
+        check_non_negative(self, "velocity_filter_tau_s")
+        sources = ("truth", "pose_estimate")
+        check_field(
+            self.velocity_source in sources, "velocity_source", f"must be one of {sources}, got {self.velocity_source!r}"
+        )
 
 
 @dataclass(frozen=True)

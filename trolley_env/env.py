@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -14,7 +16,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from trolley_env import model
-from trolley_env.backends.base import Backend, Measurement
+from trolley_env.backends.base import Backend, BackendError, Measurement
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.planning import Path, PlanningError, plan
 from trolley_env.scenarios import RandomHalls, Scenario, load_scenario, random_hall
@@ -85,18 +87,24 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ## Starting State
     The system pose at the scenario's start, perturbed uniformly by ``config.start`` (position
     +-5 cm, yaw +-2 deg by default), with the robots exactly ``L_ref`` apart and the queue straight.
+    A backend that cannot place the robots (``backend.can_place`` False: real robots) reports where
+    they are; the env then plans from that measured system pose to the scenario's goal.
 
     ## Episode End
     Terminated with ``info["termination"]`` one of ``goal_reached`` (midpoint within the goal
     radius), ``distance_break`` (``|L - L_ref| > 0.05 m``), ``angle_break`` (``|phi_i| > 60 deg``)
-    or ``collision`` (any part touches an obstacle or wall). Truncated at the time limit
-    (``config.termination.time_limit_s``; by default 3 x path length / v_max + 20 s).
+    or ``collision`` (any part touches an obstacle or wall), or the reason of a
+    :class:`~trolley_env.backends.base.BackendError` raised inside ``step`` (on hardware
+    ``stale_pose``, ``link_lost``, ...). Truncated at the time limit
+    (``config.termination.time_limit_s``; by default 3 x path length / v_max + 20 s). At every
+    episode end the env calls the backend's ``stop()``.
 
     ## Info
     ``state`` (6,), ``L_error`` (m), ``phi`` (2,) rad, ``termination`` (when terminated),
     ``is_success``, ``cost`` (1.0 outside the soft safe set of ``config.cost``, else 0.0),
     ``reward_terms``, ``action_clipped``, ``command`` (the applied ``[v0, w0, v1, w1]``),
-    ``progress`` (m), ``time`` (s); at reset also ``path`` (a :class:`~trolley_env.planning.Path`)
+    ``progress`` (m), ``time`` (s), plus the backend's per-step ``Measurement.info`` (on hardware
+    ``step_duration_s``, ``overrun_s``, ...); at reset also ``path`` (a :class:`~trolley_env.planning.Path`)
     and ``scenario`` (a :class:`~trolley_env.scenarios.Scenario`).
 
     ## Arguments
@@ -172,9 +180,12 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if "scenario" in options:
             self._scenario = _scenario_spec(options["scenario"])  # a bad one raises, leaving the env as it was
         scenario, path = self._scenario_and_path()
-        self._current = scenario
         self._l_ref = model.reference_distance(scenario.trolleys)
         self._measurement = self._backend.reset(scenario, self._start_state(scenario))
+        if not self._backend.can_place:  # the robots are where they are: plan from there to the goal
+            scenario = dataclasses.replace(scenario, start=tuple(model.system_pose(self._measurement.state)))
+            path = plan(scenario, self.config)
+        self._current = scenario
         self._path = path
         self._progress = PathProgress(path)
         self._snapshot = self._digest(self._measurement)
@@ -197,14 +208,21 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         clipped = np.clip(a, -1.0, 1.0)
         command = clipped * self._scale
         s_before = self._snapshot.errors.s
-        self._measurement = self._backend.step(command)
+        fault = None
+        try:
+            self._measurement = self._backend.step(command)
+        except BackendError as err:  # the backend has stopped the robots; the last measurement stands
+            fault = err.reason
         self._steps += 1
         self._snapshot = self._digest(self._measurement)
-        termination = self._termination()
+        termination = fault or self._termination()
         terms = self._reward_terms(self._snapshot.errors.s - s_before, clipped, termination)
         self._prev_action = clipped
         terminated = termination is not None
         truncated = not terminated and self._steps >= self._max_steps
+        if terminated or truncated:
+            with contextlib.suppress(BackendError):  # a backend that is gone has nothing left to stop
+                self._backend.stop()
         info = self._info(termination)
         info.update(reward_terms=terms, action_clipped=bool(np.any(clipped != a)), command=command)
         if self.render_mode == "human":
@@ -316,6 +334,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "cost": float(unsafe or termination not in (None, "goal_reached")),
             "progress": snap.errors.s,
             "time": m.time,
+            **m.info,
         }
         if termination is not None:
             info["termination"] = termination

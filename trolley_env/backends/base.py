@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,28 +20,49 @@ class Measurement:
         state: ``(6,)`` measured robot state ``[x0, y0, th0, x1, y1, th1]`` (m, rad).
         velocity: ``(4,)`` measured ``[v0, w0, v1, w1]`` (m/s, rad/s).
         time: time since reset (s).
-        collision: True if any part of the system touches an obstacle or wall.
+        collision: True if any part of the system touches an obstacle or wall (on hardware: the
+            measured footprint overlaps the scenario's map, as the planner checks it).
+        info: extra per-step facts the env merges into its ``info`` (e.g. the real backend's
+            ``step_duration_s`` and ``overrun_s``, s); empty for the simulation.
     """
 
     state: NDArray[np.float64]
     velocity: NDArray[np.float64]
     time: float
     collision: bool = False
+    info: Mapping[str, Any] = field(default_factory=dict)
 
 
 class BackendError(RuntimeError):
-    """The backend cannot go on (lost link, stale data, closed simulation)."""
+    """The backend cannot go on (lost link, stale data, closed simulation).
+
+    Attributes:
+        reason: a short machine-readable cause; inside ``step`` the env ends the episode with it
+            as ``info["termination"]`` (``stale_pose``, ``link_lost``, ``no_pose``,
+            ``formation_break``, ``backend_exception``, ...).
+    """
+
+    def __init__(self, message: str, reason: str = "backend_error") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 @runtime_checkable
 class Backend(Protocol):
     """Moves the robots. ``TrolleyQueueEnv`` talks to the world only through this.
 
-    ``reset`` places (or checks) the system at ``start_state`` in ``scenario``; ``step`` applies the
-    travel-frame command ``u = [v0, w0, v1, w1]`` (already clipped to the limits) for one control
-    period and returns the new measurement; ``render`` returns an ``(H, W, 3)`` uint8 frame or None;
-    ``stop`` commands zero velocity at once; ``close`` stops and releases everything (idempotent).
+    ``reset`` places the system at ``start_state`` in ``scenario`` when ``can_place`` is True; when
+    it is False (real robots) it cannot move them there, so it only waits for and checks a fresh
+    measurement and returns it, and the env plans from that measured pose to the scenario's goal.
+    ``step`` applies the travel-frame command ``u = [v0, w0, v1, w1]`` (already clipped to the
+    limits) for one control period and returns the new measurement; it raises
+    :class:`BackendError` (with a ``reason``) when it cannot go on, having stopped the robots.
+    ``render`` returns an ``(H, W, 3)`` uint8 frame or None; ``stop`` commands zero velocity at once
+    (the env calls it at every episode end); ``close`` stops and releases everything (idempotent).
     """
+
+    #: whether ``reset`` can place (teleport) the robots at ``start_state``
+    can_place: bool
 
     def reset(self, scenario: Scenario, start_state: NDArray[np.float64]) -> Measurement: ...
 

@@ -45,6 +45,7 @@ at 120 Hz (checked at 60 and 240 Hz too); keep ``robot.lateral_gain`` below ``ph
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import os
@@ -63,6 +64,7 @@ from trolley_env.backends.base import BackendError, Measurement
 from trolley_env.backends.queue_dynamics import JOINT_YAW0, ChainGeometry, QueueDynamics
 from trolley_env.config import EnvConfig
 from trolley_env.scenarios import MapSpec, Scenario
+from trolley_env.velocity import PoseVelocityEstimator
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
@@ -104,6 +106,9 @@ def _yaw(quaternion: tuple[float, float, float, float]) -> float:
 class PyBulletBackend:
     """The simulated system behind ``TrolleyQueue-v0`` (see the module docstring for the model).
 
+    It can place the robots anywhere at reset (``can_place``). Velocities are PyBullet's, or with
+    ``observation.velocity_source: pose_estimate`` the filtered pose differences the real robots use.
+
     Args:
         config: environment configuration (robot, trolley, coupling, physics, render, control rate).
         gui: open the PyBullet GUI instead of a headless (DIRECT) connection.
@@ -115,6 +120,7 @@ class PyBulletBackend:
     def __init__(self, config: EnvConfig, gui: bool = False) -> None:
         self.config = config
         self.gui = gui
+        self.can_place = True  #: reset teleports the robots to the start state
         self._client: Any = None  # set first, so __del__ works even if connecting fails
         #: True when the GUI window is really open (``gui`` requested and a display available).
         self.gui_open = gui and _display_available()
@@ -130,6 +136,11 @@ class PyBulletBackend:
         self._joints: list[int] = []
         self._time = 0.0
         self._last: Measurement | None = None
+        obs = config.observation
+        #: pose-difference velocities instead of PyBullet's (``observation.velocity_source``)
+        self._estimator = (
+            PoseVelocityEstimator(obs.velocity_filter_tau_s) if obs.velocity_source == "pose_estimate" else None
+        )
         self.world_builds = 0  #: how many times the world was (re)built, for tests and benchmarks
 
     # ------------------------------------------------------------------ life cycle
@@ -209,6 +220,8 @@ class PyBulletBackend:
         self._time = 0.0
         p.performCollisionDetection()
         self._last = self._measure(_touching(p.getContactPoints(bodyA=self._body)))
+        if self._estimator is not None:
+            self._last = dataclasses.replace(self._last, velocity=self._estimator.reset(self._last.state, 0.0))
         return self._last
 
     # ------------------------------------------------------------------ stepping
@@ -239,6 +252,9 @@ class PyBulletBackend:
                 collision = _touching(contacts(bodyA=body))
         self._time += self.config.dt
         self._last = self._measure(collision)
+        if self._estimator is not None:
+            estimate = self._estimator.update(self._last.state, self._time)
+            self._last = dataclasses.replace(self._last, velocity=estimate)
         return self._last
 
     def stop(self) -> None:
