@@ -1,0 +1,11 @@
+"""The robot link (DESIGN.md 4-6): Zenoh with ROS 2 CDR payloads, the real backend, the emulator.
+
+* :mod:`trolley_env.real.config`: :class:`LinkConfig` (``configs/real_robot.yaml``);
+* :mod:`trolley_env.real.wire`: key expressions, CDR encode/decode, rmw_zenoh attachments, sessions;
+* :mod:`trolley_env.real.backend`: :class:`RealBackend`, behind ``TrolleyQueueReal-v0``;
+* :mod:`trolley_env.real.emulator`: ``python -m trolley_env.real.emulator``, the robots' side on one machine.
+"""
+
+from trolley_env.real.config import LinkConfig, load_link_config
+
+__all__ = ["LinkConfig", "load_link_config"]

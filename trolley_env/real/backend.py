@@ -1,0 +1,282 @@
+"""The real-robot backend: twists out and mocap poses in over Zenoh, behind ``TrolleyQueueReal-v0``.
+
+Each ``step`` clamps the travel-frame command to the limits, converts it to each robot's chassis
+twist (the leader faces backward: forward travel is a negative ``linear.x``), publishes both, waits
+out the control period on the monotonic clock and reads the freshest poses. Velocities are the
+filtered pose differences of :mod:`trolley_env.velocity` (motion capture gives none). Collisions are
+predicted from the measured system pose: the planner's footprint check against the scenario's map,
+so the episode ends as ``collision`` before contact where the map is right.
+
+Safety: every command is finite and clamped before it is encoded; stale poses, a lost link, an
+exception in ``step``, ``stop()``, ``close()`` and interpreter exit publish zero twists at once.
+Nothing republishes a command on its own, so a stalled process lets the robots' ``cmd_vel``
+timeout stop them.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import math
+import threading
+import time
+import weakref
+from dataclasses import dataclass
+from functools import partial
+from typing import Any
+
+import numpy as np
+import zenoh
+from numpy.typing import NDArray
+
+from trolley_env import model
+from trolley_env.backends.base import BackendError, Measurement
+from trolley_env.config import EnvConfig
+from trolley_env.planning import build_map
+from trolley_env.real import wire
+from trolley_env.real.config import POSE_TYPE, LinkConfig
+from trolley_env.scenarios import Scenario
+from trolley_env.velocity import PoseVelocityEstimator, state_from_chassis_poses
+
+FloatArray = NDArray[np.float64]
+#: how often reset polls for fresh poses (s)
+_POLL_S = 0.005
+
+
+@dataclass(frozen=True)
+class _Fresh:
+    """The latest pose of one robot and when (monotonic s) a pose with a newer stamp last arrived."""
+
+    pose: wire.PlanarPose
+    received: float
+
+
+class RealBackend:
+    """Two robots over a Zenoh link (:class:`~trolley_env.real.config.LinkConfig`); cannot place them.
+
+    Args:
+        config: the env config (control rate, limits, termination thresholds, velocity filter, planner footprint).
+        link: the link config.
+
+    Raises:
+        BackendError: (reason ``link_lost``) nothing listens on ``link.endpoint`` within ``link.connect_timeout_s``.
+    """
+
+    can_place = False  #: real robots are not teleported: reset measures where they are
+
+    def __init__(self, config: EnvConfig, link: LinkConfig) -> None:
+        self.config, self.link = config, link
+        self._session: zenoh.Session | None = None  # first, so close() works if connecting fails
+        self.stale_timeout_s = link.stale_timeout_periods * config.dt  #: no fresh pose for this long: stop (s)
+        self._faces = (link.leader_faces_backward, False)
+        self._lock = threading.Lock()
+        self._fresh: list[_Fresh | None] = [None, None]
+        self.rejected = [0, 0]  #: pose samples dropped per robot (bad attachment or payload)
+        self._estimator = PoseVelocityEstimator(config.observation.velocity_filter_tau_s)
+        self._map: Any = None
+        self._t0 = 0.0
+        self._deadline: float | None = None
+        try:
+            self._session = wire.open_session(link.endpoint, listen=False, timeout_s=link.connect_timeout_s)
+        except ConnectionError as err:
+            raise BackendError(f"{err} (is the bridge, rmw_zenohd or the emulator running?)", "link_lost") from None
+        self._pose_keys = [wire.topic_key(link, t, POSE_TYPE, any_hash=True) for t in link.pose_topics]
+        self._publishers = [wire.TopicPublisher(self._session, link, t, link.cmd_vel_type) for t in link.cmd_vel_topics]
+        self._subscribers = [
+            self._session.declare_subscriber(key, partial(self._on_pose, i)) for i, key in enumerate(self._pose_keys)
+        ]
+        atexit.register(_close_at_exit, weakref.ref(self))
+
+    # ------------------------------------------------------------------ receiving
+    def _on_pose(self, robot: int, sample: zenoh.Sample) -> None:
+        """Zenoh callback: keep the newest valid pose of ``robot``."""
+        try:
+            pose = wire.decode_pose(wire.sample_payload(sample, self.link), self.link.ros_distro)
+        except ValueError:
+            self.rejected[robot] += 1
+            return
+        now = time.monotonic()
+        with self._lock:
+            last = self._fresh[robot]
+            if last is None or pose.stamp > last.pose.stamp:  # a repeated stamp (frozen mocap) is not fresh
+                self._fresh[robot] = _Fresh(pose, now)
+
+    def _poses(self, since: float | None = None) -> tuple[list[_Fresh], list[float]]:
+        """Both robots' freshest poses and their ages (s); BackendError when one is missing or stale."""
+        now = time.monotonic()
+        with self._lock:
+            fresh = list(self._fresh)
+        ages = [math.inf if f is None or (since is not None and f.received < since) else now - f.received for f in fresh]
+        for i, age in enumerate(ages):
+            if age > self.stale_timeout_s:
+                raise BackendError(
+                    f"stale pose: no fresh pose of robot {i} on '{self._pose_keys[i]}' for "
+                    f"{age:.3f} s (timeout {self.stale_timeout_s:.3f} s)",
+                    "stale_pose",
+                )
+        return [f for f in fresh if f is not None], ages
+
+    def _state(self, fresh: list[_Fresh]) -> tuple[FloatArray, FloatArray]:
+        """Travel-frame state (6,) and pose stamps (2,) s."""
+        poses = [(f.pose.x, f.pose.y, f.pose.yaw) for f in fresh]
+        return state_from_chassis_poses(poses, self._faces), np.array([f.pose.stamp for f in fresh])
+
+    def _check_link(self) -> None:
+        session = self._require_open()
+        if not wire.connected(session):
+            raise BackendError(f"link lost: no Zenoh router on {self.link.endpoint} any more", "link_lost")
+
+    # ------------------------------------------------------------------ sending
+    def _publish(self, u: FloatArray) -> None:
+        """Publish the travel-frame command ``u`` (4,), already finite and clamped, as two chassis twists."""
+        stamp = time.time_ns()
+        for i, publisher in enumerate(self._publishers):
+            _, linear, angular = model.travel_to_chassis(0.0, float(u[2 * i]), float(u[2 * i + 1]), self._faces[i])
+            payload = wire.encode_twist(linear, angular, self.link.cmd_vel_type, self.link.ros_distro, self.link.cmd_vel_frame_id)
+            publisher.put(payload, stamp)
+
+    def clamp(self, command: Any) -> FloatArray:
+        """``command`` (4,) as finite numbers clamped to ``config.limits``; ValueError if not 4 finite numbers."""
+        u = model.finite_vector(command, 4, "command")
+        scale = np.array(self.config.limits.command_scale)
+        return np.clip(u, -scale, scale)
+
+    def stop(self) -> None:
+        """Publish zero twists to both robots at once (no-op once closed; never raises)."""
+        if self._session is None:
+            return
+        with contextlib.suppress(Exception):
+            self._publish(np.zeros(4))
+
+    # ------------------------------------------------------------------ Backend API
+    def reset(self, scenario: Scenario, start_state: FloatArray) -> Measurement:
+        """Stop the robots, wait for fresh poses of both and check the formation; ``start_state`` is ignored.
+
+        Raises:
+            BackendError: ``link_lost``; ``no_pose`` (no fresh pose of a robot within ``link.pose_wait_s``);
+                ``formation_break`` (``|L - L_ref|`` or a ``|phi_i|`` beyond the termination limits).
+        """
+        self._check_link()
+        self.stop()
+        began = time.monotonic()
+        while True:
+            try:
+                fresh, ages = self._poses(since=began)
+                break
+            except BackendError as err:
+                self._check_link()
+                if time.monotonic() - began > self.link.pose_wait_s:
+                    with self._lock:
+                        missing = [i for i, f in enumerate(self._fresh) if f is None or f.received < began]
+                    keys = ", ".join(f"robot {i} on '{self._pose_keys[i]}'" for i in missing)
+                    raise BackendError(
+                        f"no fresh pose of {keys} within {self.link.pose_wait_s} s after reset (is the motion "
+                        f"capture publishing, mode={self.link.mode!r}, endpoint {self.link.endpoint}?)",
+                        "no_pose",
+                    ) from err
+                time.sleep(_POLL_S)
+        state, stamps = self._state(fresh)
+        self._check_formation(state, scenario)
+        self._map = build_map(scenario, self.config)
+        self._estimator.reset(state, stamps)
+        self._t0 = self._deadline = time.monotonic()
+        return Measurement(state, np.zeros(4), 0.0, self._collides(state), {"pose_age_s": max(ages)})
+
+    def step(self, command: FloatArray) -> Measurement:
+        """Send ``command = [v0, w0, v1, w1]`` (travel frame, m/s, rad/s), wait one period, measure.
+
+        ``info``: ``step_duration_s`` (since the previous step's end), ``overrun_s`` (how late the
+        command came after the period's end; the period then restarts from now), ``pose_age_s``.
+
+        Raises:
+            ValueError: ``command`` is not 4 finite numbers (nothing is sent but zero twists).
+            BackendError: ``stale_pose``, ``link_lost``, ``not_reset``, ``backend_exception``; the
+                robots have been sent zero twists.
+        """
+        try:
+            return self._step(command)
+        except (BackendError, ValueError):
+            self.stop()
+            raise
+        except Exception as err:
+            self.stop()
+            raise BackendError(f"exception in step: {err!r}", "backend_exception") from err
+
+    def _step(self, command: FloatArray) -> Measurement:
+        u = self.clamp(command)
+        if self._deadline is None:
+            raise BackendError("step() before reset()", "not_reset")
+        self._check_link()
+        self._publish(u)
+        now = time.monotonic()
+        target = self._deadline + self.config.dt
+        overrun = max(0.0, now - target)
+        if overrun > 0.0:
+            target = now + self.config.dt
+        while (left := target - time.monotonic()) > 0:
+            time.sleep(left)
+        duration, self._deadline = target - self._deadline, target
+        self._check_link()
+        fresh, ages = self._poses()
+        state, stamps = self._state(fresh)
+        velocity = self._estimator.update(state, stamps)
+        info = {"step_duration_s": duration, "overrun_s": overrun, "pose_age_s": max(ages)}
+        return Measurement(state, velocity, target - self._t0, self._collides(state), info)
+
+    def _check_formation(self, state: FloatArray, scenario: Scenario) -> None:
+        term = self.config.termination
+        l_ref = model.reference_distance(scenario.trolleys)
+        length = float(model.distance(state))
+        phi = np.degrees(model.steering_angles(state))
+        problems = []
+        if abs(length - l_ref) > term.distance_tolerance:
+            problems.append(
+                f"the robots are {length:.3f} m apart, L_ref({scenario.trolleys} trolleys) = {l_ref:.3f} m "
+                f"(|L - L_ref| = {abs(length - l_ref):.3f} m > {term.distance_tolerance} m)"
+            )
+        for i in range(2):
+            if abs(phi[i]) > term.angle_limit_deg:
+                problems.append(f"robot {i} is turned {phi[i]:.1f} deg against the queue (limit {term.angle_limit_deg} deg)")
+        if problems:
+            raise BackendError("the formation is broken at reset: " + "; ".join(problems), "formation_break")
+
+    def _collides(self, state: FloatArray) -> bool:
+        occupancy, footprint = self._map
+        return bool(occupancy.pose_in_collision(model.system_pose(state), footprint))
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """No frames from the real robots."""
+        return None
+
+    # ------------------------------------------------------------------ life cycle
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+        return self._session is None
+
+    def _require_open(self) -> zenoh.Session:
+        if self._session is None:
+            raise BackendError("the real-robot backend is closed", "closed")
+        return self._session
+
+    def close(self) -> None:
+        """Send zero twists, then close the link (idempotent)."""
+        if self._session is None:
+            return
+        self.stop()
+        session, self._session = self._session, None
+        with contextlib.suppress(Exception):
+            for entity in [*self._subscribers, *self._publishers]:
+                entity.undeclare()
+            session.close()
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close()
+
+
+def _close_at_exit(ref: weakref.ReferenceType[RealBackend]) -> None:
+    """atexit: stop the robots and close the link of a backend still alive at interpreter exit."""
+    backend = ref()
+    if backend is not None:
+        backend.close()

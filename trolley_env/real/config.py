@@ -1,0 +1,103 @@
+"""The robot link's configuration: ``configs/real_robot.yaml``, loaded strictly like the env's."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from trolley_env.config import ConfigError, check_field, check_positive, from_dict, load_yaml_config, read_yaml
+
+#: the two robot-side setups (DESIGN.md 5)
+MODES = ("bridge", "rmw_zenoh")
+#: the message types a ``cmd_vel`` topic may carry
+CMD_VEL_TYPES = ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist")
+#: what the motion capture publishes (``vrpn_mocap``'s type)
+POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+#: ROS 2 distributions the link knows (Humble has no type hashes: ``TypeHashNotSupported``)
+ROS_DISTROS = ("humble", "iron", "jazzy", "kilted")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """How the env talks to the robots over Zenoh (``TrolleyQueueReal-v0``, the emulator).
+
+    Topics are ROS 2 names without the leading slash; ``namespace`` is prefixed to all of them
+    (the bridge's ``-n`` namespace, or a ROS namespace under rmw_zenoh).
+    """
+
+    mode: str = "bridge"  #: "bridge" (zenoh-bridge-ros2dds) or "rmw_zenoh" (nodes on rmw_zenoh)
+    endpoint: str = "tcp/127.0.0.1:7447"  #: the robots' side listens here; the env connects as a client
+    domain_id: int = 0  #: ROS_DOMAIN_ID (the first key chunk under rmw_zenoh)
+    ros_distro: str = "jazzy"  #: the robots' ROS 2 distribution (type hashes; humble: none)
+    namespace: str = ""  #: prefix of every topic, e.g. "lab1" for the bridge's `-n /lab1`
+    cmd_vel_topics: tuple[str, str] = ("robot0/cmd_vel", "robot1/cmd_vel")  #: leader, follower
+    cmd_vel_type: str = "geometry_msgs/msg/TwistStamped"  #: or geometry_msgs/msg/Twist
+    cmd_vel_frame_id: str = ""  #: header.frame_id of a TwistStamped (its stamp is always zero)
+    pose_topics: tuple[str, str] = ("vrpn_mocap/robot0/pose", "vrpn_mocap/robot1/pose")  #: PoseStamped, world
+    leader_faces_backward: bool = True  #: the leader's chassis faces the follower: forward travel is -linear.x
+    stale_timeout_periods: float = 3.0  #: no fresh pose from a robot for this many control periods: stop
+    pose_wait_s: float = 2.0  #: reset waits at most this long for fresh poses of both robots (s)
+    connect_timeout_s: float = 5.0  #: how long to retry connecting to the endpoint (s)
+
+    def __post_init__(self) -> None:
+        check_field(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")
+        check_field(self.ros_distro in ROS_DISTROS, "ros_distro", f"must be one of {ROS_DISTROS}, got {self.ros_distro!r}")
+        check_field(
+            self.cmd_vel_type in CMD_VEL_TYPES, "cmd_vel_type", f"must be one of {CMD_VEL_TYPES}, got {self.cmd_vel_type!r}"
+        )
+        check_field(
+            isinstance(self.domain_id, int) and 0 <= self.domain_id <= 232,
+            "domain_id",
+            f"must be an integer in [0, 232], got {self.domain_id!r}",
+        )
+        check_field(
+            "/" in self.endpoint and self.endpoint.split("/", 1)[0] in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream"),
+            "endpoint",
+            f"must be a Zenoh endpoint like 'tcp/127.0.0.1:7447', got {self.endpoint!r}",
+        )
+        for name in ("cmd_vel_topics", "pose_topics"):
+            topics = getattr(self, name)
+            for i, topic in enumerate(topics):
+                check_field(_valid_topic(topic), f"{name}[{i}]", f"must be a ROS topic name like 'robot0/cmd_vel', got {topic!r}")
+            check_field(topics[0] != topics[1], name, f"the two robots need different topics, got {list(topics)}")
+        check_field(not self.namespace or _valid_topic(self.namespace), "namespace", f"not a ROS namespace: {self.namespace!r}")
+        check_positive(self, "stale_timeout_periods", "pose_wait_s", "connect_timeout_s")
+
+    def topic(self, name: str) -> str:
+        """``name`` with the namespace prefixed, no leading or trailing slash."""
+        parts = [p.strip("/") for p in (self.namespace, name) if p.strip("/")]
+        return "/".join(parts)
+
+
+def _valid_topic(name: str) -> bool:
+    stripped = name.strip("/")
+    return bool(stripped) and all(c.isalnum() or c in "_/" for c in stripped) and "//" not in stripped
+
+
+def default_link_file() -> Path:
+    """The shipped ``configs/real_robot.yaml`` (``trolley_env.configs``)."""
+    return Path(str(resources.files("trolley_env.configs").joinpath("real_robot.yaml")))
+
+
+def load_link_config(source: str | Path | dict[str, Any] | LinkConfig | None = None) -> LinkConfig:
+    """A :class:`LinkConfig` from a YAML path, a mapping overriding ``configs/real_robot.yaml``, a
+    config, or the file's defaults (None). Unknown keys and bad values raise ``ConfigError`` naming them."""
+    if isinstance(source, (LinkConfig, str, Path)):
+        return load_yaml_config(LinkConfig, source)
+    defaults = read_yaml(default_link_file())
+    if source is None:
+        source = {}
+    if not isinstance(source, dict):
+        raise ConfigError(f"link: must be a YAML path, a mapping or a LinkConfig, got {type(source).__name__}")
+    try:
+        return from_dict(LinkConfig, {**defaults, **source})
+    except ConfigError as err:
+        raise ConfigError(f"link: {err}") from None
+
+
+def stale_timeout_s(link: LinkConfig, control_hz: int) -> float:
+    """The stale-pose timeout (s) at ``control_hz``."""
+    return link.stale_timeout_periods / control_hz if math.isfinite(link.stale_timeout_periods) else math.inf

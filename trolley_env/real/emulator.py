@@ -1,0 +1,250 @@
+"""The robots' side of the link on one machine: PyBullet physics in real time behind Zenoh.
+
+    python -m trolley_env.real.emulator [--scenario S] [--link FILE] [--mode M] [--endpoint E]
+        [--pose-rate HZ] [--noise-mm X] [--noise-deg X] [--latency-ms X] [--drop P]
+        [--freeze-after S] [--env-config FILE] [--seed K]
+
+It listens on the link's endpoint in Zenoh router mode, as ``zenoh-bridge-ros2dds`` or
+``rmw_zenohd`` would, and plays both robots and the motion capture:
+
+* the PyBullet backend (:class:`~trolley_env.backends.pybullet_sim.PyBulletBackend`) runs in real
+  time at the physics rate from the scenario's start (robots ``L_ref`` apart, queue straight);
+* it decodes each robot's ``cmd_vel`` as the robot would (chassis frame; under ``rmw_zenoh`` a
+  sample without a valid 33-byte attachment is dropped) and holds it; a robot brakes (zero
+  command) when no command came for 0.5 s (``diff_drive_controller``'s ``cmd_vel_timeout``);
+* it publishes ``PoseStamped`` chassis poses (world frame, m; the leader's chassis faces backward)
+  at ``--pose-rate`` Hz, stamped with the physics time on the wall clock, with optional Gaussian
+  noise (``--noise-mm`` on x and y, ``--noise-deg`` on yaw), a fixed latency and random dropouts
+  (probability ``--drop`` per pose message); ``--freeze-after S`` stops the poses after S s (a
+  motion-capture fault, for rehearsals and tests).
+
+Prints ``emulator ready: ...`` on stderr once it listens, and stops cleanly on SIGTERM or SIGINT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import heapq
+import itertools
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from functools import partial
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from trolley_env import model
+from trolley_env.backends.pybullet_sim import PyBulletBackend
+from trolley_env.config import ConfigError, EnvConfig, load_config
+from trolley_env.real import wire
+from trolley_env.real.config import MODES, POSE_TYPE, LinkConfig, load_link_config
+from trolley_env.scenarios import Scenario, load_scenario
+
+#: ``diff_drive_controller``'s default ``cmd_vel_timeout`` (s)
+CMD_TIMEOUT_S = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultConfig:
+    """What the emulated motion capture does wrong: ``noise_mm`` (mm, 1 sigma on x and y),
+    ``noise_deg`` (deg, 1 sigma on yaw), ``latency_ms`` (ms), ``drop`` (probability per message),
+    ``freeze_after_s`` (s of physics time, then no more poses; None: never)."""
+
+    noise_mm: float = 0.0
+    noise_deg: float = 0.0
+    latency_ms: float = 0.0
+    drop: float = 0.0
+    freeze_after_s: float | None = None
+
+
+class Emulator:
+    """Both robots and the motion capture of ``scenario`` behind ``link`` (see the module docstring).
+
+    Args:
+        scenario: where the system starts (and its map's obstacles, as PyBullet bodies).
+        link: the link config (mode, endpoint, topics, types).
+        config: the env config for the physics (its ``control_hz`` is ignored: physics runs per tick).
+        pose_rate_hz: how often poses are published (Hz).
+        faults: motion-capture noise, latency, dropouts and freezing.
+        seed: seed of the noise and dropouts.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        link: LinkConfig,
+        config: EnvConfig | None = None,
+        pose_rate_hz: float = 100.0,
+        faults: FaultConfig = FaultConfig(),
+        seed: int = 0,
+    ) -> None:
+        if not (math.isfinite(pose_rate_hz) and pose_rate_hz > 0):
+            raise ConfigError(f"--pose-rate: must be a number > 0, got {pose_rate_hz!r}")
+        if not 0.0 <= faults.drop < 1.0:
+            raise ConfigError(f"--drop: must be a probability in [0, 1), got {faults.drop!r}")
+        for name in ("noise_mm", "noise_deg", "latency_ms"):
+            value = getattr(faults, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"--{name.replace('_', '-')}: must be a number >= 0, got {value!r}")
+        config = config or EnvConfig()
+        self.config = dataclasses.replace(config, control_hz=config.physics.rate_hz)  # one physics step per tick
+        self.scenario, self.link, self.faults = scenario, link, faults
+        self.pose_period = 1.0 / pose_rate_hz
+        self._faces = (link.leader_faces_backward, False)
+        self._rng = np.random.default_rng(seed)
+        self._lock = threading.Lock()
+        self._commands: list[tuple[float, float, float]] = [(0.0, 0.0, -math.inf)] * 2  # (v, w, received)
+        self.received = [0, 0]  #: cmd_vel samples accepted per robot
+        self.dropped = [0, 0]  #: cmd_vel samples refused (bad attachment or payload) per robot
+        self._stop = threading.Event()
+        self._sim = PyBulletBackend(self.config)
+        state = model.state_from_pose(scenario.start, model.reference_distance(scenario.trolleys))
+        self._state = self._sim.reset(scenario, state).state
+        self._session = wire.open_session(link.endpoint, listen=True)
+        self._publishers = [wire.TopicPublisher(self._session, link, t, POSE_TYPE) for t in link.pose_topics]
+        self._subscribers = [
+            self._session.declare_subscriber(wire.topic_key(link, t, link.cmd_vel_type, any_hash=True), partial(self._on_cmd, i))
+            for i, t in enumerate(link.cmd_vel_topics)
+        ]
+
+    def _on_cmd(self, robot: int, sample: zenoh.Sample) -> None:
+        """Zenoh callback: decode a robot's twist (chassis frame) into its travel-frame command."""
+        try:
+            payload = wire.sample_payload(sample, self.link)
+            linear, angular = wire.decode_twist(payload, self.link.cmd_vel_type, self.link.ros_distro)
+            if not (math.isfinite(linear) and math.isfinite(angular)):
+                raise ValueError("non-finite twist")
+        except Exception:  # a robot ignores what it cannot read
+            self.dropped[robot] += 1
+            return
+        _, v, w = model.chassis_to_travel(0.0, linear, angular, self._faces[robot])
+        with self._lock:
+            self._commands[robot] = (v, w, time.monotonic())
+            self.received[robot] += 1
+
+    def _command(self, now: float) -> np.ndarray:
+        """The travel-frame command (4,) in force: zero for a robot without a command for 0.5 s."""
+        with self._lock:
+            commands = list(self._commands)
+        u = np.zeros(4)
+        for i, (v, w, received) in enumerate(commands):
+            if now - received <= CMD_TIMEOUT_S:
+                u[2 * i : 2 * i + 2] = (v, w)
+        return u
+
+    def _pose_messages(self, stamp_ns: int) -> list[tuple[int, bytes]]:
+        """The mocap messages (robot, CDR) of the current state, after noise and dropouts."""
+        f, out = self.faults, []
+        for i in range(2):
+            x, y, theta = self._state[3 * i : 3 * i + 3]
+            yaw, _, _ = model.travel_to_chassis(float(theta), 0.0, 0.0, self._faces[i])
+            x += self._rng.normal(0.0, f.noise_mm / 1000.0) if f.noise_mm else 0.0
+            y += self._rng.normal(0.0, f.noise_mm / 1000.0) if f.noise_mm else 0.0
+            yaw += self._rng.normal(0.0, math.radians(f.noise_deg)) if f.noise_deg else 0.0
+            if f.drop and self._rng.random() < f.drop:
+                continue
+            out.append((i, wire.encode_pose(x, y, yaw, stamp_ns, self.link.ros_distro)))
+        return out
+
+    @property
+    def pose_keys(self) -> list[str]:
+        """The Zenoh keys the poses go out on."""
+        return [p.key for p in self._publishers]
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return (thread- and signal-safe)."""
+        self._stop.set()
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Run in real time until :meth:`stop` (or for ``duration_s`` s)."""
+        tick = self.config.dt
+        start, wall0_ns = time.monotonic(), time.time_ns()
+        sim_time, next_pose, ticks = 0.0, 0.0, 0
+        outbox: list[tuple[float, int, int, bytes]] = []  # (release time, order, robot, payload)
+        order = itertools.count()
+        latency = self.faults.latency_ms / 1000.0
+        freeze = self.faults.freeze_after_s
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if duration_s is not None and now - start >= duration_s:
+                break
+            while start + ticks * tick <= now:  # catch up in real time
+                self._state = self._sim.step(self._command(now)).state
+                ticks += 1
+                sim_time = ticks * tick
+                if sim_time + 1e-9 >= next_pose:
+                    next_pose += self.pose_period
+                    if freeze is None or sim_time < freeze:
+                        stamp = wall0_ns + int(round(sim_time * 1e9))
+                        for robot, payload in self._pose_messages(stamp):
+                            heapq.heappush(outbox, (now + latency, next(order), robot, payload))
+            while outbox and outbox[0][0] <= now:
+                _, _, robot, payload = heapq.heappop(outbox)
+                self._publishers[robot].put(payload, time.time_ns())
+            wake = start + ticks * tick
+            if outbox:
+                wake = min(wake, outbox[0][0])
+            self._stop.wait(max(0.0, wake - time.monotonic()))
+
+    def close(self) -> None:
+        """Close the Zenoh session and the simulation (idempotent)."""
+        session, self._session = getattr(self, "_session", None), None
+        if session is not None:
+            session.close()
+        self._sim.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI's argument parser."""
+    parser = argparse.ArgumentParser(prog="python -m trolley_env.real.emulator", description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="straight", help="built-in name or YAML file (default: straight)")
+    parser.add_argument("--link", metavar="FILE", help="link YAML (default: configs/real_robot.yaml)")
+    parser.add_argument("--mode", choices=MODES, help="override the link's mode")
+    parser.add_argument("--endpoint", help="override the link's endpoint, e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--env-config", metavar="FILE", help="environment YAML for the physics")
+    parser.add_argument("--pose-rate", type=float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
+    parser.add_argument("--noise-mm", type=float, default=0.0, metavar="X", help="position noise, 1 sigma (mm)")
+    parser.add_argument("--noise-deg", type=float, default=0.0, metavar="X", help="yaw noise, 1 sigma (deg)")
+    parser.add_argument("--latency-ms", type=float, default=0.0, metavar="X", help="pose latency (ms)")
+    parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability of dropping a pose message")
+    parser.add_argument("--freeze-after", type=float, metavar="S", help="stop publishing poses after S s")
+    parser.add_argument("--seed", type=int, default=0, help="seed of noise and dropouts")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The CLI; returns the exit status (0 ok, 2 bad input or an endpoint it cannot listen on)."""
+    args = build_parser().parse_args(argv)
+    try:
+        overrides: dict[str, Any] = {k: v for k, v in (("mode", args.mode), ("endpoint", args.endpoint)) if v}
+        link = dataclasses.replace(load_link_config(args.link), **overrides) if overrides else load_link_config(args.link)
+        faults = FaultConfig(args.noise_mm, args.noise_deg, args.latency_ms, args.drop, args.freeze_after)
+        emulator = Emulator(load_scenario(args.scenario), link, load_config(args.env_config), args.pose_rate, faults, args.seed)
+    except (ConfigError, ConnectionError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: emulator.stop())
+    keys = ", ".join(emulator.pose_keys)
+    print(
+        f"emulator ready: mode={link.mode} endpoint={link.endpoint} scenario={emulator.scenario.name} "
+        f"poses {args.pose_rate:g} Hz on {keys}",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        emulator.run()
+    finally:
+        emulator.close()
+    print(f"emulator stopped: cmd_vel accepted {emulator.received}, dropped {emulator.dropped}", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

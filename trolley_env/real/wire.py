@@ -1,0 +1,254 @@
+"""What goes over the wire: Zenoh key expressions, ROS 2 CDR payloads and rmw_zenoh attachments.
+
+Two robot-side setups (``LinkConfig.mode``):
+
+* ``bridge`` (``zenoh-bridge-ros2dds``): the key is the ROS topic without its leading slash, with
+  the bridge's namespace prefixed (``robot0/cmd_vel``); the payload is the raw CDR.
+* ``rmw_zenoh``: the key is ``<domain_id>/<topic>/<dds type>/<type hash>``, e.g.
+  ``0/robot0/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_<64 hex>`` (Humble:
+  ``TypeHashNotSupported``), and every sample carries a 33-byte attachment: int64 LE sequence
+  number, int64 LE source timestamp (ns), then the 16-byte publisher GID with its length (one byte
+  16) in front, which is Zenoh's own serialization of ``(int64, int64, bytes)``.
+
+Payloads are ROS 2 CDR from the ``rosbags`` type store, whose ``serialize_cdr`` output starts with
+the 4-byte encapsulation header (``00 01 00 00``: CDR little endian).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import zenoh
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.store import Typestore
+from zenoh import ext
+
+from trolley_env.real.config import POSE_TYPE, LinkConfig
+
+#: rmw_zenoh's attachment: 8 + 8 + 1 + 16 bytes
+ATTACHMENT_SIZE = 33
+GID_SIZE = 16
+#: the type hash of distributions without type hashes (Humble)
+NO_TYPE_HASH = "TypeHashNotSupported"
+_STORES = {"humble": Stores.ROS2_HUMBLE, "iron": Stores.ROS2_IRON, "jazzy": Stores.ROS2_JAZZY, "kilted": Stores.ROS2_KILTED}
+
+
+@functools.cache
+def typestore(ros_distro: str) -> Typestore:
+    """The ``rosbags`` type store of ``ros_distro`` (``humble``, ``jazzy``, ...)."""
+    try:
+        return get_typestore(_STORES[ros_distro])
+    except KeyError:
+        raise ValueError(f"unknown ROS 2 distribution {ros_distro!r}; known: {sorted(_STORES)}") from None
+
+
+def dds_type_name(msgtype: str) -> str:
+    """The DDS name of a ROS message type: ``geometry_msgs/msg/Twist`` -> ``geometry_msgs::msg::dds_::Twist_``."""
+    package, kind, name = msgtype.split("/")
+    return f"{package}::{kind}::dds_::{name}_"
+
+
+def type_hash(msgtype: str, ros_distro: str) -> str:
+    """The RIHS01 type hash of ``msgtype`` as rmw_zenoh puts it in keys (Humble: ``TypeHashNotSupported``)."""
+    if ros_distro == "humble":
+        return NO_TYPE_HASH
+    return typestore(ros_distro).hash_rihs01(msgtype)
+
+
+def topic_key(link: LinkConfig, topic: str, msgtype: str, any_hash: bool = False) -> str:
+    """The Zenoh key expression of ``topic`` (without namespace) carrying ``msgtype``.
+
+    ``any_hash`` puts ``*`` in place of the type hash (for subscribers under rmw_zenoh, so a
+    publisher's hash from another distribution still matches).
+    """
+    name = link.topic(topic)
+    if link.mode == "bridge":
+        return name
+    digest = "*" if any_hash else type_hash(msgtype, link.ros_distro)
+    return f"{link.domain_id}/{name}/{dds_type_name(msgtype)}/{digest}"
+
+
+# ---------------------------------------------------------------------------- CDR payloads
+def encode_twist(linear_x: float, angular_z: float, msgtype: str, ros_distro: str, frame_id: str = "") -> bytes:
+    """CDR of a ``Twist`` or ``TwistStamped`` (stamp zero: the receiver uses its own clock), m/s, rad/s.
+
+    Raises:
+        ValueError: a speed is not finite (a NaN must never reach a robot).
+    """
+    if not (math.isfinite(linear_x) and math.isfinite(angular_z)):
+        raise ValueError(f"refusing to encode a non-finite twist: linear.x={linear_x!r}, angular.z={angular_z!r}")
+    store = typestore(ros_distro)
+    t = store.types
+    vector = t["geometry_msgs/msg/Vector3"]
+    twist = t["geometry_msgs/msg/Twist"](
+        linear=vector(x=float(linear_x), y=0.0, z=0.0), angular=vector(x=0.0, y=0.0, z=float(angular_z))
+    )
+    message: object = twist
+    if msgtype == "geometry_msgs/msg/TwistStamped":
+        header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=frame_id)
+        message = t[msgtype](header=header, twist=twist)
+    elif msgtype != "geometry_msgs/msg/Twist":
+        raise ValueError(f"cmd_vel type must be Twist or TwistStamped, got {msgtype!r}")
+    return bytes(store.serialize_cdr(message, msgtype))
+
+
+def decode_twist(payload: bytes, msgtype: str, ros_distro: str) -> tuple[float, float]:
+    """``(linear.x, angular.z)`` of a CDR ``Twist`` or ``TwistStamped``."""
+    message = typestore(ros_distro).deserialize_cdr(payload, msgtype)
+    twist = message.twist if msgtype == "geometry_msgs/msg/TwistStamped" else message
+    return float(twist.linear.x), float(twist.angular.z)
+
+
+def encode_pose(x: float, y: float, yaw: float, stamp_ns: int, ros_distro: str, frame_id: str = "world") -> bytes:
+    """CDR of a planar ``PoseStamped``: position (m), yaw (rad) as a z-axis quaternion, stamp (ns)."""
+    store = typestore(ros_distro)
+    t = store.types
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame_id)
+    pose = t["geometry_msgs/msg/Pose"](
+        position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+        orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw)),
+    )
+    return bytes(store.serialize_cdr(t[POSE_TYPE](header=header, pose=pose), POSE_TYPE))
+
+
+@dataclass(frozen=True)
+class PlanarPose:
+    """A decoded mocap pose: ``x, y`` (m), ``yaw`` (rad) of the chassis in the world frame, ``stamp`` (s)."""
+
+    x: float
+    y: float
+    yaw: float
+    stamp: float
+
+
+def decode_pose(payload: bytes, ros_distro: str) -> PlanarPose:
+    """The planar part of a CDR ``PoseStamped`` (yaw from the quaternion).
+
+    Raises:
+        ValueError: the payload is not a PoseStamped, or its numbers are not finite.
+    """
+    try:
+        message = typestore(ros_distro).deserialize_cdr(payload, POSE_TYPE)
+    except Exception as err:  # rosbags raises several types for truncated or foreign bytes
+        raise ValueError(f"not a CDR {POSE_TYPE} ({len(payload)} bytes): {err}") from None
+    p, q = message.pose.position, message.pose.orientation
+    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    pose = PlanarPose(float(p.x), float(p.y), yaw, message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec)
+    if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw, pose.stamp)):
+        raise ValueError(f"non-finite pose {pose}")
+    return pose
+
+
+# ---------------------------------------------------------------------------- attachments
+@dataclass(frozen=True)
+class Attachment:
+    """rmw_zenoh's per-sample attachment: ``sequence`` number, source ``timestamp_ns``, publisher ``gid`` (16 bytes)."""
+
+    sequence: int
+    timestamp_ns: int
+    gid: bytes
+
+    def encode(self) -> bytes:
+        """The 33 bytes (Zenoh's serialization of ``(int64, int64, bytes)``)."""
+        if len(self.gid) != GID_SIZE:
+            raise ValueError(f"a GID has {GID_SIZE} bytes, got {len(self.gid)}")
+        data = ext.z_serialize((ext.Int64(self.sequence), ext.Int64(self.timestamp_ns), bytes(self.gid))).to_bytes()
+        assert len(data) == ATTACHMENT_SIZE
+        return data
+
+    @classmethod
+    def decode(cls, data: bytes | None) -> Attachment:
+        """Parse an attachment; ``ValueError`` saying what is wrong when it is missing or malformed."""
+        if data is None:
+            raise ValueError("no attachment (rmw_zenoh requires one)")
+        if len(data) != ATTACHMENT_SIZE:
+            raise ValueError(f"attachment has {len(data)} bytes, rmw_zenoh's has {ATTACHMENT_SIZE}")
+        if data[16] != GID_SIZE:
+            raise ValueError(f"attachment byte 16 (the GID length) is {data[16]}, expected {GID_SIZE}")
+        sequence, stamp, gid = ext.z_deserialize(tuple[ext.Int64, ext.Int64, bytes], zenoh.ZBytes(data))
+        return cls(int(sequence), int(stamp), bytes(gid))
+
+
+class AttachmentSource:
+    """The attachments of one publisher: a random GID and sequence numbers counting from 1."""
+
+    def __init__(self, gid: bytes | None = None) -> None:
+        self.gid = os.urandom(GID_SIZE) if gid is None else bytes(gid)
+        self.sequence = 0
+
+    def next(self, timestamp_ns: int) -> bytes:
+        """The encoded attachment of the next sample, stamped ``timestamp_ns`` (wall clock, ns)."""
+        self.sequence += 1
+        return Attachment(self.sequence, int(timestamp_ns), self.gid).encode()
+
+
+# ---------------------------------------------------------------------------- sessions and publishers
+def open_session(endpoint: str, *, listen: bool, timeout_s: float = 0.0) -> zenoh.Session:
+    """A Zenoh session on ``endpoint``, multicast scouting off.
+
+    ``listen=True``: router mode listening there (the robots' side: the bridge, ``rmw_zenohd``, the
+    emulator); ``listen=False``: client mode connecting to it, retried for up to ``timeout_s`` (s).
+
+    Raises:
+        ConnectionError: nothing listens on ``endpoint`` within the timeout.
+    """
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("router" if listen else "client"))
+    config.insert_json5("listen/endpoints" if listen else "connect/endpoints", json.dumps([endpoint]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as err:
+            if listen or time.monotonic() >= deadline:
+                verb = "listen on" if listen else "connect to"
+                raise ConnectionError(f"cannot {verb} the Zenoh endpoint {endpoint}: {err}") from None
+            time.sleep(0.1)
+
+
+def connected(session: zenoh.Session) -> bool:
+    """Whether a client ``session`` still has its router (or a peer)."""
+    info = session.info
+    return bool(info.routers_zid() or info.peers_zid())
+
+
+class TopicPublisher:
+    """Publishes CDR payloads of one ROS topic in the link's mode (with attachments under rmw_zenoh)."""
+
+    def __init__(self, session: zenoh.Session, link: LinkConfig, topic: str, msgtype: str) -> None:
+        self.key = topic_key(link, topic, msgtype)
+        self._publisher = session.declare_publisher(self.key)
+        self._attachments = AttachmentSource() if link.mode == "rmw_zenoh" else None
+
+    @property
+    def gid(self) -> bytes | None:
+        """The publisher GID under rmw_zenoh, else None."""
+        return None if self._attachments is None else self._attachments.gid
+
+    def put(self, payload: bytes, timestamp_ns: int) -> None:
+        """Publish ``payload``; ``timestamp_ns`` (wall clock) goes in the rmw_zenoh attachment."""
+        if self._attachments is None:
+            self._publisher.put(payload)
+        else:
+            self._publisher.put(payload, attachment=self._attachments.next(timestamp_ns))
+
+    def undeclare(self) -> None:
+        self._publisher.undeclare()
+
+
+def sample_payload(sample: zenoh.Sample, link: LinkConfig) -> bytes:
+    """The CDR bytes of a received ``sample``; under rmw_zenoh only with a valid attachment.
+
+    Raises:
+        ValueError: rmw_zenoh mode and the attachment is missing or malformed (rmw_zenoh drops it).
+    """
+    if link.mode == "rmw_zenoh":
+        Attachment.decode(None if sample.attachment is None else sample.attachment.to_bytes())
+    return sample.payload.to_bytes()
