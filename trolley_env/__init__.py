@@ -11,4 +11,5 @@ __version__ = "0.1.0"
 if "TrolleyQueue-v0" not in registry:
     register(id="TrolleyQueue-v0", entry_point="trolley_env.env:TrolleyQueueEnv")
 if "TrolleyQueueReal-v0" not in registry:
-    register(id="TrolleyQueueReal-v0", entry_point="trolley_env.factory:make_real_env")
+    # real robots: the same reset seed cannot give the same observation
+    register(id="TrolleyQueueReal-v0", entry_point="trolley_env.factory:make_real_env", nondeterministic=True)

@@ -43,7 +43,9 @@ def make_real_env(
 
         return RealBackend(env_config, link_config)
 
-    return TrolleyQueueEnv(scenario=scenario, config=config, backend=backend)
+    env = TrolleyQueueEnv(scenario=scenario, config=config, backend=backend)
+    env.metadata = {**env.metadata, "render_modes": []}
+    return env
 
 
 #: what gym.make checks a render mode against

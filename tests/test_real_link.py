@@ -1,0 +1,300 @@
+"""TrolleyQueueReal-v0 against a fake robot side in this process: safety of what goes on the wire and faults."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import trolley_env  # noqa: F401  (registers the envs)
+from trolley_env import model
+from trolley_env.backends.base import BackendError
+from trolley_env.backends.pybullet_sim import PyBulletBackend
+from trolley_env.config import EnvConfig
+from trolley_env.real import wire
+from trolley_env.real.backend import RealBackend
+from trolley_env.real.config import LinkConfig
+from tests.real_helpers import FakeRobots, free_endpoint
+
+L_REF = model.reference_distance(5)  # the straight scenario's queue
+
+
+def link_for(endpoint: str, **kw: object) -> LinkConfig:
+    return LinkConfig(endpoint=endpoint, pose_wait_s=1.0, connect_timeout_s=1.0, **kw)  # type: ignore[arg-type]
+
+
+@pytest.fixture(params=["bridge", "rmw_zenoh"])
+def robots(request: pytest.FixtureRequest) -> Iterator[FakeRobots]:
+    fake = FakeRobots(link_for(free_endpoint(), mode=request.param))
+    yield fake
+    fake.close()
+
+
+def make(fake: FakeRobots, **config: object) -> gym.Env:  # type: ignore[type-arg]
+    return gym.make("TrolleyQueueReal-v0", scenario="straight", link=fake.link, config=config or None)
+
+
+def wait_for_twists(fake: FakeRobots, count: int, timeout: float = 1.0) -> None:
+    deadline = time.monotonic() + timeout
+    while len(fake.twists) < count and time.monotonic() < deadline:
+        time.sleep(0.005)
+
+
+def test_actions_are_clamped_finite_and_the_leader_twist_is_reversed(robots: FakeRobots) -> None:
+    env = make(robots)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0, 0, 0], np.float32))
+    n = len(robots.twists)
+    _, _, _, _, info = env.step(np.array([5.0, -5.0, 0.5, 3.0], np.float32))
+    assert info["action_clipped"]
+    wait_for_twists(robots, n + 2)
+    last = {t.robot: t for t in robots.twists[n:]}
+    assert last[0].linear == pytest.approx(-0.6) and last[0].angular == pytest.approx(-1.0)  # leader faces backward
+    assert last[1].linear == pytest.approx(0.3) and last[1].angular == pytest.approx(1.0)
+    env.close()
+    for t in robots.twists:
+        assert math.isfinite(t.linear) and math.isfinite(t.angular)
+        assert abs(t.linear) <= 0.6 + 1e-12 and abs(t.angular) <= 1.0 + 1e-12
+
+
+def test_backend_clamps_and_refuses_nan_with_zero_twists(robots: FakeRobots) -> None:
+    backend = RealBackend(EnvConfig(), robots.link)
+    try:
+        np.testing.assert_allclose(backend.clamp([9.0, -9.0, -0.1, 0.2]), [0.6, -1.0, -0.1, 0.2])
+        with pytest.raises(ValueError):
+            backend.clamp([0.1, np.inf, 0.0, 0.0])
+        from trolley_env.scenarios import load_scenario
+
+        backend.reset(load_scenario("straight"), np.zeros(6))
+        n = len(robots.twists)
+        with pytest.raises(ValueError):
+            backend.step(np.array([0.2, 0.0, np.nan, 0.0]))
+        wait_for_twists(robots, n + 2)
+        assert [(t.linear, t.angular) for t in robots.twists[n:]] == [(0.0, 0.0), (0.0, 0.0)]  # only a stop went out
+    finally:
+        backend.close()
+
+
+def test_close_sends_zero_twists(robots: FakeRobots) -> None:
+    env = make(robots)
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.array([0.5, 0.1, 0.5, 0.1], np.float32))
+    wait_for_twists(robots, 1)
+    assert any(t.linear != 0.0 for t in robots.twists)
+    n = len(robots.twists)
+    env.close()
+    wait_for_twists(robots, n + 2)
+    last = {t.robot: (t.linear, t.angular) for t in robots.twists[n:]}
+    assert last == {0: (0.0, 0.0), 1: (0.0, 0.0)}
+    env.close()  # idempotent
+
+
+def test_rmw_zenoh_twists_carry_attachments() -> None:
+    fake = FakeRobots(link_for(free_endpoint(), mode="rmw_zenoh"))
+    try:
+        env = make(fake)
+        env.reset(seed=0)
+        for _ in range(3):
+            env.step(np.zeros(4, np.float32))
+        env.close()
+        wait_for_twists(fake, 8)
+        for robot in (0, 1):
+            atts = [wire.Attachment.decode(t.attachment) for t in fake.twists if t.robot == robot]
+            assert [a.sequence for a in atts] == list(range(1, len(atts) + 1))
+            assert len({a.gid for a in atts}) == 1
+            assert all(abs(a.timestamp_ns - time.time_ns()) < 60e9 for a in atts)
+    finally:
+        fake.close()
+
+
+def test_reset_names_the_missing_poses() -> None:
+    fake = FakeRobots(link_for(free_endpoint()), streaming=False)
+    try:
+        env = make(fake)
+        t = time.monotonic()
+        with pytest.raises(BackendError, match="no fresh pose of robot 0 on 'vrpn_mocap/robot0/pose'") as err:
+            env.reset(seed=0)
+        assert err.value.reason == "no_pose" and time.monotonic() - t < 3.0
+        env.close()
+    finally:
+        fake.close()
+
+
+def test_poses_without_attachment_are_dropped_under_rmw_zenoh() -> None:
+    """A PoseStamped without rmw_zenoh's attachment is not a pose (rmw_zenoh would drop it too)."""
+    endpoint = free_endpoint()
+    fake = FakeRobots(link_for(endpoint, mode="bridge"))  # publishes without attachments ...
+    try:
+        link = link_for(endpoint, mode="rmw_zenoh")
+        for i in range(2):  # ... on the rmw_zenoh keys
+            fake._pubs[i] = wire.TopicPublisher(fake.session, link_for(endpoint), wire.topic_key(link, link.pose_topics[i], "geometry_msgs/msg/PoseStamped"), "x")
+        backend = RealBackend(EnvConfig(), link)
+        try:
+            from trolley_env.scenarios import load_scenario
+
+            with pytest.raises(BackendError, match="no fresh pose"):
+                backend.reset(load_scenario("straight"), np.zeros(6))
+            assert min(backend.rejected) > 10
+        finally:
+            backend.close()
+    finally:
+        fake.close()
+
+
+@pytest.mark.parametrize(
+    ("state", "message"),
+    [
+        (model.state_from_pose([0.0, 0.0, 0.0], L_REF + 0.2), r"2\.180 m apart, L_ref\(5 trolleys\) = 1\.980 m"),
+        (model.state_from_pose([0.0, 0.0, 0.0], L_REF, phi=(math.radians(70.0), 0.0)), "robot 0 is turned 70.0 deg"),
+    ],
+    ids=["distance", "angle"],
+)
+def test_reset_with_a_broken_formation_says_what_is_off(state: np.ndarray, message: str) -> None:
+    fake = FakeRobots(link_for(free_endpoint()), state=state)
+    try:
+        env = make(fake)
+        with pytest.raises(BackendError, match=message) as err:
+            env.reset(seed=0)
+        assert err.value.reason == "formation_break"
+        env.close()
+    finally:
+        fake.close()
+
+
+def test_reset_plans_from_the_measured_pose(robots: FakeRobots) -> None:
+    robots.state = model.state_from_pose([0.3, -0.2, math.radians(5.0)], L_REF)
+    env = make(robots)
+    _, info = env.reset(seed=0)
+    np.testing.assert_allclose(info["path"].poses[0], [0.3, -0.2, math.radians(5.0)], atol=1e-6)
+    np.testing.assert_allclose(info["state"], robots.state, atol=1e-9)
+    assert info["scenario"].goal == pytest.approx((12.0, 0.0, 0.0)) or info["scenario"].goal[0] > 1.0
+    env.close()
+
+
+@pytest.mark.parametrize("fault", ["stopped", "repeated_stamp"])
+def test_frozen_poses_end_the_episode_as_stale_pose(fault: str) -> None:
+    fake = FakeRobots(link_for(free_endpoint()))
+    try:
+        env = make(fake)
+        env.reset(seed=0)
+        env.step(np.zeros(4, np.float32))
+        if fault == "stopped":
+            fake.streaming = False
+        else:
+            fake.repeat_stamp = True
+        t = time.monotonic()
+        for k in range(10):
+            _, reward, terminated, _, info = env.step(np.full(4, 0.3, np.float32))
+            if terminated:
+                break
+        assert info["termination"] == "stale_pose" and not info["is_success"]
+        assert time.monotonic() - t < 0.3 + 0.25  # 3 control periods, plus one period of slack
+        assert reward < -10  # the failure penalty
+        time.sleep(0.1)  # delivery
+        last = {t.robot: (t.linear, t.angular) for t in fake.twists[-2:]}
+        assert last == {0: (0.0, 0.0), 1: (0.0, 0.0)}  # stopped at once
+        env.close()
+    finally:
+        fake.close()
+
+
+def test_lost_link_ends_the_episode() -> None:
+    fake = FakeRobots(link_for(free_endpoint()))
+    env = make(fake)
+    env.reset(seed=0)
+    env.step(np.zeros(4, np.float32))
+    fake.close()
+    for _ in range(5):
+        _, _, terminated, _, info = env.step(np.full(4, 0.3, np.float32))
+        if terminated:
+            break
+    assert info["termination"] in ("link_lost", "stale_pose")
+    env.close()
+
+
+def test_nothing_listening_is_a_clear_error() -> None:
+    endpoint = free_endpoint()
+    with pytest.raises(BackendError, match=f"cannot connect to the Zenoh endpoint {endpoint}") as err:
+        gym.make("TrolleyQueueReal-v0", link={"endpoint": endpoint, "connect_timeout_s": 0.2})
+    assert err.value.reason == "link_lost"
+
+
+def test_step_info_reports_duration_and_overrun(robots: FakeRobots) -> None:
+    env = make(robots)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(4, np.float32))
+    for _ in range(3):
+        _, _, _, _, info = env.step(np.zeros(4, np.float32))
+        assert info["step_duration_s"] == pytest.approx(0.1, abs=0.02) and info["overrun_s"] == 0.0
+    time.sleep(0.15)  # a slow policy
+    _, _, _, _, info = env.step(np.zeros(4, np.float32))
+    assert info["overrun_s"] > 0.04 and info["pose_age_s"] < 0.05
+    env.close()
+
+
+@pytest.mark.filterwarnings("ignore:.*render_mode")
+def test_real_env_does_not_render() -> None:
+    with pytest.raises(ValueError, match="does not render"):
+        gym.make("TrolleyQueueReal-v0", render_mode="rgb_array", link={"endpoint": free_endpoint()})
+
+
+# ---------------------------------------------------------------------------- the env contract, in the sim too
+class _Spy(PyBulletBackend):
+    """The simulation, counting stops and failing with a BackendError at step ``fail_at``."""
+
+    def __init__(self, config: EnvConfig, fail_at: int | None) -> None:
+        super().__init__(config)
+        self.stops, self.steps, self.fail_at = 0, 0, fail_at
+
+    def stop(self) -> None:
+        self.stops += 1
+        super().stop()
+
+    def step(self, command: np.ndarray):  # type: ignore[no-untyped-def]
+        self.steps += 1
+        if self.steps == self.fail_at:
+            raise BackendError("simulated fault", "link_lost")
+        return super().step(command)
+
+
+@pytest.mark.parametrize("fail_at", [None, 3])
+def test_the_env_stops_the_backend_at_every_episode_end(fail_at: int | None) -> None:
+    from trolley_env.env import TrolleyQueueEnv
+
+    spy: list[_Spy] = []
+
+    def factory(config: EnvConfig, _mode: str | None) -> _Spy:
+        spy.append(_Spy(config, fail_at))
+        return spy[0]
+
+    env = TrolleyQueueEnv("straight", config={"termination": {"time_limit_s": 0.5}}, backend=factory)
+    env.reset(seed=0)
+    for k in range(1, 6):
+        _, _, terminated, truncated, info = env.step(np.full(4, 0.5, np.float32))
+        assert spy[0].stops == int(terminated or truncated)
+        if terminated or truncated:
+            break
+    if fail_at is None:
+        assert truncated and "termination" not in info and k == 5
+    else:
+        assert terminated and info["termination"] == "link_lost" and k == 3
+    env.close()
+
+
+def test_sim_pose_estimate_velocity_matches_the_truth() -> None:
+    obs = {}
+    for source in ("truth", "pose_estimate"):
+        env = gym.make("TrolleyQueue-v0", scenario="straight", config={"observation": {"velocity_source": source}})
+        env.reset(seed=0)
+        for _ in range(15):
+            o, *_ = env.step(np.array([0.6, 0.0, 0.6, 0.0], np.float32))
+        obs[source] = o[5:9]
+        env.close()
+    assert obs["truth"][0] > 0.5  # moving at ~0.36 m/s over v_max = 0.6
+    np.testing.assert_allclose(obs["pose_estimate"], obs["truth"], atol=0.03)
