@@ -240,6 +240,85 @@ class RenderConfig:
         check_non_negative(self, "margin")
 
 
+#: A closed interval ``(low, high)`` a factor is drawn from uniformly at each reset (its unit is the field's).
+Range = tuple[float, float]
+
+#: Allowed bounds of each randomized factor: ``name: (lowest, highest, unit)``; a range outside them is a
+#: config error (they are far wider than any real hall, only to catch unit mistakes such as ms for s).
+RANDOMIZATION_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "trolley_mass": (1.0, 200.0, "kg"),
+    "rolling_resistance": (0.0, 0.5, "-"),
+    "free_play": (0.0, 0.1, "m"),
+    "stiffness": (1e3, 1e6, "N/m"),
+    "holding_force": (10.0, 5000.0, "N"),
+    "drive_force_max": (10.0, 5000.0, "N"),
+    "lateral_grip": (0.05, 2.0, "-"),
+    "robot_mass": (5.0, 500.0, "kg"),
+    "pose_noise": (0.0, 0.1, "m"),
+    "yaw_noise_deg": (0.0, 10.0, "deg"),
+    "latency_s": (0.0, 0.5, "s"),
+    "dead_time_s": (0.0, 0.5, "s"),
+    "jitter_s": (0.0, 0.05, "s"),
+}
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    """An imperfect world in the simulation (off by default; ``configs/randomized.yaml`` turns it on).
+
+    Each factor is ``None`` (nominal, not drawn) or a range ``[low, high]`` drawn uniformly from the env's
+    seeded ``np_random`` at every reset (``low == high`` fixes it); the draws are ``info["physics"]`` of
+    the reset. Allowed bounds: :data:`RANDOMIZATION_BOUNDS`. Per reset, through the backend's
+    ``set_physics`` (:mod:`trolley_env.randomization`): the queue's and robots' physical parameters. Per
+    step, by :class:`trolley_env.backends.imperfect.ImperfectBackend`: noise, latency, dead time, jitter and
+    pose-based velocities, at the levels drawn at reset. With ``enabled: false`` nothing changes at all.
+    """
+
+    enabled: bool = False  #: apply the section (False: bit-identical to an env without it)
+    trolley_mass: Range | None = None  #: mass of every trolley (kg); nominal trolley.mass
+    rolling_resistance: Range | None = None  #: rolling-resistance coefficient (-); nominal trolley.rolling_resistance
+    free_play: Range | None = None  #: total free play of each nested coupling (m); nominal coupling.free_play
+    stiffness: Range | None = None  #: coupling stiffness past the play (N/m); nominal coupling.stiffness
+    holding_force: Range | None = None  #: fastener holding force (N); nominal coupling.holding_force
+    drive_force_max: Range | None = None  #: traction force limit of both wheels (N); nominal robot.drive_force_max
+    lateral_grip: Range | None = None  #: tyre friction coefficient (-); nominal robot.lateral_grip
+    #: robot mass (kg); the wheel loop keeps its nominal gains in N per m/s (a controller tuned for
+    #: robot.mass drives a heavier or lighter robot)
+    robot_mass: Range | None = None
+    pose_noise: Range | None = None  #: std of the Gaussian noise on each measured x, y (m), per step
+    yaw_noise_deg: Range | None = None  #: std of the Gaussian noise on each measured heading (deg), per step
+    latency_s: Range | None = None  #: age of each measurement when the controller gets it (s)
+    dead_time_s: Range | None = None  #: delay from a command to the wheels acting on it (s)
+    #: half-width of the uniform jitter of each control instant (s): it shifts both the sample and the
+    #: actuation instant of that step, while the controller believes in the nominal period
+    jitter_s: Range | None = None
+    #: measured velocities from the (noisy, delayed) poses by :class:`trolley_env.velocity.PoseVelocityEstimator`
+    #: (filter ``observation.velocity_filter_tau_s``) instead of the simulator's truth
+    velocity_from_poses: bool = False
+
+    def __post_init__(self) -> None:
+        for name, (lowest, highest, unit) in RANDOMIZATION_BOUNDS.items():
+            value = getattr(self, name)
+            if value is None:
+                continue
+            low, high = value
+            check_field(
+                math.isfinite(low) and math.isfinite(high) and low <= high,
+                name,
+                f"must be a range [low, high] with low <= high, got {list(value)}",
+            )
+            check_field(
+                lowest <= low and high <= highest,
+                name,
+                f"must lie within [{lowest:g}, {highest:g}] {unit}, got {list(value)}",
+            )
+
+    @property
+    def factors(self) -> dict[str, Range]:
+        """The randomized factors and their ranges (the fields that are not None)."""
+        return {name: getattr(self, name) for name in RANDOMIZATION_BOUNDS if getattr(self, name) is not None}
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Everything ``TrolleyQueue-v0`` needs, with defaults from DESIGN.md."""
@@ -257,6 +336,7 @@ class EnvConfig:
     cost: CostConfig = field(default_factory=CostConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
 
     def __post_init__(self) -> None:
         check_positive(self, "control_hz")

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from trolley_env import model
 from trolley_env.backends.base import Backend, BackendError, Measurement
+from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.planning import Path, PlanningError, plan
 from trolley_env.scenarios import RandomHalls, Scenario, load_scenario, random_hall
@@ -125,7 +126,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``progress`` (m), ``time`` (s), plus the backend's per-step ``Measurement.info`` (on hardware
     ``step_duration_s``, ``overrun_s``, ...); at reset also ``path`` (a :class:`~trolley_env.planning.Path`),
     ``scenario`` (a :class:`~trolley_env.scenarios.Scenario`) and ``planner_ms`` (the planning time
-    of this reset, ms; None when a fixed scenario's plan was reused).
+    of this reset, ms; None when a fixed scenario's plan was reused). With ``config.randomization``
+    on, the reset info also has ``physics`` (the episode's draws) and every info ``true_state``
+    (:mod:`trolley_env.backends.imperfect`).
 
     ## Arguments
     ``gym.make("TrolleyQueue-v0", scenario="u_turn", render_mode=None, config=None)``:
@@ -159,6 +162,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self.observation_space = self._make_observation_space()
         self._backend = (backend or _default_backend)(self.config, render_mode)
+        if self.config.randomization.enabled:  # draws from np_random, so reset(seed=...) repeats them
+            self._backend = ImperfectBackend(self._backend, self.config, lambda: self.np_random)
         self._path: Path | None = None
         self._progress: PathProgress | None = None
         self._measurement: Measurement | None = None

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env.scenarios import Scenario
+
+if TYPE_CHECKING:
+    from trolley_env.config import EnvConfig
 
 
 @dataclass(frozen=True)
@@ -73,3 +76,16 @@ class Backend(Protocol):
     def stop(self) -> None: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class PhysicsConfigurable(Protocol):
+    """A backend whose physical parameters can change between episodes (the simulation, not hardware).
+
+    ``set_physics(config)`` takes effect at the next ``reset``: masses, rolling resistance, couplings,
+    drive force limit and grip come from ``config`` (its geometry, rates and limits must equal those the
+    backend was built with). :class:`~trolley_env.backends.imperfect.ImperfectBackend` calls it with the
+    episode's drawn physics (``EnvConfig.randomization``).
+    """
+
+    def set_physics(self, config: EnvConfig) -> None: ...

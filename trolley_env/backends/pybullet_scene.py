@@ -36,6 +36,7 @@ MARKER_COLOUR = (1.0, 0.9, 0.2, 1.0)
 TROLLEY_COLOURS = ((0.62, 0.62, 0.65, 1.0), (0.5, 0.5, 0.53, 1.0))
 OBSTACLE_COLOUR = (0.2, 0.2, 0.22, 1.0)
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
+TINY_MASS = 1e-3  #: kg, the two massless dummy links (x and y slides)
 
 
 def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -82,7 +83,7 @@ def build_system(client: Any, config: EnvConfig, geometry: ChainGeometry) -> int
             )
         )
     n = geometry.n_trolleys
-    tiny = 1e-3  # kg, the two massless dummy links
+    tiny = TINY_MASS
     pitch = geometry.pitch
     slides = [[head - pitch, 0, 0]] + [[-pitch, 0, 0]] * (n - 2) if n > 1 else []
     robot1 = geometry.robot1_offset - (geometry.trolley_offsets[-1] if n > 1 else 0.0)
@@ -109,12 +110,8 @@ def build_system(client: Any, config: EnvConfig, geometry: ChainGeometry) -> int
         + [pybullet.JOINT_REVOLUTE],
         linkJointAxis=[[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1]] + [[1, 0, 0]] * (n - 1) + [[0, 0, 1]],
     )
-    robot_yaw_inertia = r.mass * (r.length**2 + r.width**2) / 12.0
-    trolley_yaw_inertia = t.mass * (t.length**2 + t.width**2) / 12.0
-    inertia = [[tiny * 1e-3] * 3] * 2 + [[robot_yaw_inertia] * 3] + [[trolley_yaw_inertia] * 3] * n
-    inertia.append([robot_yaw_inertia] * 3)
     client.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0)
-    for link, diagonal in enumerate(inertia):
+    for link, diagonal in enumerate(_inertias(config, n)):
         client.changeDynamics(
             body, link, localInertiaDiagonal=diagonal, jointDamping=0.0, lateralFriction=0.0, restitution=0.0
         )
@@ -122,6 +119,24 @@ def build_system(client: Any, config: EnvConfig, geometry: ChainGeometry) -> int
     # Release the default velocity motors: all joint efforts come from TORQUE_CONTROL.
     client.setJointMotorControlArray(body, joints, pybullet.VELOCITY_CONTROL, forces=[0.0] * len(joints))
     return body
+
+
+def _inertias(config: EnvConfig, n: int) -> list[list[float]]:
+    """Inertia diagonals (kg m^2) of the N + 4 links: two tiny dummies, robot 0, N trolleys, robot 1."""
+    r, t = config.robot, config.trolley
+    robot_yaw_inertia = r.mass * (r.length**2 + r.width**2) / 12.0
+    trolley_yaw_inertia = t.mass * (t.length**2 + t.width**2) / 12.0
+    inertia = [[TINY_MASS * 1e-3] * 3] * 2 + [[robot_yaw_inertia] * 3] + [[trolley_yaw_inertia] * 3] * n
+    inertia.append([robot_yaw_inertia] * 3)
+    return inertia
+
+
+def set_masses(client: Any, body: int, config: EnvConfig, geometry: ChainGeometry) -> None:
+    """Give the system built by :func:`build_system` the masses and yaw inertias of ``config``."""
+    n = geometry.n_trolleys
+    masses = [TINY_MASS, TINY_MASS, config.robot.mass] + [config.trolley.mass] * n + [config.robot.mass]
+    for link, (mass, diagonal) in enumerate(zip(masses, _inertias(config, n))):
+        client.changeDynamics(body, link, mass=mass, localInertiaDiagonal=diagonal)
 
 
 def _static_box(client: Any, center: tuple[float, float], half: tuple[float, float], yaw: float) -> int:

@@ -201,6 +201,29 @@ class PyBulletBackend:
         self._world = (scenario.map, scenario.trolleys)
         self.world_builds += 1
 
+    def set_physics(self, config: EnvConfig) -> None:
+        """Use the physical parameters of ``config`` from the next :meth:`reset` on (``PhysicsConfigurable``).
+
+        Masses, inertias, rolling resistance, couplings, drive limits and grip change; the world is kept.
+
+        Raises:
+            ValueError: ``config`` differs from the current one in anything but robot, trolley and coupling
+                parameters, or in the body sizes (they need a new backend).
+        """
+        current = self.config
+        same = dataclasses.replace(config, robot=current.robot, trolley=current.trolley, coupling=current.coupling)
+        sizes = ("length", "width")
+        if (
+            dataclasses.replace(same, randomization=current.randomization) != current
+            or any(getattr(config.robot, k) != getattr(current.robot, k) for k in sizes + ("track_width",))
+            or any(getattr(config.trolley, k) != getattr(current.trolley, k) for k in sizes)
+        ):
+            raise ValueError("set_physics may change only masses and forces (robot, trolley, coupling), not sizes or rates")
+        self.config = config
+        if self._world is not None and self._geometry is not None:
+            scene.set_masses(self._require_client(), self._body, config, self._geometry)
+            self._dynamics = QueueDynamics(config, self._geometry)
+
     def reset(self, scenario: Scenario, start_state: FloatArray) -> Measurement:
         """Place the system at rest with the robots at travel-frame ``start_state`` (6,), straight queue.
 
