@@ -2,7 +2,7 @@
 
     python -m agents.evaluate --model agents/pretrained/ppo_shielded [--shield | --no-shield]
         [--scenario S] [--episodes N] [--seed K] [--json FILE] [--plot DIR] [--video FILE.gif]
-        [--env-config FILE]
+        [--env-config FILE] [--robust-cbf]
 
 ``--model`` is a run folder of :mod:`agents.train_ppo` (``model.zip``, ``vecnormalize.pkl``,
 ``config.yaml``) or a ``.zip`` (its folder's ``vecnormalize.pkl`` and ``config.yaml`` are used when
@@ -22,12 +22,15 @@ Prints one JSON object (also written to ``--json FILE``)::
 ``break_rate`` counts ``distance_break`` and ``angle_break``; ``shield_intervention_rate`` is the share
 of steps the shield changed (null without the shield); ``time_to_goal_s`` is over the successful
 episodes. ``--plot DIR`` writes the same figure panels as ``baselines.evaluate`` (one folder per
-episode); ``--video FILE.gif`` records the first episode. Bad input prints ``error: ...`` and exits 2.
+episode); ``--video FILE.gif`` records the first episode. ``--robust-cbf`` runs the shield with the
+robust CBF of :mod:`trolley_env.safety` (``cbf: robust`` over the run's shield config). Bad input prints
+``error: ...`` and exits 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections import Counter
@@ -73,6 +76,12 @@ class LoadedPolicy:
             obs = self.normalizer.normalize_obs(obs)
         action, _ = self.model.predict(obs, deterministic=True)
         return np.asarray(action, dtype=np.float32)
+
+
+def with_robust_cbf(config: TrainConfig) -> TrainConfig:
+    """``config`` with its shield's CBF set to the robust variant (``cbf: robust``, other fields kept)."""
+    shield = dataclasses.replace(config.shield, config={**config.shield.config, "cbf": "robust"})
+    return dataclasses.replace(config, shield=shield)
 
 
 def load_policy(path: str | Path) -> LoadedPolicy:
@@ -224,16 +233,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
     parser.add_argument("--video", metavar="FILE", help="record the first episode as an animated GIF (.gif)")
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the run's env config)")
+    parser.add_argument("--robust-cbf", action="store_true", help="the shield's CBF: the robust variant")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The CLI; returns the exit status (0 ok, 2 bad input)."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.robust_cbf and args.shield is False:
+        parser.error("--robust-cbf: not allowed with --no-shield (it is the shield's CBF)")
     try:
         policy = load_policy(args.model)
+        if args.robust_cbf:
+            policy = dataclasses.replace(policy, config=with_robust_cbf(policy.config))
         env_config = load_config(args.env_config or policy.config.env_config)
-        shield = policy.config.shield.enabled if args.shield is None else args.shield
+        shield = policy.config.shield.enabled or args.robust_cbf if args.shield is None else args.shield
         scenarios = [args.scenario] if args.scenario else list(policy.config.all_scenarios)
         video = None if args.video is None else check_video_path(args.video)
         recording = None if video is None else Recording()

@@ -1,6 +1,6 @@
 """Evaluate the reference policy (MPC -> DT-CLF -> CBF) on a scenario: the paper's metrics as JSON.
 
-    python -m baselines.evaluate --scenario u_turn [--no-cbf | --centralized-cbf] [--no-clf]
+    python -m baselines.evaluate --scenario u_turn [--no-cbf | --centralized-cbf] [--robust-cbf] [--no-clf]
         [--trolleys N] [--seed K] [--episodes N] [--json FILE] [--plot DIR] [--video FILE.gif]
         [--controller FILE] [--env-config FILE]
 
@@ -190,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     cbf = parser.add_mutually_exclusive_group()  # the CBF mode means nothing with the CBF off
     cbf.add_argument("--no-cbf", action="store_true", help="switch the CBF stage off")
     cbf.add_argument("--centralized-cbf", action="store_true", help="the centralized CBF-QP (eq. 27)")
+    parser.add_argument(
+        "--robust-cbf", action="store_true", help="the robust CBF (trolley_env.safety: actuator lag and dead time)"
+    )
     parser.add_argument("--no-clf", action="store_true", help="switch the DT-CLF stage off")
     parser.add_argument(
         "--trolleys", type=_trolley_count, help=f"number of trolleys, 1..{MAX_QUEUE} (default: the scenario's)"
@@ -259,11 +262,14 @@ def _write_json(out: FilePath, text: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The CLI; returns the exit status (0 ok, 2 bad input)."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.robust_cbf and args.no_cbf:
+        parser.error("--robust-cbf: not allowed with --no-cbf (the robust CBF is a CBF)")
     try:
         env_config = load_config(args.env_config)
         controller = load_controller_config(args.controller).with_modules(
-            clf=not args.no_clf, cbf=not args.no_cbf, centralized=args.centralized_cbf
+            clf=not args.no_clf, cbf=not args.no_cbf, centralized=args.centralized_cbf, robust=args.robust_cbf or None
         )
         video = None if args.video is None else check_video_path(args.video)  # a bad suffix fails before the run
         recording = None if video is None else Recording()

@@ -69,10 +69,17 @@ class ControllerConfig:
         return ControllerConfig(mpc=mpc, safety=safety)
 
     def with_modules(
-        self, clf: bool | None = None, cbf: bool | None = None, centralized: bool | None = None
+        self,
+        clf: bool | None = None,
+        cbf: bool | None = None,
+        centralized: bool | None = None,
+        robust: bool | None = None,
     ) -> ControllerConfig:
-        """A copy with the DT-CLF / CBF stages switched on or off, or the CBF mode changed (None: keep)."""
+        """A copy with the DT-CLF / CBF stages switched on or off, or the CBF mode or variant changed
+        (``robust``: the robust CBF of :mod:`trolley_env.safety`, False: the paper's; None: keep)."""
         changes: dict[str, Any] = {}
+        if robust is not None:
+            changes["cbf"] = "robust" if robust else "paper"
         if clf is not None:
             changes["enable_clf"] = bool(clf)
         if cbf is not None:
@@ -222,6 +229,7 @@ class ReferencePolicy:
         self.records = []
         self.counts = Counter()
         self._hint = None
+        self._previous: FloatArray | None = None  # the last command sent: the robust CBF's pending one
 
     def act(self, obs: Any, info: Mapping[str, Any]) -> NDArray[np.float32]:
         """The normalised action ``(4,)`` float32 in ``[-1, 1]`` for the measured ``info["state"]``.
@@ -241,9 +249,10 @@ class ReferencePolicy:
             return self._stop(start, np.full(6, np.nan), "state")
         result = self._solve_mpc(state)
         try:
-            u_safe, report = certify(state, result.u0, self.l_ref, self.config.safety)
+            u_safe, report = certify(state, result.u0, self.l_ref, self.config.safety, self._previous)
         except ValueError:
             return self._stop(start, state, "filter", result)
+        self._previous = u_safe
         self._count(result, report)
         self._record(start, state, result, report)
         return self._normalised(u_safe)

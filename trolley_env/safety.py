@@ -27,7 +27,33 @@ share cannot be met although the centralized constraints can (the centralized QP
 ``split_fallback="centralized"``, the default), and ``"constraint"``, the rows cannot be met together. Inputs that
 are not finite or have the wrong shape raise ``ValueError`` naming the argument.
 
-All model formulas come from :mod:`trolley_env.model`; this module only assembles and solves.
+Robust CBF (``cbf='robust'``)
+-----------------------------
+The paper's condition holds on the kinematic model, where the commanded velocity is the velocity. On the
+plant it is not: the wheels follow a command through a lag (measured on the PyBullet robots: the yaw rate
+rises with a time constant of ~0.11 s, the loaded speed ~0.2 s, then a PI overshoot), a real link adds a
+dead time ``d`` (and the pose arrives ``l`` late), and the command is held for a period ``dt``. The angle
+``phi_i`` integrates the velocities, ``phi_i_dot = C_i(x) nu`` (``A_i = phi_i C_i``), so what matters is
+the *integral* of the actuators' response. For a first-order lag ``tau`` after a dead time ``d``, a command
+``u`` applied from ``t = 0`` onto velocities ``nu_0`` that were following the previous command
+``u_prev`` gives (frozen ``C_i``, for ``t`` past a few ``tau``)::
+
+    integral_0^t nu = u_prev d + tau (nu_0 - u_prev)(1 - e^{-d/tau}) + tau nu_d + u (t - d - tau)
+
+With ``nu_0 = u_prev`` (the velocities had caught up; the filter has no velocity measurement) this is
+``u_prev T + u (t - T)`` with ``T = d + tau``: for the angles, lag and dead time act as a pure delay
+``T``, plus ``dt / 2`` for the zero-order hold of a sampled command. The robust filter therefore applies the
+paper's condition where the new command really starts to act: at the state predicted ``T`` ahead with the
+command still in the pipeline,
+
+    x_hat = step(x, u_prev, T),   T = actuator_tau_s + dead_time_s + dt / 2,
+    A(x_hat) u <= gamma h(x_hat; phi_max - robust_margin_deg),
+
+the same linear rows, so the same centralized or decentralized QPs solve it. ``T = 0`` is the paper's
+filter. ``dead_time_s`` should hold the link's dead time plus its measurement latency (both delay the
+loop). The prediction is first order (frozen geometry, Euler over ``T``); ``robust_margin_deg`` absorbs
+what is left (pose noise, the PI overshoot). ``u_prev`` is the command sent last step (``certify``'s
+``u_previous``; None: at rest).
 """
 
 from __future__ import annotations
@@ -44,7 +70,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trolley_env import model
-from trolley_env.config import check_field, check_positive
+from trolley_env.config import check_field, check_non_negative, check_positive
 from trolley_env.qp import Projection, project_onto_polytope
 from trolley_env.qp_band import Quadratic2, project_onto_quadratic_band
 
@@ -54,6 +80,9 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 MODES = ("decentralized", "centralized")
 SPLIT_FALLBACKS = ("centralized", "least_violating")
+CBF_VARIANTS = ("paper", "robust")
+#: PyBullet's measured yaw-rate time constant (s): the default actuator lag of the robust CBF
+MEASURED_ACTUATOR_TAU_S = 0.11
 
 
 @dataclass(frozen=True)
@@ -82,9 +111,24 @@ class SafetyConfig:
     enable_clf: bool = True  #: run the DT-CLF stage
     enable_cbf: bool = True  #: run the CBF stage
     tolerance: float = 1e-9  #: feasibility tolerance on e (m^2) and on the CBF rows (rad^2/s)
+    #: 'paper' (eq. 16-33 on the measured state) or 'robust' (on the state predicted over the actuators'
+    #: delay, module docstring)
+    cbf: str = "paper"
+    actuator_tau_s: float = MEASURED_ACTUATOR_TAU_S  #: robust CBF: first-order actuator lag (s)
+    dead_time_s: float = 0.0  #: robust CBF: command dead time plus measurement latency (s)
+    #: robust CBF: tightening of phi_max (deg) for what the first-order prediction misses (the lag of the
+    #: velocities behind the last command, pose noise); on the lagged model (tests) 0 leaves up to 0.5 deg
+    robust_margin_deg: float = 1.0
 
     def __post_init__(self) -> None:
         check_positive(self, "c", "gamma", "phi_max_deg", "dt", "v_max", "w_max", "tolerance")
+        check_field(self.cbf in CBF_VARIANTS, "cbf", f"must be one of {', '.join(CBF_VARIANTS)}, got {self.cbf!r}")
+        check_non_negative(self, "actuator_tau_s", "dead_time_s", "robust_margin_deg")
+        check_field(
+            self.robust_margin_deg < self.phi_max_deg,
+            "robust_margin_deg",
+            f"must be below phi_max_deg={self.phi_max_deg}, got {self.robust_margin_deg!r}",
+        )
         check_field(self.c <= 1.0, "c", f"must be in (0, 1], got {self.c!r}")
         check_field(self.phi_max_deg < 180.0, "phi_max_deg", f"must be below 180 deg, got {self.phi_max_deg!r}")
         check_field(self.mode in MODES, "mode", f"must be one of {', '.join(MODES)}, got {self.mode!r}")
@@ -108,6 +152,17 @@ class SafetyConfig:
     def phi_max(self) -> float:
         """Steering-angle bound (rad)."""
         return math.radians(self.phi_max_deg)
+
+    @cached_property
+    def prediction_horizon(self) -> float:
+        """How far ahead (s) the CBF evaluates its condition: 0 for the paper's, ``tau + d + dt / 2`` robust."""
+        return self.actuator_tau_s + self.dead_time_s + 0.5 * self.dt if self.cbf == "robust" else 0.0
+
+    @cached_property
+    def cbf_phi_max(self) -> float:
+        """The bound (rad) the CBF keeps: ``phi_max``, less ``robust_margin_deg`` for the robust variant."""
+        margin = self.robust_margin_deg if self.cbf == "robust" else 0.0
+        return math.radians(self.phi_max_deg - margin)
 
     @cached_property
     def shares(self) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -151,9 +206,9 @@ class SafetyReport:
     mode: str  #: the CBF mode used
     clipped: bool  #: the nominal command was outside the bounds and was clipped
     distance_error: float  #: e_k = L^2 - L_ref^2 now (m^2)
-    barrier: tuple[float, float]  #: h_i now (rad^2)
+    barrier: tuple[float, float]  #: h_i now (rad^2); the robust CBF: at its predicted state
     clf_residual: float  #: V(e_{k+1}) - (1 - c) V(e_k) for u_safe (m^4)
-    cbf_residuals: tuple[float, float]  #: A_i u_safe - gamma h_i (rad^2/s)
+    cbf_residuals: tuple[float, float]  #: A_i u_safe - gamma h_i (rad^2/s), where the CBF evaluates them
     clf_active: bool  #: the DT-CLF stage changed the command
     cbf_active: tuple[bool, bool]  #: constraint i (or a robot's share of it) binds in the CBF solution
     clf_feasible: bool  #: the DT-CLF condition can be met within the bounds (else least-violating)
@@ -308,6 +363,7 @@ def certify(
     u_nominal: ArrayLike,
     l_ref: float,
     config: SafetyConfig | None = None,
+    u_previous: ArrayLike | None = None,
 ) -> tuple[FloatArray, SafetyReport]:
     """Filter a command through the DT-CLF and the CBF (module docstring).
 
@@ -317,6 +373,8 @@ def certify(
             Entries outside the bounds are clipped (and ``report.clipped`` set).
         l_ref: reference inter-robot distance (m), e.g. :func:`trolley_env.model.reference_distance`.
         config: filter parameters; defaults to ``SafetyConfig()``.
+        u_previous: ``[v0, w0, v1, w1]`` (4,) sent the step before, still acting in the actuators; only the
+            robust CBF uses it (its prediction, module docstring); None: the system is at rest.
 
     Returns:
         ``(u_safe, report)``: ``u_safe`` shape ``(4,)``, always finite and within the bounds; a command that
@@ -362,8 +420,12 @@ def certify(
         clf_feasible, clf_relaxation = sol.feasible, sol.relaxation
 
     t_cbf = time.perf_counter()
-    rows = model.cbf_rows(x).tolist()
-    barrier = model.barrier(x, cfg.phi_max).tolist()
+    x_cbf = x
+    if cfg.prediction_horizon > 0:  # the robust CBF: where the new command starts to act
+        pending = np.zeros(4) if u_previous is None else model.finite_vector(u_previous, 4, "u_previous")
+        x_cbf = model.step(x, np.clip(pending, lower, upper), cfg.prediction_horizon)
+    rows = model.cbf_rows(x_cbf).tolist()
+    barrier = model.barrier(x_cbf, cfg.cbf_phi_max).tolist()
     rhs = [cfg.gamma * h for h in barrier]
     cbf = _cbf_stage(u_clf, rows, rhs, cfg) if cfg.enable_cbf else _CbfOutcome(list(u_clf), (False, False), True, 0.0)
     u_safe = cbf.u

@@ -150,7 +150,8 @@ class SafetyShield(
             raise RuntimeError("call reset() before step()")
         a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
         u_nominal = np.clip(a, -1.0, 1.0) * self._scale
-        u_safe, report = certify(self._state, u_nominal, self._l_ref, self.safety_config)
+        previous = None if self.last_report is None else self.last_report.u_safe  # for the robust CBF
+        u_safe, report = certify(self._state, u_nominal, self._l_ref, self.safety_config, previous)
         return u_nominal, u_safe, report
 
     def step(
