@@ -25,7 +25,7 @@ setup(
     # The YAML configs and built-in scenarios live in the top-level configs/ folder and ship inside the
     # package as trolley_env.configs, so they are found after a plain (non-editable) install too.
     package_dir={"trolley_env.configs": "configs"},
-    package_data={"trolley_env.configs": ["*.yaml", "scenarios/*.yaml"], "agents": ["pretrained/*/*"]},
+    package_data={"trolley_env.configs": ["*.yaml", "scenarios/*.yaml", "sweeps/*.yaml"], "agents": ["pretrained/*/*"]},
     install_requires=[
         "numpy>=1.24",
         "scipy>=1.10",
@@ -41,6 +41,15 @@ setup(
         # PPO: install torch==2.13.0 (the CPU build) first, see README.
         "rl": ["stable-baselines3>=2.3", "torch>=2.3"],
         "real": ["eclipse-zenoh>=1.0"],
-        "test": ["pytest>=7", "pytest-timeout>=2", "psutil>=5", "osqp>=0.6", "stable-baselines3>=2.3"],
+        # evaluation sweeps on Ray (baselines.sweep)
+        "scale": ["ray[default]>=2.9"],
+        "test": [
+            "pytest>=7",
+            "pytest-timeout>=2",
+            "psutil>=5",
+            "osqp>=0.6",
+            "stable-baselines3>=2.3",
+            "ray[default]>=2.9",
+        ],
     },
 )

@@ -1,0 +1,77 @@
+"""Per-cell statistics of a sweep's rows: rates with Wilson intervals, errors, max |phi|, time to goal.
+
+Rows are the CSV rows of :mod:`baselines.sweep` (strings as read back, or native values). Failed episodes
+(``status: failed``) are counted per cell but enter no rate: they are not outcomes of the controller.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from scipy.stats import binomtest
+
+from baselines.sweep_grid import BREAKS
+
+CONFIDENCE = 0.95
+
+
+def wilson(successes: int, trials: int, confidence: float = CONFIDENCE) -> dict[str, float | None]:
+    """``{rate, low, high}``: the proportion and its Wilson score interval (None without trials)."""
+    if trials == 0:
+        return {"rate": None, "low": None, "high": None}
+    ci = binomtest(successes, trials).proportion_ci(confidence_level=confidence, method="wilson")
+    return {"rate": successes / trials, "low": float(ci.low), "high": float(ci.high)}
+
+
+def _floats(rows: Sequence[dict[str, Any]], key: str) -> np.ndarray:
+    values = [float(r[key]) for r in rows if r.get(key) not in (None, "")]
+    return np.array([v for v in values if math.isfinite(v)])
+
+
+def _truth(value: Any) -> bool:
+    return value is True or str(value).lower() == "true"
+
+
+def summarize_cell(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Statistics of one cell's rows (module docstring)."""
+    ok = [r for r in rows if r.get("status") == "ok"]
+    n = len(ok)
+    terms = [r.get("termination") for r in ok]
+    phi, err = _floats(ok, "phi_max_deg"), _floats(ok, "distance_error_cm_mean")
+    goal = _floats([r for r in ok if _truth(r.get("success"))], "time_s")
+    above = _floats(ok, "phi_above_50_share")
+    steps = _floats(ok, "steps")
+    return {
+        "episodes": n,
+        "failed": len(rows) - n,
+        "success": wilson(sum(_truth(r.get("success")) for r in ok), n),
+        "break": wilson(sum(t in BREAKS for t in terms), n),
+        "collision": wilson(terms.count("collision"), n),
+        "distance_error_cm_mean": float(np.mean(err)) if err.size else None,
+        "distance_error_cm_max": float(np.max(_floats(ok, "distance_error_cm_max"))) if n else None,
+        "phi_max_deg": {
+            "max": float(np.max(phi)) if phi.size else None,
+            "mean": float(np.mean(phi)) if phi.size else None,
+            "episodes_above_50": int(np.sum(phi > 50.0)),
+        },
+        # steps above 50 deg over all steps of the cell
+        "phi_above_50_share": float(np.sum(above * steps) / np.sum(steps)) if steps.size and np.sum(steps) else None,
+        "time_to_goal_s": {
+            "mean": float(np.mean(goal)) if goal.size else None,
+            "max": float(np.max(goal)) if goal.size else None,
+        },
+    }
+
+
+def summarize_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One entry per grid cell ``(policy, scenario, condition)``, in first-seen order."""
+    cells: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
+    for row in rows:
+        cells[(str(row["policy"]), str(row["scenario"]), str(row["condition"]))].append(row)
+    return [
+        {"policy": p, "scenario": s, "condition": c, **summarize_cell(cell)} for (p, s, c), cell in cells.items()
+    ]

@@ -1,0 +1,18 @@
+# The robustness table of the README (issue 8): the reference stack with the paper's CBF, the robust CBF
+# and no CBF, and the shielded PPO run, at nominal and randomized physics, on random halls.
+# 4 policies x 1 scenario x 2 conditions x 1000 seeds = 8000 episodes (~3 s each: ~3.5 h on 2 cores;
+# on a cluster: --address auto). Rerun:
+#   python -m baselines.sweep --config configs/sweeps/robustness.yaml --out sweeps/robustness [--resume]
+name: robustness
+policies:
+  - {name: reference_paper_cbf, kind: reference, cbf: paper}
+  - {name: reference_robust_cbf, kind: reference, cbf: robust}
+  - {name: reference_no_cbf, kind: reference, cbf: none}
+  - {name: ppo_shielded, kind: ppo, run: agents/pretrained/ppo_shielded, shield: true}
+scenarios: [random]
+conditions:
+  - {name: nominal}
+  - {name: randomized, env_config: configs/randomized.yaml}
+seed_start: 5000        # the issue's random-hall seeds (--scenario random --seed 5000)
+episodes: 1000
+timeout_s: 600
