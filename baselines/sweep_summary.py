@@ -42,6 +42,7 @@ def summarize_cell(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     n = len(ok)
     terms = [r.get("termination") for r in ok]
     phi, err = _floats(ok, "phi_max_deg"), _floats(ok, "distance_error_cm_mean")
+    err_max = _floats(ok, "distance_error_cm_max")
     goal = _floats([r for r in ok if _truth(r.get("success"))], "time_s")
     above = _floats(ok, "phi_above_50_share")
     steps = _floats(ok, "steps")
@@ -52,7 +53,7 @@ def summarize_cell(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "break": wilson(sum(t in BREAKS for t in terms), n),
         "collision": wilson(terms.count("collision"), n),
         "distance_error_cm_mean": float(np.mean(err)) if err.size else None,
-        "distance_error_cm_max": float(np.max(_floats(ok, "distance_error_cm_max"))) if n else None,
+        "distance_error_cm_max": float(np.max(err_max)) if err_max.size else None,
         "phi_max_deg": {
             "max": float(np.max(phi)) if phi.size else None,
             "mean": float(np.mean(phi)) if phi.size else None,

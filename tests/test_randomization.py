@@ -210,4 +210,5 @@ def test_bad_sections_name_the_field(section: dict[str, Any], match: str) -> Non
 
 def test_physical_factors_need_a_backend_that_can_change_physics() -> None:
     with pytest.raises(ConfigError, match="randomization.trolley_mass: the KinematicBackend backend cannot"):
-        ImperfectBackend(KinematicBackend(EnvConfig()), load_config(randomized(trolley_mass=[10.0, 12.0])), np.random.default_rng)
+        config = load_config(randomized(trolley_mass=[10.0, 12.0]))
+        ImperfectBackend(KinematicBackend(EnvConfig()), config, np.random.default_rng)

@@ -17,7 +17,9 @@ from trolley_env.safety import SafetyConfig, certify
 TAU, DEAD = 0.11, 0.05  # the PyBullet robots' measured yaw-rate lag (s), a link's dead time (s)
 
 
-def lagged_plant_max_phi(config: SafetyConfig, u_nominal: tuple[float, ...], tau: float = TAU, dead: float = DEAD) -> float:
+def lagged_plant_max_phi(
+    config: SafetyConfig, u_nominal: tuple[float, ...], tau: float = TAU, dead: float = DEAD
+) -> float:
     """Largest |phi| (deg) when the filter drives a kinematic plant whose velocities follow the command
     through a dead time ``dead`` (s) and a first-order lag ``tau`` (s), integrated at 200 Hz for 6 s."""
     l_ref = model.reference_distance(5)

@@ -218,7 +218,7 @@ class PyBulletBackend:
             or any(getattr(config.robot, k) != getattr(current.robot, k) for k in sizes + ("track_width",))
             or any(getattr(config.trolley, k) != getattr(current.trolley, k) for k in sizes)
         ):
-            raise ValueError("set_physics may change only masses and forces (robot, trolley, coupling), not sizes or rates")
+            raise ValueError("set_physics may change only masses and forces (robot, trolley, coupling), not sizes")
         self.config = config
         if self._world is not None and self._geometry is not None:
             scene.set_masses(self._require_client(), self._body, config, self._geometry)

@@ -1,0 +1,144 @@
+"""baselines.sweep on a local Ray with 2 workers: rows and summary, --resume, failures, bad sweep files."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import ray
+
+from baselines.sweep import EPISODES_FILE, SUMMARY_FILE, main, read_rows, run_sweep
+from baselines.sweep_grid import COLUMNS, load_sweep_config
+from baselines.sweep_summary import summarize_cell, wilson
+from tests.sweep_helpers import fake_episode, slow_episode
+from trolley_env.config import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "configs" / "sweeps" / "smoke.yaml"
+
+
+@pytest.fixture(scope="module")
+def local_ray() -> Iterator[None]:
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def test_smoke_sweep_writes_rows_and_summary(local_ray: None, tmp_path: Path) -> None:
+    assert main(["--config", str(SMOKE), "--out", str(tmp_path)]) == 0
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    assert len(rows) == 8 and list(rows[0]) == list(COLUMNS)
+    cells = {(r["policy"], r["scenario"], r["condition"], int(r["seed"])) for r in rows}
+    assert cells == {
+        (p, s, "nominal", k)
+        for p in ("paper_cbf", "robust_cbf")
+        for s in ("straight", "straight_mirror")
+        for k in (0, 1)
+    }
+    assert all(r["status"] == "ok" and r["termination"] == "goal_reached" for r in rows)
+    summary = json.loads((tmp_path / SUMMARY_FILE).read_text())
+    assert summary["episodes"] == 8 and len(summary["cells"]) == 4
+    for cell in summary["cells"]:
+        assert cell["episodes"] == 2 and cell["success"]["rate"] == 1.0 and cell["break"]["rate"] == 0.0
+        assert 0.0 < cell["success"]["low"] < 1.0 and cell["phi_max_deg"]["max"] < 50.0
+    assert (tmp_path / "plots" / "rates.png").is_file()
+
+
+def grid(episodes: int, seed_start: int = 10) -> Any:
+    return load_sweep_config(
+        {
+            "name": "fake",
+            "policies": [{"name": "a"}, {"name": "b", "cbf": "robust"}],
+            "scenarios": ["straight"],
+            "seed_start": seed_start,
+            "episodes": episodes,
+        }
+    )
+
+
+def test_resume_runs_only_what_is_missing(local_ray: None, tmp_path: Path) -> None:
+    run_sweep(grid(2), tmp_path, episode_fn=fake_episode, progress=False)
+    first = read_rows(tmp_path / EPISODES_FILE)
+    assert len(first) == 4 and all(r["status"] == "ok" for r in first)
+    assert {r["physics.trolley_mass"] for r in first} == {"25.0", "26.0"}
+    with pytest.raises(ConfigError, match="pass --resume"):
+        run_sweep(grid(3), tmp_path, episode_fn=fake_episode, progress=False)
+    summary = run_sweep(grid(3), tmp_path, resume=True, episode_fn=fake_episode, progress=False)
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    assert rows[:4] == first  # kept, not rewritten
+    assert sorted((r["policy"], r["seed"]) for r in rows[4:]) == [("a", "12"), ("b", "12")]
+    assert summary["episodes"] == 6
+    run_sweep(grid(3), tmp_path, resume=True, episode_fn=fake_episode, progress=False)  # nothing left to run
+    assert len(read_rows(tmp_path / EPISODES_FILE)) == 6
+
+
+def test_a_failing_episode_is_retried_once_then_recorded(local_ray: None, tmp_path: Path) -> None:
+    summary = run_sweep(grid(4), tmp_path, episode_fn=fake_episode, progress=False)
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert len(rows) == 8 and {r["seed"] for r in failed} == {"13"} and len(failed) == 2
+    for r in failed:
+        assert "RuntimeError: episode 13 broke" in r["error"] and r["attempts"] == "2"
+    cell = summary["cells"][0]
+    assert cell["episodes"] == 3 and cell["failed"] == 1 and cell["success"]["rate"] == 1.0
+
+
+def test_a_real_unplannable_scenario_is_recorded_as_failed(local_ray: None, tmp_path: Path) -> None:
+    scenario = tmp_path / "blocked.yaml"
+    scenario.write_text(
+        "name: blocked\ntrolleys: 5\nstart: [0.0, 0.0, 0.0]\ngoal: [8.0, 0.0, 0.0]\n"
+        "map:\n  bounds: [-3.0, -3.0, 11.0, 3.0]\n  obstacles:\n"
+        "    - {type: box, center: [5.0, 0.0], size: [1.0, 6.0], yaw: 0.0}\n"
+    )
+    config = load_sweep_config({"name": "blocked", "policies": [{"name": "paper"}], "scenarios": [str(scenario)]})
+    run_sweep(config, tmp_path / "out", progress=False)
+    (row,) = read_rows(tmp_path / "out" / EPISODES_FILE)
+    assert row["status"] == "failed" and "PlanningError" in row["error"]
+
+
+def test_timeouts_are_retried_once_then_failed(local_ray: None, tmp_path: Path) -> None:
+    config = load_sweep_config({"name": "slow", "policies": [{"name": "a"}], "scenarios": ["straight"],
+                                "timeout_s": 1.0})
+    run_sweep(config, tmp_path, episode_fn=slow_episode, progress=False)
+    (row,) = read_rows(tmp_path / EPISODES_FILE)
+    assert row["status"] == "failed" and row["error"].startswith("timeout") and row["attempts"] == "2"
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ({"policies": [{"name": "a", "cbf": "fancy"}], "scenarios": ["straight"]}, r"policies\[0\].cbf: must be one of"),
+        ({"policies": [{"name": "a"}], "scenarios": ["nowhere"]}, r"scenarios\[0\]:"),
+        ({"policies": [{"name": "a"}], "scenarios": ["random:x"]}, "random:N needs a trolley count"),
+        ({"policies": [{"name": "a"}, {"name": "a"}], "scenarios": ["straight"]}, "names must be unique"),
+        ({"policies": [{"name": "a", "kind": "ppo"}], "scenarios": ["straight"]}, "needs its run folder"),
+        ({"policies": [{"name": "a"}], "scenarios": ["straight"], "seeds": 3}, "unknown key.*seeds"),
+        ({"policies": [{"name": "a"}], "scenarios": ["straight"], "conditions": [{"name": "x", "env_config": "no.yaml"}]},
+         r"conditions\[0\].env_config: no.yaml: no such file"),
+    ],
+)
+def test_bad_sweep_files_name_the_field(data: dict[str, Any], match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        load_sweep_config({"name": "bad", **data})
+
+
+def test_shipped_sweep_files_load() -> None:
+    big = load_sweep_config(ROOT / "configs" / "sweeps" / "robustness.yaml")
+    assert len(big.cells()) == 4 * 1 * 2 * 1000
+    assert {p.cbf for p in big.policies} == {"paper", "robust", "none"}
+
+
+def test_wilson_interval_and_cell_summary() -> None:
+    ci = wilson(0, 1000)
+    assert ci["rate"] == 0.0 and ci["low"] == 0.0 and 0.003 < ci["high"] < 0.004  # ~3.8 / n
+    assert wilson(0, 0)["rate"] is None
+    rows = [{"status": "ok", "success": "True", "termination": "goal_reached", "phi_max_deg": "51", "steps": "10",
+             "phi_above_50_share": "0.1", "time_s": "3"},
+            {"status": "ok", "success": "False", "termination": "angle_break", "phi_max_deg": "61", "steps": "30",
+             "phi_above_50_share": "0.5", "time_s": "4"}]
+    cell = summarize_cell(rows)
+    assert cell["break"]["rate"] == 0.5 and cell["phi_max_deg"]["episodes_above_50"] == 2
+    assert cell["phi_above_50_share"] == pytest.approx((1 + 15) / 40) and cell["time_to_goal_s"]["mean"] == 3.0
