@@ -186,7 +186,9 @@ class RealBackend:
         """Send ``command = [v0, w0, v1, w1]`` (travel frame, m/s, rad/s), wait one period, measure.
 
         ``info``: ``step_duration_s`` (since the previous step's end), ``overrun_s`` (how late the
-        command came after the period's end; the period then restarts from now), ``pose_age_s``.
+        command came after the period's end; the period then restarts from now), ``pose_age_s``
+        (since the older robot's freshest pose arrived), ``pose_latency_s`` (wall clock now minus
+        its stamp: the mocap's latency, if the clocks are synchronized); all in s.
 
         Raises:
             ValueError: ``command`` is not 4 finite numbers (nothing is sent but zero twists).
@@ -220,7 +222,8 @@ class RealBackend:
         fresh, ages = self._poses()
         state, stamps = self._state(fresh)
         velocity = self._estimator.update(state, stamps)
-        info = {"step_duration_s": duration, "overrun_s": overrun, "pose_age_s": max(ages)}
+        latency = time.time() - float(np.min(stamps))  # meaningful with synchronized clocks (NTP, PTP)
+        info = {"step_duration_s": duration, "overrun_s": overrun, "pose_age_s": max(ages), "pose_latency_s": latency}
         return Measurement(state, velocity, target - self._t0, self._collides(state), info)
 
     def _check_formation(self, state: FloatArray, scenario: Scenario) -> None:

@@ -1,0 +1,170 @@
+"""TrolleyQueueReal-v0 end to end against the emulator, started as a separate process on a free port."""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import trolley_env  # noqa: F401  (registers the envs)
+from trolley_env.real import wire
+from trolley_env.real.config import LinkConfig
+from tests.real_helpers import EmulatorProcess
+
+FORWARD = np.array([0.5, 0.0, 0.5, 0.0], np.float32)  # 0.3 m/s each
+
+
+def drive(env: gym.Env, steps: int) -> tuple[dict, int]:  # type: ignore[type-arg]
+    info: dict = {}
+    for k in range(1, steps + 1):
+        _, _, terminated, truncated, info = env.step(FORWARD)
+        if terminated or truncated:
+            return info, k
+    return info, steps
+
+
+@pytest.mark.parametrize("mode", ["bridge", "rmw_zenoh"])
+def test_episode_against_the_emulator(mode: str) -> None:
+    emu = EmulatorProcess("--mode", mode, "--scenario", "straight")
+    try:
+        link = {"mode": mode, "endpoint": emu.endpoint}
+        env = gym.make("TrolleyQueueReal-v0", scenario="straight", link=link, config={"termination": {"time_limit_s": 2.0}})
+        _, info = env.reset(seed=0)
+        np.testing.assert_allclose(info["state"], [0.99, 0, 0, -0.99, 0, 0], atol=1e-6)  # the scenario's start
+        start = info["state"].copy()
+        info, steps = drive(env, 40)
+        assert steps == 20 and "termination" not in info  # truncated at the 2 s limit, formation intact
+        travelled = info["state"][[0, 3]] - start[[0, 3]]
+        assert np.all(travelled > 0.4) and np.all(travelled < 0.65)  # up to 0.3 m/s for 2 s, accelerating
+        assert abs(info["L_error"]) < 0.02
+        assert info["step_duration_s"] == pytest.approx(0.1, abs=0.03)
+        assert 0.2 < env.unwrapped._measurement.velocity[0] < 0.35  # estimated from poses, leader flipped
+        env.close()
+        assert emu.terminate() == 0
+        assert any("cmd_vel accepted" in line for line in emu.lines)
+        accepted = [line for line in emu.lines if "cmd_vel accepted" in line][0]
+        assert "dropped [0, 0]" in accepted
+    finally:
+        emu.kill()
+
+
+def test_killed_emulator_ends_the_episode_within_the_timeout() -> None:
+    emu = EmulatorProcess("--scenario", "straight")
+    try:
+        env = gym.make("TrolleyQueueReal-v0", scenario="straight", link={"endpoint": emu.endpoint})
+        env.reset(seed=0)
+        drive(env, 3)
+        emu.kill()
+        t = time.monotonic()
+        info, steps = drive(env, 10)
+        assert info["termination"] in ("link_lost", "stale_pose")
+        assert time.monotonic() - t <= 0.3 + 0.15  # the stale timeout (3 periods) plus slack
+        env.close()
+    finally:
+        emu.kill()
+
+
+def test_frozen_mocap_ends_the_episode_as_stale_pose() -> None:
+    emu = EmulatorProcess("--scenario", "straight", "--freeze-after", "1.0")
+    try:
+        env = gym.make("TrolleyQueueReal-v0", scenario="straight", link={"endpoint": emu.endpoint})
+        env.reset(seed=0)  # the emulator has run for well under 1 s
+        info, _ = drive(env, 30)
+        assert info["termination"] == "stale_pose"
+        env.close()
+    finally:
+        emu.kill()
+
+
+def test_latency_noise_and_dropouts_still_drive() -> None:
+    emu = EmulatorProcess("--scenario", "straight", "--noise-mm", "2", "--latency-ms", "30", "--drop", "0.2")
+    try:
+        env = gym.make(
+            "TrolleyQueueReal-v0", scenario="straight", link={"endpoint": emu.endpoint}, config={"termination": {"time_limit_s": 1.5}}
+        )
+        env.reset(seed=0)
+        ages = []
+        for _ in range(15):
+            _, _, terminated, truncated, info = env.step(FORWARD)
+            ages.append(info["pose_latency_s"])
+            assert not terminated
+        assert truncated
+        assert 0.02 < np.median(ages) < 0.08  # the 30 ms latency (less up to a physics tick) shows in the stamps
+        assert abs(info["L_error"]) < 0.03  # 2 mm noise is no break
+        env.close()
+    finally:
+        emu.kill()
+
+
+def test_emulator_drops_twists_without_attachment_and_brakes_without_commands() -> None:
+    emu = EmulatorProcess("--mode", "rmw_zenoh", "--scenario", "straight")
+    try:
+        link = LinkConfig(mode="rmw_zenoh", endpoint=emu.endpoint)
+        session = wire.open_session(link.endpoint, listen=False, timeout_s=2.0)
+        poses: list[wire.PlanarPose] = []
+        key = wire.topic_key(link, link.pose_topics[1], "geometry_msgs/msg/PoseStamped", any_hash=True)
+        sub = session.declare_subscriber(key, lambda s: poses.append(wire.decode_pose(s.payload.to_bytes(), "jazzy")))
+        twist = wire.encode_twist(0.5, 0.0, link.cmd_vel_type, "jazzy")
+        raw = session.declare_publisher(wire.topic_key(link, link.cmd_vel_topics[1], link.cmd_vel_type))
+        for _ in range(10):  # no attachment: must be ignored
+            raw.put(twist)
+            time.sleep(0.05)
+        assert poses and abs(poses[-1].x - poses[0].x) < 1e-6
+        good = wire.TopicPublisher(session, link, link.cmd_vel_topics[1], link.cmd_vel_type)
+        good.put(twist, time.time_ns())  # one valid command, then silence
+        time.sleep(1.5)
+        x_moved = poses[-1].x
+        time.sleep(0.3)
+        assert x_moved - poses[0].x > 0.02  # it moved on the one command ...
+        assert abs(poses[-1].x - x_moved) < 1e-3  # ... and braked after the 0.5 s timeout
+        sub.undeclare()
+        session.close()
+        assert emu.terminate() == 0
+        assert "dropped [0, 10]" in "".join(emu.lines)
+    finally:
+        emu.kill()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("checker", ["gymnasium", "sb3"])
+def test_check_env_against_the_emulator(checker: str) -> None:
+    emu = EmulatorProcess("--scenario", "straight")
+    try:
+        # small limits: the checkers' random actions must not break the formation between resets
+        config = {"limits": {"v_max": 0.05, "w_max": 0.05}, "termination": {"time_limit_s": 1.0}}
+        env = gym.make("TrolleyQueueReal-v0", scenario="straight", link={"endpoint": emu.endpoint}, config=config)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            if checker == "gymnasium":
+                gym_check_env(env.unwrapped)
+            else:
+                sb3_check_env(env.unwrapped, warn=True)
+        env.close()
+        messages = [str(w.message) for w in caught]
+        assert messages == [], messages
+    finally:
+        emu.kill()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["bridge", "rmw_zenoh"])
+def test_reference_stack_completes_straight_on_the_emulator(mode: str) -> None:
+    from baselines.evaluate import evaluate
+    from baselines.policy import load_controller_config
+    from trolley_env.config import load_config
+
+    emu = EmulatorProcess("--mode", mode, "--scenario", "straight")
+    try:
+        logs = evaluate(
+            "straight", load_controller_config(None), load_config(None), progress=False,
+            env_id="TrolleyQueueReal-v0", link={"mode": mode, "endpoint": emu.endpoint},
+        )
+        assert logs[0].success and logs[0].termination == "goal_reached"
+        assert np.max(np.abs(logs[0].l_error)) < 0.05
+    finally:
+        emu.kill()
