@@ -2,7 +2,7 @@
 
     python -m baselines.evaluate --scenario u_turn [--no-cbf | --centralized-cbf] [--no-clf]
         [--trolleys N] [--seed K] [--episodes N] [--json FILE] [--plot DIR] [--video FILE.gif]
-        [--controller FILE] [--env-config FILE]
+        [--controller FILE] [--env-config FILE] [--env TrolleyQueueReal-v0 [--link FILE]]
 
 Prints one JSON object (also written to ``--json FILE``) with the keys of DESIGN.md 5::
 
@@ -22,6 +22,10 @@ figure panels as PNG (:mod:`baselines.plots`). ``--video FILE.gif`` records the 
 with ``--episodes N > 1``) as the env's ``render_mode="rgb_array"`` frames, one after reset and one per
 control step, played at the env's ``render_fps``, and writes it as an animated GIF after the run
 (:mod:`baselines.video`); without it the env does not render.
+
+``--env TrolleyQueueReal-v0`` runs the same policy on the real robots (or the emulator,
+``python -m trolley_env.real.emulator``) over the link of ``--link FILE`` (default
+``configs/real_robot.yaml``), with the same JSON; there the episode starts where the robots are.
 
 Bad input (an unknown scenario, a bad config, an unplannable scenario, a ``--json FILE`` that cannot be
 written, a ``--video FILE`` that is not ``.gif`` or cannot be written) prints ``error: ...`` and exits 2;
@@ -50,8 +54,10 @@ from baselines.policy import ControllerConfig, ReferencePolicy, load_controller_
 from baselines.video import Recording, check_video_path, write_video
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
+from trolley_env.factory import ENV_IDS, SIM_ID, LinkSource
+from trolley_env.factory import make_env as make_any_env
 from trolley_env.planning import Path, PlanningError
-from trolley_env.scenarios import MAX_QUEUE, RandomHalls, Scenario, load_scenario
+from trolley_env.scenarios import MAX_QUEUE, Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -275,21 +281,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--video", metavar="FILE", help="record the (first) episode as an animated GIF (.gif)")
     parser.add_argument("--controller", metavar="FILE", help="controller YAML (default: configs/controller.yaml)")
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the env defaults)")
+    parser.add_argument("--env", default=SIM_ID, choices=ENV_IDS, help=f"environment id (default: {SIM_ID})")
+    parser.add_argument("--link", metavar="FILE", help="robot link YAML for TrolleyQueueReal-v0 (default: configs/real_robot.yaml)")
     return parser
 
 
 def make_env(
-    scenario: str, trolleys: int | None, env_config: EnvConfig, render_mode: str | None = None
+    scenario: str,
+    trolleys: int | None,
+    env_config: EnvConfig,
+    render_mode: str | None = None,
+    env_id: str = SIM_ID,
+    link: LinkSource = None,
 ) -> gym.Env[Any, Any]:
-    """The env for ``scenario`` (a name, a file or ``random``) with ``trolleys`` (None: the scenario's)."""
-    spec: Scenario | RandomHalls
-    if scenario == "random":
-        spec = RandomHalls(trolleys)
-    else:
-        spec = load_scenario(scenario)
-        if trolleys is not None:
-            spec = spec.with_trolleys(trolleys)
-    return gym.make("TrolleyQueue-v0", scenario=spec, config=env_config, render_mode=render_mode)
+    """The env ``env_id`` for ``scenario`` (a name, a file or ``random``) with ``trolleys`` (None: the
+    scenario's); ``link`` for ``TrolleyQueueReal-v0`` (:func:`trolley_env.factory.make_env`)."""
+    return make_any_env(env_id, scenario, env_config, link=link, render_mode=render_mode, trolleys=trolleys)
 
 
 def evaluate(
@@ -301,15 +308,18 @@ def evaluate(
     episodes: int = 1,
     progress: bool = True,
     recording: Recording | None = None,
+    env_id: str = SIM_ID,
+    link: LinkSource = None,
 ) -> list[EpisodeLog]:
     """Run ``episodes`` episodes of the reference policy on ``scenario`` and return their logs.
 
     With ``recording``, the env renders (``rgb_array``) and the first episode's frames and the env's
-    ``render_fps`` are stored in it; otherwise the env has no render mode.
+    ``render_fps`` are stored in it; otherwise the env has no render mode. ``env_id`` and ``link``:
+    see :func:`make_env`.
     """
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
-    env = make_env(scenario, trolleys, env_config, None if recording is None else "rgb_array")
+    env = make_env(scenario, trolleys, env_config, None if recording is None else "rgb_array", env_id, link)
     try:
         policy = ReferencePolicy(controller, env_config)
         quiet = not progress or episodes == 1
@@ -341,8 +351,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         video = None if args.video is None else check_video_path(args.video)  # a bad suffix fails before the run
         recording = None if video is None else Recording()
+        if args.link is not None and args.env == SIM_ID:
+            raise ConfigError(f"--link: only with --env TrolleyQueueReal-v0, not {SIM_ID}")
+        link = args.link if args.env != SIM_ID else None
         logs = evaluate(
-            args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes, recording=recording
+            args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes, recording=recording,
+            env_id=args.env, link=link,
         )
         result = summarize(logs)
         text = json.dumps(result, indent=2)

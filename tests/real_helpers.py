@@ -1,16 +1,12 @@
-"""Helpers for the real-robot tests: free ports, a fake robot side in-process, the emulator as a process."""
+"""Helpers for the real-robot tests: a fake robot side in this process (the emulator process is
+:class:`trolley_env.real.launch.EmulatorProcess`)."""
 
 from __future__ import annotations
 
 import math
-import os
-import socket
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,15 +14,9 @@ import numpy as np
 from trolley_env import model
 from trolley_env.real import wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
+from trolley_env.real.launch import EmulatorProcess, free_endpoint
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_endpoint() -> str:
-    """A loopback TCP endpoint nobody listens on."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+__all__ = ["EmulatorProcess", "FakeRobots", "Twist", "free_endpoint"]
 
 
 @dataclass
@@ -84,42 +74,3 @@ class FakeRobots:
         self._stop.set()
         self._thread.join(1.0)
         self.session.close()
-
-
-class EmulatorProcess:
-    """``python -m trolley_env.real.emulator ARGS`` on a free endpoint, waited for until it is ready."""
-
-    def __init__(self, *args: str, endpoint: str | None = None, timeout: float = 30.0) -> None:
-        self.endpoint = endpoint or free_endpoint()
-        env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-        cmd = [sys.executable, "-m", "trolley_env.real.emulator", "--endpoint", self.endpoint, *args]
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.lines: list[str] = []
-        deadline = time.monotonic() + timeout
-        assert self.proc.stderr is not None
-        while time.monotonic() < deadline:
-            line = self.proc.stderr.readline()
-            if not line:
-                break
-            self.lines.append(line)
-            if line.startswith("emulator ready"):
-                threading.Thread(target=self._drain, daemon=True).start()
-                return
-        self.kill()
-        raise RuntimeError(f"the emulator did not get ready: {''.join(self.lines)}")
-
-    def _drain(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.lines.append(line)
-
-    def terminate(self, timeout: float = 10.0) -> int:
-        """SIGTERM and wait; the exit status."""
-        self.proc.terminate()
-        return self.proc.wait(timeout)
-
-    def kill(self) -> None:
-        """SIGKILL (no clean shutdown) and reap it."""
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(10)

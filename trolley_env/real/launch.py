@@ -1,0 +1,77 @@
+"""Starting the emulator as a separate process (tests, benchmarks, rehearsals from Python)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+#: the repository (or site-packages) folder holding ``trolley_env``, put on the child's PYTHONPATH
+_PACKAGE_ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_endpoint(host: str = "127.0.0.1") -> str:
+    """A TCP endpoint on ``host`` with a port nobody listens on now (``tcp/127.0.0.1:PORT``)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return f"tcp/{host}:{s.getsockname()[1]}"
+
+
+class EmulatorProcess:
+    """``python -m trolley_env.real.emulator --endpoint E ARGS`` on a free loopback endpoint.
+
+    Waits (up to ``timeout`` s) for its ``emulator ready`` line; its stderr lines are kept in
+    :attr:`lines`. Stop it with :meth:`terminate` (SIGTERM, clean) or :meth:`kill` (SIGKILL).
+
+    Raises:
+        RuntimeError: it exited or did not get ready in time (its output is in the message).
+    """
+
+    def __init__(self, *args: str, endpoint: str | None = None, timeout: float = 60.0) -> None:
+        self.endpoint = endpoint or free_endpoint()
+        path = os.pathsep.join(p for p in (str(_PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")) if p)
+        cmd = [sys.executable, "-m", "trolley_env.real.emulator", "--endpoint", self.endpoint, *args]
+        self.proc = subprocess.Popen(
+            cmd, env={**os.environ, "PYTHONPATH": path}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+        deadline = time.monotonic() + timeout
+        while not self._ready.wait(0.05):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.kill()
+                raise RuntimeError(f"the emulator did not get ready: {''.join(self.lines)}")
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.lines.append(line)
+            if line.startswith("emulator ready"):
+                self._ready.set()
+
+    def terminate(self, timeout: float = 10.0) -> int:
+        """SIGTERM, wait, and return its exit status."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        return self.proc.wait(timeout)
+
+    def kill(self) -> None:
+        """SIGKILL (no clean shutdown) if it still runs, and reap it."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(10)
+
+    def __enter__(self) -> EmulatorProcess:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.kill()
