@@ -18,6 +18,7 @@ setup(
         "trolley_env",
         "trolley_env.planning",
         "trolley_env.backends",
+        "trolley_env.real",
         "trolley_env.configs",
         "baselines",
     ],
@@ -39,7 +40,16 @@ setup(
     extras_require={
         # PPO: install torch==2.13.0 (the CPU build) first, see README.
         "rl": ["stable-baselines3>=2.3", "torch>=2.3"],
-        "real": ["eclipse-zenoh>=1.0"],
-        "test": ["pytest>=7", "pytest-timeout>=2", "psutil>=5", "osqp>=0.6", "stable-baselines3>=2.3"],
+        # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped
+        "real": ["eclipse-zenoh>=1.0", "rosbags>=0.10"],
+        "test": [
+            "pytest>=7",
+            "pytest-timeout>=2",
+            "psutil>=5",
+            "osqp>=0.6",
+            "stable-baselines3>=2.3",
+            "eclipse-zenoh>=1.0",
+            "rosbags>=0.10",
+        ],
     },
 )

@@ -298,3 +298,33 @@ def test_sim_pose_estimate_velocity_matches_the_truth() -> None:
         env.close()
     assert obs["truth"][0] > 0.5  # moving at ~0.36 m/s over v_max = 0.6
     np.testing.assert_allclose(obs["pose_estimate"], obs["truth"], atol=0.03)
+
+
+# ---------------------------------------------------------------------------- construction and the CLI
+def test_make_env_checks_the_id_and_the_link() -> None:
+    from trolley_env.factory import make_env
+
+    with pytest.raises(ValueError, match="unknown env id 'TrolleyQueue-v9'"):
+        make_env("TrolleyQueue-v9", "straight")
+    with pytest.raises(ValueError, match="link is for TrolleyQueueReal-v0 only"):
+        make_env("TrolleyQueue-v0", "straight", link={"mode": "bridge"})
+    with pytest.raises(trolley_env.config.ConfigError, match="link: unknown key.*speed"):
+        make_env("TrolleyQueueReal-v0", "straight", link={"speed": 1})
+    env = make_env("TrolleyQueue-v0", "straight", trolleys=3)
+    _, info = env.reset(seed=0)
+    assert info["scenario"].trolleys == 3
+    env.close()
+
+
+def test_evaluate_cli_takes_env_and_link(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from baselines.evaluate import main
+
+    link = tmp_path / "link.yaml"
+    link.write_text(f"endpoint: {free_endpoint()}\nconnect_timeout_s: 0.2\n")
+    assert main(["--scenario", "straight", "--link", str(link)]) == 2
+    assert "--link: only with --env TrolleyQueueReal-v0" in capsys.readouterr().err
+    assert main(["--scenario", "straight", "--env", "TrolleyQueueReal-v0", "--link", str(link)]) == 2
+    assert "cannot connect to the Zenoh endpoint" in capsys.readouterr().err
+    link.write_text("mode: dds\n")
+    assert main(["--scenario", "straight", "--env", "TrolleyQueueReal-v0", "--link", str(link)]) == 2
+    assert "link.yaml: mode: must be one of" in capsys.readouterr().err
