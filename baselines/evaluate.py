@@ -282,7 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--controller", metavar="FILE", help="controller YAML (default: configs/controller.yaml)")
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the env defaults)")
     parser.add_argument("--env", default=SIM_ID, choices=ENV_IDS, help=f"environment id (default: {SIM_ID})")
-    parser.add_argument("--link", metavar="FILE", help="robot link YAML for TrolleyQueueReal-v0 (default: configs/real_robot.yaml)")
+    parser.add_argument(
+        "--link", metavar="FILE", help="robot link YAML for TrolleyQueueReal-v0 (default: configs/real_robot.yaml)"
+    )
     return parser
 
 

@@ -55,7 +55,11 @@ def run(scenarios: list[str], modes: list[str], conditions: list[str]) -> dict[s
                 with EmulatorProcess("--scenario", scenario, "--mode", mode, *CONDITIONS[condition]) as emu:
                     t = time.monotonic()
                     logs = evaluate(
-                        scenario, controller, env_config, progress=False, env_id=REAL_ID,
+                        scenario,
+                        controller,
+                        env_config,
+                        progress=False,
+                        env_id=REAL_ID,
                         link={"mode": mode, "endpoint": emu.endpoint},
                     )
                     wall = time.monotonic() - t
@@ -100,7 +104,10 @@ def main() -> None:
     out = run(args.scenarios, args.modes, args.conditions)
     for name, sim in out["sim"].items():
         e = sim["distance_error_cm"]
-        print(f"sim {name:<12} {str(sim['success']):<5} {sim['termination']:<14} {sim['steps']:>5} {e['mean']:>6.2f} {e['max']:>6.2f} {max(sim['phi_max_deg']):>6.1f}")
+        print(
+            f"sim {name:<12} {str(sim['success']):<5} {sim['termination']:<14} {sim['steps']:>5} "
+            f"{e['mean']:>6.2f} {e['max']:>6.2f} {max(sim['phi_max_deg']):>6.1f}"
+        )
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")

@@ -36,7 +36,9 @@ class FakeRobots:
     """
 
     link: LinkConfig
-    state: np.ndarray = field(default_factory=lambda: model.state_from_pose([0.0, 0.0, 0.0], model.reference_distance(5)))
+    state: np.ndarray = field(
+        default_factory=lambda: model.state_from_pose([0.0, 0.0, 0.0], model.reference_distance(5))
+    )
     streaming: bool = True
     repeat_stamp: bool = False
     twists: list[Twist] = field(default_factory=list)

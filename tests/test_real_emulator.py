@@ -33,7 +33,9 @@ def test_episode_against_the_emulator(mode: str) -> None:
     emu = EmulatorProcess("--mode", mode, "--scenario", "straight")
     try:
         link = {"mode": mode, "endpoint": emu.endpoint}
-        env = gym.make("TrolleyQueueReal-v0", scenario="straight", link=link, config={"termination": {"time_limit_s": 2.0}})
+        env = gym.make(
+            "TrolleyQueueReal-v0", scenario="straight", link=link, config={"termination": {"time_limit_s": 2.0}}
+        )
         _, info = env.reset(seed=0)
         np.testing.assert_allclose(info["state"], [0.99, 0, 0, -0.99, 0, 0], atol=1e-6)  # the scenario's start
         start = info["state"].copy()
@@ -85,7 +87,10 @@ def test_latency_noise_and_dropouts_still_drive() -> None:
     emu = EmulatorProcess("--scenario", "straight", "--noise-mm", "2", "--latency-ms", "30", "--drop", "0.2")
     try:
         env = gym.make(
-            "TrolleyQueueReal-v0", scenario="straight", link={"endpoint": emu.endpoint}, config={"termination": {"time_limit_s": 1.5}}
+            "TrolleyQueueReal-v0",
+            scenario="straight",
+            link={"endpoint": emu.endpoint},
+            config={"termination": {"time_limit_s": 1.5}},
         )
         env.reset(seed=0)
         ages = []
@@ -161,8 +166,12 @@ def test_reference_stack_completes_straight_on_the_emulator(mode: str) -> None:
     emu = EmulatorProcess("--mode", mode, "--scenario", "straight")
     try:
         logs = evaluate(
-            "straight", load_controller_config(None), load_config(None), progress=False,
-            env_id="TrolleyQueueReal-v0", link={"mode": mode, "endpoint": emu.endpoint},
+            "straight",
+            load_controller_config(None),
+            load_config(None),
+            progress=False,
+            env_id="TrolleyQueueReal-v0",
+            link={"mode": mode, "endpoint": emu.endpoint},
         )
         assert logs[0].success and logs[0].termination == "goal_reached"
         assert np.max(np.abs(logs[0].l_error)) < 0.05

@@ -133,7 +133,12 @@ def test_poses_without_attachment_are_dropped_under_rmw_zenoh() -> None:
     try:
         link = link_for(endpoint, mode="rmw_zenoh")
         for i in range(2):  # ... on the rmw_zenoh keys
-            fake._pubs[i] = wire.TopicPublisher(fake.session, link_for(endpoint), wire.topic_key(link, link.pose_topics[i], "geometry_msgs/msg/PoseStamped"), "x")
+            fake._pubs[i] = wire.TopicPublisher(
+                fake.session,
+                link_for(endpoint),
+                wire.topic_key(link, link.pose_topics[i], "geometry_msgs/msg/PoseStamped"),
+                "x",
+            )
         backend = RealBackend(EnvConfig(), link)
         try:
             from trolley_env.scenarios import load_scenario

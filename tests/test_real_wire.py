@@ -31,7 +31,9 @@ def test_rmw_zenoh_keys_carry_domain_dds_type_and_type_hash() -> None:
     link = LinkConfig(mode="rmw_zenoh")
     key = wire.topic_key(link, "robot0/cmd_vel", "geometry_msgs/msg/TwistStamped")
     assert key == f"0/robot0/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/{TWIST_STAMPED_HASH}"
-    pose = wire.topic_key(LinkConfig(mode="rmw_zenoh", domain_id=42), "vrpn_mocap/robot0/pose", "geometry_msgs/msg/PoseStamped")
+    pose = wire.topic_key(
+        LinkConfig(mode="rmw_zenoh", domain_id=42), "vrpn_mocap/robot0/pose", "geometry_msgs/msg/PoseStamped"
+    )
     assert pose == f"42/vrpn_mocap/robot0/pose/geometry_msgs::msg::dds_::PoseStamped_/{POSE_STAMPED_HASH}"
     assert wire.type_hash("geometry_msgs/msg/Twist", "jazzy") == TWIST_HASH
     wild = wire.topic_key(link, "vrpn_mocap/robot0/pose", "geometry_msgs/msg/PoseStamped", any_hash=True)
@@ -150,7 +152,10 @@ def test_link_yaml_file_errors_name_the_file(tmp_path) -> None:  # type: ignore[
 
 
 def test_velocity_source_is_checked() -> None:
-    assert load_config({"observation": {"velocity_source": "pose_estimate"}}).observation.velocity_source == "pose_estimate"
+    assert (
+        load_config({"observation": {"velocity_source": "pose_estimate"}}).observation.velocity_source
+        == "pose_estimate"
+    )
     with pytest.raises(ConfigError, match="observation.velocity_source"):
         load_config({"observation": {"velocity_source": "imu"}})
     assert EnvConfig().observation.velocity_source == "truth"
@@ -170,7 +175,10 @@ def test_estimator_recovers_a_steady_turn_with_the_leader_backward() -> None:
         th = w * t
         r = v / w
         # the leader's chassis faces backward: its mocap yaw is th + pi
-        poses = [(r * math.sin(th), r * (1 - math.cos(th)), th + math.pi), (r * math.sin(th) - 2, r * (1 - math.cos(th)), th)]
+        poses = [
+            (r * math.sin(th), r * (1 - math.cos(th)), th + math.pi),
+            (r * math.sin(th) - 2, r * (1 - math.cos(th)), th),
+        ]
         out = est.update(state_from_chassis_poses(poses), t)
     np.testing.assert_allclose(out[[1, 3]], [w, w], rtol=1e-6)
     assert out[0] == pytest.approx(v, rel=1e-3)  # forward travel is positive although the chassis backs up

@@ -106,7 +106,9 @@ class RealBackend:
         now = time.monotonic()
         with self._lock:
             fresh = list(self._fresh)
-        ages = [math.inf if f is None or (since is not None and f.received < since) else now - f.received for f in fresh]
+        ages = [
+            math.inf if f is None or (since is not None and f.received < since) else now - f.received for f in fresh
+        ]
         for i, age in enumerate(ages):
             if age > self.stale_timeout_s:
                 raise BackendError(
@@ -132,7 +134,9 @@ class RealBackend:
         stamp = time.time_ns()
         for i, publisher in enumerate(self._publishers):
             _, linear, angular = model.travel_to_chassis(0.0, float(u[2 * i]), float(u[2 * i + 1]), self._faces[i])
-            payload = wire.encode_twist(linear, angular, self.link.cmd_vel_type, self.link.ros_distro, self.link.cmd_vel_frame_id)
+            payload = wire.encode_twist(
+                linear, angular, self.link.cmd_vel_type, self.link.ros_distro, self.link.cmd_vel_frame_id
+            )
             publisher.put(payload, stamp)
 
     def clamp(self, command: Any) -> FloatArray:
@@ -239,7 +243,9 @@ class RealBackend:
             )
         for i in range(2):
             if abs(phi[i]) > term.angle_limit_deg:
-                problems.append(f"robot {i} is turned {phi[i]:.1f} deg against the queue (limit {term.angle_limit_deg} deg)")
+                problems.append(
+                    f"robot {i} is turned {phi[i]:.1f} deg against the queue (limit {term.angle_limit_deg} deg)"
+                )
         if problems:
             raise BackendError("the formation is broken at reset: " + "; ".join(problems), "formation_break")
 

@@ -44,9 +44,13 @@ class LinkConfig:
 
     def __post_init__(self) -> None:
         check_field(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")
-        check_field(self.ros_distro in ROS_DISTROS, "ros_distro", f"must be one of {ROS_DISTROS}, got {self.ros_distro!r}")
         check_field(
-            self.cmd_vel_type in CMD_VEL_TYPES, "cmd_vel_type", f"must be one of {CMD_VEL_TYPES}, got {self.cmd_vel_type!r}"
+            self.ros_distro in ROS_DISTROS, "ros_distro", f"must be one of {ROS_DISTROS}, got {self.ros_distro!r}"
+        )
+        check_field(
+            self.cmd_vel_type in CMD_VEL_TYPES,
+            "cmd_vel_type",
+            f"must be one of {CMD_VEL_TYPES}, got {self.cmd_vel_type!r}",
         )
         check_field(
             isinstance(self.domain_id, int) and 0 <= self.domain_id <= 232,
@@ -54,16 +58,23 @@ class LinkConfig:
             f"must be an integer in [0, 232], got {self.domain_id!r}",
         )
         check_field(
-            "/" in self.endpoint and self.endpoint.split("/", 1)[0] in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream"),
+            "/" in self.endpoint
+            and self.endpoint.split("/", 1)[0] in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream"),
             "endpoint",
             f"must be a Zenoh endpoint like 'tcp/127.0.0.1:7447', got {self.endpoint!r}",
         )
         for name in ("cmd_vel_topics", "pose_topics"):
             topics = getattr(self, name)
             for i, topic in enumerate(topics):
-                check_field(_valid_topic(topic), f"{name}[{i}]", f"must be a ROS topic name like 'robot0/cmd_vel', got {topic!r}")
+                check_field(
+                    _valid_topic(topic),
+                    f"{name}[{i}]",
+                    f"must be a ROS topic name like 'robot0/cmd_vel', got {topic!r}",
+                )
             check_field(topics[0] != topics[1], name, f"the two robots need different topics, got {list(topics)}")
-        check_field(not self.namespace or _valid_topic(self.namespace), "namespace", f"not a ROS namespace: {self.namespace!r}")
+        check_field(
+            not self.namespace or _valid_topic(self.namespace), "namespace", f"not a ROS namespace: {self.namespace!r}"
+        )
         check_positive(self, "stale_timeout_periods", "pose_wait_s", "connect_timeout_s")
 
     def topic(self, name: str) -> str:

@@ -109,7 +109,9 @@ class Emulator:
         self._session = wire.open_session(link.endpoint, listen=True)
         self._publishers = [wire.TopicPublisher(self._session, link, t, POSE_TYPE) for t in link.pose_topics]
         self._subscribers = [
-            self._session.declare_subscriber(wire.topic_key(link, t, link.cmd_vel_type, any_hash=True), partial(self._on_cmd, i))
+            self._session.declare_subscriber(
+                wire.topic_key(link, t, link.cmd_vel_type, any_hash=True), partial(self._on_cmd, i)
+            )
             for i, t in enumerate(link.cmd_vel_topics)
         ]
 
@@ -223,9 +225,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         overrides: dict[str, Any] = {k: v for k, v in (("mode", args.mode), ("endpoint", args.endpoint)) if v}
-        link = dataclasses.replace(load_link_config(args.link), **overrides) if overrides else load_link_config(args.link)
+        link = (
+            dataclasses.replace(load_link_config(args.link), **overrides) if overrides else load_link_config(args.link)
+        )
         faults = FaultConfig(args.noise_mm, args.noise_deg, args.latency_ms, args.drop, args.freeze_after)
-        emulator = Emulator(load_scenario(args.scenario), link, load_config(args.env_config), args.pose_rate, faults, args.seed)
+        emulator = Emulator(
+            load_scenario(args.scenario), link, load_config(args.env_config), args.pose_rate, faults, args.seed
+        )
     except (ConfigError, ConnectionError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -242,7 +248,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         emulator.run()
     finally:
         emulator.close()
-    print(f"emulator stopped: cmd_vel accepted {emulator.received}, dropped {emulator.dropped}", file=sys.stderr, flush=True)
+    print(
+        f"emulator stopped: cmd_vel accepted {emulator.received}, dropped {emulator.dropped}",
+        file=sys.stderr,
+        flush=True,
+    )
     return 0
 
 

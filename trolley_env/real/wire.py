@@ -35,7 +35,12 @@ ATTACHMENT_SIZE = 33
 GID_SIZE = 16
 #: the type hash of distributions without type hashes (Humble)
 NO_TYPE_HASH = "TypeHashNotSupported"
-_STORES = {"humble": Stores.ROS2_HUMBLE, "iron": Stores.ROS2_IRON, "jazzy": Stores.ROS2_JAZZY, "kilted": Stores.ROS2_KILTED}
+_STORES = {
+    "humble": Stores.ROS2_HUMBLE,
+    "iron": Stores.ROS2_IRON,
+    "jazzy": Stores.ROS2_JAZZY,
+    "kilted": Stores.ROS2_KILTED,
+}
 
 
 @functools.cache
@@ -109,7 +114,9 @@ def encode_pose(x: float, y: float, yaw: float, stamp_ns: int, ros_distro: str, 
     store = typestore(ros_distro)
     t = store.types
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame_id)
+    header = t["std_msgs/msg/Header"](
+        stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame_id
+    )
     pose = t["geometry_msgs/msg/Pose"](
         position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
         orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw)),
