@@ -13,3 +13,4 @@ leader_faces_backward: true        # the leader's twist is in its own chassis fr
 stale_timeout_periods: 3.0         # no fresh pose from a robot for 3 control periods -> stop, stale_pose
 pose_wait_s: 2.0                   # reset waits this long for fresh poses of both robots (s)
 connect_timeout_s: 5.0             # how long to retry connecting to the endpoint (s)
+collision_margin: 0.05             # m, footprint inflation of the hardware collision check (the planner plans with 0.15)

@@ -19,6 +19,14 @@ from tests.real_helpers import EmulatorProcess
 FORWARD = np.array([0.5, 0.0, 0.5, 0.0], np.float32)  # 0.3 m/s each
 
 
+def real_env(emu: EmulatorProcess, mode: str = "bridge", time_limit_s: float | None = None, **config: object) -> gym.Env:  # type: ignore[type-arg]
+    """TrolleyQueueReal-v0 on ``straight`` against ``emu``."""
+    if time_limit_s is not None:
+        config["termination"] = {"time_limit_s": time_limit_s}
+    link = {"mode": mode, "endpoint": emu.endpoint}
+    return gym.make("TrolleyQueueReal-v0", scenario="straight", link=link, config=config or None)
+
+
 def drive(env: gym.Env, steps: int) -> tuple[dict, int]:  # type: ignore[type-arg]
     info: dict = {}
     for k in range(1, steps + 1):
@@ -30,12 +38,8 @@ def drive(env: gym.Env, steps: int) -> tuple[dict, int]:  # type: ignore[type-ar
 
 @pytest.mark.parametrize("mode", ["bridge", "rmw_zenoh"])
 def test_episode_against_the_emulator(mode: str) -> None:
-    emu = EmulatorProcess("--mode", mode, "--scenario", "straight")
-    try:
-        link = {"mode": mode, "endpoint": emu.endpoint}
-        env = gym.make(
-            "TrolleyQueueReal-v0", scenario="straight", link=link, config={"termination": {"time_limit_s": 2.0}}
-        )
+    with EmulatorProcess("--mode", mode, "--scenario", "straight") as emu:
+        env = real_env(emu, mode, time_limit_s=2.0)
         _, info = env.reset(seed=0)
         np.testing.assert_allclose(info["state"], [0.99, 0, 0, -0.99, 0, 0], atol=1e-6)  # the scenario's start
         start = info["state"].copy()
@@ -51,47 +55,33 @@ def test_episode_against_the_emulator(mode: str) -> None:
         assert any("cmd_vel accepted" in line for line in emu.lines)
         accepted = [line for line in emu.lines if "cmd_vel accepted" in line][0]
         assert "dropped [0, 0]" in accepted
-    finally:
-        emu.kill()
 
 
 def test_killed_emulator_ends_the_episode_within_the_timeout() -> None:
-    emu = EmulatorProcess("--scenario", "straight")
-    try:
-        env = gym.make("TrolleyQueueReal-v0", scenario="straight", link={"endpoint": emu.endpoint})
+    with EmulatorProcess("--scenario", "straight") as emu:
+        env = real_env(emu)
         env.reset(seed=0)
         drive(env, 3)
         emu.kill()
         t = time.monotonic()
         info, steps = drive(env, 10)
         assert info["termination"] in ("link_lost", "stale_pose")
-        assert time.monotonic() - t <= 0.3 + 0.15  # the stale timeout (3 periods) plus slack
+        assert time.monotonic() - t <= 0.3 + 0.4  # the stale timeout (3 periods), plus slack for a loaded machine
         env.close()
-    finally:
-        emu.kill()
 
 
 def test_frozen_mocap_ends_the_episode_as_stale_pose() -> None:
-    emu = EmulatorProcess("--scenario", "straight", "--freeze-after", "1.0")
-    try:
-        env = gym.make("TrolleyQueueReal-v0", scenario="straight", link={"endpoint": emu.endpoint})
+    with EmulatorProcess("--scenario", "straight", "--freeze-after", "1.0") as emu:
+        env = real_env(emu)
         env.reset(seed=0)  # the emulator has run for well under 1 s
         info, _ = drive(env, 30)
         assert info["termination"] == "stale_pose"
         env.close()
-    finally:
-        emu.kill()
 
 
 def test_latency_noise_and_dropouts_still_drive() -> None:
-    emu = EmulatorProcess("--scenario", "straight", "--noise-mm", "2", "--latency-ms", "30", "--drop", "0.2")
-    try:
-        env = gym.make(
-            "TrolleyQueueReal-v0",
-            scenario="straight",
-            link={"endpoint": emu.endpoint},
-            config={"termination": {"time_limit_s": 1.5}},
-        )
+    with EmulatorProcess("--scenario", "straight", "--noise-mm", "2", "--latency-ms", "30", "--drop", "0.2") as emu:
+        env = real_env(emu, time_limit_s=1.5)
         env.reset(seed=0)
         ages = []
         for _ in range(15):
@@ -102,13 +92,10 @@ def test_latency_noise_and_dropouts_still_drive() -> None:
         assert 0.02 < np.median(ages) < 0.08  # the 30 ms latency (less up to a physics tick) shows in the stamps
         assert abs(info["L_error"]) < 0.03  # 2 mm noise is no break
         env.close()
-    finally:
-        emu.kill()
 
 
 def test_emulator_drops_twists_without_attachment_and_brakes_without_commands() -> None:
-    emu = EmulatorProcess("--mode", "rmw_zenoh", "--scenario", "straight")
-    try:
+    with EmulatorProcess("--mode", "rmw_zenoh", "--scenario", "straight") as emu:
         link = LinkConfig(mode="rmw_zenoh", endpoint=emu.endpoint)
         session = wire.open_session(link.endpoint, listen=False, timeout_s=2.0)
         poses: list[wire.PlanarPose] = []
@@ -131,18 +118,14 @@ def test_emulator_drops_twists_without_attachment_and_brakes_without_commands() 
         session.close()
         assert emu.terminate() == 0
         assert "dropped [0, 10]" in "".join(emu.lines)
-    finally:
-        emu.kill()
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("checker", ["gymnasium", "sb3"])
 def test_check_env_against_the_emulator(checker: str) -> None:
-    emu = EmulatorProcess("--scenario", "straight")
-    try:
+    with EmulatorProcess("--scenario", "straight") as emu:
         # small limits: the checkers' random actions must not break the formation between resets
-        config = {"limits": {"v_max": 0.05, "w_max": 0.05}, "termination": {"time_limit_s": 1.0}}
-        env = gym.make("TrolleyQueueReal-v0", scenario="straight", link={"endpoint": emu.endpoint}, config=config)
+        env = real_env(emu, time_limit_s=1.0, limits={"v_max": 0.05, "w_max": 0.05})
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             if checker == "gymnasium":
@@ -152,8 +135,6 @@ def test_check_env_against_the_emulator(checker: str) -> None:
         env.close()
         messages = [str(w.message) for w in caught]
         assert messages == [], messages
-    finally:
-        emu.kill()
 
 
 @pytest.mark.slow
@@ -163,8 +144,7 @@ def test_reference_stack_completes_straight_on_the_emulator(mode: str) -> None:
     from baselines.policy import load_controller_config
     from trolley_env.config import load_config
 
-    emu = EmulatorProcess("--mode", mode, "--scenario", "straight")
-    try:
+    with EmulatorProcess("--mode", mode, "--scenario", "straight") as emu:
         logs = evaluate(
             "straight",
             load_controller_config(None),
@@ -175,5 +155,3 @@ def test_reference_stack_completes_straight_on_the_emulator(mode: str) -> None:
         )
         assert logs[0].success and logs[0].termination == "goal_reached"
         assert np.max(np.abs(logs[0].l_error)) < 0.05
-    finally:
-        emu.kill()

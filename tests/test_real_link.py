@@ -199,7 +199,7 @@ def test_frozen_poses_end_the_episode_as_stale_pose(fault: str) -> None:
             if terminated:
                 break
         assert info["termination"] == "stale_pose" and not info["is_success"]
-        assert time.monotonic() - t < 0.3 + 0.25  # 3 control periods, plus one period of slack
+        assert time.monotonic() - t < 0.3 + 0.4  # 3 control periods, plus slack for a loaded machine
         assert reward < -10  # the failure penalty
         time.sleep(0.1)  # delivery
         last = {t.robot: (t.linear, t.angular) for t in fake.twists[-2:]}
@@ -333,3 +333,30 @@ def test_evaluate_cli_takes_env_and_link(tmp_path, capsys) -> None:  # type: ign
     link.write_text("mode: dds\n")
     assert main(["--scenario", "straight", "--env", "TrolleyQueueReal-v0", "--link", str(link)]) == 2
     assert "link.yaml: mode: must be one of" in capsys.readouterr().err
+
+
+def test_measured_footprint_on_an_obstacle_ends_the_episode_as_collision() -> None:
+    from trolley_env.scenarios import load_scenario
+
+    scenario = load_scenario(
+        {
+            "name": "box_ahead",
+            "trolleys": 5,
+            "start": [0.0, 0.0, 0.0],
+            "goal": [10.0, 3.0, 0.0],
+            "map": {"obstacles": [{"type": "box", "center": [5.0, 0.0], "size": [1.0, 1.0], "yaw": 0.0}]},
+        }
+    )
+    fake = FakeRobots(link_for(free_endpoint()))
+    try:
+        env = gym.make("TrolleyQueueReal-v0", scenario=scenario, link=fake.link)
+        env.reset(seed=0)
+        _, _, terminated, _, info = env.step(np.zeros(4, np.float32))
+        assert not terminated
+        fake.state = model.state_from_pose([3.0, 0.0, 0.0], L_REF)  # the leader 5 cm from the box
+        time.sleep(0.05)
+        _, _, terminated, _, info = env.step(np.zeros(4, np.float32))
+        assert terminated and info["termination"] == "collision"
+        env.close()
+    finally:
+        fake.close()

@@ -5,7 +5,8 @@ twist (the leader faces backward: forward travel is a negative ``linear.x``), pu
 out the control period on the monotonic clock and reads the freshest poses. Velocities are the
 filtered pose differences of :mod:`trolley_env.velocity` (motion capture gives none). Collisions are
 predicted from the measured system pose: the planner's footprint check against the scenario's map,
-so the episode ends as ``collision`` before contact where the map is right.
+with the footprint inflated by ``link.collision_margin`` (5 cm) instead of the planner's 15 cm, so
+the episode ends as ``collision`` before contact where the map is right.
 
 Safety: every command is finite and clamped before it is encoded; stale poses, a lost link, an
 exception in ``step``, ``stop()``, ``close()`` and interpreter exit publish zero twists at once.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import dataclasses
 import math
 import threading
 import time
@@ -181,7 +183,8 @@ class RealBackend:
                 time.sleep(_POLL_S)
         state, stamps = self._state(fresh)
         self._check_formation(state, scenario)
-        self._map = build_map(scenario, self.config)
+        planner = dataclasses.replace(self.config.planner, margin=self.link.collision_margin)
+        self._map = build_map(scenario, dataclasses.replace(self.config, planner=planner))
         self._estimator.reset(state, stamps)
         self._t0 = self._deadline = time.monotonic()
         return Measurement(state, np.zeros(4), 0.0, self._collides(state), {"pose_age_s": max(ages)})

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from trolley_env.config import ConfigError, check_field, check_positive, from_dict, load_yaml_config, read_yaml
+from trolley_env.config import (
+    ConfigError,
+    check_field,
+    check_non_negative,
+    check_positive,
+    from_dict,
+    load_yaml_config,
+    read_yaml,
+)
 
 #: the two robot-side setups (DESIGN.md 5)
 MODES = ("bridge", "rmw_zenoh")
@@ -41,6 +48,9 @@ class LinkConfig:
     stale_timeout_periods: float = 3.0  #: no fresh pose from a robot for this many control periods: stop
     pose_wait_s: float = 2.0  #: reset waits at most this long for fresh poses of both robots (s)
     connect_timeout_s: float = 5.0  #: how long to retry connecting to the endpoint (s)
+    #: inflation (m) of the planner's footprint for the collision check on the measured pose; the
+    #: planner plans with planner.margin (0.15 m) and tracking uses some of it, so less here
+    collision_margin: float = 0.05
 
     def __post_init__(self) -> None:
         check_field(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")
@@ -76,6 +86,7 @@ class LinkConfig:
             not self.namespace or _valid_topic(self.namespace), "namespace", f"not a ROS namespace: {self.namespace!r}"
         )
         check_positive(self, "stale_timeout_periods", "pose_wait_s", "connect_timeout_s")
+        check_non_negative(self, "collision_margin")
 
     def topic(self, name: str) -> str:
         """``name`` with the namespace prefixed, no leading or trailing slash."""
@@ -107,8 +118,3 @@ def load_link_config(source: str | Path | dict[str, Any] | LinkConfig | None = N
         return from_dict(LinkConfig, {**defaults, **source})
     except ConfigError as err:
         raise ConfigError(f"link: {err}") from None
-
-
-def stale_timeout_s(link: LinkConfig, control_hz: int) -> float:
-    """The stale-pose timeout (s) at ``control_hz``."""
-    return link.stale_timeout_periods / control_hz if math.isfinite(link.stale_timeout_periods) else math.inf

@@ -40,7 +40,8 @@ class EmulatorProcess:
         )
         self.lines: list[str] = []
         self._ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
         deadline = time.monotonic() + timeout
         while not self._ready.wait(0.05):
             if self.proc.poll() is not None or time.monotonic() > deadline:
@@ -62,7 +63,9 @@ class EmulatorProcess:
         """SIGTERM, wait, and return its exit status."""
         if self.proc.poll() is None:
             self.proc.terminate()
-        return self.proc.wait(timeout)
+        status = self.proc.wait(timeout)
+        self._reader.join(timeout)  # its last lines (the shutdown summary) are in self.lines
+        return status
 
     def kill(self) -> None:
         """SIGKILL (no clean shutdown) if it still runs, and reap it."""
