@@ -360,3 +360,31 @@ def test_measured_footprint_on_an_obstacle_ends_the_episode_as_collision() -> No
         env.close()
     finally:
         fake.close()
+
+
+def test_interpreter_exit_sends_zero_twists() -> None:
+    import subprocess
+    import sys
+
+    from trolley_env.real.launch import _PACKAGE_ROOT
+
+    fake = FakeRobots(link_for(free_endpoint()))
+    script = (
+        "import gymnasium as gym, numpy as np, trolley_env\n"
+        f"env = gym.make('TrolleyQueueReal-v0', link={{'endpoint': {fake.link.endpoint!r}}})\n"
+        "env.reset(seed=0)\n"
+        "env.step(np.full(4, 0.5, np.float32))\n"
+        "print('driving', flush=True)\n"  # and exit without close()
+    )
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", script], cwd=_PACKAGE_ROOT, capture_output=True, text=True, timeout=60
+        )
+        assert done.returncode == 0 and "driving" in done.stdout, done.stderr
+        time.sleep(0.1)
+        moving = [t for t in fake.twists if t.linear != 0.0]
+        assert moving  # the step's command went out ...
+        last = {t.robot: (t.linear, t.angular) for t in fake.twists}
+        assert last == {0: (0.0, 0.0), 1: (0.0, 0.0)}  # ... and the exit handler stopped both robots
+    finally:
+        fake.close()

@@ -20,11 +20,9 @@ import atexit
 import contextlib
 import dataclasses
 import math
-import threading
 import time
 import weakref
 from dataclasses import dataclass
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -41,8 +39,10 @@ from trolley_env.scenarios import Scenario
 from trolley_env.velocity import PoseVelocityEstimator, state_from_chassis_poses
 
 FloatArray = NDArray[np.float64]
-#: how often reset polls for fresh poses (s)
+#: how often reset and step read the pose subscribers while they wait (s)
 _POLL_S = 0.005
+#: samples a pose subscriber buffers between two reads (the oldest are dropped)
+_BUFFER = 64
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,6 @@ class RealBackend:
         self._session: zenoh.Session | None = None  # first, so close() works if connecting fails
         self.stale_timeout_s = link.stale_timeout_periods * config.dt  #: no fresh pose for this long: stop (s)
         self._faces = (link.leader_faces_backward, False)
-        self._lock = threading.Lock()
         self._fresh: list[_Fresh | None] = [None, None]
         self.rejected = [0, 0]  #: pose samples dropped per robot (bad attachment or payload)
         self._estimator = PoseVelocityEstimator(config.observation.velocity_filter_tau_s)
@@ -84,30 +83,39 @@ class RealBackend:
             raise BackendError(f"{err} (is the bridge, rmw_zenohd or the emulator running?)", "link_lost") from None
         self._pose_keys = [wire.topic_key(link, t, POSE_TYPE, any_hash=True) for t in link.pose_topics]
         self._publishers = [wire.TopicPublisher(self._session, link, t, link.cmd_vel_type) for t in link.cmd_vel_topics]
+        # channels read by this thread, not callbacks: zenoh runs Python callbacks on non-daemon threads,
+        # which would keep the interpreter from ever reaching the atexit stop
         self._subscribers = [
-            self._session.declare_subscriber(key, partial(self._on_pose, i)) for i, key in enumerate(self._pose_keys)
+            self._session.declare_subscriber(key, zenoh.handlers.RingChannel(_BUFFER)) for key in self._pose_keys
         ]
         atexit.register(_close_at_exit, weakref.ref(self))
 
     # ------------------------------------------------------------------ receiving
-    def _on_pose(self, robot: int, sample: zenoh.Sample) -> None:
-        """Zenoh callback: keep the newest valid pose of ``robot``."""
-        try:
-            pose = wire.decode_pose(wire.sample_payload(sample, self.link), self.link.ros_distro)
-        except ValueError:
-            self.rejected[robot] += 1
-            return
+    def _read(self) -> None:
+        """Take the buffered pose samples; keep each robot's newest valid one (a repeated stamp is not new)."""
         now = time.monotonic()
-        with self._lock:
-            last = self._fresh[robot]
-            if last is None or pose.stamp > last.pose.stamp:  # a repeated stamp (frozen mocap) is not fresh
-                self._fresh[robot] = _Fresh(pose, now)
+        for robot, subscriber in enumerate(self._subscribers):
+            while (sample := subscriber.try_recv()) is not None:
+                try:
+                    pose = wire.decode_pose(wire.sample_payload(sample, self.link), self.link.ros_distro)
+                except ValueError:
+                    self.rejected[robot] += 1
+                    continue
+                last = self._fresh[robot]
+                if last is None or pose.stamp > last.pose.stamp:  # a frozen mocap repeating its stamp is stale
+                    self._fresh[robot] = _Fresh(pose, now)
+
+    def _wait_until(self, deadline: float) -> None:
+        """Sleep until ``deadline`` (monotonic s), reading the poses every few ms (their arrival times)."""
+        while (left := deadline - time.monotonic()) > 0:
+            time.sleep(min(left, _POLL_S))
+            self._read()
 
     def _poses(self, since: float | None = None) -> tuple[list[_Fresh], list[float]]:
         """Both robots' freshest poses and their ages (s); BackendError when one is missing or stale."""
+        self._read()
         now = time.monotonic()
-        with self._lock:
-            fresh = list(self._fresh)
+        fresh = list(self._fresh)
         ages = [
             math.inf if f is None or (since is not None and f.received < since) else now - f.received for f in fresh
         ]
@@ -172,15 +180,14 @@ class RealBackend:
             except BackendError as err:
                 self._check_link()
                 if time.monotonic() - began > self.link.pose_wait_s:
-                    with self._lock:
-                        missing = [i for i, f in enumerate(self._fresh) if f is None or f.received < began]
+                    missing = [i for i, f in enumerate(self._fresh) if f is None or f.received < began]
                     keys = ", ".join(f"robot {i} on '{self._pose_keys[i]}'" for i in missing)
                     raise BackendError(
                         f"no fresh pose of {keys} within {self.link.pose_wait_s} s after reset (is the motion "
                         f"capture publishing, mode={self.link.mode!r}, endpoint {self.link.endpoint}?)",
                         "no_pose",
                     ) from err
-                time.sleep(_POLL_S)
+                self._wait_until(time.monotonic() + _POLL_S)
         state, stamps = self._state(fresh)
         self._check_formation(state, scenario)
         planner = dataclasses.replace(self.config.planner, margin=self.link.collision_margin)
@@ -222,8 +229,7 @@ class RealBackend:
         overrun = max(0.0, now - target)
         if overrun > 0.0:
             target = now + self.config.dt
-        while (left := target - time.monotonic()) > 0:
-            time.sleep(left)
+        self._wait_until(target)
         duration, self._deadline = target - self._deadline, target
         self._check_link()
         fresh, ages = self._poses()
