@@ -202,7 +202,7 @@ def test_frozen_poses_end_the_episode_as_stale_pose(fault: str) -> None:
         assert time.monotonic() - t < 0.3 + 0.4  # 3 control periods, plus slack for a loaded machine
         assert reward < -10  # the failure penalty
         time.sleep(0.1)  # delivery
-        last = {t.robot: (t.linear, t.angular) for t in fake.twists[-2:]}
+        last = {t.robot: (t.linear, t.angular) for t in fake.twists}  # each robot's last twist
         assert last == {0: (0.0, 0.0), 1: (0.0, 0.0)}  # stopped at once
         env.close()
     finally:

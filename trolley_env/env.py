@@ -182,7 +182,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         scenario, path = self._scenario_and_path()
         self._l_ref = model.reference_distance(scenario.trolleys)
         self._measurement = self._backend.reset(scenario, self._start_state(scenario))
-        if not self._backend.can_place:  # the robots are where they are: plan from there to the goal
+        if not getattr(self._backend, "can_place", True):  # the robots are where they are: plan from there
             measured = model.system_pose(self._measurement.state)
             scenario = dataclasses.replace(scenario, start=(float(measured[0]), float(measured[1]), float(measured[2])))
             path = plan(scenario, self.config)
