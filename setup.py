@@ -18,6 +18,7 @@ setup(
         "trolley_env",
         "trolley_env.planning",
         "trolley_env.backends",
+        "trolley_env.real",
         "trolley_env.configs",
         "baselines",
         "agents",
@@ -40,8 +41,9 @@ setup(
     extras_require={
         # PPO: install torch==2.13.0 (the CPU build) first, see README.
         "rl": ["stable-baselines3>=2.3", "torch>=2.3"],
-        "real": ["eclipse-zenoh>=1.0"],
-        # evaluation sweeps on Ray (baselines.sweep)
+        # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped
+        "real": ["eclipse-zenoh>=1.0", "rosbags>=0.10"],
+        # evaluation sweeps on Ray (baselines.sweep); in "test" too
         "scale": ["ray[default]>=2.9"],
         "test": [
             "pytest>=7",
@@ -50,6 +52,8 @@ setup(
             "osqp>=0.6",
             "stable-baselines3>=2.3",
             "ray[default]>=2.9",
+            "eclipse-zenoh>=1.0",
+            "rosbags>=0.10",
         ],
     },
 )

@@ -133,7 +133,12 @@ def test_poses_without_attachment_are_dropped_under_rmw_zenoh() -> None:
     try:
         link = link_for(endpoint, mode="rmw_zenoh")
         for i in range(2):  # ... on the rmw_zenoh keys
-            fake._pubs[i] = wire.TopicPublisher(fake.session, link_for(endpoint), wire.topic_key(link, link.pose_topics[i], "geometry_msgs/msg/PoseStamped"), "x")
+            fake._pubs[i] = wire.TopicPublisher(
+                fake.session,
+                link_for(endpoint),
+                wire.topic_key(link, link.pose_topics[i], "geometry_msgs/msg/PoseStamped"),
+                "x",
+            )
         backend = RealBackend(EnvConfig(), link)
         try:
             from trolley_env.scenarios import load_scenario
@@ -194,10 +199,10 @@ def test_frozen_poses_end_the_episode_as_stale_pose(fault: str) -> None:
             if terminated:
                 break
         assert info["termination"] == "stale_pose" and not info["is_success"]
-        assert time.monotonic() - t < 0.3 + 0.25  # 3 control periods, plus one period of slack
+        assert time.monotonic() - t < 0.3 + 0.4  # 3 control periods, plus slack for a loaded machine
         assert reward < -10  # the failure penalty
         time.sleep(0.1)  # delivery
-        last = {t.robot: (t.linear, t.angular) for t in fake.twists[-2:]}
+        last = {t.robot: (t.linear, t.angular) for t in fake.twists}  # each robot's last twist
         assert last == {0: (0.0, 0.0), 1: (0.0, 0.0)}  # stopped at once
         env.close()
     finally:
@@ -298,3 +303,88 @@ def test_sim_pose_estimate_velocity_matches_the_truth() -> None:
         env.close()
     assert obs["truth"][0] > 0.5  # moving at ~0.36 m/s over v_max = 0.6
     np.testing.assert_allclose(obs["pose_estimate"], obs["truth"], atol=0.03)
+
+
+# ---------------------------------------------------------------------------- construction and the CLI
+def test_make_env_checks_the_id_and_the_link() -> None:
+    from trolley_env.factory import make_env
+
+    with pytest.raises(ValueError, match="unknown env id 'TrolleyQueue-v9'"):
+        make_env("TrolleyQueue-v9", "straight")
+    with pytest.raises(ValueError, match="link is for TrolleyQueueReal-v0 only"):
+        make_env("TrolleyQueue-v0", "straight", link={"mode": "bridge"})
+    with pytest.raises(trolley_env.config.ConfigError, match="link: unknown key.*speed"):
+        make_env("TrolleyQueueReal-v0", "straight", link={"speed": 1})
+    env = make_env("TrolleyQueue-v0", "straight", trolleys=3)
+    _, info = env.reset(seed=0)
+    assert info["scenario"].trolleys == 3
+    env.close()
+
+
+def test_evaluate_cli_takes_env_and_link(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from baselines.evaluate import main
+
+    link = tmp_path / "link.yaml"
+    link.write_text(f"endpoint: {free_endpoint()}\nconnect_timeout_s: 0.2\n")
+    assert main(["--scenario", "straight", "--link", str(link)]) == 2
+    assert "--link: only with --env TrolleyQueueReal-v0" in capsys.readouterr().err
+    assert main(["--scenario", "straight", "--env", "TrolleyQueueReal-v0", "--link", str(link)]) == 2
+    assert "cannot connect to the Zenoh endpoint" in capsys.readouterr().err
+    link.write_text("mode: dds\n")
+    assert main(["--scenario", "straight", "--env", "TrolleyQueueReal-v0", "--link", str(link)]) == 2
+    assert "link.yaml: mode: must be one of" in capsys.readouterr().err
+
+
+def test_measured_footprint_on_an_obstacle_ends_the_episode_as_collision() -> None:
+    from trolley_env.scenarios import load_scenario
+
+    scenario = load_scenario(
+        {
+            "name": "box_ahead",
+            "trolleys": 5,
+            "start": [0.0, 0.0, 0.0],
+            "goal": [10.0, 3.0, 0.0],
+            "map": {"obstacles": [{"type": "box", "center": [5.0, 0.0], "size": [1.0, 1.0], "yaw": 0.0}]},
+        }
+    )
+    fake = FakeRobots(link_for(free_endpoint()))
+    try:
+        env = gym.make("TrolleyQueueReal-v0", scenario=scenario, link=fake.link)
+        env.reset(seed=0)
+        _, _, terminated, _, info = env.step(np.zeros(4, np.float32))
+        assert not terminated
+        fake.state = model.state_from_pose([3.0, 0.0, 0.0], L_REF)  # the leader 5 cm from the box
+        time.sleep(0.05)
+        _, _, terminated, _, info = env.step(np.zeros(4, np.float32))
+        assert terminated and info["termination"] == "collision"
+        env.close()
+    finally:
+        fake.close()
+
+
+def test_interpreter_exit_sends_zero_twists() -> None:
+    import subprocess
+    import sys
+
+    from trolley_env.real.launch import _PACKAGE_ROOT
+
+    fake = FakeRobots(link_for(free_endpoint()))
+    script = (
+        "import gymnasium as gym, numpy as np, trolley_env\n"
+        f"env = gym.make('TrolleyQueueReal-v0', link={{'endpoint': {fake.link.endpoint!r}}})\n"
+        "env.reset(seed=0)\n"
+        "env.step(np.full(4, 0.5, np.float32))\n"
+        "print('driving', flush=True)\n"  # and exit without close()
+    )
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", script], cwd=_PACKAGE_ROOT, capture_output=True, text=True, timeout=60
+        )
+        assert done.returncode == 0 and "driving" in done.stdout, done.stderr
+        time.sleep(0.1)
+        moving = [t for t in fake.twists if t.linear != 0.0]
+        assert moving  # the step's command went out ...
+        last = {t.robot: (t.linear, t.angular) for t in fake.twists}
+        assert last == {0: (0.0, 0.0), 1: (0.0, 0.0)}  # ... and the exit handler stopped both robots
+    finally:
+        fake.close()

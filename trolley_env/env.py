@@ -209,9 +209,10 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         planner_ms = (time.perf_counter() - start) * 1e3 if planned else None
         self._l_ref = model.reference_distance(scenario.trolleys)
         self._measurement = self._backend.reset(scenario, self._start_state(scenario))
-        if not self._backend.can_place:  # the robots are where they are: plan from there to the goal
+        if not getattr(self._backend, "can_place", True):  # the robots are where they are: plan from there
             start = time.perf_counter()
-            scenario = dataclasses.replace(scenario, start=tuple(float(v) for v in model.system_pose(self._measurement.state)))
+            measured = model.system_pose(self._measurement.state)
+            scenario = dataclasses.replace(scenario, start=(float(measured[0]), float(measured[1]), float(measured[2])))
             path = plan(scenario, self.config)
             planner_ms = (time.perf_counter() - start) * 1e3
         self._current = scenario

@@ -5,7 +5,8 @@ twist (the leader faces backward: forward travel is a negative ``linear.x``), pu
 out the control period on the monotonic clock and reads the freshest poses. Velocities are the
 filtered pose differences of :mod:`trolley_env.velocity` (motion capture gives none). Collisions are
 predicted from the measured system pose: the planner's footprint check against the scenario's map,
-so the episode ends as ``collision`` before contact where the map is right.
+with the footprint inflated by ``link.collision_margin`` (5 cm) instead of the planner's 15 cm, so
+the episode ends as ``collision`` before contact where the map is right.
 
 Safety: every command is finite and clamped before it is encoded; stale poses, a lost link, an
 exception in ``step``, ``stop()``, ``close()`` and interpreter exit publish zero twists at once.
@@ -17,12 +18,11 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import dataclasses
 import math
-import threading
 import time
 import weakref
 from dataclasses import dataclass
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -39,8 +39,10 @@ from trolley_env.scenarios import Scenario
 from trolley_env.velocity import PoseVelocityEstimator, state_from_chassis_poses
 
 FloatArray = NDArray[np.float64]
-#: how often reset polls for fresh poses (s)
+#: how often reset and step read the pose subscribers while they wait (s)
 _POLL_S = 0.005
+#: samples a pose subscriber buffers between two reads (the oldest are dropped)
+_BUFFER = 64
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,6 @@ class RealBackend:
         self._session: zenoh.Session | None = None  # first, so close() works if connecting fails
         self.stale_timeout_s = link.stale_timeout_periods * config.dt  #: no fresh pose for this long: stop (s)
         self._faces = (link.leader_faces_backward, False)
-        self._lock = threading.Lock()
         self._fresh: list[_Fresh | None] = [None, None]
         self.rejected = [0, 0]  #: pose samples dropped per robot (bad attachment or payload)
         self._estimator = PoseVelocityEstimator(config.observation.velocity_filter_tau_s)
@@ -82,31 +83,42 @@ class RealBackend:
             raise BackendError(f"{err} (is the bridge, rmw_zenohd or the emulator running?)", "link_lost") from None
         self._pose_keys = [wire.topic_key(link, t, POSE_TYPE, any_hash=True) for t in link.pose_topics]
         self._publishers = [wire.TopicPublisher(self._session, link, t, link.cmd_vel_type) for t in link.cmd_vel_topics]
+        # channels read by this thread, not callbacks: zenoh runs Python callbacks on non-daemon threads,
+        # which would keep the interpreter from ever reaching the atexit stop
         self._subscribers = [
-            self._session.declare_subscriber(key, partial(self._on_pose, i)) for i, key in enumerate(self._pose_keys)
+            self._session.declare_subscriber(key, zenoh.handlers.RingChannel(_BUFFER)) for key in self._pose_keys
         ]
         atexit.register(_close_at_exit, weakref.ref(self))
 
     # ------------------------------------------------------------------ receiving
-    def _on_pose(self, robot: int, sample: zenoh.Sample) -> None:
-        """Zenoh callback: keep the newest valid pose of ``robot``."""
-        try:
-            pose = wire.decode_pose(wire.sample_payload(sample, self.link), self.link.ros_distro)
-        except ValueError:
-            self.rejected[robot] += 1
-            return
+    def _read(self) -> None:
+        """Take the buffered pose samples; keep each robot's newest valid one (a repeated stamp is not new)."""
         now = time.monotonic()
-        with self._lock:
-            last = self._fresh[robot]
-            if last is None or pose.stamp > last.pose.stamp:  # a repeated stamp (frozen mocap) is not fresh
-                self._fresh[robot] = _Fresh(pose, now)
+        for robot, subscriber in enumerate(self._subscribers):
+            while (sample := subscriber.try_recv()) is not None:
+                try:
+                    pose = wire.decode_pose(wire.sample_payload(sample, self.link), self.link.ros_distro)
+                except ValueError:
+                    self.rejected[robot] += 1
+                    continue
+                last = self._fresh[robot]
+                if last is None or pose.stamp > last.pose.stamp:  # a frozen mocap repeating its stamp is stale
+                    self._fresh[robot] = _Fresh(pose, now)
+
+    def _wait_until(self, deadline: float) -> None:
+        """Sleep until ``deadline`` (monotonic s), reading the poses every few ms (their arrival times)."""
+        while (left := deadline - time.monotonic()) > 0:
+            time.sleep(min(left, _POLL_S))
+            self._read()
 
     def _poses(self, since: float | None = None) -> tuple[list[_Fresh], list[float]]:
         """Both robots' freshest poses and their ages (s); BackendError when one is missing or stale."""
+        self._read()
         now = time.monotonic()
-        with self._lock:
-            fresh = list(self._fresh)
-        ages = [math.inf if f is None or (since is not None and f.received < since) else now - f.received for f in fresh]
+        fresh = list(self._fresh)
+        ages = [
+            math.inf if f is None or (since is not None and f.received < since) else now - f.received for f in fresh
+        ]
         for i, age in enumerate(ages):
             if age > self.stale_timeout_s:
                 raise BackendError(
@@ -132,7 +144,9 @@ class RealBackend:
         stamp = time.time_ns()
         for i, publisher in enumerate(self._publishers):
             _, linear, angular = model.travel_to_chassis(0.0, float(u[2 * i]), float(u[2 * i + 1]), self._faces[i])
-            payload = wire.encode_twist(linear, angular, self.link.cmd_vel_type, self.link.ros_distro, self.link.cmd_vel_frame_id)
+            payload = wire.encode_twist(
+                linear, angular, self.link.cmd_vel_type, self.link.ros_distro, self.link.cmd_vel_frame_id
+            )
             publisher.put(payload, stamp)
 
     def clamp(self, command: Any) -> FloatArray:
@@ -166,18 +180,18 @@ class RealBackend:
             except BackendError as err:
                 self._check_link()
                 if time.monotonic() - began > self.link.pose_wait_s:
-                    with self._lock:
-                        missing = [i for i, f in enumerate(self._fresh) if f is None or f.received < began]
+                    missing = [i for i, f in enumerate(self._fresh) if f is None or f.received < began]
                     keys = ", ".join(f"robot {i} on '{self._pose_keys[i]}'" for i in missing)
                     raise BackendError(
                         f"no fresh pose of {keys} within {self.link.pose_wait_s} s after reset (is the motion "
                         f"capture publishing, mode={self.link.mode!r}, endpoint {self.link.endpoint}?)",
                         "no_pose",
                     ) from err
-                time.sleep(_POLL_S)
+                self._wait_until(time.monotonic() + _POLL_S)
         state, stamps = self._state(fresh)
         self._check_formation(state, scenario)
-        self._map = build_map(scenario, self.config)
+        planner = dataclasses.replace(self.config.planner, margin=self.link.collision_margin)
+        self._map = build_map(scenario, dataclasses.replace(self.config, planner=planner))
         self._estimator.reset(state, stamps)
         self._t0 = self._deadline = time.monotonic()
         return Measurement(state, np.zeros(4), 0.0, self._collides(state), {"pose_age_s": max(ages)})
@@ -186,7 +200,9 @@ class RealBackend:
         """Send ``command = [v0, w0, v1, w1]`` (travel frame, m/s, rad/s), wait one period, measure.
 
         ``info``: ``step_duration_s`` (since the previous step's end), ``overrun_s`` (how late the
-        command came after the period's end; the period then restarts from now), ``pose_age_s``.
+        command came after the period's end; the period then restarts from now), ``pose_age_s``
+        (since the older robot's freshest pose arrived), ``pose_latency_s`` (wall clock now minus
+        its stamp: the mocap's latency, if the clocks are synchronized); all in s.
 
         Raises:
             ValueError: ``command`` is not 4 finite numbers (nothing is sent but zero twists).
@@ -213,14 +229,14 @@ class RealBackend:
         overrun = max(0.0, now - target)
         if overrun > 0.0:
             target = now + self.config.dt
-        while (left := target - time.monotonic()) > 0:
-            time.sleep(left)
+        self._wait_until(target)
         duration, self._deadline = target - self._deadline, target
         self._check_link()
         fresh, ages = self._poses()
         state, stamps = self._state(fresh)
         velocity = self._estimator.update(state, stamps)
-        info = {"step_duration_s": duration, "overrun_s": overrun, "pose_age_s": max(ages)}
+        latency = time.time() - float(np.min(stamps))  # meaningful with synchronized clocks (NTP, PTP)
+        info = {"step_duration_s": duration, "overrun_s": overrun, "pose_age_s": max(ages), "pose_latency_s": latency}
         return Measurement(state, velocity, target - self._t0, self._collides(state), info)
 
     def _check_formation(self, state: FloatArray, scenario: Scenario) -> None:
@@ -236,7 +252,9 @@ class RealBackend:
             )
         for i in range(2):
             if abs(phi[i]) > term.angle_limit_deg:
-                problems.append(f"robot {i} is turned {phi[i]:.1f} deg against the queue (limit {term.angle_limit_deg} deg)")
+                problems.append(
+                    f"robot {i} is turned {phi[i]:.1f} deg against the queue (limit {term.angle_limit_deg} deg)"
+                )
         if problems:
             raise BackendError("the formation is broken at reset: " + "; ".join(problems), "formation_break")
 

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from trolley_env.config import ConfigError, check_field, check_positive, from_dict, load_yaml_config, read_yaml
+from trolley_env.config import (
+    ConfigError,
+    check_field,
+    check_non_negative,
+    check_positive,
+    from_dict,
+    load_yaml_config,
+    read_yaml,
+)
 
 #: the two robot-side setups (DESIGN.md 5)
 MODES = ("bridge", "rmw_zenoh")
@@ -41,12 +48,19 @@ class LinkConfig:
     stale_timeout_periods: float = 3.0  #: no fresh pose from a robot for this many control periods: stop
     pose_wait_s: float = 2.0  #: reset waits at most this long for fresh poses of both robots (s)
     connect_timeout_s: float = 5.0  #: how long to retry connecting to the endpoint (s)
+    #: inflation (m) of the planner's footprint for the collision check on the measured pose; the
+    #: planner plans with planner.margin (0.15 m) and tracking uses some of it, so less here
+    collision_margin: float = 0.05
 
     def __post_init__(self) -> None:
         check_field(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")
-        check_field(self.ros_distro in ROS_DISTROS, "ros_distro", f"must be one of {ROS_DISTROS}, got {self.ros_distro!r}")
         check_field(
-            self.cmd_vel_type in CMD_VEL_TYPES, "cmd_vel_type", f"must be one of {CMD_VEL_TYPES}, got {self.cmd_vel_type!r}"
+            self.ros_distro in ROS_DISTROS, "ros_distro", f"must be one of {ROS_DISTROS}, got {self.ros_distro!r}"
+        )
+        check_field(
+            self.cmd_vel_type in CMD_VEL_TYPES,
+            "cmd_vel_type",
+            f"must be one of {CMD_VEL_TYPES}, got {self.cmd_vel_type!r}",
         )
         check_field(
             isinstance(self.domain_id, int) and 0 <= self.domain_id <= 232,
@@ -54,17 +68,25 @@ class LinkConfig:
             f"must be an integer in [0, 232], got {self.domain_id!r}",
         )
         check_field(
-            "/" in self.endpoint and self.endpoint.split("/", 1)[0] in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream"),
+            "/" in self.endpoint
+            and self.endpoint.split("/", 1)[0] in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream"),
             "endpoint",
             f"must be a Zenoh endpoint like 'tcp/127.0.0.1:7447', got {self.endpoint!r}",
         )
         for name in ("cmd_vel_topics", "pose_topics"):
             topics = getattr(self, name)
             for i, topic in enumerate(topics):
-                check_field(_valid_topic(topic), f"{name}[{i}]", f"must be a ROS topic name like 'robot0/cmd_vel', got {topic!r}")
+                check_field(
+                    _valid_topic(topic),
+                    f"{name}[{i}]",
+                    f"must be a ROS topic name like 'robot0/cmd_vel', got {topic!r}",
+                )
             check_field(topics[0] != topics[1], name, f"the two robots need different topics, got {list(topics)}")
-        check_field(not self.namespace or _valid_topic(self.namespace), "namespace", f"not a ROS namespace: {self.namespace!r}")
+        check_field(
+            not self.namespace or _valid_topic(self.namespace), "namespace", f"not a ROS namespace: {self.namespace!r}"
+        )
         check_positive(self, "stale_timeout_periods", "pose_wait_s", "connect_timeout_s")
+        check_non_negative(self, "collision_margin")
 
     def topic(self, name: str) -> str:
         """``name`` with the namespace prefixed, no leading or trailing slash."""
@@ -96,8 +118,3 @@ def load_link_config(source: str | Path | dict[str, Any] | LinkConfig | None = N
         return from_dict(LinkConfig, {**defaults, **source})
     except ConfigError as err:
         raise ConfigError(f"link: {err}") from None
-
-
-def stale_timeout_s(link: LinkConfig, control_hz: int) -> float:
-    """The stale-pose timeout (s) at ``control_hz``."""
-    return link.stale_timeout_periods / control_hz if math.isfinite(link.stale_timeout_periods) else math.inf
