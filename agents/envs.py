@@ -16,6 +16,8 @@ from stable_baselines3.common.monitor import Monitor
 
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.config import EnvConfig, load_config
+from trolley_env.factory import LinkSource
+from trolley_env.factory import make_env as make_any_env
 from trolley_env.scenarios import RandomHalls, Scenario, load_scenario
 from trolley_env.wrappers import SafetyShield
 
@@ -68,10 +70,18 @@ def make_env(
     shield: bool,
     env_config: EnvConfig | None = None,
     render_mode: str | None = None,
+    env_id: str | None = None,
+    link: LinkSource = None,
 ) -> gym.Env[Any, Any]:
-    """One env of the stack (module docstring), ``Monitor`` outermost."""
+    """One env of the stack (module docstring), ``Monitor`` outermost.
+
+    ``env_id`` defaults to the run's (``config.env_id``); ``link`` is for ``TrolleyQueueReal-v0`` only.
+    """
     env_config = env_config or load_config(config.env_config)
-    env: gym.Env[Any, Any] = gym.make(config.env_id, config=env_config, render_mode=render_mode)
+    env_id = env_id or config.env_id
+    env: gym.Env[Any, Any] = make_any_env(
+        env_id, scenario_spec(scenarios[0]), env_config, link=link, render_mode=render_mode
+    )
     env = ScenarioMix(env, scenarios)
     if shield:
         env = SafetyShield(env, config=config.shield.config, penalty=config.shield.penalty)

@@ -2,7 +2,7 @@
 
     python -m agents.evaluate --model agents/pretrained/ppo_shielded [--shield | --no-shield]
         [--scenario S] [--episodes N] [--seed K] [--json FILE] [--plot DIR] [--video FILE.gif]
-        [--env-config FILE] [--robust-cbf]
+        [--env-config FILE] [--robust-cbf] [--env TrolleyQueueReal-v0 [--link FILE]]
 
 ``--model`` is a run folder of :mod:`agents.train_ppo` (``model.zip``, ``vecnormalize.pkl``,
 ``config.yaml``) or a ``.zip`` (its folder's ``vecnormalize.pkl`` and ``config.yaml`` are used when
@@ -23,8 +23,10 @@ Prints one JSON object (also written to ``--json FILE``)::
 of steps the shield changed (null without the shield); ``time_to_goal_s`` is over the successful
 episodes. ``--plot DIR`` writes the same figure panels as ``baselines.evaluate`` (one folder per
 episode); ``--video FILE.gif`` records the first episode. ``--robust-cbf`` runs the shield with the
-robust CBF of :mod:`trolley_env.safety` (``cbf: robust`` over the run's shield config). Bad input prints
-``error: ...`` and exits 2.
+robust CBF of :mod:`trolley_env.safety` (``cbf: robust`` over the run's shield config).
+``--env TrolleyQueueReal-v0`` runs the policy on the real robots (or the emulator,
+``python -m trolley_env.real.emulator``) over the link of ``--link FILE`` (default
+``configs/real_robot.yaml``), with the same JSON. Bad input prints ``error: ...`` and exits 2.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ from baselines.episode import EpisodeLog, distance_phi_stats, episode_log, rollo
 from baselines.video import Recording, check_video_path, write_video
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
+from trolley_env.factory import ENV_IDS, REAL_ID, LinkSource
 from trolley_env.planning import PlanningError
 from trolley_env.safety import SafetyConfig
 from trolley_env.wrappers import SafetyShield
@@ -206,11 +209,17 @@ def evaluate(
     seed: int = DEFAULT_SEED,
     recording: Recording | None = None,
     progress: bool = True,
+    env_id: str | None = None,
+    link: LinkSource = None,
 ) -> list[EpisodeLog]:
-    """``episodes`` episodes of ``policy`` on ``scenarios`` (one drawn per reset), seeds ``seed + i``."""
+    """``episodes`` episodes of ``policy`` on ``scenarios`` (one drawn per reset), seeds ``seed + i``.
+
+    ``env_id`` defaults to the run's; ``link`` is the robot link for ``TrolleyQueueReal-v0``.
+    """
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
-    env = make_env(policy.config, scenarios, shield, env_config, None if recording is None else "rgb_array")
+    render_mode = None if recording is None else "rgb_array"
+    env = make_env(policy.config, scenarios, shield, env_config, render_mode, env_id, link)
     try:
         if recording is not None:
             recording.fps = float(env.metadata["render_fps"])
@@ -234,6 +243,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
     parser.add_argument("--video", metavar="FILE", help="record the first episode as an animated GIF (.gif)")
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the run's env config)")
+    parser.add_argument("--env", choices=ENV_IDS, help="environment id (default: the run's, TrolleyQueue-v0)")
+    parser.add_argument("--link", metavar="FILE", help="robot link YAML for TrolleyQueueReal-v0")
     parser.add_argument("--robust-cbf", action="store_true", help="the shield's CBF: the robust variant")
     return parser
 
@@ -253,7 +264,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         scenarios = [args.scenario] if args.scenario else list(policy.config.all_scenarios)
         video = None if args.video is None else check_video_path(args.video)
         recording = None if video is None else Recording()
-        logs = evaluate(policy, scenarios, shield, env_config, args.episodes, args.seed, recording)
+        env_id = args.env or policy.config.env_id
+        if args.link is not None and env_id != REAL_ID:
+            raise ConfigError(f"--link: only with --env {REAL_ID}, not {env_id}")
+        logs = evaluate(
+            policy, scenarios, shield, env_config, args.episodes, args.seed, recording, env_id=env_id, link=args.link
+        )
         result = {"model": str(args.model), **summarize(logs, shield)}
         text = json.dumps(result, indent=2)
         if args.json:
