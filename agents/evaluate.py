@@ -5,8 +5,8 @@
         [--env-config FILE] [--robust-cbf] [--env TrolleyQueueReal-v0 [--link FILE]]
 
 ``--model`` is a run folder of :mod:`agents.train_ppo` (``model.zip``, ``vecnormalize.pkl``,
-``config.yaml``) or a ``.zip`` (its folder's ``vecnormalize.pkl`` and ``config.yaml`` are used when
-present). ``--scenario`` takes what ``baselines.evaluate`` takes (a built-in name, a YAML file,
+``config.yaml``, ``env_config.yaml``) or a ``.zip`` (its folder's files are used when present). The
+env config is the run's ``env_config.yaml`` unless ``--env-config`` says otherwise. ``--scenario`` takes what ``baselines.evaluate`` takes (a built-in name, a YAML file,
 ``random``, ``random:N``); default: the run's training scenarios, else ``random``. ``--shield`` /
 ``--no-shield`` default to the run's training setting (the run's shield config and penalty). Episode
 ``i`` resets with seed ``K + i``; the default ``K = 1,000,000`` lies outside the training seeds
@@ -50,7 +50,7 @@ from tqdm import tqdm
 from agents.callbacks import BREAKS
 from agents.config import TrainConfig, load_train_config
 from agents.envs import make_env
-from agents.train_ppo import CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
+from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
 from baselines.episode import EpisodeLog, distance_phi_stats, episode_log, rollout
 from baselines.video import Recording, check_video_path, write_video
 from trolley_env.backends.base import BackendError
@@ -72,6 +72,8 @@ class LoadedPolicy:
     normalizer: VecNormalize | None
     config: TrainConfig
     source: Path
+    #: the env config the run trained on (its ``env_config.yaml``; else the config's ``env_config``)
+    env_config: EnvConfig
 
     def act(self, obs: NDArray[np.float32]) -> NDArray[np.float32]:
         """The deterministic action for one (raw) observation."""
@@ -100,6 +102,8 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         raise OSError(f"--model {path}: no {MODEL_FILE} there" if path.is_dir() else f"--model {path}: no such file")
     config_path = folder / CONFIG_FILE
     config = load_train_config(config_path) if config_path.is_file() else TrainConfig()
+    env_path = folder / ENV_CONFIG_FILE
+    env_config = load_config(env_path if env_path.is_file() else config.env_config)
     model = PPO.load(zip_path, device="cpu")
     normalizer = None
     stats = folder / NORMALIZE_FILE
@@ -109,7 +113,7 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         normalizer.training = False
         normalizer.norm_reward = False
         placeholder.close()
-    return LoadedPolicy(model, normalizer, config, path)
+    return LoadedPolicy(model, normalizer, config, path, env_config)
 
 
 def run_episode(
@@ -259,7 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         policy = load_policy(args.model)
         if args.robust_cbf:
             policy = dataclasses.replace(policy, config=with_robust_cbf(policy.config))
-        env_config = load_config(args.env_config or policy.config.env_config)
+        env_config = load_config(args.env_config) if args.env_config else policy.env_config
         shield = policy.config.shield.enabled or args.robust_cbf if args.shield is None else args.shield
         scenarios = [args.scenario] if args.scenario else list(policy.config.all_scenarios)
         video = None if args.video is None else check_video_path(args.video)

@@ -39,6 +39,7 @@ from trolley_env.planning import PlanningError
 MODEL_FILE = "model.zip"
 NORMALIZE_FILE = "vecnormalize.pkl"
 CONFIG_FILE = "config.yaml"
+ENV_CONFIG_FILE = "env_config.yaml"
 HISTORY_FILE = "eval_history.csv"
 
 
@@ -68,7 +69,7 @@ def train(config: TrainConfig, out: Path, command: str = "") -> PPO:
     out.mkdir(parents=True, exist_ok=True)
     env_config = load_config(config.env_config)
     (out / CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
-    (out / "env_config.yaml").write_text(yaml.safe_dump(config_to_dict(env_config), sort_keys=False))
+    (out / ENV_CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(env_config), sort_keys=False))
     if command:
         (out / "command.txt").write_text(command + "\n")
     history = out / HISTORY_FILE

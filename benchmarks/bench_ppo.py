@@ -9,7 +9,7 @@ random halls (3-8 trolleys). Every policy drives the same episodes: seeds ``--se
 rate and its CBF share, mean and max ``|L - L_ref|`` (cm), max ``|phi|`` (deg) and mean time to goal (s).
 
     python benchmarks/bench_ppo.py --shielded agents/pretrained/ppo_shielded --unshielded runs/ppo_seed0
-        [--halls 100] [--builtin-episodes 10] [--seed 1000000] [--only NAME] [--json FILE]
+        [--halls 100] [--builtin-episodes 10] [--seed 1000000] [--only TEXT ...] [--json FILE]
 """
 
 from __future__ import annotations
@@ -74,8 +74,7 @@ def run_row(name: str, run: Any, sets: dict[str, list[tuple[str, int]]], seed: i
                 logs += evaluate_reference(scenario, load_controller_config(), env_config, seed=seed, episodes=episodes)
             else:
                 policy = load_policy(run[1])
-                env_config = load_config(policy.config.env_config)
-                logs += evaluate_ppo(policy, [scenario], run[2], env_config, episodes, seed)
+                logs += evaluate_ppo(policy, [scenario], run[2], policy.env_config, episodes, seed)
         row[label] = metrics(logs)
     return row
 
@@ -87,7 +86,7 @@ def main() -> None:
     parser.add_argument("--halls", type=int, default=100)
     parser.add_argument("--builtin-episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
-    parser.add_argument("--only", help="run only the row whose name contains this")
+    parser.add_argument("--only", nargs="+", help="run only the rows whose names contain one of these")
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args()
     runs: dict[str, Any] = {
@@ -98,7 +97,7 @@ def main() -> None:
         "reference stack (MPC + DT-CLF + CBF)": ("reference",),
     }
     sets = scenario_sets(args.builtin_episodes, args.halls)
-    rows = [run_row(name, run, sets, args.seed) for name, run in runs.items() if not args.only or args.only in name]
+    rows = [run_row(name, run, sets, args.seed) for name, run in runs.items() if not args.only or any(o in name for o in args.only)]
     print(f"{'policy':<40} {'set':<13} {'success':>8} {'breaks':>6} {'coll.':>5} {'t/o':>4} {'interv.':>7} "
           f"{'CBF':>5} {'|dL| cm mean/max':>16} {'max phi':>7} {'t goal s':>8}")
     for row in rows:

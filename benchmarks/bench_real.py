@@ -7,7 +7,10 @@ scenario's exact start (``config.start`` noise off, as the emulator starts there
 ``clean`` (no noise) and ``faulty`` (``--noise-mm 2 --latency-ms 30 --drop 0.05``).
 
     python benchmarks/bench_real.py [--scenarios straight right_angle u_turn] [--modes bridge rmw_zenoh]
-        [--conditions clean faulty] [--json FILE]
+        [--conditions clean faulty] [--ppo RUN] [--json FILE]
+
+``--ppo RUN`` drives a PPO run folder inside its shield (:mod:`agents.evaluate`) instead of the reference
+stack.
 
 Prints one row per run: success, termination, steps, mean / max distance error (cm), max |phi| (deg),
 and for clean runs the differences to the simulation (cm, deg).
@@ -21,7 +24,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from baselines.evaluate import evaluate, summarize
+from baselines.episode import EpisodeLog, distance_phi_stats
+from baselines.evaluate import evaluate
 from baselines.policy import load_controller_config
 from common import machine_info
 from trolley_env.config import load_config
@@ -33,39 +37,48 @@ CONDITIONS = {"clean": [], "faulty": ["--noise-mm", "2", "--latency-ms", "30", "
 ENV = {"start": {"position_noise": 0.0, "yaw_noise_deg": 0.0}}
 
 
-def _row(result: dict[str, Any]) -> dict[str, Any]:
+def _row(logs: list[EpisodeLog]) -> dict[str, Any]:
+    (log,) = logs
+    distance, phi_max = distance_phi_stats(logs)
     return {
-        "success": result["success"],
-        "termination": result["termination"],
-        "steps": result["steps"],
-        "distance_error_cm": result["distance_error_cm"],
-        "phi_max_deg": result["phi_max_deg"],
+        "success": log.success,
+        "termination": log.termination,
+        "steps": log.steps,
+        "distance_error_cm": distance,
+        "phi_max_deg": phi_max,
     }
 
 
-def run(scenarios: list[str], modes: list[str], conditions: list[str]) -> dict[str, Any]:
+def _episode(policy: Any, scenario: str, env_id: str = "TrolleyQueue-v0", link: Any = None) -> list[EpisodeLog]:
+    """One episode of the reference stack (``policy`` None) or of a PPO run inside its shield."""
+    if policy is None:
+        controller = load_controller_config(None)
+        return evaluate(scenario, controller, load_config(ENV), progress=False, env_id=env_id, link=link)
+    from agents.evaluate import evaluate as evaluate_ppo
+
+    return evaluate_ppo(policy, [scenario], True, load_config(ENV), 1, progress=False, env_id=env_id, link=link)
+
+
+def run(scenarios: list[str], modes: list[str], conditions: list[str], ppo: Path | None = None) -> dict[str, Any]:
     """The sim reference and the emulator runs (see the module docstring)."""
-    controller, env_config = load_controller_config(None), load_config(ENV)
-    out: dict[str, Any] = {"machine": machine_info(), "sim": {}, "real": []}
+    policy = None
+    if ppo is not None:
+        from agents.evaluate import load_policy
+
+        policy = load_policy(ppo)
+    out: dict[str, Any] = {"machine": machine_info(), "policy": str(ppo or "reference"), "sim": {}, "real": []}
     for scenario in scenarios:
-        sim = summarize(evaluate(scenario, controller, env_config, progress=False))
-        out["sim"][scenario] = _row(sim)
+        sim = _row(_episode(policy, scenario))
+        out["sim"][scenario] = sim
         for mode in modes:
             for condition in conditions:
                 with EmulatorProcess("--scenario", scenario, "--mode", mode, *CONDITIONS[condition]) as emu:
                     t = time.monotonic()
-                    logs = evaluate(
-                        scenario,
-                        controller,
-                        env_config,
-                        progress=False,
-                        env_id=REAL_ID,
-                        link={"mode": mode, "endpoint": emu.endpoint},
-                    )
+                    logs = _episode(policy, scenario, REAL_ID, {"mode": mode, "endpoint": emu.endpoint})
                     wall = time.monotonic() - t
                     emu.terminate()
                 row = {"scenario": scenario, "mode": mode, "condition": condition, "wall_s": round(wall, 1)}
-                row.update(_row(summarize(logs)))
+                row.update(_row(logs))
                 row["delta_vs_sim"] = {
                     "distance_error_mean_cm": row["distance_error_cm"]["mean"] - sim["distance_error_cm"]["mean"],
                     "distance_error_max_cm": row["distance_error_cm"]["max"] - sim["distance_error_cm"]["max"],
@@ -98,10 +111,11 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+", default=["straight", "right_angle", "u_turn"])
     parser.add_argument("--modes", nargs="+", default=["bridge", "rmw_zenoh"], choices=["bridge", "rmw_zenoh"])
     parser.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=list(CONDITIONS))
+    parser.add_argument("--ppo", type=Path, metavar="RUN", help="a PPO run folder, driven inside its shield")
     parser.add_argument("--json", metavar="FILE", help="write the results as JSON")
     args = parser.parse_args()
     print(HEADER, flush=True)
-    out = run(args.scenarios, args.modes, args.conditions)
+    out = run(args.scenarios, args.modes, args.conditions, args.ppo)
     for name, sim in out["sim"].items():
         e = sim["distance_error_cm"]
         print(

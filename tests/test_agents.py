@@ -147,10 +147,7 @@ def test_evaluate_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 @pytest.mark.slow
 def test_shipped_policy_reaches_the_goal_inside_the_shield() -> None:
     policy = agents_evaluate.load_policy(PRETRAINED)
-    config = policy.config
-    logs = agents_evaluate.evaluate(
-        policy, ["right_angle"], True, agents_evaluate.load_config(config.env_config), episodes=2, progress=False
-    )
+    logs = agents_evaluate.evaluate(policy, ["right_angle"], True, policy.env_config, episodes=2, progress=False)
     assert all(log.success for log in logs), [log.termination for log in logs]
     assert max(np.max(np.abs(log.l_error)) for log in logs) < 0.05
 
