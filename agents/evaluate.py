@@ -52,7 +52,8 @@ from agents.config import TrainConfig, load_train_config
 from agents.envs import make_env
 from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
 from baselines.episode import EpisodeLog, distance_phi_stats, episode_log, rollout
-from baselines.video import Recording, check_video_path, write_video
+from baselines.outputs import write_outputs
+from baselines.video import Recording, check_video_path
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.factory import ENV_IDS, REAL_ID, LinkSource
@@ -276,17 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         result = {"model": str(args.model), **summarize(logs, shield)}
         text = json.dumps(result, indent=2)
-        if args.json:
-            out = Path(args.json)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(text + "\n")
-        if args.plot:
-            from baselines.plots import plot_episode
-
-            for i, log in enumerate(logs):
-                plot_episode(log, Path(args.plot) / (f"episode_{i:03d}" if len(logs) > 1 else ""))
-        if video is not None and recording is not None:
-            write_video(recording.frames, video, recording.fps)
+        write_outputs(text, logs, args.json, args.plot, video, recording)
     except (ConfigError, PlanningError, BackendError, OSError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -40,7 +40,6 @@ import json
 import sys
 from collections import Counter
 from collections.abc import Sequence
-from pathlib import Path as FilePath
 from typing import Any
 
 import gymnasium as gym
@@ -51,13 +50,14 @@ from tqdm import tqdm
 import trolley_env  # noqa: F401  (registers TrolleyQueue-v0)
 from baselines.episode import EpisodeLog, distance_phi_stats, episode_log, rollout
 from baselines.policy import ControllerConfig, ReferencePolicy, load_controller_config
-from baselines.video import Recording, check_video_path, write_video
+from baselines.outputs import write_outputs
+from baselines.video import Recording, check_video_path
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.factory import ENV_IDS, SIM_ID, LinkSource
 from trolley_env.factory import make_env as make_any_env
-from trolley_env.planning import Path, PlanningError
-from trolley_env.scenarios import MAX_QUEUE, Scenario
+from trolley_env.planning import PlanningError
+from trolley_env.scenarios import MAX_QUEUE
 
 FloatArray = NDArray[np.float64]
 
@@ -263,15 +263,6 @@ def evaluate(
         env.close()
 
 
-def _write_json(out: FilePath, text: str) -> None:
-    """Write ``text`` to ``out`` (parent folders created); ``OSError`` naming ``--json`` otherwise."""
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text + "\n")
-    except OSError as err:
-        raise OSError(f"--json {out}: cannot write: {err.strerror or err}") from None
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """The CLI; returns the exit status (0 ok, 2 bad input)."""
     parser = build_parser()
@@ -294,15 +285,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         result = summarize(logs)
         text = json.dumps(result, indent=2)
-        if args.json:
-            _write_json(FilePath(args.json), text)
-        if args.plot:
-            from baselines.plots import plot_episode
-
-            for i, log in enumerate(logs):
-                plot_episode(log, FilePath(args.plot) / (f"episode_{i:03d}" if len(logs) > 1 else ""))
-        if video is not None and recording is not None:  # both or neither
-            write_video(recording.frames, video, recording.fps)
+        write_outputs(text, logs, args.json, args.plot, video, recording)
     except (ConfigError, PlanningError, BackendError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
