@@ -4,8 +4,9 @@
 # * mode centralized, r_cbf [10, 1, 10, 1]: the decentralized split gives the follower a share of the
 #   leader's row, whose only follower term is v1 (through psi_dot); keeping that share changes v1 alone,
 #   undoes the DT-CLF's speed balance and pulls the queue apart. Measured with biased random actions on
-#   8-trolley random halls (30 episodes, benchmarks/bench_shield.py --stress): decentralized 30/30
-#   distance_break (even with r_cbf [10, 1, 10, 1]); centralized with r_cbf [10, 1, 10, 1]: 0 breaks.
+#   8-trolley random halls (30 episodes, benchmarks/bench_shield.py --only stress): decentralized 29/30
+#   distance breaks with the paper's r_cbf [1, 1, 1, 1], 30/30 with [10, 1, 10, 1]; centralized with
+#   r_cbf [10, 1, 10, 1]: 0 breaks.
 #   Speed corrections cost 10x yaw-rate corrections, so the CBF steers and leaves v to the DT-CLF.
 # * gamma 3 (the paper: 5): the wheels lag the command, so the plant overshoots the CBF's approach to
 #   the 50 deg bound; on the same stress test gamma 5 peaked at 59.8 deg (0.2 deg from the break),
