@@ -40,7 +40,7 @@ setup(
     ],
     extras_require={
         # PPO: install torch==2.13.0 (the CPU build) first, see README.
-        "rl": ["stable-baselines3>=2.3", "torch>=2.3"],
+        "rl": ["stable-baselines3>=2.3", "torch>=2.3", "tensorboard>=2.10"],
         # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped
         "real": ["eclipse-zenoh>=1.0", "rosbags>=0.10"],
         # evaluation sweeps on Ray (baselines.sweep); in "test" too
@@ -51,6 +51,7 @@ setup(
             "psutil>=5",
             "osqp>=0.6",
             "stable-baselines3>=2.3",
+            "tensorboard>=2.10",
             "ray[default]>=2.9",
             "eclipse-zenoh>=1.0",
             "rosbags>=0.10",
