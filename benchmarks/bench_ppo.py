@@ -66,14 +66,14 @@ def metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
 def run_row(name: str, run: Any, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
     """One table row: ``run`` is ``("ppo", folder, shield)`` or ``("reference",)``."""
     row: dict[str, Any] = {"policy": name}
+    policy = load_policy(run[1]) if run[0] == "ppo" else None  # once per row, not per scenario
+    controller, env_config = load_controller_config(), load_config(None)
     for label, items in sets.items():
         logs: list[EpisodeLog] = []
         for scenario, episodes in items:
-            if run[0] == "reference":
-                env_config = load_config(None)
-                logs += evaluate_reference(scenario, load_controller_config(), env_config, seed=seed, episodes=episodes)
+            if policy is None:
+                logs += evaluate_reference(scenario, controller, env_config, seed=seed, episodes=episodes)
             else:
-                policy = load_policy(run[1])
                 logs += evaluate_ppo(policy, [scenario], run[2], policy.env_config, episodes, seed)
         row[label] = metrics(logs)
     return row
