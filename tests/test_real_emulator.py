@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import trolley_env  # noqa: F401  (registers the envs)
-from trolley_env.real import wire
+from trolley_env.real import graph, wire
 from trolley_env.real.config import LinkConfig
 from tests.real_helpers import EmulatorProcess
 
@@ -36,6 +36,22 @@ def drive(env: gym.Env, steps: int) -> tuple[dict, int]:  # type: ignore[type-ar
     return info, steps
 
 
+def graph_nodes(endpoint: str, expected: int, timeout_s: float = 3.0) -> dict[str, list[str]]:
+    """The entity kinds per node name in rmw_zenoh's graph, seen by a fresh client on ``endpoint``."""
+    session = wire.open_session(endpoint, listen=False, timeout_s=2.0)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while len(keys := graph.graph_keys(session, 0)) != expected and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        session.close()
+    nodes: dict[str, list[str]] = {}
+    for key in keys:
+        parts = key.split("/")
+        nodes.setdefault(parts[8], []).append(parts[5])
+    return {name: sorted(kinds) for name, kinds in nodes.items()}
+
+
 @pytest.mark.parametrize("mode", ["bridge", "rmw_zenoh"])
 def test_episode_against_the_emulator(mode: str) -> None:
     with EmulatorProcess("--mode", mode, "--scenario", "straight") as emu:
@@ -43,6 +59,11 @@ def test_episode_against_the_emulator(mode: str) -> None:
         _, info = env.reset(seed=0)
         np.testing.assert_allclose(info["state"], [0.99, 0, 0, -0.99, 0, 0], atol=1e-6)  # the scenario's start
         start = info["state"].copy()
+        nodes = graph_nodes(emu.endpoint, 10 if mode == "rmw_zenoh" else 0)
+        if mode == "rmw_zenoh":  # both sides in rmw_zenoh's graph: the node, 2 publishers, 2 subscriptions each
+            assert nodes == {"robot_emulator": ["MP", "MP", "MS", "MS", "NN"], "trolley_env": ["MP", "MP", "MS", "MS", "NN"]}
+        else:
+            assert nodes == {}  # the bridge announces the topics to DDS itself
         info, steps = drive(env, 40)
         assert steps == 20 and "termination" not in info  # truncated at the 2 s limit, formation intact
         travelled = info["state"][[0, 3]] - start[[0, 3]]

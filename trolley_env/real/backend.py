@@ -35,6 +35,7 @@ from trolley_env.config import EnvConfig
 from trolley_env.planning import build_map
 from trolley_env.real import wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
+from trolley_env.real.graph import GraphTokens
 from trolley_env.scenarios import Scenario
 from trolley_env.velocity import PoseVelocityEstimator, state_from_chassis_poses
 
@@ -43,6 +44,8 @@ FloatArray = NDArray[np.float64]
 _POLL_S = 0.005
 #: samples a pose subscriber buffers between two reads (the oldest are dropped)
 _BUFFER = 64
+#: the env's ROS node name in rmw_zenoh's graph
+NODE_NAME = "trolley_env"
 
 
 @dataclass(frozen=True)
@@ -88,6 +91,11 @@ class RealBackend:
         self._subscribers = [
             self._session.declare_subscriber(key, zenoh.handlers.RingChannel(_BUFFER)) for key in self._pose_keys
         ]
+        self._graph = GraphTokens(self._session, link, NODE_NAME)  # rmw_zenoh: visible in `ros2 topic list`
+        for topic in link.cmd_vel_topics:
+            self._graph.publisher(topic, link.cmd_vel_type)
+        for topic in link.pose_topics:
+            self._graph.subscription(topic, POSE_TYPE)
         atexit.register(_close_at_exit, weakref.ref(self))
 
     # ------------------------------------------------------------------ receiving
@@ -284,6 +292,7 @@ class RealBackend:
         self.stop()
         session, self._session = self._session, None
         with contextlib.suppress(Exception):
+            self._graph.undeclare()
             for entity in [*self._subscribers, *self._publishers]:
                 entity.undeclare()
             session.close()

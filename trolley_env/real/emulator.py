@@ -44,9 +44,12 @@ from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.real import wire
 from trolley_env.real.config import MODES, POSE_TYPE, LinkConfig, load_link_config
+from trolley_env.real.graph import GraphTokens
 from trolley_env.scenarios import Scenario, load_scenario
 
 #: ``diff_drive_controller``'s default ``cmd_vel_timeout`` (s)
+#: the emulator's ROS node name in rmw_zenoh's graph
+NODE_NAME = "robot_emulator"
 CMD_TIMEOUT_S = 0.5
 
 
@@ -114,6 +117,11 @@ class Emulator:
             )
             for i, t in enumerate(link.cmd_vel_topics)
         ]
+        self._graph = GraphTokens(self._session, link, NODE_NAME)  # rmw_zenoh: the robots' side of the graph
+        for topic in link.pose_topics:
+            self._graph.publisher(topic, POSE_TYPE)
+        for topic in link.cmd_vel_topics:
+            self._graph.subscription(topic, link.cmd_vel_type)
 
     def _on_cmd(self, robot: int, sample: zenoh.Sample) -> None:
         """Zenoh callback: decode a robot's twist (chassis frame) into its travel-frame command."""

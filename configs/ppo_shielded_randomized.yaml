@@ -1,0 +1,36 @@
+# PPO trained inside the SafetyShield with the robust CBF, in the randomized world of configs/randomized.yaml,
+# on random airport halls (3-8 trolleys): python -m agents.train_ppo --config configs/ppo_shielded_randomized.yaml.
+# Everything else as configs/ppo_shielded.yaml. Fields and units: agents/config.py (TrainConfig).
+env_id: TrolleyQueue-v0
+scenarios: [random]            # built-in names, YAML files, random (3-8 trolleys) or random:N; one per reset
+curriculum: []                 # e.g. [{scenarios: [straight, right_angle], until_steps: 200000}, {scenarios: [random]}]
+env_config: configs/randomized.yaml   # the imperfect world of issue 8: physics, noise, latency, dead time, pose velocities
+shield:
+  enabled: true
+  penalty: 0.5                 # reward -= 0.5 * correction^2 (normalised units): lean on the shield less
+  config: {cbf: robust}        # the robust CBF (trolley_env/safety.py): the rows on the state predicted over the lag
+normalize:
+  observation: true
+  reward: false
+  clip_obs: 10.0
+eval:
+  every_steps: 100000
+  episodes: 30
+  seed: 10000000               # held-out eval halls: seeds 10,000,000.. (training: seed * 1000 + i)
+timesteps: 1000000
+n_envs: 4                      # SubprocVecEnv workers (2 cores here: 4 workers keep both busy)
+seed: 0
+checkpoint_every: 250000
+ppo:                           # flat stable-baselines3 PPO keyword arguments
+  n_steps: 512
+  batch_size: 256
+  n_epochs: 10
+  learning_rate: 3.0e-4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  policy_kwargs:
+    net_arch: [64, 64]
+    activation_fn: tanh
+    log_std_init: -1.0           # initial action std 0.37 (SB3 default 1.0: +-1 noise on every command)
