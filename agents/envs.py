@@ -18,22 +18,13 @@ import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.factory import LinkSource
 from trolley_env.factory import make_env as make_any_env
-from trolley_env.scenarios import RandomHalls, Scenario, load_scenario
+from trolley_env.scenarios import scenario_spec
 from trolley_env.wrappers import SafetyShield
 
 from agents.config import TrainConfig
 
 #: Keys of ``info`` that ``Monitor`` copies into the episode record (and so into SB3's ``ep_info_buffer``).
 MONITOR_KEYS = ("is_success",)
-
-
-def scenario_spec(name: str) -> Scenario | RandomHalls:
-    """``random`` (3-8 trolleys), ``random:N`` (N trolleys), a built-in name or a YAML path."""
-    if name == "random":
-        return RandomHalls()
-    if name.startswith("random:"):
-        return RandomHalls(int(name.split(":", 1)[1]))
-    return load_scenario(name)
 
 
 class ScenarioMix(gym.Wrapper[Any, Any, Any, Any]):

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from trolley_env.config import RANDOMIZATION_BOUNDS, ConfigError, EnvConfig, check_field, load_config, load_yaml_config
-from trolley_env.scenarios import RandomHalls, Scenario, load_scenario
+from trolley_env.scenarios import scenario_spec
 
 POLICY_KINDS = ("reference", "ppo")
 CBF_CHOICES = ("paper", "robust", "none")
@@ -147,18 +147,6 @@ def load_sweep_config(source: str | Path | dict[str, Any] | SweepConfig) -> Swee
         except ConfigError as err:
             raise ConfigError(f"conditions[{i}].env_config: {err}") from None
     return config
-
-
-def scenario_spec(name: str) -> Scenario | RandomHalls:
-    """``random`` (3-8 trolleys), ``random:N`` (N trolleys), a built-in name or a YAML path."""
-    if name == "random":
-        return RandomHalls()
-    if name.startswith("random:"):
-        count = name.split(":", 1)[1]
-        if not count.isdigit():
-            raise ConfigError(f"{name!r}: random:N needs a trolley count N")
-        return RandomHalls(int(count))
-    return load_scenario(name)
 
 
 class _Runner:

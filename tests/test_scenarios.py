@@ -15,10 +15,13 @@ from trolley_env.scenarios import (
     MIN_TROLLEYS,
     BoxObstacle,
     CylinderObstacle,
+    RandomHalls,
+    Scenario,
     builtin_names,
     load_scenario,
     random_hall,
     scenario_from_dict,
+    scenario_spec,
 )
 
 REPO = Path(__file__).resolve().parents[1]
@@ -113,3 +116,30 @@ def test_random_hall_is_seeded_and_varied() -> None:
                 assert math.dist(pose[:2], o.center) > reach + 2.0
     assert any(isinstance(o, BoxObstacle) for h in halls for o in h.map.obstacles)
     assert scenario_from_dict(halls[0].to_dict()) == halls[0]
+
+
+def test_scenario_spec_reads_every_way_a_cli_names_a_scenario() -> None:
+    assert scenario_spec("random") == RandomHalls()
+    assert scenario_spec("random:5") == RandomHalls(5)
+    assert scenario_spec("random", trolleys=4) == RandomHalls(4)
+    assert scenario_spec(RandomHalls(3), trolleys=6) == RandomHalls(6)
+    straight = scenario_spec("straight")
+    assert isinstance(straight, Scenario) and straight == load_scenario("straight")
+    assert scenario_spec("u_turn_mirror", trolleys=7) == load_scenario("u_turn").mirrored().with_trolleys(7)
+    with pytest.raises(ConfigError, match="random:N needs a trolley count"):
+        scenario_spec("random:five")
+    with pytest.raises(ConfigError, match="trolleys"):
+        scenario_spec("random:0")
+    with pytest.raises(ConfigError, match="unknown scenario 'nowhere'"):
+        scenario_spec("nowhere")
+
+
+def test_env_takes_random_n_halls() -> None:
+    import gymnasium as gym
+
+    import trolley_env  # noqa: F401  (registers the envs)
+
+    env = gym.make("TrolleyQueue-v0", scenario="random:4")
+    _, info = env.reset(seed=3)
+    assert info["scenario"].trolleys == 4
+    env.close()

@@ -21,7 +21,7 @@ from trolley_env.backends.base import Backend, BackendError, Measurement
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.planning import Path, PlanningError, plan
-from trolley_env.scenarios import RandomHalls, Scenario, load_scenario, random_hall
+from trolley_env.scenarios import RandomHalls, Scenario, random_hall, scenario_spec
 from trolley_env.tracking import PathErrors, PathProgress
 
 #: How many random halls ``scenario="random"`` draws before giving up on a plannable one.
@@ -134,8 +134,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``gym.make("TrolleyQueue-v0", scenario="u_turn", render_mode=None, config=None)``:
 
     * ``scenario``: a built-in name (``straight``, ``right_angle``, ``u_turn``, each also with
-      ``_mirror``), a YAML path, a :class:`Scenario`, or ``"random"`` for a new seeded airport hall
-      at every reset (``RandomHalls(trolleys=N)`` fixes the queue length).
+      ``_mirror``), a YAML path, a :class:`Scenario`, ``"random"`` for a new seeded airport hall
+      at every reset, or ``"random:N"`` (``RandomHalls(trolleys=N)``) for halls of N trolleys.
       ``reset(options={"scenario": ...})`` switches scenario.
     * ``render_mode``: ``None``, ``"rgb_array"`` (H x W x 3 uint8 frames) or ``"human"`` (PyBullet GUI).
     * ``config``: an :class:`~trolley_env.config.EnvConfig`, a mapping, or a YAML path.
@@ -156,7 +156,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.config = load_config(config)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.config.control_hz}
-        self._scenario: Scenario | RandomHalls = _scenario_spec(scenario)
+        self._scenario: Scenario | RandomHalls = scenario_spec(scenario)
         self._cached_plan: tuple[Scenario, Path] | None = None  # a fixed scenario plans once
         self._scale = np.array(self.config.limits.command_scale)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
@@ -203,7 +203,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
         if "scenario" in options:
-            self._scenario = _scenario_spec(options["scenario"])  # a bad one raises, leaving the env as it was
+            self._scenario = scenario_spec(options["scenario"])  # a bad one raises, leaving the env as it was
         start = time.perf_counter()
         scenario, path, planned = self._scenario_and_path()
         planner_ms = (time.perf_counter() - start) * 1e3 if planned else None
@@ -399,13 +399,6 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         ahead = progress.lookahead(pose, cfg.observation.lookahead_points, cfg.observation.lookahead_spacing)
         obs = np.concatenate([head, ahead.ravel()])
         return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
-
-
-def _scenario_spec(spec: str | FilePath | Scenario | RandomHalls) -> Scenario | RandomHalls:
-    """``"random"`` and :class:`RandomHalls` as random halls, anything else through :func:`load_scenario`."""
-    if isinstance(spec, RandomHalls):
-        return spec
-    return RandomHalls() if spec == "random" else load_scenario(spec)
 
 
 @dataclass(frozen=True)

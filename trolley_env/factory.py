@@ -14,7 +14,7 @@ import gymnasium as gym
 from trolley_env.config import EnvConfig
 from trolley_env.env import TrolleyQueueEnv
 from trolley_env.real.config import LinkConfig, load_link_config
-from trolley_env.scenarios import RandomHalls, Scenario, load_scenario
+from trolley_env.scenarios import RandomHalls, Scenario, scenario_spec
 
 SIM_ID = "TrolleyQueue-v0"
 REAL_ID = "TrolleyQueueReal-v0"
@@ -68,15 +68,7 @@ def make_env(
     """
     if env_id not in ENV_IDS:
         raise ValueError(f"unknown env id {env_id!r}; one of {list(ENV_IDS)}")
-    spec: Scenario | RandomHalls
-    if isinstance(scenario, RandomHalls):
-        spec = scenario
-    elif scenario == "random":
-        spec = RandomHalls(trolleys)
-    else:
-        spec = load_scenario(scenario)
-        if trolleys is not None:
-            spec = spec.with_trolleys(trolleys)
+    spec = scenario_spec(scenario, trolleys)
     if env_id == SIM_ID:
         if link is not None:
             raise ValueError(f"link is for {REAL_ID} only, not {SIM_ID}")

@@ -254,6 +254,30 @@ def load_scenario(spec: str | Path | Scenario | dict[str, Any]) -> Scenario:
     return scenario.mirrored() if mirror else scenario
 
 
+ScenarioSpec = Union[str, Path, Scenario, "RandomHalls", dict[str, Any]]
+
+
+def scenario_spec(spec: ScenarioSpec, trolleys: int | None = None) -> Scenario | RandomHalls:
+    """What an env's ``scenario`` argument names, in every CLI and config of the project:
+
+    ``"random"`` (random halls, 3-8 trolleys), ``"random:N"`` (random halls of N trolleys), a
+    :class:`RandomHalls`, or anything :func:`load_scenario` takes (a built-in name, ``NAME_mirror``, a
+    YAML path, a :class:`Scenario` or a mapping). ``trolleys`` overrides the queue length (None: keep).
+
+    Raises:
+        ConfigError: an unknown name, a bad file, or a bad trolley count, naming it.
+    """
+    if isinstance(spec, RandomHalls):
+        return spec if trolleys is None else RandomHalls(trolleys)
+    if isinstance(spec, str) and (spec == "random" or spec.startswith("random:")):
+        count = spec.partition(":")[2]
+        if spec != "random" and not count.isdigit():
+            raise ConfigError(f"scenario {spec!r}: random:N needs a trolley count N")
+        return RandomHalls(trolleys if trolleys is not None else (int(count) if count else None))
+    scenario = load_scenario(spec)
+    return scenario if trolleys is None else scenario.with_trolleys(trolleys)
+
+
 def random_hall(
     rng: np.random.Generator,
     trolleys: int | None = None,
