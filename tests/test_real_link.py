@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
+import trolley_env.env
 from trolley_env import model
 from trolley_env.backends.base import BackendError
 from trolley_env.backends.pybullet_sim import PyBulletBackend
@@ -172,10 +173,14 @@ def test_reset_with_a_broken_formation_says_what_is_off(state: np.ndarray, messa
         fake.close()
 
 
-def test_reset_plans_from_the_measured_pose(robots: FakeRobots) -> None:
+def test_reset_plans_from_the_measured_pose(robots: FakeRobots, monkeypatch: pytest.MonkeyPatch) -> None:
     robots.state = model.state_from_pose([0.3, -0.2, math.radians(5.0)], L_REF)
+    starts: list[tuple[float, float, float]] = []
+    real_plan = trolley_env.env.plan
+    monkeypatch.setattr(trolley_env.env, "plan", lambda sc, cfg: starts.append(sc.start) or real_plan(sc, cfg))
     env = make(robots)
     _, info = env.reset(seed=0)
+    assert starts == [pytest.approx((0.3, -0.2, math.radians(5.0)), abs=1e-6)]  # once, from the measured pose
     np.testing.assert_allclose(info["path"].poses[0], [0.3, -0.2, math.radians(5.0)], atol=1e-6)
     np.testing.assert_allclose(info["state"], robots.state, atol=1e-9)
     assert info["scenario"].goal == pytest.approx((12.0, 0.0, 0.0)) or info["scenario"].goal[0] > 1.0

@@ -205,11 +205,15 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if "scenario" in options:
             self._scenario = scenario_spec(options["scenario"])  # a bad one raises, leaving the env as it was
         start = time.perf_counter()
-        scenario, path, planned = self._scenario_and_path()
+        can_place = getattr(self._backend, "can_place", True)
+        if can_place or not isinstance(self._scenario, Scenario):
+            scenario, path, planned = self._scenario_and_path()
+        else:  # planned below, from where the robots are
+            scenario, planned = self._scenario, False
         planner_ms = (time.perf_counter() - start) * 1e3 if planned else None
         self._l_ref = model.reference_distance(scenario.trolleys)
         self._measurement = self._backend.reset(scenario, self._start_state(scenario))
-        if not getattr(self._backend, "can_place", True):  # the robots are where they are: plan from there
+        if not can_place:  # the robots are where they are: plan from there
             start = time.perf_counter()
             measured = model.system_pose(self._measurement.state)
             scenario = dataclasses.replace(scenario, start=(float(measured[0]), float(measured[1]), float(measured[2])))
