@@ -84,9 +84,9 @@ class LoadedPolicy:
         return np.asarray(action, dtype=np.float32)
 
 
-def with_robust_cbf(config: TrainConfig) -> TrainConfig:
-    """``config`` with its shield's CBF set to the robust variant (``cbf: robust``, other fields kept)."""
-    shield = dataclasses.replace(config.shield, config={**config.shield.config, "cbf": "robust"})
+def with_shield_cbf(config: TrainConfig, variant: str = "robust") -> TrainConfig:
+    """``config`` with its shield's CBF set to ``variant`` (``paper`` or ``robust``), other fields kept."""
+    shield = dataclasses.replace(config.shield, config={**config.shield.config, "cbf": variant})
     return dataclasses.replace(config, shield=shield)
 
 
@@ -263,7 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         policy = load_policy(args.model)
         if args.robust_cbf:
-            policy = dataclasses.replace(policy, config=with_robust_cbf(policy.config))
+            policy = dataclasses.replace(policy, config=with_shield_cbf(policy.config))
         env_config = load_config(args.env_config) if args.env_config else policy.env_config
         shield = policy.config.shield.enabled or args.robust_cbf if args.shield is None else args.shield
         scenarios = [args.scenario] if args.scenario else list(policy.config.all_scenarios)

@@ -65,7 +65,7 @@ class PolicySpec:
 
     name: str  #: its name in rows and plots
     kind: str = "reference"  #: 'reference' (MPC -> DT-CLF -> CBF) or 'ppo' (a run folder)
-    cbf: str = "paper"  #: reference: 'paper', 'robust' or 'none'; ppo: the shield's CBF ('none' = no shield)
+    cbf: str = "paper"  #: 'paper', 'robust' or 'none' (ppo: the shield's CBF, whatever the run trained with; none: no shield)
     clf: bool = True  #: reference: run the DT-CLF stage
     centralized: bool = False  #: reference: the centralized CBF-QP (eq. 27)
     controller: str | None = None  #: reference: controller YAML (None: configs/controller.yaml)
@@ -169,11 +169,11 @@ class _Runner:
             self.policy: Any = ReferencePolicy(controller, self.env_config)
         else:
             from agents.envs import make_env
-            from agents.evaluate import load_policy, with_robust_cbf
+            from agents.evaluate import load_policy, with_shield_cbf
 
             loaded = load_policy(policy.run)  # type: ignore[arg-type]
-            if policy.cbf == "robust":
-                loaded = dataclasses.replace(loaded, config=with_robust_cbf(loaded.config))
+            if policy.cbf != "none":  # the shield's CBF as the grid says, whatever the run was trained with
+                loaded = dataclasses.replace(loaded, config=with_shield_cbf(loaded.config, policy.cbf))
             self.env = make_env(loaded.config, [scenario], policy.shield and policy.cbf != "none", self.env_config)
             self.policy = loaded
 
