@@ -44,7 +44,7 @@ from baselines.mpc import MpcConfig, MpcResult, MpcTracker
 from trolley_env import model
 from trolley_env.config import EnvConfig, load_yaml_config
 from trolley_env.planning import Path, plan_with_stats
-from trolley_env.safety import SafetyConfig, SafetyReport, certify
+from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
 
 FloatArray = NDArray[np.float64]
 
@@ -229,7 +229,7 @@ class ReferencePolicy:
         self.records = []
         self.counts = Counter()
         self._hint = None
-        self._previous: FloatArray | None = None  # the last command sent: the robust CBF's pending one
+        self._pipeline = CommandPipeline(self.config.safety)  # the commands sent: the robust filter's prediction
 
     def act(self, obs: Any, info: Mapping[str, Any]) -> NDArray[np.float32]:
         """The normalised action ``(4,)`` float32 in ``[-1, 1]`` for the measured ``info["state"]``.
@@ -249,10 +249,10 @@ class ReferencePolicy:
             return self._stop(start, np.full(6, np.nan), "state")
         result = self._solve_mpc(state)
         try:
-            u_safe, report = certify(state, result.u0, self.l_ref, self.config.safety, self._previous)
+            u_safe, report = certify(state, result.u0, self.l_ref, self.config.safety, self._pipeline.commands)
         except ValueError:
             return self._stop(start, state, "filter", result)
-        self._previous = u_safe
+        self._pipeline.push(u_safe)
         self._count(result, report)
         self._record(start, state, result, report)
         return self._normalised(u_safe)
@@ -284,6 +284,7 @@ class ReferencePolicy:
         """Record and return a stop command (a fault other than a solver failure)."""
         self.counts["stop_fallback"] += 1
         zeros = np.zeros(4)
+        self._pipeline.push(zeros)
         nan = math.nan
         self.records.append(
             StepRecord(

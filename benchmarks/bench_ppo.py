@@ -9,12 +9,18 @@ random halls (3-8 trolleys). Every policy drives the same episodes: seeds ``--se
 rate and its CBF share, mean and max ``|L - L_ref|`` (cm), max ``|phi|`` (deg) and mean time to goal (s).
 
     python benchmarks/bench_ppo.py --shielded agents/pretrained/ppo_shielded --unshielded runs/ppo_seed0
-        [--halls 100] [--builtin-episodes 10] [--seed 1000000] [--only TEXT ...] [--json FILE]
+        [--randomized agents/pretrained/ppo_shielded_randomized] [--halls 100] [--builtin-episodes 10]
+        [--seed 1000000] [--only TEXT ...] [--json FILE]
+
+Every row runs at nominal physics: a run's own env config (reward, observation) with its
+``randomization`` section switched off, so a run trained under ``configs/randomized.yaml``
+(``--randomized``) is compared on the same world as the others.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections import Counter
 from collections.abc import Sequence
@@ -30,7 +36,7 @@ from agents.evaluate import evaluate as evaluate_ppo
 from baselines.episode import EpisodeLog, distance_phi_stats
 from baselines.evaluate import evaluate as evaluate_reference
 from baselines.policy import load_controller_config
-from trolley_env.config import load_config
+from trolley_env.config import EnvConfig, load_config
 from trolley_env.scenarios import builtin_names
 
 
@@ -63,6 +69,11 @@ def metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     }
 
 
+def nominal(config: EnvConfig) -> EnvConfig:
+    """``config`` with its randomization off (the nominal world; everything else kept)."""
+    return dataclasses.replace(config, randomization=dataclasses.replace(config.randomization, enabled=False))
+
+
 def run_row(name: str, run: Any, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
     """One table row: ``run`` is ``("ppo", folder, shield)`` or ``("reference",)``."""
     row: dict[str, Any] = {"policy": name}
@@ -74,7 +85,7 @@ def run_row(name: str, run: Any, sets: dict[str, list[tuple[str, int]]], seed: i
             if policy is None:
                 logs += evaluate_reference(scenario, controller, env_config, seed=seed, episodes=episodes)
             else:
-                logs += evaluate_ppo(policy, [scenario], run[2], policy.env_config, episodes, seed)
+                logs += evaluate_ppo(policy, [scenario], run[2], nominal(policy.env_config), episodes, seed)
         row[label] = metrics(logs)
     return row
 
@@ -83,6 +94,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--shielded", type=Path, required=True, help="run folder of PPO trained inside the shield")
     parser.add_argument("--unshielded", type=Path, required=True, help="run folder of PPO trained without it")
+    parser.add_argument("--randomized", type=Path, help="run folder of PPO trained in the shield under randomization")
     parser.add_argument("--halls", type=int, default=100)
     parser.add_argument("--builtin-episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
@@ -96,9 +108,12 @@ def main() -> None:
         "PPO trained in shield, no shield": ("ppo", args.shielded, False),
         "reference stack (MPC + DT-CLF + CBF)": ("reference",),
     }
+    if args.randomized is not None:
+        runs["PPO trained in shield, randomized, in shield"] = ("ppo", args.randomized, True)
+        runs["PPO trained in shield, randomized, no shield"] = ("ppo", args.randomized, False)
     sets = scenario_sets(args.builtin_episodes, args.halls)
     rows = [run_row(name, run, sets, args.seed) for name, run in runs.items() if not args.only or any(o in name for o in args.only)]
-    print(f"{'policy':<40} {'set':<13} {'success':>8} {'breaks':>6} {'coll.':>5} {'t/o':>4} {'interv.':>7} "
+    print(f"{'policy':<48} {'set':<13} {'success':>8} {'breaks':>6} {'coll.':>5} {'t/o':>4} {'interv.':>7} "
           f"{'CBF':>5} {'|dL| cm mean/max':>16} {'max phi':>7} {'t goal s':>8}")
     for row in rows:
         for label in sets:
@@ -108,12 +123,12 @@ def main() -> None:
             t_goal = "-" if m["time_to_goal_s"] is None else f"{m['time_to_goal_s']:.1f}"
             d = m["distance_error_cm"]
             print(
-                f"{row['policy']:<40} {label:<13} {m['success_rate']:>8.0%} {m['breaks']:>6} {m['collisions']:>5} "
+                f"{row['policy']:<48} {label:<13} {m['success_rate']:>8.0%} {m['breaks']:>6} {m['collisions']:>5} "
                 f"{m['timeouts']:>4} {interv:>7} {cbf:>5} {d['mean']:>7.2f} / {d['max']:<6.2f} {m['phi_max_deg']:>7.1f} {t_goal:>8}"
             )
     if args.json:
         out = {"machine": machine_info(), "seed": args.seed, "shielded": str(args.shielded),
-               "unshielded": str(args.unshielded), "rows": rows}
+               "unshielded": str(args.unshielded), "randomized": str(args.randomized), "rows": rows}
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
 
 

@@ -35,8 +35,9 @@ safety:
   enable_clf: true                # --no-clf
   enable_cbf: true                # --no-cbf
   # CBF variant (trolley_env/safety.py, module docstring): paper, or robust (--robust-cbf): the same rows
-  # on the state predicted actuator_tau_s + dead_time_s + dt / 2 ahead with the last command.
+  # on the state predicted actuator_tau_s + dead_time_s + dt / 2 ahead with the commands still in the pipeline.
   cbf: paper
+  clf: paper                      # DT-CLF variant: paper, or robust (the condition at the same predicted state)
   actuator_tau_s: 0.11            # yaw-rate time constant measured on the PyBullet robots (s)
   dead_time_s: 0.0                # command dead time + pose latency (s): 0 in the nominal sim
   robust_margin_deg: 1.0          # tightening of phi_max for what the prediction misses (deg)

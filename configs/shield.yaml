@@ -25,6 +25,7 @@ tolerance: 1.0e-9
 # CBF variant (trolley_env/safety.py): paper (the filter above on the measured state) or robust (the same
 # rows on the state predicted over the actuators' lag and the link's dead time; --robust-cbf).
 cbf: paper
+clf: paper                        # DT-CLF variant: paper or robust (the condition at the same predicted state)
 actuator_tau_s: 0.11              # measured yaw-rate time constant of the PyBullet robots (s)
 dead_time_s: 0.0                  # command dead time + pose latency (s): 0 in the nominal sim
 robust_margin_deg: 1.0            # tightening of phi_max for what the first-order prediction misses (deg)

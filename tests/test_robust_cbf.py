@@ -13,32 +13,15 @@ from baselines.policy import load_controller_config
 from trolley_env import model
 from trolley_env.config import ConfigError, from_dict
 from trolley_env.safety import SafetyConfig, certify
+from tests.lagged_plant import DEAD, TAU, simulate
 
-TAU, DEAD = 0.11, 0.05  # the PyBullet robots' measured yaw-rate lag (s), a link's dead time (s)
 
 
 def lagged_plant_max_phi(
     config: SafetyConfig, u_nominal: tuple[float, ...], tau: float = TAU, dead: float = DEAD
 ) -> float:
-    """Largest |phi| (deg) when the filter drives a kinematic plant whose velocities follow the command
-    through a dead time ``dead`` (s) and a first-order lag ``tau`` (s), integrated at 200 Hz for 6 s."""
-    l_ref = model.reference_distance(5)
-    x = model.state_from_pose(np.array([0.0, 0.0, 0.0]), l_ref)
-    velocity, active, pending = np.zeros(4), np.zeros(4), []
-    sub, t, previous, worst = 20, 0.0, None, 0.0
-    h = config.dt / sub
-    for _ in range(60):
-        u, _ = certify(x, np.array(u_nominal), l_ref, config, u_previous=previous)
-        previous = u
-        pending.append((t + dead, u))
-        for _ in range(sub):
-            while pending and pending[0][0] <= t + 1e-12:
-                active = pending.pop(0)[1]
-            velocity = velocity + (active - velocity) * (1.0 - math.exp(-h / tau))
-            x = model.step(x, velocity, h)
-            t += h
-            worst = max(worst, float(np.max(np.abs(model.steering_angles(x)))))
-    return math.degrees(worst)
+    """Largest |phi| (deg) when the filter drives the lagged plant with a constant ``u_nominal`` for 6 s."""
+    return simulate(config, lambda _: u_nominal, tau, dead).max_phi_deg
 
 
 @pytest.mark.parametrize("mode", ["decentralized", "centralized"])
@@ -107,10 +90,10 @@ def test_agents_robust_cbf_reaches_the_shield() -> None:
 
     import trolley_env  # noqa: F401  (registers the envs)
     from agents.config import TrainConfig
-    from agents.evaluate import with_robust_cbf
+    from agents.evaluate import with_shield_cbf
     from trolley_env.wrappers import SafetyShield
 
-    config = with_robust_cbf(TrainConfig())
+    config = with_shield_cbf(TrainConfig())
     assert config.shield.config["cbf"] == "robust"
     env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight"), config=config.shield.config)
     env.reset(seed=0)

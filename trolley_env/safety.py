@@ -46,14 +46,34 @@ With ``nu_0 = u_prev`` (the velocities had caught up; the filter has no velocity
 paper's condition where the new command really starts to act: at the state predicted ``T`` ahead with the
 command still in the pipeline,
 
-    x_hat = step(x, u_prev, T),   T = actuator_tau_s + dead_time_s + dt / 2,
+    x_hat = x advanced T under the commands in the pipeline,   T = actuator_tau_s + dead_time_s + dt / 2,
     A(x_hat) u <= gamma h(x_hat; phi_max - robust_margin_deg),
 
 the same linear rows, so the same centralized or decentralized QPs solve it. ``T = 0`` is the paper's
 filter. ``dead_time_s`` should hold the link's dead time plus its measurement latency (both delay the
-loop). The prediction is first order (frozen geometry, Euler over ``T``); ``robust_margin_deg`` absorbs
-what is left (pose noise, the PI overshoot). ``u_prev`` is the command sent last step (``certify``'s
-``u_previous``; None: at rest).
+loop). Under the pure delay ``T`` the velocities over the next ``T`` are the commands sent over the last
+``T``: the newest for the last ``dt`` of it, the one before for the ``dt`` before, the oldest known for
+the rest (:func:`predict_pipeline`; ``certify``'s ``u_previous``, the last commands sent, oldest first,
+kept by a :class:`CommandPipeline`; a single command fills all of ``T``; None: at rest). For ``T > dt``
+the older commands matter: a prediction with the newest alone mistakes a bang-bang sequence's next
+``T`` and drives the robust DT-CLF below into a 3 cm oscillation (tested). Each piece is an Euler step (frozen
+geometry); ``robust_margin_deg`` absorbs what is left (pose noise, the PI overshoot).
+
+Robust DT-CLF (``clf='robust'``)
+--------------------------------
+The same delay breaks the DT-CLF: the distance error integrates the speed difference, so a command meets
+the plant ``T`` late, when the commands still in the pipeline have already moved ``e``. Under 40 ms pose
+latency and 45 ms dead time the paper's condition on the measured ``e_k`` lets a policy's bang-bang speeds
+through that overshoot from -3 cm to +5 cm in three steps (a ``distance_break``: the error oscillates
+with a growing amplitude, the classic delay instability). The robust variant applies the condition where
+the command acts, on the same prediction as the robust CBF::
+
+    e_hat = e(x_hat),   |e(step(x_hat, u, dt))| <= sqrt(1 - c) |e_hat|.
+
+The same exact quadratic band, on ``x_hat``. The pure delay is an approximation of the lag, so the robust
+DT-CLF is not exact either: on a kinematic plant with the measured lag and 80 ms dead time driven by a
+bang-bang policy (``tests/test_robust_clf.py``), the paper's DT-CLF drifts into a growing oscillation
+(8 cm in 20 s, and 5-9 cm with 2 mm pose noise), the robust one keeps a bounded one (at most 2 cm).
 """
 
 from __future__ import annotations
@@ -61,6 +81,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -81,6 +102,7 @@ FloatArray = NDArray[np.float64]
 MODES = ("decentralized", "centralized")
 SPLIT_FALLBACKS = ("centralized", "least_violating")
 CBF_VARIANTS = ("paper", "robust")
+CLF_VARIANTS = ("paper", "robust")
 #: PyBullet's measured yaw-rate time constant (s): the default actuator lag of the robust CBF
 MEASURED_ACTUATOR_TAU_S = 0.11
 
@@ -119,10 +141,13 @@ class SafetyConfig:
     #: robust CBF: tightening of phi_max (deg) for what the first-order prediction misses (the lag of the
     #: velocities behind the last command, pose noise); on the lagged model (tests) 0 leaves up to 0.5 deg
     robust_margin_deg: float = 1.0
+    #: 'paper' (the DT-CLF on the measured state) or 'robust' (on the state predicted like the robust CBF's)
+    clf: str = "paper"
 
     def __post_init__(self) -> None:
         check_positive(self, "c", "gamma", "phi_max_deg", "dt", "v_max", "w_max", "tolerance")
         check_field(self.cbf in CBF_VARIANTS, "cbf", f"must be one of {', '.join(CBF_VARIANTS)}, got {self.cbf!r}")
+        check_field(self.clf in CLF_VARIANTS, "clf", f"must be one of {', '.join(CLF_VARIANTS)}, got {self.clf!r}")
         check_non_negative(self, "actuator_tau_s", "dead_time_s", "robust_margin_deg")
         check_field(
             self.robust_margin_deg < self.phi_max_deg,
@@ -154,9 +179,25 @@ class SafetyConfig:
         return math.radians(self.phi_max_deg)
 
     @cached_property
+    def delay(self) -> float:
+        """``T = tau + d + dt / 2`` (s): how late a command acts on the plant (module docstring)."""
+        return self.actuator_tau_s + self.dead_time_s + 0.5 * self.dt
+
+    @cached_property
+    def pipeline_length(self) -> int:
+        """How many of the last commands the robust prediction needs: ``ceil(T / dt)`` (0 if neither stage is robust)."""
+        horizon = max(self.prediction_horizon, self.clf_horizon)
+        return math.ceil(horizon / self.dt - 1e-9) if horizon > 0 else 0
+
+    @cached_property
     def prediction_horizon(self) -> float:
-        """How far ahead (s) the CBF evaluates its condition: 0 for the paper's, ``tau + d + dt / 2`` robust."""
-        return self.actuator_tau_s + self.dead_time_s + 0.5 * self.dt if self.cbf == "robust" else 0.0
+        """How far ahead (s) the CBF evaluates its condition: 0 for the paper's, :attr:`delay` robust."""
+        return self.delay if self.cbf == "robust" else 0.0
+
+    @cached_property
+    def clf_horizon(self) -> float:
+        """How far ahead (s) the DT-CLF evaluates its condition: 0 for the paper's, :attr:`delay` robust."""
+        return self.delay if self.clf == "robust" else 0.0
 
     @cached_property
     def cbf_phi_max(self) -> float:
@@ -205,7 +246,7 @@ class SafetyReport:
     u_safe: FloatArray  #: after the CBF stage: the output
     mode: str  #: the CBF mode used
     clipped: bool  #: the nominal command was outside the bounds and was clipped
-    distance_error: float  #: e_k = L^2 - L_ref^2 now (m^2)
+    distance_error: float  #: e_k = L^2 - L_ref^2 now (m^2); the robust DT-CLF: at its predicted state
     barrier: tuple[float, float]  #: h_i now (rad^2); the robust CBF: at its predicted state
     clf_residual: float  #: V(e_{k+1}) - (1 - c) V(e_k) for u_safe (m^4)
     cbf_residuals: tuple[float, float]  #: A_i u_safe - gamma h_i (rad^2/s), where the CBF evaluates them
@@ -260,6 +301,44 @@ class SafetyReport:
 def _relative_position(vec: Sequence[float]) -> tuple[float, float]:
     """``D vec`` of paper eq. 11: leader minus follower position components of a state-shaped vector."""
     return vec[0] - vec[3], vec[1] - vec[4]
+
+
+def predict_pipeline(state: FloatArray, pending: FloatArray, horizon: float, dt: float) -> FloatArray:
+    """The state ``horizon`` (s) ahead when the velocities replay ``pending`` (m, 4), oldest first, each for
+    ``dt`` (s), the newest last and the oldest also for whatever of ``horizon`` is left (module docstring)."""
+    spans: list[tuple[FloatArray, float]] = []
+    remaining = horizon
+    for i in range(len(pending) - 1, -1, -1):
+        if remaining <= 0.0:
+            break
+        span = remaining if i == 0 else min(dt, remaining)
+        spans.append((pending[i], span))
+        remaining -= span
+    x = state
+    for u, span in reversed(spans):
+        x = model.step(x, u, span)
+    return x
+
+
+class CommandPipeline:
+    """The last commands sent, oldest first: what the robust filter's prediction replays (``certify``'s
+    ``u_previous``). :meth:`push` every command sent, :meth:`clear` at every reset."""
+
+    def __init__(self, config: SafetyConfig) -> None:
+        self._commands: deque[FloatArray] = deque(maxlen=max(config.pipeline_length, 1))
+
+    def push(self, u: ArrayLike) -> None:
+        """Record the command ``[v0, w0, v1, w1]`` (4,) sent this step."""
+        self._commands.append(np.array(u, dtype=float))
+
+    def clear(self) -> None:
+        """Forget every command (the system is at rest)."""
+        self._commands.clear()
+
+    @property
+    def commands(self) -> FloatArray | None:
+        """``(m, 4)``, oldest first, or None before the first command."""
+        return np.array(self._commands) if self._commands else None
 
 
 def clf_quadratic(state: ArrayLike, l_ref: float, dt: float) -> Quadratic2:
@@ -373,8 +452,9 @@ def certify(
             Entries outside the bounds are clipped (and ``report.clipped`` set).
         l_ref: reference inter-robot distance (m), e.g. :func:`trolley_env.model.reference_distance`.
         config: filter parameters; defaults to ``SafetyConfig()``.
-        u_previous: ``[v0, w0, v1, w1]`` (4,) sent the step before, still acting in the actuators; only the
-            robust CBF uses it (its prediction, module docstring); None: the system is at rest.
+        u_previous: the commands ``[v0, w0, v1, w1]`` still in the pipeline: the last one sent ``(4,)`` or the
+            last ``m`` ``(m, 4)``, oldest first (:class:`CommandPipeline`); only the robust CBF and DT-CLF use
+            them (their prediction, module docstring); None: the system is at rest.
 
     Returns:
         ``(u_safe, report)``: ``u_safe`` shape ``(4,)``, always finite and within the bounds; a command that
@@ -399,8 +479,14 @@ def certify(
     nominal = u_nom.tolist()
     target = [min(max(v, lo), hi) for v, lo, hi in zip(nominal, lower, upper)]
 
+    pending = np.clip(_pending_commands(u_previous), lower, upper)
+
+    def predicted(horizon: float) -> FloatArray:
+        """The state ``horizon`` (s) ahead under the commands in the pipeline (0: the state)."""
+        return predict_pipeline(x, pending, horizon, cfg.dt) if horizon > 0 else x
+
     t_clf = time.perf_counter()
-    quad = clf_quadratic(x, l_ref, cfg.dt)
+    quad = clf_quadratic(predicted(cfg.clf_horizon), l_ref, cfg.dt)
     e_now = quad.k
     if e_now + l_ref * l_ref < 1e-12:  # L^2 = e + L_ref^2
         raise ValueError(f"state has both robots at one point (L = 0), the queue direction is undefined: {x}")
@@ -420,10 +506,7 @@ def certify(
         clf_feasible, clf_relaxation = sol.feasible, sol.relaxation
 
     t_cbf = time.perf_counter()
-    x_cbf = x
-    if cfg.prediction_horizon > 0:  # the robust CBF: where the new command starts to act
-        pending = np.zeros(4) if u_previous is None else model.finite_vector(u_previous, 4, "u_previous")
-        x_cbf = model.step(x, np.clip(pending, lower, upper), cfg.prediction_horizon)
+    x_cbf = predicted(cfg.prediction_horizon)  # the robust CBF: where the new command starts to act
     rows = model.cbf_rows(x_cbf).tolist()
     barrier = model.barrier(x_cbf, cfg.cbf_phi_max).tolist()
     rhs = [cfg.gamma * h for h in barrier]
@@ -459,3 +542,15 @@ def certify(
         tolerance=tol,
     )
     return u_safe_arr, report
+
+
+def _pending_commands(u_previous: ArrayLike | None) -> FloatArray:
+    """``u_previous`` as ``(m, 4)`` finite commands (None: one zero command, at rest)."""
+    if u_previous is None:
+        return np.zeros((1, 4))
+    pending = np.asarray(u_previous, dtype=float)
+    if pending.ndim == 1:
+        return model.finite_vector(pending, 4, "u_previous")[None, :]
+    if pending.ndim != 2 or pending.shape[1] != 4 or len(pending) == 0 or not np.all(np.isfinite(pending)):
+        raise ValueError(f"u_previous must be (4,) or (m, 4) finite commands, got shape {pending.shape}")
+    return pending

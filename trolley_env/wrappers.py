@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from trolley_env import model
 from trolley_env.config import ConfigError, from_dict, read_yaml
 from trolley_env.env import Command
-from trolley_env.safety import SafetyConfig, SafetyReport, certify
+from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
 
 ShieldConfigSource = SafetyConfig | Mapping[str, Any] | str | FilePath | None
 
@@ -127,6 +127,7 @@ class SafetyShield(
         self._correction_sum = 0.0
         #: The last step's :class:`~trolley_env.safety.SafetyReport` (None before the first step).
         self.last_report: SafetyReport | None = None
+        self._pipeline = CommandPipeline(self.safety_config)  # the commands sent, for the robust filter
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -137,6 +138,7 @@ class SafetyShield(
         self._steps = self._interventions = self._cbf_interventions = 0
         self._correction_sum = 0.0
         self.last_report = None
+        self._pipeline.clear()
         info["shield"] = {"config": dataclasses.asdict(self.safety_config), "penalty": self.penalty}
         return obs, info
 
@@ -151,8 +153,7 @@ class SafetyShield(
             raise RuntimeError("call reset() before step()")
         a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
         u_nominal = np.clip(a, -1.0, 1.0) * self._scale
-        previous = None if self.last_report is None else self.last_report.u_safe  # for the robust CBF
-        u_safe, report = certify(self._state, u_nominal, self._l_ref, self.safety_config, previous)
+        u_safe, report = certify(self._state, u_nominal, self._l_ref, self.safety_config, self._pipeline.commands)
         return u_nominal, u_safe, report
 
     def step(
@@ -160,6 +161,7 @@ class SafetyShield(
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         u_nominal, u_safe, report = self.certify(action)
         obs, reward, terminated, truncated, info = self.env.step(Command(u_safe))
+        self._pipeline.push(info.get("command", u_safe))  # what the env applied (clamped to its limits)
         self._take_state(info)
         self.last_report = report
         correction = float(np.linalg.norm((u_safe - u_nominal) / self._scale))

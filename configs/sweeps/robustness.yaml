@@ -1,7 +1,8 @@
 # The robustness table of the README (issue 8): the reference stack with the paper's CBF, the robust CBF
-# and no CBF, and the shielded PPO run, at nominal and randomized physics, on random halls.
-# 4 policies x 1 scenario x 2 conditions x 1000 seeds = 8000 episodes (~3 s each: ~3.5 h on 2 cores;
-# on a cluster: --address auto). Rerun:
+# and no CBF, the shielded PPO run trained at nominal physics (paper-form CBF in its shield) and the one
+# trained under configs/randomized.yaml (robust CBF in its shield), at nominal and randomized physics, on
+# random halls. 5 policies x 1 scenario x 2 conditions x 1000 seeds = 10000 episodes (~0.5 s of 2 cores
+# each here: ~45 min on 2 local workers; on a cluster: --address auto). Rerun:
 #   python -m baselines.sweep --config configs/sweeps/robustness.yaml --out sweeps/robustness [--resume]
 name: robustness
 policies:
@@ -9,6 +10,7 @@ policies:
   - {name: reference_robust_cbf, kind: reference, cbf: robust}
   - {name: reference_no_cbf, kind: reference, cbf: none}
   - {name: ppo_shielded, kind: ppo, run: agents/pretrained/ppo_shielded, shield: true}
+  - {name: ppo_shielded_randomized, kind: ppo, run: agents/pretrained/ppo_shielded_randomized, shield: true, cbf: robust}
 scenarios: [random]
 conditions:
   - {name: nominal}
