@@ -6,8 +6,9 @@
 
 ``--model`` is a run folder of :mod:`agents.train_ppo` (``model.zip``, ``vecnormalize.pkl``,
 ``config.yaml``, ``env_config.yaml``) or a ``.zip`` (its folder's files are used when present). The
-env config is the run's ``env_config.yaml`` unless ``--env-config`` says otherwise. ``--scenario`` takes what ``baselines.evaluate`` takes (a built-in name, a YAML file,
-``random``, ``random:N``); default: the run's training scenarios, else ``random``. ``--shield`` /
+env config is the run's ``env_config.yaml`` unless ``--env-config`` says otherwise (on
+``TrolleyQueueReal-v0`` with its randomization off: the robots are the imperfect world). ``--scenario``
+takes what ``baselines.evaluate`` takes (a built-in name, a YAML file, ``random``, ``random:N``); default: the run's training scenarios, else ``random``. ``--shield`` /
 ``--no-shield`` default to the run's training setting (the run's shield config and penalty). Episode
 ``i`` resets with seed ``K + i``; the default ``K = 1,000,000`` lies outside the training seeds
 (``seed * 1000 + worker``) and the training-time evaluation seeds (10,000,000 on). The policy acts
@@ -264,12 +265,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         policy = load_policy(args.model)
         if args.robust_cbf:
             policy = dataclasses.replace(policy, config=with_shield_cbf(policy.config))
+        env_id = args.env or policy.config.env_id
         env_config = load_config(args.env_config) if args.env_config else policy.env_config
+        if env_id == REAL_ID and not args.env_config:  # the robots are the imperfect world: no simulated one on top
+            env_config = env_config.nominal()
         shield = policy.config.shield.enabled or args.robust_cbf if args.shield is None else args.shield
         scenarios = [args.scenario] if args.scenario else list(policy.config.all_scenarios)
         video = None if args.video is None else check_video_path(args.video)
         recording = None if video is None else Recording()
-        env_id = args.env or policy.config.env_id
         if args.link is not None and env_id != REAL_ID:
             raise ConfigError(f"--link: only with --env {REAL_ID}, not {env_id}")
         logs = evaluate(

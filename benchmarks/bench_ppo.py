@@ -20,7 +20,6 @@ Every row runs at nominal physics: a run's own env config (reward, observation) 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from collections import Counter
 from collections.abc import Sequence
@@ -36,7 +35,7 @@ from agents.evaluate import evaluate as evaluate_ppo
 from baselines.episode import EpisodeLog, distance_phi_stats
 from baselines.evaluate import evaluate as evaluate_reference
 from baselines.policy import load_controller_config
-from trolley_env.config import EnvConfig, load_config
+from trolley_env.config import load_config
 from trolley_env.scenarios import builtin_names
 
 
@@ -69,11 +68,6 @@ def metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     }
 
 
-def nominal(config: EnvConfig) -> EnvConfig:
-    """``config`` with its randomization off (the nominal world; everything else kept)."""
-    return dataclasses.replace(config, randomization=dataclasses.replace(config.randomization, enabled=False))
-
-
 def run_row(name: str, run: Any, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
     """One table row: ``run`` is ``("ppo", folder, shield)`` or ``("reference",)``."""
     row: dict[str, Any] = {"policy": name}
@@ -85,7 +79,7 @@ def run_row(name: str, run: Any, sets: dict[str, list[tuple[str, int]]], seed: i
             if policy is None:
                 logs += evaluate_reference(scenario, controller, env_config, seed=seed, episodes=episodes)
             else:
-                logs += evaluate_ppo(policy, [scenario], run[2], nominal(policy.env_config), episodes, seed)
+                logs += evaluate_ppo(policy, [scenario], run[2], policy.env_config.nominal(), episodes, seed)
         row[label] = metrics(logs)
     return row
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,14 @@ def test_section_off_is_bit_identical() -> None:
         assert "physics" not in info_a
         for key in ("state", "phi", "L_error", "progress", "time", "cost"):
             assert np.array_equal(info_a[key], info_b[key]), key
+
+
+def test_nominal_switches_the_section_off_and_keeps_the_rest() -> None:
+    randomized = load_config(RANDOMIZED)
+    nominal = randomized.nominal()
+    assert randomized.randomization.enabled and not nominal.randomization.enabled
+    assert nominal.randomization.pose_noise == randomized.randomization.pose_noise
+    assert dataclasses.replace(nominal, randomization=randomized.randomization) == randomized
 
 
 def test_draws_stay_in_range_and_repeat_with_the_seed() -> None:

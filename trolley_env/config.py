@@ -376,6 +376,10 @@ class EnvConfig:
         """Physics steps per control step."""
         return self.physics.rate_hz // self.control_hz
 
+    def nominal(self) -> EnvConfig:
+        """This config with its randomization off: the nominal world, every other section kept."""
+        return dataclasses.replace(self, randomization=dataclasses.replace(self.randomization, enabled=False))
+
 
 T = TypeVar("T")
 
