@@ -36,11 +36,12 @@ from typing import Any
 from tqdm import tqdm
 
 from baselines.sweep_grid import COLUMNS, SweepConfig, empty_row, load_sweep_config, run_episode
-from baselines.sweep_summary import summarize_rows
+from baselines.sweep_summary import markdown_table, summarize_rows
 from trolley_env.config import ConfigError
 
 EPISODES_FILE = "episodes.csv"
 SUMMARY_FILE = "summary.json"
+TABLE_FILE = "summary.md"  #: the summary as a Markdown table (the README's robustness table)
 #: Ray task options: one retry of a task that raises or whose worker dies.
 TASK_OPTIONS = {"max_retries": 1, "retry_exceptions": True, "num_cpus": 1}
 
@@ -127,6 +128,7 @@ def run_sweep(
     rows = read_rows(path)
     summary = {"sweep": config.name, "episodes": len(rows), "cells": summarize_rows(rows)}
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    (out / TABLE_FILE).write_text(markdown_table(summary["cells"]) + "\n")
     return summary
 
 
@@ -211,6 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    print(markdown_table(summary["cells"]))
     print(json.dumps({"out": str(out), "episodes": summary["episodes"]}))
     return 0
 

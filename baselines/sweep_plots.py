@@ -29,7 +29,7 @@ def plot_sweep(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Pat
 def _rates(cells: Sequence[dict[str, Any]], path: Path) -> Path:
     labels = [f"{c['policy']}\n{c['scenario']}\n{c['condition']}" for c in cells]
     x = np.arange(len(cells))
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(cells)), 4.0))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.7 * len(cells)), 4.0))
     for k, (key, colour) in enumerate((("success", "tab:green"), ("break", "tab:red"), ("collision", "tab:grey"))):
         rate = np.array([c[key]["rate"] or 0.0 for c in cells])
         low = np.array([c[key]["low"] or 0.0 for c in cells])

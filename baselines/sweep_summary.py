@@ -76,3 +76,30 @@ def summarize_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return [
         {"policy": p, "scenario": s, "condition": c, **summarize_cell(cell)} for (p, s, c), cell in cells.items()
     ]
+
+
+def _rate(stats: dict[str, Any]) -> str:
+    """``"99.0% [98.2, 99.5]"``: a Wilson rate with its interval."""
+    if stats.get("rate") is None:
+        return "-"
+    return f"{100 * stats['rate']:.1f}% [{100 * stats['low']:.1f}, {100 * stats['high']:.1f}]"
+
+
+def markdown_table(cells: Sequence[dict[str, Any]]) -> str:
+    """The summary's cells as the README's robustness table (Markdown), one row per cell."""
+    lines = [
+        "| policy | scenario | physics | episodes | success | breaks | collisions | max abs(phi) (deg) "
+        "| episodes above 50 deg | steps above 50 deg | mean / max abs(L - L_ref) (cm) | time to goal (s) |",
+        "|---" * 12 + "|",
+    ]
+    for c in cells:
+        phi, goal = c["phi_max_deg"], c["time_to_goal_s"]["mean"]
+        phi_max = "-" if phi["max"] is None else f"{phi['max']:.1f}"
+        share = "-" if c["phi_above_50_share"] is None else f"{100 * c['phi_above_50_share']:.3f}%"
+        dist = "-" if c["distance_error_cm_mean"] is None else f"{c['distance_error_cm_mean']:.2f} / {c['distance_error_cm_max']:.2f}"
+        lines.append(
+            f"| {c['policy']} | {c['scenario']} | {c['condition']} | {c['episodes']} | {_rate(c['success'])} "
+            f"| {_rate(c['break'])} | {_rate(c['collision'])} | {phi_max} "
+            f"| {phi['episodes_above_50']} | {share} | {dist} | {'-' if goal is None else f'{goal:.1f}'} |"
+        )
+    return "\n".join(lines)

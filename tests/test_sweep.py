@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 import ray
 
-from baselines.sweep import EPISODES_FILE, SUMMARY_FILE, main, read_rows, run_sweep
+from baselines.sweep import EPISODES_FILE, SUMMARY_FILE, TABLE_FILE, main, read_rows, run_sweep
 from baselines.sweep_grid import COLUMNS, load_sweep_config
 from baselines.sweep_summary import summarize_cell, wilson
 from tests.sweep_helpers import fake_episode, slow_episode
@@ -45,6 +45,8 @@ def test_smoke_sweep_writes_rows_and_summary(local_ray: None, tmp_path: Path) ->
         assert cell["episodes"] == 2 and cell["success"]["rate"] == 1.0 and cell["break"]["rate"] == 0.0
         assert 0.0 < cell["success"]["low"] < 1.0 and cell["phi_max_deg"]["max"] < 50.0
     assert (tmp_path / "plots" / "rates.png").is_file()
+    table = (tmp_path / TABLE_FILE).read_text().splitlines()
+    assert len(table) == 2 + 4 and table[2].startswith("| paper_cbf | straight | nominal | 2 | 100.0% [")
 
 
 def grid(episodes: int, seed_start: int = 10) -> Any:
