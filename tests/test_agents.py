@@ -21,6 +21,7 @@ from trolley_env.wrappers import SafetyShield
 
 ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "agents" / "pretrained" / "ppo_shielded"
+PRETRAINED_RANDOMIZED = ROOT / "agents" / "pretrained" / "ppo_shielded_randomized"
 EVAL_KEYS = {
     "episodes",
     "success_rate",
@@ -35,10 +36,10 @@ EVAL_KEYS = {
 }
 
 
-@pytest.mark.parametrize("name", ["ppo.yaml", "ppo_shielded.yaml"])
+@pytest.mark.parametrize("name", ["ppo.yaml", "ppo_shielded.yaml", "ppo_shielded_randomized.yaml"])
 def test_shipped_training_configs_load(name: str) -> None:
     config = load_train_config(ROOT / "configs" / name)
-    assert config.shield.enabled == (name == "ppo_shielded.yaml")
+    assert config.shield.enabled == (name != "ppo.yaml")
     assert config.scenarios == ("random",)
     kwargs = ppo_kwargs(config)
     assert kwargs["policy_kwargs"]["activation_fn"].__name__ == "Tanh"
@@ -152,12 +153,23 @@ def test_shipped_policy_reaches_the_goal_inside_the_shield() -> None:
     assert max(np.max(np.abs(log.l_error)) for log in logs) < 0.05
 
 
-def test_shipped_policy_is_small_and_complete() -> None:
-    files = {p.name for p in PRETRAINED.iterdir()}
+@pytest.mark.slow
+def test_shipped_randomized_policy_reaches_the_goal_in_the_randomized_world() -> None:
+    policy = agents_evaluate.load_policy(PRETRAINED_RANDOMIZED)
+    assert policy.env_config.randomization.enabled and policy.env_config.randomization.velocity_from_poses
+    assert policy.config.shield.config == {"cbf": "robust", "clf": "robust", "dead_time_s": 0.07}
+    logs = agents_evaluate.evaluate(policy, ["right_angle"], True, policy.env_config, episodes=2, progress=False)
+    assert all(log.success for log in logs), [log.termination for log in logs]
+    assert max(np.max(np.abs(log.l_error)) for log in logs) < 0.05
+
+
+@pytest.mark.parametrize("run", [PRETRAINED, PRETRAINED_RANDOMIZED], ids=["nominal", "randomized"])
+def test_shipped_policy_is_small_and_complete(run: Path) -> None:
+    files = {p.name for p in run.iterdir()}
     assert {"model.zip", "vecnormalize.pkl", "config.yaml", "eval_history.csv", "learning_curve.png"} <= files
-    size = sum(p.stat().st_size for p in PRETRAINED.rglob("*") if p.is_file())
+    size = sum(p.stat().st_size for p in run.rglob("*") if p.is_file())
     assert size < 2.5e6
-    policy = agents_evaluate.load_policy(PRETRAINED)
+    policy = agents_evaluate.load_policy(run)
     env = gym.make("TrolleyQueue-v0", scenario="straight")
     obs, _ = env.reset(seed=0)
     action = policy.act(obs)
