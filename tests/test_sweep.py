@@ -129,8 +129,10 @@ def test_bad_sweep_files_name_the_field(data: dict[str, Any], match: str) -> Non
 
 def test_shipped_sweep_files_load() -> None:
     big = load_sweep_config(ROOT / "configs" / "sweeps" / "robustness.yaml")
-    assert len(big.cells()) == 4 * 1 * 2 * 1000
+    assert len(big.cells()) == 5 * 1 * 2 * 1000
     assert {p.cbf for p in big.policies} == {"paper", "robust", "none"}
+    for policy in big.policies:  # every PPO run the sweep names is shipped
+        assert policy.kind != "ppo" or (ROOT / str(policy.run) / "model.zip").is_file(), policy.run
 
 
 def test_wilson_interval_and_cell_summary() -> None:
