@@ -15,7 +15,8 @@ the stack and builds its env and policy per cell; the plain loop warms up the sa
   scheduling, the result, the CSV row), ``in_worker_s`` being the rows' summed ``wall_s``, the episodes' time
   inside the worker;
 * ``worker_slowdown`` = ``(in_worker_s - t_plain) / t_plain``: how much slower the same episodes run inside
-  Ray's worker process (Ray starts its workers at nice 15, with ``OMP_NUM_THREADS=1``).
+  Ray's worker process (which Ray starts at nice 15 with ``OMP_NUM_THREADS=1``; neither explains it: a plain
+  loop with ``OMP_NUM_THREADS=1`` is not slower, and workers at nice 0 measured the same spread).
 
 ``--repeats R`` runs the three ways R times in turn; the JSON keeps every run and the table shows the medians.
 
