@@ -8,7 +8,8 @@
 ``config.yaml``, ``env_config.yaml``) or a ``.zip`` (its folder's files are used when present). The
 env config is the run's ``env_config.yaml`` unless ``--env-config`` says otherwise (on
 ``TrolleyQueueReal-v0`` with its randomization off: the robots are the imperfect world). ``--scenario``
-takes what ``baselines.evaluate`` takes (a built-in name, a YAML file, ``random``, ``random:N``); default: the run's training scenarios, else ``random``. ``--shield`` /
+takes what ``baselines.evaluate`` takes (a built-in name, a YAML file, ``random``, ``random:N``);
+default: the run's training scenarios, else ``random``. ``--shield`` /
 ``--no-shield`` default to the run's training setting (the run's shield config and penalty). Episode
 ``i`` resets with seed ``K + i``; the default ``K = 1,000,000`` lies outside the training seeds
 (``seed * 1000 + worker``) and the training-time evaluation seeds (10,000,000 on). The policy acts

@@ -65,7 +65,8 @@ class PolicySpec:
 
     name: str  #: its name in rows and plots
     kind: str = "reference"  #: 'reference' (MPC -> DT-CLF -> CBF) or 'ppo' (a run folder)
-    cbf: str = "paper"  #: 'paper', 'robust' or 'none' (ppo: the shield's CBF, whatever the run trained with; none: no shield)
+    #: 'paper', 'robust' or 'none' (ppo: the shield's CBF, whatever the run trained with; 'none': no shield)
+    cbf: str = "paper"
     clf: bool = True  #: reference: run the DT-CLF stage
     centralized: bool = False  #: reference: the centralized CBF-QP (eq. 27)
     controller: str | None = None  #: reference: controller YAML (None: configs/controller.yaml)

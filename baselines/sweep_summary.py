@@ -96,7 +96,8 @@ def markdown_table(cells: Sequence[dict[str, Any]]) -> str:
         phi, goal = c["phi_max_deg"], c["time_to_goal_s"]["mean"]
         phi_max = "-" if phi["max"] is None else f"{phi['max']:.1f}"
         share = "-" if c["phi_above_50_share"] is None else f"{100 * c['phi_above_50_share']:.3f}%"
-        dist = "-" if c["distance_error_cm_mean"] is None else f"{c['distance_error_cm_mean']:.2f} / {c['distance_error_cm_max']:.2f}"
+        mean, worst = c["distance_error_cm_mean"], c["distance_error_cm_max"]
+        dist = "-" if mean is None else f"{mean:.2f} / {worst:.2f}"
         lines.append(
             f"| {c['policy']} | {c['scenario']} | {c['condition']} | {c['episodes']} | {_rate(c['success'])} "
             f"| {_rate(c['break'])} | {_rate(c['collision'])} | {phi_max} "

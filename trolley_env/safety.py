@@ -56,15 +56,15 @@ loop). Under the pure delay ``T`` the velocities over the next ``T`` are the com
 the rest (:func:`predict_pipeline`; ``certify``'s ``u_previous``, the last commands sent, oldest first,
 kept by a :class:`CommandPipeline`; a single command fills all of ``T``; None: at rest). For ``T > dt``
 the older commands matter: a prediction with the newest alone mistakes a bang-bang sequence's next
-``T`` and drives the robust DT-CLF below into a 3 cm oscillation (tested). Each piece is an Euler step (frozen
-geometry); ``robust_margin_deg`` absorbs what is left (pose noise, the PI overshoot).
+``T`` and drives the robust DT-CLF below into a 3 cm oscillation (tested). Each piece is an Euler step
+(frozen geometry); ``robust_margin_deg`` absorbs what is left (pose noise, the PI overshoot).
 
 Robust DT-CLF (``clf='robust'``)
 --------------------------------
 The same delay breaks the DT-CLF: the distance error integrates the speed difference, so a command meets
 the plant ``T`` late, when the commands still in the pipeline have already moved ``e``. Under 40 ms pose
 latency and 45 ms dead time the paper's condition on the measured ``e_k`` lets a policy's bang-bang speeds
-through that overshoot from -3 cm to +5 cm in three steps (a ``distance_break``: the error oscillates
+through that overshoot from -3 cm to +5 cm in four steps (a ``distance_break``: the error oscillates
 with a growing amplitude, the classic delay instability). The robust variant applies the condition where
 the command acts, on the same prediction as the robust CBF::
 
@@ -185,7 +185,7 @@ class SafetyConfig:
 
     @cached_property
     def pipeline_length(self) -> int:
-        """How many of the last commands the robust prediction needs: ``ceil(T / dt)`` (0 if neither stage is robust)."""
+        """How many of the last commands the robust prediction needs: ``ceil(T / dt)`` (0: no stage is robust)."""
         horizon = max(self.prediction_horizon, self.clf_horizon)
         return math.ceil(horizon / self.dt - 1e-9) if horizon > 0 else 0
 
@@ -479,7 +479,9 @@ def certify(
     nominal = u_nom.tolist()
     target = [min(max(v, lo), hi) for v, lo, hi in zip(nominal, lower, upper)]
 
-    pending = np.clip(_pending_commands(u_previous), lower, upper)
+    # the robust stages' prediction replays the commands in the pipeline; the paper's filter never reads them
+    predicts = cfg.clf_horizon > 0 or cfg.prediction_horizon > 0
+    pending = np.clip(_pending_commands(u_previous), lower, upper) if predicts else np.zeros((1, 4))
 
     def predicted(horizon: float) -> FloatArray:
         """The state ``horizon`` (s) ahead under the commands in the pipeline (0: the state)."""
