@@ -1,19 +1,20 @@
-"""Evaluation sweeps on Ray: policies x scenarios x conditions x seeds, one Ray task per episode.
+"""Evaluation sweeps on Ray: policies x scenarios x conditions x seeds, one Ray actor task per episode.
 
     python -m baselines.sweep --config configs/sweeps/smoke.yaml [--address ADDR] [--out DIR] [--resume]
         [--workers N] [--no-plots]
 
-The grid is a sweep file (:mod:`baselines.sweep_grid`). Episodes run as Ray tasks: a local Ray on all
-cores by default (``--workers N`` caps it), an existing cluster with ``--address`` (``auto`` or
-``ray://host:10001``). Ray is the optional extra ``scale`` (``pip install -e ".[scale]"``).
+The grid is a sweep file (:mod:`baselines.sweep_grid`). Episodes run as Ray tasks on one actor per CPU
+(:mod:`baselines.sweep_pool`): a local Ray on all cores by default (``--workers N`` caps it), an existing
+cluster with ``--address`` (``auto`` or ``ray://host:10001``). Ray is the optional extra ``scale``
+(``pip install -e ".[scale]"``).
 
 * ``OUT/episodes.csv`` (``--out``, default ``sweeps/<name>``): one row per finished episode, written and
   flushed the moment it finishes (columns :data:`baselines.sweep_grid.COLUMNS`: the grid cell, the seed,
   ``status`` ``ok`` or ``failed`` with its ``error``, the metrics, the physics draws ``physics.*``), so a
   crash loses nothing finished. ``--resume`` keeps the rows there and runs only the missing episodes
   (failed ones included: they were recorded, they are not re-run); without it an existing file is an error.
-* A task that raises is retried once by Ray (``retry_exceptions``); one that runs past ``timeout_s`` is
-  cancelled and resubmitted once; then it is recorded as ``failed`` with its error, never dropped.
+* An episode that raises, kills its worker or runs past ``timeout_s`` (its actor is killed and replaced)
+  is tried once more; then it is recorded as ``failed`` with its error, never dropped.
 * ``OUT/summary.json``: per grid cell success, break and collision rates with 95% Wilson intervals,
   distance (tracking) error, max |phi|, share of steps above 50 deg, time to goal (:mod:`baselines.sweep_summary`);
   ``OUT/plots/``: rates per cell, max |phi| and success against each randomized factor.
@@ -27,7 +28,6 @@ import argparse
 import csv
 import json
 import sys
-import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -36,14 +36,13 @@ from typing import Any
 from tqdm import tqdm
 
 from baselines.sweep_grid import COLUMNS, SweepConfig, empty_row, load_sweep_config, run_episode
+from baselines.sweep_pool import EpisodePool
 from baselines.sweep_summary import markdown_table, summarize_rows
 from trolley_env.config import ConfigError
 
 EPISODES_FILE = "episodes.csv"
 SUMMARY_FILE = "summary.json"
 TABLE_FILE = "summary.md"  #: the summary as a Markdown table (the README's robustness table)
-#: Ray task options: one retry of a task that raises or whose worker dies.
-TASK_OPTIONS = {"max_retries": 1, "retry_exceptions": True, "num_cpus": 1}
 
 
 def cell_key(row: dict[str, Any]) -> tuple[str, str, str, int]:
@@ -103,10 +102,13 @@ def run_sweep(
     workers: int | None = None,
     episode_fn: Callable[..., dict[str, Any]] = run_episode,
     progress: bool = True,
+    pool: EpisodePool | None = None,
 ) -> dict[str, Any]:
     """Run the missing episodes of ``config`` on Ray, writing rows to ``out/episodes.csv``; the summary.
 
     ``episode_fn(policy_spec, scenario, condition_spec, seed) -> row`` runs one episode (tests swap it).
+    ``pool``: run on these warm actors instead (Ray already up; ``address``, ``workers`` and ``episode_fn``
+    are then the pool's).
 
     Raises:
         ConfigError: ``out`` already has rows and ``resume`` is False, or Ray is not installed.
@@ -120,12 +122,16 @@ def run_sweep(
     todo = [c for c in config.cells() if cell_key(c) not in finished]
     writer = RowWriter(path)
     try:
-        if todo:
+        if todo and pool is not None:
+            _dispatch(pool, config, todo, writer, progress)
+        elif todo:
             with ray_session(address, workers) as ray:
-                _dispatch(ray, config, todo, writer, episode_fn, progress)
+                with EpisodePool(ray, episode_fn, int(ray.cluster_resources().get("CPU", 1))) as own:
+                    _dispatch(own, config, todo, writer, progress)
     finally:
         writer.close()
-    rows = read_rows(path)
+    order = {cell_key(c): i for i, c in enumerate(config.cells())}  # the summary in the grid's order
+    rows = sorted(read_rows(path), key=lambda r: order.get(cell_key(r), len(order)))
     summary = {"sweep": config.name, "episodes": len(rows), "cells": summarize_rows(rows)}
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     (out / TABLE_FILE).write_text(markdown_table(summary["cells"]) + "\n")
@@ -133,59 +139,29 @@ def run_sweep(
 
 
 def _dispatch(
-    ray: Any,
-    config: SweepConfig,
-    todo: list[dict[str, Any]],
-    writer: RowWriter,
-    episode_fn: Callable[..., dict[str, Any]],
-    progress: bool,
+    pool: EpisodePool, config: SweepConfig, todo: list[dict[str, Any]], writer: RowWriter, progress: bool
 ) -> None:
-    """Keep about two tasks per CPU in flight; write each result as it lands; time out and retry once."""
-    task = ray.remote(**TASK_OPTIONS)(episode_fn)
-    window = max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
-    queue = [(cell, 1) for cell in todo]
-    running: dict[Any, tuple[dict[str, Any], int, float]] = {}
+    """Run ``todo`` on ``pool``, writing each row as it lands, under a progress bar."""
     failures = 0
     bar = tqdm(total=len(todo), desc=config.name, unit="ep", disable=not progress, file=sys.stderr)
 
-    def submit(cell: dict[str, Any], attempt: int) -> None:
-        args = (config.policy(cell["policy"]), cell["scenario"], config.condition(cell["condition"]), cell["seed"])
-        running[task.remote(*args)] = (cell, attempt, time.monotonic())
+    def args(cell: dict[str, Any]) -> tuple[Any, ...]:
+        return config.policy(cell["policy"]), cell["scenario"], config.condition(cell["condition"]), cell["seed"]
 
-    def record(row: dict[str, Any]) -> None:
+    def record(cell: dict[str, Any], row: dict[str, Any] | None, attempts: int, error: str) -> None:
         nonlocal failures
-        writer.write(row)
-        failures += row["status"] == "failed"
+        if row is None:
+            writer.write({**empty_row(cell), "status": "failed", "error": error, "attempts": attempts})
+            failures += 1
+        else:
+            writer.write({**empty_row(cell), **row, "status": "ok", "attempts": attempts})
         bar.update(1)
         bar.set_postfix(failed=failures)
 
     try:
-        while queue or running:
-            while queue and len(running) < window:
-                submit(*queue.pop(0))
-            ready, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
-            for ref in ready:
-                cell, attempt, _ = running.pop(ref)
-                try:
-                    record({**empty_row(cell), **ray.get(ref), "status": "ok", "attempts": attempt})
-                except Exception as err:  # noqa: BLE001 (the episode's own error, after Ray's retry)
-                    cause = getattr(err, "cause", None) or err
-                    message = f"{type(cause).__name__}: {cause}".splitlines()[0][:500]
-                    record({**empty_row(cell), "status": "failed", "error": message, "attempts": attempt + 1})
-            now = time.monotonic()
-            for ref, (cell, attempt, started) in list(running.items()):
-                if now - started > config.timeout_s:
-                    ray.cancel(ref, force=True)
-                    del running[ref]
-                    if attempt < 2:
-                        queue.insert(0, (cell, attempt + 1))
-                    else:
-                        error = f"timeout: over {config.timeout_s:g} s twice"
-                        record({**empty_row(cell), "status": "failed", "error": error, "attempts": attempt})
+        pool.run(todo, args, record, config.timeout_s)
     finally:
         bar.close()
-        for ref in running:
-            ray.cancel(ref, force=True)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,26 +1,31 @@
 """Sweep throughput: episodes/s of a plain loop and of baselines.sweep on Ray with 1 and 2 workers.
 
-The same episodes (a sweep file's grid, ``configs/sweeps/smoke.yaml`` by default) run three ways:
+The same episodes (a sweep file's grid, ``configs/sweeps/smoke.yaml`` by default) run two ways:
 
 * ``plain``: :func:`baselines.sweep_grid.run_episode` in a loop in this process (no Ray, no CSV);
-* ``ray_1``, ``ray_2``: :func:`baselines.sweep.run_sweep` on a local Ray with 1 and 2 CPUs, rows to a temporary
-  folder.
+* ``ray_W``: :func:`baselines.sweep.run_sweep` on a local Ray with W CPUs and a pool of W warm actors,
+  rows to a temporary folder (CSV, summary JSON and table included).
 
-Fixed start-up costs are timed apart, since they do not grow with a sweep: Ray's start (``ray_init_s``) and a
-warm-up sweep of one episode per grid cell on other seeds (``warmup_s``: each worker process starts, imports
-the stack and builds its env and policy per cell; the plain loop warms up the same way). Then, per run:
+Why paired rounds: this VM's two vCPUs change speed by up to 50% from one second to the next (the same
+work took 23 or 35 ms on one vCPU, and in the next second the other vCPU was the slow one; a VM host's
+neighbours), so two long runs one after the other measured the host, not Ray (session 2 got 6%, 11% and
+22% from three of them). Here the grid is cut into ``--rounds`` blocks of ``--block`` seeds per cell, and
+each block runs both ways back to back, the order swapped every round; a round's ratio compares two
+stretches a few seconds apart. Per W:
 
-* ``overhead_vs_plain`` = ``(t_ray_1 - t_plain) / t_plain`` on the warm episodes (target <= 10%);
-* ``dispatch_overhead`` = ``(t_ray_1 - in_worker_s) / in_worker_s``: Ray's own cost per task (submission,
-  scheduling, the result, the CSV row), ``in_worker_s`` being the rows' summed ``wall_s``, the episodes' time
-  inside the worker;
-* ``worker_slowdown`` = ``(in_worker_s - t_plain) / t_plain``: how much slower the same episodes run inside
-  Ray's worker process (which Ray starts at nice 15 with ``OMP_NUM_THREADS=1``; neither explains it: a plain
-  loop with ``OMP_NUM_THREADS=1`` is not slower, and workers at nice 0 measured the same spread).
+* ``overhead`` = ``t_ray / t_plain - 1`` per round: the median over rounds with a bootstrap 95% interval
+  (target <= 10% for W = 1), and the pooled ``sum t_ray / sum t_plain - 1``;
+* ``dispatch`` = ``W sum t_ray / sum in_worker - 1``: the actors' time outside episodes, Ray's own cost
+  (sending the call, the result back, the CSV row), ``in_worker`` being the rows' summed ``wall_s``;
+  ``worker`` = ``sum in_worker / sum t_plain - 1``: the same episodes' time inside the actors against the
+  plain loop's (for W = 2 that includes two episodes sharing the machine);
+* ``speedup`` = ``sum t_plain / sum t_ray``.
 
-``--repeats R`` runs the three ways R times in turn; the JSON keeps every run and the table shows the medians.
+Start-up costs are timed apart, as they do not grow with a sweep: Ray's start (``ray_init_s``) and a warm-up
+of one episode per grid cell on other seeds (``warmup_s``: the actors start, import the stack and build
+their envs and policies; the plain loop warms up the same way).
 
-    python benchmarks/bench_sweep.py [--config FILE] [--episodes N] [--repeats R] [--json FILE]
+    python benchmarks/bench_sweep.py [--config FILE] [--rounds R] [--block B] [--json FILE]
 """
 
 from __future__ import annotations
@@ -28,17 +33,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import statistics
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import ray
 from common import machine_info
 
 from baselines.sweep import EPISODES_FILE, read_rows, run_sweep
 from baselines.sweep_grid import SweepConfig, load_sweep_config, run_episode
+from baselines.sweep_pool import EpisodePool
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,70 +56,89 @@ def _plain(config: SweepConfig) -> float:
     return time.perf_counter() - start
 
 
-def _ray(config: SweepConfig, warm: SweepConfig, workers: int) -> dict[str, Any]:
-    t0 = time.perf_counter()
+def _ray(config: SweepConfig, pool: EpisodePool, out: Path) -> tuple[float, float]:
+    """(seconds, in-worker seconds) of one sweep of ``config`` on ``pool``."""
+    start = time.perf_counter()
+    run_sweep(config, out, progress=False, pool=pool)
+    seconds = time.perf_counter() - start
+    return seconds, sum(float(row["wall_s"]) for row in read_rows(out / EPISODES_FILE))
+
+
+def median_interval(values: list[float], resamples: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """The median of ``values`` and a bootstrap 95% interval for it."""
+    data = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(seed)
+    medians = np.median(rng.choice(data, size=(resamples, data.size)), axis=1)
+    low, high = np.percentile(medians, [2.5, 97.5])
+    return float(np.median(data)), float(low), float(high)
+
+
+def bench_workers(config: SweepConfig, workers: int, rounds: int, block: int) -> dict[str, Any]:
+    """``rounds`` paired rounds of the plain loop and the Ray path with ``workers`` CPUs (module docstring)."""
+    warm = dataclasses.replace(config, episodes=1, seed_start=config.seed_start + rounds * block)
+    start = time.perf_counter()
     ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-    init = time.perf_counter() - t0
+    out: dict[str, Any] = {"workers": workers, "ray_init_s": time.perf_counter() - start, "rounds": []}
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            run_sweep(warm, Path(tmp) / "warm", progress=False)
-            warmup = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            run_sweep(config, Path(tmp) / "run", progress=False)
-            seconds = time.perf_counter() - t0
-            in_worker = sum(float(row["wall_s"]) for row in read_rows(Path(tmp) / "run" / EPISODES_FILE))
+        with EpisodePool(ray, run_episode, workers) as pool, tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            run_sweep(warm, Path(tmp) / "warm", progress=False, pool=pool)
+            out["warmup_s"] = time.perf_counter() - start
+            _plain(warm)
+            for r in range(rounds):
+                part = dataclasses.replace(config, episodes=block, seed_start=config.seed_start + r * block)
+                if r % 2 == 0:
+                    plain = _plain(part)
+                    seconds, in_worker = _ray(part, pool, Path(tmp) / str(r))
+                else:
+                    seconds, in_worker = _ray(part, pool, Path(tmp) / str(r))
+                    plain = _plain(part)
+                out["rounds"].append({"plain_s": plain, "ray_s": seconds, "in_worker_s": in_worker})
+                print(f"  {workers} worker(s), round {r + 1}/{rounds}: plain {plain:.2f} s, Ray {seconds:.2f} s",
+                      flush=True)
     finally:
         ray.shutdown()
-    return {"seconds": seconds, "ray_init_s": init, "warmup_s": warmup, "in_worker_s": in_worker}
-
-
-def bench_once(config: SweepConfig, warm: SweepConfig) -> dict[str, Any]:
-    """One run of the three ways (module docstring)."""
-    warmup = time.perf_counter()
-    _plain(warm)
-    out: dict[str, Any] = {"plain": {"warmup_s": time.perf_counter() - warmup, "seconds": _plain(config)}}
-    for workers in (1, 2):
-        out[f"ray_{workers}"] = _ray(config, warm, workers)
-    plain, ray_1 = out["plain"]["seconds"], out["ray_1"]
-    out["overhead_vs_plain"] = (ray_1["seconds"] - plain) / plain
-    out["dispatch_overhead"] = (ray_1["seconds"] - ray_1["in_worker_s"]) / ray_1["in_worker_s"]
-    out["worker_slowdown"] = (ray_1["in_worker_s"] - plain) / plain
+    rows = out["rounds"]
+    plain, ray_s, in_worker = (sum(row[k] for row in rows) for k in ("plain_s", "ray_s", "in_worker_s"))
+    median, low, high = median_interval([row["ray_s"] / row["plain_s"] - 1.0 for row in rows])
+    episodes = len(config.cells()) // config.episodes * block * rounds
+    out.update(
+        episodes=episodes,
+        overhead_median=median, overhead_low=low, overhead_high=high,
+        overhead_pooled=ray_s / plain - 1.0,
+        dispatch=workers * ray_s / in_worker - 1.0,
+        worker=in_worker / plain - 1.0,
+        plain_episodes_per_s=episodes / plain,
+        ray_episodes_per_s=episodes / ray_s,
+        speedup=plain / ray_s,
+    )
     return out
-
-
-def bench(config_path: Path, episodes: int | None = None, repeats: int = 1) -> dict[str, Any]:
-    config = load_sweep_config(config_path)
-    if episodes is not None:
-        config = dataclasses.replace(config, episodes=episodes)
-    warm = dataclasses.replace(config, episodes=1, seed_start=config.seed_start + config.episodes)
-    runs = [bench_once(config, warm) for _ in range(repeats)]
-    n = len(config.cells())
-    median = {
-        key: statistics.median(run[key] for run in runs)
-        for key in ("overhead_vs_plain", "dispatch_overhead", "worker_slowdown")
-    }
-    for way in ("plain", "ray_1", "ray_2"):
-        median[f"{way}_episodes_per_s"] = statistics.median(n / run[way]["seconds"] for run in runs)
-    return {"episodes": n, "repeats": repeats, "median": median, "runs": runs}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=str(ROOT / "configs" / "sweeps" / "smoke.yaml"))
-    parser.add_argument("--episodes", type=int, help="seeds per cell (default: the sweep file's)")
-    parser.add_argument("--repeats", type=int, default=1, help="runs of the three ways, in turn")
+    parser.add_argument("--rounds", type=int, default=30, help="paired rounds per worker count")
+    parser.add_argument("--block", type=int, default=5, help="seeds per grid cell in a round")
     parser.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "sweep.json"))
     args = parser.parse_args()
-    result = bench(Path(args.config), args.episodes, args.repeats)
-    m = result["median"]
-    print(f"{result['episodes']} episodes, median of {result['repeats']} run(s)")
-    print(f"{'way':<8} {'episodes/s':>10}")
-    for way in ("plain", "ray_1", "ray_2"):
-        print(f"{way:<8} {m[f'{way}_episodes_per_s']:>10.2f}")
-    print(f"overhead vs plain {m['overhead_vs_plain']:+.1%} = Ray dispatch {m['dispatch_overhead']:+.1%}"
-          f" and episodes inside the worker {m['worker_slowdown']:+.1%}")
-    out = {"machine": machine_info(), "config": str(Path(args.config).resolve().relative_to(ROOT)), **result}
+    config = load_sweep_config(Path(args.config))
+    results = [bench_workers(config, w, args.rounds, args.block) for w in (1, 2)]
+    print(f"{results[0]['episodes']} episodes per way and worker count, {args.rounds} paired rounds")
+    print(f"{'workers':>7} {'plain ep/s':>10} {'Ray ep/s':>9} {'speed-up':>8} {'overhead: median [95%]':>24}"
+          f" {'pooled':>7} {'dispatch':>8} {'worker':>7}")
+    for r in results:
+        interval = f"{r['overhead_median']:+.1%} [{r['overhead_low']:+.1%}, {r['overhead_high']:+.1%}]"
+        print(f"{r['workers']:>7} {r['plain_episodes_per_s']:>10.2f} {r['ray_episodes_per_s']:>9.2f}"
+              f" {r['speedup']:>8.2f} {interval:>24} {r['overhead_pooled']:>+7.1%} {r['dispatch']:>+8.1%}"
+              f" {r['worker']:>+7.1%}")
+    out = {
+        "machine": machine_info(),
+        "config": str(Path(args.config).resolve().relative_to(ROOT)),
+        "rounds": args.rounds,
+        "block": args.block,
+        "results": results,
+    }
     Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
 
 

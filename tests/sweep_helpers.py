@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any
 
@@ -27,3 +28,26 @@ def slow_episode(policy: Any, scenario: str, condition: Any, seed: int) -> dict[
     """An episode that takes 30 s (for the timeout)."""
     time.sleep(30.0)
     return {}
+
+
+def crashing_episode(policy: Any, scenario: str, condition: Any, seed: int) -> dict[str, Any]:
+    """Kills its worker process for seed 11 after 0.5 s (a crash in native code), else :func:`fake_episode`.
+
+    (The wait lets the reply of the call before it leave the worker: an actor that dies at once can take
+    that reply with it, and the pool then charges that call, the oldest unfinished one, for the death.)
+    """
+    if seed == 11:
+        time.sleep(0.5)
+        os._exit(3)
+    return fake_episode(policy, scenario, condition, seed)
+
+
+def pid_episode(policy: Any, scenario: str, condition: Any, seed: int) -> dict[str, Any]:
+    """:func:`fake_episode` with the worker's process id as its ``steps``."""
+    return {**fake_episode(policy, scenario, condition, seed), "steps": os.getpid()}
+
+
+def slow_for_10(policy: Any, scenario: str, condition: Any, seed: int) -> dict[str, Any]:
+    """:func:`slow_episode` for seed 10, else :func:`fake_episode`."""
+    episode = slow_episode if seed == 10 else fake_episode
+    return episode(policy, scenario, condition, seed)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -10,10 +12,11 @@ from typing import Any
 import pytest
 import ray
 
-from baselines.sweep import EPISODES_FILE, SUMMARY_FILE, TABLE_FILE, main, read_rows, run_sweep
+from baselines.sweep import EPISODES_FILE, SUMMARY_FILE, TABLE_FILE, cell_key, main, read_rows, run_sweep
 from baselines.sweep_grid import COLUMNS, load_sweep_config
 from baselines.sweep_summary import summarize_cell, wilson
-from tests.sweep_helpers import fake_episode, slow_episode
+from baselines.sweep_pool import EpisodePool
+from tests.sweep_helpers import crashing_episode, fake_episode, pid_episode, slow_episode, slow_for_10
 from trolley_env.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,6 +110,57 @@ def test_timeouts_are_retried_once_then_failed(local_ray: None, tmp_path: Path) 
     run_sweep(config, tmp_path, episode_fn=slow_episode, progress=False)
     (row,) = read_rows(tmp_path / EPISODES_FILE)
     assert row["status"] == "failed" and row["error"].startswith("timeout") and row["attempts"] == "2"
+
+
+def test_a_crashed_worker_is_replaced_and_its_episode_retried_once(local_ray: None, tmp_path: Path) -> None:
+    run_sweep(grid(3), tmp_path, episode_fn=crashing_episode, progress=False)
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    assert len(rows) == 6
+    crashed = [r for r in rows if r["seed"] == "11"]
+    assert len(crashed) == 2 and all(r["status"] == "failed" and r["attempts"] == "2" for r in crashed)
+    assert all("died" in r["error"].lower() for r in crashed)
+    assert all(r["status"] == "ok" and r["attempts"] == "1" for r in rows if r["seed"] != "11")
+
+
+def test_the_call_queued_behind_a_timeout_runs_uncharged(local_ray: None, tmp_path: Path) -> None:
+    config = load_sweep_config({"name": "slow", "policies": [{"name": "a"}], "scenarios": ["straight"],
+                                "seed_start": 10, "episodes": 2, "timeout_s": 2.0})
+    with EpisodePool(ray, slow_for_10, size=1) as pool:
+        run_sweep(config, tmp_path, progress=False, pool=pool)
+    rows = {r["seed"]: r for r in read_rows(tmp_path / EPISODES_FILE)}
+    assert rows["10"]["status"] == "failed" and rows["10"]["error"].startswith("timeout")
+    assert rows["10"]["attempts"] == "2"
+    assert rows["11"]["status"] == "ok" and rows["11"]["attempts"] == "1"
+
+
+def test_a_pool_keeps_its_actors_warm_across_sweeps(local_ray: None, tmp_path: Path) -> None:
+    with EpisodePool(ray, pid_episode, size=1) as pool:
+        run_sweep(grid(2), tmp_path / "one", progress=False, pool=pool)
+        run_sweep(grid(2, seed_start=20), tmp_path / "two", progress=False, pool=pool)
+    pids = {r["steps"] for name in ("one", "two") for r in read_rows(tmp_path / name / EPISODES_FILE)}
+    assert len(pids) == 1  # one worker process ran all eight episodes
+    with pytest.raises(RuntimeError, match="after close"):
+        pool.run([], lambda cell: (), lambda *a: None, 1.0)
+
+
+@pytest.mark.slow
+def test_the_robustness_rows_reproduce(local_ray: None, tmp_path: Path) -> None:
+    """The README's robustness table: seed 5000 of every cell, rerun, gives the committed rows."""
+    config = dataclasses.replace(load_sweep_config(ROOT / "configs" / "sweeps" / "robustness.yaml"), episodes=1)
+    run_sweep(config, tmp_path, progress=False)
+    results = ROOT / "benchmarks" / "results" / "sweep_robustness"
+    committed = {cell_key(r): r for r in read_rows(results / EPISODES_FILE)}
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    assert len(rows) == 10
+    for row in rows:
+        old = committed[cell_key(row)]
+        for column in set(COLUMNS) - {"wall_s", "attempts"}:
+            new_value, old_value = row[column], old[column]
+            try:
+                same = math.isclose(float(new_value), float(old_value), rel_tol=1e-6, abs_tol=1e-9)
+            except (TypeError, ValueError):
+                same = new_value == old_value
+            assert same, (cell_key(row), column, old_value, new_value)
 
 
 @pytest.mark.parametrize(
