@@ -1,9 +1,10 @@
 """Run a sweep's episodes on Ray: one actor per CPU, each episode one actor task, retried once.
 
 Why actors and not plain tasks: Ray sends a worker its next plain task only after the last one's result
-is back at the driver, so every episode waited a driver round trip, 4.3 ms on this 2-core machine
-(``benchmarks/bench_sweep.py``; 2.7% of a 160 ms episode). An actor queues the next call while it runs
-the current one (:data:`DEPTH` calls in flight per actor), which cuts that gap to 1.0 ms. The actor also
+is back at the driver, so every episode waited a driver round trip: 4.3 ms on the 2-core VM, timed with
+a 100 ms busy loop as the episode (2.7% of a 160 ms episode of the smoke grid). An actor queues the next
+call while it runs the current one (:data:`DEPTH` calls in flight per actor), which cut that gap to
+1.0 ms; ``benchmarks/bench_sweep.py`` measures the whole path against a plain loop. The actor also
 keeps its episodes' envs and policies between calls, as a worker process did.
 
 Failures, each counted as one attempt (an episode gets two):

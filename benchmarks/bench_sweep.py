@@ -7,9 +7,9 @@ The same episodes (a sweep file's grid, ``configs/sweeps/smoke.yaml`` by default
   rows to a temporary folder (CSV, summary JSON and table included).
 
 Why paired rounds: this VM's two vCPUs change speed by up to 50% from one second to the next (the same
-work took 23 or 35 ms on one vCPU, and in the next second the other vCPU was the slow one; a VM host's
-neighbours), so two long runs one after the other measured the host, not Ray (session 2 got 6%, 11% and
-22% from three of them). Here the grid is cut into ``--rounds`` blocks of ``--block`` seeds per cell, and
+work took 23 or 35 ms on one vCPU, and in the next second the other vCPU was the slow one: the host's
+other tenants, presumably), so two long runs one after the other measured the host, not Ray (session 2
+got 6%, 11% and 22% from three of them). Here the grid is cut into ``--rounds`` blocks of ``--block`` seeds per cell, and
 each block runs both ways back to back, the order swapped every round; a round's ratio compares two
 stretches a few seconds apart. Per W:
 
