@@ -5,6 +5,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -141,6 +147,35 @@ def test_a_pool_keeps_its_actors_warm_across_sweeps(local_ray: None, tmp_path: P
     assert len(pids) == 1  # one worker process ran all eight episodes
     with pytest.raises(RuntimeError, match="after close"):
         pool.run([], lambda cell: (), lambda *a: None, 1.0)
+
+
+@pytest.mark.slow
+def test_the_cli_runs_on_an_existing_cluster(tmp_path: Path) -> None:
+    """``--address``: a Ray head started apart (``ray start --head``), the sweep a separate process."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    head = subprocess.Popen(
+        [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
+         "--include-dashboard=false", "--node-ip-address=127.0.0.1"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )
+    try:
+        run = subprocess.run(
+            [sys.executable, "-m", "baselines.sweep", "--config", str(SMOKE), "--address", f"127.0.0.1:{port}",
+             "--out", str(tmp_path), "--no-plots"],
+            capture_output=True, text=True, timeout=600, cwd=ROOT,
+        )
+    finally:
+        os.killpg(head.pid, signal.SIGTERM)
+        head.wait(120)
+        # `ray start` notes its head here for a later ray.init() to join; stopped by a signal, it leaves the note
+        note = Path(tempfile.gettempdir()) / "ray" / "ray_current_cluster"
+        if note.is_file() and note.read_text().strip().endswith(f":{port}"):
+            note.unlink()
+    assert run.returncode == 0, run.stderr[-2000:]
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    assert len(rows) == 8 and all(r["status"] == "ok" and r["attempts"] == "1" for r in rows)
 
 
 @pytest.mark.slow
