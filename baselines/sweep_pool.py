@@ -98,14 +98,20 @@ class EpisodePool:
             else:
                 record(cell, None, attempt, error)
 
-        def replace(slot: _Slot) -> None:
-            """A new actor in ``slot``; the calls queued behind the running one go back, uncharged."""
+        def replace(slot: _Slot) -> tuple[dict[str, Any], int]:
+            """A new actor in ``slot``; the calls queued behind the running one go back, uncharged.
+
+            Returns the running (oldest) call's cell and attempt, for the caller to charge.
+            """
             self._ray.kill(slot.actor, no_restart=True)
-            for ref, cell, attempt in list(slot.calls)[:0:-1]:
+            for ref, _, _ in slot.calls:
                 owner.pop(ref, None)
+            for _, cell, attempt in list(slot.calls)[:0:-1]:
                 queue.appendleft((cell, attempt))
+            _, cell, attempt = slot.calls[0]
             slot.calls.clear()
             slot.actor, slot.head_since = self._new_actor(), time.monotonic()
+            return cell, attempt
 
         if not self._slots:
             raise RuntimeError("EpisodePool.run after close()")
@@ -127,10 +133,7 @@ class EpisodePool:
                     try:
                         row = self._ray.get(ref)
                     except self._ray.exceptions.RayActorError as err:
-                        head, cell, attempt = slot.calls[0]  # the call it was running: charged
-                        owner.pop(head, None)
-                        replace(slot)
-                        retry_or_fail(cell, attempt, _message(err))
+                        retry_or_fail(*replace(slot), _message(err))  # the call it was running: charged
                         continue
                     except Exception as err:  # noqa: BLE001 (the episode's own error)
                         cell, attempt = _take(slot, ref)
@@ -142,15 +145,10 @@ class EpisodePool:
                 now = time.monotonic()
                 for slot in self._slots:
                     if slot.calls and now - slot.head_since > timeout_s:
-                        ref, cell, attempt = slot.calls[0]
-                        owner.pop(ref, None)
-                        replace(slot)
-                        retry_or_fail(cell, attempt, f"timeout: over {timeout_s:g} s")
+                        retry_or_fail(*replace(slot), f"timeout: over {timeout_s:g} s")
         finally:  # an interrupted run leaves no call running: its actors start afresh
             for slot in self._slots:
                 if slot.calls:
-                    for ref, _, _ in slot.calls:
-                        owner.pop(ref, None)
                     replace(slot)
 
 
