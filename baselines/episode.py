@@ -36,9 +36,13 @@ class EpisodeLog:
         dt: control period (s).
         path: the reference path.
         times: ``(T + 1,)`` simulation time (s).
-        states: ``(T + 1, 6)`` measured states.
-        l_error: ``(T + 1,)`` measured ``L - L_ref`` (m).
-        phi: ``(T + 1, 2)`` measured steering angles (rad).
+        states: ``(T + 1, 6)`` the plant's states (``info["true_state"]`` under randomization, else the
+            state; on real robots the measured state is all there is).
+        l_error: ``(T + 1,)`` the plant's ``L - L_ref`` (m).
+        phi: ``(T + 1, 2)`` the plant's steering angles (rad).
+        measured_states: ``(T + 1, 6)`` what the policy and the shield saw (``info["state"]``).
+        measured_l_error: ``(T + 1,)`` measured ``L - L_ref`` (m).
+        measured_phi: ``(T + 1, 2)`` measured steering angles (rad).
         commands: ``(T, 4)`` commands the env applied (m/s, rad/s).
         nominal: ``(T, 4)`` the policy's own commands before any safety filter (m/s, rad/s).
         rewards: ``(T,)`` rewards.
@@ -61,6 +65,9 @@ class EpisodeLog:
     states: FloatArray
     l_error: FloatArray
     phi: FloatArray
+    measured_states: FloatArray
+    measured_l_error: FloatArray
+    measured_phi: FloatArray
     commands: FloatArray
     nominal: FloatArray
     rewards: FloatArray
@@ -140,9 +147,12 @@ def episode_log(
         dt=env_config.dt,
         path=run.reset_info["path"],
         times=np.array([i["time"] for i in every]),
-        states=np.array([i["state"] for i in every]),
+        states=np.array([i.get("true_state", i["state"]) for i in every]),
         l_error=np.array([i["L_error"] for i in every]),
         phi=np.array([i["phi"] for i in every]),
+        measured_states=np.array([i["state"] for i in every]),
+        measured_l_error=np.array([i["L_error_measured"] for i in every]),
+        measured_phi=np.array([i["phi_measured"] for i in every]),
         commands=np.array([i["command"] for i in run.infos]).reshape(-1, 4),
         nominal=np.asarray(nominal, dtype=float).reshape(-1, 4),
         rewards=np.array(run.rewards),

@@ -32,6 +32,11 @@ def _floats(rows: Sequence[dict[str, Any]], key: str) -> np.ndarray:
     return np.array([v for v in values if math.isfinite(v)])
 
 
+def _max(rows: Sequence[dict[str, Any]], key: str) -> float | None:
+    values = _floats(rows, key)
+    return float(np.max(values)) if values.size else None
+
+
 def _truth(value: Any) -> bool:
     return value is True or str(value).lower() == "true"
 
@@ -54,10 +59,12 @@ def summarize_cell(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "collision": wilson(terms.count("collision"), n),
         "distance_error_cm_mean": float(np.mean(err)) if err.size else None,
         "distance_error_cm_max": float(np.max(err_max)) if err_max.size else None,
+        "distance_error_cm_max_measured": _max(ok, "distance_error_cm_max_measured"),
         "phi_max_deg": {
             "max": float(np.max(phi)) if phi.size else None,
             "mean": float(np.mean(phi)) if phi.size else None,
             "episodes_above_50": int(np.sum(phi > 50.0)),
+            "max_measured": _max(ok, "phi_max_deg_measured"),
         },
         # steps above 50 deg over all steps of the cell
         "phi_above_50_share": float(np.sum(above * steps) / np.sum(steps)) if steps.size and np.sum(steps) else None,
@@ -94,13 +101,24 @@ def markdown_table(cells: Sequence[dict[str, Any]]) -> str:
     ]
     for c in cells:
         phi, goal = c["phi_max_deg"], c["time_to_goal_s"]["mean"]
-        phi_max = "-" if phi["max"] is None else f"{phi['max']:.1f}"
+        phi_max = _with_measured(phi["max"], phi.get("max_measured"), 1)
         share = "-" if c["phi_above_50_share"] is None else f"{100 * c['phi_above_50_share']:.3f}%"
         mean, worst = c["distance_error_cm_mean"], c["distance_error_cm_max"]
-        dist = "-" if mean is None else f"{mean:.2f} / {worst:.2f}"
+        worst_text = _with_measured(worst, c.get("distance_error_cm_max_measured"), 2)
+        dist = "-" if mean is None else f"{mean:.2f} / {worst_text}"
         lines.append(
             f"| {c['policy']} | {c['scenario']} | {c['condition']} | {c['episodes']} | {_rate(c['success'])} "
             f"| {_rate(c['break'])} | {_rate(c['collision'])} | {phi_max} "
             f"| {phi['episodes_above_50']} | {share} | {dist} | {'-' if goal is None else f'{goal:.1f}'} |"
         )
     return "\n".join(lines)
+
+
+def _with_measured(true: float | None, measured: float | None, digits: int) -> str:
+    """``"50.8"``, or ``"50.8 (measured 53.1)"`` where the measured maximum differs at the shown precision."""
+    if true is None:
+        return "-"
+    text = f"{true:.{digits}f}"
+    if measured is not None and f"{measured:.{digits}f}" != text:
+        text += f" (measured {measured:.{digits}f})"
+    return text

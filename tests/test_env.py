@@ -85,6 +85,7 @@ def test_determinism_under_seed() -> None:
             trace.append(env.step(a)[0])
         traces.append(np.array(trace))
         env.close()
+    # exact: both runs are in this process, on the same kernels; determinism under a seed is bit for bit
     np.testing.assert_array_equal(traces[0], traces[1])
     env = make("random")
     other, _ = env.reset(seed=43)
@@ -255,3 +256,51 @@ def test_making_an_env_prints_nothing_on_stdout(capfd: pytest.CaptureFixture[str
     env.close()
     out, _ = capfd.readouterr()
     assert out == ""
+
+
+class _StopCounter:
+    """Wraps a backend; counts stop() calls and records every command it is asked to apply."""
+
+    def __init__(self, inner):  # type: ignore[no-untyped-def]
+        self.inner, self.stops, self.commands = inner, 0, []
+
+    def __getattr__(self, name):  # type: ignore[no-untyped-def]
+        return getattr(self.inner, name)
+
+    def step(self, command):  # type: ignore[no-untyped-def]
+        self.commands.append(np.array(command))
+        return self.inner.step(command)
+
+    def stop(self) -> None:
+        self.stops += 1
+        self.inner.stop()
+
+
+@pytest.mark.parametrize("end", ["distance_break", "time_limit"])
+def test_an_ended_episode_is_latched_until_reset(end: str) -> None:
+    """After any episode end, step() stops the robots again, applies nothing and raises; reset() unlatches."""
+    from trolley_env.backends.pybullet_sim import PyBulletBackend
+
+    counters: list[_StopCounter] = []
+
+    def factory(config, render_mode):  # type: ignore[no-untyped-def]
+        counters.append(_StopCounter(PyBulletBackend(config)))
+        return counters[-1]
+
+    config = {"termination": {"time_limit_s": 1.0}} if end == "time_limit" else None
+    env = gym.make("TrolleyQueue-v0", scenario="straight", config=config, backend=factory)
+    env.reset(seed=0)
+    action = [1.0, 0.0, -1.0, 0.0] if end == "distance_break" else [0.0, 0.0, 0.0, 0.0]
+    info, _ = run(env, action, 100)
+    assert info.get("termination", "time_limit") == end
+    backend = counters[0]
+    applied, stops = len(backend.commands), backend.stops
+    assert stops == 1  # the env stopped the robots at the episode's end
+    for _ in range(3):
+        with pytest.raises(RuntimeError, match=f"episode has ended \\({end}\\); call reset"):
+            env.step(np.array(action, dtype=np.float32))
+    assert len(backend.commands) == applied and backend.stops == stops + 3  # nothing applied; stopped again
+    env.reset(seed=1)
+    env.step(np.zeros(4, dtype=np.float32))
+    assert len(backend.commands) == applied + 1
+    env.close()

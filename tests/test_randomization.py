@@ -51,6 +51,7 @@ def rollout(config: Any, seed: int, steps: int = 25) -> list[tuple[np.ndarray, d
 
 
 def test_section_off_is_bit_identical() -> None:
+    # exact: both rollouts run in this process on the same kernels; only the wrapping could differ
     disabled = config_to_dict(load_config(RANDOMIZED))
     disabled["randomization"]["enabled"] = False
     plain, off = rollout(None, seed=11), rollout(disabled, seed=11)
@@ -221,3 +222,22 @@ def test_physical_factors_need_a_backend_that_can_change_physics() -> None:
     with pytest.raises(ConfigError, match="randomization.trolley_mass: the KinematicBackend backend cannot"):
         config = load_config(randomized(trolley_mass=[10.0, 12.0]))
         ImperfectBackend(KinematicBackend(EnvConfig()), config, np.random.default_rng)
+
+
+def test_pose_noise_alone_never_ends_an_episode() -> None:
+    """A queue splits by its true geometry: 3 cm of mocap noise on a standing system breaks nothing."""
+    env = gym.make("TrolleyQueue-v0", scenario="straight", config=randomized(pose_noise=[0.03, 0.03]))
+    _, info = env.reset(seed=0)
+    measured, plant, costs = [info["L_error_measured"]], [info["L_error"]], []
+    for _ in range(100):
+        _, _, terminated, truncated, info = env.step(np.zeros(4, dtype=np.float32))
+        assert not (terminated or truncated), info.get("termination")
+        measured.append(info["L_error_measured"])
+        plant.append(info["L_error"])
+        costs.append(info["cost"])
+        assert info["L_error"] == pytest.approx(
+            float(np.hypot(*(info["true_state"][:2] - info["true_state"][3:5]))) - env.unwrapped.reference_distance
+        )
+    env.close()
+    assert max(abs(e) for e in measured) > 0.05  # the sensor alone would have called a distance break
+    assert max(abs(e) for e in plant) < 0.005 and not any(costs)  # the plant stands still, in the safe set

@@ -81,7 +81,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     (:class:`Command`), applied exactly: the safety shield uses it.
 
     ## Observation Space
-    ``Box((16 + 4 K,), float32)`` with ``K = config.observation.lookahead_points`` (36 by default);
+    ``Box((16 + 4 K,), float32)`` with ``K = config.observation.lookahead_points`` (5 by default: 36 entries);
     all positions in the system frame (x along the queue toward the leader, y to its left):
 
     | index | observation | unit |
@@ -117,18 +117,29 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     :class:`~trolley_env.backends.base.BackendError` raised inside ``step`` (on hardware
     ``stale_pose``, ``link_lost``, ...). Truncated at the time limit
     (``config.termination.time_limit_s``; by default 3 x path length / v_max + 20 s). At every
-    episode end the env calls the backend's ``stop()``.
+    episode end the env calls the backend's ``stop()``. The episode is then latched: ``step()``
+    before the next ``reset()`` stops the robots again (zero velocity) and raises ``RuntimeError``.
+
+    ## The plant and the sensor
+    The break checks, the goal check, the reward, ``cost``, ``L_error`` and ``phi`` are the *plant's*:
+    the true state of the simulated system (a queue splits by its true geometry, not by what the motion
+    capture says). The observation and ``info["state"]``, which the policy and the safety shield use,
+    are what a robot *measures*. The two differ only with ``config.randomization`` on (noisy, late
+    poses, :mod:`trolley_env.backends.imperfect`); the true state is then ``info["true_state"]``. On
+    ``TrolleyQueueReal-v0`` the measured state is all there is, and everything is judged on it.
 
     ## Info
-    ``state`` (6,), ``L_error`` (m), ``phi`` (2,) rad, ``termination`` (when terminated),
-    ``is_success``, ``cost`` (1.0 outside the soft safe set of ``config.cost``, else 0.0),
+    ``state`` (6,) the *measured* state; ``L_error`` (m) and ``phi`` (2,) rad of the *plant*, and
+    ``L_error_measured``, ``phi_measured`` the same from the measured state (equal to them without
+    randomization); ``termination`` (when terminated),
+    ``is_success``, ``cost`` (1.0 outside the soft safe set of ``config.cost``, else 0.0; the plant's),
     ``reward_terms``, ``action_clipped``, ``command`` (the applied ``[v0, w0, v1, w1]``),
     ``progress`` (m), ``time`` (s), plus the backend's per-step ``Measurement.info`` (on hardware
     ``step_duration_s``, ``overrun_s``, ...); at reset also ``path`` (a :class:`~trolley_env.planning.Path`),
     ``scenario`` (a :class:`~trolley_env.scenarios.Scenario`) and ``planner_ms`` (the planning time
     of this reset, ms; None when a fixed scenario's plan was reused). With ``config.randomization``
-    on, the reset info also has ``physics`` (the episode's draws) and every info ``true_state``
-    (:mod:`trolley_env.backends.imperfect`).
+    on, the reset info also has ``physics`` (the episode's draws) and every info ``true_state`` (6,),
+    the plant's state (:mod:`trolley_env.backends.imperfect`).
 
     ## Arguments
     ``gym.make("TrolleyQueue-v0", scenario="u_turn", render_mode=None, config=None)``:
@@ -165,9 +176,12 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self.config.randomization.enabled:  # draws from np_random, so reset(seed=...) repeats them
             self._backend = ImperfectBackend(self._backend, self.config, lambda: self.np_random)
         self._path: Path | None = None
-        self._progress: PathProgress | None = None
+        self._progress: PathProgress | None = None  # the measured pose's projection (the observation)
+        self._plant_progress: PathProgress | None = None  # the true pose's (reward, goal), when they differ
         self._measurement: Measurement | None = None
-        self._snapshot: _Snapshot | None = None
+        self._snapshot: _Snapshot | None = None  # what the robots measure
+        self._plant: _Snapshot | None = None  # the plant's true state (the same object without randomization)
+        self._ended: str | None = None  # why the episode ended; step() refuses until reset()
         self._obs_low = self.observation_space.low.astype(float)
         self._obs_high = self.observation_space.high.astype(float)
         self._prev_action = np.zeros(4)
@@ -221,10 +235,11 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             planner_ms = (time.perf_counter() - start) * 1e3
         self._current = scenario
         self._path = path
-        self._progress = PathProgress(path)
-        self._snapshot = self._digest(self._measurement)
+        self._progress, self._plant_progress = PathProgress(path), PathProgress(path)
+        self._snapshot, self._plant = self._digest(self._measurement)
         self._prev_action = np.zeros(4)
         self._steps = 0
+        self._ended = None
         limit = self.config.termination.time_limit_s
         if limit is None:
             limit = 3.0 * path.length / self.config.limits.v_max + 20.0
@@ -238,6 +253,10 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         if self._snapshot is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended is not None:  # latched: nothing but zero velocity until reset()
+            with contextlib.suppress(BackendError):
+                self._backend.stop()
+            raise RuntimeError(f"the episode has ended ({self._ended}); call reset() before step()")
         if isinstance(action, Command):  # physical, applied exactly (inside the limits)
             command = np.clip(action.u, -self._scale, self._scale)
             a, clipped = action.u / self._scale, command / self._scale
@@ -245,20 +264,22 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
             clipped = np.clip(a, -1.0, 1.0)
             command = clipped * self._scale
-        s_before = self._snapshot.errors.s
+        assert self._plant is not None
+        s_before = self._plant.errors.s
         fault = None
         try:
             self._measurement = self._backend.step(command)
         except BackendError as err:  # the backend has stopped the robots; the last measurement stands
             fault = err.reason
         self._steps += 1
-        self._snapshot = self._digest(self._measurement)
+        self._snapshot, self._plant = self._digest(self._measurement)
         termination = fault or self._termination()
-        terms = self._reward_terms(self._snapshot.errors.s - s_before, clipped, termination)
+        terms = self._reward_terms(self._plant.errors.s - s_before, clipped, termination)
         self._prev_action = clipped
         terminated = termination is not None
         truncated = not terminated and self._steps >= self._max_steps
         if terminated or truncated:
+            self._ended = termination or "time_limit"
             with contextlib.suppress(BackendError):  # a backend that is gone has nothing left to stop
                 self._backend.stop()
         info = self._info(termination)
@@ -321,19 +342,24 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         pose = np.array([scenario.start[0] + dxy[0], scenario.start[1] + dxy[1], scenario.start[2] + dyaw])
         return model.state_from_pose(pose, self._l_ref)
 
-    def _digest(self, m: Measurement) -> _Snapshot:
-        """Everything the step derives from one measurement, computed once."""
-        assert self._progress is not None
-        pose = model.system_pose(m.state)
+    def _digest(self, m: Measurement) -> tuple[_Snapshot, _Snapshot]:
+        """The measured and the plant's snapshot of one measurement (one object when there is no true state)."""
+        assert self._progress is not None and self._plant_progress is not None
+        sensed = self._snap(m.state, self._progress)
+        true_state = m.info.get("true_state")
+        return sensed, sensed if true_state is None else self._snap(true_state, self._plant_progress)
+
+    def _snap(self, state: NDArray[np.float64], progress: PathProgress) -> _Snapshot:
+        pose = model.system_pose(state)
         return _Snapshot(
             pose=pose,
-            phi=model.steering_angles(m.state),
-            l_error=float(model.distance(m.state) - self._l_ref),
-            errors=self._progress.update(pose),
+            phi=model.steering_angles(state),
+            l_error=float(model.distance(state) - self._l_ref),
+            errors=progress.update(pose),
         )
 
     def _termination(self) -> str | None:
-        snap, term, scenario = self._snapshot, self.config.termination, self._current
+        snap, term, scenario = self._plant, self.config.termination, self._current
         assert snap is not None and self._measurement is not None and scenario is not None
         if self._measurement.collision:
             return "collision"
@@ -347,7 +373,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return None
 
     def _reward_terms(self, progress: float, action: NDArray[np.float64], termination: str | None) -> dict[str, float]:
-        w, snap, term = self.config.reward, self._snapshot, self.config.termination
+        w, snap, term = self.config.reward, self._plant, self.config.termination
         assert snap is not None
         l_err = snap.l_error / term.distance_tolerance
         phi = snap.phi / math.radians(term.angle_limit_deg)
@@ -362,8 +388,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         }
 
     def _info(self, termination: str | None) -> dict[str, Any]:
-        snap, m, cost_cfg = self._snapshot, self._measurement, self.config.cost
-        assert snap is not None and m is not None
+        snap, sensed, m, cost_cfg = self._plant, self._snapshot, self._measurement, self.config.cost
+        assert snap is not None and sensed is not None and m is not None
         unsafe = abs(snap.l_error) > cost_cfg.safe_distance or np.max(np.abs(snap.phi)) > math.radians(
             cost_cfg.safe_angle_deg
         )
@@ -371,6 +397,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "state": m.state.copy(),
             "L_error": snap.l_error,
             "phi": snap.phi.copy(),
+            "L_error_measured": sensed.l_error,
+            "phi_measured": sensed.phi.copy(),
             "is_success": termination == "goal_reached",
             "cost": float(unsafe or termination not in (None, "goal_reached")),
             "progress": snap.errors.s,

@@ -20,16 +20,18 @@ imperfections are properties of the *link* (sensing, timing, actuation), not of 
   - **pose noise**: independent Gaussian noise on each robot's x, y (std ``pose_noise``, m) and heading
     (std ``yaw_noise_deg``), added to that delayed state;
   - **velocities**: the delayed true velocities, or with ``velocity_from_poses`` the
-    :class:`~trolley_env.velocity.PoseVelocityEstimator` on the noisy delayed poses at the nominal times,
-    as on the real robots;
+    :class:`~trolley_env.velocity.PoseVelocityEstimator` on the noisy delayed poses, differenced over the
+    nominal control times (the real backend differences over the poses' stamps instead; here the jitter
+    is part of the error the estimate carries);
   - **dead time** ``d``: command ``u_k`` acts from ``t_k + j_k + d`` until the next command acts (activation
     times kept non-decreasing). The inner backend holds one command per control period, so it receives the
     time average of that piecewise-constant signal over ``[t_k, t_{k+1}]``: exact for dead times that are
     whole periods, and inside a period a first-order approximation whose error the wheel loop (time
     constant ~0.15 s, longer than a period) low-passes away.
 
-Termination stays on what the controller measures (as on hardware); ``Measurement.info["true_state"]``
-(6,) carries the simulator's truth every step, for evaluation. Collision flags are the inner backend's.
+``Measurement.info["true_state"]`` (6,) carries the simulator's truth every step: the env judges breaks,
+the goal, the reward and the cost on it (a queue splits by its true geometry, not by what the mocap says),
+while the policy and the shield see the measured state. Collision flags are the inner backend's.
 """
 
 from __future__ import annotations
