@@ -295,9 +295,38 @@ def test_config_sources(tmp_path: Any) -> None:
     path.write_text("enable_cbf: false\n")
     from_file = shield_config(str(path), env)
     assert not from_file.enable_cbf and from_file.mode == "decentralized"  # a file: the paper's defaults beneath
-    given = SafetyConfig(gamma=2.0)
-    assert shield_config(given, env) is given
+    given = SafetyConfig(gamma=2.0, v_max=0.4)
+    assert shield_config(given, env) is given  # it matches the env: used as it is
     path.write_text("bogus: 1\n")
     with pytest.raises(ConfigError, match=str(path)):
         shield_config(str(path), env)
+    env.close()
+
+
+def test_a_safety_config_with_other_limits_takes_the_envs() -> None:
+    """A SafetyConfig with wider limits or another period would certify commands the env then clips."""
+    env = gym.make("TrolleyQueue-v0", scenario="straight")
+    with pytest.warns(UserWarning, match=r"dt=0.5, v_max=2.*w_max=3.*the env's dt=0.1, v_max=0.6, w_max=1.0"):
+        shield = SafetyShield(env, SafetyConfig(v_max=2.0, w_max=3.0, dt=0.5, gamma=2.0))
+    cfg = shield.safety_config
+    assert (cfg.dt, cfg.v_max, cfg.w_max, cfg.gamma) == (0.1, 0.6, 1.0, 2.0)
+    shield.reset(seed=0)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        _, _, terminated, truncated, info = shield.step(rng.uniform(-1.5, 1.5, 4).astype(np.float32))
+        scale = np.array([0.6, 1.0, 0.6, 1.0])
+        assert np.all(np.abs(info["shield"]["u_safe"]) <= scale + 1e-12)  # certified inside the env's limits
+        np.testing.assert_array_equal(info["command"], info["shield"]["u_safe"])  # and applied as certified
+        if terminated or truncated:
+            break
+    shield.close()
+
+
+def test_the_shield_flags_a_clipped_action() -> None:
+    env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight"))
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.5, 0.0, 0.5, 0.0], dtype=np.float32))
+    assert not info["action_clipped"]
+    _, _, _, _, info = env.step(np.array([1.5, 0.0, 0.5, 0.0], dtype=np.float32))
+    assert info["action_clipped"] and info["shield"]["u_nominal"][0] == pytest.approx(0.6)
     env.close()

@@ -45,19 +45,21 @@ def default_shield_path() -> FilePath:
 def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyConfig:
     """The shield's :class:`SafetyConfig`: ``dt`` and the limits from ``env``'s config, the rest from ``source``.
 
-    ``source`` is a :class:`SafetyConfig` (used as given), a YAML file of :class:`SafetyConfig` fields
+    ``source`` is a :class:`SafetyConfig` (used with the env's ``dt`` and limits), a YAML file of :class:`SafetyConfig` fields
     (missing fields take the paper's parameters, :meth:`SafetyConfig.from_env`), a mapping of fields
     that override the packaged ``configs/shield.yaml``, or None for that file (the paper's parameters
     with the centralized CBF and gamma 3, measured there). Strict: an unknown key is a
     :class:`ConfigError` naming it.
-    ``dt``, ``v_max`` and ``w_max`` always follow the env (a filter on another period or other limits
-    would certify the wrong step), so a mapping or file may not set them.
+    ``dt``, ``v_max`` and ``w_max`` always follow the env, whatever the source: a filter on another period
+    would certify the wrong step, and one with wider limits would certify commands the env then clips into
+    commands nobody certified. A mapping or file may not set them; a :class:`SafetyConfig` whose values
+    differ gets the env's, with a warning naming them.
     """
     env_config = getattr(env.unwrapped, "config", None)
     if env_config is None:
         raise TypeError(f"SafetyShield needs a TrolleyQueue env (with .config), got {env.unwrapped!r}")
     if isinstance(source, SafetyConfig):
-        return source
+        return _with_env_step(source, env_config)
     if source is None or isinstance(source, Mapping):
         data = {**read_yaml(default_shield_path()), **dict(source or {})}
     else:
@@ -73,6 +75,21 @@ def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyC
         return from_dict(SafetyConfig, {**defaults, **data})
     except ConfigError as err:
         raise ConfigError(f"{where}{err}") from None
+
+
+def _with_env_step(config: SafetyConfig, env_config: Any) -> SafetyConfig:
+    """``config`` with the env's ``dt`` (s) and command limits (m/s, rad/s); warns about each one it changes."""
+    env_values = {"dt": env_config.dt, "v_max": env_config.limits.v_max, "w_max": env_config.limits.w_max}
+    changed = {k: v for k, v in env_values.items() if getattr(config, k) != v}
+    if not changed:
+        return config
+    gym.logger.warn(
+        "SafetyShield: the SafetyConfig's "
+        + ", ".join(f"{k}={getattr(config, k)!r}" for k in changed)
+        + " differ from the env's; the shield uses the env's "
+        + ", ".join(f"{k}={v!r}" for k, v in changed.items())
+    )
+    return dataclasses.replace(config, **changed)
 
 
 class SafetyShield(
@@ -161,6 +178,8 @@ class SafetyShield(
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         u_nominal, u_safe, report = self.certify(action)
         obs, reward, terminated, truncated, info = self.env.step(Command(u_safe))
+        # the policy's action was clipped to [-1, 1] here, before the filter (the env only sees u_safe)
+        info["action_clipped"] = bool(info.get("action_clipped", False) or np.any(np.abs(np.asarray(action, dtype=float)) > 1.0))
         self._pipeline.push(info.get("command", u_safe))  # what the env applied (clamped to its limits)
         self._take_state(info)
         self.last_report = report
