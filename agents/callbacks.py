@@ -1,9 +1,12 @@
-"""Training callbacks: held-out evaluation with formation-break and shield statistics, curriculum, progress."""
+"""Training callbacks: held-out evaluation with formation-break and shield statistics, curriculum, progress,
+and the check that the training workers reset from their seeds."""
 
 from __future__ import annotations
 
 import csv
+import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -112,6 +115,36 @@ class CurriculumCallback(BaseCallback):
                 self.training_env.env_method("set_scenarios", list(wanted))
                 print(f"curriculum @ {self.num_timesteps:,}: {', '.join(wanted)}", file=sys.stderr)
             self._current = wanted
+        return True
+
+
+class WorkerSeedsCallback(BaseCallback):
+    """Checks that each training worker reset from its seed, then writes the seeds to ``path`` (JSON).
+
+    At training start (after SB3's first reset of the training envs) worker ``i`` must have reset with
+    ``seeds[i]`` and with no other seed; ``path`` then gets ``seeds`` as a JSON list of ints. The workers
+    report their seeded resets through ``ScenarioMix.seeded_resets`` (:mod:`agents.envs`).
+
+    Raises:
+        RuntimeError: a worker reset with another seed, or more than once with one (something reseeded it).
+    """
+
+    def __init__(self, seeds: Sequence[int], path: Path) -> None:
+        super().__init__()
+        self.seeds = [int(s) for s in seeds]
+        self.path = path
+
+    def _on_training_start(self) -> None:
+        records = self.training_env.get_attr("seeded_resets")
+        received = [[seed for seed, _ in record] for record in records]
+        if received != [[s] for s in self.seeds]:
+            raise RuntimeError(
+                f"the training workers' seeded resets were {received}; expected one each, with {self.seeds}: "
+                "something else seeded the training envs"
+            )
+        self.path.write_text(json.dumps(self.seeds) + "\n")
+
+    def _on_step(self) -> bool:
         return True
 
 

@@ -19,6 +19,12 @@ from trolley_env.config import ConfigError, check_field, load_yaml_config, read_
 RESERVED_PPO_KEYS = ("policy", "env", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model")
 #: ``policy_kwargs.activation_fn`` names and the torch modules they stand for.
 ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu")
+#: Training worker ``i`` of a run with ``seed`` first resets with seed ``seed * SEED_STRIDE + i``; at most
+#: this many workers, so runs of different seeds never share a worker seed.
+SEED_STRIDE = 1000
+#: The first reset seed of ``python -m agents.evaluate``'s held-out episodes by default; training worker
+#: seeds stay below it.
+HELD_OUT_SEED = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -27,7 +33,8 @@ class ShieldSettings:
 
     enabled: bool = True  #: wrap every training and evaluation env in the shield
     penalty: float = 0.0  #: reward -= penalty * correction^2 (normalised units) (-)
-    #: SafetyConfig fields for the shield (a mapping; empty: the paper's parameters and the env's limits)
+    #: SafetyConfig fields overriding the packaged ``configs/shield.yaml`` (a mapping; empty: that file as it
+    #: is); ``dt`` and the limits always follow the env (:func:`trolley_env.wrappers.shield_config`)
     config: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -52,8 +59,11 @@ class EvalSettings:
 
     every_steps: int = 100_000  #: evaluate every this many environment steps (all workers together)
     episodes: int = 30  #: episodes per evaluation
-    #: reset seed of the first evaluation episode; the episodes use seeds seed, seed + 1, ... and the same
-    #: episodes at every evaluation. Training envs are seeded from ``TrainConfig.seed`` (far below this).
+    #: reset seed of the eval env before every evaluation: its first episode resets with this seed, the
+    #: following ones continue that env's RNG (SB3's ``evaluate_policy`` resets once). Every evaluation so
+    #: drives the same halls in the nominal world; under randomization the per-step noise draws from the
+    #: same RNG, so after the first episode the halls depend on the previous episodes' lengths. Above
+    #: every training worker seed (``TrainConfig.worker_seeds``).
     seed: int = 10_000_000
 
     def __post_init__(self) -> None:
@@ -86,8 +96,10 @@ class TrainConfig:
     normalize: NormalizeSettings = field(default_factory=NormalizeSettings)
     eval: EvalSettings = field(default_factory=EvalSettings)
     timesteps: int = 1_000_000  #: total environment steps (-)
-    n_envs: int = 4  #: SubprocVecEnv workers
-    seed: int = 0  #: PPO's seed; training env i is seeded with seed * 1000 + i
+    n_envs: int = 4  #: SubprocVecEnv workers (at most ``SEED_STRIDE``)
+    #: PPO's seed (python, numpy, torch); training worker i first resets with seed * 1000 + i
+    #: (:attr:`worker_seeds`, recorded as the run folder's ``worker_seeds.json``)
+    seed: int = 0
     checkpoint_every: int = 200_000  #: save model + normalisation every this many steps
     ppo: dict[str, Any] = field(default_factory=dict)  #: flat stable-baselines3 PPO keyword arguments
 
@@ -98,9 +110,18 @@ class TrainConfig:
             check_field(value > 0, name, f"must be > 0, got {value!r}")
         check_field(self.seed >= 0, "seed", f"must be >= 0, got {self.seed!r}")
         check_field(
-            self.seed * 1000 + self.n_envs < self.eval.seed,
+            self.n_envs <= SEED_STRIDE,
+            "n_envs",
+            f"must be <= {SEED_STRIDE} (worker seeds seed * {SEED_STRIDE} + i of different seeds would overlap), "
+            f"got {self.n_envs!r}",
+        )
+        top = self.worker_seeds[-1]
+        bound = min(self.eval.seed, HELD_OUT_SEED)
+        check_field(
+            top < bound,
             "seed",
-            f"training seeds seed * 1000 + i must stay below eval.seed={self.eval.seed}",
+            f"worker seeds seed * {SEED_STRIDE} + i reach {top} with seed={self.seed}, n_envs={self.n_envs}; they "
+            f"must stay below eval.seed={self.eval.seed} and agents.evaluate's held-out {HELD_OUT_SEED:,}",
         )
         for i, stage in enumerate(self.curriculum):
             last = i == len(self.curriculum) - 1
@@ -109,6 +130,11 @@ class TrainConfig:
         bounds = [s.until_steps for s in self.curriculum[:-1]]
         check_field(bounds == sorted(bounds), "curriculum", "until_steps must increase")
         check_ppo_kwargs(self.ppo)
+
+    @property
+    def worker_seeds(self) -> tuple[int, ...]:
+        """The first reset seed of each training worker: ``seed * SEED_STRIDE + i`` for worker ``i``."""
+        return tuple(self.seed * SEED_STRIDE + i for i in range(self.n_envs))
 
     def stage_scenarios(self, step: int) -> tuple[str, ...]:
         """The scenarios to train on at environment step ``step``."""

@@ -18,7 +18,7 @@ import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.factory import LinkSource
 from trolley_env.factory import make_env as make_any_env
-from trolley_env.scenarios import scenario_spec
+from trolley_env.scenarios import Scenario, scenario_spec
 from trolley_env.wrappers import SafetyShield
 
 from agents.config import TrainConfig
@@ -31,11 +31,14 @@ class ScenarioMix(gym.Wrapper[Any, Any, Any, Any]):
     """Draws one of ``scenarios`` uniformly at every reset, from its own RNG (seeded by ``reset(seed=...)``).
 
     ``set_scenarios`` switches the set (a curriculum stage); a single scenario is set once and kept.
+    ``seeded_resets`` records every reset that received a seed, as ``(seed, scenario drawn)`` (a training
+    worker has one: its first reset, from ``TrainConfig.worker_seeds``; later ones continue its RNGs).
     """
 
     def __init__(self, env: gym.Env[Any, Any], scenarios: Sequence[str]) -> None:
         super().__init__(env)
         self._rng = np.random.default_rng()
+        self.seeded_resets: list[tuple[int, Scenario | None]] = []
         self.set_scenarios(scenarios)
 
     def set_scenarios(self, scenarios: Sequence[str]) -> None:
@@ -52,7 +55,10 @@ class ScenarioMix(gym.Wrapper[Any, Any, Any, Any]):
         if "scenario" not in options and (self._switch or len(self._specs) > 1):
             options["scenario"] = self._specs[int(self._rng.integers(len(self._specs)))]
             self._switch = False
-        return self.env.reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        if seed is not None:
+            self.seeded_resets.append((int(seed), info.get("scenario")))
+        return obs, info
 
 
 def make_env(

@@ -93,7 +93,9 @@ def with_shield_cbf(config: TrainConfig, variant: str = "robust") -> TrainConfig
 
 
 def load_policy(path: str | Path) -> LoadedPolicy:
-    """Load a run folder or a ``.zip`` (module docstring).
+    """Load a run folder or a ``.zip`` (module docstring), from any working directory.
+
+    The returned ``config.env_config`` names the run folder's ``env_config.yaml`` when it has one.
 
     Raises:
         OSError: no model at ``path``.
@@ -105,18 +107,41 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         raise OSError(f"--model {path}: no {MODEL_FILE} there" if path.is_dir() else f"--model {path}: no such file")
     config_path = folder / CONFIG_FILE
     config = load_train_config(config_path) if config_path.is_file() else TrainConfig()
-    env_path = folder / ENV_CONFIG_FILE
-    env_config = load_config(env_path if env_path.is_file() else config.env_config)
+    config, env_config = _run_env_config(config, folder)
     model = PPO.load(zip_path, device="cpu")
     normalizer = None
     stats = folder / NORMALIZE_FILE
     if stats.is_file():
-        placeholder = DummyVecEnv([lambda: make_env(config, ("straight",), shield=False)])
+        placeholder = DummyVecEnv([lambda: make_env(config, ("straight",), shield=False, env_config=env_config)])
         normalizer = VecNormalize.load(str(stats), placeholder)
         normalizer.training = False
         normalizer.norm_reward = False
         placeholder.close()
     return LoadedPolicy(model, normalizer, config, path, env_config)
+
+
+def _run_env_config(config: TrainConfig, folder: Path) -> tuple[TrainConfig, EnvConfig]:
+    """The env config a run trained on, and ``config`` pointing at it, from any working directory.
+
+    The run folder's ``env_config.yaml`` (the resolved config) wins; ``config.env_config`` (a path the
+    training resolved against its own working directory) is then replaced by that file's absolute path.
+    Without that file, ``config.env_config`` is read as it is (relative paths: the working directory).
+
+    Raises:
+        ConfigError: no ``env_config.yaml`` in ``folder`` and ``config.env_config`` names no file.
+    """
+    env_path = folder / ENV_CONFIG_FILE
+    if env_path.is_file():
+        env_path = env_path.resolve()
+        return dataclasses.replace(config, env_config=str(env_path)), load_config(env_path)
+    named = None if config.env_config is None else Path(config.env_config)
+    if named is not None and not named.is_file():
+        where = "" if named.is_absolute() else f" (relative to the working directory {Path.cwd()})"
+        raise ConfigError(
+            f"--model {folder}: no {ENV_CONFIG_FILE} there, and the run's env_config {config.env_config!r} "
+            f"is no file{where}"
+        )
+    return config, load_config(config.env_config)
 
 
 def run_episode(

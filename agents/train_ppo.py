@@ -7,6 +7,9 @@ One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everyth
 
 * ``model.zip`` and ``vecnormalize.pkl`` (the observation statistics), written at the end;
 * ``config.yaml`` (the resolved :class:`~agents.config.TrainConfig`), ``env_config.yaml``, ``command.txt``;
+* ``worker_seeds.json``: the seed each training worker's first reset received (``seed * 1000 + i`` for
+  worker ``i``, :attr:`~agents.config.TrainConfig.worker_seeds`; checked against what the workers report
+  once SB3 has reset them), so runs of different ``--seed`` share no worker seed;
 * ``eval_history.csv`` (success, break, collision and intervention rates on held-out seeds) and
   ``evaluations.npz`` (SB3's), ``best_model.zip``, ``learning_curve.png``;
 * ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard).
@@ -14,6 +17,12 @@ One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everyth
 Training envs run in a ``SubprocVecEnv`` (one process per worker; ``--n-envs 1`` runs in-process), each
 ``Monitor(SafetyShield(ScenarioMix(env)))`` (:mod:`agents.envs`). A bad config prints ``error: ...`` and
 exits 2.
+
+Seeding: ``PPO(seed=K)`` seeds python, numpy and torch and then (SB3 2.x ``set_random_seed``) calls
+``env.seed(K)`` on the training env, which would make worker ``i`` reset with ``K + i``. The worker
+seeds are therefore set after the model is built, right before ``learn()`` consumes them in its first
+reset. The eval env is never passed to PPO; :class:`~agents.callbacks.TrolleyEvalCallback` seeds it with
+``eval.seed`` before every evaluation.
 """
 
 from __future__ import annotations
@@ -27,10 +36,10 @@ from pathlib import Path
 
 import yaml
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
-from agents.callbacks import CurriculumCallback, ProgressCallback, TrolleyEvalCallback
+from agents.callbacks import CurriculumCallback, ProgressCallback, TrolleyEvalCallback, WorkerSeedsCallback
 from agents.config import TrainConfig, load_train_config, ppo_kwargs
 from agents.envs import env_factory
 from trolley_env.config import ConfigError, config_to_dict, load_config
@@ -41,13 +50,29 @@ NORMALIZE_FILE = "vecnormalize.pkl"
 CONFIG_FILE = "config.yaml"
 ENV_CONFIG_FILE = "env_config.yaml"
 HISTORY_FILE = "eval_history.csv"
+WORKER_SEEDS_FILE = "worker_seeds.json"
 
 
-def _vec_env(config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool, seed: int) -> VecEnv:
+def _vec_env(config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool) -> VecEnv:
     thunks = [env_factory(config, scenarios, shield) for _ in range(n_envs)]
-    venv: VecEnv = SubprocVecEnv(thunks, start_method="forkserver") if n_envs > 1 else DummyVecEnv(thunks)
-    venv.seed(seed)
-    return venv
+    return SubprocVecEnv(thunks, start_method="forkserver") if n_envs > 1 else DummyVecEnv(thunks)
+
+
+def seed_workers(venv: VecEnv, seeds: Sequence[int]) -> None:
+    """Make env ``i`` of ``venv`` reset with ``seeds[i]`` at the next ``reset()`` (consecutive seeds).
+
+    SB3's ``VecEnv.seed(s)`` gives env ``i`` the seed ``s + i``; it only stores them, the next reset uses them.
+
+    Raises:
+        ValueError: ``seeds`` is not one consecutive seed per env.
+        RuntimeError: ``venv.seed`` stored other seeds than asked for.
+    """
+    seeds = [int(s) for s in seeds]
+    if len(seeds) != venv.num_envs or seeds != list(range(seeds[0], seeds[0] + len(seeds))):
+        raise ValueError(f"need {venv.num_envs} consecutive seeds, got {seeds}")
+    got = list(venv.seed(seeds[0]))
+    if got != seeds:
+        raise RuntimeError(f"VecEnv.seed({seeds[0]}) set the seeds {got}, not {seeds}")
 
 
 def _normalized(venv: VecEnv, config: TrainConfig, training: bool) -> VecEnv:
@@ -64,22 +89,57 @@ def _normalized(venv: VecEnv, config: TrainConfig, training: bool) -> VecEnv:
     )
 
 
-def train(config: TrainConfig, out: Path, command: str = "") -> PPO:
-    """Train PPO with ``config``, writing the run folder ``out`` (module docstring); returns the model."""
+def _write_run_files(config: TrainConfig, out: Path, command: str) -> None:
+    """The run folder's config files; a previous run's history and worker seeds removed."""
     out.mkdir(parents=True, exist_ok=True)
     env_config = load_config(config.env_config)
     (out / CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
     (out / ENV_CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(env_config), sort_keys=False))
     if command:
         (out / "command.txt").write_text(command + "\n")
-    history = out / HISTORY_FILE
-    history.unlink(missing_ok=True)
+    (out / HISTORY_FILE).unlink(missing_ok=True)
+    (out / WORKER_SEEDS_FILE).unlink(missing_ok=True)  # written once the workers have reset from them
 
+
+def _callbacks(config: TrainConfig, out: Path, eval_env: VecEnv) -> list[BaseCallback]:
+    """The script's callbacks: the worker-seed check, held-out evaluation, checkpoints, progress, curriculum."""
+    every = max(config.eval.every_steps // config.n_envs, 1)
+    callbacks: list[BaseCallback] = [
+        WorkerSeedsCallback(config.worker_seeds, out / WORKER_SEEDS_FILE),
+        TrolleyEvalCallback(
+            eval_env,
+            n_eval_episodes=config.eval.episodes,
+            eval_freq=every,
+            log_path=str(out),
+            best_model_save_path=str(out),
+            deterministic=True,
+            eval_seed=config.eval.seed,
+            history_path=out / HISTORY_FILE,
+            verbose=0,
+        ),
+        CheckpointCallback(
+            max(config.checkpoint_every // config.n_envs, 1),
+            str(out / "checkpoints"),
+            name_prefix="ppo",
+            save_vecnormalize=True,
+        ),
+        ProgressCallback(config.timesteps),
+    ]
+    if config.curriculum:
+        callbacks.append(CurriculumCallback(config))
+    return callbacks
+
+
+def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence[BaseCallback] = ()) -> PPO:
+    """Train PPO with ``config``, writing the run folder ``out`` (module docstring); returns the model.
+
+    ``callbacks`` run after the script's own ones.
+    """
+    _write_run_files(config, out, command)
     shield = config.shield.enabled
-    train_env = _normalized(
-        _vec_env(config, config.n_envs, config.stage_scenarios(0), shield, config.seed * 1000), config, True
-    )
-    eval_env = _normalized(_vec_env(config, 1, config.all_scenarios, shield, config.eval.seed), config, False)
+    train_env = _normalized(_vec_env(config, config.n_envs, config.stage_scenarios(0), shield), config, True)
+    eval_env = _normalized(_vec_env(config, 1, config.all_scenarios, shield), config, False)
+    eval_env.seed(config.eval.seed)  # and again before every evaluation (TrolleyEvalCallback)
     try:
         model = PPO(
             "MlpPolicy",
@@ -90,31 +150,10 @@ def train(config: TrainConfig, out: Path, command: str = "") -> PPO:
             device="cpu",
             **ppo_kwargs(config),
         )
-        every = max(config.eval.every_steps // config.n_envs, 1)
-        callbacks = [
-            TrolleyEvalCallback(
-                eval_env,
-                n_eval_episodes=config.eval.episodes,
-                eval_freq=every,
-                log_path=str(out),
-                best_model_save_path=str(out),
-                deterministic=True,
-                eval_seed=config.eval.seed,
-                history_path=history,
-                verbose=0,
-            ),
-            CheckpointCallback(
-                max(config.checkpoint_every // config.n_envs, 1),
-                str(out / "checkpoints"),
-                name_prefix="ppo",
-                save_vecnormalize=True,
-            ),
-            ProgressCallback(config.timesteps),
-        ]
-        if config.curriculum:
-            callbacks.append(CurriculumCallback(config))
+        seed_workers(train_env, config.worker_seeds)  # PPO(seed=K) has just set them to K + i
+        callback = CallbackList([*_callbacks(config, out, eval_env), *callbacks])
         start = time.perf_counter()
-        model.learn(config.timesteps, callback=CallbackList(callbacks), tb_log_name="ppo")
+        model.learn(config.timesteps, callback=callback, tb_log_name="ppo")
         minutes = (time.perf_counter() - start) / 60.0
         model.save(out / MODEL_FILE)
         if isinstance(train_env, VecNormalize):
@@ -124,10 +163,10 @@ def train(config: TrainConfig, out: Path, command: str = "") -> PPO:
     finally:
         train_env.close()
         eval_env.close()
-    if history.exists():
+    if (out / HISTORY_FILE).exists():
         from agents.plots import plot_learning_curve
 
-        plot_learning_curve({out.name: history}, out / "learning_curve.png")
+        plot_learning_curve({out.name: out / HISTORY_FILE}, out / "learning_curve.png")
     return model
 
 

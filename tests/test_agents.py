@@ -1,4 +1,5 @@
-"""agents: strict training configs, the env stack, a short PPO run through both CLIs, the shipped policy."""
+"""agents: strict training configs, the env stack, worker seeds, a short PPO run through both CLIs, the shipped
+policies (loaded from any working directory)."""
 
 from __future__ import annotations
 
@@ -10,10 +11,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents import evaluate as agents_evaluate
 from agents import train_ppo
-from agents.config import TrainConfig, load_train_config, ppo_kwargs
+from agents.config import HELD_OUT_SEED, TrainConfig, load_train_config, ppo_kwargs
 from agents.envs import ScenarioMix, make_env
 from agents.plots import read_history
 from trolley_env.config import ConfigError
@@ -56,6 +60,9 @@ def test_shipped_training_configs_load(name: str) -> None:
         ({"ppo": {"policy_kwargs": {"activation_fn": "sigmoid"}}}, "activation_fn"),
         ({"n_envs": 0}, "n_envs"),
         ({"seed": 20000}, "seed"),
+        ({"seed": 1000}, "seed"),  # worker seeds 1,000,000.. are agents.evaluate's held-out episodes
+        ({"seed": 9, "eval": {"seed": 9003}}, "seed"),  # worker 3 would reset with eval.seed
+        ({"n_envs": 1001}, "n_envs"),  # worker 1000 of seed k would be worker 0 of seed k + 1
         ({"curriculum": [{"scenarios": ["straight"]}, {"scenarios": ["random"]}]}, "until_steps"),
         ({"scenarios": []}, "scenarios"),
     ],
@@ -63,6 +70,31 @@ def test_shipped_training_configs_load(name: str) -> None:
 def test_bad_training_configs_name_the_field(data: dict[str, Any], field: str) -> None:
     with pytest.raises(ConfigError, match=field):
         load_train_config(data)
+
+
+def test_worker_seeds_follow_the_documented_scheme() -> None:
+    assert TrainConfig(seed=7, n_envs=4).worker_seeds == (7000, 7001, 7002, 7003)
+    assert TrainConfig(seed=0, n_envs=2).worker_seeds == (0, 1)
+    top = TrainConfig(seed=999, n_envs=1000).worker_seeds
+    assert top[-1] == 999_999 < HELD_OUT_SEED == agents_evaluate.DEFAULT_SEED
+
+
+def test_workers_keep_their_seeds_after_ppo_seeds_the_env() -> None:
+    """SB3's ``PPO(seed=K)`` reseeds the env with K + i; ``seed_workers`` afterwards wins at the first reset."""
+    config = TrainConfig(scenarios=("straight",), n_envs=2, seed=1)
+    venv = DummyVecEnv([lambda: make_env(config, config.scenarios, shield=False) for _ in range(2)])
+    try:
+        train_ppo.seed_workers(venv, config.worker_seeds)  # where the old script seeded them: before PPO(...)
+        PPO("MlpPolicy", venv, seed=config.seed, n_steps=8, batch_size=8, device="cpu")
+        venv.reset()  # so they reset with PPO's seed + i
+        train_ppo.seed_workers(venv, config.worker_seeds)  # what the script does now, after PPO(...)
+        venv.reset()
+        venv.reset()  # unseeded: continues each env's RNGs
+        assert [[seed for seed, _ in r] for r in venv.get_attr("seeded_resets")] == [[1, 1000], [2, 1001]]
+        with pytest.raises(ValueError, match="consecutive"):
+            train_ppo.seed_workers(venv, [5, 7])
+    finally:
+        venv.close()
 
 
 def test_curriculum_stages() -> None:
@@ -103,6 +135,60 @@ def _tiny_config(tmp_path: Path, shield: bool) -> Path:
     return path
 
 
+class _SeededResetSpy(BaseCallback):
+    """Each training worker's seeded resets (``ScenarioMix.seeded_resets``) at training start and end."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.at_start: list[list[tuple[int, Any]]] = []
+        self.at_end: list[list[tuple[int, Any]]] = []
+
+    def _on_training_start(self) -> None:
+        self.at_start = self.training_env.get_attr("seeded_resets")
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self.at_end = self.training_env.get_attr("seeded_resets")
+
+
+def _hall(seed: int) -> Any:
+    env = gym.make("TrolleyQueue-v0", scenario="random")
+    try:
+        return env.reset(seed=seed)[1]["scenario"]
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_training_workers_reset_from_their_recorded_seeds(tmp_path: Path) -> None:
+    """Runs with seeds 0 and 1 (2 workers each, a curriculum switch): disjoint seeds, the halls they name."""
+    data = {
+        "curriculum": [{"scenarios": ["random"], "until_steps": 128}, {"scenarios": ["random", "straight"]}],
+        "eval": {"every_steps": 10**6, "episodes": 1},  # no evaluation in a run this short
+        "timesteps": 256,
+        "n_envs": 2,
+        "checkpoint_every": 10**6,
+        "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
+    }
+    seeds: dict[int, list[int]] = {}
+    halls: dict[int, list[Any]] = {}
+    for seed in (0, 1):
+        out, spy = tmp_path / f"seed{seed}", _SeededResetSpy()
+        train_ppo.train(load_train_config({**data, "seed": seed}), out, callbacks=[spy])
+        seeds[seed] = json.loads((out / "worker_seeds.json").read_text())
+        assert seeds[seed] == [seed * 1000, seed * 1000 + 1]
+        assert list(load_train_config(out / "config.yaml").worker_seeds) == seeds[seed]
+        # one seeded reset per worker, from its recorded seed, and no reseeding later (curriculum included)
+        assert [[s for s, _ in r] for r in spy.at_start] == [[s] for s in seeds[seed]]
+        assert spy.at_end == spy.at_start
+        halls[seed] = [r[0][1] for r in spy.at_start]
+        assert halls[seed] == [_hall(s) for s in seeds[seed]]  # the hall each worker first trained on
+    assert not set(seeds[0]) & set(seeds[1])
+    assert not {h.name for h in halls[0]} & {h.name for h in halls[1]}
+
+
 @pytest.mark.slow
 def test_short_run_trains_saves_reloads_and_evaluates(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "run"
@@ -115,6 +201,7 @@ def test_short_run_trains_saves_reloads_and_evaluates(tmp_path: Path, capsys: py
     assert list(history["timesteps"]) == [512.0, 1024.0] and np.all(history["episodes"] == 2)
     assert np.all((history["intervention_rate"] >= 0) & (history["intervention_rate"] <= 1))
     assert load_train_config(out / "config.yaml").seed == 3
+    assert json.loads((out / "worker_seeds.json").read_text()) == [3000, 3001]
     capsys.readouterr()
 
     results = {}
@@ -175,3 +262,34 @@ def test_shipped_policy_is_small_and_complete(run: Path) -> None:
     action = policy.act(obs)
     assert action.shape == (4,) and np.all(np.isfinite(action))
     env.close()
+
+
+@pytest.mark.parametrize("run", [PRETRAINED, PRETRAINED_RANDOMIZED], ids=["nominal", "randomized"])
+def test_run_folder_loads_and_steps_from_another_working_directory(
+    run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.chdir(tmp_path)  # the randomized run's config names configs/randomized.yaml (relative)
+    policy = agents_evaluate.load_policy(run)
+    assert policy.config.env_config == str((run / "env_config.yaml").resolve())
+    env = make_env(policy.config, ["straight"], policy.config.shield.enabled)  # the run's world, from here
+    assert env.unwrapped.config == policy.env_config
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        obs, _, terminated, truncated, _ = env.step(policy.act(obs))
+        assert not (terminated or truncated)
+    env.close()
+    assert agents_evaluate.main(["--model", str(run), "--scenario", "straight", "--episodes", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["success_rate"] == 1.0
+
+
+def test_run_folder_without_env_config_names_the_missing_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in ("model.zip", "config.yaml"):
+        (run / name).write_bytes((PRETRAINED_RANDOMIZED / name).read_bytes())
+    monkeypatch.chdir(tmp_path)
+    assert agents_evaluate.main(["--model", str(run), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "no env_config.yaml" in err and "configs/randomized.yaml" in err
