@@ -17,8 +17,9 @@ A sweep file (``configs/sweeps/*.yaml``, loaded by :func:`load_sweep_config`)::
 
 ``random`` draws a new hall (3-8 trolleys) per seed, ``random:N`` one with N trolleys. :func:`run_episode`
 runs one ``(policy, scenario, condition, seed)`` and returns its row (:data:`METRICS`, the physics draws);
-it builds the env and the policy once per worker process and cell (a PPO run folder is loaded there, lazily,
-so only workers that need it import torch).
+it builds the env and the policy once per worker process and cell, and keeps them as long as the worker
+lives, every cell it has run (one env and one policy each; the robustness grid has 10 cells). A PPO run
+folder is loaded there, lazily, so only workers that need it import torch.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ METRICS = (
     "distance_error_cm_max",
     "phi_max_deg",
     "phi_above_50_share",
+    "distance_error_cm_max_measured",
+    "phi_max_deg_measured",
     "clf_violated_steps",
     "cbf_violated_steps",
     "intervention_rate",
@@ -193,8 +196,17 @@ class _Runner:
         return row
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=None)
 def _runner(policy: PolicySpec, scenario: str, condition: ConditionSpec) -> _Runner:
+    """The worker's :class:`_Runner` of a grid cell, built on its first episode there and kept (unbounded).
+
+    Unbounded on purpose: a worker comes back to cells it has run (a warm pool running a grid again, as
+    ``benchmarks/bench_sweep.py`` does round after round; the grid's next cell starting before the last
+    seeds of this one), and a cache smaller than the grid rebuilt an env and a policy whenever more cells
+    than it holds took turns (the robustness grid has 10). The cost is one env and one policy per cell
+    the worker has run: about 30 MB each (resident, measured 2026-12-18), 0.3 GB per worker for the
+    robustness grid.
+    """
     return _Runner(policy, scenario, condition)
 
 
@@ -210,9 +222,14 @@ def run_episode(policy: PolicySpec, scenario: str, condition: ConditionSpec, see
 
 
 def episode_metrics(log: Any, env_config: EnvConfig, band_deg: float = 50.0) -> dict[str, Any]:
-    """The row metrics of one :class:`~baselines.episode.EpisodeLog` (:data:`METRICS`)."""
+    """The row metrics of one :class:`~baselines.episode.EpisodeLog` (:data:`METRICS`).
+
+    Every metric is the plant's (the true state, as the env judges breaks); ``*_measured`` are the same
+    maxima from what the policy measured (equal to them without randomization).
+    """
     err_cm = 100.0 * np.abs(log.l_error[1:]) if log.steps else np.zeros(1)
     phi_deg = np.degrees(np.max(np.abs(log.phi), axis=1))
+    measured_cm = 100.0 * np.abs(log.measured_l_error[1:]) if log.steps else np.zeros(1)
     records = log.records
 
     def violated(name: str) -> int | None:
@@ -227,6 +244,8 @@ def episode_metrics(log: Any, env_config: EnvConfig, band_deg: float = 50.0) -> 
         "distance_error_cm_max": float(np.max(err_cm)),
         "phi_max_deg": float(np.max(phi_deg)),
         "phi_above_50_share": float(np.mean(phi_deg[1:] > band_deg)) if log.steps else 0.0,
+        "distance_error_cm_max_measured": float(np.max(measured_cm)),
+        "phi_max_deg_measured": float(np.degrees(np.max(np.abs(log.measured_phi)))),
         "clf_violated_steps": violated("clf_satisfied"),
         "cbf_violated_steps": violated("cbf_satisfied"),
         "intervention_rate": float(np.mean(records["intervened"])) if "intervened" in records else None,

@@ -51,3 +51,23 @@ def slow_for_10(policy: Any, scenario: str, condition: Any, seed: int) -> dict[s
     """:func:`slow_episode` for seed 10, else :func:`fake_episode`."""
     episode = slow_episode if seed == 10 else fake_episode
     return episode(policy, scenario, condition, seed)
+
+
+def sleepy_episode(seconds: float, policy: Any, scenario: str, condition: Any, seed: int) -> dict[str, Any]:
+    """:func:`pid_episode` after sleeping ``seconds`` (s); bind them with :func:`functools.partial`."""
+    time.sleep(seconds)
+    return pid_episode(policy, scenario, condition, seed)
+
+
+class SlowToStart:
+    """``episode`` (an episode function) that takes ``seconds`` (s) to unpickle: an actor given it starts late."""
+
+    def __init__(self, seconds: float, episode: Any) -> None:
+        self.seconds, self.episode = seconds, episode
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        time.sleep(state["seconds"])  # in the new actor's process, building the actor
+        self.__dict__.update(state)
+
+    def __call__(self, policy: Any, scenario: str, condition: Any, seed: int) -> dict[str, Any]:
+        return self.episode(policy, scenario, condition, seed)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -18,11 +19,30 @@ from typing import Any
 import pytest
 import ray
 
-from baselines.sweep import EPISODES_FILE, SUMMARY_FILE, TABLE_FILE, cell_key, main, read_rows, run_sweep
+from baselines.sweep import (
+    EPISODES_FILE,
+    HASH_COLUMN,
+    ROW_COLUMNS,
+    SUMMARY_FILE,
+    TABLE_FILE,
+    cell_fingerprints,
+    cell_key,
+    main,
+    read_rows,
+    run_sweep,
+)
 from baselines.sweep_grid import COLUMNS, load_sweep_config
-from baselines.sweep_summary import summarize_cell, wilson
 from baselines.sweep_pool import EpisodePool
-from tests.sweep_helpers import crashing_episode, fake_episode, pid_episode, slow_episode, slow_for_10
+from baselines.sweep_summary import summarize_cell, wilson
+from tests.sweep_helpers import (
+    SlowToStart,
+    crashing_episode,
+    fake_episode,
+    pid_episode,
+    sleepy_episode,
+    slow_episode,
+    slow_for_10,
+)
 from trolley_env.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,7 +59,8 @@ def local_ray() -> Iterator[None]:
 def test_smoke_sweep_writes_rows_and_summary(local_ray: None, tmp_path: Path) -> None:
     assert main(["--config", str(SMOKE), "--out", str(tmp_path)]) == 0
     rows = read_rows(tmp_path / EPISODES_FILE)
-    assert len(rows) == 8 and list(rows[0]) == list(COLUMNS)
+    assert len(rows) == 8 and list(rows[0]) == list(ROW_COLUMNS)
+    assert len({r[HASH_COLUMN] for r in rows}) == 4  # one fingerprint per grid cell
     cells = {(r["policy"], r["scenario"], r["condition"], int(r["seed"])) for r in rows}
     assert cells == {
         (p, s, "nominal", k)
@@ -58,12 +79,14 @@ def test_smoke_sweep_writes_rows_and_summary(local_ray: None, tmp_path: Path) ->
     assert len(table) == 2 + 4 and table[2].startswith("| paper_cbf | straight | nominal | 2 | 100.0% [")
 
 
-def grid(episodes: int, seed_start: int = 10) -> Any:
+def grid(episodes: int, seed_start: int = 10, env_config: Path | None = None) -> Any:
+    """Policies a and b on straight; the condition ``world`` runs ``env_config`` (None: the defaults)."""
     return load_sweep_config(
         {
             "name": "fake",
             "policies": [{"name": "a"}, {"name": "b", "cbf": "robust"}],
             "scenarios": ["straight"],
+            "conditions": [{"name": "world", "env_config": None if env_config is None else str(env_config)}],
             "seed_start": seed_start,
             "episodes": episodes,
         }
@@ -84,6 +107,61 @@ def test_resume_runs_only_what_is_missing(local_ray: None, tmp_path: Path) -> No
     assert summary["episodes"] == 6
     run_sweep(grid(3), tmp_path, resume=True, episode_fn=fake_episode, progress=False)  # nothing left to run
     assert len(read_rows(tmp_path / EPISODES_FILE)) == 6
+
+
+def test_resume_refuses_a_condition_whose_env_config_changed_under_its_name(local_ray: None, tmp_path: Path) -> None:
+    world = tmp_path / "world.yaml"
+    world.write_text("trolley:\n  mass: 20.0\n")
+    out = tmp_path / "out"
+    run_sweep(grid(1, env_config=world), out, episode_fn=fake_episode, progress=False)
+    first = read_rows(out / EPISODES_FILE)
+    world.write_text("# the same world, commented\ntrolley: {mass: 20.0}\n")  # same content: resumes
+    run_sweep(grid(2, env_config=world), out, resume=True, episode_fn=fake_episode, progress=False)
+    rows = read_rows(out / EPISODES_FILE)
+    assert rows[:2] == first and sorted((r["policy"], r["seed"]) for r in rows[2:]) == [("a", "11"), ("b", "11")]
+    world.write_text("trolley:\n  mass: 30.0\n")  # another world under the same name and file
+    with pytest.raises(ConfigError, match=r"changed under the same name.*policy 'a', scenario 'straight', "
+                                          r"condition 'world' \(2 rows\).*another --out"):
+        run_sweep(grid(3, env_config=world), out, resume=True, episode_fn=fake_episode, progress=False)
+    assert read_rows(out / EPISODES_FILE) == rows  # nothing run, nothing written
+
+
+def test_resume_refuses_rows_that_predate_fingerprints(tmp_path: Path) -> None:
+    old = ",".join(COLUMNS) + "\n" + "a,straight,world,10,ok,,1\n"  # a row as written before cell_hash
+    (tmp_path / EPISODES_FILE).write_text(old)
+    with pytest.raises(ConfigError, match=r"1 of the 1 rows .* no cell_hash \(policy 'a', scenario 'straight', "
+                                          r"condition 'world' \(1 rows\)\): they predate cell fingerprints"):
+        run_sweep(grid(2), tmp_path, resume=True, episode_fn=fake_episode, progress=False)
+    assert (tmp_path / EPISODES_FILE).read_text() == old
+
+
+def test_resume_refuses_a_file_with_other_columns(tmp_path: Path) -> None:
+    config = grid(2)
+    header = [c for c in ROW_COLUMNS if c != "phi_max_deg"]  # a version with one metric less
+    row = {"policy": "a", "scenario": "straight", "condition": "world", "seed": "10", "status": "ok",
+           HASH_COLUMN: cell_fingerprints(config)[("a", "straight", "world")]}
+    (tmp_path / EPISODES_FILE).write_text(",".join(header) + "\n" + ",".join(row.get(c, "") for c in header) + "\n")
+    with pytest.raises(ConfigError, match=r"columns of episodes.csv are not this version's "
+                                          r"\(missing \['phi_max_deg'\]"):
+        run_sweep(config, tmp_path, resume=True, episode_fn=fake_episode, progress=False)
+
+
+def test_cell_fingerprints_follow_the_definition_not_the_seeds(tmp_path: Path) -> None:
+    hashes = cell_fingerprints(grid(2))
+    assert list(hashes) == [("a", "straight", "world"), ("b", "straight", "world")]
+    assert len(set(hashes.values())) == 2 and all(len(h) == 16 for h in hashes.values())
+    assert cell_fingerprints(grid(5, seed_start=300)) == hashes  # seeds and episode count are not the cell
+    world = tmp_path / "world.yaml"
+    world.write_text("{}\n")  # the defaults, from a file
+    assert cell_fingerprints(grid(2, env_config=world)) == hashes
+    world.write_text("trolley: {mass: 20.0}\n")
+    assert set(cell_fingerprints(grid(2, env_config=world)).values()).isdisjoint(hashes.values())
+    scenario = tmp_path / "line.yaml"
+    scenario.write_text("name: line\ntrolleys: 3\nstart: [0.0, 0.0, 0.0]\ngoal: [6.0, 0.0, 0.0]\n")
+    config = dataclasses.replace(grid(1), scenarios=(str(scenario),))
+    before = cell_fingerprints(config)
+    scenario.write_text("name: line\ntrolleys: 4\nstart: [0.0, 0.0, 0.0]\ngoal: [6.0, 0.0, 0.0]\n")
+    assert set(cell_fingerprints(config).values()).isdisjoint(before.values())
 
 
 def test_a_failing_episode_is_retried_once_then_recorded(local_ray: None, tmp_path: Path) -> None:
@@ -147,6 +225,33 @@ def test_a_pool_keeps_its_actors_warm_across_sweeps(local_ray: None, tmp_path: P
     assert len(pids) == 1  # one worker process ran all eight episodes
     with pytest.raises(RuntimeError, match="after close"):
         pool.run([], lambda cell: (), lambda *a: None, 1.0)
+
+
+def test_a_short_sweep_is_spread_over_the_actors(local_ray: None, tmp_path: Path) -> None:
+    config = dataclasses.replace(grid(2), policies=grid(2).policies[:1])  # 2 episodes
+    with EpisodePool(ray, pid_episode, size=2) as pool:
+        run_sweep(config, tmp_path, progress=False, pool=pool)
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    assert len(rows) == 2 and len({r["steps"] for r in rows}) == 2  # one episode on each actor's process
+
+
+def test_a_queued_episode_gets_its_whole_timeout(local_ray: None, tmp_path: Path) -> None:
+    """Two episodes queued at once on one actor, each 0.6 timeout_s: neither clock counts the wait."""
+    config = dataclasses.replace(grid(2), policies=grid(2).policies[:1], timeout_s=5.0)
+    with EpisodePool(ray, functools.partial(sleepy_episode, 3.0), size=1) as pool:
+        run_sweep(config, tmp_path, progress=False, pool=pool)
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    assert len(rows) == 2 and all(r["status"] == "ok" and r["attempts"] == "1" for r in rows), rows
+    assert len({r["steps"] for r in rows}) == 1  # both ran on the one actor, one after the other
+
+
+def test_a_new_actors_start_up_is_on_no_clock(local_ray: None, tmp_path: Path) -> None:
+    """An actor that takes 5 s to start, episodes with timeout_s 2.5: they run once, in time."""
+    config = dataclasses.replace(grid(2), policies=grid(2).policies[:1], timeout_s=2.5)
+    with EpisodePool(ray, SlowToStart(5.0, pid_episode), size=1) as pool:
+        run_sweep(config, tmp_path, progress=False, pool=pool)
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    assert len(rows) == 2 and all(r["status"] == "ok" and r["attempts"] == "1" for r in rows), rows
 
 
 @pytest.mark.slow
