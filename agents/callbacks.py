@@ -35,8 +35,9 @@ HISTORY_COLUMNS = (
 class TrolleyEvalCallback(EvalCallback):
     """``EvalCallback`` on fixed held-out seeds that also logs break, collision and intervention rates.
 
-    Before every evaluation the eval env is reseeded with ``eval_seed``, so each evaluation drives the
-    same episodes. Each evaluation appends a row to ``history_path`` (CSV, :data:`HISTORY_COLUMNS`) and
+    Before every evaluation the eval env is reseeded with ``eval_seed``; its env resets episode ``i`` with
+    seed ``eval_seed + i`` (``ScenarioMix(consecutive_seeds=True)``), so each evaluation drives the same
+    episodes, the ones ``agents.evaluate --seed eval_seed`` drives. Each evaluation appends a row to ``history_path`` (CSV, :data:`HISTORY_COLUMNS`) and
     records ``eval/success_rate``, ``eval/break_rate``, ``eval/collision_rate``,
     ``eval/intervention_rate`` in the logger (TensorBoard).
     """

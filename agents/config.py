@@ -59,11 +59,9 @@ class EvalSettings:
 
     every_steps: int = 100_000  #: evaluate every this many environment steps (all workers together)
     episodes: int = 30  #: episodes per evaluation
-    #: reset seed of the eval env before every evaluation: its first episode resets with this seed, the
-    #: following ones continue that env's RNG (SB3's ``evaluate_policy`` resets once). Every evaluation so
-    #: drives the same halls in the nominal world; under randomization the per-step noise draws from the
-    #: same RNG, so after the first episode the halls depend on the previous episodes' lengths. Above
-    #: every training worker seed (``TrainConfig.worker_seeds``).
+    #: reset seed of the first held-out episode: episode i of every evaluation resets with ``seed + i`` (the
+    #: episodes ``agents.evaluate --seed`` drives), whatever the episodes before it did. Above every
+    #: training worker seed (``TrainConfig.worker_seeds``).
     seed: int = 10_000_000
 
     def __post_init__(self) -> None:

@@ -53,8 +53,10 @@ HISTORY_FILE = "eval_history.csv"
 WORKER_SEEDS_FILE = "worker_seeds.json"
 
 
-def _vec_env(config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool) -> VecEnv:
-    thunks = [env_factory(config, scenarios, shield) for _ in range(n_envs)]
+def _vec_env(
+    config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool, consecutive_seeds: bool = False
+) -> VecEnv:
+    thunks = [env_factory(config, scenarios, shield, consecutive_seeds) for _ in range(n_envs)]
     return SubprocVecEnv(thunks, start_method="forkserver") if n_envs > 1 else DummyVecEnv(thunks)
 
 
@@ -138,7 +140,8 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
     _write_run_files(config, out, command)
     shield = config.shield.enabled
     train_env = _normalized(_vec_env(config, config.n_envs, config.stage_scenarios(0), shield), config, True)
-    eval_env = _normalized(_vec_env(config, 1, config.all_scenarios, shield), config, False)
+    # held-out episode i is the episode of seed eval.seed + i (as agents.evaluate --seed eval.seed runs it)
+    eval_env = _normalized(_vec_env(config, 1, config.all_scenarios, shield, consecutive_seeds=True), config, False)
     eval_env.seed(config.eval.seed)  # and again before every evaluation (TrolleyEvalCallback)
     try:
         model = PPO(

@@ -293,3 +293,20 @@ def test_run_folder_without_env_config_names_the_missing_file(
     assert agents_evaluate.main(["--model", str(run), "--episodes", "1"]) == 2
     err = capsys.readouterr().err
     assert "no env_config.yaml" in err and "configs/randomized.yaml" in err
+
+
+def test_held_out_episode_i_is_the_episode_of_seed_plus_i() -> None:
+    """Training-time evaluation: episode i after reset(seed=s) is reset(seed=s + i), whatever came before."""
+    config = TrainConfig(scenarios=("random",), env_config=str(ROOT / "configs" / "randomized.yaml"))
+    env = make_env(config, ["random"], shield=False, consecutive_seeds=True)
+    halls = []
+    env.reset(seed=500)
+    for steps in (3, 7, 1):  # episodes of different lengths consume different amounts of per-step noise
+        for _ in range(steps):
+            env.step(np.array([0.3, 0.0, 0.3, 0.0], dtype=np.float32))
+        halls.append(env.reset()[1]["scenario"])
+    for i, hall in enumerate(halls, start=1):
+        alone = make_env(config, ["random"], shield=False)
+        assert alone.reset(seed=500 + i)[1]["scenario"] == hall
+        alone.close()
+    env.close()
