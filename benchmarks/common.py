@@ -10,10 +10,22 @@ import os
 import platform
 
 
+def cpu_model() -> str:
+    """The CPU's model name and its widest vector extension (``/proc/cpuinfo``; the architecture elsewhere)."""
+    try:
+        text = open("/proc/cpuinfo").read()
+    except OSError:
+        return platform.processor() or platform.machine()
+    name = next((line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name")), "")
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+    widest = next((f for f in ("avx512f", "avx2", "avx", "sse4_2") if f in flags), "")
+    return " ".join(part for part in (name or platform.machine(), widest.upper()) if part)
+
+
 def machine_info() -> dict[str, object]:
     """The machine a benchmark ran on: ``{"cpu", "cores", "python", "platform"}``."""
     return {
-        "cpu": platform.processor() or platform.machine(),
+        "cpu": cpu_model(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),
         "platform": platform.platform(),

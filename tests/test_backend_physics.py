@@ -444,5 +444,6 @@ def test_same_commands_give_the_same_states(backend: PyBulletBackend) -> None:
         fresh = rollout(other, scenario, 30)
     finally:
         other.close()
+    # exact: the same process and kernels, so a reset must restore the world bit for bit
     np.testing.assert_array_equal(first, again)
     np.testing.assert_array_equal(first, fresh)

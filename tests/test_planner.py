@@ -207,7 +207,7 @@ def test_search_budget_exhausted() -> None:
 
 def test_deterministic() -> None:
     scenario = random_hall(np.random.default_rng(5))
-    first, second = plan(scenario), plan(scenario)
+    first, second = plan(scenario), plan(scenario)  # exact: one process, the same kernels
     assert np.array_equal(first.poses, second.poses) and np.array_equal(first.direction, second.direction)
 
 

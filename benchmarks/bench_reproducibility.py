@@ -1,0 +1,150 @@
+"""How far results move when another processor picks other kernels: a sweep's rows under several settings.
+
+torch, numpy (OpenBLAS) and MKL choose their kernels by CPU at run time, so the same closed-loop episode on
+another machine computes its last bits differently, and a closed loop amplifies them. These environment
+variables make this machine pick the kernels another CPU would:
+
+* ``ATEN_CPU_CAPABILITY=default`` (or ``avx2``): torch's kernels (the PPO policy's MLP);
+* ``OPENBLAS_CORETYPE=Prescott``: numpy's BLAS (matrix products, solves);
+* ``MKL_ENABLE_INSTRUCTIONS=SSE4_2``: MKL's, where a library uses it.
+
+Each setting runs the first ``--seeds`` seeds of every cell of a sweep file in its own process (a plain loop of
+:func:`baselines.sweep_grid.run_episode`, no Ray); rows are compared with the ``native`` setting's and, with
+``--committed CSV``, with committed rows (e.g. ones produced on another processor). Per setting: how many rows
+changed termination, success or step count (exact things), and per metric the largest relative difference.
+
+    python benchmarks/bench_reproducibility.py [--config FILE] [--seeds N] [--committed CSV] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from common import machine_info
+
+from baselines.sweep_grid import CELL, METRICS, load_sweep_config, run_episode
+
+ROOT = Path(__file__).resolve().parents[1]
+SETTINGS: dict[str, dict[str, str]] = {
+    "native": {},
+    "aten_default": {"ATEN_CPU_CAPABILITY": "default"},
+    "aten_avx2": {"ATEN_CPU_CAPABILITY": "avx2"},
+    "blas_prescott": {"OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
+    "all_other": {"ATEN_CPU_CAPABILITY": "default", "OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
+}
+EXACT = ("termination", "success", "steps")
+KERNEL_VARIABLES = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE", "MKL_ENABLE_INSTRUCTIONS")
+
+
+def _worker(config_path: str, seeds: int, out: str) -> None:
+    """Run the episodes in this process and write their rows (JSON list) to ``out``."""
+    config = dataclasses.replace(load_sweep_config(config_path), episodes=seeds)
+    rows = []
+    for cell in config.cells():
+        row = run_episode(config.policy(cell["policy"]), cell["scenario"], config.condition(cell["condition"]),
+                          cell["seed"])
+        rows.append({**cell, **{k: row[k] for k in METRICS}})
+    Path(out).write_text(json.dumps(rows))
+
+
+def _run_setting(name: str, config_path: str, seeds: int) -> list[dict[str, Any]]:
+    env = {k: v for k, v in os.environ.items() if k not in KERNEL_VARIABLES}
+    env.update(SETTINGS[name])
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "rows.json"
+        cmd = [sys.executable, __file__, "--worker", str(out), "--config", config_path, "--seeds", str(seeds)]
+        subprocess.run(cmd, env=env, check=True, cwd=ROOT)
+        return json.loads(out.read_text())
+
+
+def _key(row: dict[str, Any]) -> tuple[str, ...]:
+    return tuple(str(row[k]) for k in CELL)
+
+
+def _number(value: Any) -> float | None:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    return number if math.isfinite(number) else None
+
+
+def compare(rows: list[dict[str, Any]], reference: dict[tuple[str, ...], dict[str, Any]]) -> dict[str, Any]:
+    """Exact mismatches (row counts) and the largest relative difference per float metric."""
+    changed = dict.fromkeys(EXACT, 0)
+    worst: dict[str, float] = {}
+    same_outcome = 0
+    for row in rows:
+        old = reference[_key(row)]
+        exact = {k: str(row[k]) != str(old[k]) for k in EXACT}
+        for k, differs in exact.items():
+            changed[k] += int(differs)
+        if any(exact.values()):
+            continue  # a different outcome: its floats are another episode's
+        same_outcome += 1
+        for k in METRICS:
+            a, b = _number(row.get(k)), _number(old.get(k))  # older rows may lack a column
+            if k in EXACT or a is None or b is None:
+                continue
+            rel = abs(a - b) / max(abs(a), abs(b), 1e-12)
+            worst[k] = max(worst.get(k, 0.0), rel)
+    return {"rows": len(rows), "changed": changed, "same_outcome": same_outcome, "max_rel_diff": worst}
+
+
+def _table(results: dict[str, dict[str, Any]]) -> str:
+    lines = ["| setting | against | rows | termination / success / steps changed | largest rel. diff (metric) |",
+             "|---|---|---|---|---|"]
+    for name, res in results.items():
+        worst = max(res["max_rel_diff"].items(), key=lambda kv: kv[1], default=("-", 0.0))
+        c = res["changed"]
+        lines.append(f"| {name} | {res['against']} | {res['rows']} | {c['termination']} / {c['success']} / "
+                     f"{c['steps']} | {worst[1]:.2e} ({worst[0]}) |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default=str(ROOT / "configs" / "sweeps" / "robustness.yaml"))
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per cell, from the file's seed_start")
+    parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    parser.add_argument("--committed", help="episodes.csv of committed rows to compare with too")
+    parser.add_argument("--committed-conditions", nargs="+", help="compare only these conditions' rows with them")
+    parser.add_argument("--json", help="write the results as JSON")
+    parser.add_argument("--worker", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        _worker(args.config, args.seeds, args.worker)
+        return
+    settings = ["native", *[s for s in args.settings if s != "native"]]
+    rows = {}
+    for name in settings:
+        rows[name] = _run_setting(name, args.config, args.seeds)
+        if args.json:  # the raw rows first: a failed comparison loses no episodes
+            Path(args.json).with_suffix(".rows.json").write_text(json.dumps(rows))
+    native = {_key(r): r for r in rows["native"]}
+    results = {name: {"against": "native", **compare(rows[name], native)} for name in settings if name != "native"}
+    if args.committed:
+        with open(args.committed, newline="") as f:
+            committed = {_key(r): r for r in csv.DictReader(f)}
+        keep = set(args.committed_conditions or [r["condition"] for r in rows["native"]])
+        for name in settings:
+            mine = [r for r in rows[name] if r["condition"] in keep]
+            results[f"{name} vs committed"] = {"against": "committed", **compare(mine, committed)}
+    print(_table(results))
+    if args.json:
+        report = {"machine": machine_info(), "config": args.config, "seeds": args.seeds, "results": results}
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
