@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -16,15 +17,123 @@ from trolley_env.real import wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
 from trolley_env.real.launch import EmulatorProcess, free_endpoint
 
-__all__ = ["EmulatorProcess", "FakeRobots", "Twist", "free_endpoint"]
+__all__ = [
+    "CmdVelTap",
+    "EmulatorProcess",
+    "FakeRobots",
+    "Twist",
+    "free_endpoint",
+    "moving_speeds",
+    "step_action",
+    "step_speed",
+    "twists_of",
+    "wait_for",
+    "zeros_after_last_move",
+]
 
 
 @dataclass
 class Twist:
+    """One received cmd_vel sample: the robot, its chassis ``linear.x`` (m/s), ``angular.z`` (rad/s)."""
+
     robot: int
     linear: float
     angular: float
     attachment: bytes | None
+
+    @property
+    def moving(self) -> bool:
+        """Whether this twist asks for any motion (non-zero speed or yaw rate)."""
+        return self.linear != 0.0 or self.angular != 0.0
+
+
+def twists_of(twists: list[Twist], robot: int) -> list[Twist]:
+    """The twists ``robot`` received, in the order it received them."""
+    return [t for t in list(twists) if t.robot == robot]
+
+
+def moving_speeds(twists: list[Twist], robot: int) -> list[float]:
+    """``|linear.x|`` (m/s) of each twist of ``robot`` that asks for motion, in order."""
+    return [abs(t.linear) for t in twists_of(twists, robot) if t.moving]
+
+
+def zeros_after_last_move(twists: list[Twist], robot: int) -> int:
+    """How many twists ``robot`` received after its last moving one (all of them zero, by definition)."""
+    mine = twists_of(twists, robot)
+    moving = [k for k, t in enumerate(mine) if t.moving]
+    return len(mine) - 1 - moving[-1] if moving else len(mine)
+
+
+def step_action(k: int) -> np.ndarray:
+    """Step ``k``'s normalised action: both robots straight ahead at ``0.3 + 0.01 k`` of ``v_max``.
+
+    Each step's speed is its own (0.006 m/s apart at ``v_max`` 0.6 m/s), so a twist tells which step sent it.
+    """
+    a = 0.3 + 0.01 * k
+    return np.array([a, 0.0, a, 0.0], np.float32)
+
+
+def step_speed(k: int, v_max: float) -> float:
+    """The twist speed (m/s) of :func:`step_action` ``k``, computed as the env does (float32 action x v_max)."""
+    return float(step_action(k)[0]) * v_max
+
+
+def wait_for(condition: Callable[[], bool], timeout: float = 2.0) -> bool:
+    """Poll ``condition`` every 5 ms until it holds or ``timeout`` (s) passes; its last value."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return condition()
+        time.sleep(0.005)
+    return True
+
+
+def _decode_cmd(link: LinkConfig, robot: int, sample: Any) -> Twist:
+    linear, angular = wire.decode_twist(sample.payload.to_bytes(), link.cmd_vel_type, link.ros_distro)
+    attachment = None if sample.attachment is None else sample.attachment.to_bytes()
+    return Twist(robot, linear, angular, attachment)
+
+
+class CmdVelTap:
+    """A second client on a running robot side (the emulator process): records every cmd_vel sample the
+    robots get and when (monotonic s) each robot's pose last arrived.
+
+    The router forwards the env's twists to this session as to the robots, so :attr:`twists` is what the
+    robots receive; :attr:`pose_arrivals` tells when the emulated motion capture went quiet.
+    """
+
+    def __init__(self, link: LinkConfig, settle_s: float = 0.3) -> None:
+        self.link = link
+        self.twists: list[Twist] = []
+        self.pose_arrivals = [math.nan, math.nan]
+        self.session = wire.open_session(link.endpoint, listen=False, timeout_s=5.0)
+        self._subs = [
+            self.session.declare_subscriber(
+                wire.topic_key(link, t, link.cmd_vel_type, any_hash=True),
+                lambda s, i=i: self.twists.append(_decode_cmd(self.link, i, s)),
+            )
+            for i, t in enumerate(link.cmd_vel_topics)
+        ] + [
+            self.session.declare_subscriber(
+                wire.topic_key(link, t, POSE_TYPE, any_hash=True), lambda _s, i=i: self._on_pose(i)
+            )
+            for i, t in enumerate(link.pose_topics)
+        ]
+        time.sleep(settle_s)  # the router learns of the subscriptions before the env publishes
+
+    def _on_pose(self, robot: int) -> None:
+        self.pose_arrivals[robot] = time.monotonic()
+
+    def poses_quiet_for(self) -> float:
+        """How long (s) since the later of the two robots' last pose arrived (inf before any)."""
+        if any(math.isnan(t) for t in self.pose_arrivals):
+            return math.inf
+        return time.monotonic() - max(self.pose_arrivals)
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.session.close()
 
 
 @dataclass
@@ -32,7 +141,9 @@ class FakeRobots:
     """The robots' side in this process: records every cmd_vel sample and streams mocap poses.
 
     ``state`` is the travel-frame state the poses show (the leader's chassis yaw is ``th0 + pi``);
-    ``streaming`` False freezes the mocap; ``repeat_stamp`` keeps publishing one stamp (a frozen tracker).
+    ``streaming`` False freezes the mocap; ``repeat_stamp`` keeps publishing one stamp (a frozen tracker);
+    ``rewind_s[i]`` (s) sets robot i's stamps back by that much (a mocap clock stepped back: its poses
+    are older than the ones already sent); ``garbage[i]`` sends robot i bytes that are no PoseStamped.
     """
 
     link: LinkConfig
@@ -41,6 +152,8 @@ class FakeRobots:
     )
     streaming: bool = True
     repeat_stamp: bool = False
+    rewind_s: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    garbage: list[bool] = field(default_factory=lambda: [False, False])
     twists: list[Twist] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -57,20 +170,23 @@ class FakeRobots:
         self._thread.start()
 
     def _on_cmd(self, robot: int, sample: Any) -> None:
-        linear, angular = wire.decode_twist(sample.payload.to_bytes(), self.link.cmd_vel_type, self.link.ros_distro)
-        attachment = None if sample.attachment is None else sample.attachment.to_bytes()
-        self.twists.append(Twist(robot, linear, angular, attachment))
+        self.twists.append(_decode_cmd(self.link, robot, sample))
 
     def _stream(self) -> None:
-        first = time.time_ns()
+        now = time.time_ns()
         while not self._stop.wait(0.01):
             if not self.streaming:
                 continue
-            stamp = first if self.repeat_stamp else time.time_ns()
+            if not self.repeat_stamp:  # a frozen tracker repeats the last stamp it sent
+                now = time.time_ns()
             for i in range(2):
+                stamp = now - int(self.rewind_s[i] * 1e9)
                 x, y, th = self.state[3 * i : 3 * i + 3]
                 yaw = th + math.pi if (i == 0 and self.link.leader_faces_backward) else th
-                self._pubs[i].put(wire.encode_pose(x, y, yaw, stamp, self.link.ros_distro), time.time_ns())
+                payload = b"\x00\x01\x00\x00garbage" if self.garbage[i] else wire.encode_pose(
+                    x, y, yaw, stamp, self.link.ros_distro
+                )
+                self._pubs[i].put(payload, time.time_ns())
 
     def close(self) -> None:
         self._stop.set()

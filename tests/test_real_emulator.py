@@ -13,10 +13,24 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.real import graph, wire
+from trolley_env.config import EnvConfig
 from trolley_env.real.config import LinkConfig
-from tests.real_helpers import EmulatorProcess
+from tests.real_helpers import (
+    CmdVelTap,
+    EmulatorProcess,
+    moving_speeds,
+    step_action,
+    step_speed,
+    twists_of,
+    wait_for,
+    zeros_after_last_move,
+)
 
 FORWARD = np.array([0.5, 0.0, 0.5, 0.0], np.float32)  # 0.3 m/s each
+V_MAX = EnvConfig().limits.v_max  #: m/s
+#: the tapped twists and the expected speeds are the same float64 product (float32 action x v_max): 1e-9 m/s
+#: only absorbs rounding, the steps' speeds are 0.006 m/s apart
+SPEED_TOL = 1e-9
 
 
 def real_env(emu: EmulatorProcess, mode: str = "bridge", time_limit_s: float | None = None, **config: object) -> gym.Env:  # type: ignore[type-arg]
@@ -34,6 +48,23 @@ def drive(env: gym.Env, steps: int) -> tuple[dict, int]:  # type: ignore[type-ar
         if terminated or truncated:
             return info, k
     return info, steps
+
+
+def assert_nothing_moves_after_the_end(env: gym.Env, tap: CmdVelTap, zeros: int) -> None:  # type: ignore[type-arg]
+    """A step after the episode's end raises RuntimeError, and each robot's last moving twist is followed by
+    at least ``zeros`` zero twists from the episode's end plus the latched step's."""
+    with pytest.raises(RuntimeError, match="the episode has ended"):
+        env.step(step_action(99))
+    for robot in range(2):
+        assert wait_for(lambda robot=robot: zeros_after_last_move(tap.twists, robot) >= zeros + 1), twists_of(
+            tap.twists, robot
+        )
+    time.sleep(0.1)  # anything else in flight arrives
+
+
+def speeds(steps: range) -> list[object]:
+    """The twist speeds (m/s) of :func:`step_action` over ``steps``, as approx objects."""
+    return [pytest.approx(step_speed(k, V_MAX), abs=SPEED_TOL) for k in steps]
 
 
 def graph_nodes(endpoint: str, expected: int, timeout_s: float = 3.0) -> dict[str, list[str]]:
@@ -55,6 +86,7 @@ def graph_nodes(endpoint: str, expected: int, timeout_s: float = 3.0) -> dict[st
 @pytest.mark.parametrize("mode", ["bridge", "rmw_zenoh"])
 def test_episode_against_the_emulator(mode: str) -> None:
     with EmulatorProcess("--mode", mode, "--scenario", "straight") as emu:
+        tap = CmdVelTap(LinkConfig(mode=mode, endpoint=emu.endpoint))  # what the robots receive
         env = real_env(emu, mode, time_limit_s=2.0)
         _, info = env.reset(seed=0)
         np.testing.assert_allclose(info["state"], [0.99, 0, 0, -0.99, 0, 0], atol=1e-6)  # the scenario's start
@@ -71,7 +103,11 @@ def test_episode_against_the_emulator(mode: str) -> None:
         assert abs(info["L_error"]) < 0.02
         assert info["step_duration_s"] == pytest.approx(0.1, abs=0.03)
         assert 0.2 < env.unwrapped._measurement.velocity[0] < 0.35  # estimated from poses, leader flipped
+        assert_nothing_moves_after_the_end(env, tap, zeros=1)  # the env's stop at the time limit
+        for robot in range(2):  # one moving twist per step, the last one the 20th step's
+            assert len(moving_speeds(tap.twists, robot)) == 20
         env.close()
+        tap.close()
         assert emu.terminate() == 0
         assert any("cmd_vel accepted" in line for line in emu.lines)
         accepted = [line for line in emu.lines if "cmd_vel accepted" in line][0]
@@ -93,11 +129,41 @@ def test_killed_emulator_ends_the_episode_within_the_timeout() -> None:
 
 def test_frozen_mocap_ends_the_episode_as_stale_pose() -> None:
     with EmulatorProcess("--scenario", "straight", "--freeze-after", "1.0") as emu:
+        tap = CmdVelTap(LinkConfig(endpoint=emu.endpoint))
         env = real_env(emu)
         env.reset(seed=0)  # the emulator has run for well under 1 s
-        info, _ = drive(env, 30)
-        assert info["termination"] == "stale_pose"
+        for k in range(1, 31):
+            _, _, terminated, truncated, info = env.step(step_action(k))
+            if terminated or truncated:
+                break
+        assert terminated and info["termination"] == "stale_pose"
+        # the fault came before step k's publish (then only its stops) or after its period (its twist went out)
+        assert_nothing_moves_after_the_end(env, tap, zeros=2)
+        for robot in range(2):
+            sent = moving_speeds(tap.twists, robot)
+            assert sent in (speeds(range(1, k)), speeds(range(1, k + 1))), (k, sent)
         env.close()
+        tap.close()
+
+
+def test_poses_stale_before_a_step_send_the_emulator_only_zeros() -> None:
+    """The mocap freezes while the env waits between steps: the next step's command never reaches a robot."""
+    with EmulatorProcess("--scenario", "straight", "--freeze-after", "4.0") as emu:
+        tap = CmdVelTap(LinkConfig(endpoint=emu.endpoint))
+        env = real_env(emu)
+        env.reset(seed=0)
+        for k in (1, 2, 3):
+            _, _, terminated, _, info = env.step(step_action(k))
+            assert not terminated, f"the poses froze before step {k}: {info.get('termination')} (a slow machine?)"
+        # the emulator's poses stop 4 s after it started; wait until none came for longer than the 0.3 s timeout
+        assert wait_for(lambda: tap.poses_quiet_for() > 0.5, timeout=15.0), "the emulator's poses never froze"
+        _, _, terminated, _, info = env.step(step_action(4))
+        assert terminated and info["termination"] == "stale_pose"
+        assert_nothing_moves_after_the_end(env, tap, zeros=2)  # the backend's stop and the env's
+        for robot in range(2):  # steps 1-3 only: step 4's twist never went out
+            assert moving_speeds(tap.twists, robot) == speeds(range(1, 4))
+        env.close()
+        tap.close()
 
 
 def test_latency_noise_and_dropouts_still_drive() -> None:

@@ -8,10 +8,18 @@ predicted from the measured system pose: the planner's footprint check against t
 with the footprint inflated by ``link.collision_margin`` (5 cm) instead of the planner's 15 cm, so
 the episode ends as ``collision`` before contact where the map is right.
 
-Safety: every command is finite and clamped before it is encoded; stale poses, a lost link, an
-exception in ``step``, ``stop()``, ``close()`` and interpreter exit publish zero twists at once.
-Nothing republishes a command on its own, so a stalled process lets the robots' ``cmd_vel``
-timeout stop them.
+Safety: every command is finite and clamped before it is encoded, and it goes out only after the
+link and both robots' poses were found fresh at that moment: no command goes out on stale poses.
+A pose is stale when no pose with a newer stamp came from its robot for more than
+``link.stale_timeout_periods`` control periods (3 x 0.1 s = 0.3 s with ``configs/real_robot.yaml``
+and ``control_hz: 10``). Freshness is checked before each publish and at the end of each control
+period, so with back-to-back steps the robots get zero twists 3 to 4 periods (0.3 to 0.4 s) after
+the last fresh pose, not at once. A lost link, an exception in ``step``, ``stop()``, ``close()``
+and interpreter exit publish zero twists at once; ``stop()`` zeroes each robot on its own, so a
+failing publisher of one robot does not keep the other from stopping. Poses that cannot be read or
+whose stamps go backwards are rejected and counted per robot and reason
+(``RealBackend.rejected_by_reason``), and the stale-pose error says how many and why. Nothing republishes a command on its own, so a stalled process
+lets the robots' ``cmd_vel`` timeout stop them.
 """
 
 from __future__ import annotations
@@ -46,14 +54,38 @@ _POLL_S = 0.005
 _BUFFER = 64
 #: the env's ROS node name in rmw_zenoh's graph
 NODE_NAME = "trolley_env"
+#: why a pose sample is rejected, and how the errors explain it
+REJECT_REASONS = {
+    "bad_attachment": "they carry no valid rmw_zenoh attachment",
+    "undecodable": "their payload is not a CDR PoseStamped with finite numbers",
+    "backwards": "their stamps went backwards, older than the robot's last accepted pose",
+}
 
 
 @dataclass(frozen=True)
 class _Fresh:
-    """The latest pose of one robot and when (monotonic s) a pose with a newer stamp last arrived."""
+    """The latest pose of one robot and when (monotonic s) it arrived, as ``RealBackend._read`` dates it."""
 
     pose: wire.PlanarPose
     received: float
+
+
+@dataclass
+class _Rejections:
+    """Pose samples of one robot rejected since its last accepted pose: count and last detail per reason."""
+
+    counts: dict[str, int] = dataclasses.field(default_factory=dict)
+    details: dict[str, str] = dataclasses.field(default_factory=dict)
+
+    def note(self, robot: int) -> str:
+        """``"; N poses of robot i were rejected ...: why"`` for an error message ("" when none were)."""
+        total = sum(self.counts.values())
+        if not total:
+            return ""
+        why = ", ".join(
+            f"{REJECT_REASONS[reason]} ({n}; last: {self.details[reason]})" for reason, n in sorted(self.counts.items())
+        )
+        return f"; {total} poses of robot {robot} were rejected since its last accepted one: {why}"
 
 
 class RealBackend:
@@ -75,7 +107,11 @@ class RealBackend:
         self.stale_timeout_s = link.stale_timeout_periods * config.dt  #: no fresh pose for this long: stop (s)
         self._faces = (link.leader_faces_backward, False)
         self._fresh: list[_Fresh | None] = [None, None]
-        self.rejected = [0, 0]  #: pose samples dropped per robot (bad attachment or payload)
+        self.rejected = [0, 0]  #: pose samples rejected per robot, all reasons together
+        #: pose samples rejected per robot and reason (the keys of :data:`REJECT_REASONS`)
+        self.rejected_by_reason = [dict.fromkeys(REJECT_REASONS, 0) for _ in range(2)]
+        self._recent = [_Rejections(), _Rejections()]  # since each robot's last accepted pose
+        self._last_read = time.monotonic()  # no sample can have arrived before the subscribers exist
         self._estimator = PoseVelocityEstimator(config.observation.velocity_filter_tau_s)
         self._map: Any = None
         self._t0 = 0.0
@@ -100,18 +136,55 @@ class RealBackend:
 
     # ------------------------------------------------------------------ receiving
     def _read(self) -> None:
-        """Take the buffered pose samples; keep each robot's newest valid one (a repeated stamp is not new)."""
+        """Take the buffered pose samples; keep each robot's newest valid one.
+
+        A pose with a newer stamp than the robot's last accepted one is accepted; one with the same
+        stamp is not new (a frozen tracker repeating itself: the pose goes stale); one with an older
+        stamp, or one that cannot be read, is rejected and counted. A sample arrived at some time
+        between the previous read and now, and samples wait in the buffer while the caller computes
+        its next command, so the arrival is dated from the stamps: the previous accepted pose's
+        arrival plus the stamps' difference, kept within [previous read, now] (a robot's first pose:
+        the previous read). A pose buffered long before a late read is thus not taken for a fresh
+        one; during the waits of ``step`` (a read every 5 ms) the date is the arrival within 5 ms.
+        """
         now = time.monotonic()
+        since, self._last_read = self._last_read, now
         for robot, subscriber in enumerate(self._subscribers):
             while (sample := subscriber.try_recv()) is not None:
-                try:
-                    pose = wire.decode_pose(wire.sample_payload(sample, self.link), self.link.ros_distro)
-                except ValueError:
-                    self.rejected[robot] += 1
-                    continue
-                last = self._fresh[robot]
-                if last is None or pose.stamp > last.pose.stamp:  # a frozen mocap repeating its stamp is stale
-                    self._fresh[robot] = _Fresh(pose, now)
+                self._take(robot, sample, since, now)
+
+    def _take(self, robot: int, sample: zenoh.Sample, since: float, now: float) -> None:
+        """Accept or reject one pose ``sample`` of ``robot`` read at ``now``, the previous read at ``since`` (s)."""
+        try:
+            payload = wire.sample_payload(sample, self.link)
+        except ValueError as err:
+            self._reject(robot, "bad_attachment", str(err))
+            return
+        try:
+            pose = wire.decode_pose(payload, self.link.ros_distro)
+        except ValueError as err:
+            self._reject(robot, "undecodable", str(err))
+            return
+        last = self._fresh[robot]
+        if last is None:  # the first pose: dated at the earliest it can have arrived
+            self._fresh[robot] = _Fresh(pose, since)
+        elif pose.stamp > last.pose.stamp:
+            arrived = min(now, max(since, last.received + (pose.stamp - last.pose.stamp)))
+            self._fresh[robot] = _Fresh(pose, arrived)
+        elif pose.stamp < last.pose.stamp:
+            self._reject(robot, "backwards", f"stamp {pose.stamp:.6f} s after {last.pose.stamp:.6f} s was accepted")
+            return
+        else:
+            return  # the same stamp again: not new, not rejected
+        self._recent[robot] = _Rejections()
+
+    def _reject(self, robot: int, reason: str, detail: str) -> None:
+        """Count a rejected pose sample of ``robot`` (``reason`` a key of :data:`REJECT_REASONS`)."""
+        self.rejected[robot] += 1
+        self.rejected_by_reason[robot][reason] += 1
+        recent = self._recent[robot]
+        recent.counts[reason] = recent.counts.get(reason, 0) + 1
+        recent.details[reason] = detail
 
     def _wait_until(self, deadline: float) -> None:
         """Sleep until ``deadline`` (monotonic s), reading the poses every few ms (their arrival times)."""
@@ -131,7 +204,7 @@ class RealBackend:
             if age > self.stale_timeout_s:
                 raise BackendError(
                     f"stale pose: no fresh pose of robot {i} on '{self._pose_keys[i]}' for "
-                    f"{age:.3f} s (timeout {self.stale_timeout_s:.3f} s)",
+                    f"{age:.3f} s (timeout {self.stale_timeout_s:.3f} s){self._recent[i].note(i)}",
                     "stale_pose",
                 )
         return [f for f in fresh if f is not None], ages
@@ -142,6 +215,7 @@ class RealBackend:
         return state_from_chassis_poses(poses, self._faces), np.array([f.pose.stamp for f in fresh])
 
     def _check_link(self) -> None:
+        """BackendError ``link_lost`` when the Zenoh router is gone (``closed`` once closed)."""
         session = self._require_open()
         if not wire.connected(session):
             raise BackendError(f"link lost: no Zenoh router on {self.link.endpoint} any more", "link_lost")
@@ -150,12 +224,15 @@ class RealBackend:
     def _publish(self, u: FloatArray) -> None:
         """Publish the travel-frame command ``u`` (4,), already finite and clamped, as two chassis twists."""
         stamp = time.time_ns()
-        for i, publisher in enumerate(self._publishers):
-            _, linear, angular = model.travel_to_chassis(0.0, float(u[2 * i]), float(u[2 * i + 1]), self._faces[i])
-            payload = wire.encode_twist(
-                linear, angular, self.link.cmd_vel_type, self.link.ros_distro, self.link.cmd_vel_frame_id
-            )
-            publisher.put(payload, stamp)
+        for robot in range(len(self._publishers)):
+            self._publish_robot(robot, float(u[2 * robot]), float(u[2 * robot + 1]), stamp)
+
+    def _publish_robot(self, robot: int, v: float, w: float, stamp_ns: int) -> None:
+        """Publish one robot's travel-frame ``v`` (m/s), ``w`` (rad/s) as its chassis twist (wall clock ns)."""
+        _, linear, angular = model.travel_to_chassis(0.0, v, w, self._faces[robot])
+        link = self.link
+        payload = wire.encode_twist(linear, angular, link.cmd_vel_type, link.ros_distro, link.cmd_vel_frame_id)
+        self._publishers[robot].put(payload, stamp_ns)
 
     def clamp(self, command: Any) -> FloatArray:
         """``command`` (4,) as finite numbers clamped to ``config.limits``; ValueError if not 4 finite numbers."""
@@ -164,11 +241,16 @@ class RealBackend:
         return np.clip(u, -scale, scale)
 
     def stop(self) -> None:
-        """Publish zero twists to both robots at once (no-op once closed; never raises)."""
+        """Publish a zero twist to each robot at once, each its own attempt (no-op once closed; never raises).
+
+        A robot whose publisher fails does not keep the other from getting its zero.
+        """
         if self._session is None:
             return
-        with contextlib.suppress(Exception):
-            self._publish(np.zeros(4))
+        stamp = time.time_ns()
+        for robot in range(len(self._publishers)):
+            with contextlib.suppress(Exception):
+                self._publish_robot(robot, 0.0, 0.0, stamp)
 
     # ------------------------------------------------------------------ Backend API
     def reset(self, scenario: Scenario, start_state: FloatArray) -> Measurement:
@@ -190,9 +272,10 @@ class RealBackend:
                 if time.monotonic() - began > self.link.pose_wait_s:
                     missing = [i for i, f in enumerate(self._fresh) if f is None or f.received < began]
                     keys = ", ".join(f"robot {i} on '{self._pose_keys[i]}'" for i in missing)
+                    notes = "".join(self._recent[i].note(i) for i in missing)
                     raise BackendError(
                         f"no fresh pose of {keys} within {self.link.pose_wait_s} s after reset (is the motion "
-                        f"capture publishing, mode={self.link.mode!r}, endpoint {self.link.endpoint}?)",
+                        f"capture publishing, mode={self.link.mode!r}, endpoint {self.link.endpoint}?){notes}",
                         "no_pose",
                     ) from err
                 self._wait_until(time.monotonic() + _POLL_S)
@@ -207,6 +290,9 @@ class RealBackend:
     def step(self, command: FloatArray) -> Measurement:
         """Send ``command = [v0, w0, v1, w1]`` (travel frame, m/s, rad/s), wait one period, measure.
 
+        The command goes out only once the link is up and both robots' poses are fresh (no older
+        than ``stale_timeout_s``) at that moment; otherwise only zero twists go out.
+
         ``info``: ``step_duration_s`` (since the previous step's end), ``overrun_s`` (how late the
         command came after the period's end; the period then restarts from now), ``pose_age_s``
         (since the older robot's freshest pose arrived), ``pose_latency_s`` (wall clock now minus
@@ -214,8 +300,9 @@ class RealBackend:
 
         Raises:
             ValueError: ``command`` is not 4 finite numbers (nothing is sent but zero twists).
-            BackendError: ``stale_pose``, ``link_lost``, ``not_reset``, ``backend_exception``; the
-                robots have been sent zero twists.
+            BackendError: ``stale_pose`` (before sending or after the period; the message counts the
+                poses rejected since the robot's last fresh one, and why), ``link_lost``, ``not_reset``,
+                ``backend_exception``; the robots have been sent zero twists.
         """
         try:
             return self._step(command)
@@ -227,10 +314,12 @@ class RealBackend:
             raise BackendError(f"exception in step: {err!r}", "backend_exception") from err
 
     def _step(self, command: FloatArray) -> Measurement:
+        """:meth:`step` without the stop on errors."""
         u = self.clamp(command)
         if self._deadline is None:
             raise BackendError("step() before reset()", "not_reset")
         self._check_link()
+        self._poses()  # fresh now, or stale_pose before anything but zeros went out
         self._publish(u)
         now = time.monotonic()
         target = self._deadline + self.config.dt

@@ -47,9 +47,9 @@ from trolley_env.real.config import MODES, POSE_TYPE, LinkConfig, load_link_conf
 from trolley_env.real.graph import GraphTokens
 from trolley_env.scenarios import Scenario, load_scenario
 
-#: ``diff_drive_controller``'s default ``cmd_vel_timeout`` (s)
 #: the emulator's ROS node name in rmw_zenoh's graph
 NODE_NAME = "robot_emulator"
+#: ``diff_drive_controller``'s default ``cmd_vel_timeout`` (s): a robot without a command for this long brakes
 CMD_TIMEOUT_S = 0.5
 
 
