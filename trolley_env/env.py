@@ -127,6 +127,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     are what a robot *measures*. The two differ only with ``config.randomization`` on (noisy, late
     poses, :mod:`trolley_env.backends.imperfect`); the true state is then ``info["true_state"]``. On
     ``TrolleyQueueReal-v0`` the measured state is all there is, and everything is judged on it.
+    When a backend fault ends the episode, ``info["fault"]`` has the backend's message.
 
     ## Info
     ``state`` (6,) the *measured* state; ``L_error`` (m) and ``phi`` (2,) rad of the *plant*, and
@@ -266,11 +267,11 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             command = clipped * self._scale
         assert self._plant is not None
         s_before = self._plant.errors.s
-        fault = None
+        fault = fault_message = None
         try:
             self._measurement = self._backend.step(command)
         except BackendError as err:  # the backend has stopped the robots; the last measurement stands
-            fault = err.reason
+            fault, fault_message = err.reason, str(err)
         self._steps += 1
         self._snapshot, self._plant = self._digest(self._measurement)
         termination = fault or self._termination()
@@ -284,6 +285,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 self._backend.stop()
         info = self._info(termination)
         info.update(reward_terms=terms, action_clipped=bool(np.any(clipped != a)), command=command.copy())
+        if fault_message is not None:
+            info["fault"] = fault_message  # what the backend said (which robot, how stale, poses rejected and why)
         if self.render_mode == "human":
             self.render()
         return self._observation(), float(sum(terms.values())), terminated, truncated, info
