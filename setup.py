@@ -19,6 +19,8 @@ setup(
         "trolley_env.planning",
         "trolley_env.backends",
         "trolley_env.real",
+        "trolley_env.evaluation",
+        "trolley_env.evaluation.sweep",
         "trolley_env.configs",
         "baselines",
         "agents",
@@ -43,7 +45,7 @@ setup(
         "rl": ["stable-baselines3>=2.3", "torch>=2.3", "tensorboard>=2.10"],
         # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped
         "real": ["eclipse-zenoh>=1.0", "rosbags>=0.10"],
-        # evaluation sweeps on Ray (baselines.sweep); in "test" too
+        # evaluation sweeps on Ray (trolley_env.evaluation.sweep); in "test" too
         "scale": ["ray[default]>=2.9"],
         "test": [
             "pytest>=7",

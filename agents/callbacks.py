@@ -15,9 +15,7 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from tqdm import tqdm
 
 from agents.config import TrainConfig
-
-#: Terminations that count as a formation break.
-BREAKS = ("distance_break", "angle_break")
+from trolley_env.evaluation.metrics import BREAKS
 #: Columns of ``eval_history.csv``.
 HISTORY_COLUMNS = (
     "timesteps",

@@ -1,8 +1,10 @@
-"""The paper's reference controller stack (MPC -> DT-CLF -> CBF) and its evaluation; CasADi lives here.
+"""The paper's reference controller stack (MPC -> DT-CLF -> CBF) and its CLI; CasADi lives here.
 
-* :class:`ReferencePolicy`: the whole stack as a policy for a plain Gymnasium loop (``baselines/policy.py``);
+* :class:`ReferencePolicy`: the whole stack as a policy for a plain Gymnasium loop (``baselines/policy.py``),
+  and :func:`baselines.policy.load`, its entry point for sweep files;
 * :class:`MpcTracker`: the eq. 7 MPC path tracker (``baselines/mpc.py``);
-* ``python -m baselines.evaluate``: the evaluation CLI (``baselines/evaluate.py``), figures in ``baselines/plots.py``.
+* ``python -m baselines.evaluate``: the evaluation CLI (``baselines/evaluate.py``), on the evaluation layer
+  :mod:`trolley_env.evaluation` (metrics, figures, videos, sweeps), which every policy shares.
 """
 
 from baselines.mpc import MpcConfig, MpcResult, MpcTracker

@@ -18,10 +18,11 @@ not hold: the CBF may undo the CLF's correction), ``within_safe_band`` (``|phi_i
 With ``--episodes N > 1`` the top-level values pool all episodes (``success``: all succeeded;
 ``termination``: the first failure's, else ``goal_reached``; ``steps``, ``sim_time_s``: totals) and
 ``episodes``, ``success_rate``, ``terminations`` and ``per_episode`` are added. ``--plot DIR`` writes the
-figure panels as PNG (:mod:`baselines.plots`). ``--video FILE.gif`` records the episode (the first one only
+figure panels as PNG (:mod:`trolley_env.evaluation.plots`). ``--video FILE.gif`` records the episode (the first one only
 with ``--episodes N > 1``) as the env's ``render_mode="rgb_array"`` frames, one after reset and one per
 control step, played at the env's ``render_fps``, and writes it as an animated GIF after the run
-(:mod:`baselines.video`); without it the env does not render.
+(:mod:`trolley_env.evaluation.video`); without it the env does not render. A progress bar over the
+episodes and, at the end, a summary table go to stderr; stdout carries only the JSON.
 
 ``--env TrolleyQueueReal-v0`` runs the same policy on the real robots (or the emulator,
 ``python -m trolley_env.real.emulator``) over the link of ``--link FILE`` (default
@@ -38,140 +39,44 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections import Counter
 from collections.abc import Sequence
-from typing import Any
-
-import gymnasium as gym
-import numpy as np
-from numpy.typing import NDArray
-from tqdm import tqdm
 
 import trolley_env  # noqa: F401  (registers TrolleyQueue-v0)
-from baselines.episode import EpisodeLog, distance_phi_stats, episode_log, rollout
 from baselines.policy import ControllerConfig, ReferencePolicy, load_controller_config
-from baselines.outputs import write_outputs
-from baselines.video import Recording, check_video_path
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
+from trolley_env.evaluation import EpisodeLog, summarize
+from trolley_env.evaluation import evaluate as evaluate_policy
+from trolley_env.evaluation.outputs import summary_table, write_outputs
+from trolley_env.evaluation.video import Recording, check_video_path
 from trolley_env.factory import ENV_IDS, SIM_ID, LinkSource
-from trolley_env.factory import make_env as make_any_env
 from trolley_env.planning import PlanningError
 from trolley_env.scenarios import MAX_QUEUE
 
-FloatArray = NDArray[np.float64]
 
+def evaluate(
+    scenario: str,
+    controller: ControllerConfig,
+    env_config: EnvConfig,
+    trolleys: int | None = None,
+    seed: int = 0,
+    episodes: int = 1,
+    progress: bool = True,
+    recording: Recording | None = None,
+    env_id: str = SIM_ID,
+    link: LinkSource = None,
+) -> list[EpisodeLog]:
+    """Run ``episodes`` episodes of the reference policy on ``scenario`` and return their logs.
 
-def run_episode(
-    env: gym.Env[Any, Any],
-    policy: ReferencePolicy,
-    seed: int,
-    frames: list[NDArray[np.uint8]] | None = None,
-) -> EpisodeLog:
-    """Reset ``env`` with ``seed``, run ``policy`` until the episode ends, and log it.
-
-    The policy tracks the env's own path (planned once per scenario; ``planner_ms`` is the env's planning
-    time at a reset that planned). With ``frames``, ``env.render()`` (an ``rgb_array`` env) is appended to
-    it after reset and after every step (``T + 1`` frames).
-
-    Raises:
-        PlanningError: the scenario cannot be planned.
+    Episode ``i`` resets with seed ``seed + i``. With ``recording``, the env renders (``rgb_array``) and the
+    first episode's frames are kept in it (:func:`trolley_env.evaluation.evaluate`). ``trolleys`` overrides
+    the scenario's queue length; ``link`` is the robot link of ``TrolleyQueueReal-v0``.
     """
-    run = rollout(env, policy.act, seed, frames, on_reset=lambda info: policy.reset(info, env))
-    records = policy.record_arrays()
-    return episode_log(
-        run,
-        seed,
-        policy.env_config,
-        policy.l_ref,
-        records["u_mpc"] if policy.records else np.empty((0, 4)),
-        records,
-        policy.counts,
-        policy.config.safety,
-        "MPC",
-        controller=policy.config,
+    policy = ReferencePolicy(controller, env_config)
+    return evaluate_policy(
+        policy, [scenario], env_config, episodes, seed, env_id=env_id, link=link, trolleys=trolleys,
+        recording=recording, progress=progress,
     )
-
-
-def _stats(values: NDArray[Any] | Sequence[float]) -> dict[str, float] | None:
-    """Median and 99th percentile (and max) of the finite ``values``; None when there are none."""
-    arr = np.asarray(values, dtype=float)
-    arr = arr[np.isfinite(arr)]
-    if arr.size == 0:
-        return None
-    return {"median": float(np.median(arr)), "p99": float(np.percentile(arr, 99)), "max": float(np.max(arr))}
-
-
-def _metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
-    """The pooled metrics of ``logs`` (all DESIGN.md 5 keys but success and termination, plus extras)."""
-    distance, phi_max = distance_phi_stats(logs)
-
-    def pooled(name: str) -> NDArray[Any]:
-        return np.concatenate([np.asarray(log.records[name], dtype=float).reshape(log.steps, -1) for log in logs])
-
-    planner = [log.planner_ms for log in logs if log.planner_ms is not None]
-    counts: Counter[str] = Counter()
-    for log in logs:
-        counts.update(log.counts)
-    safety = logs[0].safety
-    cbf_res, clf_res = pooled("cbf_residuals"), pooled("clf_residual")
-    return {
-        "steps": int(sum(log.steps for log in logs)),
-        "sim_time_s": round(float(sum(log.times[-1] for log in logs)), 6),
-        "distance_error_cm": distance,
-        "phi_max_deg": phi_max,
-        "timing_ms": {
-            "planner": float(np.median(planner)) if planner else None,
-            "mpc": _stats(pooled("mpc_ms")),
-            "clf": _stats(pooled("clf_ms")),
-            "cbf": _stats(pooled("cbf_ms")),
-            "step": _stats(pooled("step_ms")),
-        },
-        "within_safe_band": bool(max(phi_max) <= safety.phi_max_deg),
-        "filter_residuals": {
-            "clf_max": float(np.nanmax(clf_res)) if np.isfinite(clf_res).any() else None,
-            "cbf_max": float(np.nanmax(cbf_res)) if np.isfinite(cbf_res).any() else None,
-            "clf_violated_steps": int(np.sum(~pooled("clf_satisfied").astype(bool))),
-            "cbf_violated_steps": int(np.sum(~pooled("cbf_satisfied").astype(bool))),
-        },
-        "fallbacks": {
-            key: int(counts[key])
-            for key in (
-                "mpc_fallback",
-                "mpc_solver_rescue",
-                "clf_infeasible",
-                "cbf_infeasible",
-                "cbf_split_fallback",
-                "stop_fallback",
-            )
-        },
-    }
-
-
-def summarize(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
-    """The JSON object of one episode, or of several pooled (module docstring)."""
-    if not logs:
-        raise ValueError("no episodes to summarize")
-    first = logs[0]
-    safety = first.safety
-    failures = [log.termination for log in logs if not log.success]
-    names = sorted({log.scenario.name for log in logs})
-    out: dict[str, Any] = {
-        "success": not failures,
-        "termination": failures[0] if failures else "goal_reached",
-        **_metrics(logs),
-        "scenario": names[0] if len(names) == 1 else names,
-        "trolleys": first.scenario.trolleys,
-        "l_ref_m": first.l_ref,
-        "modules": {"clf": safety.enable_clf, "cbf": safety.enable_cbf, "cbf_mode": safety.mode},
-        "seed": first.seed,
-    }
-    if len(logs) > 1:
-        out["episodes"] = len(logs)
-        out["success_rate"] = float(np.mean([log.success for log in logs]))
-        out["terminations"] = dict(Counter(log.termination for log in logs))
-        out["per_episode"] = [summarize([log]) for log in logs]
-    return out
 
 
 def _trolley_count(text: str) -> int:
@@ -217,52 +122,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def make_env(
-    scenario: str,
-    trolleys: int | None,
-    env_config: EnvConfig,
-    render_mode: str | None = None,
-    env_id: str = SIM_ID,
-    link: LinkSource = None,
-) -> gym.Env[Any, Any]:
-    """The env ``env_id`` for ``scenario`` (a name, a file or ``random``) with ``trolleys`` (None: the
-    scenario's); ``link`` for ``TrolleyQueueReal-v0`` (:func:`trolley_env.factory.make_env`)."""
-    return make_any_env(env_id, scenario, env_config, link=link, render_mode=render_mode, trolleys=trolleys)
-
-
-def evaluate(
-    scenario: str,
-    controller: ControllerConfig,
-    env_config: EnvConfig,
-    trolleys: int | None = None,
-    seed: int = 0,
-    episodes: int = 1,
-    progress: bool = True,
-    recording: Recording | None = None,
-    env_id: str = SIM_ID,
-    link: LinkSource = None,
-) -> list[EpisodeLog]:
-    """Run ``episodes`` episodes of the reference policy on ``scenario`` and return their logs.
-
-    With ``recording``, the env renders (``rgb_array``) and the first episode's frames and the env's
-    ``render_fps`` are stored in it; otherwise the env has no render mode. ``env_id`` and ``link``:
-    see :func:`make_env`.
-    """
-    if episodes < 1:
-        raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
-    env = make_env(scenario, trolleys, env_config, None if recording is None else "rgb_array", env_id, link)
-    try:
-        policy = ReferencePolicy(controller, env_config)
-        quiet = not progress or episodes == 1
-        bar = tqdm(range(episodes), desc=scenario, unit="episode", disable=quiet, file=sys.stderr)
-        if recording is not None:
-            recording.fps = float(env.metadata["render_fps"])
-        frames = None if recording is None else recording.frames
-        return [run_episode(env, policy, seed + i, frames if i == 0 else None) for i in bar]
-    finally:
-        env.close()
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """The CLI; returns the exit status (0 ok, 2 bad input)."""
     parser = build_parser()
@@ -286,6 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = summarize(logs)
         text = json.dumps(result, indent=2)
         write_outputs(text, logs, args.json, args.plot, video, recording)
+        print(summary_table(result, f"reference stack ({controller.safety.mode} CBF)"), file=sys.stderr)
     except (ConfigError, PlanningError, BackendError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -16,8 +16,9 @@ Each control step :meth:`ReferencePolicy.act` reads the measured state ``info["s
 MPC (:class:`baselines.mpc.MpcTracker`) for ``u_mpc``, and filters it through the DT-CLF and the CBF
 (:func:`trolley_env.safety.certify`, centralized or decentralized, each stage switchable) into ``u_safe``,
 which it returns scaled to the env's normalised action ``[-1, 1]^4``. The policy only computes and records:
-the evaluation (:mod:`baselines.evaluate`) turns the records into metrics and :mod:`baselines.plots` into
-figures.
+the evaluation layer (:mod:`trolley_env.evaluation`, which drives it as any other
+:class:`~trolley_env.evaluation.policy.Policy`) turns the records into metrics and figures. :func:`load`
+is its entry point for sweep files (``entry_point: "baselines.policy:load"``).
 
 Faults never crash an episode (DESIGN.md 6): an MPC solve that fails falls back inside the tracker (an IPOPT
 retry, then the previous plan shifted, or a stop), a non-finite state or a filter error gives a stop command,
@@ -42,7 +43,7 @@ from numpy.typing import NDArray
 
 from baselines.mpc import MpcConfig, MpcResult, MpcTracker
 from trolley_env import model
-from trolley_env.config import EnvConfig, load_yaml_config
+from trolley_env.config import ConfigError, EnvConfig, load_layered
 from trolley_env.planning import Path, plan_with_stats
 from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
 
@@ -97,14 +98,13 @@ def default_controller_path() -> FilePath:
 def load_controller_config(
     source: str | FilePath | Mapping[str, Any] | ControllerConfig | None = None,
 ) -> ControllerConfig:
-    """A :class:`ControllerConfig` from a YAML path, a mapping, a config, or the packaged YAML (None).
+    """A :class:`ControllerConfig`: ``configs/controller.yaml`` (the defaults) with a mapping's or a YAML
+    file's keys over it (nested sections key by key), or a config as it is.
 
     Raises:
         ConfigError: unknown key, wrong type or invalid value, named by its dotted path.
     """
-    if isinstance(source, Mapping):
-        source = dict(source)
-    return load_yaml_config(ControllerConfig, default_controller_path() if source is None else source)
+    return load_layered(ControllerConfig, source, default_controller_path(), "controller config")
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,6 +154,37 @@ def _stop_result(state: FloatArray, horizon: int, status: str) -> MpcResult:
     )
 
 
+#: ``cbf`` choices of :func:`load`: the paper's CBF, the robust variant, or no CBF stage.
+CBF_CHOICES = ("paper", "robust", "none")
+
+
+def load(
+    env_config: EnvConfig | None = None,
+    cbf: str = "paper",
+    clf: bool = True,
+    centralized: bool = False,
+    controller: str | None = None,
+) -> ReferencePolicy:
+    """The reference stack as a sweep's policy (``entry_point: "baselines.policy:load"``).
+
+    Args:
+        env_config: the world's env config (the sweep's condition).
+        cbf: ``paper``, ``robust`` (the robust CBF of :mod:`trolley_env.safety`) or ``none`` (no CBF stage).
+        clf: run the DT-CLF stage.
+        centralized: the centralized CBF-QP (eq. 27) instead of the paper's decentralized split.
+        controller: a controller YAML (None: ``configs/controller.yaml``).
+
+    Raises:
+        ConfigError: an unknown ``cbf`` or a bad controller file, named.
+    """
+    if cbf not in CBF_CHOICES:
+        raise ConfigError(f"cbf: must be one of {', '.join(CBF_CHOICES)}, got {cbf!r}")
+    config = load_controller_config(controller).with_modules(
+        clf=clf, cbf=cbf != "none", centralized=centralized, robust=cbf == "robust"
+    )
+    return ReferencePolicy(config, env_config)
+
+
 class ReferencePolicy:
     """Planner path -> MPC -> DT-CLF -> CBF, one command per control step (module docstring).
 
@@ -164,6 +195,7 @@ class ReferencePolicy:
             ``EnvConfig()``. :meth:`for_env` takes it from an env.
 
     Attributes:
+        name: ``"MPC"``, the policy's label in figures.
         config: the fitted :class:`ControllerConfig` in use.
         tracker: the :class:`~baselines.mpc.MpcTracker` (built once; ~50 ms).
         records: the current episode's :class:`StepRecord` s, one per :meth:`act`.
@@ -172,6 +204,8 @@ class ReferencePolicy:
         path, l_ref: the reference path and distance (m) of the current episode.
         planner_ms: wall time (ms) of this policy's own planning call at :meth:`reset` (``plan=True``), else None.
     """
+
+    name = "MPC"
 
     def __init__(
         self,
@@ -341,6 +375,21 @@ class ReferencePolicy:
 
     def _normalised(self, command: FloatArray) -> NDArray[np.float32]:
         return np.clip(command / self._scale, -1.0, 1.0).astype(np.float32)
+
+    @property
+    def safety_config(self) -> SafetyConfig:
+        """The filter inside the stack (the evaluation layer's ``safety_config``)."""
+        return self.config.safety
+
+    def episode_records(self) -> dict[str, NDArray[Any]]:
+        """:meth:`record_arrays`, with the MPC's commands as ``u_nominal`` (the command before the filter)."""
+        arrays = self.record_arrays()
+        arrays["u_nominal"] = arrays["u_mpc"] if self.records else np.empty((0, 4))
+        return arrays
+
+    def episode_counts(self) -> dict[str, int]:
+        """The episode's event counts (:attr:`counts`)."""
+        return dict(self.counts)
 
     def record_arrays(self) -> dict[str, NDArray[Any]]:
         """The episode's records stacked per field: ``(T, ...)`` arrays, e.g. ``u_safe`` ``(T, 4)``."""

@@ -29,10 +29,11 @@ from typing import Any
 import numpy as np
 from common import machine_info
 
-from agents.callbacks import BREAKS
+from trolley_env.evaluation.metrics import BREAKS
 from agents.evaluate import DEFAULT_SEED, load_policy
 from agents.evaluate import evaluate as evaluate_ppo
-from baselines.episode import EpisodeLog, distance_phi_stats
+from trolley_env.evaluation.episode import EpisodeLog
+from trolley_env.evaluation.metrics import distance_phi_stats
 from baselines.evaluate import evaluate as evaluate_reference
 from baselines.policy import load_controller_config
 from trolley_env.config import load_config

@@ -24,13 +24,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from baselines.episode import EpisodeLog, distance_phi_stats
+from trolley_env.evaluation.episode import EpisodeLog
+from trolley_env.evaluation.metrics import distance_phi_stats
 from baselines.evaluate import evaluate
 from baselines.policy import load_controller_config
-from common import machine_info
+from common import emulator_process, machine_info
 from trolley_env.config import load_config
 from trolley_env.factory import REAL_ID
-from trolley_env.real.launch import EmulatorProcess
+
+EmulatorProcess = emulator_process().EmulatorProcess
 
 CONDITIONS = {"clean": [], "faulty": ["--noise-mm", "2", "--latency-ms", "30", "--drop", "0.05"]}
 #: the simulation starts exactly at the scenario's start, like the emulator

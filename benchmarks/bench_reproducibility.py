@@ -9,7 +9,7 @@ variables make this machine pick the kernels another CPU would:
 * ``MKL_ENABLE_INSTRUCTIONS=SSE4_2``: MKL's, where a library uses it.
 
 Each setting runs the first ``--seeds`` seeds of every cell of a sweep file in its own process (a plain loop of
-:func:`baselines.sweep_grid.run_episode`, no Ray); rows are compared with the ``native`` setting's and, with
+:func:`trolley_env.evaluation.sweep.grid.run_episode`, no Ray); rows are compared with the ``native`` setting's and, with
 ``--committed CSV``, with committed rows (e.g. ones produced on another processor). Per setting: how many rows
 changed termination, success or step count (exact things), and per metric the largest relative difference.
 
@@ -32,7 +32,8 @@ from typing import Any
 
 from common import machine_info
 
-from baselines.sweep_grid import CELL, METRICS, load_sweep_config, run_episode
+from trolley_env.evaluation.metrics import METRICS
+from trolley_env.evaluation.sweep.grid import CELL, load_sweep_config, run_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS: dict[str, dict[str, str]] = {

@@ -1,9 +1,9 @@
-"""Sweep throughput: episodes/s of a plain loop and of baselines.sweep on Ray with 1 and 2 workers.
+"""Sweep throughput: episodes/s of a plain loop and of a sweep on Ray with 1 and 2 workers.
 
 The same episodes (a sweep file's grid, ``configs/sweeps/smoke.yaml`` by default) run two ways:
 
-* ``plain``: :func:`baselines.sweep_grid.run_episode` in a loop in this process (no Ray, no CSV);
-* ``ray_W``: :func:`baselines.sweep.run_sweep` on a local Ray with W CPUs and a pool of W warm actors,
+* ``plain``: :func:`trolley_env.evaluation.sweep.grid.run_episode` in a loop in this process (no Ray, no CSV);
+* ``ray_W``: :func:`trolley_env.evaluation.sweep.run.run_sweep` on a local Ray with W CPUs and a pool of W warm actors,
   rows to a temporary folder (CSV, summary JSON and table included).
 
 Why paired rounds: this VM's two vCPUs change speed by up to 50% from one second to the next (the same
@@ -42,9 +42,10 @@ import numpy as np
 import ray
 from common import machine_info
 
-from baselines.sweep import EPISODES_FILE, read_rows, run_sweep
-from baselines.sweep_grid import SweepConfig, load_sweep_config, run_episode
-from baselines.sweep_pool import EpisodePool
+from trolley_env.evaluation.sweep.rows import EPISODES_FILE, read_rows
+from trolley_env.evaluation.sweep.run import run_sweep
+from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config, run_episode
+from trolley_env.evaluation.sweep.pool import EpisodePool
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -6,8 +6,11 @@ import this module as ``common``.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import platform
+from pathlib import Path
+from types import ModuleType
 
 
 def cpu_model() -> str:
@@ -30,3 +33,14 @@ def machine_info() -> dict[str, object]:
         "python": platform.python_version(),
         "platform": platform.platform(),
     }
+
+
+def emulator_process() -> ModuleType:
+    """The tests' emulator launcher (``tests/emulator_process.py``: ``EmulatorProcess``, ``free_endpoint``),
+    loaded from its file: it is test and benchmark tooling, not part of the installed package."""
+    path = Path(__file__).resolve().parents[1] / "tests" / "emulator_process.py"
+    spec = importlib.util.spec_from_file_location("emulator_process", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

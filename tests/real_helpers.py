@@ -1,5 +1,5 @@
 """Helpers for the real-robot tests: a fake robot side in this process (the emulator process is
-:class:`trolley_env.real.launch.EmulatorProcess`)."""
+:class:`tests.emulator_process.EmulatorProcess`)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import numpy as np
 from trolley_env import model
 from trolley_env.real import wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
-from trolley_env.real.launch import EmulatorProcess, free_endpoint
+from tests.emulator_process import EmulatorProcess, free_endpoint
 
 __all__ = [
     "CmdVelTap",

@@ -18,7 +18,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from agents import evaluate as agents_evaluate
 from agents import train_ppo
 from agents.config import HELD_OUT_SEED, TrainConfig, load_train_config, ppo_kwargs
-from agents.envs import ScenarioMix, make_env
+from agents.envs import make_env
+from trolley_env.wrappers import ScenarioMix
 from agents.plots import read_history
 from trolley_env.config import ConfigError
 from trolley_env.wrappers import SafetyShield

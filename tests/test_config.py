@@ -71,3 +71,32 @@ def test_bad_yaml_file_names_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no such file") as err:
         load_config(tmp_path / "missing.yaml")
     assert str(err.value).count("missing.yaml") == 1  # the path is named once
+
+
+def test_one_defaults_rule_for_every_shipped_config(tmp_path: Path) -> None:
+    """The shipped YAML is the default; a mapping or a file overrides its keys (nested ones key by key)."""
+    import gymnasium as gym
+
+    from baselines.policy import load_controller_config
+    from trolley_env.config import read_yaml
+    from trolley_env.real.config import load_link_config
+    from trolley_env.wrappers import shield_config
+
+    env = gym.make("TrolleyQueue-v0", scenario="straight")
+    cases = {  # loader, an override, what the shipped file says about another key, that key's value
+        "env": (load_config, {"limits": {"v_max": 0.4}}, lambda c: c.limits.w_max,
+                read_yaml(REPO / "configs" / "env.yaml")["limits"]["w_max"]),
+        "controller": (load_controller_config, {"safety": {"gamma": 2.0}}, lambda c: c.safety.r_cbf,
+                       tuple(read_yaml(REPO / "configs" / "controller.yaml")["safety"]["r_cbf"])),
+        "link": (load_link_config, {"mode": "rmw_zenoh"}, lambda c: c.pose_topics,
+                 tuple(read_yaml(REPO / "configs" / "real_robot.yaml")["pose_topics"])),
+        "shield": (lambda s: shield_config(s, env), {"gamma": 2.0}, lambda c: c.mode,
+                   read_yaml(REPO / "configs" / "shield.yaml")["mode"]),
+    }
+    for name, (load, override, other, shipped) in cases.items():
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(yaml.safe_dump(override))
+        from_mapping, from_file, default = load(override), load(str(path)), load(None)
+        assert from_mapping == from_file != default, name
+        assert other(from_mapping) == other(default) == shipped, name  # the shipped file beneath
+    env.close()

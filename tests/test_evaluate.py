@@ -1,4 +1,4 @@
-"""Tests of the evaluation CLI (baselines/evaluate.py) and its figures (baselines/plots.py)."""
+"""Tests of the evaluation CLI (baselines/evaluate.py) and its figures (trolley_env/evaluation/plots.py)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,10 @@ import pytest
 from PIL import Image, ImageSequence
 
 import baselines.evaluate
+import trolley_env.evaluation.runner
 from baselines.evaluate import evaluate, main, summarize
 from baselines.policy import ControllerConfig, load_controller_config
-from baselines.video import Recording
+from trolley_env.evaluation.video import Recording
 from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.model import reference_distance
 from trolley_env.scenarios import MAX_QUEUE
@@ -205,14 +206,14 @@ def test_video_records_the_episode_as_a_gif(tmp_path: FilePath) -> None:
 
 def test_without_video_the_env_does_not_render(tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch) -> None:
     modes: list[str | None] = []
-    make_env = baselines.evaluate.make_env
+    make_env = trolley_env.evaluation.runner.make_env
 
     def spy(*args: Any, **kwargs: Any) -> Any:
         env = make_env(*args, **kwargs)
         modes.append(env.render_mode)
         return env
 
-    monkeypatch.setattr(baselines.evaluate, "make_env", spy)
+    monkeypatch.setattr(trolley_env.evaluation.runner, "make_env", spy)
     assert main(["--scenario", str(short_scenario(tmp_path))]) == 0
     recording = Recording()
     evaluate(str(short_scenario(tmp_path)), load_controller_config(), EnvConfig(), episodes=2, recording=recording)

@@ -561,7 +561,7 @@ def test_interpreter_exit_sends_zero_twists() -> None:
     import subprocess
     import sys
 
-    from trolley_env.real.launch import _PACKAGE_ROOT
+    from tests.emulator_process import REPO_ROOT
 
     fake = FakeRobots(link_for(free_endpoint()))
     script = (
@@ -573,7 +573,7 @@ def test_interpreter_exit_sends_zero_twists() -> None:
     )
     try:
         done = subprocess.run(
-            [sys.executable, "-c", script], cwd=_PACKAGE_ROOT, capture_output=True, text=True, timeout=60
+            [sys.executable, "-c", script], cwd=REPO_ROOT, capture_output=True, text=True, timeout=60
         )
         assert done.returncode == 0 and "driving" in done.stdout, done.stderr
         time.sleep(0.1)

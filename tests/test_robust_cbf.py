@@ -90,7 +90,7 @@ def test_agents_robust_cbf_reaches_the_shield() -> None:
 
     import trolley_env  # noqa: F401  (registers the envs)
     from agents.config import TrainConfig
-    from agents.evaluate import with_shield_cbf
+    from agents.policy import with_shield_cbf
     from trolley_env.wrappers import SafetyShield
 
     config = with_shield_cbf(TrainConfig())

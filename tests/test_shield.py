@@ -294,7 +294,7 @@ def test_config_sources(tmp_path: Any) -> None:
     path = tmp_path / "shield.yaml"
     path.write_text("enable_cbf: false\n")
     from_file = shield_config(str(path), env)
-    assert not from_file.enable_cbf and from_file.mode == "decentralized"  # a file: the paper's defaults beneath
+    assert not from_file.enable_cbf and from_file.mode == "centralized"  # a file: configs/shield.yaml beneath
     given = SafetyConfig(gamma=2.0, v_max=0.4)
     assert shield_config(given, env) is given  # it matches the env: used as it is
     path.write_text("bogus: 1\n")

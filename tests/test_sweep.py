@@ -1,11 +1,10 @@
-"""baselines.sweep on a local Ray with 2 workers: rows and summary, --resume, failures, bad sweep files."""
+"""Sweeps (trolley_env.evaluation.sweep) on a local Ray with 2 workers: rows and summary, --resume, failures, bad sweep files."""
 
 from __future__ import annotations
 
 import dataclasses
 import functools
 import json
-import math
 import os
 import signal
 import socket
@@ -19,21 +18,20 @@ from typing import Any
 import pytest
 import ray
 
-from baselines.sweep import (
+from trolley_env.evaluation.sweep.rows import (
     EPISODES_FILE,
     HASH_COLUMN,
     ROW_COLUMNS,
     SUMMARY_FILE,
     TABLE_FILE,
     cell_fingerprints,
-    cell_key,
-    main,
     read_rows,
-    run_sweep,
 )
-from baselines.sweep_grid import COLUMNS, load_sweep_config
-from baselines.sweep_pool import EpisodePool
-from baselines.sweep_summary import summarize_cell, wilson
+from trolley_env.evaluation.sweep.cli import main
+from trolley_env.evaluation.sweep.run import run_sweep
+from trolley_env.evaluation.sweep.grid import COLUMNS, load_sweep_config
+from trolley_env.evaluation.sweep.pool import EpisodePool
+from trolley_env.evaluation.sweep.summary import summarize_cell, wilson
 from tests.sweep_helpers import (
     SlowToStart,
     crashing_episode,
@@ -45,6 +43,7 @@ from tests.sweep_helpers import (
 )
 from trolley_env.config import ConfigError
 
+REFERENCE = "baselines.policy:load"
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "sweeps" / "smoke.yaml"
 
@@ -84,7 +83,8 @@ def grid(episodes: int, seed_start: int = 10, env_config: Path | None = None) ->
     return load_sweep_config(
         {
             "name": "fake",
-            "policies": [{"name": "a"}, {"name": "b", "cbf": "robust"}],
+            "policies": [{"name": "a", "entry_point": REFERENCE},
+                         {"name": "b", "entry_point": REFERENCE, "kwargs": {"cbf": "robust"}}],
             "scenarios": ["straight"],
             "conditions": [{"name": "world", "env_config": None if env_config is None else str(env_config)}],
             "seed_start": seed_start,
@@ -182,14 +182,14 @@ def test_a_real_unplannable_scenario_is_recorded_as_failed(local_ray: None, tmp_
         "map:\n  bounds: [-3.0, -3.0, 11.0, 3.0]\n  obstacles:\n"
         "    - {type: box, center: [5.0, 0.0], size: [1.0, 6.0], yaw: 0.0}\n"
     )
-    config = load_sweep_config({"name": "blocked", "policies": [{"name": "paper"}], "scenarios": [str(scenario)]})
+    config = load_sweep_config({"name": "blocked", "policies": [{"name": "paper", "entry_point": REFERENCE}], "scenarios": [str(scenario)]})
     run_sweep(config, tmp_path / "out", progress=False)
     (row,) = read_rows(tmp_path / "out" / EPISODES_FILE)
     assert row["status"] == "failed" and "PlanningError" in row["error"]
 
 
 def test_timeouts_are_retried_once_then_failed(local_ray: None, tmp_path: Path) -> None:
-    config = load_sweep_config({"name": "slow", "policies": [{"name": "a"}], "scenarios": ["straight"],
+    config = load_sweep_config({"name": "slow", "policies": [{"name": "a", "entry_point": REFERENCE}], "scenarios": ["straight"],
                                 "timeout_s": 1.0})
     run_sweep(config, tmp_path, episode_fn=slow_episode, progress=False)
     (row,) = read_rows(tmp_path / EPISODES_FILE)
@@ -207,7 +207,7 @@ def test_a_crashed_worker_is_replaced_and_its_episode_retried_once(local_ray: No
 
 
 def test_the_call_queued_behind_a_timeout_runs_uncharged(local_ray: None, tmp_path: Path) -> None:
-    config = load_sweep_config({"name": "slow", "policies": [{"name": "a"}], "scenarios": ["straight"],
+    config = load_sweep_config({"name": "slow", "policies": [{"name": "a", "entry_point": REFERENCE}], "scenarios": ["straight"],
                                 "seed_start": 10, "episodes": 2, "timeout_s": 2.0})
     with EpisodePool(ray, slow_for_10, size=1) as pool:
         run_sweep(config, tmp_path, progress=False, pool=pool)
@@ -267,7 +267,7 @@ def test_the_cli_runs_on_an_existing_cluster(tmp_path: Path) -> None:
     )
     try:
         run = subprocess.run(
-            [sys.executable, "-m", "baselines.sweep", "--config", str(SMOKE), "--address", f"127.0.0.1:{port}",
+            [sys.executable, "-m", "trolley_env.evaluation.sweep", "--config", str(SMOKE), "--address", f"127.0.0.1:{port}",
              "--out", str(tmp_path), "--no-plots"],
             capture_output=True, text=True, timeout=600, cwd=ROOT,
         )
@@ -283,37 +283,25 @@ def test_the_cli_runs_on_an_existing_cluster(tmp_path: Path) -> None:
     assert len(rows) == 8 and all(r["status"] == "ok" and r["attempts"] == "1" for r in rows)
 
 
-@pytest.mark.slow
-def test_the_robustness_rows_reproduce(local_ray: None, tmp_path: Path) -> None:
-    """The README's robustness table: seed 5000 of every cell, rerun, gives the committed rows."""
-    config = dataclasses.replace(load_sweep_config(ROOT / "configs" / "sweeps" / "robustness.yaml"), episodes=1)
-    run_sweep(config, tmp_path, progress=False)
-    results = ROOT / "benchmarks" / "results" / "sweep_robustness"
-    committed = {cell_key(r): r for r in read_rows(results / EPISODES_FILE)}
-    rows = read_rows(tmp_path / EPISODES_FILE)
-    assert len(rows) == 10
-    for row in rows:
-        old = committed[cell_key(row)]
-        for column in set(COLUMNS) - {"wall_s", "attempts"}:
-            new_value, old_value = row[column], old[column]
-            try:
-                same = math.isclose(float(new_value), float(old_value), rel_tol=1e-6, abs_tol=1e-9)
-            except (TypeError, ValueError):
-                same = new_value == old_value
-            assert same, (cell_key(row), column, old_value, new_value)
-
-
 @pytest.mark.parametrize(
     ("data", "match"),
     [
-        ({"policies": [{"name": "a", "cbf": "fancy"}], "scenarios": ["straight"]}, r"policies\[0\].cbf: must be one of"),
-        ({"policies": [{"name": "a"}], "scenarios": ["nowhere"]}, r"scenarios\[0\]:"),
-        ({"policies": [{"name": "a"}], "scenarios": ["random:x"]}, "random:N needs a trolley count"),
-        ({"policies": [{"name": "a"}, {"name": "a"}], "scenarios": ["straight"]}, "names must be unique"),
-        ({"policies": [{"name": "a", "kind": "ppo"}], "scenarios": ["straight"]}, "needs its run folder"),
-        ({"policies": [{"name": "a"}], "scenarios": ["straight"], "seeds": 3}, "unknown key.*seeds"),
-        ({"policies": [{"name": "a"}], "scenarios": ["straight"], "conditions": [{"name": "x", "env_config": "no.yaml"}]},
-         r"conditions\[0\].env_config: no.yaml: no such file"),
+        ({"policies": [{"name": "a", "entry_point": REFERENCE, "kwargs": {"cfb": "robust"}}], "scenarios": ["straight"]},
+         r"policies\[0\] \(a\): kwargs: baselines.policy:load takes no cfb \(it takes cbf, "),
+        ({"policies": [{"name": "a"}], "scenarios": ["straight"]}, r"policies\[0\].entry_point: must name"),
+        ({"policies": [{"name": "a", "entry_point": "baselines.policy"}], "scenarios": ["straight"]}, "is not 'module:attr'"),
+        ({"policies": [{"name": "a", "entry_point": "baselines.nowhere:load"}], "scenarios": ["straight"]},
+         "cannot import 'baselines.nowhere'"),
+        ({"policies": [{"name": "a", "entry_point": "baselines.policy:nothing"}], "scenarios": ["straight"]},
+         "has no 'nothing'"),
+        ({"policies": [{"name": "a", "entry_point": REFERENCE}], "scenarios": ["nowhere"]}, r"scenarios\[0\]:"),
+        ({"policies": [{"name": "a", "entry_point": REFERENCE}], "scenarios": ["random:x"]},
+         "random:N needs a trolley count"),
+        ({"policies": [{"name": "a", "entry_point": REFERENCE}] * 2, "scenarios": ["straight"]}, "names must be unique"),
+        ({"policies": [{"name": "a", "entry_point": REFERENCE}], "scenarios": ["straight"], "seeds": 3},
+         "unknown key.*seeds"),
+        ({"policies": [{"name": "a", "entry_point": REFERENCE}], "scenarios": ["straight"],
+          "conditions": [{"name": "x", "env_config": "no.yaml"}]}, r"conditions\[0\].env_config: no.yaml: no such file"),
     ],
 )
 def test_bad_sweep_files_name_the_field(data: dict[str, Any], match: str) -> None:
@@ -324,9 +312,19 @@ def test_bad_sweep_files_name_the_field(data: dict[str, Any], match: str) -> Non
 def test_shipped_sweep_files_load() -> None:
     big = load_sweep_config(ROOT / "configs" / "sweeps" / "robustness.yaml")
     assert len(big.cells()) == 5 * 1 * 2 * 1000
-    assert {p.cbf for p in big.policies} == {"paper", "robust", "none"}
+    assert {p.kwargs.get("cbf") for p in big.policies} == {"paper", "robust", "none", None}  # None: the run's
     for policy in big.policies:  # every PPO run the sweep names is shipped
-        assert policy.kind != "ppo" or (ROOT / str(policy.run) / "model.zip").is_file(), policy.run
+        run = policy.kwargs.get("run")
+        assert run is None or (ROOT / str(run) / "model.zip").is_file(), run
+
+
+def test_a_bad_policy_argument_fails_before_any_episode(tmp_path: Path) -> None:
+    """Values are the entry point's to check: the sweep builds each policy once before it dispatches."""
+    config = load_sweep_config({"name": "bad", "policies": [{"name": "a", "entry_point": REFERENCE,
+                                                             "kwargs": {"cbf": "fancy"}}], "scenarios": ["straight"]})
+    with pytest.raises(ConfigError, match=r"policy 'a': cbf: must be one of paper, robust, none, got 'fancy'"):
+        run_sweep(config, tmp_path, progress=False)
+    assert not (tmp_path / EPISODES_FILE).exists()
 
 
 def test_wilson_interval_and_cell_summary() -> None:

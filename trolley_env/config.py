@@ -11,7 +11,9 @@ import dataclasses
 import math
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -469,9 +471,66 @@ def load_yaml_config(cls: type[T], source: str | Path | dict[str, Any] | T | Non
         raise ConfigError(f"{source}: {err}") from None
 
 
+def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``override``'s keys over it, nested mappings key by key (lists are replaced whole)."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def layered_data(
+    source: str | Path | Mapping[str, Any] | None, default_file: Path, what: str, fixed: tuple[str, ...] = ()
+) -> tuple[dict[str, Any], str]:
+    """The one defaults rule: the shipped YAML ``default_file`` is the default; a mapping or a YAML file
+    overrides its keys (nested sections key by key). Returns the merged mapping and where it came from
+    (for error messages: the file, or ``what`` for a mapping). ``fixed``: keys the source may not set.
+
+    Raises:
+        ConfigError: the source is neither a mapping nor a path, its file is missing, bad YAML or no
+            mapping, or it sets a ``fixed`` key.
+    """
+    base = read_yaml(default_file)
+    if source is None:
+        return base, str(default_file)
+    if isinstance(source, Mapping):
+        data, where = dict(source), what
+    elif isinstance(source, (str, Path)):
+        data, where = read_yaml(source), str(source)
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: must be a mapping of {what} keys, got {type(data).__name__}")
+    else:
+        raise ConfigError(f"{what}: must be a YAML path or a mapping, got {type(source).__name__}")
+    banned = sorted(set(fixed) & set(data))
+    if banned:
+        raise ConfigError(f"{where}: {', '.join(banned)} cannot be set here")
+    return merge(base, data), where
+
+
+def load_layered(cls: type[T], source: str | Path | Mapping[str, Any] | T | None, default_file: Path, what: str) -> T:
+    """A ``cls`` config by :func:`layered_data` (a ``cls`` instance is used as it is); strict, errors name
+    the field and where it came from."""
+    if isinstance(source, cls):
+        return source
+    data, where = layered_data(source, default_file, what)  # type: ignore[arg-type]
+    try:
+        return from_dict(cls, data)
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from None
+
+
+def default_config_file(name: str) -> Path:
+    """A shipped YAML of ``configs/`` (packaged as ``trolley_env.configs``), e.g. ``env.yaml``."""
+    return Path(str(resources.files("trolley_env.configs") / name))
+
+
 def load_config(source: str | Path | dict[str, Any] | EnvConfig | None = None) -> EnvConfig:
-    """An :class:`EnvConfig` from a YAML path, a mapping, an existing config, or defaults (None)."""
-    return load_yaml_config(EnvConfig, source)
+    """An :class:`EnvConfig`: ``configs/env.yaml`` (the defaults), with a mapping's or a YAML file's keys over
+    it (:func:`layered_data`), or an existing config as it is."""
+    return load_layered(EnvConfig, source, default_config_file("env.yaml"), "env config")
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:

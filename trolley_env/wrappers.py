@@ -1,4 +1,5 @@
-"""``SafetyShield``: the paper's DT-CLF + CBF filter around any policy's actions.
+"""``SafetyShield``: the paper's DT-CLF + CBF filter around any policy's actions; ``ScenarioMix``: one of
+several scenarios per reset.
 
 ::
 
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path as FilePath
 from typing import Any, SupportsFloat
@@ -30,11 +31,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env import model
-from trolley_env.config import ConfigError, from_dict, read_yaml
+from trolley_env.config import ConfigError, from_dict, layered_data
 from trolley_env.env import Command
 from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
+from trolley_env.scenarios import Scenario, scenario_spec
 
 ShieldConfigSource = SafetyConfig | Mapping[str, Any] | str | FilePath | None
+#: SafetyConfig fields that follow the env (its control period and command limits), never a shield config
+ENV_STEP_FIELDS = ("dt", "v_max", "w_max")
 
 
 def default_shield_path() -> FilePath:
@@ -45,11 +49,10 @@ def default_shield_path() -> FilePath:
 def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyConfig:
     """The shield's :class:`SafetyConfig`: ``dt`` and the limits from ``env``'s config, the rest from ``source``.
 
-    ``source`` is a :class:`SafetyConfig` (used with the env's ``dt`` and limits), a YAML file of :class:`SafetyConfig` fields
-    (missing fields take the paper's parameters, :meth:`SafetyConfig.from_env`), a mapping of fields
-    that override the packaged ``configs/shield.yaml``, or None for that file (the paper's parameters
-    with the centralized CBF and gamma 3, measured there). Strict: an unknown key is a
-    :class:`ConfigError` naming it.
+    The one defaults rule: the packaged ``configs/shield.yaml`` (the paper's parameters with the centralized
+    CBF and gamma 3, measured there) is the default, and a mapping or a YAML file of :class:`SafetyConfig`
+    fields overrides its keys; None is the file itself; a :class:`SafetyConfig` is used with the env's ``dt``
+    and limits. Strict: an unknown key is a :class:`ConfigError` naming it.
     ``dt``, ``v_max`` and ``w_max`` always follow the env, whatever the source: a filter on another period
     would certify the wrong step, and one with wider limits would certify commands the env then clips into
     commands nobody certified. A mapping or file may not set them; a :class:`SafetyConfig` whose values
@@ -60,26 +63,17 @@ def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyC
         raise TypeError(f"SafetyShield needs a TrolleyQueue env (with .config), got {env.unwrapped!r}")
     if isinstance(source, SafetyConfig):
         return _with_env_step(source, env_config)
-    if source is None or isinstance(source, Mapping):
-        data = {**read_yaml(default_shield_path()), **dict(source or {})}
-    else:
-        data = read_yaml(source)
-    if not isinstance(data, dict):
-        raise ConfigError(f"shield config must be a mapping of SafetyConfig fields, got {type(data).__name__}")
-    fixed = sorted({"dt", "v_max", "w_max"} & set(data))
-    if fixed:
-        raise ConfigError(f"shield config: {', '.join(fixed)} follow the env's config and cannot be set here")
-    defaults = dataclasses.asdict(SafetyConfig.from_env(env_config))
-    where = "" if source is None or isinstance(source, Mapping) else f"{source}: "
+    data, where = layered_data(source, default_shield_path(), "shield config", fixed=ENV_STEP_FIELDS)
+    env_step = {k: getattr(SafetyConfig.from_env(env_config), k) for k in ENV_STEP_FIELDS}
     try:
-        return from_dict(SafetyConfig, {**defaults, **data})
+        return from_dict(SafetyConfig, {**data, **env_step})
     except ConfigError as err:
-        raise ConfigError(f"{where}{err}") from None
+        raise ConfigError(f"{where}: {err}") from None
 
 
 def _with_env_step(config: SafetyConfig, env_config: Any) -> SafetyConfig:
     """``config`` with the env's ``dt`` (s) and command limits (m/s, rad/s); warns about each one it changes."""
-    env_values = {"dt": env_config.dt, "v_max": env_config.limits.v_max, "w_max": env_config.limits.w_max}
+    env_values = {k: getattr(SafetyConfig.from_env(env_config), k) for k in ENV_STEP_FIELDS}
     changed = {k: v for k, v in env_values.items() if getattr(config, k) != v}
     if not changed:
         return config
@@ -218,3 +212,47 @@ class SafetyShield(
         if "state" not in info:
             raise KeyError("SafetyShield needs info['state'] from the env it wraps")
         self._state = np.asarray(info["state"], dtype=float)
+
+
+class ScenarioMix(gym.Wrapper[Any, Any, Any, Any]):
+    """Draws one of ``scenarios`` uniformly at every reset, from its own RNG (seeded by ``reset(seed=...)``).
+
+    ``set_scenarios`` switches the set (a curriculum stage); a single scenario is set once and kept.
+    ``seeded_resets`` records every reset that received a seed, as ``(seed, scenario drawn)`` (a training
+    worker has one: its first reset, from ``TrainConfig.worker_seeds``; later ones continue its RNGs).
+
+    With ``consecutive_seeds`` a reset without a seed after one with seed ``s`` resets with ``s + 1``, then
+    ``s + 2``, ...: episode ``i`` after ``reset(seed=s)`` is the episode of seed ``s + i`` whatever the
+    episodes before it did (the held-out evaluation: under randomization the per-step noise draws from the
+    env's RNG, so continuing the stream would make later halls depend on the policy).
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], scenarios: Sequence[str], consecutive_seeds: bool = False) -> None:
+        super().__init__(env)
+        self._rng = np.random.default_rng()
+        self.seeded_resets: list[tuple[int, Scenario | None]] = []
+        self.consecutive_seeds = consecutive_seeds
+        self._next_seed: int | None = None
+        self.set_scenarios(scenarios)
+
+    def set_scenarios(self, scenarios: Sequence[str]) -> None:
+        """Use ``scenarios`` (names as in :func:`scenario_spec`) from the next reset on."""
+        if not scenarios:
+            raise ValueError("ScenarioMix needs at least one scenario")
+        self._specs = [scenario_spec(s) for s in scenarios]
+        self._switch = True
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        if seed is None and self._next_seed is not None:
+            seed = self._next_seed
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self._next_seed = int(seed) + 1 if self.consecutive_seeds else None
+        options = dict(options or {})
+        if "scenario" not in options and (self._switch or len(self._specs) > 1):
+            options["scenario"] = self._specs[int(self._rng.integers(len(self._specs)))]
+            self._switch = False
+        obs, info = self.env.reset(seed=seed, options=options)
+        if seed is not None:
+            self.seeded_resets.append((int(seed), info.get("scenario")))
+        return obs, info

@@ -3,14 +3,16 @@
 # trained under configs/randomized.yaml (robust CBF in its shield), at nominal and randomized physics, on
 # random halls. 5 policies x 1 scenario x 2 conditions x 1000 seeds = 10000 episodes (~50 min on the
 # 2-core VM with 2 local workers; on a cluster: --address auto). Rerun:
-#   python -m baselines.sweep --config configs/sweeps/robustness.yaml --out sweeps/robustness [--resume]
+#   python -m trolley_env.evaluation.sweep --config configs/sweeps/robustness.yaml --out sweeps/robustness [--resume]
 name: robustness
 policies:
-  - {name: reference_paper_cbf, kind: reference, cbf: paper}
-  - {name: reference_robust_cbf, kind: reference, cbf: robust}
-  - {name: reference_no_cbf, kind: reference, cbf: none}
-  - {name: ppo_shielded, kind: ppo, run: agents/pretrained/ppo_shielded, shield: true}
-  - {name: ppo_shielded_randomized, kind: ppo, run: agents/pretrained/ppo_shielded_randomized, shield: true, cbf: robust}
+  - {name: reference_paper_cbf, entry_point: "baselines.policy:load", kwargs: {cbf: paper}}
+  - {name: reference_robust_cbf, entry_point: "baselines.policy:load", kwargs: {cbf: robust}}
+  - {name: reference_no_cbf, entry_point: "baselines.policy:load", kwargs: {cbf: none}}
+  - {name: ppo_shielded, entry_point: "agents.policy:load", kwargs: {run: agents/pretrained/ppo_shielded, shield: true}}
+  - name: ppo_shielded_randomized
+    entry_point: "agents.policy:load"
+    kwargs: {run: agents/pretrained/ppo_shielded_randomized, shield: true, cbf: robust}
 scenarios: [random]
 conditions:
   - {name: nominal}

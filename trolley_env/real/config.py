@@ -8,13 +8,10 @@ from pathlib import Path
 from typing import Any
 
 from trolley_env.config import (
-    ConfigError,
     check_field,
     check_non_negative,
     check_positive,
-    from_dict,
-    load_yaml_config,
-    read_yaml,
+    load_layered,
 )
 
 #: the two robot-side setups (DESIGN.md 5)
@@ -105,16 +102,6 @@ def default_link_file() -> Path:
 
 
 def load_link_config(source: str | Path | dict[str, Any] | LinkConfig | None = None) -> LinkConfig:
-    """A :class:`LinkConfig` from a YAML path, a mapping overriding ``configs/real_robot.yaml``, a
-    config, or the file's defaults (None). Unknown keys and bad values raise ``ConfigError`` naming them."""
-    if isinstance(source, (LinkConfig, str, Path)):
-        return load_yaml_config(LinkConfig, source)
-    defaults = read_yaml(default_link_file())
-    if source is None:
-        source = {}
-    if not isinstance(source, dict):
-        raise ConfigError(f"link: must be a YAML path, a mapping or a LinkConfig, got {type(source).__name__}")
-    try:
-        return from_dict(LinkConfig, {**defaults, **source})
-    except ConfigError as err:
-        raise ConfigError(f"link: {err}") from None
+    """A :class:`LinkConfig`: ``configs/real_robot.yaml`` (the defaults) with a mapping's or a YAML file's
+    keys over it, or a config as it is. Unknown keys and bad values raise ``ConfigError`` naming them."""
+    return load_layered(LinkConfig, source, default_link_file(), "link")

@@ -3,10 +3,10 @@
 A sweep file (``configs/sweeps/*.yaml``, loaded by :func:`load_sweep_config`)::
 
     name: smoke
-    policies:                        # what drives
-      - {name: paper, kind: reference}                        # the reference stack, the paper's CBF
-      - {name: robust, kind: reference, cbf: robust}          # ... the robust CBF; cbf: none switches it off
-      - {name: ppo, kind: ppo, run: agents/pretrained/ppo_shielded, shield: true}
+    policies:                        # what drives: an entry point "module:attr" and its keyword arguments
+      - {name: paper, entry_point: "baselines.policy:load"}                  # the reference stack
+      - {name: robust, entry_point: "baselines.policy:load", kwargs: {cbf: robust}}
+      - {name: ppo, entry_point: "agents.policy:load", kwargs: {run: agents/pretrained/ppo_shielded}}
     scenarios: [straight, u_turn_mirror, configs/scenarios/u_turn.yaml, "random:5", random]
     conditions:                      # what world: an env config each (null: the defaults)
       - {name: nominal}
@@ -15,72 +15,54 @@ A sweep file (``configs/sweeps/*.yaml``, loaded by :func:`load_sweep_config`)::
     episodes: 2
     timeout_s: 600                   # one episode's wall-time limit (s); then it is retried once
 
-``random`` draws a new hall (3-8 trolleys) per seed, ``random:N`` one with N trolleys. :func:`run_episode`
-runs one ``(policy, scenario, condition, seed)`` and returns its row (:data:`METRICS`, the physics draws);
-it builds the env and the policy once per worker process and cell, and keeps them as long as the worker
-lives, every cell it has run (one env and one policy each; the robustness grid has 10 cells). A PPO run
-folder is loaded there, lazily, so only workers that need it import torch.
+A policy's entry point is a callable that returns a :class:`~trolley_env.evaluation.policy.Policy`
+(:mod:`trolley_env.evaluation.policy`); its ``kwargs`` are checked against its signature when the file
+loads. ``random`` draws a new hall (3-8 trolleys) per seed, ``random:N`` one with N trolleys.
+:func:`run_episode` runs one ``(policy, scenario, condition, seed)`` and returns its row (:data:`METRICS`,
+the physics draws); it builds the env and the policy once per worker process and cell, and keeps them as
+long as the worker lives, every cell it has run (one env and one policy each; the robustness grid has 10
+cells). The entry point's module is imported there, in the worker, so only workers that run a PPO cell
+import torch.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
+import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from trolley_env.config import RANDOMIZATION_BOUNDS, ConfigError, EnvConfig, check_field, load_config, load_yaml_config
+from trolley_env.evaluation.episode import run_episode as run_policy_episode
+from trolley_env.evaluation.metrics import METRICS, episode_metrics
+from trolley_env.evaluation.policy import build_policy, check_kwargs
+from trolley_env.evaluation.runner import make_eval_env
 from trolley_env.scenarios import scenario_spec
 
-POLICY_KINDS = ("reference", "ppo")
-CBF_CHOICES = ("paper", "robust", "none")
-BREAKS = ("distance_break", "angle_break")
 #: Columns of a row, in order: the grid cell, the outcome, the metrics, the physics draws.
 CELL = ("policy", "scenario", "condition", "seed")
 STATUS = ("status", "error", "attempts", "wall_s")
-METRICS = (
-    "termination",
-    "success",
-    "steps",
-    "time_s",
-    "distance_error_cm_mean",
-    "distance_error_cm_max",
-    "phi_max_deg",
-    "phi_above_50_share",
-    "distance_error_cm_max_measured",
-    "phi_max_deg_measured",
-    "clf_violated_steps",
-    "cbf_violated_steps",
-    "intervention_rate",
-)
 PHYSICS = tuple(f"physics.{name}" for name in RANDOMIZATION_BOUNDS)
 COLUMNS = CELL + STATUS + METRICS + PHYSICS
 
 
 @dataclass(frozen=True)
 class PolicySpec:
-    """One policy of the grid."""
+    """One policy of the grid: what builds it (an entry point and its keyword arguments)."""
 
     name: str  #: its name in rows and plots
-    kind: str = "reference"  #: 'reference' (MPC -> DT-CLF -> CBF) or 'ppo' (a run folder)
-    #: 'paper', 'robust' or 'none' (ppo: the shield's CBF, whatever the run trained with; 'none': no shield)
-    cbf: str = "paper"
-    clf: bool = True  #: reference: run the DT-CLF stage
-    centralized: bool = False  #: reference: the centralized CBF-QP (eq. 27)
-    controller: str | None = None  #: reference: controller YAML (None: configs/controller.yaml)
-    run: str | None = None  #: ppo: the run folder (or .zip) of agents.train_ppo
-    shield: bool = True  #: ppo: inside the SafetyShield
+    entry_point: str = ""  #: "module:attr", a callable returning the policy (e.g. "baselines.policy:load")
+    kwargs: dict[str, Any] = field(default_factory=dict)  #: the entry point's keyword arguments
 
     def __post_init__(self) -> None:
         check_field(bool(self.name), "name", "must not be empty")
-        check_field(self.kind in POLICY_KINDS, "kind", f"must be one of {', '.join(POLICY_KINDS)}, got {self.kind!r}")
-        check_field(self.cbf in CBF_CHOICES, "cbf", f"must be one of {', '.join(CBF_CHOICES)}, got {self.cbf!r}")
-        check_field(self.kind != "ppo" or self.run is not None, "run", "a ppo policy needs its run folder")
+        check_field(bool(self.entry_point), "entry_point", "must name a 'module:attr' that builds the policy")
+
+    def __hash__(self) -> int:  # a value hash (kwargs is a dict): workers cache their cells by it
+        return hash((self.name, self.entry_point, json.dumps(self.kwargs, sort_keys=True, default=str)))
 
 
 @dataclass(frozen=True)
@@ -140,6 +122,11 @@ def load_sweep_config(source: str | Path | dict[str, Any] | SweepConfig) -> Swee
         ConfigError: unknown key, bad value, an unknown scenario or a bad env config, named.
     """
     config = load_yaml_config(SweepConfig, source)
+    for i, policy in enumerate(config.policies):
+        try:
+            check_kwargs(policy.entry_point, policy.kwargs)
+        except ConfigError as err:
+            raise ConfigError(f"policies[{i}] ({policy.name}): {err}") from None
     for i, name in enumerate(config.scenarios):
         try:
             scenario_spec(name)
@@ -153,44 +140,31 @@ def load_sweep_config(source: str | Path | dict[str, Any] | SweepConfig) -> Swee
     return config
 
 
+def check_policies(config: SweepConfig) -> None:
+    """Build every policy of the grid once (with the first condition's env config), so a bad argument value
+    fails before any episode runs, named; the entry points' own checks decide what is bad.
+
+    Raises:
+        ConfigError: an entry point rejected its arguments (or could not load what they name).
+    """
+    env_config = config.conditions[0].load()
+    for policy in config.policies:
+        try:
+            build_policy(policy.entry_point, policy.kwargs, env_config)
+        except (ConfigError, OSError, TypeError, ValueError) as err:
+            raise ConfigError(f"policy {policy.name!r}: {err}") from None
+
+
 class _Runner:
     """An env and a policy for one grid cell, built once per worker process."""
 
     def __init__(self, policy: PolicySpec, scenario: str, condition: ConditionSpec) -> None:
-        import gymnasium as gym
-
-        import trolley_env  # noqa: F401  (registers the envs)
-
-        self.spec, self.env_config = policy, condition.load()
-        if policy.kind == "reference":
-            from baselines.policy import ReferencePolicy, load_controller_config
-
-            controller = load_controller_config(policy.controller).with_modules(
-                clf=policy.clf, cbf=policy.cbf != "none", centralized=policy.centralized,
-                robust=policy.cbf == "robust",
-            )
-            self.env = gym.make("TrolleyQueue-v0", scenario=scenario_spec(scenario), config=self.env_config)
-            self.policy: Any = ReferencePolicy(controller, self.env_config)
-        else:
-            from agents.envs import make_env
-            from agents.evaluate import load_policy, with_shield_cbf
-
-            loaded = load_policy(policy.run)  # type: ignore[arg-type]
-            if policy.cbf != "none":  # the shield's CBF as the grid says, whatever the run was trained with
-                loaded = dataclasses.replace(loaded, config=with_shield_cbf(loaded.config, policy.cbf))
-            self.env = make_env(loaded.config, [scenario], policy.shield and policy.cbf != "none", self.env_config)
-            self.policy = loaded
+        self.env_config = condition.load()
+        self.policy = build_policy(policy.entry_point, policy.kwargs, self.env_config)
+        self.env = make_eval_env(self.policy, [scenario], self.env_config)
 
     def episode(self, seed: int) -> dict[str, Any]:
-        if self.spec.kind == "reference":
-            from baselines.evaluate import run_episode
-
-            log = run_episode(self.env, self.policy, seed)
-        else:
-            from agents.evaluate import run_episode as run_ppo_episode
-
-            log = run_ppo_episode(self.env, self.policy, seed, self.env_config)
-        row = episode_metrics(log, self.env_config)
+        row = episode_metrics(run_policy_episode(self.env, self.policy, seed))
         draws = getattr(self.env.unwrapped.backend, "draws", {})
         row.update({f"physics.{k}": v for k, v in draws.items()})
         return row
@@ -221,37 +195,6 @@ def run_episode(policy: PolicySpec, scenario: str, condition: ConditionSpec, see
     return row
 
 
-def episode_metrics(log: Any, env_config: EnvConfig, band_deg: float = 50.0) -> dict[str, Any]:
-    """The row metrics of one :class:`~baselines.episode.EpisodeLog` (:data:`METRICS`).
-
-    Every metric is the plant's (the true state, as the env judges breaks); ``*_measured`` are the same
-    maxima from what the policy measured (equal to them without randomization).
-    """
-    err_cm = 100.0 * np.abs(log.l_error[1:]) if log.steps else np.zeros(1)
-    phi_deg = np.degrees(np.max(np.abs(log.phi), axis=1))
-    measured_cm = 100.0 * np.abs(log.measured_l_error[1:]) if log.steps else np.zeros(1)
-    records = log.records
-
-    def violated(name: str) -> int | None:
-        return int(np.sum(~np.asarray(records[name], dtype=bool))) if name in records else None
-
-    return {
-        "termination": log.termination,
-        "success": bool(log.success),
-        "steps": int(log.steps),
-        "time_s": float(log.times[-1]),
-        "distance_error_cm_mean": float(np.mean(err_cm)),
-        "distance_error_cm_max": float(np.max(err_cm)),
-        "phi_max_deg": float(np.max(phi_deg)),
-        "phi_above_50_share": float(np.mean(phi_deg[1:] > band_deg)) if log.steps else 0.0,
-        "distance_error_cm_max_measured": float(np.max(measured_cm)),
-        "phi_max_deg_measured": float(np.degrees(np.max(np.abs(log.measured_phi)))),
-        "clf_violated_steps": violated("clf_satisfied"),
-        "cbf_violated_steps": violated("cbf_satisfied"),
-        "intervention_rate": float(np.mean(records["intervened"])) if "intervened" in records else None,
-    }
-
-
 def empty_row(cell: dict[str, Any]) -> dict[str, Any]:
     """A row of :data:`COLUMNS` with ``cell`` filled in and everything else empty."""
     return {**dict.fromkeys(COLUMNS), **cell}
@@ -262,8 +205,8 @@ __all__ = [
     "ConditionSpec",
     "PolicySpec",
     "SweepConfig",
+    "check_policies",
     "empty_row",
-    "episode_metrics",
     "load_sweep_config",
     "run_episode",
     "scenario_spec",

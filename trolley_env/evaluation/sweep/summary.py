@@ -1,6 +1,6 @@
 """Per-cell statistics of a sweep's rows: rates with Wilson intervals, errors, max |phi|, time to goal.
 
-Rows are the CSV rows of :mod:`baselines.sweep` (strings as read back, or native values). Failed episodes
+Rows are the CSV rows of a sweep (:mod:`trolley_env.evaluation.sweep.rows` (strings as read back, or native values). Failed episodes
 (``status: failed``) are counted per cell but enter no rate: they are not outcomes of the controller.
 """
 
@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import binomtest
 
-from baselines.sweep_grid import BREAKS
+from trolley_env.evaluation.metrics import BREAKS
 
 CONFIDENCE = 0.95
 

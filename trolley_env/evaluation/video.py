@@ -1,7 +1,7 @@
-"""Write an episode's rendered frames as an animated GIF (Pillow), for ``python -m baselines.evaluate --video``.
+"""Write an episode's rendered frames as an animated GIF (Pillow), for the evaluation CLIs' ``--video``.
 
 The frames are the env's ``render_mode="rgb_array"`` images (``(H, W, 3)`` uint8), collected by
-:func:`baselines.evaluate.run_episode` when it is given a frame list. Pillow (a matplotlib dependency)
+:func:`trolley_env.evaluation.episode.run_episode` when it is given a frame list. Pillow (a matplotlib dependency)
 writes the GIF; no video codec is needed. Only ``.gif`` is written: no installed writer does MP4
 without a download (imageio has no ffmpeg or PyAV backend here).
 """

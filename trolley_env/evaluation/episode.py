@@ -1,13 +1,17 @@
 """One closed-loop episode as data: :class:`EpisodeLog`, collected by :func:`run_episode` from any policy.
 
-Both evaluation CLIs (:mod:`baselines.evaluate` for the reference stack, :mod:`agents.evaluate` for PPO)
-log episodes this way, and :mod:`baselines.plots` draws the same figures from either.
+:func:`run_episode` drives any :class:`~trolley_env.evaluation.policy.Policy` (the reference stack, a PPO
+policy, a random one) through one episode and logs it: the plant's and the measured states, the commands,
+what the policy recorded about itself, and what a :class:`~trolley_env.wrappers.SafetyShield` in the env
+stack did. The metrics (:mod:`trolley_env.evaluation.metrics`), the figures
+(:mod:`trolley_env.evaluation.plots`) and the sweeps all read episodes this way.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections import Counter
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -16,9 +20,11 @@ from numpy.typing import NDArray
 
 from trolley_env.backends.base import BackendError
 from trolley_env.config import EnvConfig
+from trolley_env.evaluation.policy import policy_name
 from trolley_env.planning import Path
 from trolley_env.safety import SafetyConfig
 from trolley_env.scenarios import Scenario
+from trolley_env.wrappers import SafetyShield
 
 FloatArray = NDArray[np.float64]
 #: ``act(obs, info) -> action``: the policy, given the observation and the last info.
@@ -46,8 +52,8 @@ class EpisodeLog:
         commands: ``(T, 4)`` commands the env applied (m/s, rad/s).
         nominal: ``(T, 4)`` the policy's own commands before any safety filter (m/s, rad/s).
         rewards: ``(T,)`` rewards.
-        records: per-step records of the policy or the shield, stacked: ``(T, ...)`` arrays.
-        counts: the policy's event counts.
+        records: per-step records of the policy and the shield, stacked: ``(T, ...)`` arrays.
+        counts: the episode's event counts (the policy's, the shield's infeasibilities).
         termination: the env's termination reason, or ``time_limit`` when truncated.
         success: the goal was reached.
         planner_ms: wall time of planning the path at this reset (ms), None when a cached plan was reused.
@@ -79,7 +85,6 @@ class EpisodeLog:
     safety: SafetyConfig
     policy: str
     env_config: EnvConfig
-    extras: dict[str, Any] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -124,17 +129,66 @@ def rollout(
     return Rollout(reset_info, infos, rewards, bool(truncated and not terminated))
 
 
-def episode_log(
+def run_episode(
+    env: gym.Env[Any, Any], policy: Any, seed: int, frames: list[NDArray[np.uint8]] | None = None
+) -> EpisodeLog:
+    """Reset ``env`` with ``seed``, run ``policy`` until the episode ends, and log it.
+
+    ``env`` is the stack the policy drives (:func:`~trolley_env.evaluation.policy.wrap_env`). With ``frames``,
+    ``env.render()`` (an ``rgb_array`` env) is appended after reset and after every step (``T + 1`` frames).
+
+    Raises:
+        PlanningError: the scenario cannot be planned.
+    """
+    run = rollout(env, policy.act, seed, frames, on_reset=lambda info: policy.reset(info, env))
+    shield = find_shield(env)
+    records, counts, nominal = _shield_records(run.infos) if shield is not None else ({}, Counter(), None)
+    own = dict(getattr(policy, "episode_records", dict)())
+    records.update(own)
+    counts.update(getattr(policy, "episode_counts", dict)())
+    if "u_nominal" in own:
+        nominal = own["u_nominal"]
+    elif nominal is None:  # no filter: the policy's command is what the env applied (clipped)
+        nominal = [i["command"] for i in run.infos]
+    config: EnvConfig = env.unwrapped.config  # type: ignore[attr-defined]
+    safety = getattr(policy, "safety_config", None) or (shield.safety_config if shield is not None else None)
+    if safety is None:
+        safety = SafetyConfig(enable_clf=False, enable_cbf=False, v_max=config.limits.v_max, w_max=config.limits.w_max)
+    l_ref = float(env.unwrapped.reference_distance)  # type: ignore[attr-defined]
+    return _episode_log(run, seed, config, l_ref, nominal, records, counts, safety, policy_name(policy))
+
+
+def find_shield(env: gym.Env[Any, Any]) -> SafetyShield | None:
+    """The :class:`~trolley_env.wrappers.SafetyShield` in ``env``'s wrapper stack, if any."""
+    while env is not None:
+        if isinstance(env, SafetyShield):
+            return env
+        env = getattr(env, "env", None)  # type: ignore[assignment]
+    return None
+
+
+def _shield_records(infos: list[dict[str, Any]]) -> tuple[dict[str, NDArray[Any]], Counter[str], list[Any]]:
+    """The shield's per-step records, its infeasibility counts and the policy's commands before it."""
+    shielded = [i["shield"] for i in infos]
+    records = {
+        "intervened": np.array([s["intervened"] for s in shielded]),
+        "correction": np.array([s["correction"] for s in shielded]),
+        "cbf_changed": np.array([s["cbf_changed"] for s in shielded]),
+    }
+    counts = Counter(reason for s in shielded for reason in s["infeasible"])
+    return records, counts, [s["u_nominal"] for s in shielded]
+
+
+def _episode_log(
     run: Rollout,
     seed: int,
     env_config: EnvConfig,
     l_ref: float,
-    nominal: Sequence[Any],
+    nominal: Any,
     records: dict[str, NDArray[Any]],
     counts: Mapping[str, int],
     safety: SafetyConfig,
     policy: str,
-    **extras: Any,
 ) -> EpisodeLog:
     """The :class:`EpisodeLog` of a :class:`Rollout`."""
     every = [run.reset_info, *run.infos]
@@ -164,7 +218,6 @@ def episode_log(
         safety=safety,
         policy=policy,
         env_config=env_config,
-        extras=extras,
     )
 
 
@@ -174,18 +227,3 @@ def _frame(env: gym.Env[Any, Any]) -> NDArray[np.uint8]:
     if frame is None:
         raise BackendError(f"render() returned no frame (render_mode={env.render_mode!r}, expected 'rgb_array')")
     return np.asarray(frame, dtype=np.uint8)
-
-
-def distance_phi_stats(logs: Sequence[EpisodeLog]) -> tuple[dict[str, float], list[float]]:
-    """Pooled ``|L - L_ref|`` statistics (cm: mean, std, max) and the largest ``|phi_i|`` per robot (deg).
-
-    Over the measurements after every control step (the reset's is left out).
-    """
-    err_cm = 100.0 * np.abs(np.concatenate([log.l_error[1:] for log in logs]))
-    phi_deg = np.degrees(np.abs(np.concatenate([log.phi[1:] for log in logs]).reshape(-1, 2)))
-    distance = {
-        "mean": float(np.mean(err_cm)) if err_cm.size else 0.0,
-        "std": float(np.std(err_cm)) if err_cm.size else 0.0,
-        "max": float(np.max(err_cm)) if err_cm.size else 0.0,
-    }
-    return distance, (np.max(phi_deg, axis=0).tolist() if phi_deg.size else [0.0, 0.0])

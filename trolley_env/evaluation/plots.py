@@ -27,7 +27,7 @@ from trolley_env import model
 from trolley_env.scenarios import BoxObstacle
 
 if TYPE_CHECKING:
-    from baselines.episode import EpisodeLog
+    from trolley_env.evaluation.episode import EpisodeLog
 
 #: Robot colours: leader, follower.
 COLORS = ("tab:blue", "tab:orange")

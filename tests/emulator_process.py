@@ -1,4 +1,7 @@
-"""Starting the emulator as a separate process (tests, benchmarks, rehearsals from Python)."""
+"""Starting the emulator as a separate process, for the tests and ``benchmarks/bench_real.py`` (not installed).
+
+The benchmark loads this file by its path (``benchmarks/common.py``: ``emulator_process()``).
+"""
 
 from __future__ import annotations
 
@@ -10,8 +13,8 @@ import threading
 import time
 from pathlib import Path
 
-#: the repository (or site-packages) folder holding ``trolley_env``, put on the child's PYTHONPATH
-_PACKAGE_ROOT = Path(__file__).resolve().parents[2]
+#: the repository: the child runs there, with it on its PYTHONPATH (an uninstalled checkout works too)
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_endpoint(host: str = "127.0.0.1") -> str:
@@ -33,7 +36,7 @@ class EmulatorProcess:
 
     def __init__(self, *args: str, endpoint: str | None = None, timeout: float = 60.0) -> None:
         self.endpoint = endpoint or free_endpoint()
-        path = os.pathsep.join(p for p in (str(_PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")) if p)
+        path = os.pathsep.join(p for p in (str(REPO_ROOT), os.environ.get("PYTHONPATH", "")) if p)
         cmd = [sys.executable, "-m", "trolley_env.real.emulator", "--endpoint", self.endpoint, *args]
         self.proc = subprocess.Popen(
             cmd, env={**os.environ, "PYTHONPATH": path}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True

@@ -1,0 +1,147 @@
+"""A trained PPO run as a policy: :func:`load_policy` (a run folder or a ``.zip``) and :func:`load`, its entry
+point for sweep files (``entry_point: "agents.policy:load"``).
+
+A run folder of :mod:`agents.train_ppo` holds ``model.zip``, ``vecnormalize.pkl`` (the observation
+statistics), ``config.yaml`` and ``env_config.yaml``; a ``.zip`` uses its folder's files when present. The
+loaded :class:`LoadedPolicy` acts deterministically and, by default, inside the run's shield.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from agents.config import TrainConfig, load_train_config
+from agents.envs import make_env
+from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
+from trolley_env.config import ConfigError, EnvConfig, load_config
+from trolley_env.wrappers import SafetyShield
+
+#: ``cbf`` choices of :func:`load`: the shield's CBF whatever the run trained with.
+CBF_CHOICES = ("paper", "robust")
+
+
+@dataclass
+class LoadedPolicy:
+    """A PPO model with its observation normalisation and the run's training config; a
+    :class:`~trolley_env.evaluation.policy.Policy` that acts deterministically.
+
+    ``shield``: it drives the env inside a :class:`~trolley_env.wrappers.SafetyShield` with the run's shield
+    config and penalty (:meth:`wrap_env`); by default as it trained.
+    """
+
+    model: PPO
+    normalizer: VecNormalize | None
+    config: TrainConfig
+    source: Path
+    #: the env config the run trained on (its ``env_config.yaml``; else the config's ``env_config``)
+    env_config: EnvConfig
+    shield: bool = True
+    name: str = "PPO"
+
+    def reset(self, info: Mapping[str, Any], env: Any) -> None:
+        """Nothing to prepare: the policy keeps no state between steps."""
+
+    def act(self, obs: NDArray[np.float32], info: Mapping[str, Any] | None = None) -> NDArray[np.float32]:
+        """The deterministic action for one (raw) observation; ``info`` is not used."""
+        if self.normalizer is not None:
+            obs = self.normalizer.normalize_obs(obs)
+        action, _ = self.model.predict(obs, deterministic=True)
+        return np.asarray(action, dtype=np.float32)
+
+    def wrap_env(self, env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
+        """``env`` inside the run's shield (when :attr:`shield`), as in training."""
+        if not self.shield:
+            return env
+        return SafetyShield(env, config=self.config.shield.config, penalty=self.config.shield.penalty)
+
+
+def with_shield_cbf(config: TrainConfig, variant: str = "robust") -> TrainConfig:
+    """``config`` with its shield's CBF set to ``variant`` (``paper`` or ``robust``), other fields kept."""
+    shield = dataclasses.replace(config.shield, config={**config.shield.config, "cbf": variant})
+    return dataclasses.replace(config, shield=shield)
+
+
+def load_policy(path: str | Path) -> LoadedPolicy:
+    """Load a run folder or a ``.zip`` (module docstring), from any working directory.
+
+    The returned ``config.env_config`` names the run folder's ``env_config.yaml`` when it has one.
+
+    Raises:
+        OSError: no model at ``path``.
+        ConfigError: the run's ``config.yaml`` is invalid.
+    """
+    path = Path(path)
+    folder, zip_path = (path, path / MODEL_FILE) if path.is_dir() else (path.parent, path)
+    if not zip_path.is_file():
+        raise OSError(f"--model {path}: no {MODEL_FILE} there" if path.is_dir() else f"--model {path}: no such file")
+    config_path = folder / CONFIG_FILE
+    config = load_train_config(config_path) if config_path.is_file() else TrainConfig()
+    config, env_config = _run_env_config(config, folder)
+    model = PPO.load(zip_path, device="cpu")
+    normalizer = None
+    stats = folder / NORMALIZE_FILE
+    if stats.is_file():
+        placeholder = DummyVecEnv([lambda: make_env(config, ("straight",), shield=False, env_config=env_config)])
+        normalizer = VecNormalize.load(str(stats), placeholder)
+        normalizer.training = False
+        normalizer.norm_reward = False
+        placeholder.close()
+    return LoadedPolicy(model, normalizer, config, path, env_config, shield=config.shield.enabled)
+
+
+def _run_env_config(config: TrainConfig, folder: Path) -> tuple[TrainConfig, EnvConfig]:
+    """The env config a run trained on, and ``config`` pointing at it, from any working directory.
+
+    The run folder's ``env_config.yaml`` (the resolved config) wins; ``config.env_config`` (a path the
+    training resolved against its own working directory) is then replaced by that file's absolute path.
+    Without that file, ``config.env_config`` is read as it is (relative paths: the working directory).
+
+    Raises:
+        ConfigError: no ``env_config.yaml`` in ``folder`` and ``config.env_config`` names no file.
+    """
+    env_path = folder / ENV_CONFIG_FILE
+    if env_path.is_file():
+        env_path = env_path.resolve()
+        return dataclasses.replace(config, env_config=str(env_path)), load_config(env_path)
+    named = None if config.env_config is None else Path(config.env_config)
+    if named is not None and not named.is_file():
+        where = "" if named.is_absolute() else f" (relative to the working directory {Path.cwd()})"
+        raise ConfigError(
+            f"--model {folder}: no {ENV_CONFIG_FILE} there, and the run's env_config {config.env_config!r} "
+            f"is no file{where}"
+        )
+    return config, load_config(config.env_config)
+
+
+
+
+def load(run: str, shield: bool | None = None, cbf: str | None = None) -> LoadedPolicy:
+    """A PPO run as a sweep's policy (``entry_point: "agents.policy:load"``).
+
+    Args:
+        run: the run folder (or ``.zip``) of :mod:`agents.train_ppo`.
+        shield: drive inside the run's shield (None: as the run trained).
+        cbf: the shield's CBF, ``paper`` or ``robust``, whatever the run trained with (None: the run's).
+
+    Raises:
+        OSError: no model at ``run``.
+        ConfigError: a bad run config or an unknown ``cbf``, named.
+    """
+    if cbf is not None and cbf not in CBF_CHOICES:
+        raise ConfigError(f"cbf: must be one of {', '.join(CBF_CHOICES)} or absent, got {cbf!r}")
+    policy = load_policy(run)
+    if cbf is not None:
+        policy = dataclasses.replace(policy, config=with_shield_cbf(policy.config, cbf))
+    if shield is not None:
+        policy = dataclasses.replace(policy, shield=bool(shield))
+    return policy

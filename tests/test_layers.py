@@ -1,0 +1,110 @@
+"""The dependency rule of DESIGN.md 4 as a test: no import runs upward, not even inside a function body.
+
+Every ``import``/``from ... import`` anywhere in a module of the three packages (module level, function
+bodies, ``TYPE_CHECKING`` blocks) is read with :mod:`ast` and its target's layer compared with the importer's.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("trolley_env", "baselines", "agents")
+#: Layers from the bottom up; a module may import its own layer and those below. Longest prefix wins.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("trolley_env", "trolley_env.model", "trolley_env.config"),
+    ("trolley_env.scenarios", "trolley_env.tracking", "trolley_env.velocity", "trolley_env.randomization",
+     "trolley_env.planning"),
+    ("trolley_env.safety",),
+    ("trolley_env.backends",),
+    ("trolley_env.real",),
+    ("trolley_env.env",),
+    ("trolley_env.wrappers", "trolley_env.factory"),
+    ("trolley_env.evaluation",),
+    ("baselines", "agents"),
+)
+#: Packages of one layer that must not import each other (the two policy kinds).
+PEERS = ("baselines", "agents")
+
+
+def layer(module: str) -> tuple[int, str] | None:
+    """(layer index, the prefix that matched) of a project module; None for a third-party one."""
+    best: tuple[int, str] | None = None
+    for index, prefixes in enumerate(LAYERS):
+        for prefix in prefixes:
+            if (module == prefix or module.startswith(prefix + ".")) and (best is None or len(prefix) > len(best[1])):
+                best = (index, prefix)
+    return best
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imports(path: Path) -> list[tuple[int, str]]:
+    """(line, imported module) of every import statement in ``path``, wherever it stands."""
+    name = module_name(path)
+    return imports_of(path.read_text(), name if path.name == "__init__.py" else name.rpartition(".")[0])
+
+
+def imports_of(code: str, package: str) -> list[tuple[int, str]]:
+    """(line, imported module) of every import statement in ``code`` of a module in ``package``."""
+    found = []
+    for node in ast.walk(ast.parse(code)):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: resolve against the package
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, base] if base else anchor)
+            found.append((node.lineno, base))
+    return found
+
+
+def violations(source: str, found: list[tuple[int, str]]) -> list[str]:
+    """The imports of module ``source`` that run upward or across the two policy packages."""
+    own = layer(source)
+    assert own is not None, source
+    bad = []
+    for line, target in found:
+        their = layer(target)
+        if their is None:
+            continue  # third party
+        if their[0] > own[0]:
+            bad.append(f"line {line}: {target} (layer {their[0]}) from layer {own[0]}")
+        top, mine = target.split(".")[0], source.split(".")[0]
+        if top in PEERS and mine in PEERS and top != mine:
+            bad.append(f"line {line}: {target}: the two policy packages do not import each other")
+    return bad
+
+
+def project_modules() -> list[Path]:
+    return sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
+
+
+def test_every_module_has_a_layer() -> None:
+    assert all(layer(module_name(p)) is not None for p in project_modules())
+
+
+@pytest.mark.parametrize("path", project_modules(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_import_runs_upward(path: Path) -> None:
+    bad = violations(module_name(path), imports(path))
+    assert not bad, f"{module_name(path)} imports upward:\n" + "\n".join(bad)
+
+
+def test_the_rule_catches_upward_imports_in_function_bodies_and_across_the_policies() -> None:
+    lazy = "def f():\n    from agents.policy import load\n    return load\n"
+    assert violations("trolley_env.evaluation.probe", imports_of(lazy, "trolley_env.evaluation")) == [
+        "line 2: agents.policy (layer 8) from layer 7"
+    ]
+    relative = "from ..evaluation import summarize\n"  # trolley_env.safety -> trolley_env.evaluation
+    assert violations("trolley_env.safety.probe", imports_of(relative, "trolley_env.safety")) != []
+    across = "import baselines.policy\n"
+    assert violations("agents.probe", imports_of(across, "agents")) == [
+        "line 1: baselines.policy: the two policy packages do not import each other"
+    ]

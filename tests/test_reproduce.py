@@ -1,0 +1,110 @@
+"""Committed results reproduce on this machine, whatever its CPU, within tolerances measured across CPUs.
+
+What moves between processors and why (``docs/reproducibility.md``, ``benchmarks/bench_reproducibility.py``):
+torch picks its kernels by CPU (AVX-512, AVX2, default), so the PPO policy's output moves in its last float32
+bits, and the closed loop amplifies that. The reference stack (numpy, CasADi, PyBullet) was bit for bit the
+same on an Intel Xeon and an AMD EPYC, but another architecture (aarch64: other SIMD kernels, fused
+multiply-adds in PyBullet's build) need not be. So every policy is held to the same rule:
+
+* exact: termination, success (an episode's outcome is not a float);
+* steps within :data:`STEP_SLACK` (a goal reached one or two control steps earlier or later);
+* the float metrics within :data:`TOLERANCE`, in physical units or relative, whichever is wider.
+
+The tolerances are ~3x the largest spread measured between the two CPUs over the 5000 nominal episodes of
+the robustness sweep (see the module constants). ``.ci/run`` runs these tests a second time with
+``ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2 OPENBLAS_CORETYPE=Prescott``, the kernels
+another processor would pick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import ray
+
+from baselines.evaluate import evaluate, summarize
+from baselines.policy import load_controller_config
+from trolley_env.evaluation.sweep.rows import EPISODES_FILE, cell_key, read_rows
+from trolley_env.evaluation.sweep.run import run_sweep
+from trolley_env.evaluation.metrics import METRICS
+from trolley_env.evaluation.sweep.grid import load_sweep_config
+from trolley_env.config import load_config
+
+pytestmark = [pytest.mark.slow, pytest.mark.reproduce]
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+
+#: Control steps an episode may end earlier or later on another CPU (the robustness sweep across CPUs:
+#: MEASURED_STEPS at most; 0.1 s each).
+STEP_SLACK = 2
+#: metric -> (absolute tolerance in the metric's unit, relative tolerance); a value passes within either.
+#: Measured across CPUs on the robustness sweep's nominal episodes: see docs/reproducibility.md.
+TOLERANCE: dict[str, tuple[float, float]] = {
+    "time_s": (0.2, 0.0),  # s: the step slack
+    "distance_error_cm_mean": (0.02, 0.05),  # cm
+    "distance_error_cm_max": (0.1, 0.05),  # cm
+    "distance_error_cm_max_measured": (0.1, 0.05),  # cm
+    "phi_max_deg": (0.5, 0.01),  # deg
+    "phi_max_deg_measured": (0.5, 0.01),  # deg
+    "phi_above_50_share": (0.02, 0.0),  # share of steps
+    "intervention_rate": (0.02, 0.0),  # share of steps
+    "clf_violated_steps": (2.0, 0.0),  # steps
+    "cbf_violated_steps": (2.0, 0.0),  # steps
+}
+EXACT = ("termination", "success")
+
+
+def same_within(column: str, new: Any, old: Any) -> bool:
+    """Whether ``new`` reproduces ``old`` (CSV strings or numbers) for ``column`` (module docstring)."""
+    if column in EXACT or old in (None, "") or new in (None, ""):
+        return str(new) == str(old)
+    a, b = float(new), float(old)
+    if column == "steps":
+        return abs(a - b) <= STEP_SLACK
+    absolute, relative = TOLERANCE[column]
+    return math.isclose(a, b, rel_tol=relative, abs_tol=absolute)
+
+
+@pytest.fixture(scope="module")
+def local_ray() -> Iterator[None]:
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def test_tolerances_cover_every_metric() -> None:
+    assert set(METRICS) == set(TOLERANCE) | set(EXACT) | {"steps"}
+
+
+def test_the_robustness_rows_reproduce(local_ray: None, tmp_path: Path) -> None:
+    """The robustness table's episodes: seed 5000 of every cell, rerun, give the committed rows."""
+    config = dataclasses.replace(load_sweep_config(ROOT / "configs" / "sweeps" / "robustness.yaml"), episodes=1)
+    run_sweep(config, tmp_path, progress=False)
+    committed = {cell_key(r): r for r in read_rows(RESULTS / "sweep_robustness" / EPISODES_FILE)}
+    rows = read_rows(tmp_path / EPISODES_FILE)
+    assert len(rows) == 10
+    for row in rows:
+        old = committed[cell_key(row)]
+        for column in METRICS:
+            assert same_within(column, row[column], old[column]), (cell_key(row), column, old[column], row[column])
+
+
+@pytest.mark.parametrize("scenario", ["straight", "right_angle", "u_turn"])
+def test_the_reference_stacks_paper_rows_reproduce(scenario: str) -> None:
+    """``benchmarks/results/closed_loop.json``: the full stack on a built-in, 5 trolleys, seed 0."""
+    stored = {r["case"]: r for r in json.loads((RESULTS / "closed_loop.json").read_text())}[f"{scenario} n=5"]
+    logs = evaluate(scenario, load_controller_config(None), load_config(None), 5, 0, 1, progress=False)
+    got = summarize(logs)
+    assert (got["success"], got["termination"]) == (stored["success"], stored["termination"])
+    assert abs(got["steps"] - stored["steps"]) <= STEP_SLACK
+    for key, column in (("mean", "distance_error_cm_mean"), ("max", "distance_error_cm_max")):
+        assert same_within(column, got["distance_error_cm"][key], stored["distance_error_cm"][key]), key
+    for robot in range(2):
+        assert same_within("phi_max_deg", got["phi_max_deg"][robot], stored["phi_max_deg"][robot]), robot

@@ -1,0 +1,63 @@
+"""What the evaluation CLIs write after a run: the JSON file, the figure panels, the video, a summary table."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from trolley_env.evaluation.episode import EpisodeLog
+from trolley_env.evaluation.metrics import BREAKS
+from trolley_env.evaluation.video import Recording, write_video
+
+
+def write_json(out: Path, text: str) -> None:
+    """Write ``text`` to ``out`` (parent folders created); ``OSError`` naming ``--json`` otherwise."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+    except OSError as err:
+        raise OSError(f"--json {out}: cannot write: {err.strerror or err}") from None
+
+
+def write_outputs(
+    text: str,
+    logs: Sequence[EpisodeLog],
+    json_path: str | None = None,
+    plot_dir: str | None = None,
+    video: Path | None = None,
+    recording: Recording | None = None,
+) -> None:
+    """``--json FILE`` (``text``), ``--plot DIR`` (one folder per episode when there are several) and
+    ``--video FILE`` (the ``recording``'s frames), each only when asked for."""
+    if json_path:
+        write_json(Path(json_path), text)
+    if plot_dir:
+        from trolley_env.evaluation.plots import plot_episode  # matplotlib only when plotting
+
+        for i, log in enumerate(logs):
+            plot_episode(log, Path(plot_dir) / (f"episode_{i:03d}" if len(logs) > 1 else ""))
+    if video is not None and recording is not None:  # both or neither
+        write_video(recording.frames, video, recording.fps)
+
+
+def summary_table(summary: dict[str, Any], label: str) -> str:
+    """A short Markdown table of :func:`~trolley_env.evaluation.metrics.summarize`'s result, for the terminal."""
+    n, terms = summary["episodes"], summary["terminations"]
+    dist, goal = summary["distance_error_cm"], summary["time_to_goal_s"]["mean"]
+    shield = summary.get("shield_intervention_rate")
+    cells = [
+        label,
+        str(n),
+        f"{100 * summary['success_rate']:.0f}%",
+        str(sum(terms.get(r, 0) for r in BREAKS)),
+        str(terms.get("collision", 0)),
+        str(terms.get("time_limit", 0)),
+        f"{dist['mean']:.2f} / {dist['max']:.2f}",
+        f"{max(summary['phi_max_deg']):.1f}",
+        "-" if goal is None else f"{goal:.1f}",
+        "-" if shield is None else f"{100 * shield:.0f}%",
+    ]
+    head = ["policy", "episodes", "success", "breaks", "collisions", "time-outs", "mean / max abs(L - L_ref) (cm)",
+            "max abs(phi) (deg)", "time to goal (s)", "shield changed"]
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head), "| " + " | ".join(cells) + " |"])

@@ -1,0 +1,84 @@
+"""Run a policy for several episodes: the env stack it drives, a progress bar, one log per episode.
+
+:func:`evaluate` is what ``baselines.evaluate`` and ``agents.evaluate`` do between parsing their arguments
+and writing their outputs; any :class:`~trolley_env.evaluation.policy.Policy` works.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+from tqdm import tqdm
+
+from trolley_env.config import ConfigError, EnvConfig
+from trolley_env.evaluation.episode import EpisodeLog, run_episode
+from trolley_env.evaluation.policy import wrap_env
+from trolley_env.evaluation.video import Recording
+from trolley_env.factory import SIM_ID, LinkSource, make_env
+from trolley_env.wrappers import ScenarioMix
+
+
+def make_eval_env(
+    policy: Any,
+    scenarios: Sequence[str],
+    env_config: EnvConfig,
+    env_id: str = SIM_ID,
+    link: LinkSource = None,
+    render_mode: str | None = None,
+    trolleys: int | None = None,
+) -> gym.Env[Any, Any]:
+    """The env stack ``policy`` drives on ``scenarios`` (one drawn per reset when there are several).
+
+    ``trolleys`` overrides the queue length of a single scenario; ``link`` is for ``TrolleyQueueReal-v0``.
+
+    Raises:
+        ConfigError: no scenario, or ``trolleys`` with several.
+    """
+    if not scenarios:
+        raise ConfigError("--scenario: name at least one scenario")
+    if trolleys is not None and len(scenarios) > 1:
+        raise ConfigError("--trolleys: only with a single scenario")
+    env = make_env(env_id, scenarios[0], env_config, link=link, render_mode=render_mode, trolleys=trolleys)
+    if len(scenarios) > 1:
+        env = ScenarioMix(env, scenarios)
+    return wrap_env(policy, env)
+
+
+def evaluate(
+    policy: Any,
+    scenarios: Sequence[str],
+    env_config: EnvConfig,
+    episodes: int = 1,
+    seed: int = 0,
+    *,
+    env_id: str = SIM_ID,
+    link: LinkSource = None,
+    trolleys: int | None = None,
+    recording: Recording | None = None,
+    progress: bool = True,
+) -> list[EpisodeLog]:
+    """``episodes`` episodes of ``policy``, episode ``i`` reset with seed ``seed + i``; their logs.
+
+    With ``recording`` the env renders (``rgb_array``) and the first episode's frames and the env's
+    ``render_fps`` are kept in it; otherwise the env does not render. A progress bar over the episodes goes
+    to stderr (none for a single episode, or with ``progress`` False).
+
+    Raises:
+        ConfigError: ``episodes < 1`` or bad scenarios (:func:`make_eval_env`).
+    """
+    if episodes < 1:
+        raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
+    render_mode = None if recording is None else "rgb_array"
+    env = make_eval_env(policy, scenarios, env_config, env_id, link, render_mode, trolleys)
+    try:
+        if recording is not None:
+            recording.fps = float(env.metadata["render_fps"])
+        frames = None if recording is None else recording.frames
+        quiet = not progress or episodes == 1
+        bar = tqdm(range(episodes), desc=",".join(scenarios), unit="ep", disable=quiet, file=sys.stderr)
+        return [run_episode(env, policy, seed + i, frames if i == 0 else None) for i in bar]
+    finally:
+        env.close()

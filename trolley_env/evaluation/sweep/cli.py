@@ -1,0 +1,47 @@
+"""``python -m trolley_env.evaluation.sweep``: run a sweep file's grid on Ray (:mod:`.run`), print its table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from trolley_env.config import ConfigError
+from trolley_env.evaluation.sweep.grid import load_sweep_config
+from trolley_env.evaluation.sweep.rows import EPISODES_FILE, read_rows
+from trolley_env.evaluation.sweep.run import run_sweep
+from trolley_env.evaluation.sweep.summary import markdown_table
+
+PROG = "python -m trolley_env.evaluation.sweep"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="sweep YAML (configs/sweeps/*.yaml)")
+    parser.add_argument("--address", help="Ray cluster address (auto, ray://host:10001); default: a local Ray")
+    parser.add_argument("--out", help="output folder (default: sweeps/<name>)")
+    parser.add_argument("--resume", action="store_true", help="keep OUT's rows, run only the missing episodes")
+    parser.add_argument("--workers", type=int, help="local Ray: number of CPUs (default: all)")
+    parser.add_argument("--no-plots", action="store_true", help="skip OUT/plots")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The CLI; returns the exit status (0 ok, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    try:
+        config = load_sweep_config(args.config)
+        out = Path(args.out or Path("sweeps") / config.name)
+        summary = run_sweep(config, out, args.resume, args.address, args.workers)
+        if not args.no_plots:
+            from trolley_env.evaluation.sweep.plots import plot_sweep  # matplotlib only when plotting
+
+            plot_sweep(read_rows(out / EPISODES_FILE), summary, out / "plots")
+    except (ConfigError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(markdown_table(summary["cells"]))
+    print(json.dumps({"out": str(out), "episodes": summary["episodes"]}))
+    return 0

@@ -1,0 +1,158 @@
+"""Evaluation sweeps on Ray: policies x scenarios x conditions x seeds, one Ray actor task per episode.
+
+    python -m trolley_env.evaluation.sweep --config configs/sweeps/smoke.yaml [--address ADDR] [--out DIR] [--resume]
+        [--workers N] [--no-plots]
+
+The grid is a sweep file (:mod:`.grid`). Episodes run as Ray tasks on one actor per CPU
+(:mod:`.pool`): a local Ray on all cores by default (``--workers N`` caps it), an existing
+cluster with ``--address`` (``auto`` or ``ray://host:10001``). Ray is the optional extra ``scale``
+(``pip install -e ".[scale]"``).
+
+* ``OUT/episodes.csv`` (``--out``, default ``sweeps/<name>``): one row per finished episode, written and
+  flushed the moment it finishes (columns :data:`ROW_COLUMNS`: the grid cell, the seed, the cell's
+  fingerprint ``cell_hash``, ``status`` ``ok`` or ``failed`` with its ``error``, the metrics, the physics
+  draws ``physics.*``), so a crash loses nothing finished. ``--resume`` keeps the rows there and runs only
+  the missing episodes (failed ones included: they were recorded, they are not re-run); without it an
+  existing file is an error. ``--resume`` refuses (:func:`check_resumable`) rows run with another
+  definition of a cell of the same name (:func:`cell_fingerprints`: the policy spec, the scenario, the
+  condition's env config, as read from their files now), rows without a fingerprint (written before there
+  were any) and a file with other columns (an older version's).
+* An episode that raises, kills its worker or runs past ``timeout_s`` (counted from when it starts
+  running; its actor is killed and replaced) is tried once more; then it is recorded as ``failed`` with
+  its error, never dropped.
+* ``OUT/summary.json``: per grid cell success, break and collision rates with 95% Wilson intervals,
+  distance (tracking) error, max |phi|, share of steps above 50 deg, time to goal (:mod:`.summary`);
+  ``OUT/plots/``: rates per cell, max |phi| and success against each randomized factor.
+
+A tqdm bar on stderr shows episodes done, failures and the ETA. Bad input prints ``error: ...``, exits 2.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from trolley_env.config import ConfigError
+from trolley_env.evaluation.sweep.grid import SweepConfig, check_policies, empty_row, run_episode
+from trolley_env.evaluation.sweep.pool import EpisodePool
+from trolley_env.evaluation.sweep.rows import (
+    EPISODES_FILE,
+    HASH_COLUMN,
+    SUMMARY_FILE,
+    TABLE_FILE,
+    Cell,
+    RowWriter,
+    cell_fingerprints,
+    cell_key,
+    check_resumable,
+    read_header,
+    read_rows,
+)
+from trolley_env.evaluation.sweep.summary import markdown_table, summarize_rows
+
+
+@contextmanager
+def ray_session(address: str | None, workers: int | None) -> Iterator[Any]:
+    """The ``ray`` module, initialised (a local Ray, or ``address``); shut down after if this started it."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError('sweeps need Ray: pip install -e ".[scale]"') from None
+    started = not ray.is_initialized()
+    if started:
+        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
+        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+    try:
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_sweep(
+    config: SweepConfig,
+    out: Path,
+    resume: bool = False,
+    address: str | None = None,
+    workers: int | None = None,
+    episode_fn: Callable[..., dict[str, Any]] = run_episode,
+    progress: bool = True,
+    pool: EpisodePool | None = None,
+) -> dict[str, Any]:
+    """Run the missing episodes of ``config`` on Ray, writing rows to ``out/episodes.csv``; the summary.
+
+    ``episode_fn(policy_spec, scenario, condition_spec, seed) -> row`` runs one episode (tests swap it).
+    ``pool``: run on these warm actors instead (Ray already up; ``address``, ``workers`` and ``episode_fn``
+    are then the pool's).
+
+    Raises:
+        ConfigError: ``out`` already has rows and ``resume`` is False; ``resume`` and rows that may not be
+            this grid's (:func:`check_resumable`); a policy whose entry point rejects its arguments
+            (:func:`~.grid.check_policies`, before any episode); or Ray is not installed.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / EPISODES_FILE
+    done = read_rows(path)
+    if done and not resume:
+        raise ConfigError(f"--out {out}: {EPISODES_FILE} exists; pass --resume to continue it or pick another --out")
+    hashes = cell_fingerprints(config)
+    if done:
+        check_resumable(out, read_header(path), done, hashes)
+    finished = {cell_key(r) for r in done}
+    todo = [c for c in config.cells() if cell_key(c) not in finished]
+    if todo and episode_fn is run_episode and pool is None:
+        check_policies(config)  # a bad argument fails here, named, not in every episode
+    writer = RowWriter(path, fresh=not done)  # a file without rows has nothing to keep, maybe an old header
+    try:
+        if todo and pool is not None:
+            _dispatch(pool, config, todo, hashes, writer, progress)
+        elif todo:
+            with ray_session(address, workers) as ray:
+                with EpisodePool(ray, episode_fn, int(ray.cluster_resources().get("CPU", 1))) as own:
+                    _dispatch(own, config, todo, hashes, writer, progress)
+    finally:
+        writer.close()
+    order = {cell_key(c): i for i, c in enumerate(config.cells())}  # the summary in the grid's order
+    rows = sorted(read_rows(path), key=lambda r: order.get(cell_key(r), len(order)))
+    summary = {"sweep": config.name, "episodes": len(rows), "cells": summarize_rows(rows)}
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    (out / TABLE_FILE).write_text(markdown_table(summary["cells"]) + "\n")
+    return summary
+
+
+def _dispatch(
+    pool: EpisodePool,
+    config: SweepConfig,
+    todo: list[dict[str, Any]],
+    hashes: dict[Cell, str],
+    writer: RowWriter,
+    progress: bool,
+) -> None:
+    """Run ``todo`` on ``pool``, writing each row (with its cell's hash) as it lands, under a progress bar."""
+    failures = 0
+    bar = tqdm(total=len(todo), desc=config.name, unit="ep", disable=not progress, file=sys.stderr)
+
+    def args(cell: dict[str, Any]) -> tuple[Any, ...]:
+        return config.policy(cell["policy"]), cell["scenario"], config.condition(cell["condition"]), cell["seed"]
+
+    def record(cell: dict[str, Any], row: dict[str, Any] | None, attempts: int, error: str) -> None:
+        nonlocal failures
+        mark = {HASH_COLUMN: hashes[(cell["policy"], cell["scenario"], cell["condition"])]}
+        if row is None:
+            writer.write({**empty_row(cell), **mark, "status": "failed", "error": error, "attempts": attempts})
+            failures += 1
+        else:
+            writer.write({**empty_row(cell), **row, **mark, "status": "ok", "attempts": attempts})
+        bar.update(1)
+        bar.set_postfix(failed=failures)
+
+    try:
+        pool.run(todo, args, record, config.timeout_s)
+    finally:
+        bar.close()
