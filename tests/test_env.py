@@ -304,3 +304,48 @@ def test_an_ended_episode_is_latched_until_reset(end: str) -> None:
     env.step(np.zeros(4, dtype=np.float32))
     assert len(backend.commands) == applied + 1
     env.close()
+
+
+def test_a_frame_shows_the_planned_path_and_the_goal() -> None:
+    """rgb_array frames draw the plan on the floor: path-coloured pixels lie along the planned path."""
+    from trolley_env.backends import pybullet_scene as scene
+
+    env = make("right_angle", render_mode="rgb_array")
+    _, info = env.reset(seed=0)
+    frame = env.render()
+    backend = env.unwrapped.backend
+    window = scene.view_window(backend.config.render, info["scenario"].map, (0.0, 0.0))
+    height, width = frame.shape[:2]
+    cx, cy, half_w, half_h = window
+    pixels = np.argwhere(np.all(frame == scene.PATH_COLOUR, axis=2))  # (row, col)
+    assert len(pixels) > 100
+    world = np.column_stack([cx - half_w + (pixels[:, 1] + 0.5) * 2 * half_w / width,
+                             cy + half_h - (pixels[:, 0] + 0.5) * 2 * half_h / height])
+    ref = info["path"]
+    path = ref.pose_at(np.linspace(0.0, ref.length, 2000))[:, :2]  # every ~1 cm along the plan
+    gap = np.min(np.linalg.norm(world[:, None, :] - path[None, :, :], axis=2), axis=1)
+    metres_per_pixel = 2 * half_w / width
+    assert np.max(gap) < 3 * metres_per_pixel  # every green pixel on the plan, within the line's 2 px
+    goal = np.argwhere(np.all(frame == scene.GOAL_COLOUR, axis=2))
+    goal_xy = np.column_stack([cx - half_w + (goal[:, 1] + 0.5) * 2 * half_w / width,
+                               cy + half_h - (goal[:, 0] + 0.5) * 2 * half_h / height])
+    radius = np.linalg.norm(goal_xy - np.array(info["scenario"].goal[:2]), axis=1)
+    assert len(goal) > 20 and np.all(np.abs(radius - info["scenario"].goal_radius) < 0.1)
+    env.close()
+
+
+def test_a_fresh_process_prints_nothing_of_pybullet() -> None:
+    """Making, stepping and closing an env prints nothing on stdout and no PyBullet banner on stderr."""
+    import subprocess
+    import sys
+
+    script = ("import gymnasium as gym, numpy as np, trolley_env\n"
+              "for _ in range(2):\n"
+              "    env = gym.make('TrolleyQueue-v0', scenario='straight')\n"
+              "    env.reset(seed=0)\n"
+              "    env.step(np.zeros(4, np.float32))\n"
+              "    env.close()\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == ""
+    assert "argv[0]" not in done.stderr and "build time" not in done.stderr, done.stderr

@@ -236,6 +236,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             planner_ms = (time.perf_counter() - start) * 1e3
         self._current = scenario
         self._path = path
+        show_plan = getattr(self._backend, "show_plan", None)  # a backend that draws (the simulation)
+        if show_plan is not None:
+            show_plan(path.poses[:, :2], scenario.goal[:2], scenario.goal_radius)
         self._progress, self._plant_progress = PathProgress(path), PathProgress(path)
         self._snapshot, self._plant = self._digest(self._measurement)
         self._prev_action = np.zeros(4)

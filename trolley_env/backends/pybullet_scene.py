@@ -23,9 +23,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import pybullet
+import numpy as np
+from numpy.typing import NDArray
 
 from trolley_env.backends.queue_dynamics import ChainGeometry
+from trolley_env.backends.quiet import pybullet
 from trolley_env.config import EnvConfig, RenderConfig
 from trolley_env.scenarios import BoxObstacle, MapSpec
 
@@ -35,6 +37,9 @@ ROBOT_COLOURS = ((0.85, 0.25, 0.15, 1.0), (0.15, 0.35, 0.85, 1.0))
 MARKER_COLOUR = (1.0, 0.9, 0.2, 1.0)
 TROLLEY_COLOURS = ((0.62, 0.62, 0.65, 1.0), (0.5, 0.5, 0.53, 1.0))
 OBSTACLE_COLOUR = (0.2, 0.2, 0.22, 1.0)
+PATH_COLOUR = (0, 150, 60)  #: RGB of the planned path in frames and the GUI (green)
+GOAL_COLOUR = (200, 0, 160)  #: RGB of the goal circle (magenta)
+FLOOR = 255  #: the floor's grey level (white background): the plan is drawn under the bodies
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
 TINY_MASS = 1e-3  #: kg, the two massless dummy links (x and y slides)
 
@@ -215,3 +220,41 @@ def camera_matrices(window: tuple[float, float, float, float], aspect: float) ->
     view = pybullet.computeViewMatrix([cx, cy, height], [cx, cy, 0.0], [0.0, 1.0, 0.0])
     projection = pybullet.computeProjectionMatrixFOV(fov, aspect, height - 5.0, height + 5.0)
     return list(view), list(projection)
+
+
+def plan_overlay(
+    path_xy: NDArray[np.float64], goal: tuple[float, float], radius: float, samples_per_m: float = 40.0
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """World points (m) of the planned path ``(K, 2)`` and of the goal circle, sampled densely enough
+    (``samples_per_m``) to draw as connected lines at any window size the renderer uses."""
+    segments = []
+    for a, b in zip(path_xy[:-1], path_xy[1:]):
+        n = max(2, int(math.ceil(np.hypot(*(b - a)) * samples_per_m)))
+        segments.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+    line = np.concatenate(segments) if segments else np.asarray(path_xy, dtype=float).reshape(-1, 2)
+    angles = np.linspace(0.0, 2.0 * math.pi, max(24, int(2 * math.pi * radius * samples_per_m)))
+    circle = np.column_stack([goal[0] + radius * np.cos(angles), goal[1] + radius * np.sin(angles)])
+    return line, circle
+
+
+def draw_points(
+    frame: NDArray[np.uint8], window: tuple[float, float, float, float], points: NDArray[np.float64],
+    colour: tuple[int, int, int], width_px: int = 2,
+) -> None:
+    """Paint world ``points`` (m) on the floor pixels of a :func:`camera_matrices` frame, in place.
+
+    The camera looks straight down on the floor (z = 0) from a fixed height, so floor points map to pixels
+    linearly: the window's ``(cx, cy, half_w, half_h)`` spans the whole frame, +x right, +y up. Only floor
+    (white) pixels are painted: the plan lies under the bodies.
+    """
+    height, width = frame.shape[:2]
+    cx, cy, half_w, half_h = window
+    cols = np.floor((points[:, 0] - (cx - half_w)) / (2.0 * half_w) * width).astype(int)
+    rows = np.floor(((cy + half_h) - points[:, 1]) / (2.0 * half_h) * height).astype(int)
+    for dr in range(width_px):
+        for dc in range(width_px):
+            r, c = rows + dr, cols + dc
+            ok = (r >= 0) & (r < height) & (c >= 0) & (c < width)
+            r, c = r[ok], c[ok]
+            floor = np.all(frame[r, c] == FLOOR, axis=1)
+            frame[r[floor], c[floor]] = colour

@@ -36,7 +36,8 @@ map's walls are static bodies; any contact point between the system and them set
 A step costs three PyBullet calls per physics step (read joint states, write torques, step) plus
 one contact query per physics step until a contact is found; a world is rebuilt only when the map or the trolley count changes. Frames come
 from a near-orthographic top camera and TinyRenderer (~10 ms for 480 x 360): leader red, follower
-blue (yellow bar: chassis front), trolleys grey, obstacles dark, floor white.
+blue (yellow bar: chassis front), trolleys grey, obstacles dark, floor white, and the planned path (green)
+and the goal circle (magenta) drawn on the floor (:meth:`PyBulletBackend.show_plan`; debug lines in the GUI).
 
 Stability: the couplings, the tyres and the wheel loops are explicit forces, stable with margin
 at 120 Hz, and at 240 Hz; ``robot.lateral_gain`` must stay below ``physics.rate_hz`` (checked at load),
@@ -51,38 +52,22 @@ import logging
 import math
 import os
 import sys
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
-import pybullet
 from numpy.typing import NDArray
-from pybullet_utils.bullet_client import BulletClient
 
 from trolley_env import model
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.base import BackendError, Measurement
 from trolley_env.backends.queue_dynamics import JOINT_YAW0, ChainGeometry, QueueDynamics
+from trolley_env.backends.quiet import BulletClient, pybullet, silenced
 from trolley_env.config import EnvConfig
 from trolley_env.scenarios import MapSpec, Scenario
 from trolley_env.velocity import PoseVelocityEstimator
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
-
-
-@contextlib.contextmanager
-def _stdout_to_stderr() -> Iterator[None]:
-    """Send what C code prints on file descriptor 1 to stderr, so a program's stdout stays its own."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        os.dup2(2, 1)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
 
 
 def _display_available() -> bool:
@@ -128,7 +113,7 @@ class PyBulletBackend:
         if gui and not self.gui_open:
             # PyBullet would print "cannot connect to X server" and exit the whole process.
             _LOG.warning("no display (DISPLAY is not set): the PyBullet GUI is off, simulating headless")
-        with _stdout_to_stderr():  # PyBullet prints "argv[0]=" on stdout at connect
+        with silenced(1):  # PyBullet prints "argv[0]=" on stdout at every connect
             self._client = BulletClient(pybullet.GUI if self.gui_open else pybullet.DIRECT)
         self._world: tuple[MapSpec, int] | None = None
         self._body = -1
@@ -137,6 +122,7 @@ class PyBulletBackend:
         self._joints: list[int] = []
         self._time = 0.0
         self._last: Measurement | None = None
+        self._plan: tuple[FloatArray, FloatArray] | None = None  # path and goal points drawn in frames
         obs = config.observation
         #: pose-difference velocities instead of PyBullet's (``observation.velocity_source``)
         self._estimator = (
@@ -323,6 +309,19 @@ class PyBulletBackend:
         }
 
     # ------------------------------------------------------------------ rendering
+    def show_plan(self, path_xy: FloatArray, goal: tuple[float, float], goal_radius: float) -> None:
+        """Draw the planned path ``(K, 2)`` (m) and the goal circle (m) in frames and the GUI until the next plan."""
+        self._plan = scene.plan_overlay(np.asarray(path_xy, dtype=float), goal, goal_radius)
+        if self.gui_open:
+            p = self._require_client()
+            p.removeAllUserDebugItems()
+            for points, colour in zip(self._plan, (scene.PATH_COLOUR, scene.GOAL_COLOUR)):
+                rgb = [c / 255.0 for c in colour]
+                step = max(1, len(points) // 200)  # a few hundred segments at most
+                ends = points[::step]
+                for a, b in zip(ends[:-1], ends[1:]):
+                    p.addUserDebugLine([a[0], a[1], 0.01], [b[0], b[1], 0.01], rgb, lineWidth=3.0)
+
     def render(self) -> NDArray[np.uint8] | None:
         """A top-down ``(H, W, 3)`` uint8 frame (TinyRenderer), or None in GUI mode (the GUI shows it).
 
@@ -354,5 +353,8 @@ class PyBulletBackend:
             flags=pybullet.ER_NO_SEGMENTATION_MASK,
             shadow=0,
         )
-        frame = np.asarray(rgba, dtype=np.uint8).reshape(render.height, render.width, 4)
-        return np.ascontiguousarray(frame[:, :, :3])
+        frame = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(render.height, render.width, 4)[:, :, :3])
+        if self._plan is not None:
+            scene.draw_points(frame, window, self._plan[0], scene.PATH_COLOUR)
+            scene.draw_points(frame, window, self._plan[1], scene.GOAL_COLOUR)
+        return frame
