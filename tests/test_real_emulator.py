@@ -12,9 +12,6 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import trolley_env  # noqa: F401  (registers the envs)
-from trolley_env.real import graph, wire
-from trolley_env.config import EnvConfig
-from trolley_env.real.config import LinkConfig
 from tests.real_helpers import (
     CmdVelTap,
     EmulatorProcess,
@@ -25,6 +22,9 @@ from tests.real_helpers import (
     wait_for,
     zeros_after_last_move,
 )
+from trolley_env.config import ConfigError, EnvConfig
+from trolley_env.real import graph, wire
+from trolley_env.real.config import LinkConfig
 
 FORWARD = np.array([0.5, 0.0, 0.5, 0.0], np.float32)  # 0.3 m/s each
 V_MAX = EnvConfig().limits.v_max  #: m/s
@@ -242,3 +242,13 @@ def test_reference_stack_completes_straight_on_the_emulator(mode: str) -> None:
         )
         assert logs[0].success and logs[0].termination == "goal_reached"
         assert np.max(np.abs(logs[0].l_error)) < 0.05
+
+
+def test_the_emulators_faults_are_si_and_the_mm_flags_convert() -> None:
+    from trolley_env.real.emulator import build_parser, fault_config
+
+    si = fault_config(build_parser().parse_args(["--pose-noise", "0.002", "--latency-s", "0.03", "--drop", "0.05"]))
+    mm = fault_config(build_parser().parse_args(["--noise-mm", "2", "--latency-ms", "30", "--drop", "0.05"]))
+    assert si == mm and si.pose_noise == pytest.approx(0.002) and si.latency_s == pytest.approx(0.03)
+    with pytest.raises(ConfigError, match=r"faults: drop: must be a probability in \[0, 1\), got 1.5"):
+        fault_config(build_parser().parse_args(["--drop", "1.5"]))

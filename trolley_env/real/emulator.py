@@ -1,8 +1,8 @@
 """The robots' side of the link on one machine: PyBullet physics in real time behind Zenoh.
 
     python -m trolley_env.real.emulator [--scenario S] [--link FILE] [--mode M] [--endpoint E]
-        [--pose-rate HZ] [--noise-mm X] [--noise-deg X] [--latency-ms X] [--drop P]
-        [--freeze-after S] [--env-config FILE] [--seed K]
+        [--pose-rate HZ] [--pose-noise M | --noise-mm X] [--yaw-noise-deg D | --noise-deg D]
+        [--latency-s S | --latency-ms X] [--drop P] [--freeze-after S] [--env-config FILE] [--seed K]
 
 It listens on the link's endpoint in Zenoh router mode, as ``zenoh-bridge-ros2dds`` or
 ``rmw_zenohd`` would, and plays both robots and the motion capture:
@@ -13,10 +13,12 @@ It listens on the link's endpoint in Zenoh router mode, as ``zenoh-bridge-ros2dd
   sample without a valid 33-byte attachment is dropped) and holds it; a robot brakes (zero
   command) when no command came for 0.5 s (``diff_drive_controller``'s ``cmd_vel_timeout``);
 * it publishes ``PoseStamped`` chassis poses (world frame, m; the leader's chassis faces backward)
-  at ``--pose-rate`` Hz, stamped with the physics time on the wall clock, with optional Gaussian
-  noise (``--noise-mm`` on x and y, ``--noise-deg`` on yaw), a fixed latency and random dropouts
-  (probability ``--drop`` per pose message); ``--freeze-after S`` stops the poses after S s (a
-  motion-capture fault, for rehearsals and tests).
+  at ``--pose-rate`` Hz, stamped with the physics time on the wall clock, with the faults of
+  :class:`FaultConfig` (SI, the units and names of the simulated imperfections,
+  ``EnvConfig.randomization``): Gaussian noise (``--pose-noise`` m on x and y, ``--yaw-noise-deg`` on
+  yaw), a fixed latency (``--latency-s``) and random dropouts (probability ``--drop`` per pose message);
+  ``--freeze-after S`` stops the poses after S s (a motion-capture fault, for rehearsals and tests).
+  ``--noise-mm``, ``--noise-deg`` and ``--latency-ms`` are the same faults in mm, deg and ms.
 
 Prints ``emulator ready: ...`` on stderr once it listens, and stops cleanly on SIGTERM or SIGINT.
 """
@@ -41,7 +43,7 @@ import zenoh
 
 from trolley_env import model
 from trolley_env.backends.pybullet_sim import PyBulletBackend
-from trolley_env.config import ConfigError, EnvConfig, load_config
+from trolley_env.config import ConfigError, EnvConfig, check_field, load_config
 from trolley_env.real import wire
 from trolley_env.real.config import MODES, POSE_TYPE, LinkConfig, load_link_config
 from trolley_env.real.graph import GraphTokens
@@ -55,15 +57,20 @@ CMD_TIMEOUT_S = 0.5
 
 @dataclasses.dataclass(frozen=True)
 class FaultConfig:
-    """What the emulated motion capture does wrong: ``noise_mm`` (mm, 1 sigma on x and y),
-    ``noise_deg`` (deg, 1 sigma on yaw), ``latency_ms`` (ms), ``drop`` (probability per message),
-    ``freeze_after_s`` (s of physics time, then no more poses; None: never)."""
+    """What the emulated motion capture does wrong, in SI and with the names of the simulated
+    imperfections (``EnvConfig.randomization``'s sensing factors, at one level instead of a range)."""
 
-    noise_mm: float = 0.0
-    noise_deg: float = 0.0
-    latency_ms: float = 0.0
-    drop: float = 0.0
-    freeze_after_s: float | None = None
+    pose_noise: float = 0.0  #: std of the Gaussian noise on each published x and y (m)
+    yaw_noise_deg: float = 0.0  #: std of the Gaussian noise on each published heading (deg)
+    latency_s: float = 0.0  #: how long each pose message is held back before it goes out (s)
+    drop: float = 0.0  #: probability that a pose message is not sent (-)
+    freeze_after_s: float | None = None  #: physics time after which no more poses go out (s); None: never
+
+    def __post_init__(self) -> None:
+        check_field(0.0 <= self.drop < 1.0, "drop", f"must be a probability in [0, 1), got {self.drop!r}")
+        for name in ("pose_noise", "yaw_noise_deg", "latency_s"):
+            value = getattr(self, name)
+            check_field(math.isfinite(value) and value >= 0, name, f"must be a number >= 0, got {value!r}")
 
 
 class Emulator:
@@ -89,12 +96,6 @@ class Emulator:
     ) -> None:
         if not (math.isfinite(pose_rate_hz) and pose_rate_hz > 0):
             raise ConfigError(f"--pose-rate: must be a number > 0, got {pose_rate_hz!r}")
-        if not 0.0 <= faults.drop < 1.0:
-            raise ConfigError(f"--drop: must be a probability in [0, 1), got {faults.drop!r}")
-        for name in ("noise_mm", "noise_deg", "latency_ms"):
-            value = getattr(faults, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigError(f"--{name.replace('_', '-')}: must be a number >= 0, got {value!r}")
         config = config or EnvConfig()
         self.config = dataclasses.replace(config, control_hz=config.physics.rate_hz)  # one physics step per tick
         self.scenario, self.link, self.faults = scenario, link, faults
@@ -154,9 +155,9 @@ class Emulator:
         for i in range(2):
             x, y, theta = self._state[3 * i : 3 * i + 3]
             yaw, _, _ = model.travel_to_chassis(float(theta), 0.0, 0.0, self._faces[i])
-            x += self._rng.normal(0.0, f.noise_mm / 1000.0) if f.noise_mm else 0.0
-            y += self._rng.normal(0.0, f.noise_mm / 1000.0) if f.noise_mm else 0.0
-            yaw += self._rng.normal(0.0, math.radians(f.noise_deg)) if f.noise_deg else 0.0
+            x += self._rng.normal(0.0, f.pose_noise) if f.pose_noise else 0.0
+            y += self._rng.normal(0.0, f.pose_noise) if f.pose_noise else 0.0
+            yaw += self._rng.normal(0.0, math.radians(f.yaw_noise_deg)) if f.yaw_noise_deg else 0.0
             if f.drop and self._rng.random() < f.drop:
                 continue
             out.append((i, wire.encode_pose(x, y, yaw, stamp_ns, self.link.ros_distro)))
@@ -178,7 +179,7 @@ class Emulator:
         sim_time, next_pose, ticks = 0.0, 0.0, 0
         outbox: list[tuple[float, int, int, bytes]] = []  # (release time, order, robot, payload)
         order = itertools.count()
-        latency = self.faults.latency_ms / 1000.0
+        latency = self.faults.latency_s
         freeze = self.faults.freeze_after_s
         while not self._stop.is_set():
             now = time.monotonic()
@@ -219,13 +220,29 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--endpoint", help="override the link's endpoint, e.g. tcp/127.0.0.1:7447")
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML for the physics")
     parser.add_argument("--pose-rate", type=float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
-    parser.add_argument("--noise-mm", type=float, default=0.0, metavar="X", help="position noise, 1 sigma (mm)")
-    parser.add_argument("--noise-deg", type=float, default=0.0, metavar="X", help="yaw noise, 1 sigma (deg)")
-    parser.add_argument("--latency-ms", type=float, default=0.0, metavar="X", help="pose latency (ms)")
+    noise = parser.add_mutually_exclusive_group()
+    noise.add_argument("--pose-noise", type=float, metavar="M", help="position noise, 1 sigma (m)")
+    noise.add_argument("--noise-mm", type=float, metavar="X", help="the same in mm")
+    yaw = parser.add_mutually_exclusive_group()
+    yaw.add_argument("--yaw-noise-deg", type=float, metavar="D", help="yaw noise, 1 sigma (deg)")
+    yaw.add_argument("--noise-deg", type=float, dest="yaw_noise_deg", metavar="D", help="the same (an older name)")
+    latency = parser.add_mutually_exclusive_group()
+    latency.add_argument("--latency-s", type=float, metavar="S", help="pose latency (s)")
+    latency.add_argument("--latency-ms", type=float, metavar="X", help="the same in ms")
     parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability of dropping a pose message")
     parser.add_argument("--freeze-after", type=float, metavar="S", help="stop publishing poses after S s")
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and dropouts")
     return parser
+
+
+def fault_config(args: argparse.Namespace) -> FaultConfig:
+    """The CLI's faults in SI (``--noise-mm`` and ``--latency-ms`` converted); ConfigError naming the flag."""
+    pose_noise = args.pose_noise if args.noise_mm is None else args.noise_mm / 1000.0
+    latency = args.latency_s if args.latency_ms is None else args.latency_ms / 1000.0
+    try:
+        return FaultConfig(pose_noise or 0.0, args.yaw_noise_deg or 0.0, latency or 0.0, args.drop, args.freeze_after)
+    except ConfigError as err:
+        raise ConfigError(f"faults: {err}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -236,7 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         link = (
             dataclasses.replace(load_link_config(args.link), **overrides) if overrides else load_link_config(args.link)
         )
-        faults = FaultConfig(args.noise_mm, args.noise_deg, args.latency_ms, args.drop, args.freeze_after)
+        faults = fault_config(args)
         emulator = Emulator(
             load_scenario(args.scenario), link, load_config(args.env_config), args.pose_rate, faults, args.seed
         )
