@@ -1,44 +1,40 @@
-"""Frozen configuration dataclasses with defaults and units, and strict YAML loading.
+"""Frozen configuration dataclasses of the environment, with defaults and units.
 
-Every number the environment uses lives here, once. Load a YAML file with :func:`load_config`: an
-unknown key, a wrong type or an invalid value raises :class:`ConfigError` naming the field by its
-dotted path (``robot.mass``). Missing keys keep their defaults.
+Every number the environment uses lives here, once (``configs/env.yaml`` lists the same defaults). Load a
+config with :func:`load_config`: ``configs/env.yaml`` with a mapping's or a YAML file's keys over it; an
+unknown key, a wrong type or an invalid value raises :class:`ConfigError` naming the field by its dotted
+path (``robot.mass``). The loading machinery is :mod:`trolley_env.strict` (its names are importable from
+here too).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import types
-import typing
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
-import yaml
+from trolley_env.strict import (
+    ConfigError,
+    check_field,
+    check_non_negative,
+    check_positive,
+    config_to_dict,
+    default_config_file,
+    from_dict,
+    layered_data,
+    load_layered,
+    load_yaml_config,
+    merge,
+    read_yaml,
+)
 
-
-class ConfigError(ValueError):
-    """A configuration or scenario file has an unknown key, a wrong type or an invalid value."""
-
-
-def check_field(condition: bool, name: str, message: str) -> None:
-    if not condition:
-        raise ConfigError(f"{name}: {message}")
-
-
-def check_positive(obj: Any, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        check_field(math.isfinite(value) and value > 0, name, f"must be a finite number > 0, got {value!r}")
-
-
-def check_non_negative(obj: Any, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        check_field(math.isfinite(value) and value >= 0, name, f"must be a finite number >= 0, got {value!r}")
+__all__ = [  # the loading names are re-exported: modules and users import them from here
+    "ConfigError", "EnvConfig", "check_field", "check_non_negative", "check_positive", "config_to_dict",
+    "default_config_file", "from_dict", "layered_data", "load_config", "load_layered", "load_yaml_config",
+    "merge", "read_yaml",
+]
 
 
 @dataclass(frozen=True)
@@ -383,164 +379,7 @@ class EnvConfig:
         return dataclasses.replace(self, randomization=dataclasses.replace(self.randomization, enabled=False))
 
 
-T = TypeVar("T")
-
-
-def _convert(value: Any, hint: Any, name: str) -> Any:
-    """Convert a YAML value to the annotated type, or raise ConfigError naming the field."""
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(hint)
-        if value is None and type(None) in args:
-            return None
-        (inner,) = [a for a in args if a is not type(None)]
-        return _convert(value, inner, name)
-    if dataclasses.is_dataclass(hint):
-        return from_dict(hint, value, name)
-    if hint is bool:
-        check_field(isinstance(value, bool), name, f"must be true or false, got {value!r}")
-        return value
-    if hint is int:
-        check_field(isinstance(value, int) and not isinstance(value, bool), name, f"must be an integer, got {value!r}")
-        return value
-    if hint is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        check_field(ok, name, f"must be a number, got {value!r}")
-        return float(value)
-    if hint is str:
-        check_field(isinstance(value, str), name, f"must be a string, got {value!r}")
-        return value
-    if origin is dict:  # a free-form mapping (e.g. keyword arguments checked by their consumer)
-        check_field(isinstance(value, dict), name, f"must be a mapping, got {value!r}")
-        return dict(value)
-    if origin is tuple:
-        args = typing.get_args(hint)
-        check_field(isinstance(value, (list, tuple)), name, f"must be a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{name}[{i}]") for i, v in enumerate(value))
-        check_field(len(value) == len(args), name, f"must have {len(args)} entries, got {len(value)}")
-        return tuple(_convert(v, a, f"{name}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    raise TypeError(f"{name}: unsupported annotation {hint!r}")  # a bug in this module, not in input
-
-
-def from_dict(cls: type[T], data: Any, prefix: str = "") -> T:
-    """Build dataclass ``cls`` from a mapping, strictly: unknown keys and bad values name the field."""
-    where = prefix or cls.__name__
-    check_field(isinstance(data, dict), where, f"must be a mapping, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        dotted = ", ".join(f"{prefix + '.' if prefix else ''}{k}" for k in unknown)
-        raise ConfigError(f"unknown key(s) {dotted}; allowed: {', '.join(sorted(names))}")
-    kwargs = {}
-    for key, value in data.items():
-        kwargs[key] = _convert(value, hints[key], f"{prefix + '.' if prefix else ''}{key}")
-    try:
-        return cls(**kwargs)
-    except ConfigError as err:
-        raise ConfigError(f"{prefix + '.' if prefix else ''}{err}") from None
-
-
-def read_yaml(path: str | Path) -> Any:
-    """Read a YAML file, turning syntax errors into :class:`ConfigError` that name the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such file")
-    try:
-        return yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: invalid YAML: {err}") from None
-
-
-def load_yaml_config(cls: type[T], source: str | Path | dict[str, Any] | T | None = None) -> T:
-    """A ``cls`` config from a YAML path, a mapping, an existing ``cls``, or its defaults (None).
-
-    Strict like :func:`from_dict`; errors from a file name the file once.
-    """
-    if source is None:
-        return cls()
-    if isinstance(source, cls):
-        return source
-    if isinstance(source, dict):
-        return from_dict(cls, source)
-    data = read_yaml(source)  # its errors name the file already
-    try:
-        return from_dict(cls, data)
-    except ConfigError as err:
-        raise ConfigError(f"{source}: {err}") from None
-
-
-def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
-    """``base`` with ``override``'s keys over it, nested mappings key by key (lists are replaced whole)."""
-    out = dict(base)
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
-def layered_data(
-    source: str | Path | Mapping[str, Any] | None, default_file: Path, what: str, fixed: tuple[str, ...] = ()
-) -> tuple[dict[str, Any], str]:
-    """The one defaults rule: the shipped YAML ``default_file`` is the default; a mapping or a YAML file
-    overrides its keys (nested sections key by key). Returns the merged mapping and where it came from
-    (for error messages: the file, or ``what`` for a mapping). ``fixed``: keys the source may not set.
-
-    Raises:
-        ConfigError: the source is neither a mapping nor a path, its file is missing, bad YAML or no
-            mapping, or it sets a ``fixed`` key.
-    """
-    base = read_yaml(default_file)
-    if source is None:
-        return base, str(default_file)
-    if isinstance(source, Mapping):
-        data, where = dict(source), what
-    elif isinstance(source, (str, Path)):
-        data, where = read_yaml(source), str(source)
-        if not isinstance(data, dict):
-            raise ConfigError(f"{source}: must be a mapping of {what} keys, got {type(data).__name__}")
-    else:
-        raise ConfigError(f"{what}: must be a YAML path or a mapping, got {type(source).__name__}")
-    banned = sorted(set(fixed) & set(data))
-    if banned:
-        raise ConfigError(f"{where}: {', '.join(banned)} cannot be set here")
-    return merge(base, data), where
-
-
-def load_layered(cls: type[T], source: str | Path | Mapping[str, Any] | T | None, default_file: Path, what: str) -> T:
-    """A ``cls`` config by :func:`layered_data` (a ``cls`` instance is used as it is); strict, errors name
-    the field and where it came from."""
-    if isinstance(source, cls):
-        return source
-    data, where = layered_data(source, default_file, what)  # type: ignore[arg-type]
-    try:
-        return from_dict(cls, data)
-    except ConfigError as err:
-        raise ConfigError(f"{where}: {err}") from None
-
-
-def default_config_file(name: str) -> Path:
-    """A shipped YAML of ``configs/`` (packaged as ``trolley_env.configs``), e.g. ``env.yaml``."""
-    return Path(str(resources.files("trolley_env.configs") / name))
-
-
 def load_config(source: str | Path | dict[str, Any] | EnvConfig | None = None) -> EnvConfig:
     """An :class:`EnvConfig`: ``configs/env.yaml`` (the defaults), with a mapping's or a YAML file's keys over
     it (:func:`layered_data`), or an existing config as it is."""
     return load_layered(EnvConfig, source, default_config_file("env.yaml"), "env config")
-
-
-def config_to_dict(config: Any) -> dict[str, Any]:
-    """The plain mapping of a config dataclass (tuples as lists), as :func:`from_dict` reads it."""
-
-    def plain(value: Any) -> Any:
-        if dataclasses.is_dataclass(value):
-            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-        if isinstance(value, tuple):
-            return [plain(v) for v in value]
-        return value
-
-    return plain(config)

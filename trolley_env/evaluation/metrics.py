@@ -182,14 +182,13 @@ def _policy_records(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     out["timing_ms"] = {"planner": float(np.median(planner)) if planner else None,
                         **{stage: _stats(_pooled(logs, f"{stage}_ms")) for stage in stages}}
     clf, cbf = _pooled(logs, "clf_residual"), _pooled(logs, "cbf_residuals")
-    if clf is not None and cbf is not None:
-        clf_ok, cbf_ok = _pooled(logs, "clf_satisfied"), _pooled(logs, "cbf_satisfied")
-        out["filter_residuals"] = {
-            "clf_max": float(np.nanmax(clf)) if np.isfinite(clf).any() else None,
-            "cbf_max": float(np.nanmax(cbf)) if np.isfinite(cbf).any() else None,
-            "clf_violated_steps": None if clf_ok is None else int(np.sum(~clf_ok.astype(bool))),
-            "cbf_violated_steps": None if cbf_ok is None else int(np.sum(~cbf_ok.astype(bool))),
-        }
+    clf_ok, cbf_ok = _pooled(logs, "clf_satisfied"), _pooled(logs, "cbf_satisfied")
+    out["filter_residuals"] = {  # None where the policy does not record them
+        "clf_max": float(np.nanmax(clf)) if clf is not None and np.isfinite(clf).any() else None,
+        "cbf_max": float(np.nanmax(cbf)) if cbf is not None and np.isfinite(cbf).any() else None,
+        "clf_violated_steps": None if clf_ok is None else int(np.sum(~clf_ok.astype(bool))),
+        "cbf_violated_steps": None if cbf_ok is None else int(np.sum(~cbf_ok.astype(bool))),
+    }
     counts: Counter[str] = Counter()
     for log in logs:
         counts.update(log.counts)
