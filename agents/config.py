@@ -33,6 +33,8 @@ class ShieldSettings:
 
     enabled: bool = True  #: wrap every training and evaluation env in the shield
     penalty: float = 0.0  #: reward -= penalty * correction^2 (normalised units) (-)
+    #: the policy sees the shield's last correction (u_safe - u_nominal over the limits, 4 entries)
+    observe_correction: bool = False
     #: SafetyConfig fields overriding the packaged ``configs/shield.yaml`` (a mapping; empty: that file as it
     #: is); ``dt`` and the limits always follow the env (:func:`trolley_env.wrappers.shield_config`)
     config: dict[str, Any] = field(default_factory=dict)

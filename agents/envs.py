@@ -48,7 +48,12 @@ def make_env(
     )
     env = ScenarioMix(env, scenarios, consecutive_seeds)
     if shield:
-        env = SafetyShield(env, config=config.shield.config, penalty=config.shield.penalty)
+        env = SafetyShield(
+            env,
+            config=config.shield.config,
+            penalty=config.shield.penalty,
+            observe_correction=config.shield.observe_correction,
+        )
     return Monitor(env, info_keywords=MONITOR_KEYS)
 
 

@@ -62,7 +62,12 @@ class LoadedPolicy:
         """``env`` inside the run's shield (when :attr:`shield`), as in training."""
         if not self.shield:
             return env
-        return SafetyShield(env, config=self.config.shield.config, penalty=self.config.shield.penalty)
+        return SafetyShield(
+            env,
+            config=self.config.shield.config,
+            penalty=self.config.shield.penalty,
+            observe_correction=self.config.shield.observe_correction,
+        )
 
 
 def with_shield_cbf(config: TrainConfig, variant: str = "robust") -> TrainConfig:

@@ -349,3 +349,38 @@ def test_a_fresh_process_prints_nothing_of_pybullet() -> None:
     assert done.returncode == 0, done.stderr
     assert done.stdout == ""
     assert "argv[0]" not in done.stderr and "build time" not in done.stderr, done.stderr
+
+
+def test_clearance_observation_shape_bounds_and_meaning() -> None:
+    """observation.clearance: 11 more entries, each the distance (m) from a probe to the nearest obstacle."""
+    from trolley_env.observation import CLEARANCE_RANGE, clearance_probes
+
+    plain = make("straight")
+    env = make("straight", config={"observation": {"clearance": True}})
+    assert env.observation_space.shape == (plain.observation_space.shape[0] + 11,)
+    obs, info = env.reset(seed=0)
+    base, _ = plain.reset(seed=0)
+    np.testing.assert_array_equal(obs[:-11], base)  # the other entries are unchanged
+    clearance = obs[-11:]
+    assert env.observation_space.contains(obs) and np.all(clearance <= CLEARANCE_RANGE)
+    # straight: an empty corridor, walls at y = -2.5 and 2.5 (configs/scenarios/straight.yaml)
+    from trolley_env.model import system_pose
+    from trolley_env.planning.occupancy import Footprint
+
+    scenario = info["scenario"]
+    x, y, yaw = system_pose(info["state"])
+    footprint = Footprint.for_system(scenario.trolleys)  # L_ref + a robot's length, the wider of trolley and robot
+    probes = clearance_probes(footprint.length, footprint.width)
+    px = x + math.cos(yaw) * probes[:, 0] - math.sin(yaw) * probes[:, 1]
+    py = y + math.sin(yaw) * probes[:, 0] + math.cos(yaw) * probes[:, 1]
+    x0, y0, x1, y1 = scenario.map.bounds
+    walls = np.minimum.reduce([px - x0, x1 - px, py - y0, y1 - py])
+    np.testing.assert_allclose(clearance, np.minimum(walls, CLEARANCE_RANGE), atol=1e-5)  # float32 entries
+    assert np.all(clearance[6:8] < CLEARANCE_RANGE) and np.all(clearance[:6] == CLEARANCE_RANGE)  # the back wall is near
+    for _ in range(5):
+        obs, *_ = env.step(np.array([0.5, 0.0, 0.5, 0.0], np.float32))
+        assert env.observation_space.contains(obs)
+    env.close()
+    plain.close()
+    with pytest.raises(ConfigError, match="observation.clearance"):
+        make("straight", config={"observation": {"clearance": "yes"}})

@@ -330,3 +330,17 @@ def test_the_shield_flags_a_clipped_action() -> None:
     _, _, _, _, info = env.step(np.array([1.5, 0.0, 0.5, 0.0], dtype=np.float32))
     assert info["action_clipped"] and info["shield"]["u_nominal"][0] == pytest.approx(0.6)
     env.close()
+
+
+def test_the_shield_can_show_the_policy_its_correction() -> None:
+    env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight"), observe_correction=True)
+    plain = gym.make("TrolleyQueue-v0", scenario="straight")
+    assert env.observation_space.shape == (plain.observation_space.shape[0] + 4,)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs) and np.all(obs[-4:] == 0.0)
+    obs, _, _, _, info = env.step(np.array([1.0, 1.0, -1.0, -1.0], dtype=np.float32))  # a command the filter changes
+    scale = np.array([0.6, 1.0, 0.6, 1.0])
+    np.testing.assert_allclose(obs[-4:], (info["shield"]["u_safe"] - info["shield"]["u_nominal"]) / scale, atol=1e-6)
+    assert info["shield"]["intervened"] and np.any(obs[-4:] != 0.0) and env.observation_space.contains(obs)
+    env.close()
+    plain.close()

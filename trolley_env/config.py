@@ -156,6 +156,9 @@ class ObservationConfig:
     #: differences, :mod:`trolley_env.velocity`, what the real robots always use)
     velocity_source: str = "truth"
     velocity_filter_tau_s: float = 0.05  #: time constant of the pose-difference velocity filter (s)
+    #: add the map's clearance (m, capped at 2) at 11 probes around the measured footprint: both long sides
+    #: at their ends and thirds, and three ahead of the leader (:mod:`trolley_env.observation`)
+    clearance: bool = False
 
     def __post_init__(self) -> None:
         check_positive(self, "lookahead_points", "lookahead_spacing")

@@ -20,9 +20,11 @@ from trolley_env import model
 from trolley_env.backends.base import Backend, BackendError, Measurement
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
-from trolley_env.planning import Path, PlanningError, plan
+from trolley_env.observation import ObservationBuilder, Snapshot
+from trolley_env.planning import Path, PlanningError, build_map, plan
+from trolley_env.planning.occupancy import Footprint
 from trolley_env.scenarios import RandomHalls, Scenario, random_hall, scenario_spec
-from trolley_env.tracking import PathErrors, PathProgress
+from trolley_env.tracking import PathProgress
 
 #: How many random halls ``scenario="random"`` draws before giving up on a plannable one.
 RANDOM_ATTEMPTS = 20
@@ -81,7 +83,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     (:class:`Command`), applied exactly: the safety shield uses it.
 
     ## Observation Space
-    ``Box((16 + 4 K,), float32)`` with ``K = config.observation.lookahead_points`` (5 by default: 36 entries);
+    ``Box((16 + 4 K [+ 11],), float32)`` with ``K = config.observation.lookahead_points`` (5 by default: 36
+    entries; 47 with ``observation.clearance``, :mod:`trolley_env.observation`);
     all positions in the system frame (x along the queue toward the leader, y to its left):
 
     | index | observation | unit |
@@ -96,6 +99,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | 13-14 | goal position relative to the midpoint, clipped to +-100 | m |
     | 15 | path progress, arc length done over path length | - |
     | 16.. | K lookahead path points, ``[x, y, sin dyaw, cos dyaw]`` each, spaced ``lookahead_spacing`` m | m, - |
+    | last 11 | with ``observation.clearance``: the map's clearance at probes around the footprint (both long | m |
+    |  | sides at their ends and thirds: front-left, front-right, ..., then three ahead of the leader), capped at 2 m | |
 
     ## Rewards
     The sum of these terms, each reported in ``info["reward_terms"]`` (weights in ``config.reward``):
@@ -172,7 +177,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._cached_plan: tuple[Scenario, Path] | None = None  # a fixed scenario plans once
         self._scale = np.array(self.config.limits.command_scale)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
-        self.observation_space = self._make_observation_space()
+        self._observe = ObservationBuilder(self.config)
+        self.observation_space = self._observe.space
         self._backend = (backend or _default_backend)(self.config, render_mode)
         if self.config.randomization.enabled:  # draws from np_random, so reset(seed=...) repeats them
             self._backend = ImperfectBackend(self._backend, self.config, lambda: self.np_random)
@@ -180,33 +186,14 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._progress: PathProgress | None = None  # the measured pose's projection (the observation)
         self._plant_progress: PathProgress | None = None  # the true pose's (reward, goal), when they differ
         self._measurement: Measurement | None = None
-        self._snapshot: _Snapshot | None = None  # what the robots measure
-        self._plant: _Snapshot | None = None  # the plant's true state (the same object without randomization)
+        self._snapshot: Snapshot | None = None  # what the robots measure
+        self._plant: Snapshot | None = None  # the plant's true state (the same object without randomization)
         self._ended: str | None = None  # why the episode ended; step() refuses until reset()
-        self._obs_low = self.observation_space.low.astype(float)
-        self._obs_high = self.observation_space.high.astype(float)
         self._prev_action = np.zeros(4)
         self._current: Scenario | None = None  # the episode's scenario, set at reset
         self._l_ref = 0.0
         self._steps = 0
         self._max_steps = 0
-
-    # ------------------------------------------------------------------ spaces
-    def _make_observation_space(self) -> spaces.Box:
-        k = self.config.observation.lookahead_points
-        reach = k * self.config.observation.lookahead_spacing + 20.0
-        high = np.concatenate(
-            [
-                [20.0, np.pi, 10.0, np.pi, np.pi],
-                [3.0] * 4,
-                [1.0] * 4,
-                [100.0, 100.0, 1.0],
-                np.tile([reach, reach, 1.0, 1.0], k),
-            ]
-        ).astype(np.float32)
-        low = -high
-        low[15] = 0.0
-        return spaces.Box(low, high, dtype=np.float32)
 
     # ------------------------------------------------------------------ gym API
     def reset(
@@ -240,6 +227,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if show_plan is not None:
             show_plan(path.poses[:, :2], scenario.goal[:2], scenario.goal_radius)
         self._progress, self._plant_progress = PathProgress(path), PathProgress(path)
+        footprint = Footprint.for_system(scenario.trolleys, self.config)
+        occupancy = build_map(scenario, self.config)[0] if self.config.observation.clearance else None
+        self._observe.start_episode(occupancy, footprint.length, footprint.width)
         self._snapshot, self._plant = self._digest(self._measurement)
         self._prev_action = np.zeros(4)
         self._steps = 0
@@ -348,16 +338,16 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         pose = np.array([scenario.start[0] + dxy[0], scenario.start[1] + dxy[1], scenario.start[2] + dyaw])
         return model.state_from_pose(pose, self._l_ref)
 
-    def _digest(self, m: Measurement) -> tuple[_Snapshot, _Snapshot]:
+    def _digest(self, m: Measurement) -> tuple[Snapshot, Snapshot]:
         """The measured and the plant's snapshot of one measurement (one object when there is no true state)."""
         assert self._progress is not None and self._plant_progress is not None
         sensed = self._snap(m.state, self._progress)
         true_state = m.info.get("true_state")
         return sensed, sensed if true_state is None else self._snap(true_state, self._plant_progress)
 
-    def _snap(self, state: NDArray[np.float64], progress: PathProgress) -> _Snapshot:
+    def _snap(self, state: NDArray[np.float64], progress: PathProgress) -> Snapshot:
         pose = model.system_pose(state)
-        return _Snapshot(
+        return Snapshot(
             pose=pose,
             phi=model.steering_angles(state),
             l_error=float(model.distance(state) - self._l_ref),
@@ -416,35 +406,6 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return info
 
     def _observation(self) -> NDArray[np.float32]:
-        snap, m, progress, path = self._snapshot, self._measurement, self._progress, self._path
-        assert snap is not None and m is not None and progress is not None and path is not None
-        assert self._current is not None
-        cfg, pose, goal = self.config, snap.pose, self._current.goal
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        gx, gy = goal[0] - pose[0], goal[1] - pose[1]
-        head = [
-            snap.errors.lateral,
-            snap.errors.heading,
-            snap.l_error / cfg.termination.distance_tolerance,
-            snap.phi[0],
-            snap.phi[1],
-            *(m.velocity / self._scale),
-            *self._prev_action,
-            c * gx + s * gy,
-            -s * gx + c * gy,
-            snap.errors.s / max(path.length, 1e-9),
-        ]
-        ahead = progress.lookahead(pose, cfg.observation.lookahead_points, cfg.observation.lookahead_spacing)
-        obs = np.concatenate([head, ahead.ravel()])
-        return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
-
-
-@dataclass(frozen=True)
-class _Snapshot:
-    """What the env derives from a measurement: system pose (3,), steering angles (2,) rad,
-    distance error ``L - L_ref`` (m) and the path errors."""
-
-    pose: NDArray[np.float64]
-    phi: NDArray[np.float64]
-    l_error: float
-    errors: PathErrors
+        snap, m, progress = self._snapshot, self._measurement, self._progress
+        assert snap is not None and m is not None and progress is not None and self._current is not None
+        return self._observe(snap, m.velocity, self._prev_action, self._current.goal, progress)

@@ -101,6 +101,8 @@ class SafetyShield(
             together are not (default: solve the centralized QP for that step).
         penalty: the reward loses ``penalty * correction^2`` (``info["reward_terms"]["shield"]``), with
             ``correction`` the L2 norm of ``u_safe - u_nominal`` in normalised action units.
+        observe_correction: append the last step's ``(u_safe - u_nominal) / limits`` ``(4,)`` (zeros after
+            reset, clipped to +-2) to the observation, so a policy can learn what the shield does to it.
 
     ``info["shield"]`` on every step:
 
@@ -122,13 +124,29 @@ class SafetyShield(
     a moving system) and ``episode_mean_correction``. Reset info has ``info["shield"]`` with the config used.
     """
 
-    def __init__(self, env: gym.Env[Any, Any], config: ShieldConfigSource = None, penalty: float = 0.0) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, config=config, penalty=penalty)
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        config: ShieldConfigSource = None,
+        penalty: float = 0.0,
+        observe_correction: bool = False,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, config=config, penalty=penalty, observe_correction=observe_correction
+        )
         gym.Wrapper.__init__(self, env)
         if not (isinstance(penalty, (int, float)) and math.isfinite(penalty) and penalty >= 0):
             raise ValueError(f"penalty must be a finite number >= 0, got {penalty!r}")
         self.safety_config = shield_config(config, env)
         self.penalty = float(penalty)
+        self.observe_correction = bool(observe_correction)
+        if self.observe_correction:  # the last step's u_safe - u_nominal over the limits, appended
+            box = env.observation_space
+            self.observation_space = gym.spaces.Box(
+                np.concatenate([box.low, np.full(4, -2.0, np.float32)]),
+                np.concatenate([box.high, np.full(4, 2.0, np.float32)]),
+                dtype=np.float32,
+            )
         self._scale = np.array(env.unwrapped.config.limits.command_scale)
         self._state: NDArray[np.float64] | None = None
         self._l_ref = 0.0
@@ -151,7 +169,7 @@ class SafetyShield(
         self.last_report = None
         self._pipeline.clear()
         info["shield"] = {"config": dataclasses.asdict(self.safety_config), "penalty": self.penalty}
-        return obs, info
+        return self._observation(obs, np.zeros(4)), info
 
     def certify(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[np.float64], SafetyReport]:
         """``(u_nominal, u_safe, report)`` for a normalised ``action`` (4,) at the current state, without stepping.
@@ -206,7 +224,14 @@ class SafetyShield(
         info["shield"] = shield
         penalty = -self.penalty * correction**2
         info["reward_terms"] = {**info.get("reward_terms", {}), "shield": penalty}
+        obs = self._observation(obs, (u_safe - u_nominal) / self._scale)
         return obs, float(reward) + penalty, terminated, truncated, info
+
+    def _observation(self, obs: NDArray[np.float32], correction: NDArray[np.float64]) -> NDArray[np.float32]:
+        """``obs``, with the correction ``(4,)`` (normalised units) appended when the shield observes it."""
+        if not self.observe_correction:
+            return obs
+        return np.concatenate([obs, np.clip(correction, -2.0, 2.0)]).astype(np.float32)
 
     def _take_state(self, info: Mapping[str, Any]) -> None:
         if "state" not in info:

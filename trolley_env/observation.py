@@ -1,0 +1,130 @@
+"""The observation of ``TrolleyQueue-v0``: its space and how a measured snapshot becomes one vector.
+
+Everything here is what a robot can know: the measured state (never the plant's), the planned path, the
+goal, the previous action, and with ``config.observation.clearance`` the scenario's map around the
+measured footprint (the robots have the map: it is what the planner planned on). The table of entries is
+in :class:`trolley_env.env.TrolleyQueueEnv`'s docstring.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from trolley_env.config import EnvConfig
+from trolley_env.planning.occupancy import OccupancyMap
+from trolley_env.tracking import PathErrors, PathProgress
+
+FloatArray = NDArray[np.float64]
+#: Entries before the lookahead points.
+HEAD = 16
+#: The cap (m) of a clearance entry: obstacles farther away than this read as this far.
+CLEARANCE_RANGE = 2.0
+#: How far (m) the side probes sit outside the footprint's long sides and the front probes ahead of it.
+SIDE_GAP, AHEAD = 0.05, (0.5, 1.0)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the env derives from one state: system pose (3,), steering angles (2,) rad, distance error
+    ``L - L_ref`` (m) and the path errors."""
+
+    pose: FloatArray
+    phi: FloatArray
+    l_error: float
+    errors: PathErrors
+
+
+def clearance_probes(length: float, width: float) -> FloatArray:
+    """``(11, 2)`` probe points in the system frame (m; x along the queue toward the leader, y left).
+
+    Eight along both long sides of the footprint (``length x width``), at its ends and thirds, just outside
+    it, and three ahead of the leader: one on the axis, one ahead of each front corner.
+    """
+    a, b = 0.5 * length, 0.5 * width + SIDE_GAP
+    sides = [(x, side * b) for x in (a, a / 3.0, -a / 3.0, -a) for side in (1.0, -1.0)]
+    ahead = [(a + AHEAD[0], 0.0), (a + AHEAD[1], b), (a + AHEAD[1], -b)]
+    return np.array(sides + ahead, dtype=float)
+
+
+def observation_space(config: EnvConfig) -> spaces.Box:
+    """``Box((16 + 4 K [+ 11],), float32)`` (K lookahead points; the clearance probes when configured)."""
+    k = config.observation.lookahead_points
+    reach = k * config.observation.lookahead_spacing + 20.0
+    parts = [
+        [20.0, np.pi, 10.0, np.pi, np.pi],
+        [3.0] * 4,
+        [1.0] * 4,
+        [100.0, 100.0, 1.0],
+        np.tile([reach, reach, 1.0, 1.0], k),
+    ]
+    if config.observation.clearance:
+        parts.append([CLEARANCE_RANGE] * 11)
+    high = np.concatenate(parts).astype(np.float32)
+    low = -high
+    low[15] = 0.0
+    if config.observation.clearance:
+        low[-11:] = -CLEARANCE_RANGE
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+class ObservationBuilder:
+    """Builds observations for one env: the space's bounds once, the map's clearance per episode."""
+
+    def __init__(self, config: EnvConfig) -> None:
+        self.config = config
+        self.space = observation_space(config)
+        self._low = self.space.low.astype(float)
+        self._high = self.space.high.astype(float)
+        self._scale = np.array(config.limits.command_scale)
+        self._map: OccupancyMap | None = None
+        self._probes = np.zeros((0, 2))
+
+    def start_episode(self, occupancy: OccupancyMap | None, footprint_length: float, footprint_width: float) -> None:
+        """The episode's map (None: no clearance entries) and footprint (m)."""
+        self._map = occupancy
+        self._probes = clearance_probes(footprint_length, footprint_width)
+
+    def __call__(
+        self,
+        snap: Snapshot,
+        velocity: FloatArray,
+        prev_action: FloatArray,
+        goal: tuple[float, float, float],
+        progress: PathProgress,
+    ) -> NDArray[np.float32]:
+        """The observation of a measured ``snap`` (module docstring; units in the env's table)."""
+        cfg, pose = self.config, snap.pose
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        gx, gy = goal[0] - pose[0], goal[1] - pose[1]
+        head = [
+            snap.errors.lateral,
+            snap.errors.heading,
+            snap.l_error / cfg.termination.distance_tolerance,
+            snap.phi[0],
+            snap.phi[1],
+            *(velocity / self._scale),
+            *prev_action,
+            c * gx + s * gy,
+            -s * gx + c * gy,
+            snap.errors.s / max(progress.path.length, 1e-9),
+        ]
+        ahead = progress.lookahead(pose, cfg.observation.lookahead_points, cfg.observation.lookahead_spacing)
+        parts = [head, ahead.ravel()]
+        if cfg.observation.clearance:
+            parts.append(self.clearance(pose))
+        obs = np.concatenate(parts)
+        return np.clip(obs, self._low, self._high).astype(np.float32)
+
+    def clearance(self, pose: FloatArray) -> FloatArray:
+        """``(11,)`` signed distance (m) from each probe at ``pose`` to the nearest obstacle or wall, capped."""
+        if self._map is None:
+            raise RuntimeError("observation.clearance needs the episode's map: call start_episode() first")
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        p = self._probes
+        world = np.column_stack([pose[0] + c * p[:, 0] - s * p[:, 1], pose[1] + s * p[:, 0] + c * p[:, 1]])
+        return np.minimum(self._map.exact_clearance(world), CLEARANCE_RANGE)
