@@ -47,6 +47,8 @@ setup(
         "real": ["eclipse-zenoh>=1.0", "rosbags>=0.10"],
         # evaluation sweeps on Ray (trolley_env.evaluation.sweep); in "test" too
         "scale": ["ray[default]>=2.9"],
+        # the documentation site (mkdocs build --strict; docs/gen_results.py writes its result tables)
+        "docs": ["mkdocs>=1.6", "mkdocs-material>=9.5", "mkdocstrings[python]>=1.0", "pymdown-extensions>=10.0"],
         "test": [
             "pytest>=7",
             "pytest-timeout>=2",
