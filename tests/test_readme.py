@@ -28,3 +28,13 @@ def test_readme_examples_run() -> None:
     exec(compile(blocks[2], "README shield", "exec"), shield)
     assert shield["info"].get("termination") not in ("distance_break", "angle_break")
     assert shield["info"]["shield"]["u_safe"].shape == (4,)
+
+
+def test_ci_runs_the_readmes_two_set_up_commands() -> None:
+    """``.ci/run`` is the README's set-up and test commands, as written, then the reproducibility rerun."""
+    setup = re.search(r"## Set-up and tests.*?```bash\n(.*?)```", README.read_text(), flags=re.DOTALL)
+    assert setup is not None
+    commands = [line for line in setup.group(1).splitlines() if line.strip()]
+    assert len(commands) == 2
+    ci = [line for line in (README.parent / ".ci" / "run").read_text().splitlines() if line and line[0] != "#"]
+    assert commands[0] in ci and ci.index(commands[0]) < ci.index(commands[1] + " -ra")
