@@ -21,22 +21,18 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from common import machine_info
 
-from trolley_env.evaluation.metrics import BREAKS
 from agents.evaluate import DEFAULT_SEED, load_policy
 from agents.evaluate import evaluate as evaluate_ppo
-from trolley_env.evaluation.episode import EpisodeLog
-from trolley_env.evaluation.metrics import distance_phi_stats
 from baselines.evaluate import evaluate as evaluate_reference
 from baselines.policy import load_controller_config
 from trolley_env.config import load_config
+from trolley_env.evaluation import BREAKS, EpisodeLog, summarize
 from trolley_env.scenarios import builtin_names
 
 
@@ -47,25 +43,21 @@ def scenario_sets(builtin_episodes: int, halls: int) -> dict[str, list[tuple[str
 
 
 def metrics(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
-    """The table's columns for ``logs``."""
-    reasons = Counter(log.termination for log in logs)
-    n = len(logs)
-    distance, phi = distance_phi_stats(logs)
-    shielded = [log for log in logs if "intervened" in log.records]
-    steps = sum(log.steps for log in shielded)
-    goal_times = [float(log.times[-1]) for log in logs if log.success]
+    """The table's columns for ``logs``, from the evaluation layer's one summary."""
+    summary = summarize(logs)
+    reasons = summary["terminations"]
     return {
-        "episodes": n,
-        "success_rate": reasons["goal_reached"] / n,
-        "breaks": sum(reasons[b] for b in BREAKS),
-        "collisions": reasons["collision"],
-        "timeouts": reasons["time_limit"],
-        "terminations": dict(reasons),
-        "intervention_rate": sum(int(np.sum(log.records["intervened"])) for log in shielded) / steps if steps else None,
-        "cbf_rate": sum(int(np.sum(log.records["cbf_changed"])) for log in shielded) / steps if steps else None,
-        "distance_error_cm": distance,
-        "phi_max_deg": max(phi),
-        "time_to_goal_s": float(np.mean(goal_times)) if goal_times else None,
+        "episodes": summary["episodes"],
+        "success_rate": summary["success_rate"],
+        "breaks": sum(reasons.get(b, 0) for b in BREAKS),
+        "collisions": reasons.get("collision", 0),
+        "timeouts": reasons.get("time_limit", 0),
+        "terminations": reasons,
+        "intervention_rate": summary["shield_intervention_rate"],
+        "cbf_rate": summary["shield_cbf_rate"],
+        "distance_error_cm": summary["distance_error_cm"],
+        "phi_max_deg": max(summary["phi_max_deg"]),
+        "time_to_goal_s": summary["time_to_goal_s"]["mean"],
     }
 
 

@@ -81,66 +81,87 @@ def _number(value: Any) -> float | None:
 
 
 def compare(rows: list[dict[str, Any]], reference: dict[tuple[str, ...], dict[str, Any]]) -> dict[str, Any]:
-    """Exact mismatches (row counts) and the largest relative difference per float metric."""
-    changed = dict.fromkeys(EXACT, 0)
-    worst: dict[str, float] = {}
-    same_outcome = 0
+    """Per policy: rows compared, exact mismatches (row counts), and the largest relative difference of
+    each float metric over the rows whose outcome (termination, success, steps) is the same."""
+    out: dict[str, Any] = {}
     for row in rows:
-        old = reference[_key(row)]
+        old = reference.get(_key(row))
+        if old is None:
+            continue
+        res = out.setdefault(row["policy"], {"rows": 0, "changed": dict.fromkeys(EXACT, 0), "same_outcome": 0,
+                                             "max_rel_diff": {}})
+        res["rows"] += 1
         exact = {k: str(row[k]) != str(old[k]) for k in EXACT}
         for k, differs in exact.items():
-            changed[k] += int(differs)
+            res["changed"][k] += int(differs)
         if any(exact.values()):
             continue  # a different outcome: its floats are another episode's
-        same_outcome += 1
+        res["same_outcome"] += 1
         for k in METRICS:
             a, b = _number(row.get(k)), _number(old.get(k))  # older rows may lack a column
             if k in EXACT or a is None or b is None:
                 continue
             rel = abs(a - b) / max(abs(a), abs(b), 1e-12)
-            worst[k] = max(worst.get(k, 0.0), rel)
-    return {"rows": len(rows), "changed": changed, "same_outcome": same_outcome, "max_rel_diff": worst}
+            res["max_rel_diff"][k] = max(res["max_rel_diff"].get(k, 0.0), rel)
+    return out
 
 
 def _table(results: dict[str, dict[str, Any]]) -> str:
-    lines = ["| setting | against | rows | termination / success / steps changed | largest rel. diff (metric) |",
-             "|---|---|---|---|---|"]
+    lines = ["| setting | against | policy | rows | termination / success / steps changed | largest rel. diff (metric) |",
+             "|---|---|---|---|---|---|"]
     for name, res in results.items():
-        worst = max(res["max_rel_diff"].items(), key=lambda kv: kv[1], default=("-", 0.0))
-        c = res["changed"]
-        lines.append(f"| {name} | {res['against']} | {res['rows']} | {c['termination']} / {c['success']} / "
-                     f"{c['steps']} | {worst[1]:.2e} ({worst[0]}) |")
+        for policy, r in res["policies"].items():
+            worst = max(r["max_rel_diff"].items(), key=lambda kv: kv[1], default=("-", 0.0))
+            c = r["changed"]
+            lines.append(f"| {name} | {res['against']} | {policy} | {r['rows']} | {c['termination']} / "
+                         f"{c['success']} / {c['steps']} | {worst[1]:.2e} ({worst[0]}) |")
     return "\n".join(lines)
 
 
-def main() -> None:
+def _read_csv(path: str, conditions: list[str] | None) -> list[dict[str, Any]]:
+    with open(path, newline="") as f:
+        return [r for r in csv.DictReader(f) if r.get("status", "ok") == "ok"
+                and (conditions is None or r["condition"] in conditions)]
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=str(ROOT / "configs" / "sweeps" / "robustness.yaml"))
     parser.add_argument("--seeds", type=int, default=10, help="seeds per cell, from the file's seed_start")
     parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     parser.add_argument("--committed", help="episodes.csv of committed rows to compare with too")
+    parser.add_argument("--committed-label", default="committed", help="what produced them (e.g. a CPU)")
     parser.add_argument("--committed-conditions", nargs="+", help="compare only these conditions' rows with them")
+    parser.add_argument("--rows", help="compare this episodes.csv with --committed instead of running episodes")
     parser.add_argument("--json", help="write the results as JSON")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> None:
+    args = _parser().parse_args()
     if args.worker:
         _worker(args.config, args.seeds, args.worker)
         return
-    settings = ["native", *[s for s in args.settings if s != "native"]]
-    rows = {}
-    for name in settings:
-        rows[name] = _run_setting(name, args.config, args.seeds)
-        if args.json:  # the raw rows first: a failed comparison loses no episodes
-            Path(args.json).with_suffix(".rows.json").write_text(json.dumps(rows))
-    native = {_key(r): r for r in rows["native"]}
-    results = {name: {"against": "native", **compare(rows[name], native)} for name in settings if name != "native"}
+    results: dict[str, dict[str, Any]] = {}
+    if args.rows:
+        rows = {"this machine": _read_csv(args.rows, args.committed_conditions)}
+    else:
+        rows = {}
+        for name in ["native", *[s for s in args.settings if s != "native"]]:
+            rows[name] = _run_setting(name, args.config, args.seeds)
+            if args.json:  # the raw rows first: a failed comparison loses no episodes
+                Path(args.json).with_suffix(".rows.json").write_text(json.dumps(rows))
+        native = {_key(r): r for r in rows["native"]}
+        for name in list(rows)[1:]:
+            results[name] = {"against": "native", "policies": compare(rows[name], native)}
     if args.committed:
-        with open(args.committed, newline="") as f:
-            committed = {_key(r): r for r in csv.DictReader(f)}
-        keep = set(args.committed_conditions or [r["condition"] for r in rows["native"]])
-        for name in settings:
-            mine = [r for r in rows[name] if r["condition"] in keep]
-            results[f"{name} vs committed"] = {"against": "committed", **compare(mine, committed)}
+        committed = {_key(r): r for r in _read_csv(args.committed, None)}
+        keep = set(args.committed_conditions or [r["condition"] for r in next(iter(rows.values()))])
+        for name, own in rows.items():
+            mine = [r for r in own if r["condition"] in keep]
+            results[f"{name} vs {args.committed_label}"] = {"against": args.committed_label,
+                                                             "policies": compare(mine, committed)}
     print(_table(results))
     if args.json:
         report = {"machine": machine_info(), "config": args.config, "seeds": args.seeds, "results": results}

@@ -132,7 +132,8 @@ def summarize(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
         },
         "mean_return": float(np.mean([np.sum(log.rewards) for log in logs])),
         "shield": interventions is not None,
-        "shield_intervention_rate": None if interventions is None or not interventions.size else float(np.mean(interventions)),
+        "shield_intervention_rate": _share(interventions),
+        "shield_cbf_rate": _share(_pooled(logs, "cbf_changed")),  # steps on which the CBF stage changed it
         **_policy_records(logs),
         "scenario": names[0] if len(names) == 1 else names,
         "trolleys": first.scenario.trolleys,
@@ -162,6 +163,11 @@ def _pooled(logs: Sequence[EpisodeLog], name: str) -> NDArray[Any] | None:
         return None
     return np.concatenate([np.asarray(log.records[name], dtype=float).reshape(log.steps, -1) for log in logs
                            if name in log.records])
+
+
+def _share(flags: NDArray[Any] | None) -> float | None:
+    """The share of true per-step flags; None when no episode records them."""
+    return None if flags is None or not flags.size else float(np.mean(flags))
 
 
 def _stats(values: NDArray[Any] | None) -> dict[str, float] | None:
