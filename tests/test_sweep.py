@@ -18,20 +18,6 @@ from typing import Any
 import pytest
 import ray
 
-from trolley_env.evaluation.sweep.rows import (
-    EPISODES_FILE,
-    HASH_COLUMN,
-    ROW_COLUMNS,
-    SUMMARY_FILE,
-    TABLE_FILE,
-    cell_fingerprints,
-    read_rows,
-)
-from trolley_env.evaluation.sweep.cli import main
-from trolley_env.evaluation.sweep.run import run_sweep
-from trolley_env.evaluation.sweep.grid import COLUMNS, load_sweep_config
-from trolley_env.evaluation.sweep.pool import EpisodePool
-from trolley_env.evaluation.sweep.summary import summarize_cell, wilson
 from tests.sweep_helpers import (
     SlowToStart,
     crashing_episode,
@@ -42,6 +28,21 @@ from tests.sweep_helpers import (
     slow_for_10,
 )
 from trolley_env.config import ConfigError
+from trolley_env.evaluation.stats import wilson
+from trolley_env.evaluation.sweep.cli import main
+from trolley_env.evaluation.sweep.grid import COLUMNS, load_sweep_config
+from trolley_env.evaluation.sweep.pool import EpisodePool
+from trolley_env.evaluation.sweep.rows import (
+    EPISODES_FILE,
+    HASH_COLUMN,
+    ROW_COLUMNS,
+    SUMMARY_FILE,
+    TABLE_FILE,
+    cell_fingerprints,
+    read_rows,
+)
+from trolley_env.evaluation.sweep.run import run_sweep
+from trolley_env.evaluation.sweep.summary import summarize_cell
 
 REFERENCE = "baselines.policy:load"
 ROOT = Path(__file__).resolve().parents[1]
@@ -338,3 +339,14 @@ def test_wilson_interval_and_cell_summary() -> None:
     cell = summarize_cell(rows)
     assert cell["break"]["rate"] == 0.5 and cell["phi_max_deg"]["episodes_above_50"] == 2
     assert cell["phi_above_50_share"] == pytest.approx((1 + 15) / 40) and cell["time_to_goal_s"]["mean"] == 3.0
+
+
+def test_iqm_and_its_bootstrap_interval() -> None:
+    from trolley_env.evaluation.stats import iqm, iqm_interval
+
+    assert iqm([0.0, 0.9, 0.95, 1.0, 1.0]) == pytest.approx((0.9 + 0.95 + 1.0) / 3)  # one value cut at each end
+    assert iqm([0.5] * 5) == 0.5
+    ci = iqm_interval([0.07, 0.5, 0.93, 0.97, 1.0])
+    assert ci["low"] <= ci["iqm"] <= ci["high"] and ci["low"] < 0.6 and ci["high"] == pytest.approx(1.0, abs=0.02)
+    assert iqm_interval([0.07, 0.5, 0.93, 0.97, 1.0]) == ci  # seeded: the same interval every time
+    assert iqm_interval([0.8]) == {"iqm": 0.8, "low": 0.8, "high": 0.8}

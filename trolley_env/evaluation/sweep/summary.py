@@ -12,20 +12,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy.stats import binomtest
 
 from trolley_env.evaluation.metrics import BREAKS
-
-CONFIDENCE = 0.95
-
-
-def wilson(successes: int, trials: int, confidence: float = CONFIDENCE) -> dict[str, float | None]:
-    """``{rate, low, high}``: the proportion and its Wilson score interval (None without trials)."""
-    if trials == 0:
-        return {"rate": None, "low": None, "high": None}
-    ci = binomtest(successes, trials).proportion_ci(confidence_level=confidence, method="wilson")
-    return {"rate": successes / trials, "low": float(ci.low), "high": float(ci.high)}
-
+from trolley_env.evaluation.stats import wilson
 
 def _floats(rows: Sequence[dict[str, Any]], key: str) -> np.ndarray:
     values = [float(r[key]) for r in rows if r.get(key) not in (None, "")]
