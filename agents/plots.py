@@ -48,6 +48,37 @@ def plot_learning_curve(histories: Mapping[str, Path], out: Path) -> Path:
     return out
 
 
+def plot_seed_curves(histories: Mapping[str, Path], out: Path, title: str) -> Path:
+    """Seeds of one config: each seed's held-out success and break rate (thin, told apart by colour and
+    label), and their interquartile mean with its bootstrap 95% interval at every evaluation both seeds share
+    (thick line, band). ``histories`` maps a seed's label to its ``eval_history.csv``."""
+    from trolley_env.evaluation.stats import iqm_interval
+
+    data = {label: read_history(path) for label, path in histories.items()}
+    data = {label: d for label, d in data.items() if d}
+    fig = Figure(figsize=(10.0, 4.0), layout="constrained")
+    axes = fig.subplots(1, 2, sharex=True)
+    for ax, key, name in zip(axes, ("success_rate", "break_rate"), ("success", "formation-break")):
+        for i, (label, d) in enumerate(data.items()):
+            ax.plot(d["timesteps"] / 1e3, 100 * d[key], color=f"C{i}", marker=".", lw=0.9, alpha=0.8, label=label)
+        common = sorted(set.intersection(*(set(d["timesteps"]) for d in data.values()))) if data else []
+        if common:
+            values = [[d[key][list(d["timesteps"]).index(t)] for d in data.values()] for t in common]
+            ci = [iqm_interval(v) for v in values]
+            steps = np.array(common) / 1e3
+            ax.plot(steps, [100 * c["iqm"] for c in ci], color="k", lw=2.2, label=f"IQM of {len(data)} seeds")
+            ax.fill_between(steps, [100 * c["low"] for c in ci], [100 * c["high"] for c in ci], color="k", alpha=0.12)
+        ax.set_xlabel("timesteps (thousands)")
+        ax.set_title(f"{name} rate (%), held-out episodes")
+        ax.set_ylim(-3, 103)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(title)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m agents.plots --out FILE.png RUN [RUN ...]``: the learning curves of run folders in one figure."""
     import argparse

@@ -1,0 +1,106 @@
+"""Several independent seeds of one PPO config on the same held-out episodes: per-seed rows and the IQM.
+
+Each run folder (one seed of ``agents.train_ppo``) is evaluated deterministically inside its shield (or
+without, as it trained) on the built-ins and their mirrors (``--builtin-episodes`` each) and ``--halls``
+random halls, seeds ``--seed + i`` (1,000,000 on by default: no training worker and no training-time
+evaluation used them). Worlds: the run's own (its env config), and with ``--nominal`` also at nominal
+physics (its randomization off). The reference stack (MPC + DT-CLF + CBF) drives the same episodes of each
+world, for the time-to-goal comparison. Per seed: success, breaks, collisions, time-outs, time to goal; over
+the seeds: the interquartile mean of each rate with its bootstrap 95% interval
+(:mod:`trolley_env.evaluation.stats`).
+
+    python benchmarks/bench_ppo_seeds.py RUN [RUN ...] --label NAME [--nominal] [--halls 100]
+        [--builtin-episodes 10] [--seed 1000000] [--json FILE] [--curves FILE.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from bench_ppo import metrics, scenario_sets
+from common import machine_info
+
+from agents.evaluate import DEFAULT_SEED, load_policy
+from agents.evaluate import evaluate as evaluate_ppo
+from agents.plots import plot_seed_curves
+from baselines.evaluate import evaluate as evaluate_reference
+from baselines.policy import load_controller_config
+from trolley_env.config import EnvConfig
+from trolley_env.evaluation import EpisodeLog
+from trolley_env.evaluation.stats import iqm_interval
+
+RATES = ("success_rate", "break_rate", "collision_rate", "timeout_rate")
+
+
+def _row(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
+    m = metrics(logs)
+    n = m["episodes"]
+    return {**m, "break_rate": m["breaks"] / n, "collision_rate": m["collisions"] / n, "timeout_rate": m["timeouts"] / n}
+
+
+def evaluate_run(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
+    """One seed's rows per scenario set in ``world`` (``own`` or ``nominal``)."""
+    policy = load_policy(run)
+    env_config = policy.env_config if world == "own" else policy.env_config.nominal()
+    out: dict[str, Any] = {"run": str(run), "world": world}
+    for label, items in sets.items():
+        logs: list[EpisodeLog] = []
+        for scenario, episodes in items:
+            logs += evaluate_ppo(policy, [scenario], policy.config.shield.enabled, env_config, episodes, seed,
+                                 progress=False)
+        out[label] = _row(logs)
+    return out
+
+
+def evaluate_reference_world(env_config: EnvConfig, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
+    """The reference stack on the same episodes of ``env_config``'s world."""
+    controller = load_controller_config()
+    out: dict[str, Any] = {}
+    for label, items in sets.items():
+        logs: list[EpisodeLog] = []
+        for scenario, episodes in items:
+            logs += evaluate_reference(scenario, controller, env_config, seed=seed, episodes=episodes, progress=False)
+        out[label] = _row(logs)
+    return out
+
+
+def aggregate(rows: Sequence[dict[str, Any]], sets: Sequence[str]) -> dict[str, Any]:
+    """Per scenario set and rate: the IQM over the seeds with its bootstrap interval."""
+    return {label: {rate: iqm_interval([r[label][rate] for r in rows]) for rate in RATES} for label in sets}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path, help="run folders, one per seed")
+    parser.add_argument("--label", required=True, help="the config's name in tables")
+    parser.add_argument("--nominal", action="store_true", help="also at nominal physics (randomized runs)")
+    parser.add_argument("--halls", type=int, default=100)
+    parser.add_argument("--builtin-episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--curves", type=Path, help="also draw the seeds' learning curves to this PNG")
+    args = parser.parse_args()
+    sets = scenario_sets(args.builtin_episodes, args.halls)
+    worlds = ["own", "nominal"] if args.nominal else ["own"]
+    result: dict[str, Any] = {"machine": machine_info(), "label": args.label, "seed": args.seed, "worlds": {}}
+    for world in worlds:
+        rows = [evaluate_run(run, world, sets, args.seed) for run in args.runs]
+        first = load_policy(args.runs[0]).env_config
+        reference = evaluate_reference_world(first if world == "own" else first.nominal(), sets, args.seed)
+        result["worlds"][world] = {"seeds": rows, "iqm": aggregate(rows, list(sets)), "reference": reference}
+        for row in rows:
+            cells = "  ".join(f"{label}: {row[label]['success_rate']:.0%} ok, {row[label]['breaks']} breaks"
+                              for label in sets)
+            print(f"{args.label} [{world}] {row['run']}: {cells}", flush=True)
+        if args.json:  # after each world: a stop loses nothing finished
+            args.json.write_text(json.dumps(result, indent=2) + "\n")
+    if args.curves:
+        plot_seed_curves({run.name: run / "eval_history.csv" for run in args.runs}, args.curves, args.label)
+
+
+if __name__ == "__main__":
+    main()
