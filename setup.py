@@ -17,6 +17,7 @@ setup(
     packages=[
         "trolley_env",
         "trolley_env.planning",
+        "trolley_env.safety",
         "trolley_env.backends",
         "trolley_env.real",
         "trolley_env.evaluation",

@@ -1,4 +1,4 @@
-"""Solve times of the safety filter (trolley_env/safety.py) and its small solvers (trolley_env/qp.py).
+"""Solve times of the safety filter (trolley_env/safety/) and its small solvers (trolley_env/safety/qp.py).
 
 For each CBF mode, runs :func:`trolley_env.safety.certify` on two workloads and prints the median and
 99th-percentile time per stage (ms), as the report measures them, plus how often each stage acted:
@@ -22,8 +22,8 @@ from collections.abc import Callable
 import numpy as np
 
 from trolley_env import model
-from trolley_env.qp import project_onto_polytope
 from trolley_env.safety import SafetyConfig, certify, decentralized_split
+from trolley_env.safety.qp import project_onto_polytope
 
 L_REF = model.reference_distance(5)
 

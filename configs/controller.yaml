@@ -34,7 +34,7 @@ safety:
   split_fallback: centralized     # a robot's share infeasible but the constraints not: centralized QP that step
   enable_clf: true                # --no-clf
   enable_cbf: true                # --no-cbf
-  # CBF variant (trolley_env/safety.py, module docstring): paper, or robust (--robust-cbf): the same rows
+  # CBF variant (trolley_env/safety/, module docstring): paper, or robust (--robust-cbf): the same rows
   # on the state predicted actuator_tau_s + dead_time_s + dt / 2 ahead with the commands still in the pipeline.
   cbf: paper
   clf: paper                      # DT-CLF variant: paper, or robust (the condition at the same predicted state)

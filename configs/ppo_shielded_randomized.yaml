@@ -8,7 +8,7 @@ env_config: configs/randomized.yaml   # the imperfect world of issue 8: physics,
 shield:
   enabled: true
   penalty: 0.5                 # reward -= 0.5 * correction^2 (normalised units): lean on the shield less
-  # the robust CBF and DT-CLF (trolley_env/safety.py): both conditions on the state predicted over the
+  # the robust CBF and DT-CLF (trolley_env/safety/): both conditions on the state predicted over the
   # actuators' lag and the dead time; dead_time_s 0.07 = the mean dead time (0.04) + pose latency (0.03) of
   # configs/randomized.yaml. With the paper's DT-CLF the same training broke 1 of 100 held-out halls.
   config: {cbf: robust, clf: robust, dead_time_s: 0.07}

@@ -22,7 +22,7 @@ split_fallback: centralized
 enable_clf: true
 enable_cbf: true
 tolerance: 1.0e-9
-# CBF variant (trolley_env/safety.py): paper (the filter above on the measured state) or robust (the same
+# CBF variant (trolley_env/safety/): paper (the filter above on the measured state) or robust (the same
 # rows on the state predicted over the actuators' lag and the link's dead time; --robust-cbf).
 cbf: paper
 clf: paper                        # DT-CLF variant: paper or robust (the condition at the same predicted state)

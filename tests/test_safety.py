@@ -1,4 +1,4 @@
-"""Tests of the safety filter (trolley_env/safety.py) and its small exact solvers (trolley_env/qp.py).
+"""Tests of the safety filter (trolley_env/safety/) and its small exact solvers (trolley_env/safety/qp.py).
 
 The constraint checks are independent of the filter's own arithmetic: the DT-CLF through
 ``model.step`` + ``model.distance_error_sq``, the CBF through a finite difference of ``model.barrier`` along
@@ -19,9 +19,9 @@ from scipy.optimize import linprog
 
 from trolley_env import model
 from trolley_env.config import ConfigError, EnvConfig
-from trolley_env.qp import project_onto_polytope
-from trolley_env.qp_band import Quadratic2, project_onto_quadratic_band
 from trolley_env.safety import SafetyConfig, certify, clf_quadratic, decentralized_split
+from trolley_env.safety.qp import project_onto_polytope
+from trolley_env.safety.qp_band import Quadratic2, project_onto_quadratic_band
 
 L_REF = model.reference_distance(5)
 MODES = ("decentralized", "centralized")

@@ -5,14 +5,16 @@ Both solvers find the point closest to a target ``t`` in a diagonal metric,
 
 * :func:`project_onto_polytope`: ``n <= 4`` variables and at most two linear constraints
   ``a_i . x <= b_i`` (the CBF-QPs of paper eqs. 27 and 33);
-* :func:`trolley_env.qp_band.project_onto_quadratic_band`: two variables and a band ``lo <= q(x) <= hi`` of a convex quadratic
-  ``q`` (the DT-CLF of eq. 14, whose feasible set is the region between two conics: not convex, not a QP).
+* :func:`trolley_env.safety.qp_band.project_onto_quadratic_band`: two variables and a band
+  ``lo <= q(x) <= hi`` of a convex quadratic ``q`` (the DT-CLF of eq. 14, whose feasible set is the region
+  between two conics: not convex, not a QP).
 
 Both are exact up to rounding (finite active-set / candidate enumerations; the only iterations, Newton
 steps on monotone convex functions, run to machine precision; see each docstring), take about 2-30 us
-(``benchmarks/bench_safety.py``), never raise on infeasible data, and report infeasibility: they then return the point that
-violates the constraints least (a uniform slack on the linear constraints, the band widened to the nearest
-reachable value of ``q``) and say by how much. ``tests/test_safety.py`` checks them against OSQP and SciPy.
+(``benchmarks/bench_safety.py``), never raise on infeasible data, and report infeasibility: they then
+return the point that violates the constraints least (a uniform slack on the linear constraints, the band
+widened to the nearest reachable value of ``q``) and say by how much. ``tests/test_safety.py`` checks them
+against OSQP and SciPy.
 """
 
 from __future__ import annotations
@@ -167,30 +169,11 @@ def _project_onto_two_hyperplanes(
     """Projection onto ``box ∩ {a_0 . x = b_0, a_1 . x = b_1}``, or None if empty (or degenerate).
 
     ``x = clip(t - (lam_0 a_0 + lam_1 a_1) / w)``; for a fixed clipping pattern the two equations are a 2x2
-    linear system in ``lam``. Iterate pattern -> lam -> pattern until it repeats (then the point is exact),
-    else try all ``3^n`` patterns.
+    linear system in ``lam`` (:func:`_two_plane_multipliers`). Iterate pattern -> lam -> pattern until it
+    repeats (then the point is exact), else try all ``3^n`` patterns.
     """
-    (a0, a1), (b0, b1) = rows, rhs
+    a0, a1 = rows
     n = len(t)
-
-    def multipliers(pattern: Sequence[int]) -> tuple[float, float] | None:
-        k00 = k01 = k11 = 0.0
-        r0, r1 = -b0, -b1
-        for j in range(n):
-            if pattern[j] == 0:
-                iw = 1.0 / w[j]
-                k00 += a0[j] * a0[j] * iw
-                k01 += a0[j] * a1[j] * iw
-                k11 += a1[j] * a1[j] * iw
-                xj = t[j]
-            else:
-                xj = lo[j] if pattern[j] < 0 else hi[j]
-            r0 += a0[j] * xj
-            r1 += a1[j] * xj
-        det = k00 * k11 - k01 * k01
-        if det <= 1e-12 * k00 * k11 or det <= 0.0:
-            return None
-        return (k11 * r0 - k01 * r1) / det, (k00 * r1 - k01 * r0) / det
 
     def unclipped(lam: tuple[float, float]) -> list[float]:
         return [t[j] - (lam[0] * a0[j] + lam[1] * a1[j]) / w[j] for j in range(n)]
@@ -203,7 +186,7 @@ def _project_onto_two_hyperplanes(
 
     pattern = pattern_of(t)
     for _ in range(2 * n + 2):
-        lam = multipliers(pattern)
+        lam = _two_plane_multipliers(pattern, t, w, rows, rhs, lo, hi)
         if lam is None:
             break
         z = unclipped(lam)
@@ -212,7 +195,7 @@ def _project_onto_two_hyperplanes(
             return point(z)
         pattern = new
     for pattern in itertools.product((-1, 0, 1), repeat=n):
-        lam = multipliers(pattern)
+        lam = _two_plane_multipliers(pattern, t, w, rows, rhs, lo, hi)
         if lam is None:
             continue
         z = unclipped(lam)
@@ -224,6 +207,37 @@ def _project_onto_two_hyperplanes(
         ):
             return point(z)
     return None
+
+
+def _two_plane_multipliers(
+    pattern: Sequence[int],
+    t: Sequence[float],
+    w: Sequence[float],
+    rows: Sequence[Sequence[float]],
+    rhs: Sequence[float],
+    lo: Sequence[float],
+    hi: Sequence[float],
+) -> tuple[float, float] | None:
+    """The multipliers ``lam`` of both rows for a fixed clipping ``pattern`` (-1: at ``lo``, 1: at ``hi``, 0:
+    free), from the 2x2 system ``K lam = r``; None when ``K`` is (near) singular."""
+    (a0, a1), (b0, b1) = rows, rhs
+    k00 = k01 = k11 = 0.0
+    r0, r1 = -b0, -b1
+    for j in range(len(t)):
+        if pattern[j] == 0:
+            iw = 1.0 / w[j]
+            k00 += a0[j] * a0[j] * iw
+            k01 += a0[j] * a1[j] * iw
+            k11 += a1[j] * a1[j] * iw
+            xj = t[j]
+        else:
+            xj = lo[j] if pattern[j] < 0 else hi[j]
+        r0 += a0[j] * xj
+        r1 += a1[j] * xj
+    det = k00 * k11 - k01 * k01
+    if det <= 1e-12 * k00 * k11 or det <= 0.0:
+        return None
+    return (k11 * r0 - k01 * r1) / det, (k00 * r1 - k01 * r0) / det
 
 
 def _least_violation(
@@ -263,7 +277,3 @@ def _least_violation(
                         best, best_point = value, tuple(x)
     return best, best_point
 
-
-# ----------------------------------------------------------------------------------------------------------
-# Two variables, a band of a convex quadratic
-# ----------------------------------------------------------------------------------------------------------

@@ -2,7 +2,7 @@
 
 ``min_x sum_j w_j (x_j - t_j)^2`` over two variables in a box, subject to ``lo <= q(x) <= hi``: the
 feasible set of the DT-CLF of paper eq. 14 is the region between two conics, not convex and not a QP.
-See :mod:`trolley_env.qp` for the shared result type and the polytope (CBF-QP) solver.
+See :mod:`trolley_env.safety.qp` for the shared result type and the polytope (CBF-QP) solver.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trolley_env.qp import Projection, clip
+from trolley_env.safety.qp import Projection, clip
 
 
 @dataclass(frozen=True)
@@ -90,21 +90,27 @@ def project_onto_quadratic_band(
     if in_box and lo - tol <= value <= hi + tol:
         return Projection((t0, t1), True, (False, False), 0.0)
     scale = (math.sqrt(weights[0]), math.sqrt(weights[1]))
-
-    def finish(x: Sequence[float], feasible: bool = True, relaxation: float = 0.0) -> Projection:
-        x = (clip(x[0], lower[0], upper[0]), clip(x[1], lower[1], upper[1]))
-        v = q(*x)
-        return Projection(x, feasible, (v <= lo + tol, v >= hi - tol), relaxation)
-
-    def in_box_tol(x: Sequence[float]) -> bool:
-        return lower[0] - tol <= x[0] <= upper[0] + tol and lower[1] - tol <= x[1] <= upper[1] + tol
-
     violated = hi if value > hi else lo if value < lo else None
     if violated is not None:
         nearest = _ConicFrame(q, (t0, t1), scale, violated).nearest()
-        if nearest is not None and in_box_tol(nearest) and abs(q(*nearest) - violated) <= tol:
-            return finish(nearest)
+        if nearest is not None and _in_box(nearest, lower, upper, tol) and abs(q(*nearest) - violated) <= tol:
+            return _finish(q, nearest, (lo, hi), lower, upper, tol)
+    return _nearest_on_boundary(q, (t0, t1), weights, scale, (lo, hi), lower, upper, tol)
 
+
+def _nearest_on_boundary(
+    q: Quadratic2,
+    target: tuple[float, float],
+    weights: Sequence[float],
+    scale: tuple[float, float],
+    band: tuple[float, float],
+    lower: Sequence[float],
+    upper: Sequence[float],
+    tol: float,
+) -> Projection:
+    """Step 2 of :func:`project_onto_quadratic_band`: the nearest feasible candidate on the set's boundary
+    (box edges, stationary points on both level sets), the band first widened to ``q``'s range if it misses it."""
+    (t0, t1), (lo, hi) = target, band
     (qmin, argmin), (qmax, argmax) = _quadratic_range(q, lower, upper)
     feasible, relaxation = True, 0.0
     if hi < qmin - tol:
@@ -124,10 +130,31 @@ def project_onto_quadratic_band(
         v = q(clip(x[0], lower[0], upper[0]), clip(x[1], lower[1], upper[1]))
         return max(lo - v, v - hi)
 
-    admissible = [p for p in candidates if in_box_tol(p) and violation(p) <= tol]
+    admissible = [p for p in candidates if _in_box(p, lower, upper, tol) and violation(p) <= tol]
     if not admissible:  # only through rounding on a degenerate set: the candidate nearest the band
         admissible = [min(candidates, key=violation)]
-    return finish(min(admissible, key=cost), feasible, relaxation)
+    return _finish(q, min(admissible, key=cost), (lo, hi), lower, upper, tol, feasible, relaxation)
+
+
+def _in_box(x: Sequence[float], lower: Sequence[float], upper: Sequence[float], tol: float) -> bool:
+    """``x`` lies in the box, up to ``tol``."""
+    return lower[0] - tol <= x[0] <= upper[0] + tol and lower[1] - tol <= x[1] <= upper[1] + tol
+
+
+def _finish(
+    q: Quadratic2,
+    x: Sequence[float],
+    band: tuple[float, float],
+    lower: Sequence[float],
+    upper: Sequence[float],
+    tol: float,
+    feasible: bool = True,
+    relaxation: float = 0.0,
+) -> Projection:
+    """The result at ``x`` clipped into the box, with the band's ends that bind there."""
+    x = (clip(x[0], lower[0], upper[0]), clip(x[1], lower[1], upper[1]))
+    v = q(*x)
+    return Projection(x, feasible, (v <= band[0] + tol, v >= band[1] - tol), relaxation)
 
 
 def _quadratic_range(
@@ -214,6 +241,29 @@ def _poly_mul(p: Sequence[float], r: Sequence[float]) -> list[float]:
     return out
 
 
+def _real_roots(poly: list[float]) -> list[float]:
+    """The real roots of ``sum_i poly[i] nu^i`` (degree <= 4): trailing coefficients below ``1e-15`` of the
+    largest dropped, then the companion matrix's eigenvalues with a negligible imaginary part."""
+    poly = list(poly)
+    largest = max(abs(v) for v in poly)
+    while len(poly) > 1 and abs(poly[-1]) <= 1e-15 * largest:
+        poly.pop()
+    roots: list[float] = []
+    if len(poly) == 2:
+        roots.append(-poly[0] / poly[1])
+    elif len(poly) > 2:
+        degree = len(poly) - 1
+        companion = np.zeros((degree, degree))
+        companion[0, :] = [-v / poly[-1] for v in reversed(poly[:-1])]
+        companion[np.arange(1, degree), np.arange(degree - 1)] = 1.0
+        if np.isfinite(companion).all():  # else a leading coefficient at the edge of underflow
+            for root in np.linalg.eigvals(companion).tolist():
+                root = complex(root)
+                if abs(root.imag) <= 1e-6 * (1.0 + abs(root.real)):
+                    roots.append(root.real)
+    return roots
+
+
 class _ConicFrame:
     """The level set ``{q(x) = level}`` seen from ``target`` in the metric ``|S (x - t)|``, ``S = diag(scale)``.
 
@@ -226,7 +276,9 @@ class _ConicFrame:
 
     __slots__ = ("c1", "c2", "delta", "e1", "e2", "l1", "rho", "s0", "s1", "t0", "t1")
 
-    def __init__(self, q: Quadratic2, target: tuple[float, float], scale: tuple[float, float], level: float):
+    def __init__(
+        self, q: Quadratic2, target: tuple[float, float], scale: tuple[float, float], level: float
+    ) -> None:
         (t0, t1), (s0, s1) = target, scale
         self.t0, self.t1, self.s0, self.s1 = t0, t1, s0, s1
         h00, h01, h11 = q.q00 / (s0 * s0), q.q01 / (s0 * s1), q.q11 / (s1 * s1)
@@ -314,22 +366,7 @@ class _ConicFrame:
         ):
             for i, v in enumerate(term):
                 poly[i] -= coef * v
-        largest = max(abs(v) for v in poly)
-        while len(poly) > 1 and abs(poly[-1]) <= 1e-15 * largest:
-            poly.pop()
-        roots: list[float] = []
-        if len(poly) == 2:
-            roots.append(-poly[0] / poly[1])
-        elif len(poly) > 2:
-            degree = len(poly) - 1
-            companion = np.zeros((degree, degree))
-            companion[0, :] = [-v / poly[-1] for v in reversed(poly[:-1])]
-            companion[np.arange(1, degree), np.arange(degree - 1)] = 1.0
-            if np.isfinite(companion).all():  # else a leading coefficient at the edge of underflow
-                for root in np.linalg.eigvals(companion).tolist():
-                    root = complex(root)
-                    if abs(root.imag) <= 1e-6 * (1.0 + abs(root.real)):
-                        roots.append(root.real)
+        roots = _real_roots(poly)
         points = []
         for nu in roots:
             f, df = self.secular(nu) if 1.0 + nu != 0.0 and 1.0 + rho * nu != 0.0 else (0.0, 0.0)
