@@ -1,113 +1,387 @@
-"""Benchmark ``TrolleyQueue-v0`` as an RL user sees it: env steps/s, resets/s, memory.
+"""Benchmark ``TrolleyQueue-v0`` as an RL user sees it, the working tree against a baseline revision.
 
-For each scenario it runs full episodes under random actions (smoothed so the system moves) with
-the default config and reports env steps/s, the physics steps per env step, the raw
-``stepSimulation`` rate of the same PyBullet world (so env + backend overhead shows as a ratio),
-reset times (fixed scenarios reuse their plan and world; ``random`` plans a new hall each reset)
-and the process's RSS. Targets (issue 2): >= 500 env steps/s, < 300 MB RSS.
+Two persistent worker processes, one per implementation (``--baseline REV``, default 8664a5b, extracted
+under /tmp; the working tree /work/main), each importing only its own tree (checked, see
+``common.tree_check``). The driver runs paired units: for round ``k`` and scenario ``s`` it sends the
+same unit to both workers, in alternating order (old-new, new-old, ...): the same episodes (reset seeds)
+under the same open-loop actions (smoothed random commands drawn from the episode seed, never from the
+state, so they cannot depend on float differences between the versions), each episode stopped at its end.
+Per unit each worker times:
+
+* ``env.step`` over the episodes (env steps/s; resets timed apart);
+* bare ``stepSimulation`` of the same world right after a reset (its physics rate against the env's:
+  ``bare/env`` = bare physics steps/s over env steps/s x substeps, target <= 2);
+* the same episodes through ``SafetyShield`` (default config): ``SafetyShield.step`` against the env step
+  inside it, and ``certify`` alone (so the wrapper's own cost is the rest).
+
+Only paired ratios count (the VM's speed swings from one second to the next): per scenario the ratio
+new/old of each round's pair, its median and a bootstrap 95% interval over rounds (target >= 2x); the
+same ratio per CPU second of the worker is shown next to it (less sensitive to other jobs on the host).
+``--json`` writes ``rows`` (the new tree alone, in the schema of ``results/env.json``), ``paired`` (the
+tables) and ``units`` (every unit's raw timings), with the machine, the date and both trees.
 
 Usage::
 
-    python benchmarks/bench_env.py [--scenarios straight right_angle u_turn random]
-                                   [--steps 3000] [--json FILE]
+    python benchmarks/bench_env.py [--baseline REV] [--new WORKTREE|REV] [--scenarios ...]
+                                   [--rounds 12] [--episodes 1] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import sys
 import time
-from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
 
-import gymnasium as gym
 import numpy as np
-import psutil
-from common import machine_info
+from common import Clock, Worker, bootstrap_median, fmt_ci, revision_tree, rss_mb, run_stamp, serve
 
-import trolley_env  # noqa: F401  (registers the env)
-
-
-@dataclass
-class Row:
-    """One scenario's measurements."""
-
-    scenario: str
-    env_steps_per_s: float
-    physics_steps_per_env_step: int
-    raw_physics_steps_per_s: float
-    overhead_ratio: float
-    reset_ms_median: float
-    reset_ms_max: float
-    episodes: int
-    rss_mb: float
+SCENARIOS = ["straight", "right_angle", "u_turn", "straight_mirror", "right_angle_mirror", "u_turn_mirror", "random"]
+DEFAULT_BASELINE = "8664a5b"
 
 
-def raw_physics_rate(env: gym.Env, steps: int = 3000) -> float:  # type: ignore[type-arg]
-    """stepSimulation calls per second on the env's current world, no Python forces."""
-    client = env.unwrapped.backend.client  # the backend's BulletClient
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        client.stepSimulation()
-    return steps / (time.perf_counter() - t0)
+# --- worker side: runs inside one tree's process ------------------------------------------------------------
 
 
-def bench_scenario(name: str, steps: int, seed: int) -> Row:
-    env = gym.make("TrolleyQueue-v0", scenario=name)
+def open_loop_actions(seed: int, steps: int) -> np.ndarray:
+    """``(steps, 4)`` float32 actions: smoothed random commands with a forward bias, from ``seed`` alone."""
     rng = np.random.default_rng(seed)
-    reset_ms: list[float] = []
-    step_time, done, episodes = 0.0, 0, 0
-    while done < steps:
+    noise = rng.uniform(-1, 1, (steps, 4))
+    action, out = np.array([0.6, 0.0, 0.6, 0.0]), np.empty((steps, 4), dtype=np.float32)
+    for i in range(steps):
+        action = np.clip(0.9 * action + 0.1 * noise[i] + [0.05, 0, 0.05, 0], -1, 1)
+        out[i] = action
+    return out
+
+
+class EnvWorker:
+    """One tree's envs (one per scenario, built on first use) and the unit it times."""
+
+    def __init__(self) -> None:
+        self.envs: dict[str, tuple[Any, Any, Clock, Clock]] = {}
+
+    def env(self, scenario: str) -> tuple[Any, Any, Clock, Clock]:
+        """``(env, shield, inner_clock, certify_clock)``: the shield wraps the same env, the clocks time
+        the env step inside the shield and the shield's ``certify``."""
+        if scenario not in self.envs:
+            import gymnasium as gym
+
+            import trolley_env  # noqa: F401  (registers the env)
+            from trolley_env.wrappers import SafetyShield
+
+            env = gym.make("TrolleyQueue-v0", scenario=scenario)
+            inner, certify = Clock(), Clock()
+            timed_env = gym.Wrapper(env)
+            timed_env.step = inner.wrap(env.step)  # type: ignore[method-assign]
+            shield = SafetyShield(timed_env)
+            shield.certify = certify.wrap(shield.certify)  # type: ignore[method-assign]
+            self.envs[scenario] = (env, shield, inner, certify)
+        return self.envs[scenario]
+
+    def handle(self, msg: dict[str, Any]) -> dict[str, Any]:
+        """``{"cmd": "unit", "scenario", "seeds", "max_steps", "bare_steps"}``: the unit's timings."""
+        env, shield, inner, certify = self.env(msg["scenario"])
+        plain = run_episodes(env, msg["seeds"], msg["max_steps"])
+        bare_s, bare_cpu_s, substeps = bare_physics(env, msg["seeds"][0], msg["bare_steps"])
+        inner.seconds = certify.seconds = 0.0
+        shielded = run_episodes(shield, msg["seeds"], msg["max_steps"])
+        return {
+            **plain,
+            "substeps": substeps,
+            "bare_steps": msg["bare_steps"],
+            "bare_s": bare_s,
+            "bare_cpu_s": bare_cpu_s,
+            "shield_steps": shielded["steps"],
+            "shield_s": shielded["step_s"],
+            "shield_inner_s": inner.seconds,
+            "certify_s": certify.seconds,
+            "shield_episode_steps": shielded["episode_steps"],
+            "rss_mb": rss_mb(),
+        }
+
+
+def run_episodes(env: Any, seeds: list[int], max_steps: int) -> dict[str, Any]:
+    """Time ``env.step`` (and ``reset`` apart) over one episode per seed, each until its end or ``max_steps``."""
+    step_s, cpu_s, reset_s, lengths, digest = 0.0, 0.0, [], [], hashlib.sha256()
+    for seed in seeds:
+        actions = open_loop_actions(seed, max_steps)
         t0 = time.perf_counter()
-        env.reset(seed=seed + episodes)
-        reset_ms.append(1e3 * (time.perf_counter() - t0))
-        episodes += 1
-        action = np.array([0.6, 0.0, 0.6, 0.0])
-        while done < steps:
-            action = np.clip(0.9 * action + 0.1 * rng.uniform(-1, 1, 4) + [0.05, 0, 0.05, 0], -1, 1)
-            t0 = time.perf_counter()
-            _, _, terminated, truncated, _ = env.step(action.astype(np.float32))
-            step_time += time.perf_counter() - t0
-            done += 1
+        env.reset(seed=seed)
+        reset_s.append(time.perf_counter() - t0)
+        n = 0
+        for action in actions:
+            t0, c0 = time.perf_counter(), time.process_time()
+            _, _, terminated, truncated, _ = env.step(action)
+            step_s += time.perf_counter() - t0
+            cpu_s += time.process_time() - c0
+            n += 1
             if terminated or truncated:
                 break
-    cfg = env.unwrapped.config
-    raw = raw_physics_rate(env)
-    env_rate = done / step_time
-    row = Row(
-        scenario=name,
-        env_steps_per_s=env_rate,
-        physics_steps_per_env_step=cfg.substeps,
-        raw_physics_steps_per_s=raw,
-        overhead_ratio=raw / (env_rate * cfg.substeps),
-        reset_ms_median=float(np.median(reset_ms)),
-        reset_ms_max=float(np.max(reset_ms)),
-        episodes=episodes,
-        rss_mb=psutil.Process().memory_info().rss / 2**20,
+        lengths.append(n)
+        digest.update(actions[:n].tobytes())
+    return {
+        "steps": sum(lengths),
+        "step_s": step_s,
+        "step_cpu_s": cpu_s,
+        "reset_s": reset_s,
+        "episode_steps": lengths,
+        "actions": digest.hexdigest()[:16],
+    }
+
+
+def bare_physics(env: Any, seed: int, steps: int) -> tuple[float, float, int]:
+    """Wall and CPU seconds for ``steps`` bare ``stepSimulation`` calls on the env's world right after
+    ``reset(seed)``, and the env's physics steps per env step."""
+    env.reset(seed=seed)
+    client = env.unwrapped.backend.client
+    step = client.stepSimulation
+    t0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        step()
+    return time.perf_counter() - t0, time.process_time() - c0, int(env.unwrapped.config.substeps)
+
+
+def worker_main(root: str) -> None:
+    worker = EnvWorker()
+    serve(root, worker.handle, lambda: {"role": "bench_env"})
+
+
+# --- driver side ---------------------------------------------------------------------------------------------
+
+
+def unit_stats(old: dict[str, Any], new: dict[str, Any]) -> dict[str, float]:
+    """The paired quantities of one unit (rates in steps/s, costs in microseconds per step)."""
+    out: dict[str, float] = {}
+    for tag, r in (("old", old), ("new", new)):
+        rate = r["steps"] / r["step_s"]
+        out[f"{tag}_steps_per_s"] = rate
+        out[f"{tag}_bare_over_env"] = (r["bare_steps"] / r["bare_s"]) / (rate * r["substeps"])
+        out[f"{tag}_cpu_steps_per_s"] = r["steps"] / r["step_cpu_s"]
+        out[f"{tag}_bare_over_env_cpu"] = (r["bare_steps"] / r["bare_cpu_s"]) / (
+            out[f"{tag}_cpu_steps_per_s"] * r["substeps"]
+        )
+        out[f"{tag}_shield_over_env"] = r["shield_s"] / r["shield_inner_s"]
+        out[f"{tag}_shield_us"] = 1e6 * (r["shield_s"] - r["shield_inner_s"]) / r["shield_steps"]
+        out[f"{tag}_certify_us"] = 1e6 * r["certify_s"] / r["shield_steps"]
+        out[f"{tag}_shield_steps_per_s"] = r["shield_steps"] / r["shield_s"]
+        out[f"{tag}_reset_ms"] = 1e3 * float(np.median(r["reset_s"]))
+    out["ratio"] = out["new_steps_per_s"] / out["old_steps_per_s"]
+    out["ratio_cpu"] = out["new_cpu_steps_per_s"] / out["old_cpu_steps_per_s"]
+    out["shield_ratio"] = out["new_shield_steps_per_s"] / out["old_shield_steps_per_s"]
+    same = all(old[k] == new[k] for k in ("episode_steps", "actions", "shield_episode_steps"))
+    out["same_episodes"] = float(same)
+    return out
+
+
+def run_rounds(workers: dict[str, Worker], args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Warm-up, then ``args.rounds`` rounds of one paired unit per scenario, alternating the order."""
+    units: list[dict[str, Any]] = []
+    for k in range(-args.warmup, args.rounds):
+        for si, scenario in enumerate(args.scenarios):
+            seeds = [args.seed + 1000 * max(k, 0) + j for j in range(args.episodes)]
+            msg = {
+                "cmd": "unit",
+                "scenario": scenario,
+                "seeds": seeds,
+                "max_steps": args.max_steps,
+                "bare_steps": args.bare_steps,
+            }
+            order = ["old", "new"] if (k + si) % 2 == 0 else ["new", "old"]
+            replies = {tag: workers[tag].request(**msg) for tag in order}
+            if k >= 0:
+                units.append(
+                    {
+                        "round": k,
+                        "scenario": scenario,
+                        "first": order[0],
+                        **replies,
+                        **unit_stats(replies["old"], replies["new"]),
+                    }
+                )
+        if k >= 0:
+            done = [u for u in units if u["round"] == k]
+            print(f"round {k + 1}/{args.rounds}: new/old {np.median([u['ratio'] for u in done]):.2f}", file=sys.stderr)
+    return units
+
+
+def pooled(units: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One ``all`` unit per round: total steps over total step time of every scenario, per tree."""
+    rows = []
+    for k in sorted({u["round"] for u in units}):
+        done = [u for u in units if u["round"] == k]
+        row: dict[str, Any] = {"round": k, "scenario": "all"}
+        for tag in ("old", "new"):
+            row[f"{tag}_steps_per_s"] = sum(u[tag]["steps"] for u in done) / sum(u[tag]["step_s"] for u in done)
+            row[f"{tag}_cpu_steps_per_s"] = sum(u[tag]["steps"] for u in done) / sum(u[tag]["step_cpu_s"] for u in done)
+        row["ratio"] = row["new_steps_per_s"] / row["old_steps_per_s"]
+        row["ratio_cpu"] = row["new_cpu_steps_per_s"] / row["old_cpu_steps_per_s"]
+        rows.append(row)
+    return rows
+
+
+def summarize(units: list[dict[str, Any]], scenarios: list[str]) -> list[dict[str, Any]]:
+    """Per scenario (and ``all``): medians over rounds, each paired ratio as ``[median, low, high]``."""
+    keys = (
+        "ratio",
+        "ratio_cpu",
+        "shield_ratio",
+        *(f"{t}_{k}" for t in ("old", "new") for k in ("bare_over_env", "bare_over_env_cpu", "shield_over_env")),
     )
-    env.close()
-    return row
+    rows = []
+    for scenario in [*scenarios, "all"]:
+        mine = [u for u in (pooled(units) if scenario == "all" else units) if u["scenario"] == scenario]
+        row: dict[str, Any] = {"scenario": scenario, "rounds": len(mine)}
+        for key in mine[0]:
+            if key.startswith(("old_", "new_")) and isinstance(mine[0][key], float):
+                row[key] = float(np.median([u[key] for u in mine]))
+        for key in keys:
+            if key in mine[0]:
+                row[key] = list(bootstrap_median([u[key] for u in mine]))
+        if scenario != "all":
+            row["same_episodes_share"] = float(np.mean([u["same_episodes"] for u in mine]))
+        rows.append(row)
+    return rows
 
 
-def main(argv: list[str] | None = None) -> list[Row]:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenarios", nargs="+", default=["straight", "right_angle", "u_turn", "random"])
-    parser.add_argument("--steps", type=int, default=3000, help="env steps per scenario")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
-    args = parser.parse_args(argv)
-    rows = [bench_scenario(name, args.steps, args.seed) for name in args.scenarios]
-    header = f"{'scenario':<12} {'env steps/s':>11} {'phys/step':>9} {'raw phys/s':>10} {'raw/ours':>8} {'reset ms med':>12} {'max':>7} {'eps':>5} {'RSS MB':>7}"
-    print(header)
+def single_rows(units: list[dict[str, Any]], scenarios: list[str], tag: str = "new") -> list[dict[str, Any]]:
+    """One tree's rows in the schema of ``env.json`` (``docs/gen_results.py``'s ``env_table``), pooled over rounds."""
+    rows = []
+    for scenario in scenarios:
+        mine = [u[tag] for u in units if u["scenario"] == scenario]
+        steps, step_s = sum(r["steps"] for r in mine), sum(r["step_s"] for r in mine)
+        substeps, resets = mine[0]["substeps"], [1e3 * t for r in mine for t in r["reset_s"]]
+        raw = sum(r["bare_steps"] for r in mine) / sum(r["bare_s"] for r in mine)
+        rows.append(
+            {
+                "scenario": scenario,
+                "env_steps_per_s": steps / step_s,
+                "physics_steps_per_env_step": substeps,
+                "raw_physics_steps_per_s": raw,
+                "overhead_ratio": raw / (steps / step_s * substeps),
+                "reset_ms_median": float(np.median(resets)),
+                "reset_ms_max": float(np.max(resets)),
+                "episodes": len(resets),
+                "rss_mb": max(r["rss_mb"] for r in mine),
+            }
+        )
+    return rows
+
+
+def print_tables(rows: list[dict[str, Any]], trees: dict[str, dict[str, Any]], stamp: dict[str, Any]) -> None:
+    """The machine, the date, the two trees, then the env table and the shield table."""
+    m = stamp["machine"]
+    print(f"{stamp['date']}  {m['cpu']}, {m['cores']} CPUs, Python {m['python']}, {m['platform']}")
+    for tag in ("old", "new"):
+        t = trees[tag]
+        extra = f" + {t['modified_files']} modified files" if t["modified_files"] else ""
+        changed = "" if t["digest_at_end"] == t["digest"] else f", edited during the run: {t['digest_at_end']}"
+        print(f"  {tag}: {t['rev']} = {t['commit'][:10]}{extra} (sources {t['digest']}{changed}), {t['root']}")
+        print(f"       worker RSS {t['rss_mb']:.0f} MB (one env per scenario)")
+    print_env_table(rows)
+    print_shield_table(rows[:-1])
+    differing = [r["scenario"] for r in rows[:-1] if r["same_episodes_share"] < 1]
+    if differing:
+        print(f"\nnote: episode lengths differ between the trees on {', '.join(differing)} (rates still compare)")
+
+
+def print_env_table(rows: list[dict[str, Any]]) -> None:
+    """Env steps/s per tree, the paired ratio new/old (wall and CPU time), bare physics over the env's."""
+    print(
+        "\nenv.step steps/s (medians over paired rounds); new/old: median [bootstrap 95% CI] of the paired ratios;"
+        "\nbare/env: bare stepSimulation rate over the env's physics rate (env steps/s x substeps), same world"
+    )
+    head = (
+        f"{'scenario':<19}{'old st/s':>9}{'new st/s':>9}  {'new/old wall':<20}{'new/old CPU':<20}"
+        f"{'bare/env old':>12}  {'bare/env new':<20}{'reset ms o/n':>12}"
+    )
+    print(head + "\n" + "-" * len(head))
+    for r in rows:
+        line = f"{r['scenario']:<19}{r['old_steps_per_s']:>9.0f}{r['new_steps_per_s']:>9.0f}  "
+        line += f"{fmt_ci(r['ratio']):<20}{fmt_ci(r['ratio_cpu']):<20}"
+        if r["scenario"] != "all":
+            line += f"{r['old_bare_over_env'][0]:>12.2f}  {fmt_ci(r['new_bare_over_env']):<20}"
+            line += f"{r['old_reset_ms']:>6.1f}/{r['new_reset_ms']:<5.1f}"
+        print(line)
+
+
+def print_shield_table(rows: list[dict[str, Any]]) -> None:
+    """The shield's own cost per step (certify and the rest), shield.step over the env step inside it."""
+    print(
+        "\nSafetyShield.step on the same episodes: us = its own cost per step (step minus the env step inside),"
+        "\ncertify = the filter alone; shield/env = SafetyShield.step time over the env step time inside it"
+    )
+    head = (
+        f"{'scenario':<19}{'old us':>7}{'certify':>8}{'new us':>7}{'certify':>8}  "
+        f"{'shield/env old':<15}{'shield/env new':<20}{'shielded steps/s new/old':<24}"
+    )
+    print(head + "\n" + "-" * len(head))
     for r in rows:
         print(
-            f"{r.scenario:<12} {r.env_steps_per_s:>11.0f} {r.physics_steps_per_env_step:>9d} "
-            f"{r.raw_physics_steps_per_s:>10.0f} {r.overhead_ratio:>8.2f} {r.reset_ms_median:>12.2f} "
-            f"{r.reset_ms_max:>7.1f} {r.episodes:>5d} {r.rss_mb:>7.0f}"
+            f"{r['scenario']:<19}{r['old_shield_us']:>7.0f}{r['old_certify_us']:>8.0f}{r['new_shield_us']:>7.0f}"
+            f"{r['new_certify_us']:>8.0f}  {r['old_shield_over_env'][0]:<15.2f}{fmt_ci(r['new_shield_over_env']):<20}"
+            f"{fmt_ci(r['shield_ratio']):<24}"
         )
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--baseline", metavar="REV", default=DEFAULT_BASELINE, help="the old implementation (a git revision)"
+    )
+    parser.add_argument(
+        "--new", metavar="REV", default="WORKTREE", help="the new one: WORKTREE (default: this checkout) or a revision"
+    )
+    parser.add_argument("--scenarios", nargs="+", default=SCENARIOS)
+    parser.add_argument("--rounds", type=int, default=12, help="paired rounds (each: one unit per scenario)")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed rounds first")
+    parser.add_argument("--episodes", type=int, default=1, help="episodes per unit")
+    parser.add_argument("--max-steps", type=int, default=400, help="an episode stops at its end or here")
+    parser.add_argument("--bare-steps", type=int, default=2400, help="bare stepSimulation calls per unit")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", metavar="FILE", help="also write everything (per-unit data included) as JSON")
+    parser.add_argument("--worker", metavar="ROOT", help=argparse.SUPPRESS)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    args = parse_args(argv)
+    if args.worker:
+        worker_main(args.worker)
+        return {}
+    trees: dict[str, dict[str, Any]] = {}
+    workers: dict[str, Worker] = {}
+    try:
+        for tag, rev in (("old", args.baseline), ("new", args.new)):
+            root, trees[tag] = revision_tree(rev)
+            workers[tag] = Worker(f"bench_env-{tag}", __file__, root)
+            trees[tag].update(digest=workers[tag].hello["digest"], imports=workers[tag].hello["imports"])
+        units = run_rounds(workers, args)
+        for tag, worker in workers.items():  # every module loaded during the run came from the worker's tree
+            end = worker.request(cmd="check")
+            rss = max(u[tag]["rss_mb"] for u in units)
+            trees[tag].update(modules_checked_at_end=True, digest_at_end=end["digest"], rss_mb=rss)
+    finally:
+        for worker in workers.values():
+            worker.close()
+    rows = summarize(units, args.scenarios)
+    stamp = run_stamp()
+    print_tables(rows, trees, stamp)
+    settings = {k: v for k, v in vars(args).items() if k not in ("json", "worker")}
+    # "rows": the new tree alone in env.json's schema; "paired": the side-by-side summary; "units": raw data
+    result = {
+        **stamp,
+        "trees": trees,
+        "settings": settings,
+        "rows": single_rows(units, args.scenarios),
+        "paired": rows,
+        "units": units,
+    }
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"machine": machine_info(), "rows": [asdict(r) for r in rows]}, fh, indent=2)
-    return rows
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    return result
 
 
 if __name__ == "__main__":
