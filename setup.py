@@ -32,6 +32,7 @@ setup(
     package_data={"trolley_env.configs": ["*.yaml", "scenarios/*.yaml", "sweeps/*.yaml"], "agents": ["pretrained/*/*"]},
     install_requires=[
         "numpy>=1.24",
+        "numba>=0.60",
         "scipy>=1.10",
         "gymnasium>=1.0",
         "pybullet>=3.2.5",

@@ -180,6 +180,20 @@ def test_driving_into_an_obstacle_collides(backend: PyBulletBackend, obstacle: o
     assert any(hit)
     first = hit.index(True)
     assert 1.0 < trace[first].state[0] + 0.3 < 3.6  # the leader's back reached the obstacle's face
+    # The contact gate skips queries far from the obstacle, yet finds the same collisions at the same steps as
+    # a query at every physics step and as the reference backend (Python forces), with the same states.
+    every_step, reference = make(EnvConfig()), PyBulletBackend(EnvConfig(), compiled=False)
+    every_step.contact_slack = math.inf
+    try:
+        for other in (every_step, reference):
+            other.reset(scenario, start_state(scenario))
+            again = drive(other, [0.5, 0.0, 0.5, 0.0], 8.0)
+            assert [m.collision for m in again] == hit
+            np.testing.assert_array_equal([m.state for m in again], [m.state for m in trace])
+        assert backend.contact_queries < 0.5 * every_step.contact_queries
+    finally:
+        every_step.close()
+        reference.close()
 
 
 def test_starting_inside_an_obstacle_reports_collision(backend: PyBulletBackend) -> None:

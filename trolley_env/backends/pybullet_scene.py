@@ -157,25 +157,23 @@ def _static_box(client: Any, center: tuple[float, float], half: tuple[float, flo
     )
 
 
-def build_obstacles(client: Any, spec: MapSpec) -> list[int]:
-    """Static (mass 0) bodies for the map's obstacles and, with bounds, four walls outside them; their ids."""
-    ids = []
+#: Kinds of the rows of :func:`footprints`.
+BOX_SHAPE, CYLINDER_SHAPE = 0.0, 1.0
+
+
+def static_shapes(spec: MapSpec) -> list[tuple[float, float, float, float, float, float]]:
+    """``(kind, x, y, yaw, half_x, half_y)`` (m, rad) of the static bodies :func:`build_obstacles` makes, in order.
+
+    The map's obstacles (a cylinder has ``half_x = half_y =`` its radius), then with bounds four walls outside them.
+    """
+    shapes = []
     for obstacle in spec.obstacles:
         if isinstance(obstacle, BoxObstacle):
             half = (0.5 * obstacle.size[0], 0.5 * obstacle.size[1])
-            ids.append(_static_box(client, obstacle.center, half, obstacle.yaw))
-            continue
-        kwargs = {"radius": obstacle.radius, "height": OBSTACLE_HEIGHT}
-        ids.append(
-            client.createMultiBody(
-                baseMass=0.0,
-                baseCollisionShapeIndex=client.createCollisionShape(pybullet.GEOM_CYLINDER, **kwargs),
-                baseVisualShapeIndex=client.createVisualShape(
-                    pybullet.GEOM_CYLINDER, length=OBSTACLE_HEIGHT, radius=obstacle.radius, rgbaColor=OBSTACLE_COLOUR
-                ),
-                basePosition=[obstacle.center[0], obstacle.center[1], 0.5 * OBSTACLE_HEIGHT],
-            )
-        )
+            shapes.append((BOX_SHAPE, obstacle.center[0], obstacle.center[1], obstacle.yaw, half[0], half[1]))
+        else:
+            r = obstacle.radius
+            shapes.append((CYLINDER_SHAPE, obstacle.center[0], obstacle.center[1], 0.0, r, r))
     if spec.bounds is not None:
         x0, y0, x1, y1 = spec.bounds
         t = WALL_THICKNESS
@@ -186,7 +184,34 @@ def build_obstacles(client: Any, spec: MapSpec) -> list[int]:
             ((x0 - 0.5 * t, cy), (0.5 * t, hy)),
             ((x1 + 0.5 * t, cy), (0.5 * t, hy)),
         ):
-            ids.append(_static_box(client, center, half, 0.0))
+            shapes.append((BOX_SHAPE, center[0], center[1], 0.0, half[0], half[1]))
+    return shapes
+
+
+def footprints(spec: MapSpec) -> NDArray[np.float64]:
+    """The static bodies' planar shapes, ``(M, 7)`` rows ``[kind, x, y, cos yaw, sin yaw, half_x, half_y]``."""
+    rows = [(k, x, y, math.cos(yaw), math.sin(yaw), hx, hy) for k, x, y, yaw, hx, hy in static_shapes(spec)]
+    return np.array(rows, dtype=np.float64).reshape(-1, 7)
+
+
+def build_obstacles(client: Any, spec: MapSpec) -> list[int]:
+    """Static (mass 0) bodies for the map's obstacles and, with bounds, four walls outside them; their ids."""
+    ids = []
+    for kind, x, y, yaw, half_x, half_y in static_shapes(spec):
+        if kind == BOX_SHAPE:
+            ids.append(_static_box(client, (x, y), (half_x, half_y), yaw))
+            continue
+        kwargs = {"radius": half_x, "height": OBSTACLE_HEIGHT}
+        ids.append(
+            client.createMultiBody(
+                baseMass=0.0,
+                baseCollisionShapeIndex=client.createCollisionShape(pybullet.GEOM_CYLINDER, **kwargs),
+                baseVisualShapeIndex=client.createVisualShape(
+                    pybullet.GEOM_CYLINDER, length=OBSTACLE_HEIGHT, radius=half_x, rgbaColor=OBSTACLE_COLOUR
+                ),
+                basePosition=[x, y, 0.5 * OBSTACLE_HEIGHT],
+            )
+        )
     return ids
 
 
@@ -227,11 +252,10 @@ def plan_overlay(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """World points (m) of the planned path ``(K, 2)`` and of the goal circle, sampled densely enough
     (``samples_per_m``) to draw as connected lines at any window size the renderer uses."""
-    segments = []
-    for a, b in zip(path_xy[:-1], path_xy[1:]):
-        n = max(2, int(math.ceil(np.hypot(*(b - a)) * samples_per_m)))
-        segments.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
-    line = np.concatenate(segments) if segments else np.asarray(path_xy, dtype=float).reshape(-1, 2)
+    xy = np.asarray(path_xy, dtype=float).reshape(-1, 2)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])  # arc length (m)
+    at = np.linspace(0.0, s[-1], max(2, int(math.ceil(s[-1] * samples_per_m)) + 1))
+    line = np.column_stack([np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1])])
     angles = np.linspace(0.0, 2.0 * math.pi, max(24, int(2 * math.pi * radius * samples_per_m)))
     circle = np.column_stack([goal[0] + radius * np.cos(angles), goal[1] + radius * np.sin(angles)])
     return line, circle

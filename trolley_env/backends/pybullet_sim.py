@@ -11,9 +11,10 @@ The whole system is ONE planar multibody chain with a fixed dummy base (layout i
 
 PyBullet's Featherstone solver integrates the exact rigid-body dynamics of this chain (masses and
 yaw inertias of the boxes); gravity is zero in PyBullet and there is no floor contact. Every other
-force is computed in :mod:`trolley_env.backends.queue_dynamics` from the joint state and applied
-as generalized forces with one ``TORQUE_CONTROL`` call per physics step (the default velocity
-motors are released at build time):
+force is modelled in :mod:`trolley_env.backends.queue_dynamics` (the scalar reference), computed by its
+compiled twin :mod:`trolley_env.backends.compiled_forces` (the same results, bit for bit) from the joint
+state, and applied as generalized forces with one ``TORQUE_CONTROL`` call per physics step (the default
+velocity motors are released at build time):
 
 * robots: a box chassis (``robot.length x width``, ``robot.mass``) driven by two force-limited
   PI wheel-speed loops (``drive_force_max``, ``track_width``, ``speed_gain``,
@@ -33,8 +34,14 @@ With zero coupling displacement the robots stand exactly ``reference_distance(N)
 world poses and velocities read back from PyBullet, converted to the travel frame. Obstacles and the
 map's walls are static bodies; any contact point between the system and them sets ``collision``.
 
-A step costs three PyBullet calls per physics step (read joint states, write torques, step) plus
-one contact query per physics step until a contact is found; a world is rebuilt only when the map or the trolley count changes. Frames come
+What a control step costs (:mod:`trolley_env.backends.physics_loop`): per physics step three PyBullet
+calls (read joint states, write torques, step) and one compiled call (forces and contact gate): ~31 us of
+CPU time on the shared 2-core development machine (u_turn, 5 trolleys), of which PyBullet's own step of the
+moving system and its torque write take ~16 us (the scalar Python reference took ~51 us); a contact query
+only on physics steps where the system may be within ``CONTACT_SLACK`` (0.1 m) of a static body, until a
+contact is found; then one ``getLinkStates`` for the measurement. A world is rebuilt only when the map or the trolley count changes.
+``PyBulletBackend(config, compiled=False)`` runs the reference (Python forces, a contact query every
+physics step), for comparisons; both give the same results. Frames come
 from a near-orthographic top camera and TinyRenderer (~10 ms for 480 x 360): leader red, follower
 blue (yellow bar: chassis front), trolleys grey, obstacles dark, floor white, and the planned path (green)
 and the goal circle (magenta) drawn on the floor (:meth:`PyBulletBackend.show_plan`; debug lines in the GUI).
@@ -60,6 +67,8 @@ from numpy.typing import NDArray
 from trolley_env import model
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.base import BackendError, Measurement
+from trolley_env.backends.compiled_forces import CompiledQueueDynamics
+from trolley_env.backends.physics_loop import CONTACT_SLACK, run_compiled, run_reference, touching
 from trolley_env.backends.queue_dynamics import JOINT_YAW0, ChainGeometry, QueueDynamics
 from trolley_env.backends.quiet import BulletClient, pybullet, silenced
 from trolley_env.config import EnvConfig
@@ -69,18 +78,26 @@ from trolley_env.velocity import PoseVelocityEstimator
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
 
-
 def _display_available() -> bool:
     """False on Linux without an X display (PyBullet's GUI needs X11 there)."""
     return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY"))
 
 
-def _touching(contacts: tuple[tuple[Any, ...], ...]) -> bool:
-    """True if any of PyBullet's ``contacts`` (of the system, as body A) touches another body.
+def _command(value: Any) -> list[float]:
+    """:func:`model.finite_vector` of a 4-vector, as a list; a fast path for a finite float64 ``(4,)`` array.
 
-    A contact counts when its distance is <= 0; self-contacts cannot occur (self-collision is off).
+    Anything else goes through ``finite_vector``, which raises its ``ValueError``: the same inputs pass.
     """
-    return any(c[8] <= 0.0 and c[2] != c[1] for c in contacts)
+    if type(value) is np.ndarray and value.shape == (4,) and value.dtype == np.float64:
+        u: list[float] = value.tolist()
+        if all(map(math.isfinite, u)):
+            return u
+    return model.finite_vector(value, 4, "command").tolist()
+
+
+def _wrap(angle: float) -> float:
+    """:func:`model.wrap_angle` of one float, bit for bit (Python's ``%`` is numpy's remainder), without numpy."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _yaw(quaternion: tuple[float, float, float, float]) -> float:
@@ -98,16 +115,23 @@ class PyBulletBackend:
     Args:
         config: environment configuration (robot, trolley, coupling, physics, render, control rate).
         gui: open the PyBullet GUI instead of a headless (DIRECT) connection.
+        compiled: the compiled force model and the contact gate (default); False runs the reference, the
+            scalar Python :class:`QueueDynamics` with a contact query every physics step, for comparisons.
 
     With ``gui=True`` but no display (headless Linux, where PyBullet's GUI would exit the process)
     the backend logs a warning and simulates headless; :meth:`render` still returns None.
     """
 
-    def __init__(self, config: EnvConfig, gui: bool = False) -> None:
+    def __init__(self, config: EnvConfig, gui: bool = False, *, compiled: bool = True) -> None:
         self.config = config
         self.gui = gui
+        self.compiled = compiled
+        #: m, see :data:`CONTACT_SLACK`; ``math.inf`` queries contacts at every physics step
+        self.contact_slack = CONTACT_SLACK
+        self.contact_queries = 0  #: PyBullet contact queries made in steps, for tests and benchmarks
         self.can_place = True  #: reset teleports the robots to the start state
         self._client: Any = None  # set first, so __del__ works even if connecting fails
+        self._cid = -1  # the raw client id: pybullet's functions called with it skip BulletClient's partials
         #: True when the GUI window is really open (``gui`` requested and a display available).
         self.gui_open = gui and _display_available()
         if gui and not self.gui_open:
@@ -115,11 +139,13 @@ class PyBulletBackend:
             _LOG.warning("no display (DISPLAY is not set): the PyBullet GUI is off, simulating headless")
         with silenced(1):  # PyBullet prints "argv[0]=" on stdout at every connect
             self._client = BulletClient(pybullet.GUI if self.gui_open else pybullet.DIRECT)
+        self._cid = self._client._client
         self._world: tuple[MapSpec, int] | None = None
         self._body = -1
         self._geometry: ChainGeometry | None = None
         self._dynamics: QueueDynamics | None = None
         self._joints: list[int] = []
+        self._footprints = scene.footprints(MapSpec())  # the static bodies' shapes, for the contact gate
         self._time = 0.0
         self._last: Measurement | None = None
         self._plan: tuple[FloatArray, FloatArray] | None = None  # path and goal points drawn in frames
@@ -181,11 +207,15 @@ class PyBulletBackend:
             p.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
         self._body = scene.build_system(p, self.config, geometry)
         scene.build_obstacles(p, scenario.map)
+        self._footprints = scene.footprints(scenario.map)
         self._geometry = geometry
-        self._dynamics = QueueDynamics(self.config, geometry)
+        self._dynamics = self._model(self.config, geometry)
         self._joints = list(range(geometry.n_joints))
         self._world = (scenario.map, scenario.trolleys)
         self.world_builds += 1
+
+    def _model(self, config: EnvConfig, geometry: ChainGeometry) -> QueueDynamics:
+        return (CompiledQueueDynamics if self.compiled else QueueDynamics)(config, geometry)
 
     def set_physics(self, config: EnvConfig) -> None:
         """Use the physical parameters of ``config`` from the next :meth:`reset` on (``PhysicsConfigurable``).
@@ -208,7 +238,7 @@ class PyBulletBackend:
         self.config = config
         if self._world is not None and self._geometry is not None:
             scene.set_masses(self._require_client(), self._body, config, self._geometry)
-            self._dynamics = QueueDynamics(config, self._geometry)
+            self._dynamics = self._model(config, self._geometry)
 
     def reset(self, scenario: Scenario, start_state: FloatArray) -> Measurement:
         """Place the system at rest with the robots at travel-frame ``start_state`` (6,), straight queue.
@@ -229,7 +259,7 @@ class PyBulletBackend:
         self._dynamics.reset(q)
         self._time = 0.0
         p.performCollisionDetection()
-        self._last = self._measure(_touching(p.getContactPoints(bodyA=self._body)))
+        self._last = self._measure(touching(p.getContactPoints(bodyA=self._body)))
         if self._estimator is not None:
             self._last = dataclasses.replace(self._last, velocity=self._estimator.reset(self._last.state, 0.0))
         return self._last
@@ -243,23 +273,18 @@ class PyBulletBackend:
             BackendError: the backend is closed or was never reset.
         """
         p = self._require_client()
-        u = model.finite_vector(command, 4, "command")
+        u = _command(command)
         dynamics = self._dynamics
         if dynamics is None:
             raise BackendError("step() before reset()")
         dynamics.set_command(u)
-        body, joints = self._body, self._joints
-        get_states, set_torques, simulate = p.getJointStates, p.setJointMotorControlArray, p.stepSimulation
-        contacts, forces = p.getContactPoints, dynamics.generalized_forces
-        torque_mode = pybullet.TORQUE_CONTROL
-        collision = False
-        for _ in range(self.config.substeps):
-            states = get_states(body, joints)
-            tau = forces([s[0] for s in states], [s[1] for s in states])
-            set_torques(body, joints, torque_mode, forces=tau)
-            simulate()
-            if not collision:
-                collision = _touching(contacts(bodyA=body))
+        if isinstance(dynamics, CompiledQueueDynamics):
+            collision, queries = run_compiled(
+                self._cid, self._body, self.config.substeps, dynamics, self._footprints, self.contact_slack
+            )
+        else:
+            collision, queries = run_reference(p, self._body, self.config.substeps, dynamics)
+        self.contact_queries += queries
         self._time += self.config.dt
         self._last = self._measure(collision)
         if self._estimator is not None:
@@ -274,20 +299,20 @@ class PyBulletBackend:
             self._dynamics.set_command(np.zeros(4))
 
     def _measure(self, collision: bool) -> Measurement:
-        """The robots' travel-frame state and velocity read from PyBullet's link states."""
+        """The robots' travel-frame state and velocity read from PyBullet's link states.
+
+        :func:`model.chassis_to_travel` written out with :func:`_wrap`: the leader faces backward.
+        """
         assert self._geometry is not None
-        links = self._client.getLinkStates(
-            self._body, [JOINT_YAW0, self._geometry.hinge1], computeLinkVelocity=1, computeForwardKinematics=1
-        )
-        state, velocity = np.empty(6), np.empty(4)
-        for i, link in enumerate(links):
-            (x, y, _), orientation, (vx, vy, _), (_, _, rate) = link[4], link[5], link[6], link[7]
-            yaw = _yaw(orientation)
-            forward = vx * math.cos(yaw) + vy * math.sin(yaw)
-            theta, speed, rate = model.chassis_to_travel(yaw, forward, rate, faces_backward=(i == 0))
-            state[3 * i : 3 * i + 3] = (x, y, theta)
-            velocity[2 * i : 2 * i + 2] = (speed, rate)
-        return Measurement(state=state, velocity=velocity, time=self._time, collision=bool(collision))
+        leader, follower = pybullet.getLinkStates(self._body, [JOINT_YAW0, self._geometry.hinge1], 1, 1, self._cid)
+        (x0, y0, _), (vx, vy, _), (_, _, w0) = leader[4], leader[6], leader[7]
+        yaw = _yaw(leader[5])
+        th0, v0 = _wrap(yaw + math.pi), -(vx * math.cos(yaw) + vy * math.sin(yaw))
+        (x1, y1, _), (vx, vy, _), (_, _, w1) = follower[4], follower[6], follower[7]
+        yaw = _yaw(follower[5])
+        th1, v1 = _wrap(yaw), vx * math.cos(yaw) + vy * math.sin(yaw)
+        state, velocity = np.array([x0, y0, th0, x1, y1, th1]), np.array([v0, w0, v1, w1])
+        return Measurement(state, velocity, self._time, bool(collision))
 
     # ------------------------------------------------------------------ inspection
     def diagnostics(self) -> dict[str, FloatArray]:
@@ -299,14 +324,7 @@ class PyBulletBackend:
         """
         if self._dynamics is None:
             raise BackendError("diagnostics() before reset()")
-        drives, couplings = self._dynamics.drives, self._dynamics.couplings
-        return {
-            "coupling_tension": np.array(couplings.tension),
-            "coupling_slip": np.array(couplings.slip),
-            "lateral_speed": np.array([d.lateral_speed for d in drives]),
-            "lateral_force": np.array([d.lateral_force for d in drives]),
-            "wheel_forces": np.array([d.wheel_forces for d in drives]),
-        }
+        return self._dynamics.diagnostics()
 
     # ------------------------------------------------------------------ rendering
     def show_plan(self, path_xy: FloatArray, goal: tuple[float, float], goal_radius: float) -> None:

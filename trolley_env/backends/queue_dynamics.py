@@ -16,6 +16,11 @@ transpose ``tau = J(q)^T F``, written out in :func:`jacobian_transpose`. The cou
 on the ``d_k`` directly. PyBullet then applies ``tau`` with one
 ``TORQUE_CONTROL`` call per physics step; ``tests/test_backend_physics.py`` checks the Jacobian
 against ``pybullet.calculateJacobian``.
+
+This scalar Python model is the reference. The backend runs its compiled twin,
+:class:`~trolley_env.backends.compiled_forces.CompiledQueueDynamics` (the same operations in the same
+order, ~1 us a physics step instead of ~20 us), and ``tests/test_compiled_forces.py`` holds the two to
+the same forces, bit for bit, in every regime.
 """
 
 from __future__ import annotations
@@ -246,10 +251,27 @@ class QueueDynamics:
         _, v1, w1 = model.travel_to_chassis(0.0, float(u[2]), float(u[3]), faces_backward=False)
         self.command = (v0, w0, v1, w1)
 
+    def diagnostics(self) -> dict[str, FloatArray]:
+        """Internal forces of the last physics step (for tests and debugging).
+
+        Keys: ``coupling_tension`` (N - 1,) N, tension > 0; ``coupling_slip`` (N - 1,) m;
+        ``lateral_speed`` (2,) m/s sideways slip of each robot; ``lateral_force`` (2,) N;
+        ``wheel_forces`` (2, 2) N, (left, right) traction per robot, chassis frame.
+        """
+        drives, couplings = self.drives, self.couplings
+        return {
+            "coupling_tension": np.array(couplings.tension, dtype=float),
+            "coupling_slip": np.array(couplings.slip, dtype=float),
+            "lateral_speed": np.array([d.lateral_speed for d in drives]),
+            "lateral_force": np.array([d.lateral_force for d in drives]),
+            "wheel_forces": np.array([d.wheel_forces for d in drives]),
+        }
+
     def generalized_forces(self, q: Sequence[float], qd: Sequence[float]) -> list[float]:
         """Generalized forces ``tau = J^T F + coupling`` (N or N m), length N + 4, at state ``q, qd``.
 
-        Scalar Python on purpose: this runs every physics step, for a handful of bodies.
+        Scalar Python, the reference: :class:`~trolley_env.backends.compiled_forces.CompiledQueueDynamics`
+        computes the same operations in the same order, compiled, and the tests compare the two.
         """
         geo = self.geometry
         n = geo.n_trolleys

@@ -1,0 +1,449 @@
+"""The compiled force model and the contact gate give the reference's results, on any CPU, silently.
+
+* Forces: :class:`CompiledQueueDynamics` against the scalar :class:`QueueDynamics` on thousands of random
+  states in every regime (a line trace of the reference proves each branch ran), bit for bit (the brief's
+  bar is 1e-9 relative; the kernel repeats the reference's operations in order, so they are equal).
+* Episodes: the compiled backend against ``PyBulletBackend(compiled=False)`` (the Python forces and a contact
+  query every physics step, as before) on the built-ins and their mirrors, with fixed command sequences and
+  with the reference controller: measured tolerance 0, every state, metric and collision is the same.
+* The contact gate: its distance bound never exceeds PyBullet's own closest-point distance, and the same
+  collisions are found at the same step as with a query every physics step.
+* CPUs: no fused multiply-adds or fast-math flags in the compiled code, and a ``NUMBA_CPU_NAME=generic``
+  compile gives the host compile's forces bit for bit; a fresh process with an empty cache prints nothing.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import math
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pybullet
+import pytest
+
+import trolley_env  # noqa: F401  (registers the envs)
+from trolley_env import model
+from trolley_env.backends import compiled_forces as cf
+from trolley_env.backends import pybullet_scene as scene
+from trolley_env.backends import queue_dynamics
+from trolley_env.backends.physics_loop import CONTACT_SLACK
+from trolley_env.backends.pybullet_sim import PyBulletBackend
+from trolley_env.backends.queue_dynamics import ChainGeometry, QueueDynamics
+from trolley_env.backends.quiet import BulletClient, silenced
+from trolley_env.config import EnvConfig
+from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario, load_scenario
+
+TESTS = Path(__file__).resolve().parent
+BUILTINS = ["straight", "right_angle", "u_turn", "straight_mirror", "right_angle_mirror", "u_turn_mirror"]
+OBSTACLE_MAPS = [
+    MapSpec(obstacles=(BoxObstacle((3.2, 0.0), (0.6, 2.0), 0.3),)),
+    MapSpec(obstacles=(CylinderObstacle((3.2, 0.3), 0.3),)),
+    MapSpec(bounds=(-3.0, -2.0, 3.5, 2.0)),
+]
+
+
+def bits(values: Any) -> np.ndarray:
+    return np.asarray(values, dtype=np.float64).view(np.int64)
+
+
+# ------------------------------------------------------------------------------------------- forces
+def random_state(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Joint coordinates and rates of N trolleys, over every regime of the force model.
+
+    Rates of 1e-4 keep every trolley below ``rolling_speed_eps`` (the rolling resistance fades); 0.05 to 2
+    m/s and sideways rates drive the wheel loops into saturation and the tyres into sliding; coupling
+    displacements of 2 mm to 3 cm cover the free play (5 mm), the spring and the fastener's slipping.
+    """
+    rate, play = rng.choice([1e-4, 0.05, 0.5, 2.0]), rng.choice([0.002, 0.01, 0.03])
+    q = np.concatenate([rng.uniform(-10.0, 10.0, 2), rng.uniform(-math.pi, math.pi, 1), rng.uniform(-1.2, 1.2, 1),
+                        rng.normal(size=n - 1) * play, rng.uniform(-1.2, 1.2, 1)])
+    qd = rng.normal(size=n + 4) * rate
+    return q, qd
+
+
+def run_both(n: int, trials: int, substeps: int, seed: int) -> int:
+    """Step the reference and the compiled model through the same random states; assert equal; count states."""
+    config = EnvConfig()
+    geometry = ChainGeometry.build(n, config.trolley.length)
+    reference = QueueDynamics(config, geometry)
+    compiled = cf.CompiledQueueDynamics(config, geometry)
+    rng = np.random.default_rng(seed)
+    count = 0
+    for _ in range(trials):
+        q0 = geometry.joint_positions(model.state_from_pose(rng.uniform(-3, 3, 3), model.reference_distance(n)))
+        q0[4 : 4 + geometry.n_couplings] += rng.normal(size=geometry.n_couplings) * 0.01
+        reference.reset(q0)
+        compiled.reset(q0)
+        u = rng.uniform(-1.0, 1.0, 4) * [0.6, 1.0, 0.6, 1.0]
+        reference.set_command(u)
+        compiled.set_command(u)
+        for _ in range(substeps):  # the internal state (integrals, bristles, slips) evolves
+            q, qd = random_state(rng, n)
+            expected = np.array(reference.generalized_forces(q.tolist(), qd.tolist()))
+            got = np.array(compiled.generalized_forces(q, qd))
+            np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12)  # the brief's bar
+            np.testing.assert_array_equal(bits(got), bits(expected))  # and what the kernel promises
+            for key, value in reference.diagnostics().items():
+                np.testing.assert_array_equal(compiled.diagnostics()[key], value, err_msg=key)
+            count += 1
+    return count
+
+
+#: A line of each regime's branch in queue_dynamics.py, and the regime it proves ran.
+REGIME_LINES = {
+    "f_long = math.copysign(self.force_max, f_long)": "drive force saturation",
+    "self.integral[i] = integral": "wheel loop integrating",
+    "scale = self.grip / total": "tyre sliding",
+    "f_lat += side\n": "tyre sticking",
+    "tension = self.stiffness * (elastic - self.half_play)": "spring, stretched",
+    "tension = self.stiffness * (elastic + self.half_play)": "spring, compressed",
+    "tension = 0.0": "free play",
+    "self.slip[j] = slip + (tension - self.holding) / self.stiffness": "fastener slipping",
+    "back = min(slip, (-self.holding - tension) / self.stiffness)": "fastener re-nesting",
+}
+
+
+def regime_line_numbers() -> dict[int, str]:
+    source = inspect.getsource(queue_dynamics)
+    numbers = {}
+    for text, regime in REGIME_LINES.items():
+        offset = source.index(text)
+        numbers[source.count("\n", 0, offset) + 1] = regime
+    return numbers
+
+
+def test_forces_equal_the_reference_in_every_regime() -> None:
+    lines = regime_line_numbers()
+    seen: set[int] = set()
+    path = queue_dynamics.__file__
+
+    def tracer(frame: Any, event: str, arg: Any) -> Any:
+        if frame.f_code.co_filename != path:
+            return None
+        if event == "line" and frame.f_lineno in lines:
+            seen.add(frame.f_lineno)
+        return tracer
+
+    sys.settrace(tracer)
+    try:
+        states = sum(run_both(n, 60, 12, seed=n) for n in (1, 2, 3, 5, 8))
+    finally:
+        sys.settrace(None)
+    assert states >= 3000
+    missing = sorted(lines[k] for k in set(lines) - seen)
+    assert not missing, f"regimes never exercised: {missing}"
+
+
+def neumaier_sum(values: list[float]) -> float:
+    """CPython 3.12+'s builtin ``sum()`` of floats (checked against 3.12.1 and 3.13.0, bit for bit)."""
+    total, compensation = 0 + values[0], 0.0
+    for x in values[1:]:
+        t = total + x
+        compensation += (total - t) + x if abs(total) >= abs(x) else (x - t) + total
+        total = t
+    return total + compensation if compensation and math.isfinite(compensation) else total
+
+
+def plain_sum(values: list[float]) -> float:
+    total = 0 + values[0]
+    for x in values[1:]:
+        total += x
+    return total
+
+
+@pytest.mark.parametrize("compensated", [False, True], ids=["python<=3.11", "python>=3.12"])
+def test_forces_follow_the_interpreters_sum(monkeypatch: pytest.MonkeyPatch, compensated: bool) -> None:
+    """Both of CPython's sum() algorithms: the kernel's flag picks the one the reference's builtin sum uses."""
+    monkeypatch.setattr(queue_dynamics, "sum", neumaier_sum if compensated else plain_sum, raising=False)
+    original = cf.pack_params
+
+    def packed(dynamics: QueueDynamics, config: EnvConfig) -> np.ndarray:
+        params = original(dynamics, config)
+        params[cf.P_COMPENSATED_SUM] = float(compensated)
+        return params
+
+    monkeypatch.setattr(cf, "pack_params", packed)
+    assert run_both(8, 20, 12, seed=11) == 240
+
+
+def test_py_hypot_is_cpythons_math_hypot() -> None:
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=200_000) * 10.0 ** rng.uniform(-6, 4, 200_000)
+    b = rng.normal(size=200_000) * 10.0 ** rng.uniform(-6, 4, 200_000)
+    a[:100], b[50:150] = 0.0, -0.0
+    special = [(math.inf, math.nan), (math.nan, 1.0), (-math.inf, 2.0), (0.0, -0.0), (1e300, 1e300), (3.0, 4.0)]
+    pairs = list(zip(a.tolist(), b.tolist())) + special
+    got = np.array([cf.py_hypot(x, y) for x, y in pairs])
+    expected = np.array([math.hypot(x, y) for x, y in pairs])
+    np.testing.assert_array_equal(bits(got[~np.isnan(expected)]), bits(expected[~np.isnan(expected)]))
+    assert np.array_equal(np.isnan(got), np.isnan(expected))
+
+
+# --------------------------------------------------------------------------------------- contact gate
+def test_footprints_are_the_bodies_pybullet_built() -> None:
+    spec = MapSpec(bounds=(-4.0, -2.0, 4.5, 4.7), obstacles=OBSTACLE_MAPS[0].obstacles + OBSTACLE_MAPS[1].obstacles)
+    with silenced(1):
+        client = BulletClient(pybullet.DIRECT)
+    try:
+        bodies = scene.build_obstacles(client, spec)
+        rows = scene.footprints(spec)
+        assert len(rows) == len(bodies) == 2 + 4
+        for body, row in zip(bodies, rows):
+            (_, _, kind, dims, *_), = client.getCollisionShapeData(body, -1)
+            position, orientation = client.getBasePositionAndOrientation(body)
+            yaw = pybullet.getEulerFromQuaternion(orientation)[2]
+            np.testing.assert_allclose(position[:2], row[1:3], atol=1e-12)
+            np.testing.assert_allclose([math.cos(yaw), math.sin(yaw)], row[3:5], atol=1e-9)
+            if row[0] == scene.CYLINDER_SHAPE:
+                assert kind == pybullet.GEOM_CYLINDER and dims[1] == pytest.approx(row[5], abs=1e-12)
+            else:
+                assert kind == pybullet.GEOM_BOX
+                np.testing.assert_allclose(dims[:2], 2.0 * row[5:7], atol=1e-12)
+    finally:
+        client.disconnect()
+
+
+def test_clearance_never_exceeds_pybullets_distance() -> None:
+    """The gate's premise: its bound is <= the true distance, so a skipped query had nothing to find."""
+    backend = PyBulletBackend(EnvConfig())
+    rng = np.random.default_rng(5)
+    try:
+        for spec, n in [(load_scenario("u_turn").map, 5), (OBSTACLE_MAPS[0], 3), (OBSTACLE_MAPS[1], 8)]:
+            scenario = Scenario("probe", n, (0.0, 0.0, 0.0), (9.0, 0.0, 0.0), map=spec)
+            backend.reset(scenario, model.state_from_pose(scenario.start, model.reference_distance(n)))
+            p, body, dynamics = backend.client, backend.body, backend._dynamics  # white box
+            obstacles = list(range(body + 1, p.getNumBodies()))
+            closer = 0
+            for _ in range(400):
+                q, _ = random_state(rng, n)
+                q[:2] = rng.uniform(-3.0, 4.0, 2)
+                p.resetJointStatesMultiDof(body, list(range(n + 4)), [[v] for v in q], [[0.0]] * (n + 4))
+                true = min(
+                    min((c[8] for c in p.getClosestPoints(body, other, 20.0)), default=math.inf) for other in obstacles
+                )
+                bound = cf.clearance(q, dynamics.params, backend._footprints, -math.inf)
+                # apart: bound <= distance; overlapping: bound <= 0. Bullet's distances are its GJK's: 0.1 mm slack
+                assert bound <= max(true, 0.0) + 1e-4, (bound, true)
+                closer += true < CONTACT_SLACK
+            assert closer > 10  # the probe reached the obstacles
+    finally:
+        backend.close()
+
+
+def drive_trace(backend: PyBulletBackend, scenario: Scenario, commands: np.ndarray, phi: tuple[float, float]) -> list:
+    m = backend.reset(scenario, model.state_from_pose(scenario.start, model.reference_distance(scenario.trolleys), phi))
+    trace = [(m.state, m.velocity, m.collision, backend.diagnostics())]
+    for u in commands:
+        m = backend.step(u)
+        trace.append((m.state, m.velocity, m.collision, backend.diagnostics()))
+    return trace
+
+
+def assert_same_traces(a: list, b: list) -> None:
+    assert len(a) == len(b)
+    for k, ((sa, va, ca, da), (sb, vb, cb, db)) in enumerate(zip(a, b)):
+        assert ca == cb, f"collision differs at step {k}"
+        np.testing.assert_array_equal(bits(sa), bits(sb), err_msg=f"state at step {k}")
+        np.testing.assert_array_equal(bits(va), bits(vb), err_msg=f"velocity at step {k}")
+        for key in da:
+            np.testing.assert_array_equal(da[key], db[key], err_msg=f"{key} at step {k}")
+
+
+@pytest.fixture(scope="module")
+def backends() -> Iterator[dict[str, PyBulletBackend]]:
+    made = {"reference": PyBulletBackend(EnvConfig(), compiled=False), "gated": PyBulletBackend(EnvConfig()),
+            "every_step": PyBulletBackend(EnvConfig())}
+    made["every_step"].contact_slack = math.inf
+    yield made
+    for backend in made.values():
+        backend.close()
+
+
+def random_commands(rng: np.random.Generator, steps: int, ahead: bool = False) -> np.ndarray:
+    """A noisy command sequence (m/s, rad/s); ``ahead``: mostly forward, toward what lies ahead."""
+    low, high = ([0.3, -0.3, 0.3, -0.3], [0.6, 0.3, 0.6, 0.3]) if ahead else ([-0.3, -1.0, -0.3, -1.0], [0.6, 1.0] * 2)
+    base = rng.uniform(low, high)
+    noise = rng.normal(size=(steps, 4)) * [0.1, 0.3, 0.1, 0.3]
+    return np.clip(base + noise, [-0.6, -1.0, -0.6, -1.0], [0.6, 1.0, 0.6, 1.0])
+
+
+@pytest.mark.parametrize("where", BUILTINS + ["box", "cylinder", "walls"])
+def test_fixed_commands_give_the_reference_episode(backends: dict[str, PyBulletBackend], where: str) -> None:
+    """Every state, velocity, internal force and collision flag, at every step, bit for bit."""
+    if where in BUILTINS:
+        scenario = load_scenario(where)
+    else:
+        spec = OBSTACLE_MAPS[["box", "cylinder", "walls"].index(where)]
+        scenario = Scenario(where, 5, (0.0, 0.0, 0.0), (9.0, 0.0, 0.0), map=spec)
+    rng = np.random.default_rng(sum(map(ord, where)))
+    collided = 0
+    for _ in range(3):
+        commands, phi = random_commands(rng, 120, where not in BUILTINS), tuple(rng.uniform(-0.3, 0.3, 2))
+        before = backends["gated"].contact_queries, backends["reference"].contact_queries
+        reference = drive_trace(backends["reference"], scenario, commands, phi)
+        gated = drive_trace(backends["gated"], scenario, commands, phi)
+        queries = backends["gated"].contact_queries - before[0], backends["reference"].contact_queries - before[1]
+        assert_same_traces(reference, gated)
+        assert_same_traces(gated, drive_trace(backends["every_step"], scenario, commands, phi))
+        collided += any(step[2] for step in gated)
+        assert queries[0] <= queries[1]
+    if where in ("box", "cylinder", "walls"):
+        assert collided, "these commands drive into the obstacle"
+
+
+def test_open_floor_needs_no_contact_query(backends: dict[str, PyBulletBackend]) -> None:
+    scenario = Scenario("open", 5, (0.0, 0.0, 0.0), (9.0, 0.0, 0.0))
+    before = backends["gated"].contact_queries
+    drive_trace(backends["gated"], scenario, np.tile([0.5, 0.3, 0.5, 0.3], (30, 1)), (0.0, 0.0))
+    assert backends["gated"].contact_queries == before
+
+
+def env_episode(compiled: bool, scenario: str, action: list[float], steps: int) -> tuple[str | None, int]:
+    factory = lambda config, render_mode: PyBulletBackend(config, compiled=compiled)  # noqa: E731
+    env = gym.make("TrolleyQueue-v0", scenario=scenario, backend=factory)
+    env.reset(seed=0)
+    try:
+        for k in range(1, steps + 1):
+            _, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
+            if terminated or truncated:
+                return info.get("termination"), k
+        return None, steps
+    finally:
+        env.close()
+
+
+def test_env_collision_tests_collide_at_the_same_step() -> None:
+    """tests/test_env.py's reversing-into-the-wall, and driving into the walls ahead, on both backends."""
+    for scenario, action in [("straight", [-1.0, 0.0, -1.0, 0.0]), ("u_turn", [1.0, 0.1, 1.0, 0.1]),
+                             ("right_angle_mirror", [1.0, 0.0, 1.0, 0.0])]:
+        reference = env_episode(False, scenario, action, 300)
+        assert reference[0] == "collision", (scenario, reference)
+        assert env_episode(True, scenario, action, 300) == reference, scenario
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_reference_controller_episodes_are_the_same(name: str) -> None:
+    """The reference stack on both backends: same termination, steps, metrics, states and commands (exactly)."""
+    from baselines.policy import ReferencePolicy
+    from trolley_env.evaluation.episode import run_episode
+    from trolley_env.evaluation.metrics import episode_metrics
+
+    logs = []
+    for compiled in (False, True):
+        env = gym.make("TrolleyQueue-v0", scenario=name,
+                       backend=lambda config, render_mode, c=compiled: PyBulletBackend(config, compiled=c))
+        try:
+            logs.append(run_episode(env, ReferencePolicy.for_env(env), seed=0))
+        finally:
+            env.close()
+    reference, compiled_log = logs
+    assert reference.termination == "goal_reached"
+    assert episode_metrics(compiled_log) == episode_metrics(reference)
+    for field in ("states", "measured_states", "commands", "nominal", "rewards", "l_error", "phi"):
+        np.testing.assert_array_equal(getattr(compiled_log, field), getattr(reference, field), err_msg=field)
+
+
+# ---------------------------------------------------------------------------------------- fresh processes
+FRESH_PROCESS = """
+import json, sys, warnings
+import numpy as np
+import gymnasium as gym
+import trolley_env
+env = gym.make("TrolleyQueue-v0", scenario="u_turn")
+env.reset(seed=0)
+for _ in range(3):
+    env.step(np.full(4, 0.3, np.float32))
+env.close()
+sys.path.insert(0, sys.argv[2])
+from test_compiled_forces import kernel_outputs, code_report
+np.save(sys.argv[1] + ".npy", kernel_outputs())
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    json.dump(code_report(), open(sys.argv[1] + ".json", "w"))
+"""
+
+
+def kernel_outputs() -> np.ndarray:
+    """The kernels' results on seeded random states: forces (every N), then clearances on u_turn's map."""
+    out = []
+    config = EnvConfig()
+    rng = np.random.default_rng(2024)
+    for n in (1, 3, 5, 8):
+        dynamics = cf.CompiledQueueDynamics(config, ChainGeometry.build(n, config.trolley.length))
+        dynamics.reset(np.zeros(n + 4))
+        dynamics.set_command(np.array([0.5, -0.7, 0.4, 0.9]))
+        footprints = scene.footprints(load_scenario("u_turn").map)
+        for _ in range(300):
+            q, qd = random_state(rng, n)
+            joint = np.empty(2 * (n + 4))
+            joint[0::2], joint[1::2] = q, qd
+            near = cf.substep(joint, dynamics.params, dynamics.state, dynamics.tau, footprints, CONTACT_SLACK)
+            bound = cf.clearance(q, dynamics.params, footprints, -math.inf)
+            out.append(np.concatenate([dynamics.tau, dynamics.state, [near, bound]]))
+    return np.concatenate(out)
+
+
+def code_report() -> dict[str, int]:
+    """Counts in the host compile's assembly and LLVM IR of the per-step kernel (a fresh compile: numba
+    cannot inspect code it loaded from its cache)."""
+    import re
+
+    signature = cf.substep.signatures[0]
+    asm, ir = cf.substep.inspect_asm(signature), cf.substep.inspect_llvm(signature)
+    return {
+        "multiplies": len(re.findall(r"\bv?mulsd\b", asm)),
+        "fused": len(re.findall(r"\bv?f(?:n)?m(?:add|sub)\w*", asm)),
+        "fast_flags": len(re.findall(r"= f(?:add|sub|mul|div|neg) (?:fast|contract|reassoc|nnan|ninf|nsz|arcp|afn)\b",
+                                     ir)),
+        "fma_intrinsics": len(re.findall(r"llvm\.(?:fma|fmuladd)\.", ir)),
+    }
+
+
+@pytest.fixture(scope="module")
+def fresh_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
+    """Two fresh processes with empty compile caches, side by side: the host CPU and NUMBA_CPU_NAME=generic."""
+    root = tmp_path_factory.mktemp("fresh")
+    started = {}
+    for target in ("host", "generic"):
+        env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+        env["NUMBA_CACHE_DIR"] = str(root / f"cache_{target}")
+        if target == "generic":
+            env["NUMBA_CPU_NAME"] = "generic"
+        command = [sys.executable, "-c", FRESH_PROCESS, str(root / target), str(TESTS)]
+        started[target] = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    runs = {}
+    for target, process in started.items():
+        stdout, stderr = process.communicate(timeout=600)
+        assert process.returncode == 0, stderr.decode()[-3000:]
+        runs[target] = {"stdout": stdout, "values": np.load(root / f"{target}.npy"),
+                        "code": json.loads((root / f"{target}.json").read_text())}
+    return runs
+
+
+def test_fresh_process_without_a_cache_compiles_silently(fresh_runs: dict[str, dict[str, Any]]) -> None:
+    """make, reset, step, close in a process whose NUMBA_CACHE_DIR is empty: nothing on stdout."""
+    for target, run in fresh_runs.items():
+        assert run["stdout"] == b"", (target, run["stdout"][:500])
+
+
+def test_generic_cpu_compile_equals_the_host_compile_bit_for_bit(fresh_runs: dict[str, dict[str, Any]]) -> None:
+    host, generic = fresh_runs["host"]["values"], fresh_runs["generic"]["values"]
+    np.testing.assert_array_equal(bits(generic), bits(host))
+    np.testing.assert_array_equal(bits(kernel_outputs()), bits(host))  # and this process's (maybe cached) code
+
+
+def test_compiled_code_has_no_fused_multiply_adds_or_fast_math(fresh_runs: dict[str, dict[str, Any]]) -> None:
+    """No contraction or reassociation: what makes results depend on the CPU (the host here has FMA if
+    ``/proc/cpuinfo`` says so; the generic target has none, and gives the same bits anyway)."""
+    for target, run in fresh_runs.items():
+        code = run["code"]
+        assert code["multiplies"] > 50, (target, code)  # the inspection saw the kernel
+        assert code["fused"] == code["fast_flags"] == code["fma_intrinsics"] == 0, (target, code)
