@@ -361,7 +361,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             return "collision"
         if abs(snap.l_error) > term.distance_tolerance:
             return "distance_break"
-        if np.max(np.abs(snap.phi)) > math.radians(term.angle_limit_deg):
+        if max(abs(snap.phi[0]), abs(snap.phi[1])) > math.radians(term.angle_limit_deg):
             return "angle_break"
         goal = scenario.goal
         if math.hypot(snap.pose[0] - goal[0], snap.pose[1] - goal[1]) <= scenario.goal_radius:
@@ -372,13 +372,15 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         w, snap, term = self.config.reward, self._plant, self.config.termination
         assert snap is not None
         l_err = snap.l_error / term.distance_tolerance
-        phi = snap.phi / math.radians(term.angle_limit_deg)
+        phi0, phi1 = (float(p) / math.radians(term.angle_limit_deg) for p in snap.phi)
+        a = [float(v) * float(v) for v in action]  # x * x, as numpy squares (pow(x, 2) can differ in the last bit)
+        # np.mean written out: the same products and sums, in numpy's order, at a fraction of its cost
         return {
             "progress": w.progress * progress / (self.config.limits.v_max * self.config.dt),
             "tracking": -w.tracking * snap.errors.lateral**2,
             "heading": -w.heading * snap.errors.heading**2,
-            "formation": -w.formation * (l_err**2 + float(np.mean(phi**2))),
-            "effort": -w.effort * float(np.mean(action**2)),
+            "formation": -w.formation * (l_err**2 + (phi0 * phi0 + phi1 * phi1) / 2),
+            "effort": -w.effort * ((((a[0] + a[1]) + a[2]) + a[3]) / 4),
             "success": w.success if termination == "goal_reached" else 0.0,
             "failure": -w.failure if termination not in (None, "goal_reached") else 0.0,
         }
@@ -386,9 +388,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _info(self, termination: str | None) -> dict[str, Any]:
         snap, sensed, m, cost_cfg = self._plant, self._snapshot, self._measurement, self.config.cost
         assert snap is not None and sensed is not None and m is not None
-        unsafe = abs(snap.l_error) > cost_cfg.safe_distance or np.max(np.abs(snap.phi)) > math.radians(
-            cost_cfg.safe_angle_deg
-        )
+        phi_max = max(abs(snap.phi[0]), abs(snap.phi[1]))
+        unsafe = abs(snap.l_error) > cost_cfg.safe_distance or phi_max > math.radians(cost_cfg.safe_angle_deg)
         info: dict[str, Any] = {
             "state": m.state.copy(),
             "L_error": snap.l_error,

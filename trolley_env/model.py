@@ -106,9 +106,11 @@ def queue_yaw(x: ArrayLike) -> FloatArray | float:
 def system_pose(x: ArrayLike) -> FloatArray:
     """System pose ``p = [alpha, beta, psi]`` (m, m, rad), shape ``(3,)`` or ``(B, 3)``."""
     x = _state(x)
-    alpha = 0.5 * (x[..., 0] + x[..., 3])
-    beta = 0.5 * (x[..., 1] + x[..., 4])
-    return np.stack([alpha, beta, np.asarray(queue_yaw(x))], axis=-1)
+    out = np.empty(x.shape[:-1] + (3,))  # column by column: cheaper than np.stack on the env's hot path
+    out[..., 0] = 0.5 * (x[..., 0] + x[..., 3])
+    out[..., 1] = 0.5 * (x[..., 1] + x[..., 4])
+    out[..., 2] = queue_yaw(x)
+    return out
 
 
 def state_from_pose(pose: ArrayLike, length: float, phi: ArrayLike = (0.0, 0.0)) -> FloatArray:
@@ -136,7 +138,7 @@ def steering_angles(x: ArrayLike) -> FloatArray:
     """Steering angles ``phi_i = wrap(th_i - psi)`` (rad) of both robots, shape ``(2,)`` or ``(B, 2)``."""
     x = _state(x)
     psi = np.asarray(queue_yaw(x))
-    return np.stack([wrap_angle(x[..., 2] - psi), wrap_angle(x[..., 5] - psi)], axis=-1)
+    return np.asarray(wrap_angle(x[..., [2, 5]] - psi[..., None]))  # both robots in one wrap
 
 
 def queue_yaw_rate(x: ArrayLike, u: ArrayLike) -> FloatArray | float:

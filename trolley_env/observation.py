@@ -118,7 +118,7 @@ class ObservationBuilder:
         if cfg.observation.clearance:
             parts.append(self.clearance(pose))
         obs = np.concatenate(parts)
-        return np.clip(obs, self._low, self._high).astype(np.float32)
+        return np.minimum(np.maximum(obs, self._low), self._high).astype(np.float32)  # np.clip, cheaper
 
     def clearance(self, pose: FloatArray) -> FloatArray:
         """``(11,)`` signed distance (m) from each probe at ``pose`` to the nearest obstacle or wall, capped."""

@@ -79,4 +79,9 @@ def to_frame(pose: NDArray[np.float64], points: NDArray[np.float64]) -> NDArray[
     dx = points[:, 0] - pose[0]
     dy = points[:, 1] - pose[1]
     dyaw = points[:, 2] - pose[2]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.sin(dyaw), np.cos(dyaw)], axis=-1)
+    out = np.empty((len(points), 4))  # column by column: cheaper than np.stack for a few points
+    out[:, 0] = c * dx + s * dy
+    out[:, 1] = -s * dx + c * dy
+    out[:, 2] = np.sin(dyaw)
+    out[:, 3] = np.cos(dyaw)
+    return out

@@ -68,20 +68,23 @@ class Path:
         stop = last if window is None else min(last, start + window)
         start = min(max(start, 0), last - 1)
         stop = max(stop, start + 1)
-        a = self.poses[start:stop, :2]
-        seg = self.poses[start + 1 : stop + 1, :2] - a
-        seg_sq = np.maximum(np.sum(seg * seg, axis=1), 1e-18)
-        rel = np.asarray(xy, dtype=float)[:2] - a
-        t = np.clip(np.sum(rel * seg, axis=1) / seg_sq, 0.0, 1.0)
-        gap = rel - t[:, None] * seg
-        k = int(np.argmin(np.sum(gap * gap, axis=1)))
+        # x and y columns apart: the same products and sums as np.sum(..., axis=1) over two columns, cheaper
+        ax, ay = self.poses[start:stop, 0], self.poses[start:stop, 1]
+        sx, sy = self.poses[start + 1 : stop + 1, 0] - ax, self.poses[start + 1 : stop + 1, 1] - ay
+        seg_sq = np.maximum(sx * sx + sy * sy, 1e-18)
+        point = np.asarray(xy, dtype=float)
+        rx, ry = point[0] - ax, point[1] - ay
+        t = np.minimum(np.maximum((rx * sx + ry * sy) / seg_sq, 0.0), 1.0)
+        gx, gy = rx - t * sx, ry - t * sy
+        k = int(np.argmin(gx * gx + gy * gy))
         i = start + k
         return i, float(self.s[i] + t[k] * (self.s[i + 1] - self.s[i]))
 
     def pose_at(self, s: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Poses at arc length(s) ``s`` (m), linear in xy and in wrapped yaw, clamped to the ends."""
-        s_arr = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
-        x = np.interp(s_arr, self.s, self.poses[:, 0])
-        y = np.interp(s_arr, self.s, self.poses[:, 1])
-        yaw = np.interp(s_arr, self.s, self._unwrapped_yaw)
-        return np.stack([x, y, np.asarray(wrap_angle(yaw))], axis=-1)
+        s_arr = np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.length)  # np.clip, cheaper
+        out = np.empty((*s_arr.shape, 3))  # filled column by column: np.stack costs more than the interps
+        out[..., 0] = np.interp(s_arr, self.s, self.poses[:, 0])
+        out[..., 1] = np.interp(s_arr, self.s, self.poses[:, 1])
+        out[..., 2] = wrap_angle(np.interp(s_arr, self.s, self._unwrapped_yaw))
+        return out
