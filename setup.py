@@ -29,7 +29,10 @@ setup(
     # The YAML configs and built-in scenarios live in the top-level configs/ folder and ship inside the
     # package as trolley_env.configs, so they are found after a plain (non-editable) install too.
     package_dir={"trolley_env.configs": "configs"},
-    package_data={"trolley_env.configs": ["*.yaml", "scenarios/*.yaml", "sweeps/*.yaml"], "agents": ["pretrained/*/*"]},
+    package_data={
+        "trolley_env.configs": ["*.yaml", "*.json5", "scenarios/*.yaml", "sweeps/*.yaml"],
+        "agents": ["pretrained/*/*"],
+    },
     install_requires=[
         "numpy>=1.24",
         "numba>=0.60",
@@ -46,7 +49,7 @@ setup(
         # PPO: install torch==2.13.0 (the CPU build) first, see README.
         "rl": ["stable-baselines3>=2.3", "torch>=2.3", "tensorboard>=2.10"],
         # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped
-        "real": ["eclipse-zenoh>=1.0", "rosbags>=0.10"],
+        "real": ["eclipse-zenoh>=1.0", "rosbags>=0.10", "xxhash>=3.0"],
         # evaluation sweeps on Ray (trolley_env.evaluation.sweep); in "test" too
         "scale": ["ray[default]>=2.9"],
         # the documentation site (mkdocs build --strict; docs/gen_results.py writes its result tables)
@@ -61,6 +64,10 @@ setup(
             "ray[default]>=2.9",
             "eclipse-zenoh>=1.0",
             "rosbags>=0.10",
+            "xxhash>=3.0",  # rmw_zenoh's GIDs (trolley_env.real.wire.entity_gid)
+            # reading the --record bags back without ROS (tests/test_recording.py)
+            "mcap>=1.1",
+            "mcap-ros2-support>=0.5",
         ],
     },
 )

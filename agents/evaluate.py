@@ -2,7 +2,7 @@
 
     python -m agents.evaluate --model agents/pretrained/ppo_shielded [--shield | --no-shield]
         [--scenario S] [--episodes N] [--seed K] [--json FILE] [--plot DIR] [--video FILE.gif]
-        [--env-config FILE] [--robust-cbf] [--env TrolleyQueueReal-v0 [--link FILE]]
+        [--env-config FILE] [--robust-cbf] [--env TrolleyQueueReal-v0 [--link FILE]] [--record DIR]
 
 ``--model`` is a run folder of :mod:`agents.train_ppo` (``model.zip``, ``vecnormalize.pkl``,
 ``config.yaml``, ``env_config.yaml``) or a ``.zip`` (its folder's files are used when present). The
@@ -28,10 +28,12 @@ episode); ``--video FILE.gif`` records the first episode. ``--robust-cbf`` runs 
 robust CBF of :mod:`trolley_env.safety` (``cbf: robust`` over the run's shield config).
 ``--env TrolleyQueueReal-v0`` runs the policy on the real robots (or the emulator,
 ``python -m trolley_env.real.emulator``) over the link of ``--link FILE`` (default
-``configs/real_robot.yaml``), with the same JSON. The metrics are :func:`trolley_env.evaluation.summarize`'s,
-the same as ``baselines.evaluate``'s (every key of both CLIs is in both JSON objects). A progress bar over
-the episodes and, at the end, a summary table go to stderr; stdout carries only the JSON. Bad input prints
-``error: ...`` and exits 2.
+``configs/real_robot.yaml``), with the same JSON. ``--record DIR`` writes the run as a rosbag2 bag (MCAP), as
+``baselines.evaluate`` does (:mod:`trolley_env.evaluation.recording`). The metrics are
+:func:`trolley_env.evaluation.summarize`'s, the same as ``baselines.evaluate``'s (every key of both CLIs is
+in both JSON objects). A progress bar over the episodes and, at the end, a summary table go to stderr;
+stdout carries only the JSON. Bad input (a ``--record DIR`` that exists and is not empty or cannot be
+written: checked before anything runs) prints ``error: ...`` and exits 2.
 """
 
 from __future__ import annotations
@@ -41,13 +43,14 @@ import dataclasses
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from agents.policy import LoadedPolicy, load_policy, with_shield_cbf
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog, summarize
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import summary_table, write_outputs
+from trolley_env.evaluation.outputs import check_record_dir, summary_table, write_outputs
 from trolley_env.evaluation.video import Recording, check_video_path
 from trolley_env.factory import ENV_IDS, REAL_ID, LinkSource
 from trolley_env.planning import PlanningError
@@ -69,16 +72,17 @@ def evaluate(
     progress: bool = True,
     env_id: str | None = None,
     link: LinkSource = None,
+    record: str | Path | None = None,
 ) -> list[EpisodeLog]:
     """``episodes`` episodes of ``policy`` on ``scenarios`` (one drawn per reset), seeds ``seed + i``.
 
     ``shield``: inside the run's shield or not; ``env_id`` defaults to the run's; ``link`` is the robot link
-    for ``TrolleyQueueReal-v0``.
+    for ``TrolleyQueueReal-v0``; ``record`` a bag directory for the run.
     """
     policy = dataclasses.replace(policy, shield=shield)
     return evaluate_policy(
         policy, scenarios, env_config, episodes, seed, env_id=env_id or policy.config.env_id, link=link,
-        recording=recording, progress=progress,
+        recording=recording, progress=progress, record=record,
     )
 
 
@@ -98,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env", choices=ENV_IDS, help="environment id (default: the run's, TrolleyQueue-v0)")
     parser.add_argument("--link", metavar="FILE", help="robot link YAML for TrolleyQueueReal-v0")
     parser.add_argument("--robust-cbf", action="store_true", help="the shield's CBF: the robust variant")
+    parser.add_argument("--record", metavar="DIR", help="write the run as a rosbag2 bag (MCAP) to DIR (new or empty)")
     return parser
 
 
@@ -108,6 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.robust_cbf and args.shield is False:
         parser.error("--robust-cbf: not allowed with --no-shield (it is the shield's CBF)")
     try:
+        record = None if args.record is None else check_record_dir(args.record)  # before anything runs
         policy = load_policy(args.model)
         if args.robust_cbf:
             policy = dataclasses.replace(policy, config=with_shield_cbf(policy.config))
@@ -122,7 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.link is not None and env_id != REAL_ID:
             raise ConfigError(f"--link: only with --env {REAL_ID}, not {env_id}")
         logs = evaluate(
-            policy, scenarios, shield, env_config, args.episodes, args.seed, recording, env_id=env_id, link=args.link
+            policy, scenarios, shield, env_config, args.episodes, args.seed, recording, env_id=env_id, link=args.link,
+            record=record,
         )
         result = {"model": str(args.model), **summarize(logs)}
         text = json.dumps(result, indent=2)

@@ -2,7 +2,7 @@
 
     python -m baselines.evaluate --scenario u_turn [--no-cbf | --centralized-cbf] [--robust-cbf] [--no-clf]
         [--trolleys N] [--seed K] [--episodes N] [--json FILE] [--plot DIR] [--video FILE.gif]
-        [--controller FILE] [--env-config FILE] [--env TrolleyQueueReal-v0 [--link FILE]]
+        [--controller FILE] [--env-config FILE] [--env TrolleyQueueReal-v0 [--link FILE]] [--record DIR]
 
 Prints one JSON object (also written to ``--json FILE``) with the keys of DESIGN.md 5::
 
@@ -24,12 +24,17 @@ control step, played at the env's ``render_fps``, and writes it as an animated G
 (:mod:`trolley_env.evaluation.video`); without it the env does not render. A progress bar over the
 episodes and, at the end, a summary table go to stderr; stdout carries only the JSON.
 
+``--record DIR`` writes the run as a rosbag2 bag (``DIR/metadata.yaml`` and one ``.mcap``; every episode,
+in time order): both robots' ``cmd_vel`` and poses on the link's topics, the plan, the goal, the queue,
+the filter's reports and the episodes' events (:mod:`trolley_env.evaluation.recording`).
+
 ``--env TrolleyQueueReal-v0`` runs the same policy on the real robots (or the emulator,
 ``python -m trolley_env.real.emulator``) over the link of ``--link FILE`` (default
 ``configs/real_robot.yaml``), with the same JSON; there the episode starts where the robots are.
 
 Bad input (an unknown scenario, a bad config, an unplannable scenario, a ``--json FILE`` that cannot be
-written, a ``--video FILE`` that is not ``.gif`` or cannot be written) prints ``error: ...`` and exits 2;
+written, a ``--video FILE`` that is not ``.gif`` or cannot be written, a ``--record DIR`` that exists and is
+not empty or cannot be written: checked before anything runs) prints ``error: ...`` and exits 2;
 so do bad arguments (``--no-cbf`` with ``--centralized-cbf``, ``--trolleys`` outside what a scenario
 accepts), with the usage line.
 """
@@ -40,6 +45,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import trolley_env  # noqa: F401  (registers TrolleyQueue-v0)
 from baselines.policy import ControllerConfig, ReferencePolicy, load_controller_config
@@ -47,7 +53,7 @@ from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog, summarize
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import summary_table, write_outputs
+from trolley_env.evaluation.outputs import check_record_dir, summary_table, write_outputs
 from trolley_env.evaluation.video import Recording, check_video_path
 from trolley_env.factory import ENV_IDS, SIM_ID, LinkSource
 from trolley_env.planning import PlanningError
@@ -65,17 +71,19 @@ def evaluate(
     recording: Recording | None = None,
     env_id: str = SIM_ID,
     link: LinkSource = None,
+    record: str | Path | None = None,
 ) -> list[EpisodeLog]:
     """Run ``episodes`` episodes of the reference policy on ``scenario`` and return their logs.
 
     Episode ``i`` resets with seed ``seed + i``. With ``recording``, the env renders (``rgb_array``) and the
     first episode's frames are kept in it (:func:`trolley_env.evaluation.evaluate`). ``trolleys`` overrides
-    the scenario's queue length; ``link`` is the robot link of ``TrolleyQueueReal-v0``.
+    the scenario's queue length; ``link`` is the robot link of ``TrolleyQueueReal-v0``; ``record`` a bag
+    directory for the run.
     """
     policy = ReferencePolicy(controller, env_config)
     return evaluate_policy(
         policy, [scenario], env_config, episodes, seed, env_id=env_id, link=link, trolleys=trolleys,
-        recording=recording, progress=progress,
+        recording=recording, progress=progress, record=record,
     )
 
 
@@ -119,6 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--link", metavar="FILE", help="robot link YAML for TrolleyQueueReal-v0 (default: configs/real_robot.yaml)"
     )
+    parser.add_argument("--record", metavar="DIR", help="write the run as a rosbag2 bag (MCAP) to DIR (new or empty)")
     return parser
 
 
@@ -135,12 +144,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         video = None if args.video is None else check_video_path(args.video)  # a bad suffix fails before the run
         recording = None if video is None else Recording()
+        record = None if args.record is None else check_record_dir(args.record)  # before anything runs
         if args.link is not None and args.env == SIM_ID:
             raise ConfigError(f"--link: only with --env TrolleyQueueReal-v0, not {SIM_ID}")
         link = args.link if args.env != SIM_ID else None
         logs = evaluate(
             args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes, recording=recording,
-            env_id=args.env, link=link,
+            env_id=args.env, link=link, record=record,
         )
         result = summarize(logs)
         text = json.dumps(result, indent=2)

@@ -22,6 +22,7 @@ from tests.real_helpers import (
     wait_for,
     zeros_after_last_move,
 )
+from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.real import graph, wire
 from trolley_env.real.config import LinkConfig
@@ -91,15 +92,22 @@ def test_episode_against_the_emulator(mode: str) -> None:
         _, info = env.reset(seed=0)
         np.testing.assert_allclose(info["state"], [0.99, 0, 0, -0.99, 0, 0], atol=1e-6)  # the scenario's start
         start = info["state"].copy()
-        nodes = graph_nodes(emu.endpoint, 10 if mode == "rmw_zenoh" else 0)
-        if mode == "rmw_zenoh":  # both sides in rmw_zenoh's graph: the node, 2 publishers, 2 subscriptions each
-            assert nodes == {"robot_emulator": ["MP", "MP", "MS", "MS", "NN"], "trolley_env": ["MP", "MP", "MS", "MS", "NN"]}
+        nodes = graph_nodes(emu.endpoint, 12 if mode == "rmw_zenoh" else 0)
+        if mode == "rmw_zenoh":  # both sides in rmw_zenoh's graph: the emulator also echoes on cmd_vel_out
+            assert nodes == {
+                "robot_emulator": ["MP", "MP", "MP", "MP", "MS", "MS", "NN"],
+                "trolley_env": ["MP", "MP", "MS", "MS", "NN"],
+            }
         else:
             assert nodes == {}  # the bridge announces the topics to DDS itself
+        stamp = env.unwrapped.backend._fresh[0].pose.stamp  # the emulator's physics time (s, on the wall clock)
         info, steps = drive(env, 40)
+        # physics time, not wall time: a loaded machine stalls the emulator's real-time loop, which then catches
+        # up with the newest command, so the robots may travel 0.3 m/s x more than the episode's 2 s
+        span = env.unwrapped.backend._fresh[0].pose.stamp - stamp
         assert steps == 20 and "termination" not in info  # truncated at the 2 s limit, formation intact
         travelled = info["state"][[0, 3]] - start[[0, 3]]
-        assert np.all(travelled > 0.4) and np.all(travelled < 0.65)  # up to 0.3 m/s for 2 s, accelerating
+        assert np.all(travelled > 0.4) and np.all(travelled < 0.3 * span + 0.05), (travelled, span)  # <= 0.3 m/s
         assert abs(info["L_error"]) < 0.02
         assert info["step_duration_s"] == pytest.approx(0.1, abs=0.03)
         assert 0.2 < env.unwrapped._measurement.velocity[0] < 0.35  # estimated from poses, leader flipped
@@ -112,6 +120,40 @@ def test_episode_against_the_emulator(mode: str) -> None:
         assert any("cmd_vel accepted" in line for line in emu.lines)
         accepted = [line for line in emu.lines if "cmd_vel accepted" in line][0]
         assert "dropped [0, 0]" in accepted
+
+
+@pytest.mark.parametrize(("robots", "env"), [("humble", "jazzy"), ("jazzy", "humble")])
+def test_a_distro_mismatch_fails_at_reset_naming_both_hashes(robots: str, env: str) -> None:
+    """The emulator plays robots of another distribution: its subscriptions carry their hash, no command
+    would ever match, and reset fails at once naming both hashes and their distributions."""
+    # rosidl's RIHS01 of TwistStamped (hpmicro/hpm_sdk middleware/microros/kilted/include/geometry_msgs/geometry_msgs/
+    # msg/detail/twist_stamped__description.c, Kilted; the same from Iron on, tests/test_real_wire.py); Humble has none
+    twist_hash = "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64"
+    hashes = {"humble": "TypeHashNotSupported (humble)", "jazzy": f"{twist_hash} (jazzy, kilted, lyrical, rolling)"}
+    with EmulatorProcess("--mode", "rmw_zenoh", "--ros-distro", robots, "--scenario", "straight") as emu:
+        link = {"mode": "rmw_zenoh", "endpoint": emu.endpoint, "ros_distro": env}
+        env_ = gym.make("TrolleyQueueReal-v0", scenario="straight", link=link)
+        with pytest.raises(BackendError) as err:
+            env_.reset(seed=0)
+        message = str(err.value)
+        assert err.value.reason == "type_hash_mismatch", message
+        for topic in ("/robot0/cmd_vel", "/robot1/cmd_vel"):
+            assert f"type hash mismatch on {topic}: /robot_emulator subscribes with geometry_msgs/msg/TwistStamped, " \
+                f"type hash {hashes[robots]}; the env (ros_distro: {env}) publishes geometry_msgs/msg/TwistStamped, " \
+                f"type hash {hashes[env]}" in message
+        assert "set ros_distro to the robots' distribution" in message
+        env_.close()
+        assert emu.terminate() == 0
+        assert "cmd_vel accepted [0, 0]" in "".join(emu.lines)  # not even reset's zero twists matched
+
+
+def test_the_emulator_refuses_bad_distros_and_offsets(capsys: pytest.CaptureFixture[str]) -> None:
+    from trolley_env.real.emulator import main
+
+    assert main(["--mode", "rmw_zenoh", "--ros-distro", "iron", "--endpoint", "tcp/127.0.0.1:1"]) == 2
+    assert "rmw_zenoh has no 'iron' release" in capsys.readouterr().err
+    assert main(["--start-offset", "-5", "--endpoint", "tcp/127.0.0.1:1"]) == 2
+    assert "--start-offset: must keep the robots apart" in capsys.readouterr().err
 
 
 def test_killed_emulator_ends_the_episode_within_the_timeout() -> None:
@@ -190,6 +232,7 @@ def test_emulator_drops_twists_without_attachment_and_brakes_without_commands() 
         sub = session.declare_subscriber(key, lambda s: poses.append(wire.decode_pose(s.payload.to_bytes(), "jazzy")))
         twist = wire.encode_twist(0.5, 0.0, link.cmd_vel_type, "jazzy")
         raw = session.declare_publisher(wire.topic_key(link, link.cmd_vel_topics[1], link.cmd_vel_type))
+        assert wait_for(lambda: bool(poses), timeout=10.0)  # a loaded machine can hold the first poses back
         for _ in range(10):  # no attachment: must be ignored
             raw.put(twist)
             time.sleep(0.05)

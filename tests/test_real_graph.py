@@ -1,4 +1,5 @@
-"""rmw_zenoh's ROS graph: the liveliness tokens of the env and of the emulator (trolley_env/real/graph.py)."""
+"""rmw_zenoh's ROS graph (trolley_env/real/graph.py): golden token keys and QoS strings, GIDs, reading the
+robots' tokens and the cmd_vel type-hash check."""
 
 from __future__ import annotations
 
@@ -6,33 +7,46 @@ import time
 
 import pytest
 
+from trolley_env.backends.base import BackendError
 from trolley_env.config import EnvConfig
 from trolley_env.real import graph, wire
 from trolley_env.real.backend import RealBackend
 from trolley_env.real.config import POSE_TYPE, LinkConfig
-from tests.real_helpers import FakeRobots, free_endpoint
+from tests.real_helpers import FakeRobots, free_endpoint, wait_for
 
 ZID = "67a16db87b224567e44f443bb178b8a9"
-TWIST_HASH = wire.type_hash("geometry_msgs/msg/TwistStamped", "jazzy")
+TWIST = "geometry_msgs/msg/TwistStamped"
+# RIHS01 of TwistStamped as rosidl generates it (hpmicro/hpm_sdk middleware/microros/kilted/include/geometry_msgs/
+# geometry_msgs/msg/detail/twist_stamped__description.c, Kilted; the same from Iron on, tests/test_real_wire.py)
+TWIST_HASH = "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64"
 
 
+# ---------------------------------------------------------------------------- keys and QoS
 def test_token_keys_follow_rmw_zenoh() -> None:
+    # the layout: ros2/rmw_zenoh rmw_zenoh_cpp/src/detail/liveliness_utils.cpp (rolling), enum KeyexprIndex
+    # AdminSpace/DomainId/Zid/Nid/Id/EntityStr/Enclave/Namespace/NodeName/TopicName/TopicType/TopicTypeHash/TopicQoS,
+    # names mangled ('/' -> '%'), NN/MP/MS for node/publisher/subscription
     link = LinkConfig(mode="rmw_zenoh")
     assert graph.token_key(link, ZID, "trolley_env", 0, graph.NODE) == f"@ros2_lv/0/{ZID}/0/0/NN/%/%/trolley_env"
-    key = graph.token_key(link, ZID, "trolley_env", 1, graph.PUBLISHER, "robot0/cmd_vel", "geometry_msgs/msg/TwistStamped")
+    key = graph.token_key(
+        link, ZID, "trolley_env", 1, graph.PUBLISHER, "robot0/cmd_vel", TWIST, graph.CMD_VEL_PUBLISHER
+    )
     assert key == (
         f"@ros2_lv/0/{ZID}/0/1/MP/%/%/trolley_env/%robot0%cmd_vel/"
-        f"geometry_msgs::msg::dds_::TwistStamped_/{TWIST_HASH}/::,:,:,:,,"
+        f"geometry_msgs::msg::dds_::TwistStamped_/{TWIST_HASH}/::,1:,:,:,,"
     )
-    assert TWIST_HASH.startswith("RIHS01_") and len(TWIST_HASH) == 7 + 64
 
 
 def test_token_keys_carry_domain_namespace_and_humble_hash() -> None:
     link = LinkConfig(mode="rmw_zenoh", domain_id=7, namespace="lab1", ros_distro="humble")
-    key = graph.token_key(link, ZID, "trolley_env", 3, graph.SUBSCRIPTION, "vrpn_mocap/robot0/pose", POSE_TYPE)
+    key = graph.token_key(
+        link, ZID, "trolley_env", 3, graph.SUBSCRIPTION, "vrpn_mocap/robot0/pose", POSE_TYPE, graph.POSE_SUBSCRIPTION
+    )
     parts = key.split("/")
     assert parts[:9] == ["@ros2_lv", "7", ZID, "0", "3", "MS", "%", "%lab1", "trolley_env"]
-    assert parts[9:12] == ["%lab1%vrpn_mocap%robot0%pose", "geometry_msgs::msg::dds_::PoseStamped_", "TypeHashNotSupported"]
+    assert parts[9:12] == [
+        "%lab1%vrpn_mocap%robot0%pose", "geometry_msgs::msg::dds_::PoseStamped_", "TypeHashNotSupported"
+    ]
     assert len(parts) == 13  # no chunk is empty: rmw_zenoh drops tokens with empty parts
     assert all(parts)
 
@@ -40,11 +54,168 @@ def test_token_keys_carry_domain_namespace_and_humble_hash() -> None:
 def test_token_key_refuses_unknown_kinds_and_missing_topics() -> None:
     link = LinkConfig(mode="rmw_zenoh")
     with pytest.raises(ValueError, match="entity kind"):
-        graph.token_key(link, ZID, "n", 1, "XX", "a", "geometry_msgs/msg/Twist")
-    with pytest.raises(ValueError, match="topic and message type"):
+        graph.token_key(link, ZID, "n", 1, "XX", "a", "geometry_msgs/msg/Twist", graph.RMW_ZENOH_DEFAULT)
+    with pytest.raises(ValueError, match="topic, message type and QoS"):
         graph.token_key(link, ZID, "n", 1, graph.PUBLISHER)
+    with pytest.raises(ValueError, match="topic, message type and QoS"):
+        graph.token_key(link, ZID, "n", 1, graph.PUBLISHER, "a", "geometry_msgs/msg/Twist")
 
 
+# Golden QoS strings, worked out by hand from ros2/rmw_zenoh rmw_zenoh_cpp/src/detail/liveliness_utils.cpp
+# (rolling; the same function on the jazzy branch), qos_to_keyexpr: "reliability:durability:history,depth:
+# deadline_s,deadline_ns:lifespan_s,lifespan_ns:liveliness,lease_s,lease_ns", each field empty where it equals
+# the default profile of rmw_zenoh_cpp/src/detail/qos.cpp (KEEP_LAST 42, RELIABLE, VOLATILE since rmw_zenoh
+# 0.2.3 on jazzy / 0.5.0 on rolling, "Switch default durability to volatile", infinite durations, AUTOMATIC).
+# Enum values from ros2/rmw rmw/include/rmw/types.h (rolling): RELIABLE 1, BEST_EFFORT 2, TRANSIENT_LOCAL 1,
+# VOLATILE 2, KEEP_LAST 1, KEEP_ALL 2.
+@pytest.mark.parametrize(
+    ("qos", "text"),
+    [
+        # rclcpp::SystemDefaultsQoS() adapted by rmw_zenoh's best_available_qos (qos.cpp): every field the
+        # default; diff_drive_controller subscribes ~/cmd_vel with it (ros-controls/ros2_controllers
+        # diff_drive_controller/src/diff_drive_controller.cpp, humble and jazzy branches)
+        (graph.RMW_ZENOH_DEFAULT, "::,:,:,:,,"),
+        # rmw_qos_profile_sensor_data (ros2/rmw rmw/include/rmw/qos_profiles.h, rolling): KEEP_LAST 5, BEST_EFFORT,
+        # VOLATILE; vrpn_mocap publishes poses with rclcpp::SensorDataQoS() (alvinsunyixiao/vrpn_mocap
+        # src/tracker.cpp, main, 1.1.0: sensor_data_qos defaults to true)
+        (graph.SENSOR_DATA, "2::,5:,:,:,,"),
+        (graph.CMD_VEL_PUBLISHER, "::,1:,:,:,,"),  # the env's cmd_vel: reliable, volatile, keep last 1
+        (graph.POSE_SUBSCRIPTION, "2::,64:,:,:,,"),  # the env's poses: best effort, its ring of 64 samples
+        (graph.Qos(graph.RELIABLE, graph.TRANSIENT_LOCAL, graph.KEEP_LAST, 1), ":1:,1:,:,:,,"),  # a latched topic
+        (graph.Qos(graph.BEST_EFFORT, graph.VOLATILE, graph.KEEP_ALL, 42), "2::2,:,:,:,,"),
+    ],
+)
+def test_qos_strings_follow_rmw_zenoh(qos: graph.Qos, text: str) -> None:
+    assert graph.qos_string(qos) == text
+    assert graph.parse_qos(text) == qos
+
+
+def test_the_tokens_say_the_qos_really_used() -> None:
+    assert (graph.CMD_VEL_PUBLISHER.reliability, graph.CMD_VEL_PUBLISHER.depth) == (graph.RELIABLE, 1)
+    assert graph.POSE_SUBSCRIPTION.reliability == graph.BEST_EFFORT  # what vrpn_mocap's SensorDataQoS offers
+    from trolley_env.real import backend
+
+    assert backend._BUFFER == graph.POSE_SUBSCRIPTION.depth  # the subscriber's ring channel is that deep
+    assert str(graph.SENSOR_DATA) == "best effort, volatile, keep last 5"
+
+
+@pytest.mark.parametrize("text", ["", "::,:,:,:", "::,:,:,:,,,", "x::,:,:,:,,", "::1:,:,:,,", "::,:,:,:,:"])
+def test_malformed_qos_is_refused(text: str) -> None:
+    with pytest.raises(ValueError, match="not an rmw_zenoh QoS"):
+        graph.parse_qos(text)
+
+
+def test_tokens_parse_back_into_entities() -> None:
+    link = LinkConfig(mode="rmw_zenoh", namespace="lab1")
+    key = graph.token_key(link, ZID, "ctrl", 4, graph.SUBSCRIPTION, "robot0/cmd_vel", TWIST, graph.RMW_ZENOH_DEFAULT)
+    entity = graph.parse_token(key)
+    assert entity is not None
+    assert (entity.zid, entity.kind, entity.node, entity.topic) == (ZID, "MS", "/lab1/ctrl", "/lab1/robot0/cmd_vel")
+    assert (entity.msgtype, entity.type_hash, entity.qos) == (TWIST, TWIST_HASH, graph.RMW_ZENOH_DEFAULT)
+    node = graph.parse_token(f"@ros2_lv/0/{ZID}/0/0/NN/%/%/trolley_env")
+    assert node is not None and node.node == "/trolley_env" and node.topic is None and node.msgtype is None
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        f"@ros2_lv/0/{ZID}/0/0/NN/%/%",  # too short
+        f"@other/0/{ZID}/0/0/NN/%/%/n",  # another admin space
+        f"@ros2_lv/0/{ZID}/0/1/MP/%/%/n",  # a publisher without its topic
+        f"@ros2_lv/0/{ZID}/0/1/MP/%/%/n/%t/T_/H/::,:,:,:,,",  # not a DDS type name
+        f"@ros2_lv/0/{ZID}/0/1/MP/%/%/n/%t/a::msg::dds_::T_/H/nonsense",  # bad QoS
+        f"@ros2_lv/0/{ZID}/0/1/SS/%/%/n/%t/a::srv::dds_::T_/H/::,:,:,:,,",  # a service: not read
+    ],
+)
+def test_keys_rmw_zenoh_would_refuse_are_skipped(key: str) -> None:
+    assert graph.parse_token(key) is None
+
+
+# ---------------------------------------------------------------------------- the cmd_vel check
+def _subscription(distro: str, msgtype: str = TWIST, zid: str = "b" * 32) -> graph.Entity:
+    """A controller's cmd_vel subscription on ``distro`` as its token says it (parsed back)."""
+    link = LinkConfig(mode="rmw_zenoh", ros_distro=distro)
+    qos = graph.RMW_ZENOH_DEFAULT
+    key = graph.token_key(link, zid, "diff_drive_controller", 2, graph.SUBSCRIPTION, "robot0/cmd_vel", msgtype, qos)
+    entity = graph.parse_token(key)
+    assert entity is not None
+    return entity
+
+
+def test_a_humble_robot_under_a_jazzy_env_is_a_named_mismatch() -> None:
+    link = LinkConfig(mode="rmw_zenoh", ros_distro="jazzy")
+    route = graph.cmd_vel_routes([_subscription("humble")], link, own_zid=ZID)[0]
+    assert route.topic == "/robot0/cmd_vel" and not route.matching
+    problem = route.problem(link, 0.1)
+    assert problem is not None
+    assert "type hash mismatch on /robot0/cmd_vel" in problem
+    assert "type hash TypeHashNotSupported (humble)" in problem  # theirs, with its distribution
+    assert f"type hash {TWIST_HASH} (jazzy, kilted, lyrical, rolling)" in problem  # the env's, with its distributions
+    assert route.fix(link) == "set ros_distro to the robots' distribution (humble) in the link file"
+
+
+def test_a_jazzy_robot_under_a_humble_env_names_its_distributions() -> None:
+    link = LinkConfig(mode="rmw_zenoh", ros_distro="humble")
+    route = graph.cmd_vel_routes([_subscription("kilted")], link, own_zid=ZID)[0]
+    assert "TypeHashNotSupported (humble)" in (route.problem(link, 0.1) or "")
+    assert "jazzy or kilted or lyrical or rolling" in route.fix(link)
+
+
+def test_another_message_type_and_no_subscriber_are_named() -> None:
+    link = LinkConfig(mode="rmw_zenoh")
+    twist = graph.cmd_vel_routes([_subscription("jazzy", "geometry_msgs/msg/Twist")], link, ZID)[0]
+    assert "subscribes with geometry_msgs/msg/Twist" in (twist.problem(link, 0.1) or "")
+    assert twist.fix(link).startswith("set cmd_vel_type: geometry_msgs/msg/Twist")
+    routes = graph.cmd_vel_routes([_subscription("jazzy", zid=ZID)], link, own_zid=ZID)  # only our own: none
+    assert routes[0].problem(link, 5.0) == (
+        "no robot subscribes to /robot0/cmd_vel (geometry_msgs/msg/TwistStamped) after 5.0 s: nothing would receive "
+        "the env's commands"
+    )
+    assert routes[1].subscriptions == () and "remapped to /robot1/cmd_vel" in routes[1].fix(link)
+    ok = graph.cmd_vel_routes([_subscription("rolling")], link, own_zid=ZID)[0]
+    assert ok.matching and ok.problem(link, 0.1) is None
+
+
+def _declare_robot_side(fake: FakeRobots, distro: str) -> graph.GraphTokens:
+    """The robots' cmd_vel subscriptions in the graph, as a controller of ``distro`` declares them."""
+    tokens = graph.GraphTokens(fake.session, LinkConfig(mode="rmw_zenoh", ros_distro=distro), "diff_drive_controller")
+    for topic in fake.link.cmd_vel_topics:
+        tokens.subscription(topic, fake.link.cmd_vel_type, graph.RMW_ZENOH_DEFAULT)
+    return tokens
+
+
+@pytest.mark.parametrize(
+    ("distro", "reason"), [("jazzy", None), ("humble", "type_hash_mismatch"), (None, "no_subscriber")]
+)
+def test_require_cmd_vel_subscribers_reads_the_robots_tokens(distro: str | None, reason: str | None) -> None:
+    link = LinkConfig(endpoint=free_endpoint(), mode="rmw_zenoh", connect_timeout_s=1.0)
+    fake = FakeRobots(link)
+    tokens = None if distro is None else _declare_robot_side(fake, distro)  # kept: a dropped token is undeclared
+    session = wire.open_session(link.endpoint, listen=False, timeout_s=5.0)
+    try:
+        began = time.monotonic()
+        if reason is None:
+            routes = graph.require_cmd_vel_subscribers(session, link, timeout_s=5.0)
+            assert [r.matching[0].node for r in routes] == ["/diff_drive_controller"] * 2
+            return
+        with pytest.raises(BackendError) as err:
+            graph.require_cmd_vel_subscribers(session, link, timeout_s=1.0)
+        took = time.monotonic() - began
+        assert err.value.reason == reason
+        if reason == "no_subscriber":
+            assert took >= 1.0 and "no robot subscribes to /robot0/cmd_vel" in str(err.value)
+            assert "no robot subscribes to /robot1/cmd_vel" in str(err.value)
+        else:
+            assert took < 1.0  # both robots answered, with the wrong hash: no need to wait
+            assert "TypeHashNotSupported (humble)" in str(err.value) and TWIST_HASH in str(err.value)
+    finally:
+        session.close()
+        if tokens is not None:
+            tokens.undeclare()
+        fake.close()
+
+
+# ---------------------------------------------------------------------------- the env's own tokens and GIDs
 def _alive(session, domain_id: int, expected: int, timeout_s: float = 3.0) -> list[str]:  # type: ignore[no-untyped-def]
     deadline = time.monotonic() + timeout_s
     keys = graph.graph_keys(session, domain_id)
@@ -69,7 +240,29 @@ def test_the_env_shows_its_topics_in_the_ros_graph_while_connected(mode: str) ->
             topics = sorted(k.split("/")[9] for k in keys if "/MP/" in k)
             assert topics == ["%robot0%cmd_vel", "%robot1%cmd_vel"]
             assert {k.split("/")[2] for k in keys} == {str(backend._require_open().zid())}
+            assert {k.split("/")[12] for k in keys if "/MP/" in k} == {"::,1:,:,:,,"}
+            assert {k.split("/")[12] for k in keys if "/MS/" in k} == {"2::,64:,:,:,,"}
         backend.close()
         assert _alive(robots.session, link.domain_id, 0) == []  # gone from `ros2 topic list` once closed
     finally:
         robots.close()
+
+
+def test_each_twist_carries_the_gid_of_its_publishers_token() -> None:
+    """``ros2 topic info -v`` shows the GID rmw_zenoh hashes from the token; each message's publisher_gid is it."""
+    link = LinkConfig(endpoint=free_endpoint(), mode="rmw_zenoh", connect_timeout_s=1.0)
+    fake = FakeRobots(link)
+    try:
+        backend = RealBackend(EnvConfig(), link)
+        try:
+            backend.stop()  # a zero twist to each robot
+            assert wait_for(lambda: {t.robot for t in fake.twists} == {0, 1})
+            published = {k.split("/")[9]: wire.entity_gid(k) for k in backend._graph.keys if "/MP/" in k}
+            for twist in fake.twists:
+                gid = wire.Attachment.decode(twist.attachment).gid
+                assert gid == published[f"%robot{twist.robot}%cmd_vel"]
+            assert published["%robot0%cmd_vel"] != published["%robot1%cmd_vel"]
+        finally:
+            backend.close()
+    finally:
+        fake.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Iterator
@@ -16,7 +17,7 @@ from trolley_env import model
 from trolley_env.backends.base import BackendError
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import EnvConfig
-from trolley_env.real import wire
+from trolley_env.real import graph, wire
 from trolley_env.real.backend import RealBackend
 from trolley_env.real.config import LinkConfig
 from trolley_env.scenarios import load_scenario
@@ -38,9 +39,22 @@ def link_for(endpoint: str, **kw: object) -> LinkConfig:
     return LinkConfig(endpoint=endpoint, pose_wait_s=1.0, connect_timeout_s=1.0, **kw)  # type: ignore[arg-type]
 
 
+def subscribe_in_graph(fake: FakeRobots, link: LinkConfig | None = None) -> FakeRobots:
+    """Declare the robots' cmd_vel subscriptions in rmw_zenoh's graph on the fake's session, as the robots'
+    controllers would (``link``'s distribution; default the fake's): the env's reset looks for them."""
+    link = link or fake.link
+    tokens = graph.GraphTokens(fake.session, dataclasses.replace(link, mode="rmw_zenoh"), "diff_drive_controller")
+    for topic in link.cmd_vel_topics:
+        tokens.subscription(topic, link.cmd_vel_type, graph.RMW_ZENOH_DEFAULT)
+    fake.graph_tokens = tokens  # type: ignore[attr-defined]  # kept alive: a dropped token is undeclared
+    return fake
+
+
 @pytest.fixture(params=["bridge", "rmw_zenoh"])
 def robots(request: pytest.FixtureRequest) -> Iterator[FakeRobots]:
     fake = FakeRobots(link_for(free_endpoint(), mode=request.param))
+    if request.param == "rmw_zenoh":
+        subscribe_in_graph(fake)
     yield fake
     fake.close()
 
@@ -107,7 +121,7 @@ def test_close_sends_zero_twists(robots: FakeRobots) -> None:
 
 
 def test_rmw_zenoh_twists_carry_attachments() -> None:
-    fake = FakeRobots(link_for(free_endpoint(), mode="rmw_zenoh"))
+    fake = subscribe_in_graph(FakeRobots(link_for(free_endpoint(), mode="rmw_zenoh")))
     try:
         env = make(fake)
         env.reset(seed=0)
@@ -137,12 +151,53 @@ def test_reset_names_the_missing_poses() -> None:
         fake.close()
 
 
+def test_rmw_zenoh_reset_fails_when_no_robot_subscribes_to_cmd_vel() -> None:
+    """Nothing in the ROS graph takes the commands: reset says so after connect_timeout_s, and sends only zeros."""
+    fake = FakeRobots(link_for(free_endpoint(), mode="rmw_zenoh"))  # poses, but no subscription tokens
+    try:
+        env = make(fake)
+        began = time.monotonic()
+        with pytest.raises(BackendError) as err:
+            env.reset(seed=0)
+        assert err.value.reason == "no_subscriber" and 1.0 <= time.monotonic() - began < 10.0
+        for topic in ("/robot0/cmd_vel", "/robot1/cmd_vel"):
+            assert f"no robot subscribes to {topic} (geometry_msgs/msg/TwistStamped)" in str(err.value)
+        assert "ROS_DOMAIN_ID 0" in str(err.value)  # what to do
+        env.close()
+        time.sleep(0.1)
+        assert fake.twists and not any(t.moving for t in fake.twists)
+    finally:
+        fake.close()
+
+
+def test_rmw_zenoh_reset_fails_on_robots_of_another_distribution() -> None:
+    """A Humble controller under a Jazzy env: keys never match, so reset fails naming both hashes at once."""
+    fake = FakeRobots(link_for(free_endpoint(), mode="rmw_zenoh"))
+    subscribe_in_graph(fake, link_for(fake.link.endpoint, mode="rmw_zenoh", ros_distro="humble"))
+    try:
+        env = make(fake)
+        began = time.monotonic()
+        with pytest.raises(BackendError) as err:
+            env.reset(seed=0)
+        message = str(err.value)
+        assert err.value.reason == "type_hash_mismatch" and time.monotonic() - began < 1.0  # no wait: both answered
+        theirs = "subscribes with geometry_msgs/msg/TwistStamped, type hash TypeHashNotSupported (humble)"
+        assert f"/diff_drive_controller {theirs}" in message
+        ours = wire.type_hash("geometry_msgs/msg/TwistStamped", "jazzy")  # tests/test_real_wire.py: its golden value
+        assert f"{ours} (jazzy, kilted, lyrical, rolling)" in message
+        assert "set ros_distro to the robots' distribution (humble)" in message
+        env.close()
+    finally:
+        fake.close()
+
+
 def test_poses_without_attachment_are_dropped_under_rmw_zenoh() -> None:
     """A PoseStamped without rmw_zenoh's attachment is not a pose (rmw_zenoh would drop it too)."""
     endpoint = free_endpoint()
     fake = FakeRobots(link_for(endpoint, mode="bridge"))  # publishes without attachments ...
     try:
         link = link_for(endpoint, mode="rmw_zenoh")
+        subscribe_in_graph(fake, link)
         for i in range(2):  # ... on the rmw_zenoh keys
             fake._pubs[i] = wire.TopicPublisher(
                 fake.session,

@@ -13,6 +13,10 @@ from trolley_env.real import wire
 from trolley_env.real.config import LinkConfig, load_link_config
 from trolley_env.velocity import PoseVelocityEstimator, state_from_chassis_poses
 
+# RIHS01 type hashes as rosidl generates them: TwistStamped and Twist (its EXPECTED_HASH of the referenced
+# type) from hpmicro/hpm_sdk middleware/microros/kilted/include/geometry_msgs/geometry_msgs/msg/detail/
+# twist_stamped__description.c (rosidl_generator_c output for Kilted); PoseStamped from micro-ROS/micro_ros_arduino
+# src/geometry_msgs/msg/detail/pose_stamped__struct.h (its geometry_msgs__msg__PoseStamped__TYPE_HASH)
 TWIST_STAMPED_HASH = "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64"
 TWIST_HASH = "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
 POSE_STAMPED_HASH = "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8"
@@ -44,6 +48,66 @@ def test_humble_has_no_type_hash() -> None:
     link = LinkConfig(mode="rmw_zenoh", ros_distro="humble")
     key = wire.topic_key(link, "robot1/cmd_vel", "geometry_msgs/msg/Twist")
     assert key == "0/robot1/cmd_vel/geometry_msgs::msg::dds_::Twist_/TypeHashNotSupported"
+
+
+@pytest.mark.parametrize("distro", ["iron", "jazzy", "kilted", "lyrical", "rolling"])
+def test_the_link_messages_have_one_hash_from_iron_on(distro: str) -> None:
+    """rosbags computes RIHS01 from each distribution's definitions (rolling: the newest release's store):
+    these messages did not change after Iron, so a robot on Jazzy, Kilted, Lyrical or Rolling has the same keys."""
+    assert wire.type_hash("geometry_msgs/msg/TwistStamped", distro) == TWIST_STAMPED_HASH
+    assert wire.type_hash("geometry_msgs/msg/Twist", distro) == TWIST_HASH
+    assert wire.type_hash("geometry_msgs/msg/PoseStamped", distro) == POSE_STAMPED_HASH
+
+
+def test_a_hash_names_its_distributions() -> None:
+    twist = "geometry_msgs/msg/TwistStamped"
+    assert wire.distros_with_hash(twist, "TypeHashNotSupported") == ("humble",)
+    assert wire.distros_with_hash(twist, TWIST_STAMPED_HASH) == ("iron", "jazzy", "kilted", "lyrical", "rolling")
+    assert wire.distros_with_hash(twist, TWIST_HASH) == ()  # Twist's hash is no TwistStamped's
+
+
+# ---------------------------------------------------------------------------- GIDs
+def sanity_buffer(length: int) -> bytes:
+    """xxHash's test input (Cyan4973/xxHash cli/xsum_sanity_check.c, XSUM_fillTestBuffer, dev branch at
+    b2e9dbb, 2024-10): byte i is the top byte of PRIME32 * PRIME64**i (mod 2**64)."""
+    prime64, gen, out = 11400714785074694797, 2654435761, bytearray()  # PRIME64, PRIME32 of that file
+    for _ in range(length):
+        out.append(gen >> 56)
+        gen = (gen * prime64) % 2**64
+    return bytes(out)
+
+
+# (length, low64, high64) of XXH3_128bits with seed 0: Cyan4973/xxHash cli/xsum_sanity_check.c,
+# XSUM_XXH128_testdata (dev branch at b2e9dbb, 2024-10; the seed-0 rows), the algorithm rmw_zenoh vendors as
+# rmw_zenoh_cpp/src/detail/simplified_xxhash3.cpp
+XXH128_VECTORS = [
+    (0, 0x6001C324468D497F, 0x99AA06D3014798D8),
+    (1, 0xC44BDFF4074EECDB, 0xA6CD5E9392000F6A),
+    (6, 0x3E7039BDDA43CFC6, 0x082AFE0B8162D12A),
+    (12, 0x061A192713F69AD9, 0x6E3EFD8FC7802B18),
+    (24, 0x1E7044D28B1B901D, 0x0CE966E4678D3761),
+    (48, 0xF942219AED80F67B, 0xA002AC4E5478227E),
+    (81, 0x5E8BAFB9F95FB803, 0x4952F58181AB0042),
+    (222, 0xF1AEBD597CEC6B3A, 0x337E09641B948717),  # 129-240 bytes: the length of a liveliness key
+    (403, 0xCDEB804D65C6DEA4, 0x1B6DE21E332DD73D),
+    (2048, 0xDD59E2C3A5F038E0, 0xF736557FD47073A5),
+]
+
+
+@pytest.mark.parametrize(("length", "low64", "high64"), XXH128_VECTORS)
+def test_entity_gid_is_xxh3_128_low_half_first(length: int, low64: int, high64: int) -> None:
+    # rmw_zenoh_cpp/src/detail/liveliness_utils.cpp (ros2/rmw_zenoh rolling, Entity::Entity): the GID is
+    # memcpy(low64) then memcpy(high64), i.e. both halves in the machine's little-endian byte order
+    expected = struct.pack("<QQ", low64, high64)
+    assert wire.entity_gid(sanity_buffer(length)) == expected
+
+
+def test_entity_gid_of_a_key_string() -> None:
+    # the empty string's XXH3-128 is the first row of XSUM_XXH128_testdata (Cyan4973/xxHash, as above)
+    assert wire.entity_gid("") == bytes.fromhex("7f498d4624c30160" "d8984701d306aa99")
+    key = "@ros2_lv/0/1f2e/0/0/NN/%/%/trolley_env"
+    assert wire.entity_gid(key) == wire.entity_gid(key.encode()) != wire.entity_gid(key + "x")
+    assert len(wire.entity_gid(key)) == 16
 
 
 # ---------------------------------------------------------------------------- CDR
@@ -131,7 +195,8 @@ def test_link_defaults_come_from_the_file_and_a_dict_overrides_them() -> None:
         ({"modee": "bridge"}, "modee"),
         ({"mode": "dds"}, "mode"),
         ({"endpoint": "127.0.0.1:7447"}, "endpoint"),
-        ({"ros_distro": "rolling"}, "ros_distro"),
+        ({"ros_distro": "galactic"}, "ros_distro"),
+        ({"mode": "rmw_zenoh", "ros_distro": "iron"}, "ros_distro: rmw_zenoh has no 'iron' release"),
         ({"cmd_vel_type": "geometry_msgs/msg/Vector3"}, "cmd_vel_type"),
         ({"cmd_vel_topics": ["a/cmd_vel", "a/cmd_vel"]}, "cmd_vel_topics"),
         ({"pose_topics": ["ok/pose", "bad topic"]}, "pose_topics[1]"),
@@ -142,6 +207,13 @@ def test_link_defaults_come_from_the_file_and_a_dict_overrides_them() -> None:
 def test_bad_link_config_names_the_field(override: dict, field: str) -> None:
     with pytest.raises(ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
         load_link_config(override)
+
+
+@pytest.mark.parametrize("distro", ["humble", "jazzy", "kilted", "lyrical", "rolling"])
+def test_rmw_zenoh_takes_the_distributions_it_is_released_for(distro: str) -> None:
+    # ros/rosdistro: rmw_zenoh releases for humble (0.1), jazzy (0.2), kilted (0.6), lyrical (0.10) and rolling
+    assert load_link_config({"mode": "rmw_zenoh", "ros_distro": distro}).ros_distro == distro
+    assert load_link_config({"mode": "bridge", "ros_distro": "iron"}).ros_distro == "iron"  # Iron: DDS and the bridge
 
 
 def test_link_yaml_file_errors_name_the_file(tmp_path) -> None:  # type: ignore[no-untyped-def]

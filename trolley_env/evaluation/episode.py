@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -92,6 +92,19 @@ class EpisodeLog:
         return len(self.commands)
 
 
+class EpisodeRecorder(Protocol):
+    """What :func:`run_episode` reports to a recorder (e.g. :class:`~trolley_env.evaluation.recording.BagRecorder`)."""
+
+    def begin(self, env: gym.Env[Any, Any], info: Mapping[str, Any], seed: int) -> None:
+        """After ``env.reset(seed=seed)`` (before the policy's reset), with the reset info."""
+
+    def step(self, env: gym.Env[Any, Any], info: Mapping[str, Any]) -> None:
+        """After every ``env.step``, with its info."""
+
+    def end(self, log: EpisodeLog) -> None:
+        """After the episode's last step, with its log."""
+
+
 @dataclass
 class Rollout:
     """What :func:`rollout` saw: the reset info, every step's info and reward."""
@@ -108,8 +121,10 @@ def rollout(
     seed: int,
     frames: list[NDArray[np.uint8]] | None = None,
     on_reset: Callable[[dict[str, Any]], None] | None = None,
+    on_step: Callable[[dict[str, Any]], None] | None = None,
 ) -> Rollout:
-    """Reset ``env`` with ``seed`` (then call ``on_reset(info)``) and step ``act(obs, info)`` until the end.
+    """Reset ``env`` with ``seed`` (then call ``on_reset(info)``) and step ``act(obs, info)`` until the end
+    (calling ``on_step(info)`` after every step).
 
     With ``frames``, ``env.render()`` (an ``rgb_array`` env) is appended after reset and every step.
     """
@@ -124,23 +139,36 @@ def rollout(
         obs, reward, terminated, truncated, info = env.step(act(obs, info))
         infos.append(info)
         rewards.append(float(reward))
+        if on_step is not None:
+            on_step(info)
         if frames is not None:
             frames.append(_frame(env))
     return Rollout(reset_info, infos, rewards, bool(truncated and not terminated))
 
 
 def run_episode(
-    env: gym.Env[Any, Any], policy: Any, seed: int, frames: list[NDArray[np.uint8]] | None = None
+    env: gym.Env[Any, Any],
+    policy: Any,
+    seed: int,
+    frames: list[NDArray[np.uint8]] | None = None,
+    recorder: EpisodeRecorder | None = None,
 ) -> EpisodeLog:
     """Reset ``env`` with ``seed``, run ``policy`` until the episode ends, and log it.
 
     ``env`` is the stack the policy drives (:func:`~trolley_env.evaluation.policy.wrap_env`). With ``frames``,
     ``env.render()`` (an ``rgb_array`` env) is appended after reset and after every step (``T + 1`` frames).
+    A ``recorder`` is told the reset info, every step's info and the log (:class:`EpisodeRecorder`).
 
     Raises:
         PlanningError: the scenario cannot be planned.
     """
-    run = rollout(env, policy.act, seed, frames, on_reset=lambda info: policy.reset(info, env))
+    def on_reset(info: dict[str, Any]) -> None:
+        if recorder is not None:  # first: the reset's time is now
+            recorder.begin(env, info, seed)
+        policy.reset(info, env)
+
+    on_step = None if recorder is None else (lambda info: recorder.step(env, info))
+    run = rollout(env, policy.act, seed, frames, on_reset=on_reset, on_step=on_step)
     shield = find_shield(env)
     records, counts, nominal = _shield_records(run.infos) if shield is not None else ({}, Counter(), None)
     own = dict(getattr(policy, "episode_records", dict)())
@@ -155,7 +183,10 @@ def run_episode(
     if safety is None:
         safety = SafetyConfig(enable_clf=False, enable_cbf=False, v_max=config.limits.v_max, w_max=config.limits.w_max)
     l_ref = float(env.unwrapped.reference_distance)  # type: ignore[attr-defined]
-    return _episode_log(run, seed, config, l_ref, nominal, records, counts, safety, policy_name(policy))
+    log = _episode_log(run, seed, config, l_ref, nominal, records, counts, safety, policy_name(policy))
+    if recorder is not None:
+        recorder.end(log)
+    return log
 
 
 def find_shield(env: gym.Env[Any, Any]) -> SafetyShield | None:

@@ -1,4 +1,8 @@
-"""What the evaluation CLIs write after a run: the JSON file, the figure panels, the video, a summary table."""
+"""What the evaluation CLIs write: the JSON file, the figure panels, the video, a summary table.
+
+The bag of ``--record DIR`` is written during the run (:mod:`trolley_env.evaluation.recording`); its
+directory is checked here, before anything runs (:func:`check_record_dir`).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from trolley_env.config import ConfigError
 from trolley_env.evaluation.episode import EpisodeLog
 from trolley_env.evaluation.metrics import BREAKS
 from trolley_env.evaluation.video import Recording, write_video
@@ -18,6 +23,20 @@ def write_json(out: Path, text: str) -> None:
         out.write_text(text + "\n")
     except OSError as err:
         raise OSError(f"--json {out}: cannot write: {err.strerror or err}") from None
+
+
+def check_record_dir(path: str | Path) -> Path:
+    """``--record DIR`` checked before anything runs: absent or empty, and writable (then created, empty).
+
+    Raises:
+        ConfigError: naming ``--record``: a file, a directory that is not empty, one that cannot be written,
+            or the ``rosbags`` package (the ``real`` extra) is missing.
+    """
+    try:
+        from trolley_env.real.bag import check_record_dir as check  # rosbags only when recording
+    except ImportError as err:
+        raise ConfigError(f"--record {path}: recording needs the 'real' extra (pip install '.[real]'): {err}") from None
+    return check(path)
 
 
 def write_outputs(

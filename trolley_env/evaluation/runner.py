@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -18,6 +19,7 @@ from trolley_env.evaluation.episode import EpisodeLog, run_episode
 from trolley_env.evaluation.policy import wrap_env
 from trolley_env.evaluation.video import Recording
 from trolley_env.factory import SIM_ID, LinkSource, make_env
+from trolley_env.real.config import load_link_config
 from trolley_env.wrappers import ScenarioMix
 
 
@@ -59,26 +61,48 @@ def evaluate(
     trolleys: int | None = None,
     recording: Recording | None = None,
     progress: bool = True,
+    record: str | Path | None = None,
 ) -> list[EpisodeLog]:
     """``episodes`` episodes of ``policy``, episode ``i`` reset with seed ``seed + i``; their logs.
 
     With ``recording`` the env renders (``rgb_array``) and the first episode's frames and the env's
-    ``render_fps`` are kept in it; otherwise the env does not render. A progress bar over the episodes goes
+    ``render_fps`` are kept in it; otherwise the env does not render. With ``record`` (a directory: absent or
+    empty) every episode goes into one rosbag2 bag there (:mod:`trolley_env.evaluation.recording`; sim time
+    in the simulation, the wall clock on ``TrolleyQueueReal-v0``). A progress bar over the episodes goes
     to stderr (none for a single episode, or with ``progress`` False).
 
     Raises:
-        ConfigError: ``episodes < 1`` or bad scenarios (:func:`make_eval_env`).
+        ConfigError: ``episodes < 1``, bad scenarios (:func:`make_eval_env`) or a bad ``record`` directory.
     """
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
+    recorder = _bag_recorder(record, link, env_id)
     render_mode = None if recording is None else "rgb_array"
-    env = make_eval_env(policy, scenarios, env_config, env_id, link, render_mode, trolleys)
     try:
-        if recording is not None:
-            recording.fps = float(env.metadata["render_fps"])
-        frames = None if recording is None else recording.frames
-        quiet = not progress or episodes == 1
-        bar = tqdm(range(episodes), desc=",".join(scenarios), unit="ep", disable=quiet, file=sys.stderr)
-        return [run_episode(env, policy, seed + i, frames if i == 0 else None) for i in bar]
+        env = make_eval_env(policy, scenarios, env_config, env_id, link, render_mode, trolleys)
+        try:
+            if recording is not None:
+                recording.fps = float(env.metadata["render_fps"])
+            frames = None if recording is None else recording.frames
+            quiet = not progress or episodes == 1
+            bar = tqdm(range(episodes), desc=",".join(scenarios), unit="ep", disable=quiet, file=sys.stderr)
+            return [run_episode(env, policy, seed + i, frames if i == 0 else None, recorder) for i in bar]
+        finally:
+            env.close()
+    except BaseException as err:
+        if recorder is not None:
+            recorder.close(err)  # an episode under way ends with an ABORTED event naming err
+        raise
     finally:
-        env.close()
+        if recorder is not None:
+            recorder.close()
+
+
+def _bag_recorder(record: str | Path | None, link: LinkSource, env_id: str) -> Any:
+    """The :class:`~trolley_env.evaluation.recording.BagRecorder` of ``record`` (None: none), on the link's
+    topics, stamped with the sim time in the simulation and the wall clock on the robots."""
+    if record is None:
+        return None
+    from trolley_env.evaluation.recording import BagRecorder  # rosbags only when recording
+
+    return BagRecorder(record, load_link_config(link), wall_clock=env_id != SIM_ID)

@@ -17,9 +17,10 @@ period, so with back-to-back steps the robots get zero twists 3 to 4 periods (0.
 the last fresh pose, not at once. A lost link, an exception in ``step``, ``stop()``, ``close()``
 and interpreter exit publish zero twists at once; ``stop()`` zeroes each robot on its own, so a
 failing publisher of one robot does not keep the other from stopping. Poses that cannot be read or
-whose stamps go backwards are rejected and counted per robot and reason
-(``RealBackend.rejected_by_reason``), and the stale-pose error says how many and why. Nothing republishes a command on its own, so a stalled process
-lets the robots' ``cmd_vel`` timeout stop them.
+whose stamps go backwards are rejected and counted per robot and reason (``rejected_by_reason``),
+and the stale-pose error says how many and why. Nothing republishes a command on its own, so a
+stalled process lets the robots' ``cmd_vel`` timeout stop them. Under rmw_zenoh, ``reset`` fails
+unless the robots' ROS graph shows a subscription to each ``cmd_vel`` topic with the env's type hash.
 """
 
 from __future__ import annotations
@@ -41,17 +42,16 @@ from trolley_env import model
 from trolley_env.backends.base import BackendError, Measurement
 from trolley_env.config import EnvConfig
 from trolley_env.planning import build_map
-from trolley_env.real import wire
+from trolley_env.real import graph, wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
-from trolley_env.real.graph import GraphTokens
 from trolley_env.scenarios import Scenario
 from trolley_env.velocity import PoseVelocityEstimator, state_from_chassis_poses
 
 FloatArray = NDArray[np.float64]
 #: how often reset and step read the pose subscribers while they wait (s)
 _POLL_S = 0.005
-#: samples a pose subscriber buffers between two reads (the oldest are dropped)
-_BUFFER = 64
+#: samples a pose subscriber buffers between two reads (the oldest are dropped), as its token says
+_BUFFER = graph.POSE_SUBSCRIPTION.depth
 #: the env's ROS node name in rmw_zenoh's graph
 NODE_NAME = "trolley_env"
 #: why a pose sample is rejected, and how the errors explain it
@@ -121,17 +121,18 @@ class RealBackend:
         except ConnectionError as err:
             raise BackendError(f"{err} (is the bridge, rmw_zenohd or the emulator running?)", "link_lost") from None
         self._pose_keys = [wire.topic_key(link, t, POSE_TYPE, any_hash=True) for t in link.pose_topics]
-        self._publishers = [wire.TopicPublisher(self._session, link, t, link.cmd_vel_type) for t in link.cmd_vel_topics]
+        self._graph = graph.GraphTokens(self._session, link, NODE_NAME)  # rmw_zenoh: in `ros2 topic list`
+        topics, msgtype = link.cmd_vel_topics, link.cmd_vel_type
+        gids = [self._graph.publisher(t, msgtype, graph.CMD_VEL_PUBLISHER) for t in topics]
+        # each with the GID of its token, as rmw_zenoh's attachments carry it
+        self._publishers = [wire.TopicPublisher(self._session, link, t, msgtype, g) for t, g in zip(topics, gids)]
         # channels read by this thread, not callbacks: zenoh runs Python callbacks on non-daemon threads,
         # which would keep the interpreter from ever reaching the atexit stop
         self._subscribers = [
             self._session.declare_subscriber(key, zenoh.handlers.RingChannel(_BUFFER)) for key in self._pose_keys
         ]
-        self._graph = GraphTokens(self._session, link, NODE_NAME)  # rmw_zenoh: visible in `ros2 topic list`
-        for topic in link.cmd_vel_topics:
-            self._graph.publisher(topic, link.cmd_vel_type)
         for topic in link.pose_topics:
-            self._graph.subscription(topic, POSE_TYPE)
+            self._graph.subscription(topic, POSE_TYPE, graph.POSE_SUBSCRIPTION)
         atexit.register(_close_at_exit, weakref.ref(self))
 
     # ------------------------------------------------------------------ receiving
@@ -254,14 +255,18 @@ class RealBackend:
 
     # ------------------------------------------------------------------ Backend API
     def reset(self, scenario: Scenario, start_state: FloatArray) -> Measurement:
-        """Stop the robots, wait for fresh poses of both and check the formation; ``start_state`` is ignored.
+        """Stop the robots, check who listens, wait for fresh poses of both, check the formation (no placing).
 
         Raises:
-            BackendError: ``link_lost``; ``no_pose`` (no fresh pose of a robot within ``link.pose_wait_s``);
-                ``formation_break`` (``|L - L_ref|`` or a ``|phi_i|`` beyond the termination limits).
+            BackendError: ``link_lost``; under rmw_zenoh ``type_hash_mismatch`` or ``no_subscriber`` (no
+                robot receives a ``cmd_vel`` topic within ``link.connect_timeout_s``); ``no_pose`` (no fresh
+                pose of a robot within ``link.pose_wait_s``); ``formation_break`` (``|L - L_ref|`` or a
+                ``|phi_i|`` beyond the termination limits).
         """
         self._check_link()
         self.stop()
+        if self.link.mode == "rmw_zenoh":
+            graph.require_cmd_vel_subscribers(self._require_open(), self.link, self.link.connect_timeout_s)
         began = time.monotonic()
         while True:
             try:
@@ -280,7 +285,8 @@ class RealBackend:
                     ) from err
                 self._wait_until(time.monotonic() + _POLL_S)
         state, stamps = self._state(fresh)
-        self._check_formation(state, scenario)
+        if problems := formation_problems(state, scenario.trolleys, self.config):
+            raise BackendError("the formation is broken at reset: " + "; ".join(problems), "formation_break")
         planner = dataclasses.replace(self.config.planner, margin=self.link.collision_margin)
         self._map = build_map(scenario, dataclasses.replace(self.config, planner=planner))
         self._estimator.reset(state, stamps)
@@ -336,25 +342,6 @@ class RealBackend:
         info = {"step_duration_s": duration, "overrun_s": overrun, "pose_age_s": max(ages), "pose_latency_s": latency}
         return Measurement(state, velocity, target - self._t0, self._collides(state), info)
 
-    def _check_formation(self, state: FloatArray, scenario: Scenario) -> None:
-        term = self.config.termination
-        l_ref = model.reference_distance(scenario.trolleys)
-        length = float(model.distance(state))
-        phi = np.degrees(model.steering_angles(state))
-        problems = []
-        if abs(length - l_ref) > term.distance_tolerance:
-            problems.append(
-                f"the robots are {length:.3f} m apart, L_ref({scenario.trolleys} trolleys) = {l_ref:.3f} m "
-                f"(|L - L_ref| = {abs(length - l_ref):.3f} m > {term.distance_tolerance} m)"
-            )
-        for i in range(2):
-            if abs(phi[i]) > term.angle_limit_deg:
-                problems.append(
-                    f"robot {i} is turned {phi[i]:.1f} deg against the queue (limit {term.angle_limit_deg} deg)"
-                )
-        if problems:
-            raise BackendError("the formation is broken at reset: " + "; ".join(problems), "formation_break")
-
     def _collides(self, state: FloatArray) -> bool:
         occupancy, footprint = self._map
         return bool(occupancy.pose_in_collision(model.system_pose(state), footprint))
@@ -389,6 +376,28 @@ class RealBackend:
     def __del__(self) -> None:
         with contextlib.suppress(Exception):
             self.close()
+
+
+def formation_problems(state: FloatArray, trolleys: int, config: EnvConfig) -> list[str]:
+    """What is off in the formation of travel-frame ``state`` for a queue of ``trolleys`` (empty: nothing).
+
+    Off is ``|L - L_ref|`` beyond ``termination.distance_tolerance`` (m) or a ``|phi_i|`` beyond
+    ``termination.angle_limit_deg``: what would end an episode at once.
+    """
+    term = config.termination
+    l_ref = model.reference_distance(trolleys)
+    length = float(model.distance(state))
+    phi = np.degrees(model.steering_angles(state))
+    problems = []
+    if abs(length - l_ref) > term.distance_tolerance:
+        problems.append(
+            f"the robots are {length:.3f} m apart, L_ref({trolleys} trolleys) = {l_ref:.3f} m "
+            f"(|L - L_ref| = {abs(length - l_ref):.3f} m > {term.distance_tolerance} m)"
+        )
+    for i in range(2):
+        if abs(phi[i]) > term.angle_limit_deg:
+            problems.append(f"robot {i} is turned {phi[i]:.1f} deg against the queue (limit {term.angle_limit_deg})")
+    return problems
 
 
 def _close_at_exit(ref: weakref.ReferenceType[RealBackend]) -> None:

@@ -21,7 +21,10 @@ CMD_VEL_TYPES = ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist")
 #: what the motion capture publishes (``vrpn_mocap``'s type)
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 #: ROS 2 distributions the link knows (Humble has no type hashes: ``TypeHashNotSupported``)
-ROS_DISTROS = ("humble", "iron", "jazzy", "kilted")
+ROS_DISTROS = ("humble", "iron", "jazzy", "kilted", "lyrical", "rolling")
+#: the distributions rmw_zenoh is released for (ros/rosdistro: rmw_zenoh 0.1 in humble, 0.2 in jazzy,
+#: 0.6 in kilted, 0.10 in lyrical, and rolling; no Iron release): Iron robots need the bridge
+RMW_ZENOH_DISTROS = ("humble", "jazzy", "kilted", "lyrical", "rolling")
 
 
 @dataclass(frozen=True)
@@ -35,7 +38,7 @@ class LinkConfig:
     mode: str = "bridge"  #: "bridge" (zenoh-bridge-ros2dds) or "rmw_zenoh" (nodes on rmw_zenoh)
     endpoint: str = "tcp/127.0.0.1:7447"  #: the robots' side listens here; the env connects as a client
     domain_id: int = 0  #: ROS_DOMAIN_ID (the first key chunk under rmw_zenoh)
-    ros_distro: str = "jazzy"  #: the robots' ROS 2 distribution (type hashes; humble: none)
+    ros_distro: str = "jazzy"  #: the robots' ROS 2 distribution (type hashes; humble: none; rmw_zenoh: no iron)
     namespace: str = ""  #: prefix of every topic, e.g. "lab1" for the bridge's `-n /lab1`
     cmd_vel_topics: tuple[str, str] = ("robot0/cmd_vel", "robot1/cmd_vel")  #: leader, follower
     cmd_vel_type: str = "geometry_msgs/msg/TwistStamped"  #: or geometry_msgs/msg/Twist
@@ -44,7 +47,8 @@ class LinkConfig:
     leader_faces_backward: bool = True  #: the leader's chassis faces the follower: forward travel is -linear.x
     stale_timeout_periods: float = 3.0  #: no fresh pose from a robot for this many control periods: stop
     pose_wait_s: float = 2.0  #: reset waits at most this long for fresh poses of both robots (s)
-    connect_timeout_s: float = 5.0  #: how long to retry connecting to the endpoint (s)
+    #: how long to retry connecting to the endpoint, and (rmw_zenoh) to wait for the robots' cmd_vel subscriptions (s)
+    connect_timeout_s: float = 5.0
     #: inflation (m) of the planner's footprint for the collision check on the measured pose; the
     #: planner plans with planner.margin (0.15 m) and tracking uses some of it, so less here
     collision_margin: float = 0.05
@@ -53,6 +57,12 @@ class LinkConfig:
         check_field(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")
         check_field(
             self.ros_distro in ROS_DISTROS, "ros_distro", f"must be one of {ROS_DISTROS}, got {self.ros_distro!r}"
+        )
+        check_field(
+            self.mode != "rmw_zenoh" or self.ros_distro in RMW_ZENOH_DISTROS,
+            "ros_distro",
+            f"rmw_zenoh has no {self.ros_distro!r} release (it has {RMW_ZENOH_DISTROS}); "
+            "robots on Iron need mode: bridge",
         )
         check_field(
             self.cmd_vel_type in CMD_VEL_TYPES,

@@ -3,15 +3,22 @@
     python -m trolley_env.real.emulator [--scenario S] [--link FILE] [--mode M] [--endpoint E]
         [--pose-rate HZ] [--pose-noise M | --noise-mm X] [--yaw-noise-deg D | --noise-deg D]
         [--latency-s S | --latency-ms X] [--drop P] [--freeze-after S] [--env-config FILE] [--seed K]
+        [--ros-distro D] [--start-offset M]
 
 It listens on the link's endpoint in Zenoh router mode, as ``zenoh-bridge-ros2dds`` or
 ``rmw_zenohd`` would, and plays both robots and the motion capture:
 
 * the PyBullet backend (:class:`~trolley_env.backends.pybullet_sim.PyBulletBackend`) runs in real
-  time at the physics rate from the scenario's start (robots ``L_ref`` apart, queue straight);
+  time at the physics rate from the scenario's start (robots ``L_ref`` apart, queue straight;
+  ``--start-offset M`` starts the follower M further back: a formation that is off);
 * it decodes each robot's ``cmd_vel`` as the robot would (chassis frame; under ``rmw_zenoh`` a
   sample without a valid 33-byte attachment is dropped) and holds it; a robot brakes (zero
-  command) when no command came for 0.5 s (``diff_drive_controller``'s ``cmd_vel_timeout``);
+  command) when no command came for 0.5 s (``diff_drive_controller``'s ``cmd_vel_timeout``), and
+  echoes each command it takes on ``<cmd_vel topic>_out`` (the controller's ``cmd_vel_out``);
+* under ``rmw_zenoh`` it subscribes with the type hash of its ``--ros-distro`` (the link's by
+  default), as a robot of that distribution would, and declares its side of the ROS graph (the
+  node, and the QoS of ``diff_drive_controller`` and ``vrpn_mocap``): with another distribution
+  than the env's, no command arrives and the env's reset names both hashes;
 * it publishes ``PoseStamped`` chassis poses (world frame, m; the leader's chassis faces backward)
   at ``--pose-rate`` Hz, stamped with the physics time on the wall clock, with the faults of
   :class:`FaultConfig` (SI, the units and names of the simulated imperfections,
@@ -19,6 +26,9 @@ It listens on the link's endpoint in Zenoh router mode, as ``zenoh-bridge-ros2dd
   yaw), a fixed latency (``--latency-s``) and random dropouts (probability ``--drop`` per pose message);
   ``--freeze-after S`` stops the poses after S s (a motion-capture fault, for rehearsals and tests).
   ``--noise-mm``, ``--noise-deg`` and ``--latency-ms`` are the same faults in mm, deg and ms.
+
+``--record DIR`` writes what went over the link as a rosbag2 bag (MCAP): every ``cmd_vel`` accepted, every
+pose sent and the queue's trolley poses (:class:`~trolley_env.real.bag.LinkRecorder`, wall clock).
 
 Prints ``emulator ready: ...`` on stderr once it listens, and stops cleanly on SIGTERM or SIGINT.
 """
@@ -45,14 +55,17 @@ from trolley_env import model
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import ConfigError, EnvConfig, check_field, load_config
 from trolley_env.real import wire
-from trolley_env.real.config import MODES, POSE_TYPE, LinkConfig, load_link_config
-from trolley_env.real.graph import GraphTokens
+from trolley_env.real.bag import LinkRecorder, trolley_poses
+from trolley_env.real.config import MODES, POSE_TYPE, ROS_DISTROS, LinkConfig, load_link_config
+from trolley_env.real.graph import RMW_ZENOH_DEFAULT, SENSOR_DATA, GraphTokens
 from trolley_env.scenarios import Scenario, load_scenario
 
 #: the emulator's ROS node name in rmw_zenoh's graph
 NODE_NAME = "robot_emulator"
 #: ``diff_drive_controller``'s default ``cmd_vel_timeout`` (s): a robot without a command for this long brakes
 CMD_TIMEOUT_S = 0.5
+#: the type of ``diff_drive_controller``'s ``~/cmd_vel_out`` echo (its ``TwistStamped``, on Humble too)
+ECHO_TYPE = "geometry_msgs/msg/TwistStamped"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +98,8 @@ class Emulator:
         seed: seed of the noise and dropouts.
     """
 
+    recorder: LinkRecorder | None = None  #: the ``--record`` bag, if any
+
     def __init__(
         self,
         scenario: Scenario,
@@ -93,9 +108,13 @@ class Emulator:
         pose_rate_hz: float = 100.0,
         faults: FaultConfig = FaultConfig(),
         seed: int = 0,
+        start_offset: float = 0.0,
     ) -> None:
         if not (math.isfinite(pose_rate_hz) and pose_rate_hz > 0):
             raise ConfigError(f"--pose-rate: must be a number > 0, got {pose_rate_hz!r}")
+        length = model.reference_distance(scenario.trolleys) + start_offset  # m, leader to follower at the start
+        if not (math.isfinite(start_offset) and length > 0):
+            raise ConfigError(f"--start-offset: must keep the robots apart (L_ref + M > 0 m), got {start_offset!r}")
         config = config or EnvConfig()
         self.config = dataclasses.replace(config, control_hz=config.physics.rate_hz)  # one physics step per tick
         self.scenario, self.link, self.faults = scenario, link, faults
@@ -108,21 +127,28 @@ class Emulator:
         self.dropped = [0, 0]  #: cmd_vel samples refused (bad attachment or payload) per robot
         self._stop = threading.Event()
         self._sim = PyBulletBackend(self.config)
-        state = model.state_from_pose(scenario.start, model.reference_distance(scenario.trolleys))
-        self._state = self._sim.reset(scenario, state).state
+        start = model.state_from_pose(scenario.start, length)
+        self._sim.reset(scenario, start)
+        self._sim.step(np.zeros(4))  # the first step loads the compiled physics (~1 s): before listening, not after
+        self._state = self._sim.reset(scenario, start).state
         self._session = wire.open_session(link.endpoint, listen=True)
-        self._publishers = [wire.TopicPublisher(self._session, link, t, POSE_TYPE) for t in link.pose_topics]
-        self._subscribers = [
-            self._session.declare_subscriber(
-                wire.topic_key(link, t, link.cmd_vel_type, any_hash=True), partial(self._on_cmd, i)
-            )
+        self._graph = GraphTokens(self._session, link, NODE_NAME)  # rmw_zenoh: the robots' side of the graph
+        session, tokens = self._session, self._graph
+        self._publishers = [  # vrpn_mocap's SensorDataQoS: best effort
+            wire.TopicPublisher(session, link, t, POSE_TYPE, tokens.publisher(t, POSE_TYPE, SENSOR_DATA), False)
+            for t in link.pose_topics
+        ]
+        echoes = [t + "_out" for t in link.cmd_vel_topics]  # diff_drive_controller's ~/cmd_vel_out
+        self._echoes = [
+            wire.TopicPublisher(session, link, t, ECHO_TYPE, tokens.publisher(t, ECHO_TYPE, RMW_ZENOH_DEFAULT))
+            for t in echoes
+        ]
+        self._subscribers = [  # the exact key, as rmw_zenoh subscribes: the type hash must match
+            self._session.declare_subscriber(wire.topic_key(link, t, link.cmd_vel_type), partial(self._on_cmd, i))
             for i, t in enumerate(link.cmd_vel_topics)
         ]
-        self._graph = GraphTokens(self._session, link, NODE_NAME)  # rmw_zenoh: the robots' side of the graph
-        for topic in link.pose_topics:
-            self._graph.publisher(topic, POSE_TYPE)
-        for topic in link.cmd_vel_topics:
-            self._graph.subscription(topic, link.cmd_vel_type)
+        for topic in link.cmd_vel_topics:  # diff_drive_controller's SystemDefaultsQoS, as rmw_zenoh adapts it
+            self._graph.subscription(topic, link.cmd_vel_type, RMW_ZENOH_DEFAULT)
 
     def _on_cmd(self, robot: int, sample: zenoh.Sample) -> None:
         """Zenoh callback: decode a robot's twist (chassis frame) into its travel-frame command."""
@@ -138,6 +164,9 @@ class Emulator:
         with self._lock:
             self._commands[robot] = (v, w, time.monotonic())
             self.received[robot] += 1
+        self._echoes[robot].put(wire.encode_twist(linear, angular, ECHO_TYPE, self.link.ros_distro), time.time_ns())
+        if self.recorder is not None:
+            self.recorder.cmd_vel(robot, payload)
 
     def _command(self, now: float) -> np.ndarray:
         """The travel-frame command (4,) in force: zero for a robot without a command for 0.5 s."""
@@ -193,11 +222,15 @@ class Emulator:
                     next_pose += self.pose_period
                     if freeze is None or sim_time < freeze:
                         stamp = wall0_ns + int(round(sim_time * 1e9))
+                        if self.recorder is not None:
+                            self.recorder.queue(trolley_poses(self._sim, self.scenario.trolleys), stamp)
                         for robot, payload in self._pose_messages(stamp):
                             heapq.heappush(outbox, (now + latency, next(order), robot, payload))
             while outbox and outbox[0][0] <= now:
                 _, _, robot, payload = heapq.heappop(outbox)
                 self._publishers[robot].put(payload, time.time_ns())
+                if self.recorder is not None:
+                    self.recorder.pose(robot, payload)
             wake = start + ticks * tick
             if outbox:
                 wake = min(wake, outbox[0][0])
@@ -209,6 +242,8 @@ class Emulator:
         if session is not None:
             session.close()
         self._sim.close()
+        if self.recorder is not None:
+            self.recorder.close()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -218,6 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--link", metavar="FILE", help="link YAML (default: configs/real_robot.yaml)")
     parser.add_argument("--mode", choices=MODES, help="override the link's mode")
     parser.add_argument("--endpoint", help="override the link's endpoint, e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--ros-distro", choices=ROS_DISTROS, help="play robots of this distribution (type hashes)")
+    parser.add_argument(
+        "--start-offset", type=float, default=0.0, metavar="M", help="start the follower M further back (m)"
+    )
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML for the physics")
     parser.add_argument("--pose-rate", type=float, default=100.0, metavar="HZ", help="mocap rate (default 100)")
     noise = parser.add_mutually_exclusive_group()
@@ -232,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability of dropping a pose message")
     parser.add_argument("--freeze-after", type=float, metavar="S", help="stop publishing poses after S s")
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and dropouts")
+    parser.add_argument("--record", metavar="DIR", help="write the link's traffic as a rosbag2 bag (MCAP) to DIR")
     return parser
 
 
@@ -249,22 +289,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     """The CLI; returns the exit status (0 ok, 2 bad input or an endpoint it cannot listen on)."""
     args = build_parser().parse_args(argv)
     try:
-        overrides: dict[str, Any] = {k: v for k, v in (("mode", args.mode), ("endpoint", args.endpoint)) if v}
+        pairs = (("mode", args.mode), ("endpoint", args.endpoint), ("ros_distro", args.ros_distro))
+        overrides: dict[str, Any] = {k: v for k, v in pairs if v}
         link = (
             dataclasses.replace(load_link_config(args.link), **overrides) if overrides else load_link_config(args.link)
         )
         faults = fault_config(args)
+        recorder = None if args.record is None else LinkRecorder(args.record, link)  # checked before it listens
         emulator = Emulator(
-            load_scenario(args.scenario), link, load_config(args.env_config), args.pose_rate, faults, args.seed
+            load_scenario(args.scenario), link, load_config(args.env_config), args.pose_rate, faults, args.seed,
+            start_offset=args.start_offset,
         )
     except (ConfigError, ConnectionError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    emulator.recorder = recorder
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: emulator.stop())
     keys = ", ".join(emulator.pose_keys)
     print(
-        f"emulator ready: mode={link.mode} endpoint={link.endpoint} scenario={emulator.scenario.name} "
+        f"emulator ready: mode={link.mode} ros_distro={link.ros_distro} endpoint={link.endpoint} "
+        f"scenario={emulator.scenario.name} "
         f"poses {args.pose_rate:g} Hz on {keys}",
         file=sys.stderr,
         flush=True,

@@ -1,36 +1,121 @@
-"""rmw_zenoh's ROS graph: liveliness tokens that make this side's topics show in ``ros2 topic list``.
+"""rmw_zenoh's ROS graph: the liveliness tokens of this side's entities, and reading the robots' ones.
 
 ROS 2 nodes on ``rmw_zenoh`` discover each other through Zenoh liveliness tokens under the admin
-space ``@ros2_lv`` (``rmw_zenoh_cpp``'s ``liveliness_utils``, Jazzy and later): one token per node
-and one per publisher or subscription, each alive while its session is. Their key is
+space ``@ros2_lv`` (``rmw_zenoh_cpp/src/detail/liveliness_utils.cpp``): one token per node and one
+per publisher or subscription, each alive while its session is. Their key is
 
 ``@ros2_lv/<domain>/<session zid>/<node id>/<entity id>/<kind>/<enclave>/<namespace>/<node name>``
 ``[/<topic>/<dds type>/<type hash>/<qos>]``
 
 with ``kind`` ``NN`` (node), ``MP`` (publisher) or ``MS`` (subscription), every ``/`` inside a name
 replaced by ``%`` (so ``/robot0/cmd_vel`` is ``%robot0%cmd_vel``, the root namespace ``%``), and the
-QoS written as the differences from ROS's default profile (``::,:,:,:,,``: reliable, volatile, keep
-last 10, no deadline, lifespan or liveliness lease). Without the tokens the samples still flow (the
-data keys do not depend on them); with them, ``ros2 topic list`` and ``ros2 topic info`` on the robots
-show the env's ``cmd_vel`` publishers and ``pose`` subscriptions, which is the first check of a link.
+QoS written by :func:`qos_string` as the differences from rmw_zenoh's default profile (reliable,
+volatile, keep last 42; deadline, lifespan and liveliness lease infinite, liveliness automatic):
+``::,:,:,:,,`` is that profile itself. The tokens carry the QoS each entity really uses (see the
+profiles below). Each entity's GID is the XXH3-128 of its key (:func:`~trolley_env.real.wire.entity_gid`),
+which is also the ``publisher_gid`` in its messages' attachments.
 
-Under the bridge (``zenoh-bridge-ros2dds``) there is nothing to declare: the bridge announces the
-topics to DDS itself. :class:`GraphTokens` is then empty.
+With the tokens, ``ros2 topic list`` and ``ros2 topic info -v`` on the robots show the env's
+``cmd_vel`` publishers and ``pose`` subscriptions; reading the robots' tokens (:func:`read_graph`)
+tells whether a robot subscribes to each ``cmd_vel`` topic with the type and type hash the env
+publishes (:func:`require_cmd_vel_subscribers`): with another hash (another ROS distribution) the keys
+never match and no command arrives, silently. Under the bridge (``zenoh-bridge-ros2dds``) there is no
+such graph: :class:`GraphTokens` declares nothing.
 """
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass
+
 import zenoh
 
-from trolley_env.real.config import LinkConfig
-from trolley_env.real.wire import dds_type_name, type_hash
+from trolley_env.backends.base import BackendError
+from trolley_env.real.config import RMW_ZENOH_DISTROS, LinkConfig
+from trolley_env.real.wire import dds_type_name, distros_with_hash, entity_gid, type_hash
 
 ADMIN_SPACE = "@ros2_lv"
 NODE, PUBLISHER, SUBSCRIPTION = "NN", "MP", "MS"
-#: ROS's default QoS profile as rmw_zenoh writes it in a token (every field at its default)
-DEFAULT_QOS = "::,:,:,:,,"
 #: the default security enclave
 ROOT_ENCLAVE = "/"
+
+# rmw's QoS enums (ros2/rmw, rmw/include/rmw/types.h)
+RELIABLE, BEST_EFFORT = 1, 2  #: rmw_qos_reliability_policy_e
+TRANSIENT_LOCAL, VOLATILE = 1, 2  #: rmw_qos_durability_policy_e
+KEEP_LAST, KEEP_ALL = 1, 2  #: rmw_qos_history_policy_e
+_NAMES = {
+    "reliability": {1: "reliable", 2: "best effort"},
+    "durability": {1: "transient local", 2: "volatile"},
+    "history": {1: "keep last", 2: "keep all"},
+}
+
+
+@dataclass(frozen=True)
+class Qos:
+    """The QoS of a publisher or subscription as a token carries it (rmw enum values, depth in samples).
+
+    Deadline, lifespan, liveliness and its lease are always rmw_zenoh's defaults (infinite, automatic):
+    nothing here sets them, and rmw_zenoh turns the unspecified ones of a ROS profile into these.
+    """
+
+    reliability: int = RELIABLE
+    durability: int = VOLATILE
+    history: int = KEEP_LAST
+    depth: int = 42
+
+    def __str__(self) -> str:
+        n = _NAMES
+        history = n["history"].get(self.history, str(self.history))
+        depth = f" {self.depth}" if self.history == KEEP_LAST else ""
+        return (
+            f"{n['reliability'].get(self.reliability, self.reliability)}, "
+            f"{n['durability'].get(self.durability, self.durability)}, {history}{depth}"
+        )
+
+
+#: rmw_zenoh's default profile (``rmw_zenoh_cpp/src/detail/qos.cpp``; durability volatile since rmw_zenoh
+#: 0.2.3 on Jazzy and 0.5.0 on Rolling): what a ROS profile's system defaults become, e.g. the
+#: ``SystemDefaultsQoS`` subscription of ``diff_drive_controller`` to ``~/cmd_vel``
+RMW_ZENOH_DEFAULT = Qos(RELIABLE, VOLATILE, KEEP_LAST, 42)
+#: the env's cmd_vel publishers: reliable, never kept or republished (an old command must not reach a robot)
+CMD_VEL_PUBLISHER = Qos(RELIABLE, VOLATILE, KEEP_LAST, 1)
+#: the env's pose subscriptions: best effort as the mocap publishes, a ring of 64 samples between two reads
+POSE_SUBSCRIPTION = Qos(BEST_EFFORT, VOLATILE, KEEP_LAST, 64)
+#: ``rclcpp::SensorDataQoS`` (``rmw_qos_profile_sensor_data``), what ``vrpn_mocap`` publishes poses with
+SENSOR_DATA = Qos(BEST_EFFORT, VOLATILE, KEEP_LAST, 5)
+
+
+def qos_string(qos: Qos) -> str:
+    """The token's QoS chunk: each field empty where it equals :data:`RMW_ZENOH_DEFAULT` (``qos_to_keyexpr``).
+
+    ``reliability:durability:history,depth:deadline_s,deadline_ns:lifespan_s,lifespan_ns:``
+    ``liveliness,lease_s,lease_ns``; e.g. :data:`SENSOR_DATA` is ``2::,5:,:,:,,``.
+    """
+    d = RMW_ZENOH_DEFAULT
+    fields = [
+        "" if qos.reliability == d.reliability else str(qos.reliability),
+        "" if qos.durability == d.durability else str(qos.durability),
+        ("" if qos.history == d.history else str(qos.history)) + "," + ("" if qos.depth == d.depth else str(qos.depth)),
+    ]
+    return ":".join([*fields, ",", ",", ",,"])
+
+
+def parse_qos(text: str) -> Qos:
+    """The :class:`Qos` of a token's QoS chunk (empty fields: rmw_zenoh's defaults); ValueError if malformed."""
+    parts = text.split(":")
+    history = parts[2].split(",") if len(parts) == 6 else []
+    if len(history) != 2 or any(len(p.split(",")) != n for p, n in zip(parts[3:], (2, 2, 3))):
+        raise ValueError(f"not an rmw_zenoh QoS: {text!r}")
+    d = RMW_ZENOH_DEFAULT
+    try:
+        return Qos(
+            int(parts[0]) if parts[0] else d.reliability,
+            int(parts[1]) if parts[1] else d.durability,
+            int(history[0]) if history[0] else d.history,
+            int(history[1]) if history[1] else d.depth,
+        )
+    except ValueError:
+        raise ValueError(f"not an rmw_zenoh QoS: {text!r}") from None
 
 
 def mangle(name: str) -> str:
@@ -46,6 +131,7 @@ def token_key(
     kind: str,
     topic: str | None = None,
     msgtype: str | None = None,
+    qos: Qos | None = None,
 ) -> str:
     """The liveliness key of one entity of node ``node_name`` (node id 0) in session ``zid``.
 
@@ -57,6 +143,7 @@ def token_key(
         kind: ``NN``, ``MP`` or ``MS``.
         topic: the topic without namespace (``robot0/cmd_vel``); required unless ``kind`` is ``NN``.
         msgtype: the message type (``geometry_msgs/msg/TwistStamped``); required unless ``kind`` is ``NN``.
+        qos: the QoS the entity really uses; required unless ``kind`` is ``NN``.
     """
     if kind not in (NODE, PUBLISHER, SUBSCRIPTION):
         raise ValueError(f"entity kind must be {NODE}, {PUBLISHER} or {SUBSCRIPTION}, got {kind!r}")
@@ -64,10 +151,10 @@ def token_key(
     parts = [ADMIN_SPACE, str(link.domain_id), zid, "0", str(entity_id), kind]
     parts += [mangle(ROOT_ENCLAVE), mangle(namespace), node_name]
     if kind != NODE:
-        if topic is None or msgtype is None:
-            raise ValueError(f"a {kind} token needs its topic and message type")
+        if topic is None or msgtype is None or qos is None:
+            raise ValueError(f"a {kind} token needs its topic, message type and QoS")
         parts += [mangle("/" + link.topic(topic)), dds_type_name(msgtype), type_hash(msgtype, link.ros_distro)]
-        parts.append(DEFAULT_QOS)
+        parts.append(qos_string(qos))
     return "/".join(parts)
 
 
@@ -86,20 +173,23 @@ class GraphTokens:
         self.keys: list[str] = []  #: the declared keys, node first
         self._declare(NODE)
 
-    def _declare(self, kind: str, topic: str | None = None, msgtype: str | None = None) -> None:
+    def _declare(
+        self, kind: str, topic: str | None = None, msgtype: str | None = None, qos: Qos | None = None
+    ) -> bytes | None:
         if not self.enabled:
-            return
-        key = token_key(self.link, self._zid, self.node_name, len(self.keys), kind, topic, msgtype)
+            return None
+        key = token_key(self.link, self._zid, self.node_name, len(self.keys), kind, topic, msgtype, qos)
         self._tokens.append(self._session.liveliness().declare_token(key))
         self.keys.append(key)
+        return entity_gid(key)
 
-    def publisher(self, topic: str, msgtype: str) -> None:
-        """Announce a publisher of ``topic`` (without namespace) carrying ``msgtype``."""
-        self._declare(PUBLISHER, topic, msgtype)
+    def publisher(self, topic: str, msgtype: str, qos: Qos) -> bytes | None:
+        """Announce a publisher of ``topic`` (without namespace); its GID (None under the bridge)."""
+        return self._declare(PUBLISHER, topic, msgtype, qos)
 
-    def subscription(self, topic: str, msgtype: str) -> None:
-        """Announce a subscription to ``topic`` (without namespace) of ``msgtype``."""
-        self._declare(SUBSCRIPTION, topic, msgtype)
+    def subscription(self, topic: str, msgtype: str, qos: Qos) -> bytes | None:
+        """Announce a subscription to ``topic`` (without namespace); its GID (None under the bridge)."""
+        return self._declare(SUBSCRIPTION, topic, msgtype, qos)
 
     def undeclare(self) -> None:
         """Withdraw every token (idempotent)."""
@@ -108,7 +198,154 @@ class GraphTokens:
             token.undeclare()
 
 
-def graph_keys(session: zenoh.Session, domain_id: int, timeout_s: float = 2.0) -> list[str]:
-    """The liveliness keys alive in domain ``domain_id`` as seen from ``session`` (what ``ros2 topic list`` reads)."""
+# ---------------------------------------------------------------------------- reading the graph
+@dataclass(frozen=True)
+class Entity:
+    """One token of the ROS graph: a node, or a publisher or subscription of a node (names demangled)."""
+
+    key: str
+    zid: str
+    node_id: str
+    kind: str
+    namespace: str
+    node_name: str
+    topic: str | None = None  #: e.g. ``/robot0/cmd_vel``
+    dds_type: str | None = None  #: e.g. ``geometry_msgs::msg::dds_::TwistStamped_``
+    type_hash: str | None = None  #: ``RIHS01_<64 hex>`` or ``TypeHashNotSupported``
+    qos: Qos | None = None
+
+    @property
+    def node(self) -> str:
+        """The node's fully qualified name, e.g. ``/robot0/diff_drive_controller``."""
+        return self.namespace.rstrip("/") + "/" + self.node_name
+
+    @property
+    def msgtype(self) -> str | None:
+        """The ROS message type, e.g. ``geometry_msgs/msg/TwistStamped``."""
+        if self.dds_type is None:
+            return None
+        package, kind, _, name = self.dds_type.split("::", 3)
+        return f"{package}/{kind}/{name.removesuffix('_')}"
+
+
+def parse_token(key: str) -> Entity | None:
+    """The :class:`Entity` of a liveliness key; None for keys rmw_zenoh would refuse (wrong shape)."""
+    parts = key.split("/")
+    if len(parts) not in (9, 13) or parts[0] != ADMIN_SPACE or not all(parts):
+        return None
+    kind = parts[5]
+    if (kind == NODE) != (len(parts) == 9) or kind not in (NODE, PUBLISHER, SUBSCRIPTION):
+        return None
+    names = [p.replace("%", "/") for p in parts[7:9]]
+    if kind == NODE:
+        return Entity(key, parts[2], parts[3], kind, *names)
+    if parts[10].count("::") != 3:
+        return None
+    try:
+        qos = parse_qos(parts[12])
+    except ValueError:
+        return None
+    return Entity(key, parts[2], parts[3], kind, *names, parts[9].replace("%", "/"), parts[10], parts[11], qos)
+
+
+def read_graph(session: zenoh.Session, domain_id: int, timeout_s: float = 2.0) -> list[Entity]:
+    """The entities alive in domain ``domain_id`` as ``session`` sees them (what ``ros2 topic list`` reads)."""
     replies = session.liveliness().get(f"{ADMIN_SPACE}/{domain_id}/**", timeout=timeout_s)
-    return sorted(str(reply.ok.key_expr) for reply in replies if reply.ok is not None)
+    keys = sorted(str(reply.ok.key_expr) for reply in replies if reply.ok is not None)
+    return [e for e in map(parse_token, keys) if e is not None]
+
+
+def graph_keys(session: zenoh.Session, domain_id: int, timeout_s: float = 2.0) -> list[str]:
+    """The liveliness keys alive in domain ``domain_id`` as seen from ``session``."""
+    return [e.key for e in read_graph(session, domain_id, timeout_s)]
+
+
+def describe_hash(msgtype: str, digest: str) -> str:
+    """``digest`` and the rmw_zenoh distributions whose ``msgtype`` has it: ``TypeHashNotSupported (humble)``."""
+    distros = distros_with_hash(msgtype, digest, RMW_ZENOH_DISTROS)
+    return f"{digest} ({', '.join(distros) if distros else 'no known ROS 2 distribution'})"
+
+
+@dataclass(frozen=True)
+class CmdVelRoute:
+    """Who subscribes to one of the env's ``cmd_vel`` topics, and whether the env's key reaches them."""
+
+    topic: str  #: the full ROS name, e.g. ``/robot0/cmd_vel``
+    msgtype: str  #: what the env publishes
+    type_hash: str  #: the hash in the env's key
+    subscriptions: tuple[Entity, ...]  #: every subscription to the topic but the env's own
+
+    @property
+    def matching(self) -> tuple[Entity, ...]:
+        """The subscriptions with the env's type and hash: the ones that receive its commands."""
+        dds = dds_type_name(self.msgtype)
+        return tuple(s for s in self.subscriptions if s.dds_type == dds and s.type_hash == self.type_hash)
+
+    def problem(self, link: LinkConfig, waited_s: float) -> str | None:
+        """What is wrong with this route after waiting ``waited_s`` (s); None when a robot receives the commands."""
+        if self.matching:
+            return None
+        if not self.subscriptions:
+            return (
+                f"no robot subscribes to {self.topic} ({self.msgtype}) after {waited_s:.1f} s: nothing would "
+                "receive the env's commands"
+            )
+        theirs = "; ".join(
+            f"{s.node} subscribes with {s.msgtype}, type hash {describe_hash(s.msgtype or '', s.type_hash or '')}"
+            for s in self.subscriptions
+        )
+        return (
+            f"type hash mismatch on {self.topic}: {theirs}; the env (ros_distro: {link.ros_distro}) publishes "
+            f"{self.msgtype}, type hash {describe_hash(self.msgtype, self.type_hash)}: no command would reach the robot"
+        )
+
+    def fix(self, link: LinkConfig) -> str:
+        """What to do about :meth:`problem`."""
+        if not self.subscriptions:
+            return (
+                f"start the robot's controller on rmw_zenoh, ROS_DOMAIN_ID {link.domain_id}, with its cmd_vel "
+                f"remapped to {self.topic} (or set cmd_vel_topics), and its router connected to this one"
+            )
+        types = sorted({s.msgtype for s in self.subscriptions if s.msgtype} - {self.msgtype})
+        if types:
+            return f"set cmd_vel_type: {types[0]} in the link file (or make the robot subscribe to {self.msgtype})"
+        hashes = {s.type_hash or "" for s in self.subscriptions}
+        distros = sorted({d for h in hashes for d in distros_with_hash(self.msgtype, h, RMW_ZENOH_DISTROS)})
+        return f"set ros_distro to the robots' distribution ({' or '.join(distros) or 'unknown'}) in the link file"
+
+
+def cmd_vel_routes(entities: list[Entity], link: LinkConfig, own_zid: str) -> list[CmdVelRoute]:
+    """One :class:`CmdVelRoute` per ``cmd_vel`` topic of ``link``, from the graph ``entities``."""
+    digest = type_hash(link.cmd_vel_type, link.ros_distro)
+    routes = []
+    for topic in link.cmd_vel_topics:
+        name = "/" + link.topic(topic)
+        subs = tuple(e for e in entities if e.kind == SUBSCRIPTION and e.topic == name and e.zid != own_zid)
+        routes.append(CmdVelRoute(name, link.cmd_vel_type, digest, subs))
+    return routes
+
+
+def wait_for_cmd_vel_subscribers(session: zenoh.Session, link: LinkConfig, timeout_s: float) -> list[CmdVelRoute]:
+    """The ``cmd_vel`` routes once every topic has a subscription (of any hash), or after ``timeout_s`` (s)."""
+    began, own = time.monotonic(), str(session.zid())
+    while True:
+        routes = cmd_vel_routes(read_graph(session, link.domain_id, timeout_s=max(0.5, timeout_s)), link, own)
+        if all(r.subscriptions for r in routes) or time.monotonic() - began >= timeout_s:
+            return routes
+        time.sleep(0.05)
+
+
+def require_cmd_vel_subscribers(session: zenoh.Session, link: LinkConfig, timeout_s: float) -> list[CmdVelRoute]:
+    """The ``cmd_vel`` routes, each with a robot that receives the env's commands (rmw_zenoh only).
+
+    Raises:
+        BackendError: ``type_hash_mismatch`` (a robot subscribes with another type or type hash: both
+            named, with their distributions) or ``no_subscriber`` (none within ``timeout_s``).
+    """
+    began = time.monotonic()
+    routes = wait_for_cmd_vel_subscribers(session, link, timeout_s)
+    problems = [f"{p}; {r.fix(link)}" for r in routes if (p := r.problem(link, time.monotonic() - began))]
+    if problems:
+        reason = "type_hash_mismatch" if any(r.subscriptions and not r.matching for r in routes) else "no_subscriber"
+        raise BackendError("; ".join(problems), reason)
+    return routes

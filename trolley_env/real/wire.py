@@ -8,7 +8,9 @@ Two robot-side setups (``LinkConfig.mode``):
   ``0/robot0/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_<64 hex>`` (Humble:
   ``TypeHashNotSupported``), and every sample carries a 33-byte attachment: int64 LE sequence
   number, int64 LE source timestamp (ns), then the 16-byte publisher GID with its length (one byte
-  16) in front, which is Zenoh's own serialization of ``(int64, int64, bytes)``.
+  16) in front, which is Zenoh's own serialization of ``(int64, int64, bytes)``. The GID is the one
+  rmw_zenoh gives every entity (:func:`entity_gid`): the XXH3-128 of its liveliness key
+  (:mod:`trolley_env.real.graph`), so ``ros2 topic info -v`` and each message's ``publisher_gid`` agree.
 
 Payloads are ROS 2 CDR from the ``rosbags`` type store, whose ``serialize_cdr`` output starts with
 the 4-byte encapsulation header (``00 01 00 00``: CDR little endian).
@@ -23,6 +25,7 @@ import os
 import time
 from dataclasses import dataclass
 
+import xxhash
 import zenoh
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
@@ -35,11 +38,15 @@ ATTACHMENT_SIZE = 33
 GID_SIZE = 16
 #: the type hash of distributions without type hashes (Humble)
 NO_TYPE_HASH = "TypeHashNotSupported"
-_STORES = {
+#: the ``rosbags`` type store of each distribution; rosbags has none for Rolling, whose definitions of
+#: the link's messages are the newest release's (tests/test_real_wire.py: their RIHS01 hashes agree)
+ROSBAGS_STORES = {
     "humble": Stores.ROS2_HUMBLE,
     "iron": Stores.ROS2_IRON,
     "jazzy": Stores.ROS2_JAZZY,
     "kilted": Stores.ROS2_KILTED,
+    "lyrical": Stores.ROS2_LYRICAL,
+    "rolling": Stores.ROS2_LYRICAL,
 }
 
 
@@ -47,9 +54,9 @@ _STORES = {
 def typestore(ros_distro: str) -> Typestore:
     """The ``rosbags`` type store of ``ros_distro`` (``humble``, ``jazzy``, ...)."""
     try:
-        return get_typestore(_STORES[ros_distro])
+        return get_typestore(ROSBAGS_STORES[ros_distro])
     except KeyError:
-        raise ValueError(f"unknown ROS 2 distribution {ros_distro!r}; known: {sorted(_STORES)}") from None
+        raise ValueError(f"unknown ROS 2 distribution {ros_distro!r}; known: {sorted(ROSBAGS_STORES)}") from None
 
 
 def dds_type_name(msgtype: str) -> str:
@@ -63,6 +70,22 @@ def type_hash(msgtype: str, ros_distro: str) -> str:
     if ros_distro == "humble":
         return NO_TYPE_HASH
     return typestore(ros_distro).hash_rihs01(msgtype)
+
+
+def distros_with_hash(msgtype: str, digest: str, distros: tuple[str, ...] | None = None) -> tuple[str, ...]:
+    """The distributions (of ``distros``, default all known) whose type hash of ``msgtype`` is ``digest``."""
+    names = tuple(ROSBAGS_STORES) if distros is None else distros
+    return tuple(d for d in names if type_hash(msgtype, d) == digest)
+
+
+def entity_gid(liveliness_key: str | bytes) -> bytes:
+    """rmw_zenoh's 16-byte GID of an entity: the XXH3-128 (seed 0) of its liveliness key, low 64 bits first.
+
+    rmw_zenoh copies the hash's ``low64`` then its ``high64`` into the GID with ``memcpy`` (native,
+    little-endian byte order), which is the 128-bit value in little-endian bytes.
+    """
+    data = liveliness_key.encode() if isinstance(liveliness_key, str) else bytes(liveliness_key)
+    return xxhash.xxh3_128_intdigest(data).to_bytes(GID_SIZE, "little")
 
 
 def topic_key(link: LinkConfig, topic: str, msgtype: str, any_hash: bool = False) -> str:
@@ -183,7 +206,7 @@ class Attachment:
 
 
 class AttachmentSource:
-    """The attachments of one publisher: a random GID and sequence numbers counting from 1."""
+    """The attachments of one publisher: its GID (random if none is given) and sequence numbers from 1."""
 
     def __init__(self, gid: bytes | None = None) -> None:
         self.gid = os.urandom(GID_SIZE) if gid is None else bytes(gid)
@@ -227,12 +250,33 @@ def connected(session: zenoh.Session) -> bool:
 
 
 class TopicPublisher:
-    """Publishes CDR payloads of one ROS topic in the link's mode (with attachments under rmw_zenoh)."""
+    """Publishes CDR payloads of one ROS topic in the link's mode (with attachments under rmw_zenoh).
 
-    def __init__(self, session: zenoh.Session, link: LinkConfig, topic: str, msgtype: str) -> None:
+    Args:
+        gid: the publisher's GID under rmw_zenoh, :func:`entity_gid` of its liveliness token
+            (:meth:`trolley_env.real.graph.GraphTokens.publisher` returns it); random when None.
+        reliable: Zenoh reliability, as the QoS in its token says (rmw_zenoh maps RELIABLE and
+            BEST_EFFORT to Zenoh's, and congestion control DROP for KEEP_LAST).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        link: LinkConfig,
+        topic: str,
+        msgtype: str,
+        gid: bytes | None = None,
+        reliable: bool = True,
+    ) -> None:
         self.key = topic_key(link, topic, msgtype)
-        self._publisher = session.declare_publisher(self.key)
-        self._attachments = AttachmentSource() if link.mode == "rmw_zenoh" else None
+        reliability = zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT
+        self._publisher = session.declare_publisher(self.key, reliability=reliability)
+        self._attachments = AttachmentSource(gid) if link.mode == "rmw_zenoh" else None
+
+    @property
+    def matched(self) -> bool:
+        """Whether a subscriber somewhere matches this key (a robot would receive what is put now)."""
+        return bool(self._publisher.matching_status.matching)
 
     @property
     def gid(self) -> bytes | None:

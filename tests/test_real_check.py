@@ -1,0 +1,266 @@
+"""The preflight check (python -m trolley_env.real.check) against the emulator, its findings, and the shipped
+zenoh-bridge-ros2dds config (configs/zenoh_bridge_ros2dds.json5) read by a strict JSON5 reader."""
+
+from __future__ import annotations
+
+import json
+import re
+from importlib import resources
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import pytest
+
+from tests.emulator_process import REPO_ROOT
+from tests.real_helpers import CmdVelTap, EmulatorProcess, free_endpoint, twists_of, wait_for
+from trolley_env.config import EnvConfig
+from trolley_env.real import check
+from trolley_env.real.config import LinkConfig, load_link_config
+from trolley_env.real.preflight import PoseStats, pose_findings
+
+BRIDGE_CONFIG = REPO_ROOT / "configs" / "zenoh_bridge_ros2dds.json5"
+
+
+# ---------------------------------------------------------------------------- a strict JSON5 reader
+_TOKEN = re.compile(
+    r"""(?P<space>\s+)|(?P<comment>//[^\n]*|/\*.*?\*/)|(?P<punct>[{}\[\]:,])
+    |(?P<string>"(?:[^"\\\n]|\\["\\/bfnrt]|\\u[0-9a-fA-F]{4})*")
+    |(?P<number>-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?)|(?P<word>[A-Za-z_$][A-Za-z0-9_$]*)""",
+    re.X | re.S,
+)
+_LITERALS = {"true": True, "false": False, "null": None}
+
+
+def read_json5(text: str) -> Any:
+    """The value of a JSON5 text, for the subset JSON5 shares with JSON plus comments, unquoted identifier keys
+    and trailing commas (all JSON5, spec.json5.org); anything else (single quotes, hex, Infinity, a duplicate key,
+    a missing comma) is a ValueError naming the offset, so what passes here is valid JSON5 for the bridge's parser."""
+    tokens, pos = [], 0
+    while pos < len(text):
+        match = _TOKEN.match(text, pos)
+        if match is None:
+            raise ValueError(f"JSON5: unexpected {text[pos:pos + 20]!r} at offset {pos}")
+        if match.lastgroup not in ("space", "comment"):
+            tokens.append((match.lastgroup, match.group(), pos))
+        pos = match.end()
+    tokens.append(("end", "", len(text)))
+    value, i = _value(tokens, 0)
+    if tokens[i][0] != "end":
+        raise ValueError(f"JSON5: trailing {tokens[i][1]!r} at offset {tokens[i][2]}")
+    return value
+
+
+def _value(tokens: list[tuple[str, str, int]], i: int) -> tuple[Any, int]:
+    kind, text, at = tokens[i]
+    if text == "{":
+        return _members(tokens, i + 1, "}", keyed=True)
+    if text == "[":
+        return _members(tokens, i + 1, "]", keyed=False)
+    if kind in ("string", "number"):
+        return json.loads(text), i + 1
+    if kind == "word" and text in _LITERALS:
+        return _LITERALS[text], i + 1
+    raise ValueError(f"JSON5: expected a value at offset {at}, got {text!r}")
+
+
+def _members(tokens: list[tuple[str, str, int]], i: int, close: str, keyed: bool) -> tuple[Any, int]:
+    items: dict[str, Any] = {}
+    values: list[Any] = []
+    while tokens[i][1] != close:
+        if keyed:
+            kind, text, at = tokens[i]
+            if kind not in ("string", "word") or (kind == "word" and text in _LITERALS):
+                raise ValueError(f"JSON5: expected a key at offset {at}, got {text!r}")
+            key = json.loads(text) if kind == "string" else text
+            if key in items or tokens[i + 1][1] != ":":
+                raise ValueError(f"JSON5: duplicate key or missing ':' after {key!r} at offset {at}")
+            items[key], i = _value(tokens, i + 2)
+        else:
+            value, i = _value(tokens, i)
+            values.append(value)
+        if tokens[i][1] == ",":
+            i += 1
+        elif tokens[i][1] != close:
+            raise ValueError(f"JSON5: expected ',' or {close!r} at offset {tokens[i][2]}, got {tokens[i][1]!r}")
+    return (items if keyed else values), i + 1
+
+
+def test_the_json5_reader_is_strict() -> None:
+    assert read_json5('// c\n{a: [1, "x",], /* b */ "b": {c: null,},}') == {"a": [1, "x"], "b": {"c": None}}
+    for bad in ("{a: 1 b: 2}", "{a: 1, a: 2}", "{'a': 1}", "{a: 0x10}", "{a: Infinity}", "[1,,]", "{a: 1}}", "{a 1}"):
+        with pytest.raises(ValueError, match="JSON5"):
+            read_json5(bad)
+
+
+# ---------------------------------------------------------------------------- the bridge config
+# zenoh-plugin-ros2dds's config (eclipse-zenoh/zenoh-plugin-ros2dds, zenoh-plugin-ros2dds/src/config.rs, main at
+# 09d68c0, 2026-08; struct Config is #[serde(deny_unknown_fields)] with allow/deny flattened in): every key the
+# plugin accepts. Unknown keys would stop the bridge at start.
+ROS2DDS_KEYS = {
+    "namespace", "nodename", "domain", "ros_localhost_only", "ros_automatic_discovery_range", "ros_static_peers",
+    "allow", "deny", "pub_max_frequencies", "shm_enabled", "transient_local_cache_multiplier", "queries_timeout",
+    "reliable_routes_blocking", "pub_priorities", "work_thread_num", "max_block_thread_num",
+}
+# the same file's struct ROS2InterfacesRegex: the kinds of an allow list, each as seen from the ROS side
+ALLOW_KINDS = {"publishers", "subscribers", "service_servers", "service_clients", "action_servers", "action_clients"}
+
+
+def test_the_bridge_config_parses_and_allows_exactly_the_links_topics() -> None:
+    config = read_json5(BRIDGE_CONFIG.read_text())
+    link = load_link_config()  # configs/real_robot.yaml: the defaults the bridge must serve
+    ros2dds = config["plugins"]["ros2dds"]
+    assert set(ros2dds) <= ROS2DDS_KEYS
+    assert set(config) <= {"plugins", "mode", "listen", "connect", "scouting", "id"}
+    allow = ros2dds["allow"]
+    assert set(allow) <= ALLOW_KINDS and "deny" not in ros2dds  # the plugin refuses both at once
+    # DEFAULT_CONFIG.json5 (same repository, main): the names are full ROS names, "/" included, matched whole
+    assert allow["publishers"] == ["/" + t for t in link.pose_topics]  # vrpn_mocap publishes the poses
+    assert allow["subscribers"] == ["/" + t for t in link.cmd_vel_topics]  # the controllers subscribe to cmd_vel
+    names = ["/" + t for t in (*link.pose_topics, *link.cmd_vel_topics)]
+    for pattern in allow["publishers"] + allow["subscribers"]:  # the plugin wraps each regex in ^...$
+        assert [n for n in names if re.fullmatch(pattern, n)] == [pattern]
+    assert ros2dds["domain"] == link.domain_id
+    assert ros2dds["namespace"] == "/" + link.namespace  # "/": keys are the topics without their leading slash
+    assert config["mode"] == "router"  # what the env connects to as a client
+    port = link.endpoint.rsplit(":", 1)[1]
+    assert config["listen"]["endpoints"] == [f"tcp/0.0.0.0:{port}"]
+    assert config["scouting"]["multicast"]["enabled"] is False
+
+
+def test_the_bridge_config_ships_with_the_package() -> None:
+    shipped = resources.files("trolley_env.configs").joinpath("zenoh_bridge_ros2dds.json5")
+    assert shipped.is_file() and shipped.read_text() == BRIDGE_CONFIG.read_text()
+    assert "-c configs/zenoh_bridge_ros2dds.json5" in BRIDGE_CONFIG.read_text()
+
+
+# ---------------------------------------------------------------------------- the pose findings
+def _stats(rate_hz: float, latency_s: float, age_s: float, n: int = 50) -> PoseStats:
+    """PoseStats of ``n`` poses ``1/rate_hz`` apart (monotonic, ending at 100 - age_s), each ``latency_s`` late."""
+    stats = PoseStats("vrpn_mocap/robot0/pose")
+    stats.arrivals = [100.0 - age_s - (n - 1 - k) / rate_hz for k in range(n)]
+    stats.stamps = [t - latency_s for t in stats.arrivals]
+    stats.latencies = [latency_s] * n
+    return stats
+
+
+@pytest.mark.parametrize(
+    ("stats", "problem"),
+    [
+        (_stats(100.0, 0.002, 0.01), None),
+        (_stats(5.0, 0.002, 0.01), "5.0 Hz is below the control rate 10 Hz"),
+        (_stats(100.0, 0.002, 0.5), "the last pose is 0.50 s old (stale after 0.30 s)"),
+        (_stats(100.0, 0.4, 0.01), "poses arrive 400 ms after their stamps"),
+        (_stats(100.0, -0.05, 0.01), "poses are stamped up to 50 ms in this machine's future"),
+        (PoseStats("vrpn_mocap/robot0/pose"), "no pose on 'vrpn_mocap/robot0/pose'"),
+    ],
+)
+def test_pose_findings_name_each_problem(stats: PoseStats, problem: str | None) -> None:
+    probe = SimpleNamespace(link=LinkConfig(), poses=[stats])
+    findings = pose_findings(probe, EnvConfig(), now=100.0)  # type: ignore[arg-type]
+    if problem is None:
+        assert [f.status for f in findings] == ["ok"] and "100.0 Hz" in findings[0].detail
+        assert "this clock is at most 2.0 ms ahead of the mocap's" in findings[0].detail
+    else:
+        assert [f.status for f in findings] == ["PROBLEM"] and problem in findings[0].detail
+        assert findings[0].fix
+
+
+# ---------------------------------------------------------------------------- against the emulator
+def run_check(
+    tmp_path: Path, endpoint: str, mode: str, capsys: pytest.CaptureFixture[str], **link: object
+) -> tuple[int, str, dict]:
+    """``python -m trolley_env.real.check`` (in this process) on a link file for ``endpoint``: status, output, JSON."""
+    # generous timeouts: a loaded 2-core machine can stall the emulator's real-time loop for a moment
+    settings = {"mode": mode, "endpoint": endpoint, "connect_timeout_s": 3.0, "stale_timeout_periods": 20, **link}
+    path = tmp_path / "link.yaml"
+    path.write_text("".join(f"{k}: {v}\n" for k, v in settings.items()))
+    report = tmp_path / "check.json"
+    for _ in range(3):  # the emulator's poses can stall for seconds on a loaded machine: then look again
+        status = check.main(["--link", str(path), "--scenario", "straight", "--json", str(report), "--sample-s", "1.5"])
+        out = capsys.readouterr().out
+        result = json.loads(report.read_text())
+        if not any(p["item"].startswith("pose ") for p in result["problems"]):
+            break
+    return status, out, result
+
+
+@pytest.mark.parametrize("mode", ["rmw_zenoh", "bridge"])
+def test_the_check_is_ready_against_the_emulator_and_sends_only_zeros(
+    mode: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with EmulatorProcess("--mode", mode, "--scenario", "straight") as emu:
+        tap = CmdVelTap(LinkConfig(mode=mode, endpoint=emu.endpoint))  # what the robots receive
+        try:
+            status, out, report = run_check(tmp_path, emu.endpoint, mode, capsys)
+            assert status == 0, out
+            assert report["ready"] and report["problems"] == [] and "READY" in out
+            items = {f["item"]: f for f in report["findings"]}
+            assert items["link"]["detail"].startswith(f"{mode} via {emu.endpoint}, router ")
+            assert items["formation"]["status"] == "ok" and "L = 1.980 m, L_ref(5 trolleys) = 1.980 m" in out
+            assert report["formation"]["L_ref_m"] == pytest.approx(1.98)
+            for robot in (0, 1):
+                assert items[f"pose robot{robot}"]["status"] == "ok"
+                assert report["poses"][robot]["rate_hz"] > 20  # 100 Hz, less what a loaded machine loses
+            if mode == "rmw_zenoh":
+                assert report["graph"]["nodes"] == ["/robot_emulator"]
+                subs = report["graph"]["cmd_vel"][0]["subscriptions"]
+                # the hash: rosidl's RIHS01 of TwistStamped (its source: TWIST_STAMPED_HASH in tests/test_real_wire.py);
+                # the QoS: diff_drive_controller's SystemDefaultsQoS as rmw_zenoh adapts it (tests/test_real_graph.py)
+                assert subs == [{
+                    "node": "/robot_emulator",
+                    "msgtype": "geometry_msgs/msg/TwistStamped",
+                    "type_hash": "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64",
+                    "qos": "reliable, volatile, keep last 42",
+                }]
+                assert items["round trip robot0"]["status"] == "ok" and "answered on /robot0/cmd_vel_out" in out
+            else:
+                assert items["round trip robot0"]["status"] == "info"  # the bridge shows no graph
+            for robot in (0, 1):  # the check talked to both robots, and only ever said "stop"
+                assert wait_for(lambda robot=robot: bool(twists_of(tap.twists, robot)), timeout=5.0)
+                assert not any(t.moving for t in twists_of(tap.twists, robot))
+        finally:
+            tap.close()  # its callbacks' thread would keep the interpreter alive
+
+
+def test_the_check_names_a_stopped_emulator(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with EmulatorProcess("--scenario", "straight") as emu:
+        endpoint = emu.endpoint
+        assert emu.terminate() == 0
+    status, out, report = run_check(tmp_path, endpoint, "bridge", capsys, connect_timeout_s=1.0)
+    assert status == 1 and not report["ready"]
+    assert [p["item"] for p in report["problems"]] == ["link"]
+    assert f"cannot connect to the Zenoh endpoint {endpoint}" in out and "NOT READY: 1 problem(s)" in out
+    assert "what to do: start what listens there" in out
+
+
+def test_the_check_names_robots_of_another_distribution(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with EmulatorProcess("--mode", "rmw_zenoh", "--ros-distro", "humble", "--scenario", "straight") as emu:
+        status, out, report = run_check(tmp_path, emu.endpoint, "rmw_zenoh", capsys)
+    assert status == 1, out
+    assert [p["item"] for p in report["problems"]] == ["cmd_vel robot0", "cmd_vel robot1"]
+    problem = report["problems"][0]  # the hashes: Humble's placeholder and TWIST_STAMPED_HASH (tests/test_real_wire.py)
+    assert "type hash TypeHashNotSupported (humble)" in problem["detail"]
+    assert "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64 (jazzy, kilted" in problem["detail"]
+    assert problem["fix"] == "set ros_distro to the robots' distribution (humble) in the link file"
+    assert {f["item"]: f["status"] for f in report["findings"]}["formation"] == "ok"  # the poses still came
+
+
+def test_the_check_names_robots_too_far_apart(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with EmulatorProcess("--scenario", "straight", "--start-offset", "0.3") as emu:
+        status, out, report = run_check(tmp_path, emu.endpoint, "bridge", capsys)
+    assert status == 1, out
+    assert [p["item"] for p in report["problems"]] == ["formation"]
+    assert "the robots are 2.280 m apart, L_ref(5 trolleys) = 1.980 m" in report["problems"][0]["detail"]
+    assert "place the robots 1.980 m apart" in report["problems"][0]["fix"]
+    assert report["formation"]["L_m"] == pytest.approx(2.28, abs=0.01)
+
+
+def test_bad_input_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "link.yaml"
+    path.write_text("mode: dds\n")
+    assert check.main(["--link", str(path)]) == 2
+    assert "mode: must be one of" in capsys.readouterr().err
+    path.write_text(f"endpoint: {free_endpoint()}\n")
+    assert check.main(["--link", str(path), "--sample-s", "0"]) == 2
+    assert "--sample-s: must be a number > 0" in capsys.readouterr().err

@@ -1,0 +1,261 @@
+"""``--record DIR``: an evaluation run as one rosbag2 bag (MCAP storage), episode after episode.
+
+:class:`BagRecorder` is the recorder :func:`~trolley_env.evaluation.episode.run_episode` reports to
+(``begin`` after reset, ``step`` after every step, ``end`` with the episode's log); the bag itself, its
+topics, types and frames and the project's message types are :mod:`trolley_env.real.bag`'s. The topics
+are the link's (:class:`~trolley_env.real.config.LinkConfig`: the ``--link`` file on
+``TrolleyQueueReal-v0``, ``configs/real_robot.yaml`` in the simulation), so a simulated episode and the
+same episode on the emulator or the robots can be laid over each other. Per episode:
+
+* ``/trolley_env/events``: an ``EpisodeEvent`` ``START`` at reset and a ``TERMINATION`` after the last
+  step, with the env's termination reason (``time_limit`` when truncated), success, steps and the
+  backend's fault message; an ``ABORTED`` one when an exception stops the run inside an episode;
+* ``/trolley_env/path`` (``nav_msgs/msg/Path``, one) and ``/trolley_env/goal`` (``PoseStamped``, one) at reset;
+* ``/vrpn_mocap/robot{0,1}/pose``: the measured chassis poses (``info["state"]``: what the motion capture
+  gives the env) at reset and after every step, as the link's ``PoseStamped`` bytes;
+* ``/robot{0,1}/cmd_vel``: the command the env applied at each step (``info["command"]``, clamped), as the
+  chassis twists the link carries (the leader's forward travel is a negative ``linear.x``; header stamp
+  zero, as on the link), one per step per robot, logged at the time of the measurement the command
+  answered. The zero twists a backend sends when it stops the robots are not steps and are not here;
+  the emulator's own ``--record`` (:class:`~trolley_env.real.bag.LinkRecorder`) has every sample it got;
+* ``/trolley_env/queue`` (``PoseArray``): each trolley's pose at reset and after every step, in the
+  simulation only (:func:`~trolley_env.real.bag.trolley_poses`: the plant's true poses); on the real
+  robots only the robots' poses are known, and only they are recorded;
+* ``/trolley_env/shield`` (``ShieldReport``), one per step with the command's time: from ``info["shield"]``
+  when a :class:`~trolley_env.wrappers.SafetyShield` is in the env stack (``source: shield``), else from the
+  policy's own per-step records when it filters its commands (``u_safe``, e.g. the reference stack:
+  ``source: policy``); none for a policy without a filter.
+
+Clock (log times and header stamps alike, ns; cmd_vel's header stamp is zero, as on the link): in the
+simulation the sim time, episode 0's reset at 0 and each later episode starting :data:`EPISODE_GAP_S`
+after the previous episode's last message; on ``TrolleyQueueReal-v0`` the wall clock when the reset or
+the step returned (the clock of the emulator's bag and of the motion capture's stamps), so the two bags
+of a run against the emulator line up. Several episodes go into one bag in time order, each between its
+``START`` and ``TERMINATION`` events. An episode's messages are kept in memory and written, sorted by
+time, when it ends (the policy's filter records are complete only then).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trolley_env import model
+from trolley_env.evaluation.episode import EpisodeLog
+from trolley_env.real import bag, wire
+from trolley_env.real.config import POSE_TYPE, LinkConfig, load_link_config
+
+#: time (s) between one episode's last message and the next episode's reset in a simulated run
+EPISODE_GAP_S = 1.0
+_NS = 1_000_000_000
+
+
+@dataclass
+class _Episode:
+    """What the recorder keeps of the episode under way; stamps in ns on the bag's clock."""
+
+    index: int
+    seed: int
+    scenario: Any
+    l_ref: float
+    base_ns: int  #: the bag time of the env's time 0 (the simulation)
+    last_ns: int  #: the latest measurement's stamp (the next command answers it)
+    last_time_s: float = 0.0  #: the env's time of the latest measurement (s since reset)
+    steps: int = 0
+    shielded: bool = False  #: info["shield"] reports were recorded
+    command_ns: list[int] = field(default_factory=list)
+    last_info: Mapping[str, Any] = field(default_factory=dict)
+    #: (stamp ns, order, topic, type, CDR)
+    messages: list[tuple[int, int, str, str, bytes]] = field(default_factory=list)
+
+
+class BagRecorder:
+    """Records the episodes of one run into the bag ``path`` (see the module docstring).
+
+    Args:
+        path: the bag directory: absent or empty (:func:`~trolley_env.real.bag.check_record_dir`).
+        link: the link whose topics, types and ROS distribution the bag uses (None: ``configs/real_robot.yaml``).
+        wall_clock: stamp with the wall clock (the real robots) instead of the sim time.
+
+    Raises:
+        ConfigError: ``path`` is not a usable bag directory.
+    """
+
+    def __init__(self, path: str | Path, link: LinkConfig | None = None, wall_clock: bool = False) -> None:
+        self.link = link or load_link_config()
+        clock = "wall_clock" if wall_clock else "sim_time"
+        self.bag = bag.BagWriter(path, self.link.ros_distro, {bag.CLOCK_KEY: clock, "trolley_env.side": "env"})
+        self.store = self.bag.store
+        self.wall_clock = wall_clock
+        self._faces = (self.link.leader_faces_backward, False)
+        self._episode: _Episode | None = None
+        self._episodes = 0
+        self._next_ns = 0  # the earliest stamp of the next episode
+        self._order = itertools.count()
+
+    @property
+    def path(self) -> Path:
+        """The bag directory."""
+        return self.bag.path
+
+    # ------------------------------------------------------------------ the recorder protocol
+    def begin(self, env: Any, info: Mapping[str, Any], seed: int) -> None:
+        """After ``env.reset``: the START event, the plan, the goal, the first poses."""
+        if self._episode is not None:
+            self._finish("aborted", "the next episode began before this one ended")
+        now_s = float(info["time"])
+        start = max(time.time_ns() if self.wall_clock else 0, self._next_ns)
+        scenario = info["scenario"]
+        l_ref = float(model.reference_distance(scenario.trolleys))
+        ep = _Episode(self._episodes, int(seed), scenario, l_ref, start - round(now_s * _NS), start, now_s)
+        self._episode, self._episodes = ep, self._episodes + 1
+        ep.last_info = info
+        self._event(bag.EVENT_START, ep.last_ns)
+        self._add_message(bag.PATH_TOPIC, bag.PATH_TYPE, bag.path_message(self.store, info["path"].poses, ep.last_ns))
+        self._add_message(bag.GOAL_TOPIC, bag.GOAL_TYPE, bag.pose_stamped(self.store, scenario.goal, ep.last_ns))
+        self._measurement(env, info, ep.last_ns)
+
+    def step(self, env: Any, info: Mapping[str, Any]) -> None:
+        """After ``env.step``: the command (at the previous measurement's time), the shield's report, the poses."""
+        ep = self._require_episode()
+        issued = ep.last_ns
+        self._commands(np.asarray(info["command"], dtype=float), issued)
+        if "shield" in info:
+            ep.shielded = True
+            self._shield_report(issued, ep.steps, "shield", info["shield"])
+        ep.command_ns.append(issued)
+        ep.steps += 1
+        ep.last_time_s = float(info["time"])
+        measured = time.time_ns() if self.wall_clock else ep.base_ns + round(ep.last_time_s * _NS)
+        ep.last_ns = max(issued, measured)
+        ep.last_info = info
+        self._measurement(env, info, ep.last_ns)
+
+    def end(self, log: EpisodeLog) -> None:
+        """With the episode's log: the policy's filter reports (without a shield), the TERMINATION event."""
+        ep = self._require_episode()
+        if not ep.shielded:
+            self._policy_reports(log)
+        self._finish(log.termination, str(ep.last_info.get("fault", "")), log.success)
+
+    def close(self, error: BaseException | None = None) -> None:
+        """Finish the bag; an episode still open ends with an ABORTED event naming ``error`` (idempotent)."""
+        if self._episode is not None:
+            self._finish("aborted", "" if error is None else f"{type(error).__name__}: {error}")
+        self.bag.close()
+
+    # ------------------------------------------------------------------ messages
+    def _require_episode(self) -> _Episode:
+        if self._episode is None:
+            raise RuntimeError("BagRecorder: step() or end() before begin()")
+        return self._episode
+
+    def _add(self, name: str, msgtype: str, cdr: bytes, stamp_ns: int) -> None:
+        """Queue one message of the episode on topic ``name`` (without namespace)."""
+        topic = bag.full_topic(self.link, name)
+        self._require_episode().messages.append((int(stamp_ns), next(self._order), topic, msgtype, cdr))
+
+    def _add_message(self, name: str, msgtype: str, message: Any) -> None:
+        stamp = message.header.stamp
+        self._add(name, msgtype, bytes(self.store.serialize_cdr(message, msgtype)), stamp.sec * _NS + stamp.nanosec)
+
+    def _measurement(self, env: Any, info: Mapping[str, Any], stamp_ns: int) -> None:
+        """Both robots' measured chassis poses and, in the simulation, the queue's, at ``stamp_ns``."""
+        state = np.asarray(info["state"], dtype=float)
+        for robot, topic in enumerate(self.link.pose_topics):
+            x, y, theta = state[3 * robot : 3 * robot + 3]
+            yaw, _, _ = model.travel_to_chassis(float(theta), 0.0, 0.0, self._faces[robot])
+            self._add(topic, POSE_TYPE, wire.encode_pose(x, y, yaw, stamp_ns, self.link.ros_distro), stamp_ns)
+        ep = self._require_episode()
+        poses = bag.trolley_poses(env.unwrapped.backend, ep.scenario.trolleys)
+        if poses is not None:
+            self._add_message(bag.QUEUE_TOPIC, bag.QUEUE_TYPE, bag.pose_array(self.store, poses, stamp_ns))
+
+    def _commands(self, command: np.ndarray, stamp_ns: int) -> None:
+        """The travel-frame ``command`` (4,) (m/s, rad/s) as both robots' chassis twists, the link's bytes."""
+        link = self.link
+        for robot, topic in enumerate(link.cmd_vel_topics):
+            _, linear, angular = model.travel_to_chassis(
+                0.0, float(command[2 * robot]), float(command[2 * robot + 1]), self._faces[robot]
+            )
+            payload = wire.encode_twist(linear, angular, link.cmd_vel_type, link.ros_distro, link.cmd_vel_frame_id)
+            self._add(topic, link.cmd_vel_type, payload, stamp_ns)
+
+    def _shield_report(self, stamp_ns: int, step: int, source: str, report: Mapping[str, Any]) -> None:
+        """One ``ShieldReport`` from a mapping with ``info["shield"]``'s keys (absent ones: nothing happened)."""
+        ep = self._require_episode()
+        u_nominal = np.asarray(report["u_nominal"], dtype=float).reshape(4)
+        u_safe = np.asarray(report["u_safe"], dtype=float).reshape(4)
+        message = self.store.types[bag.SHIELD_REPORT](
+            header=bag.header(self.store, stamp_ns),
+            episode=ep.index,
+            step=step,
+            source=source,
+            intervened=bool(report.get("intervened", bool(np.any(u_safe != u_nominal)))),
+            u_nominal=u_nominal,
+            u_safe=u_safe,
+            correction=float(report.get("correction", 0.0)),
+            clf_active=bool(report.get("clf_active", False)),
+            cbf_active=np.asarray(report.get("cbf_active", (False, False)), dtype=bool).reshape(2),
+            feasible=bool(report.get("feasible", True)),
+            infeasible=[str(r) for r in report.get("infeasible", ())],
+        )
+        self._add_message(bag.SHIELD_TOPIC, bag.SHIELD_REPORT, message)
+
+    def _policy_reports(self, log: EpisodeLog) -> None:
+        """``ShieldReport`` s from the policy's own records (``u_safe`` and, when kept, the stages' flags)."""
+        records, ep = log.records, self._require_episode()
+        if "u_safe" not in records:
+            return
+        safe = np.asarray(records["u_safe"], dtype=float).reshape(-1, 4)
+        nominal = np.asarray(records.get("u_nominal", log.nominal), dtype=float).reshape(-1, 4)
+        scale = np.asarray(log.env_config.limits.command_scale, dtype=float)
+        stages = (("clf", log.safety.enable_clf), ("cbf", log.safety.enable_cbf))
+        for k in range(min(len(safe), len(nominal), len(ep.command_ns))):
+            infeasible = [s for s, on in stages if on and not records.get(f"{s}_feasible", np.ones(k + 1, bool))[k]]
+            report = {
+                "u_nominal": nominal[k],
+                "u_safe": safe[k],
+                "correction": float(np.linalg.norm((safe[k] - nominal[k]) / scale)),
+                "feasible": not infeasible,
+                "infeasible": infeasible,
+                **{key: records[key][k] for key in ("clf_active", "cbf_active") if key in records},
+            }
+            self._shield_report(ep.command_ns[k], k, "policy", report)
+
+    def _event(self, kind: int, stamp_ns: int, reason: str = "", detail: str = "", success: bool = False) -> None:
+        ep = self._require_episode()
+        message = self.store.types[bag.EPISODE_EVENT](
+            header=bag.header(self.store, stamp_ns),
+            kind=kind,
+            episode=ep.index,
+            seed=ep.seed,
+            scenario=str(ep.scenario.name),
+            trolleys=int(ep.scenario.trolleys),
+            l_ref=ep.l_ref,
+            goal_radius=float(ep.scenario.goal_radius),
+            reason=reason,
+            success=bool(success),
+            steps=ep.steps,
+            episode_time=ep.last_time_s,
+            detail=detail,
+        )
+        self._add_message(bag.EVENTS_TOPIC, bag.EPISODE_EVENT, message)
+
+    def _finish(self, reason: str, detail: str, success: bool = False) -> None:
+        """The closing event (TERMINATION, or ABORTED for ``reason == "aborted"``); write the episode, sorted."""
+        ep = self._require_episode()
+        last = max(stamp for stamp, *_ in ep.messages)
+        kind = bag.EVENT_ABORTED if reason == "aborted" else bag.EVENT_TERMINATION
+        self._event(kind, last, "" if reason == "aborted" else reason, detail, success)
+        for stamp, _, topic, msgtype, cdr in sorted(ep.messages):
+            self.bag.write_cdr(topic, msgtype, cdr, stamp)
+        self._episode = None
+        self._next_ns = last + (1 if self.wall_clock else round(EPISODE_GAP_S * _NS))  # the wall clock as it is
+

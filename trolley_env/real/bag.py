@@ -1,0 +1,328 @@
+"""rosbag2 bags (MCAP storage) of the link's topics: the project's message types, a writer, the emulator's recorder.
+
+Everything that writes a bag (``--record DIR`` on ``baselines.evaluate``, ``agents.evaluate`` and the
+emulator) goes through :class:`BagWriter`: a directory ``DIR`` with rosbag2's ``metadata.yaml`` and one
+``DIR.mcap`` (rosbags' :class:`~rosbags.rosbag2.Writer` with MCAP storage, rosbag2's default since Iron),
+serialized as CDR with the type store of the link's ROS distribution (:func:`bag_typestore`), which embeds
+every message definition in the MCAP file, the project's own ones included, so ``ros2 bag``, Foxglove and
+the ``mcap`` and ``rosbags`` readers open it without a ROS install. The bag is version 8 for Humble and
+Iron, 9 for Jazzy and later (rosbags writes no older one; Humble's own ``ros2 bag`` may refuse it, its
+MCAP file is still readable by every other tool).
+
+Topics (each with the link's ``namespace`` in front, a leading ``/`` as rosbag2 writes them):
+
+======================================  =====================================  ==================================
+topic                                   type                                   frame
+======================================  =====================================  ==================================
+``/robot{0,1}/cmd_vel``                 ``link.cmd_vel_type`` (TwistStamped)   each robot's chassis (the leader's
+                                                                               forward travel: ``linear.x < 0``)
+``/vrpn_mocap/robot{0,1}/pose``         ``geometry_msgs/msg/PoseStamped``      ``world``, the chassis pose
+``/trolley_env/path``                   ``nav_msgs/msg/Path``                  ``world``, system poses
+``/trolley_env/goal``                   ``geometry_msgs/msg/PoseStamped``      ``world``, system pose
+``/trolley_env/queue``                  ``geometry_msgs/msg/PoseArray``        ``world``, each trolley's centre,
+                                                                               heading follower to leader
+``/trolley_env/shield``                 ``trolley_env_msgs/msg/ShieldReport``  (no frame)
+``/trolley_env/events``                 ``trolley_env_msgs/msg/EpisodeEvent``  (no frame)
+======================================  =====================================  ==================================
+
+The cmd_vel and pose payloads are the link's own bytes (:func:`~trolley_env.real.wire.encode_twist`: header
+stamp zero, as on the link; :func:`~trolley_env.real.wire.encode_pose`), so a simulated run and a run
+against the emulator or the robots carry the same messages on the same topics. Which topics a bag has and
+how it is stamped: :class:`LinkRecorder` (the emulator's side of the link) here,
+:mod:`trolley_env.evaluation.recording` (an evaluation run).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import get_types_from_msg
+from rosbags.typesys.store import Typestore
+
+from trolley_env.backends.base import BackendError
+from trolley_env.backends.queue_dynamics import JOINT_HINGE0
+from trolley_env.config import ConfigError
+from trolley_env.real import wire
+from trolley_env.real.config import POSE_TYPE, LinkConfig
+
+FloatArray = NDArray[np.float64]
+
+EPISODE_EVENT = "trolley_env_msgs/msg/EpisodeEvent"
+SHIELD_REPORT = "trolley_env_msgs/msg/ShieldReport"
+PATH_TYPE = "nav_msgs/msg/Path"
+GOAL_TYPE = POSE_TYPE
+QUEUE_TYPE = "geometry_msgs/msg/PoseArray"
+#: the project's topics beside the link's (without namespace or leading slash)
+PATH_TOPIC, GOAL_TOPIC, QUEUE_TOPIC = "trolley_env/path", "trolley_env/goal", "trolley_env/queue"
+SHIELD_TOPIC, EVENTS_TOPIC = "trolley_env/shield", "trolley_env/events"
+#: ``metadata.yaml`` ``custom_data`` key naming the bag's clock: ``sim_time`` or ``wall_clock``
+CLOCK_KEY = "trolley_env.clock"
+#: ``EpisodeEvent.kind``: the constants of its definition
+EVENT_START, EVENT_TERMINATION, EVENT_ABORTED = 0, 1, 2
+#: the frame of every pose: the motion capture's (``vrpn_mocap`` publishes in ``world``)
+WORLD_FRAME = "world"
+
+#: The project's message definitions (ROS 2 ``.msg`` syntax), registered with the bag's type store.
+MESSAGES = {
+    EPISODE_EVENT: """\
+# An episode's start or end (episodes of one run are separated by these).
+uint8 START=0
+uint8 TERMINATION=1
+uint8 ABORTED=2
+std_msgs/Header header       # stamp: the event's time on the bag's clock
+uint8 kind                   # START, TERMINATION or ABORTED (an exception ended the run)
+uint32 episode               # index of the episode in the run, from 0
+int64 seed                   # the reset seed
+string scenario              # the scenario's name
+uint16 trolleys              # queue length
+float64 l_ref                # reference distance of the robots (m)
+float64 goal_radius          # m
+string reason                # termination: info["termination"] or time_limit; "" at START
+bool success                 # the goal was reached
+uint32 steps                 # control steps so far
+float64 episode_time         # the env's own time since reset (s)
+string detail                # the backend's fault message, or the exception's
+""",
+    SHIELD_REPORT: """\
+# What the safety filter did to one control step's command; commands [v0, w0, v1, w1] in the travel
+# frame (m/s, rad/s).
+std_msgs/Header header       # stamp: when the command was issued (the measurement it answered)
+uint32 episode               # index of the episode in the run, from 0
+uint32 step                  # control step in the episode, from 0
+string source                # "shield" (a SafetyShield in the env stack) or "policy" (the policy's own filter)
+bool intervened              # the filter changed the command
+float64[4] u_nominal         # the policy's command before the filter
+float64[4] u_safe            # the command after the filter
+float64 correction           # norm of (u_safe - u_nominal) over the limits (normalised units)
+bool clf_active              # the DT-CLF stage changed the command
+bool[2] cbf_active           # CBF row i (robot i's constraint) binds
+bool feasible                # both stages could meet their constraints
+string[] infeasible          # why not: clf, cbf, cbf_split, cbf_constraint
+""",
+}
+
+#: distributions whose bags are rosbag2 version 8 (rosbags writes 8 and 9; 9 for every newer one)
+_VERSION_8 = ("humble", "iron")
+
+
+@functools.cache
+def bag_typestore(ros_distro: str) -> Typestore:
+    """The link's type store of ``ros_distro`` (:func:`~trolley_env.real.wire.typestore`) with :data:`MESSAGES`
+    registered (they only add types: the link's messages are unchanged)."""
+    store = wire.typestore(ros_distro)
+    for name, text in MESSAGES.items():
+        if name not in store.types:
+            store.register(get_types_from_msg(text, name))
+    return store
+
+
+def check_record_dir(path: str | Path) -> Path:
+    """``path`` as a :class:`~pathlib.Path`, checked as a bag directory to be: absent or empty, and writable.
+
+    Creates the directory (and its parents) to prove it can be written; :class:`BagWriter` takes it over.
+
+    Raises:
+        ConfigError: naming ``--record``: ``path`` is a file, a directory that is not empty, or cannot be
+            created or written.
+    """
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--record {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        raise ConfigError(f"--record {out}: exists and is not empty (a bag is never overwritten)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"--record {out}: cannot write: {err.strerror or err}") from None
+    return out
+
+
+class BagWriter:
+    """One rosbag2 bag (MCAP) written message by message, thread-safe; a topic's connection is added on its
+    first message. The bag is opened at the first message (a run that writes none leaves ``path`` empty).
+
+    Args:
+        path: the bag directory (:func:`check_record_dir`).
+        ros_distro: the link's ROS distribution (type store, bag version).
+        custom_data: strings for ``metadata.yaml``'s ``custom_data`` (e.g. which clock stamps the bag).
+
+    Raises:
+        ConfigError: ``path`` is not a usable bag directory.
+    """
+
+    def __init__(self, path: str | Path, ros_distro: str, custom_data: dict[str, str] | None = None) -> None:
+        self.path = check_record_dir(path)
+        self.custom_data = dict(custom_data or {})
+        self.store = bag_typestore(ros_distro)
+        self._version = 8 if ros_distro in _VERSION_8 else 9
+        self._writer: Writer | None = None
+        self._connections: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+        self.counts: dict[str, int] = {}  #: messages written per topic
+
+    @property
+    def mcap_path(self) -> Path:
+        """The bag's MCAP file."""
+        return self.path / f"{self.path.name}.mcap"
+
+    def write(self, topic: str, msgtype: str, message: Any, stamp_ns: int | None = None) -> None:
+        """Serialize ``message`` (a type-store object of ``msgtype``) and write it at ``stamp_ns`` (ns; None: now)."""
+        self.write_cdr(topic, msgtype, bytes(self.store.serialize_cdr(message, msgtype)), stamp_ns)
+
+    def write_cdr(self, topic: str, msgtype: str, cdr: bytes, stamp_ns: int | None = None) -> None:
+        """Write CDR bytes of ``msgtype`` on ``topic`` (a full name, ``/...``) at log time ``stamp_ns`` (ns;
+        None: the wall clock now, read under the lock so the file stays in time order)."""
+        with self._lock:
+            if self._closed:
+                return
+            writer = self._open()
+            connection = self._connections.get(topic)
+            if connection is None:
+                connection = writer.add_connection(topic, msgtype, typestore=self.store)
+                self._connections[topic] = connection
+            when = time.time_ns() if stamp_ns is None else int(stamp_ns)
+            writer.write(connection, max(0, when), cdr)
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def _open(self) -> Writer:
+        if self._writer is None:
+            self.path.rmdir()  # empty (checked): rosbags creates the directory itself
+            writer = Writer(self.path, version=self._version, storage_plugin=StoragePlugin.MCAP)
+            for key, value in self.custom_data.items():
+                writer.set_custom_data(key, value)
+            writer.open()
+            self._writer = writer
+        return self._writer
+
+    def close(self) -> None:
+        """Write the MCAP summary and ``metadata.yaml`` (idempotent; later messages are ignored)."""
+        with self._lock:
+            self._closed = True
+            writer, self._writer = self._writer, None
+            if writer is not None:
+                writer.close()
+
+
+# ---------------------------------------------------------------------------- messages
+def full_topic(link: LinkConfig, name: str) -> str:
+    """The bag's name of topic ``name``: the link's namespace in front, a leading slash."""
+    return "/" + link.topic(name)
+
+
+def stamp_of(store: Typestore, stamp_ns: int) -> Any:
+    """A ``builtin_interfaces/msg/Time`` of ``stamp_ns`` (ns)."""
+    sec, nanosec = divmod(max(0, int(stamp_ns)), 1_000_000_000)
+    return store.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+
+
+def header(store: Typestore, stamp_ns: int, frame_id: str = "") -> Any:
+    """A ``std_msgs/msg/Header``."""
+    return store.types["std_msgs/msg/Header"](stamp=stamp_of(store, stamp_ns), frame_id=frame_id)
+
+
+def planar_pose(store: Typestore, x: float, y: float, yaw: float) -> Any:
+    """A ``geometry_msgs/msg/Pose`` at ``x, y`` (m), ``z = 0``, turned ``yaw`` (rad) about z."""
+    t = store.types
+    return t["geometry_msgs/msg/Pose"](
+        position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+        orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw)),
+    )
+
+
+def pose_stamped(store: Typestore, pose: Sequence[float], stamp_ns: int) -> Any:
+    """A ``PoseStamped`` of the planar ``pose = (x m, y m, yaw rad)`` in the world frame."""
+    return store.types[POSE_TYPE](header=header(store, stamp_ns, WORLD_FRAME), pose=planar_pose(store, *pose[:3]))
+
+
+def path_message(store: Typestore, poses: FloatArray, stamp_ns: int) -> Any:
+    """A ``nav_msgs/msg/Path`` of ``poses`` ``(K, 3)`` (m, m, rad), every pose stamped ``stamp_ns``, world frame."""
+    stamped = [pose_stamped(store, p, stamp_ns) for p in np.asarray(poses, dtype=float)]
+    return store.types[PATH_TYPE](header=header(store, stamp_ns, WORLD_FRAME), poses=stamped)
+
+
+def pose_array(store: Typestore, poses: FloatArray, stamp_ns: int) -> Any:
+    """A ``geometry_msgs/msg/PoseArray`` of ``poses`` ``(N, 3)`` (m, m, rad), world frame."""
+    items = [planar_pose(store, *p) for p in np.asarray(poses, dtype=float)]
+    return store.types[QUEUE_TYPE](header=header(store, stamp_ns, WORLD_FRAME), poses=items)
+
+
+def trolley_poses(backend: Any, trolleys: int) -> FloatArray | None:
+    """Each trolley's centre and heading ``(N, 3)`` (m, m, rad; heading follower to leader), trolley 1 the
+    leader's, read from a PyBullet backend (:mod:`trolley_env.backends.pybullet_scene`: trolley ``k`` is link
+    ``JOINT_HINGE0 + k - 1``, its inertial frame at the trolley's centre); None for a backend without a
+    PyBullet world (the real robots: only the robots' poses are known there) or before its first reset."""
+    try:
+        client, body = backend.client, backend.body
+    except (AttributeError, BackendError):
+        return None
+    if body < 0:
+        return None
+    states = client.getLinkStates(body, list(range(JOINT_HINGE0, JOINT_HINGE0 + int(trolleys))))
+    poses = np.empty((len(states), 3))
+    for k, state in enumerate(states):
+        (x, y, _), (qx, qy, qz, qw) = state[0], state[1]
+        poses[k] = (x, y, math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
+    return poses
+
+
+# ---------------------------------------------------------------------------- the emulator's side
+class LinkRecorder:
+    """The robots' side of the link as a bag (the emulator's ``--record DIR``): every ``cmd_vel`` sample a
+    robot accepted and every mocap pose that went out, as their CDR bytes, and the queue's trolley poses at
+    each mocap tick; log times are the wall clock (ns) when a sample arrived or went out.
+
+    Raises:
+        ConfigError: ``path`` is not a usable bag directory.
+    """
+
+    def __init__(self, path: str | Path, link: LinkConfig) -> None:
+        self.link = link
+        self.bag = BagWriter(path, link.ros_distro, {CLOCK_KEY: "wall_clock", "trolley_env.side": "robots"})
+        self._cmd_topics = [full_topic(link, t) for t in link.cmd_vel_topics]
+        self._pose_topics = [full_topic(link, t) for t in link.pose_topics]
+        self._queue_topic = full_topic(link, QUEUE_TOPIC)
+
+    def cmd_vel(self, robot: int, payload: bytes) -> None:
+        """A ``cmd_vel`` sample ``robot`` accepted (CDR of ``link.cmd_vel_type``)."""
+        self.bag.write_cdr(self._cmd_topics[robot], self.link.cmd_vel_type, payload)
+
+    def pose(self, robot: int, payload: bytes) -> None:
+        """A mocap pose of ``robot`` that went out (CDR ``PoseStamped``)."""
+        self.bag.write_cdr(self._pose_topics[robot], POSE_TYPE, payload)
+
+    def queue(self, poses: FloatArray | None, stamp_ns: int) -> None:
+        """The trolleys' poses ``(N, 3)`` (m, m, rad) at ``stamp_ns`` (the mocap's stamp, ns); None: nothing."""
+        if poses is not None:
+            self.bag.write(self._queue_topic, QUEUE_TYPE, pose_array(self.bag.store, poses, stamp_ns))
+
+    def close(self) -> None:
+        """Finish the bag (idempotent)."""
+        self.bag.close()
+
+
+__all__ = [
+    "EPISODE_EVENT",
+    "EVENT_ABORTED",
+    "EVENT_START",
+    "EVENT_TERMINATION",
+    "MESSAGES",
+    "SHIELD_REPORT",
+    "BagWriter",
+    "LinkRecorder",
+    "bag_typestore",
+    "check_record_dir",
+    "trolley_poses",
+]
