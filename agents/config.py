@@ -43,6 +43,27 @@ class ShieldSettings:
         check_field(self.penalty >= 0, "penalty", f"must be >= 0, got {self.penalty!r}")
 
 
+#: ``action.mode`` choices: the policy's action is the command, or a correction on the pursuit tracker's
+ACTION_MODES = ("direct", "residual")
+
+
+@dataclass(frozen=True)
+class ActionSettings:
+    """What the policy's action means (:class:`~trolley_env.residual.TrackerResidual` for ``residual``)."""
+
+    mode: str = "direct"  #: 'direct' (the normalised command) or 'residual' (a correction on the tracker's)
+    residual_scale: float = 0.5  #: residual: how far an action of +-1 moves the tracker's command (normalised)
+    tracker_speed: float | None = None  #: residual: the tracker's cruise speed (m/s); None: the env's v_max
+    tracker_lookahead: float = 0.6  #: residual: the tracker's pure-pursuit lookahead (m)
+
+    def __post_init__(self) -> None:
+        check_field(self.mode in ACTION_MODES, "mode", f"must be one of {ACTION_MODES}, got {self.mode!r}")
+        check_field(self.residual_scale > 0, "residual_scale", f"must be > 0, got {self.residual_scale!r}")
+        check_field(self.tracker_lookahead > 0, "tracker_lookahead", f"must be > 0, got {self.tracker_lookahead!r}")
+        speed = self.tracker_speed
+        check_field(speed is None or speed > 0, "tracker_speed", f"must be > 0 or null, got {speed!r}")
+
+
 @dataclass(frozen=True)
 class NormalizeSettings:
     """``VecNormalize`` settings (statistics saved in the run folder as ``vecnormalize.pkl``)."""
@@ -93,6 +114,7 @@ class TrainConfig:
     curriculum: tuple[CurriculumStage, ...] = ()  #: stages of scenarios by training step; empty: none
     env_config: str | None = None  #: env YAML (a path); None: the env defaults
     shield: ShieldSettings = field(default_factory=ShieldSettings)
+    action: ActionSettings = field(default_factory=ActionSettings)
     normalize: NormalizeSettings = field(default_factory=NormalizeSettings)
     eval: EvalSettings = field(default_factory=EvalSettings)
     timesteps: int = 1_000_000  #: total environment steps (-)

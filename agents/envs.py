@@ -18,6 +18,7 @@ from trolley_env.config import EnvConfig, load_config
 from trolley_env.factory import LinkSource
 from trolley_env.factory import make_env as make_any_env
 from trolley_env.scenarios import scenario_spec
+from trolley_env.residual import TrackerResidual
 from trolley_env.wrappers import SafetyShield, ScenarioMix
 
 from agents.config import TrainConfig
@@ -54,7 +55,16 @@ def make_env(
             penalty=config.shield.penalty,
             observe_correction=config.shield.observe_correction,
         )
+    env = with_action(env, config)
     return Monitor(env, info_keywords=MONITOR_KEYS)
+
+
+def with_action(env: gym.Env[Any, Any], config: TrainConfig) -> gym.Env[Any, Any]:
+    """``env`` as the run's action mode needs it: a residual on the pursuit tracker, outside the shield."""
+    action = config.action
+    if action.mode == "direct":
+        return env
+    return TrackerResidual(env, action.residual_scale, action.tracker_speed, action.tracker_lookahead)
 
 
 def env_factory(

@@ -21,7 +21,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from agents.config import TrainConfig, load_train_config
-from agents.envs import make_env
+from agents.envs import make_env, with_action
 from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.wrappers import SafetyShield
@@ -59,15 +59,15 @@ class LoadedPolicy:
         return np.asarray(action, dtype=np.float32)
 
     def wrap_env(self, env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
-        """``env`` inside the run's shield (when :attr:`shield`), as in training."""
-        if not self.shield:
-            return env
-        return SafetyShield(
-            env,
-            config=self.config.shield.config,
-            penalty=self.config.shield.penalty,
-            observe_correction=self.config.shield.observe_correction,
-        )
+        """``env`` inside the run's shield (when :attr:`shield`) and its action mode, as in training."""
+        if self.shield:
+            env = SafetyShield(
+                env,
+                config=self.config.shield.config,
+                penalty=self.config.shield.penalty,
+                observe_correction=self.config.shield.observe_correction,
+            )
+        return with_action(env, self.config)
 
 
 def with_shield_cbf(config: TrainConfig, variant: str = "robust") -> TrainConfig:
@@ -96,7 +96,8 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     normalizer = None
     stats = folder / NORMALIZE_FILE
     if stats.is_file():
-        placeholder = DummyVecEnv([lambda: make_env(config, ("straight",), shield=False, env_config=env_config)])
+        shield = config.shield.enabled  # the stack's observation space: the shield and the action mode may extend it
+        placeholder = DummyVecEnv([lambda: make_env(config, ("straight",), shield=shield, env_config=env_config)])
         normalizer = VecNormalize.load(str(stats), placeholder)
         normalizer.training = False
         normalizer.norm_reward = False

@@ -464,6 +464,22 @@ def shield_table(data: dict[str, Any]) -> str:
     return _join(table(header, rows), machine_line(data))
 
 
+def reproducibility_table(reports: Sequence[dict[str, Any]]) -> str:
+    """``bench_reproducibility.py`` reports: per comparison and policy, what changed and by how much."""
+    rows = []
+    for report in reports:
+        for name, res in report["results"].items():
+            for policy, r in res["policies"].items():
+                worst = max(r["max_rel_diff"].items(), key=lambda kv: kv[1], default=("-", 0.0))
+                c = r["changed"]
+                rows.append([name, policy, str(r["rows"]), str(c["termination"]), str(c["success"]),
+                             str(c["steps"]), "0 (bit for bit)" if worst[1] == 0 else f"{worst[1]:.1e} ({worst[0]})"])
+    header = ["comparison", "policy", "episodes", "terminations changed", "successes changed", "step counts changed",
+              "largest relative change of a metric (which)"]
+    machines = sorted({machine_line(report) for report in reports})
+    return _join(table(header, rows), "\n\n".join(machines))
+
+
 def layers_table(source: str) -> str:
     """The dependency layers of ``tests/test_layers.py`` (its ``LAYERS`` and ``PEERS``), bottom up."""
     tree = ast.parse(source)
@@ -543,6 +559,9 @@ def snippets() -> list[Snippet]:
         Snippet("physics.md", (r + "physics.json",), lambda: physics_table(load(RESULTS / "physics.json"))),
         Snippet("planner.md", (r + "planner.json",), lambda: planner_table(load(RESULTS / "planner.json"))),
         Snippet("shield.md", (r + "shield.json",), lambda: shield_table(load(RESULTS / "shield.json"))),
+        Snippet("reproducibility.md", (r + "reproducibility_kernels.json", r + "reproducibility_cpus.json"),
+                lambda: reproducibility_table([load(RESULTS / "reproducibility_kernels.json"),
+                                               load(RESULTS / "reproducibility_cpus.json")])),
         Snippet("layers.md", ("tests/test_layers.py",),
                 lambda: layers_table((ROOT / "tests" / "test_layers.py").read_text())),
     ]

@@ -311,3 +311,13 @@ def test_held_out_episode_i_is_the_episode_of_seed_plus_i() -> None:
         assert alone.reset(seed=500 + i)[1]["scenario"] == hall
         alone.close()
     env.close()
+
+
+def test_action_settings_load_strictly() -> None:
+    config = load_train_config({"action": {"mode": "residual", "residual_scale": 0.3}})
+    assert config.action.mode == "residual" and config.action.residual_scale == 0.3
+    assert TrainConfig().action.mode == "direct"  # the shipped runs' configs have no action section
+    with pytest.raises(ConfigError, match="action.mode: must be one of"):
+        load_train_config({"action": {"mode": "offset"}})
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) action.gain"):
+        load_train_config({"action": {"gain": 1.0}})

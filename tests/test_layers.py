@@ -22,7 +22,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("trolley_env.backends",),
     ("trolley_env.real",),
     ("trolley_env.env",),
-    ("trolley_env.wrappers", "trolley_env.factory"),
+    ("trolley_env.wrappers", "trolley_env.factory", "trolley_env.residual"),
     ("trolley_env.evaluation",),
     ("baselines", "agents"),
 )

@@ -344,3 +344,31 @@ def test_the_shield_can_show_the_policy_its_correction() -> None:
     assert info["shield"]["intervened"] and np.any(obs[-4:] != 0.0) and env.observation_space.contains(obs)
     env.close()
     plain.close()
+
+
+def test_tracker_residual_sends_the_tracker_plus_the_scaled_action() -> None:
+    """An action of zeros drives the pursuit tracker's command; the policy's action moves it by scale."""
+    from trolley_env.residual import TrackerResidual
+
+    env = TrackerResidual(SafetyShield(gym.make("TrolleyQueue-v0", scenario="right_angle")), scale=0.5)
+    plain = gym.make("TrolleyQueue-v0", scenario="right_angle")
+    assert env.observation_space.shape == (plain.observation_space.shape[0] + 4,)
+    plain.close()
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    tracker = obs[-4:].copy()  # the tracker's next command, normalised, in the observation
+    _, _, _, _, info = env.step(np.zeros(4, np.float32))
+    np.testing.assert_allclose(info["tracker"]["action"], tracker, atol=1e-6)
+    np.testing.assert_allclose(info["tracker"]["u_tracker"] / [0.6, 1.0, 0.6, 1.0], tracker, atol=1e-6)
+    obs, _, _, _, info = env.step(np.array([-1.0, 0.0, -1.0, 0.0], np.float32))
+    assert info["tracker"]["action"][0] == pytest.approx(np.clip(info["tracker"]["u_tracker"][0] / 0.6 - 0.5, -1, 1))
+    done, steps = False, 0
+    while not done:  # the tracker alone, inside the shield, reaches the goal of this scenario
+        obs, _, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+        done, steps = terminated or truncated, steps + 1
+    assert info["termination"] == "goal_reached", info.get("termination")
+    env.close()
+    with pytest.raises(ValueError, match="scale must be"):
+        TrackerResidual(gym.make("TrolleyQueue-v0"), scale=0.0)
+    with pytest.raises(ValueError, match="speed must lie in"):
+        TrackerResidual(gym.make("TrolleyQueue-v0"), speed=2.0)

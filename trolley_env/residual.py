@@ -1,0 +1,90 @@
+"""``TrackerResidual``: a policy's action as a correction on a simple path tracker's command.
+
+::
+
+    env = TrackerResidual(SafetyShield(gym.make("TrolleyQueue-v0", scenario="random")), scale=0.5)
+
+Each step the wrapper asks :class:`~trolley_env.tracking.PursuitTracker` for its command on the measured
+state (``info["state"]``, never the plant's) and the episode's path, and sends the env below it (the shield,
+as a rule) ``clip(u_tracker / limits + scale * action, -1, 1)``: an action of zeros drives the tracker's
+command, and the policy learns what to change. The tracker's normalised command is appended to the
+observation (4 entries), so the policy sees what it corrects. ``info["tracker"]`` has ``u_tracker``
+(m/s, rad/s) and ``action`` (the normalised action sent on).
+
+Put it *outside* the shield: the shield then certifies the sum, the command that reaches the robots.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from trolley_env import model
+from trolley_env.tracking import PathProgress, PursuitTracker
+
+
+class TrackerResidual(
+    gym.Wrapper[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]],
+    gym.utils.RecordConstructorArgs,
+):
+    """The policy's action is ``scale`` times a correction on the tracker's normalised command (module docstring).
+
+    Args:
+        env: a ``TrolleyQueue`` env stack whose info has ``state`` and whose reset info has ``path``.
+        scale: how far (normalised units) an action of +-1 moves the tracker's command; > 0.
+        speed: the tracker's cruise speed (m/s; None: the env's ``v_max``).
+        lookahead: the tracker's pure-pursuit lookahead (m).
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], scale: float = 0.5, speed: float | None = None,
+                 lookahead: float = 0.6) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, scale=scale, speed=speed, lookahead=lookahead)
+        gym.Wrapper.__init__(self, env)
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
+        limits = env.unwrapped.config.limits  # type: ignore[attr-defined]
+        if speed is not None and not (0 < speed <= limits.v_max):
+            raise ValueError(f"speed must lie in (0, v_max={limits.v_max}] m/s, got {speed!r}")
+        if not (math.isfinite(lookahead) and lookahead > 0):
+            raise ValueError(f"lookahead must be a finite number > 0 m, got {lookahead!r}")
+        self.scale = float(scale)
+        self.tracker = PursuitTracker(limits.v_max, limits.w_max, limits.v_max if speed is None else speed, lookahead)
+        self._limits = np.array(limits.command_scale)
+        box = env.observation_space
+        self.observation_space = gym.spaces.Box(
+            np.concatenate([box.low, np.full(4, -1.0, np.float32)]),
+            np.concatenate([box.high, np.full(4, 1.0, np.float32)]),
+            dtype=np.float32,
+        )
+        self._progress: PathProgress | None = None
+        self._state: NDArray[np.float64] | None = None
+        self._u = np.zeros(4)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._progress = PathProgress(info["path"])
+        return self._observe(obs, info), info
+
+    def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        if self._progress is None:
+            raise RuntimeError("call reset() before step()")
+        a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
+        sent = np.clip(self._u / self._limits + self.scale * np.clip(a, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
+        u_tracker = self._u.copy()
+        obs, reward, terminated, truncated, info = self.env.step(sent)
+        info["tracker"] = {"u_tracker": u_tracker, "action": sent}
+        return self._observe(obs, info), reward, terminated, truncated, info
+
+    def _observe(self, obs: NDArray[np.float32], info: dict[str, Any]) -> NDArray[np.float32]:
+        """``obs`` with the tracker's next normalised command appended (computed on the measured state)."""
+        assert self._progress is not None
+        state = np.asarray(info["state"], dtype=float)
+        pose = model.system_pose(state)
+        s = self._progress.update(pose).s
+        self._u = self.tracker.command(state, self._progress.path, s, float(model.distance(state)))
+        return np.concatenate([obs, (self._u / self._limits).astype(np.float32)]).astype(np.float32)
