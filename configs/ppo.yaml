@@ -8,6 +8,11 @@ shield:
   enabled: false
   penalty: 0.0
   config: {}                   # SafetyConfig overrides of configs/shield.yaml
+action:                        # the policy corrects a pure-pursuit tracker's command (trolley_env/residual.py)
+  mode: residual               # direct (the action is the command) learned on 1 of 3 independent seeds
+  residual_scale: 0.5          # an action of +-1 moves the tracker's command by half the limits
+  tracker_speed: null          # m/s; null: the env's v_max
+  tracker_lookahead: 0.6       # m
 normalize:
   observation: true
   reward: false
@@ -16,7 +21,7 @@ eval:
   every_steps: 100000
   episodes: 30
   seed: 10000000               # held-out eval halls: seeds 10,000,000.. (training: seed * 1000 + i)
-timesteps: 1000000
+timesteps: 500000             # held-out success passed 90% at 100k on seed 7 (issue 17)
 n_envs: 4                      # SubprocVecEnv workers (2 cores here: 4 workers keep both busy)
 seed: 0
 checkpoint_every: 250000

@@ -1,0 +1,2 @@
+observation:
+  clearance: true
