@@ -21,10 +21,10 @@ eval:
   every_steps: 100000
   episodes: 30
   seed: 10000000               # held-out eval halls: seeds 10,000,000.. (training: seed * 1000 + i)
-timesteps: 500000             # held-out success passed 90% at 100k on seed 7 (issue 17)
+timesteps: 300000             # held-out success passed 90% at 100k on the independent seed 7 (issue 17)
 n_envs: 4                      # SubprocVecEnv workers (2 cores here: 4 workers keep both busy)
 seed: 0
-checkpoint_every: 250000
+checkpoint_every: 100000
 ppo:                           # flat stable-baselines3 PPO keyword arguments
   n_steps: 512
   batch_size: 256

@@ -1,0 +1,180 @@
+"""The benchmark tables of ``docs/gen_results.py``: the reference stack, modules, env, physics, planner, shield.
+
+Loaded after :mod:`result_tables` (its formatting helpers), by ``docs/gen_results.py``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from result_tables import _join, machine_line, num, pct, span, table
+
+def _case(entry: dict[str, Any]) -> tuple[str, bool]:
+    """(base scenario of a closed-loop case, planned at the tight 55 deg steering?)."""
+    return entry["case"].split()[0], "steer=" in entry["case"]
+
+
+def _full(entry: dict[str, Any]) -> bool:
+    return entry["ablation"] == "full" and not _case(entry)[1]
+
+
+def closed_loop_table(cases: Sequence[dict[str, Any]]) -> str:
+    """The full stack on the three built-ins, 5 trolleys."""
+    rows = []
+    for e in cases:
+        base = _case(e)[0]
+        if not _full(e) or e["trolleys"] != 5 or base.endswith("_mirror"):
+            continue
+        err, phi, step = e["distance_error_cm"], e["phi_max_deg"], e["timing_ms"]["step"]
+        rows.append([base, e["termination"], f"{num(err['mean'], 3)} / {num(err['max'], 3)}",
+                     f"{num(phi[0], 1)} / {num(phi[1], 1)}", f"{num(step['median'])} / {num(step['p99'])}"])
+    order = {"straight": 0, "right_angle": 1, "u_turn": 2}
+    rows.sort(key=lambda r: order.get(r[0], 9))
+    header = ["scenario", "result", "mean / max abs(L - L_ref) (cm)", "max abs(phi_0) / abs(phi_1) (deg)",
+              "step ms median / p99"]
+    return table(header, rows)
+
+
+def closed_loop_all_table(cases: Sequence[dict[str, Any]]) -> str:
+    """Every full-stack case (3, 5, 8 trolleys, mirrors), per-module medians, and a summary line."""
+    full = [e for e in cases if _full(e)]
+    rows = []
+    for e in full:
+        err, phi, t = e["distance_error_cm"], e["phi_max_deg"], e["timing_ms"]
+        rows.append([_case(e)[0], str(e["trolleys"]), e["termination"], str(e["steps"]),
+                     f"{num(err['mean'])} / {num(err['max'])}", f"{num(phi[0], 1)} / {num(phi[1], 1)}",
+                     f"{num(t['mpc']['median'])} / {num(t['clf']['median'])} / {num(t['cbf']['median'])}",
+                     f"{num(t['step']['median'])} / {num(t['step']['p99'])}", num(t["planner"], 1)])
+    header = ["scenario", "trolleys", "result", "steps", "mean / max abs(L - L_ref) (cm)",
+              "max abs(phi_0) / abs(phi_1) (deg)", "median ms: MPC / DT-CLF / CBF", "step ms median / p99",
+              "planner ms"]
+    goals = sum(e["termination"] == "goal_reached" for e in full)
+
+    def worst(f: Callable[[dict[str, Any]], float]) -> float:
+        return max(f(e) for e in full)
+
+    def medians(stage: str) -> str:
+        return span([e["timing_ms"][stage]["median"] for e in full], 2)
+
+    summary = (
+        f"{goals} of {len(full)} full-stack runs reach the goal; mean error <= "
+        f"{num(worst(lambda e: e['distance_error_cm']['mean']))} cm, max <= "
+        f"{num(worst(lambda e: e['distance_error_cm']['max']))} cm, both angles <= "
+        f"{num(worst(lambda e: max(e['phi_max_deg'])), 1)} deg. Per-module medians: MPC {medians('mpc')} ms, "
+        f"DT-CLF {medians('clf')} ms, CBF {medians('cbf')} ms; the whole step {medians('step')} ms median and "
+        f"<= {num(worst(lambda e: e['timing_ms']['step']['p99']))} ms p99; planning "
+        f"{span([e['timing_ms']['planner'] for e in full], 1)} ms."
+    )
+    return _join(summary, table(header, rows))
+
+
+#: The ablations of the closed-loop benchmark: (label, ablation, planned at 55 deg).
+ABLATIONS = (
+    ("full stack", "full", False),
+    ("no CBF", "no-cbf", False),
+    ("no DT-CLF", "no-clf", False),
+    ("MPC only", "mpc-only", False),
+    ("centralized CBF", "centralized-cbf", False),
+    ("full stack, U-turn planned at 55 deg", "full", True),
+    ("no CBF, U-turn planned at 55 deg", "no-cbf", True),
+)
+
+
+def ablation_table(cases: Sequence[dict[str, Any]]) -> str:
+    """Ablations on u_turn and u_turn_mirror, 5 trolleys: ranges over the two runs."""
+    rows = []
+    for label, ablation, tight in ABLATIONS:
+        group = [e for e in cases if e["ablation"] == ablation and _case(e)[1] == tight and e["trolleys"] == 5
+                 and _case(e)[0] in ("u_turn", "u_turn_mirror")]
+        if not group:
+            continue
+        results = sorted({e["termination"] for e in group})
+        error = (f"{span([e['distance_error_cm']['mean'] for e in group], 2)} / "
+                 f"{span([e['distance_error_cm']['max'] for e in group], 2)}")
+        rows.append([label, ", ".join(results), str(len(group)), error,
+                     span([e["phi_max_deg"][0] for e in group], 1), span([e["phi_max_deg"][1] for e in group], 1)])
+    header = ["modules", "result", "runs", "mean / max abs(L - L_ref) (cm)", "max abs(phi_0) (deg)",
+              "max abs(phi_1) (deg)"]
+    return table(header, rows)
+
+
+def modules_table(mpc: dict[str, Any], safety: dict[str, Any]) -> str:
+    """``bench_mpc.py`` and ``bench_safety.py``: per-call timings of the MPC, ``certify`` and the QP solvers."""
+    rows = [[f"MPC, {r['setting']}", num(r["median_ms"]), num(r["p99_ms"]), num(r["mean_iterations"], 1)]
+            for r in mpc["results"]]
+    for key, r in safety["certify"].items():
+        mode, _, workload = key.partition("/")
+        rows.append([f"certify (DT-CLF + {mode} CBF), {workload} workload", num(r["certify_ms"]["median"]),
+                     num(r["certify_ms"]["p99"]), "-"])
+    for key, r in safety["solvers"].items():
+        rows.append([f"CBF QP, {key}", num(r["median"], 3), num(r["p99"], 3), "-"])
+    header = ["module", "median ms", "p99 ms", "mean iterations"]
+    path = mpc.get("path", {})
+    lead = (f"MPC on an arc of radius {path.get('radius')} m over {path.get('angle_deg')} deg, "
+            f"{path.get('offset')} m initial offset, {path.get('repeats')} closed loops per setting.") if path else ""
+    return _join(lead, table(header, rows))
+
+
+def certify_stages_table(safety: dict[str, Any]) -> str:
+    """``bench_safety.py``: the two stages of ``certify`` and how often each changed the command."""
+    rows = []
+    for key, r in safety["certify"].items():
+        mode, _, workload = key.partition("/")
+        rows.append([mode, workload, f"{num(r['clf_ms']['median'], 3)} / {num(r['clf_ms']['p99'], 3)}",
+                     f"{num(r['cbf_ms']['median'], 3)} / {num(r['cbf_ms']['p99'], 3)}", pct(r["clf_active"], 1),
+                     pct(r["cbf_active"], 1), pct(r["clf_undone_by_cbf"], 2), pct(r["infeasible"], 1)])
+    header = ["CBF mode", "workload", "DT-CLF ms median / p99", "CBF ms median / p99", "DT-CLF active",
+              "CBF active", "CLF correction undone by the CBF", "infeasible"]
+    return table(header, rows)
+
+
+def env_table(data: dict[str, Any]) -> str:
+    """``bench_env.py``: env steps/s, reset times and memory per scenario."""
+    rows = [[r["scenario"], num(r["env_steps_per_s"], 0, comma=True), str(r["physics_steps_per_env_step"]),
+             num(r["raw_physics_steps_per_s"], 0, comma=True), num(r["overhead_ratio"], 1),
+             f"{num(r['reset_ms_median'])} / {num(r['reset_ms_max'], 1)}", str(r["episodes"]), num(r["rss_mb"], 0)]
+            for r in data["rows"]]
+    header = ["scenario", "env steps/s", "physics steps / env step", "raw PyBullet steps/s",
+              "raw / env physics rate", "reset ms (median / max)", "episodes", "RSS MB"]
+    return _join(table(header, rows), machine_line(data))
+
+
+def physics_table(data: dict[str, Any]) -> str:
+    """``bench_physics.py``: the backend alone, per scenario and queue length."""
+    rows = [[r["scenario"], str(r["trolleys"]), num(r["control_steps_per_s"], 0, comma=True), num(r["step_ms"], 3),
+             num(r["physics_steps_per_s"], 0, comma=True), num(r["raw_physics_steps_per_s"], 0, comma=True),
+             num(r["overhead_ratio"], 1), num(r["reset_us"], 0), str(r["collisions"])] for r in data["rows"]]
+    header = ["scenario", "trolleys", "control steps/s", "ms per control step", "physics steps/s",
+              "raw PyBullet steps/s", "raw / backend physics rate", "reset us", "collisions"]
+    p = data.get("physics", {})
+    lead = (f"{p.get('physics_hz')} Hz physics, {p.get('control_hz')} Hz control, {p.get('solver_iterations')} "
+            f"solver iterations; RSS {num(data.get('rss_mb'), 0)} MB.") if p else ""
+    return _join(lead, table(header, rows), machine_line(data))
+
+
+def planner_table(data: dict[str, Any]) -> str:
+    """``bench_planner.py``: planning time and path length per scenario."""
+    rows = [[r["scenario"], str(r["runs"]), pct(r["success_rate"]), num(r["median_ms"], 1), num(r["max_ms"], 1),
+             num(r["median_expansions"], 0), num(r["median_length_m"])] for r in data["results"]]
+    header = ["scenario", "runs", "planned", "median ms", "max ms", "median expansions", "path m (median)"]
+    return _join(table(header, rows), machine_line(data))
+
+
+SHIELD_BREAKS = ("distance_break", "angle_break")
+
+
+def shield_table(data: dict[str, Any]) -> str:
+    """``bench_shield.py``: random actions with and without the shield, and the stress test of its settings."""
+    rows = []
+    previous = None
+    for r in data["rows"]:
+        ended = ", ".join(f"{n} {k}" for k, n in sorted(r["terminations"].items(), key=lambda kv: -kv[1]))
+        rows.append([r["test"] if r["test"] != previous else "", r["case"], str(r["episodes"]), str(r["breaks"]),
+                     ended, num(r["phi_max_deg"], 1), num(r["distance_error_max_cm"]), pct(r["intervention_rate"]),
+                     pct(r["cbf_rate"]), pct(r["clf_fail_float32_roundtrip"]), pct(r["clf_fail_applied"])])
+        previous = r["test"]
+    header = ["test", "shield", "episodes", "formation breaks", "how the episodes ended", "max abs(phi) (deg)",
+              "max abs(L - L_ref) (cm)", "steps the shield changed", "steps with a CBF row binding",
+              "DT-CLF fails again via float32", "DT-CLF fails as applied"]
+    return _join(table(header, rows), machine_line(data))
