@@ -7,10 +7,11 @@ env_config: null               # env YAML; null: the defaults (configs/env.yaml)
 shield:
   enabled: true
   penalty: 0.5                 # reward -= 0.5 * correction^2 (normalised units): lean on the shield less
+  observe_correction: true     # the policy sees the shield's last correction (4 entries)
   config: {}                   # SafetyConfig overrides of configs/shield.yaml
 action:                        # the policy corrects a pure-pursuit tracker's command (trolley_env/residual.py)
   mode: residual               # direct (the action is the command) learned on 1 of 3 independent seeds
-  residual_scale: 0.5          # an action of +-1 moves the tracker's command by half the limits
+  residual_scale: 0.3          # +-1 moves the tracker's command by 0.3 of the limits (0.5 learned to stall)
   tracker_speed: null          # m/s; null: the env's v_max
   tracker_lookahead: 0.6       # m
 normalize:

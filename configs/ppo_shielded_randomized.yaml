@@ -8,13 +8,14 @@ env_config: configs/randomized.yaml   # the imperfect world of issue 8: physics,
 shield:
   enabled: true
   penalty: 0.5                 # reward -= 0.5 * correction^2 (normalised units): lean on the shield less
+  observe_correction: true     # the policy sees the shield's last correction (4 entries)
   # the robust CBF and DT-CLF (trolley_env/safety/): both conditions on the state predicted over the
   # actuators' lag and the dead time; dead_time_s 0.07 = the mean dead time (0.04) + pose latency (0.03) of
   # configs/randomized.yaml. With the paper's DT-CLF the same training broke 1 of 100 held-out halls.
   config: {cbf: robust, clf: robust, dead_time_s: 0.07}
 action:                        # the policy corrects a pure-pursuit tracker's command (trolley_env/residual.py)
   mode: residual               # direct (the action is the command) learned on 1 of 3 independent seeds
-  residual_scale: 0.5          # an action of +-1 moves the tracker's command by half the limits
+  residual_scale: 0.3          # +-1 moves the tracker's command by 0.3 of the limits (0.5 learned to stall)
   tracker_speed: null          # m/s; null: the env's v_max
   tracker_lookahead: 0.6       # m
 normalize:

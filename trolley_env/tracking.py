@@ -93,19 +93,20 @@ class PursuitTracker:
     """A pure-pursuit path tracker for both robots: the simple reference command a learned residual refines.
 
     The path is the system pose's (the robots' midpoint). With the midpoint's projection at arc length ``s``,
-    the leader sits near ``s + L/2`` and the follower near ``s - L/2``; each robot drives at ``speed`` toward
-    the path point ``lookahead`` (m) ahead of its own place (past the path's end: straight on along its final
-    heading), with the pure-pursuit yaw rate ``w = 2 v sin(alpha) / d`` (``alpha`` the target's bearing in
-    the robot's frame, ``d`` its distance), and stops while the target is behind it. Commands are travel-frame
-    ``[v0, w0, v1, w1]`` (m/s, rad/s), within ``v_max`` and ``w_max``. Inside the safety shield, with
-    ``speed = v_max`` and ``lookahead = 0.6 m``, it reached all 30 of 30 random halls (seeds 1,000,000..) in
-    25.6 s on average (measured 2026-12-18); the shield keeps the formation it does not know about.
+    the leader sits near ``s + L/2`` and the follower near ``s - L/2``; each robot drives toward the path
+    point ``lookahead`` (m) ahead of its own place (past the path's end: straight on along its final heading)
+    with the pure-pursuit yaw rate ``w = 2 v sin(alpha) / d`` (``alpha`` the target's bearing in the robot's
+    frame, ``d`` its distance), at ``speed``, or at ``min_speed_fraction * speed`` while the target is behind
+    it. It never stops: a learned residual on a tracker that stopped there found a deadlock at the safety
+    filter's 50 deg boundary (both robots held at 50 deg, their targets behind them, nothing moving; issue 17).
+    Commands are travel-frame ``[v0, w0, v1, w1]`` (m/s, rad/s), within ``v_max`` and ``w_max``.
     """
 
     v_max: float  #: m/s
     w_max: float  #: rad/s
     speed: float  #: cruise speed (m/s)
     lookahead: float = 0.6  #: m
+    min_speed_fraction: float = 0.5  #: the speed while the target is behind, over ``speed`` (-)
 
     def command(self, state: NDArray[np.float64], path: Path, s: float, length: float) -> NDArray[np.float64]:
         """The command ``(4,)`` for the measured ``state`` (6,), the midpoint's arc length ``s`` and ``L`` (m)."""
@@ -119,8 +120,8 @@ class PursuitTracker:
                 tx, ty = tx + beyond * math.cos(tyaw), ty + beyond * math.sin(tyaw)
             d = max(math.hypot(tx - x, ty - y), 1e-6)
             alpha = float(wrap_angle(math.atan2(ty - y, tx - x) - th))
-            v = min(self.speed, self.v_max) if abs(alpha) < 0.5 * math.pi else 0.0
-            w = 2.0 * max(v, 0.1) * math.sin(alpha) / d
+            v = min(self.speed, self.v_max) * (1.0 if abs(alpha) < 0.5 * math.pi else self.min_speed_fraction)
+            w = 2.0 * v * math.sin(alpha) / d
             out[2 * i] = v
             out[2 * i + 1] = min(max(w, -self.w_max), self.w_max)
         return out
