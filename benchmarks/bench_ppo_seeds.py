@@ -10,21 +10,29 @@ the seeds: the interquartile mean of each rate with its bootstrap 95% interval
 (:mod:`trolley_env.evaluation.stats`).
 
     python benchmarks/bench_ppo_seeds.py RUN [RUN ...] --label NAME [--nominal] [--halls 100]
-        [--builtin-episodes 10] [--seed 1000000] [--json FILE] [--curves FILE.png]
+        [--builtin-episodes 10] [--seed 1000000] [--json FILE] [--curves FILE.png] [--runs-only]
+
+Each run's rows are kept in ``RUN/heldout_WORLD.json`` and reused on the same episodes (``--runs-only``
+evaluates a seed as soon as it has trained; the final call adds the reference stack and the IQM).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
 
 from bench_ppo import metrics, scenario_sets
 from common import machine_info
 
 from agents.evaluate import DEFAULT_SEED, load_policy
+from agents.policy import LoadedPolicy
 from agents.evaluate import evaluate as evaluate_ppo
 from agents.plots import plot_seed_curves
 from baselines.evaluate import evaluate as evaluate_reference
@@ -43,10 +51,30 @@ def _row(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
 
 
 def evaluate_run(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
-    """One seed's rows per scenario set in ``world`` (``own`` or ``nominal``)."""
-    policy = load_policy(run)
+    """One seed's rows per scenario set in ``world`` (``own`` or ``nominal``), kept in ``RUN/heldout_WORLD.json``.
+
+    A run evaluated before on the same episodes (scenario sets and seed) is read back, not rerun, so each seed
+    can be evaluated as soon as it finishes training and the table assembled at the end.
+    """
+    cache = run / f"heldout_{world}.json"
+    key = {"sets": {label: [list(item) for item in items] for label, items in sets.items()}, "seed": seed}
+    if cache.is_file():
+        stored = json.loads(cache.read_text())
+        if stored.get("episodes") == key:
+            return stored["result"]
+    result = _evaluate_run(run, world, sets, seed)
+    cache.write_text(json.dumps({"episodes": key, "result": result}, indent=2) + "\n")
+    return result
+
+
+def _evaluate_run(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
+    return {"run": str(run), "world": world, **_policy_rows(load_policy(run), world, sets, seed)}
+
+
+def _policy_rows(policy: LoadedPolicy, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
+    """``policy``'s row per scenario set, in its shield as it trained, in ``world``."""
     env_config = policy.env_config if world == "own" else policy.env_config.nominal()
-    out: dict[str, Any] = {"run": str(run), "world": world}
+    out: dict[str, Any] = {}
     for label, items in sets.items():
         logs: list[EpisodeLog] = []
         for scenario, episodes in items:
@@ -54,6 +82,23 @@ def evaluate_run(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], 
                                  progress=False)
         out[label] = _row(logs)
     return out
+
+
+@dataclasses.dataclass
+class TrackerAlone(LoadedPolicy):
+    """A residual run's env (shield and pursuit tracker) driven by a zero residual: what the policy adds."""
+
+    name: str = "pursuit tracker alone"
+
+    def act(self, obs: NDArray[np.float32], info: Mapping[str, Any] | None = None) -> NDArray[np.float32]:
+        return np.zeros(self.model.action_space.shape, dtype=np.float32)
+
+
+def evaluate_tracker_world(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
+    """The pursuit tracker in the shield, without the learned residual, on the same episodes of ``world``."""
+    loaded = load_policy(run)
+    policy = TrackerAlone(**{f.name: getattr(loaded, f.name) for f in dataclasses.fields(LoadedPolicy)})
+    return _policy_rows(policy, world, sets, seed)
 
 
 def evaluate_reference_world(env_config: EnvConfig, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
@@ -83,15 +128,21 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--curves", type=Path, help="also draw the seeds' learning curves to this PNG")
+    parser.add_argument("--runs-only", action="store_true",
+                        help="evaluate the runs (RUN/heldout_WORLD.json) without the reference stack or a table")
     args = parser.parse_args()
     sets = scenario_sets(args.builtin_episodes, args.halls)
     worlds = ["own", "nominal"] if args.nominal else ["own"]
     result: dict[str, Any] = {"machine": machine_info(), "label": args.label, "seed": args.seed, "worlds": {}}
     for world in worlds:
         rows = [evaluate_run(run, world, sets, args.seed) for run in args.runs]
+        if args.runs_only:
+            continue
         first = load_policy(args.runs[0]).env_config
         reference = evaluate_reference_world(first if world == "own" else first.nominal(), sets, args.seed)
         result["worlds"][world] = {"seeds": rows, "iqm": aggregate(rows, list(sets)), "reference": reference}
+        if load_policy(args.runs[0]).config.action.mode == "residual":
+            result["worlds"][world]["tracker"] = evaluate_tracker_world(args.runs[0], world, sets, args.seed)
         for row in rows:
             cells = "  ".join(f"{label}: {row[label]['success_rate']:.0%} ok, {row[label]['breaks']} breaks"
                               for label in sets)

@@ -19,13 +19,13 @@ normalize:
   reward: false
   clip_obs: 10.0
 eval:
-  every_steps: 100000
+  every_steps: 50000
   episodes: 30
   seed: 10000000               # held-out eval halls: seeds 10,000,000.. (training: seed * 1000 + i)
-timesteps: 300000             # held-out success passed 90% at 100k on the independent seed 7 (issue 17)
+timesteps: 150000             # five seeds of three configs fit one session on two cores (issue 17); the residual policy starts at the tracker (30 of 30 halls)
 n_envs: 4                      # SubprocVecEnv workers (2 cores here: 4 workers keep both busy)
 seed: 0
-checkpoint_every: 100000
+checkpoint_every: 50000
 ppo:                           # flat stable-baselines3 PPO keyword arguments
   n_steps: 512
   batch_size: 256

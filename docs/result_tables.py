@@ -231,6 +231,54 @@ def robustness_table(summary: dict[str, Any], policy_order: Sequence[str] = ()) 
     return _join(lead, table(header, rows), note)
 
 
+def ppo_seeds_table(data: dict[str, Any]) -> str:
+    """One config's independent seeds (``benchmarks/bench_ppo_seeds.py`` JSON): per world, a row per seed,
+    the IQM over the seeds with its bootstrap 95% interval, and the reference stack on the same episodes."""
+    sets = ("built-ins", "random halls")
+
+    def cells(row: dict[str, Any]) -> list[str]:
+        out = []
+        for label in sets:
+            r = row[label]
+            out += [pct(r["success_rate"]), f"{r['breaks']} / {r['collisions']} / {r['timeouts']}",
+                    num(r.get("time_to_goal_s"), 1)]
+        return out
+
+    header = ["world", "run"] + [f"{label}: {col}" for label in sets
+                                 for col in ("success", "breaks / collisions / time-outs", "time to goal (s)")]
+    parts = []
+    for world, w in data["worlds"].items():
+        rows = [[world, Path(r["run"]).name, *cells(r)] for r in w["seeds"]]
+        iqm_cells = []
+        for label in sets:
+            i = w["iqm"][label]
+            ok, bad = i["success_rate"], [i[k]["iqm"] for k in ("break_rate", "collision_rate", "timeout_rate")]
+            iqm_cells += [f"{pct(ok['iqm'])} [{pct(ok['low'])}, {pct(ok['high'])}]",
+                          " / ".join(pct(v) for v in bad), "-"]
+        rows.append([world, f"IQM of {len(w['seeds'])} seeds [95% bootstrap]", *iqm_cells])
+        rows.append([world, "reference stack, same episodes", *cells(w["reference"])])
+        if "tracker" in w:
+            rows.append([world, "pursuit tracker in the shield, no residual", *cells(w["tracker"])])
+        parts.append(table(header, rows))
+    episodes = {label: data["worlds"][next(iter(data["worlds"]))]["seeds"][0][label]["episodes"] for label in sets}
+    lead = (f"`{data['label']}`: {len(next(iter(data['worlds'].values()))['seeds'])} independent seeds, "
+            f"{episodes['built-ins']} built-in and {episodes['random halls']} random-hall episodes each, "
+            f"reset seeds from {data['seed']:,} (no training worker or training-time evaluation used them). "
+            "Worlds: `own` is the run's training world, `nominal` the same with its randomization off.")
+    return _join(lead, *parts, machine_line(data))
+
+
+def readme_results(summary: dict[str, Any], policy_order: Sequence[str]) -> str:
+    """The README's robustness table: per policy and physics, success, breaks and the worst of the plant's state."""
+    rank = {name: i for i, name in enumerate(policy_order)}
+    cells = sorted(summary["cells"], key=lambda c: rank.get(c["policy"], len(rank)))
+    rows = [[c["policy"], c["condition"], f"{num(100 * c['success']['rate'], 1)}%",
+             f"{num(100 * c['break']['rate'], 1)}%", num(c["phi_max_deg"].get("max"), 1),
+             num(c.get("distance_error_cm_max"), 2), num(c["time_to_goal_s"].get("mean"), 1)] for c in cells]
+    return table(["policy", "physics", "success", "breaks", "max abs(phi) (deg)", "max abs(L - L_ref) (cm)",
+                  "time to goal (s)"], rows)
+
+
 def sweep_policy_order() -> list[str]:
     """The policies of ``configs/sweeps/robustness.yaml``, in its order (the table's row order)."""
     path = ROOT / "configs" / "sweeps" / "robustness.yaml"

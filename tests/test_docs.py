@@ -42,12 +42,18 @@ def test_generated_tables_match_the_json() -> None:
 
 def test_check_names_the_stale_file(tmp_path: Path) -> None:
     gen = generator()
-    gen.write(tmp_path)
-    assert gen.stale(tmp_path) == []
+    readme = tmp_path / "front" / "README.md"
+    readme.parent.mkdir()
+    readme.write_text(f"# title\n\n{gen.README_START}\n{gen.README_END}\n\nafter\n")
+    gen.write(tmp_path, readme)
+    assert gen.stale(tmp_path, readme) == []
+    assert "| reference_paper_cbf | nominal |" in readme.read_text() and readme.read_text().endswith("after\n")
     (tmp_path / "robustness.md").write_text("| an old table |\n")
     (tmp_path / "planner.md").unlink()
-    problems = gen.stale(tmp_path)
-    assert len(problems) == 2
+    readme.write_text(readme.read_text().replace("| reference_paper_cbf | nominal |", "| edited | nominal |"))
+    problems = gen.stale(tmp_path, readme)
+    assert len(problems) == 3
+    assert any(p.startswith("stale: the results block") for p in problems)
     assert any(p.startswith("stale:") and "robustness.md" in p and "sweep_robustness/summary.json" in p
                for p in problems)
     assert any(p.startswith("missing:") and "planner.md" in p and "planner.json" in p for p in problems)

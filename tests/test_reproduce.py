@@ -2,18 +2,22 @@
 
 What moves between processors and why (``docs/reproducibility.md``, ``benchmarks/bench_reproducibility.py``):
 torch picks its kernels by CPU (AVX-512, AVX2, default), so the PPO policy's output moves in its last float32
-bits, and the closed loop amplifies that. The reference stack (numpy, CasADi, PyBullet) was bit for bit the
-same on an Intel Xeon and an AMD EPYC, but another architecture (aarch64: other SIMD kernels, fused
-multiply-adds in PyBullet's build) need not be. So every policy is held to the same rule:
+bits, and the closed loop amplifies that. The reference stack (numpy, CasADi, PyBullet) agreed to 2.5e-15
+relative on an Intel Xeon and an AMD EPYC (3000 episodes, the same steps and terminations), but another
+architecture (aarch64: other SIMD kernels, fused multiply-adds in PyBullet's build) need not be. So every policy is held to the same rule:
 
 * exact: termination, success (an episode's outcome is not a float);
 * steps within :data:`STEP_SLACK` (a goal reached one or two control steps earlier or later);
 * the float metrics within :data:`TOLERANCE`, in physical units or relative, whichever is wider.
 
-The tolerances are ~3x the largest spread measured between the two CPUs over the 5000 nominal episodes of
-the robustness sweep (see the module constants). ``.ci/run`` runs these tests a second time with
-``ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2 OPENBLAS_CORETYPE=Prescott``, the kernels
-another processor would pick.
+The tolerances are ~3x the largest spread measured between two CPUs (an Intel Xeon with AVX-512, an AMD EPYC
+with AVX2) over the robustness sweep's 1000 + 1000 nominal PPO episodes, the same code on both (checked by
+rerunning the Intel-era revision on the AMD machine: the same steps and termination as today's code there).
+Across those CPUs one PPO episode in ~1850 changed its termination (a goal reached at step 184 on one, a
+time-out on the other); a row of this test could flip likewise (~0.2% of runs on a new CPU). ``.ci/run`` runs
+these tests a second time with ``ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2
+OPENBLAS_CORETYPE=Prescott``, the kernels another processor would pick (on the AMD machine they moved no
+episode: ``benchmarks/results/reproducibility_kernels.json``).
 """
 
 from __future__ import annotations
@@ -41,22 +45,24 @@ pytestmark = [pytest.mark.slow, pytest.mark.reproduce]
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 
-#: Control steps an episode may end earlier or later on another CPU (the robustness sweep across CPUs:
-#: MEASURED_STEPS at most; 0.1 s each).
+#: Control steps an episode may end earlier or later on another CPU: +-1 measured (36 of 1845 PPO episodes),
+#: 0.1 s each.
 STEP_SLACK = 2
 #: metric -> (absolute tolerance in the metric's unit, relative tolerance); a value passes within either.
-#: Measured across CPUs on the robustness sweep's nominal episodes: see docs/reproducibility.md.
+#: Largest difference measured between the two CPUs in one episode, in brackets (docs/reproducibility.md).
 TOLERANCE: dict[str, tuple[float, float]] = {
     "time_s": (0.2, 0.0),  # s: the step slack
-    "distance_error_cm_mean": (0.02, 0.05),  # cm
-    "distance_error_cm_max": (0.1, 0.05),  # cm
-    "distance_error_cm_max_measured": (0.1, 0.05),  # cm
-    "phi_max_deg": (0.5, 0.01),  # deg
-    "phi_max_deg_measured": (0.5, 0.01),  # deg
-    "phi_above_50_share": (0.02, 0.0),  # share of steps
-    "intervention_rate": (0.02, 0.0),  # share of steps
-    "clf_violated_steps": (2.0, 0.0),  # steps
-    "cbf_violated_steps": (2.0, 0.0),  # steps
+    "distance_error_cm_mean": (0.15, 0.0),  # cm [0.043]
+    "distance_error_cm_max": (0.15, 0.0),  # cm [0.052]
+    "distance_error_cm_max_measured": (0.15, 0.0),  # cm: as the true maximum (equal at nominal physics)
+    "phi_max_deg": (1.5, 0.0),  # deg [0.56]
+    "phi_max_deg_measured": (1.5, 0.0),  # deg: as the true maximum
+    "phi_above_50_share": (0.15, 0.0),  # share of steps [0.049]
+    "intervention_rate": (0.2, 0.0),  # share of steps [0.061]
+    # not in the Intel rows; steps at which the shield's constraint was violated, counted like the step slack
+    # plus the intervention spread (0.061 of ~250 steps = 15 steps)
+    "clf_violated_steps": (15.0, 0.0),  # steps
+    "cbf_violated_steps": (15.0, 0.0),  # steps
 }
 EXACT = ("termination", "success")
 
