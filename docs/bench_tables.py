@@ -178,3 +178,36 @@ def shield_table(data: dict[str, Any]) -> str:
               "max abs(L - L_ref) (cm)", "steps the shield changed", "steps with a CBF row binding",
               "DT-CLF fails again via float32", "DT-CLF fails as applied"]
     return _join(table(header, rows), machine_line(data))
+
+
+def _ci(values: Sequence[float], digits: int = 2) -> str:
+    """``[point, low, high]`` as ``point [low, high]``."""
+    return f"{num(values[0], digits)} [{num(values[1], digits)}, {num(values[2], digits)}]"
+
+
+def env_speed_table(data: dict[str, Any]) -> str:
+    """``bench_env.py --baseline REV``: paired ratios of the working tree against the baseline revision."""
+    def maybe(p: dict[str, Any], key: str, show: Callable[[Any], str]) -> str:
+        return show(p[key]) if key in p else "-"  # the "all" row has the steps/s ratios only
+
+    rows = [[p["scenario"], num(p["old_steps_per_s"], 0, comma=True), num(p["new_steps_per_s"], 0, comma=True),
+             _ci(p["ratio"]), _ci(p["ratio_cpu"]), maybe(p, "old_bare_over_env", lambda v: num(v[0], 1)),
+             maybe(p, "new_bare_over_env", lambda v: _ci(v, 1)), maybe(p, "shield_ratio", _ci)] for p in data["paired"]]
+    header = ["scenario", "old env steps/s", "new env steps/s", "new/old (wall) [95%]", "new/old (CPU s) [95%]",
+              "bare/env old", "bare/env new [95%]", "shielded new/old [95%]"]
+    old = data["trees"]["old"]
+    lead = (f"Against `{old['rev']}` ({old['commit'][:10]}), {data['settings']['rounds']} paired rounds, measured "
+            f"{data['date'][:10]}; medians of the per-round ratios with bootstrap 95% intervals. bare/env: bare "
+            "`stepSimulation` of the same world over the env's physics rate (target <= 2).")
+    return _join(lead, table(header, rows), machine_line(data))
+
+
+def train_speed_table(data: dict[str, Any]) -> str:
+    """``bench_train.py``: PPO training env steps/s (updates included), the working tree against the baseline."""
+    s, old = data["summary"], data["trees"]["old"]
+    rows = [["PPO in the shield, 4 workers", num(s["old_steps_per_s"][0], 0), num(s["new_steps_per_s"][0], 0),
+             _ci(s["ratio"]), _ci(s["ratio_cpu"])]]
+    header = ["run", "old steps/s", "new steps/s", "new/old (wall) [95%]", "new/old (CPU s) [95%]"]
+    lead = (f"Against `{old['rev']}`, {data['settings']['rounds']} paired rounds of {data['settings']['chunk']:,} "
+            f"steps of `{data['settings']['config']}`, measured {data['date'][:10]}.")
+    return _join(lead, table(header, rows), machine_line(data))
