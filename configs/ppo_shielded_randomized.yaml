@@ -23,10 +23,10 @@ normalize:
   reward: false
   clip_obs: 10.0
 eval:
-  every_steps: 50000
+  every_steps: 25000
   episodes: 30
   seed: 10000000               # held-out eval halls: seeds 10,000,000.. (training: seed * 1000 + i)
-timesteps: 150000             # five seeds of three configs fit one session on two cores (issue 17); the residual policy starts at the tracker (30 of 30 halls)
+timesteps: 100000             # five seeds of three configs in one session on two cores; the residual starts at the tracker (100 of 100 halls alone)
 n_envs: 4                      # SubprocVecEnv workers (2 cores here: 4 workers keep both busy)
 seed: 0
 checkpoint_every: 50000
