@@ -13,8 +13,8 @@ architecture (aarch64: other SIMD kernels, fused multiply-adds in PyBullet's bui
 The tolerances are ~3x the largest spread measured between two CPUs (an Intel Xeon with AVX-512, an AMD EPYC
 with AVX2) over the robustness sweep's 1000 + 1000 nominal PPO episodes, the same code on both (checked by
 rerunning the Intel-era revision on the AMD machine: the same steps and termination as today's code there).
-Across those CPUs one PPO episode in ~1850 changed its termination (a goal reached at step 184 on one, a
-time-out on the other); a row of this test could flip likewise (~0.2% of runs on a new CPU). ``.ci/run`` runs
+Across those CPUs two PPO episodes of 2000 changed their termination (a goal and a time-out swapped, both
+at the CBF's boundary); a row of this test could flip likewise (~0.4% of runs on a new CPU). ``.ci/run`` runs
 these tests a second time with ``ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2
 OPENBLAS_CORETYPE=Prescott``, the kernels another processor would pick (on the AMD machine they moved no
 episode: ``benchmarks/results/reproducibility_kernels.json``).
@@ -45,22 +45,23 @@ pytestmark = [pytest.mark.slow, pytest.mark.reproduce]
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 
-#: Control steps an episode may end earlier or later on another CPU: +-1 measured (36 of 1845 PPO episodes),
+#: Control steps an episode may end earlier or later on another CPU: +-1 measured (25 of 2000 PPO episodes),
 #: 0.1 s each.
 STEP_SLACK = 2
 #: metric -> (absolute tolerance in the metric's unit, relative tolerance); a value passes within either.
-#: Largest difference measured between the two CPUs in one episode, in brackets (docs/reproducibility.md).
+#: Largest difference measured between the two CPUs in one episode whose outcome held, in brackets
+#: (docs/reproducibility.md).
 TOLERANCE: dict[str, tuple[float, float]] = {
     "time_s": (0.2, 0.0),  # s: the step slack
-    "distance_error_cm_mean": (0.15, 0.0),  # cm [0.043]
-    "distance_error_cm_max": (0.15, 0.0),  # cm [0.052]
+    "distance_error_cm_mean": (0.05, 0.0),  # cm [0.0078]
+    "distance_error_cm_max": (0.15, 0.0),  # cm [0.047]
     "distance_error_cm_max_measured": (0.15, 0.0),  # cm: as the true maximum (equal at nominal physics)
-    "phi_max_deg": (1.5, 0.0),  # deg [0.56]
-    "phi_max_deg_measured": (1.5, 0.0),  # deg: as the true maximum
+    "phi_max_deg": (2.5, 0.0),  # deg [0.81]
+    "phi_max_deg_measured": (2.5, 0.0),  # deg: as the true maximum
     "phi_above_50_share": (0.15, 0.0),  # share of steps [0.049]
-    "intervention_rate": (0.2, 0.0),  # share of steps [0.061]
+    "intervention_rate": (0.15, 0.0),  # share of steps [0.041]
     # not in the Intel rows; steps at which the shield's constraint was violated, counted like the step slack
-    # plus the intervention spread (0.061 of ~250 steps = 15 steps)
+    # plus the intervention spread (0.041 of ~250 steps = 10 steps), with the same margin
     "clf_violated_steps": (15.0, 0.0),  # steps
     "cbf_violated_steps": (15.0, 0.0),  # steps
 }
