@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from trolley_env.evaluation.stats import iqm_interval
+
 
 def read_history(path: Path) -> dict[str, np.ndarray]:
     """``eval_history.csv`` as columns of floats."""
@@ -49,16 +51,17 @@ def plot_learning_curve(histories: Mapping[str, Path], out: Path) -> Path:
 
 
 def plot_seed_curves(histories: Mapping[str, Path], out: Path, title: str) -> Path:
-    """Seeds of one config: each seed's held-out success and break rate (thin, told apart by colour and
-    label), and their interquartile mean with its bootstrap 95% interval at every evaluation both seeds share
-    (thick line, band). ``histories`` maps a seed's label to its ``eval_history.csv``."""
-    from trolley_env.evaluation.stats import iqm_interval
-
+    """Seeds of one config: each seed's held-out success, break and shield-intervention rate (thin, told apart
+    by colour and label), and their interquartile mean with its bootstrap 95% interval at every evaluation
+    the seeds share (thick line, band). ``histories`` maps a seed's label to its ``eval_history.csv``."""
     data = {label: read_history(path) for label, path in histories.items()}
     data = {label: d for label, d in data.items() if d}
-    fig = Figure(figsize=(10.0, 4.0), layout="constrained")
-    axes = fig.subplots(1, 2, sharex=True)
-    for ax, key, name in zip(axes, ("success_rate", "break_rate"), ("success", "formation-break")):
+    panels = [("success_rate", "success"), ("break_rate", "formation-break")]
+    if data and all("intervention_rate" in d for d in data.values()):
+        panels.append(("intervention_rate", "shield intervention"))
+    fig = Figure(figsize=(5.0 * len(panels), 4.0), layout="constrained")
+    axes = fig.subplots(1, len(panels), sharex=True)
+    for ax, (key, name) in zip(axes, panels):
         for i, (label, d) in enumerate(data.items()):
             ax.plot(d["timesteps"] / 1e3, 100 * d[key], color=f"C{i}", marker=".", lw=0.9, alpha=0.8, label=label)
         common = sorted(set.intersection(*(set(d["timesteps"]) for d in data.values()))) if data else []

@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from matplotlib.image import imread
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -20,7 +21,7 @@ from agents import train_ppo
 from agents.config import HELD_OUT_SEED, TrainConfig, load_train_config, ppo_kwargs
 from agents.envs import make_env
 from trolley_env.wrappers import ScenarioMix
-from agents.plots import read_history
+from agents.plots import plot_seed_curves, read_history
 from trolley_env.config import ConfigError
 from trolley_env.wrappers import SafetyShield
 
@@ -321,3 +322,14 @@ def test_action_settings_load_strictly() -> None:
         load_train_config({"action": {"mode": "offset"}})
     with pytest.raises(ConfigError, match=r"unknown key\(s\) action.gain"):
         load_train_config({"action": {"gain": 1.0}})
+
+
+def test_seed_curves_draw_each_seed_and_the_intervention_rate_when_logged(tmp_path: Path) -> None:
+    header = "timesteps,episodes,success_rate,break_rate,collision_rate,timeout_rate,intervention_rate\n"
+    for seed, rate in ((0, 0.9), (1, 0.8)):
+        (tmp_path / f"s{seed}.csv").write_text(header + f"25000,30,1.0,0.0,0.0,0.0,{rate}\n50000,30,1.0,0.0,0.0,0.0,0.7\n")
+    (tmp_path / "old.csv").write_text("timesteps,episodes,success_rate,break_rate\n100000,30,0.5,0.0\n")
+    three = plot_seed_curves({f"seed{k}": tmp_path / f"s{k}.csv" for k in (0, 1)}, tmp_path / "a.png", "cfg")
+    two = plot_seed_curves({"seed0": tmp_path / "s0.csv", "old": tmp_path / "old.csv"}, tmp_path / "b.png", "cfg")
+    width3, width2 = imread(three).shape[1], imread(two).shape[1]
+    assert width3 == pytest.approx(1.5 * width2, rel=0.02)  # a third panel, only where every history has the rate
