@@ -240,12 +240,14 @@ def ppo_seeds_table(data: dict[str, Any]) -> str:
         out = []
         for label in sets:
             r = row[label]
+            shield = pct(r["intervention_rate"]) if r.get("intervention_rate") is not None else "-"
             out += [pct(r["success_rate"]), f"{r['breaks']} / {r['collisions']} / {r['timeouts']}",
-                    num(r.get("time_to_goal_s"), 1)]
+                    num(r.get("time_to_goal_s"), 1), num(r.get("phi_max_deg"), 1), shield]
         return out
 
     header = ["world", "run"] + [f"{label}: {col}" for label in sets
-                                 for col in ("success", "breaks / collisions / time-outs", "time to goal (s)")]
+                                 for col in ("success", "breaks / collisions / time-outs", "time to goal (s)",
+                                             "max abs(phi) (deg)", "shield changed")]
     parts = []
     for world, w in data["worlds"].items():
         rows = [[world, Path(r["run"]).name, *cells(r)] for r in w["seeds"]]
@@ -254,7 +256,7 @@ def ppo_seeds_table(data: dict[str, Any]) -> str:
             i = w["iqm"][label]
             ok, bad = i["success_rate"], [i[k]["iqm"] for k in ("break_rate", "collision_rate", "timeout_rate")]
             iqm_cells += [f"{pct(ok['iqm'])} [{pct(ok['low'])}, {pct(ok['high'])}]",
-                          " / ".join(pct(v) for v in bad), "-"]
+                          " / ".join(pct(v) for v in bad), "-", "-", "-"]
         rows.append([world, f"IQM of {len(w['seeds'])} seeds [95% bootstrap]", *iqm_cells])
         rows.append([world, "reference stack, same episodes", *cells(w["reference"])])
         if "tracker" in w:
