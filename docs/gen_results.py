@@ -62,7 +62,7 @@ RANDOMIZED_RUNS = ("ppo_shielded_randomized_seed0", "ppo_shielded_randomized_see
 
 
 #: The configs whose five independent seeds ``benchmarks/bench_ppo_seeds.py`` evaluated (issue 17).
-SEED_CONFIGS = ("ppo_shielded",)
+SEED_CONFIGS = ("ppo_shielded", "ppo_shielded_randomized")
 
 
 def snippets() -> list[Snippet]:
