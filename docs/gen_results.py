@@ -123,6 +123,9 @@ def readme_block() -> str:
         "and randomized physics (pose noise, latency, wheel slip, mass); every figure is the plant's true state "
         "([robustness](docs/robustness.md)):",
         T.readme_results(summary, T.sweep_policy_order()),
+        "PPO on a pursuit tracker (residual action), independent seeds, held-out halls "
+        "([training PPO](docs/training-ppo.md#five-independent-seeds-of-each-config)):",
+        T.readme_seeds([load(RESULTS / f"ppo_seeds_{cfg}.json") for cfg in SEED_CONFIGS]),
         "The reference stack on the paper's three scenarios, 5 trolleys ([benchmarks](docs/benchmarks.md)):",
         B.closed_loop_table(load(RESULTS / "closed_loop.json")))
 

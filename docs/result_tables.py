@@ -270,6 +270,24 @@ def ppo_seeds_table(data: dict[str, Any]) -> str:
     return _join(lead, *parts, machine_line(data))
 
 
+def readme_seeds(reports: Sequence[dict[str, Any]]) -> str:
+    """The README's PPO line per config and world: the IQM of held-out success over the seeds on the random
+    halls, the breaks of all seeds, time to goal against the tracker alone and the reference stack."""
+    rows = []
+    for data in reports:
+        for world, w in data["worlds"].items():
+            halls = [r["random halls"] for r in w["seeds"]]
+            ok = w["iqm"]["random halls"]["success_rate"]
+            tracker = w.get("tracker", {}).get("random halls", {}).get("time_to_goal_s")
+            shown = {"own": "its training world", "nominal": "nominal physics"}.get(world, world)
+            rows.append([f"`{data['label']}`", shown, str(len(halls)),
+                         f"{pct(ok['iqm'])} [{pct(ok['low'])}, {pct(ok['high'])}]", str(sum(r["breaks"] for r in halls)),
+                         f"{span([r['time_to_goal_s'] for r in halls], 1)} / {num(tracker, 1)} / "
+                         f"{num(w['reference']['random halls']['time_to_goal_s'], 1)}"])
+    return table(["PPO config", "world", "seeds", "success on 100 held-out halls (IQM [95%])", "breaks",
+                  "time to goal (s): PPO / tracker alone / reference"], rows)
+
+
 def readme_results(summary: dict[str, Any], policy_order: Sequence[str]) -> str:
     """The README's robustness table: per policy and physics, success, breaks and the worst of the plant's state."""
     rank = {name: i for i, name in enumerate(policy_order)}
