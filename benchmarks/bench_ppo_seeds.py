@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -50,21 +50,25 @@ def _row(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     return {**m, "break_rate": m["breaks"] / n, "collision_rate": m["collisions"] / n, "timeout_rate": m["timeouts"] / n}
 
 
+def cached(path: Path, sets: dict[str, list[tuple[str, int]]], seed: int, compute: Callable[[], Any]) -> Any:
+    """``compute()``, kept in ``path`` and read back from there when it was made on the same episodes."""
+    key = {"sets": {label: [list(item) for item in items] for label, items in sets.items()}, "seed": seed}
+    if path.is_file():
+        stored = json.loads(path.read_text())
+        if stored.get("episodes") == key:
+            return stored["result"]
+    result = compute()
+    path.write_text(json.dumps({"episodes": key, "result": result}, indent=2) + "\n")
+    return result
+
+
 def evaluate_run(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
     """One seed's rows per scenario set in ``world`` (``own`` or ``nominal``), kept in ``RUN/heldout_WORLD.json``.
 
     A run evaluated before on the same episodes (scenario sets and seed) is read back, not rerun, so each seed
     can be evaluated as soon as it finishes training and the table assembled at the end.
     """
-    cache = run / f"heldout_{world}.json"
-    key = {"sets": {label: [list(item) for item in items] for label, items in sets.items()}, "seed": seed}
-    if cache.is_file():
-        stored = json.loads(cache.read_text())
-        if stored.get("episodes") == key:
-            return stored["result"]
-    result = _evaluate_run(run, world, sets, seed)
-    cache.write_text(json.dumps({"episodes": key, "result": result}, indent=2) + "\n")
-    return result
+    return cached(run / f"heldout_{world}.json", sets, seed, lambda: _evaluate_run(run, world, sets, seed))
 
 
 def _evaluate_run(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
@@ -138,11 +142,13 @@ def main() -> None:
         rows = [evaluate_run(run, world, sets, args.seed) for run in args.runs]
         if args.runs_only:
             continue
-        first = load_policy(args.runs[0]).env_config
-        reference = evaluate_reference_world(first if world == "own" else first.nominal(), sets, args.seed)
+        first, keep = load_policy(args.runs[0]).env_config, args.runs[0]  # the first run's folder keeps these too
+        reference = cached(keep / f"reference_{world}.json", sets, args.seed, lambda: evaluate_reference_world(
+            first if world == "own" else first.nominal(), sets, args.seed))
         result["worlds"][world] = {"seeds": rows, "iqm": aggregate(rows, list(sets)), "reference": reference}
         if load_policy(args.runs[0]).config.action.mode == "residual":
-            result["worlds"][world]["tracker"] = evaluate_tracker_world(args.runs[0], world, sets, args.seed)
+            result["worlds"][world]["tracker"] = cached(keep / f"tracker_{world}.json", sets, args.seed,
+                                                        lambda: evaluate_tracker_world(keep, world, sets, args.seed))
         for row in rows:
             cells = "  ".join(f"{label}: {row[label]['success_rate']:.0%} ok, {row[label]['breaks']} breaks"
                               for label in sets)
