@@ -61,8 +61,9 @@ RANDOMIZED_RUNS = ("ppo_shielded_randomized_seed0", "ppo_shielded_randomized_see
                    "ppo_shielded_randomized_seed2", "attempt3_randomized_paper_clf_seed0")
 
 
-#: The configs whose five independent seeds ``benchmarks/bench_ppo_seeds.py`` evaluated (issue 17).
-SEED_CONFIGS = ("ppo_shielded", "ppo_shielded_randomized")
+#: The configs whose five independent seeds ``benchmarks/bench_ppo_seeds.py`` evaluated (issue 17), and
+#: whether each trains and runs inside the shield (its tracker-alone row then did too).
+SEED_CONFIGS = {"ppo_shielded": True, "ppo_shielded_randomized": True, "ppo": False}
 
 
 def snippets() -> list[Snippet]:
@@ -76,7 +77,8 @@ def snippets() -> list[Snippet]:
         Snippet("ppo_table.md", tuple(str(p.relative_to(ROOT)) for p in T.ppo_table_files()),
                 lambda: T.ppo_table([load(p) for p in T.ppo_table_files()])),
         *[Snippet(f"ppo_seeds_{cfg}.md", (f"{r}ppo_seeds_{cfg}.json",),
-                  lambda cfg=cfg: T.ppo_seeds_table(load(RESULTS / f"ppo_seeds_{cfg}.json"))) for cfg in SEED_CONFIGS],
+                  lambda cfg=cfg: T.ppo_seeds_table(load(RESULTS / f"ppo_seeds_{cfg}.json"), SEED_CONFIGS[cfg]))
+          for cfg in SEED_CONFIGS],
         Snippet("ppo_runs_nominal.md", (r + "ppo_runs/",), lambda: T.ppo_runs_table(_runs(*NOMINAL_RUNS))),
         Snippet("ppo_runs_randomized.md", (r + "ppo_runs/",), lambda: T.ppo_runs_table(_runs(*RANDOMIZED_RUNS))),
         Snippet("robustness.md", (r + "sweep_robustness/summary.json", "configs/sweeps/robustness.yaml"),

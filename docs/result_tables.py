@@ -231,7 +231,7 @@ def robustness_table(summary: dict[str, Any], policy_order: Sequence[str] = ()) 
     return _join(lead, table(header, rows), note)
 
 
-def ppo_seeds_table(data: dict[str, Any]) -> str:
+def ppo_seeds_table(data: dict[str, Any], shield: bool = True) -> str:
     """One config's independent seeds (``benchmarks/bench_ppo_seeds.py`` JSON): per world, a row per seed,
     the IQM over the seeds with its bootstrap 95% interval, and the reference stack on the same episodes."""
     sets = ("built-ins", "random halls")
@@ -260,7 +260,8 @@ def ppo_seeds_table(data: dict[str, Any]) -> str:
         rows.append([world, f"IQM of {len(w['seeds'])} seeds [95% bootstrap]", *iqm_cells])
         rows.append([world, "reference stack, same episodes", *cells(w["reference"])])
         if "tracker" in w:
-            rows.append([world, "pursuit tracker in the shield, no residual", *cells(w["tracker"])])
+            where = "in the shield" if shield else "no shield"
+            rows.append([world, f"pursuit tracker alone ({where}), same episodes", *cells(w["tracker"])])
         parts.append(table(header, rows))
     episodes = {label: data["worlds"][next(iter(data["worlds"]))]["seeds"][0][label]["episodes"] for label in sets}
     lead = (f"`{data['label']}`: {len(next(iter(data['worlds'].values()))['seeds'])} independent seeds, "
