@@ -28,6 +28,11 @@ from trolley_env.wrappers import SafetyShield
 ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "agents" / "pretrained" / "ppo_shielded"
 PRETRAINED_RANDOMIZED = ROOT / "agents" / "pretrained" / "ppo_shielded_randomized"
+#: seed 0 of the five-seed study of the configs as they ship (the residual action; issue 17)
+PRETRAINED_RESIDUAL = ROOT / "agents" / "pretrained" / "ppo_shielded_residual"
+PRETRAINED_RESIDUAL_RANDOMIZED = ROOT / "agents" / "pretrained" / "ppo_shielded_randomized_residual"
+SHIPPED = [PRETRAINED, PRETRAINED_RANDOMIZED, PRETRAINED_RESIDUAL, PRETRAINED_RESIDUAL_RANDOMIZED]
+SHIPPED_IDS = ["nominal", "randomized", "residual", "residual-randomized"]
 EVAL_KEYS = {
     "episodes",
     "success_rate",
@@ -252,21 +257,32 @@ def test_shipped_randomized_policy_reaches_the_goal_in_the_randomized_world() ->
     assert max(np.max(np.abs(log.l_error)) for log in logs) < 0.05
 
 
-@pytest.mark.parametrize("run", [PRETRAINED, PRETRAINED_RANDOMIZED], ids=["nominal", "randomized"])
+@pytest.mark.slow
+@pytest.mark.parametrize("run", [PRETRAINED_RESIDUAL, PRETRAINED_RESIDUAL_RANDOMIZED], ids=["nominal", "randomized"])
+def test_shipped_residual_policies_reach_the_goal_in_their_world(run: Path) -> None:
+    policy = agents_evaluate.load_policy(run)
+    assert policy.config.action.mode == "residual" and policy.config.shield.enabled
+    logs = agents_evaluate.evaluate(policy, ["u_turn"], True, policy.env_config, episodes=2, progress=False)
+    assert all(log.success for log in logs), [log.termination for log in logs]
+    assert max(np.max(np.abs(log.l_error)) for log in logs) < 0.05
+
+
+@pytest.mark.parametrize("run", SHIPPED, ids=SHIPPED_IDS)
 def test_shipped_policy_is_small_and_complete(run: Path) -> None:
     files = {p.name for p in run.iterdir()}
     assert {"model.zip", "vecnormalize.pkl", "config.yaml", "eval_history.csv", "learning_curve.png"} <= files
     size = sum(p.stat().st_size for p in run.rglob("*") if p.is_file())
     assert size < 2.5e6
     policy = agents_evaluate.load_policy(run)
-    env = gym.make("TrolleyQueue-v0", scenario="straight")
+    env = policy.wrap_env(gym.make("TrolleyQueue-v0", scenario="straight"))  # its shield and action, as trained
     obs, _ = env.reset(seed=0)
+    assert obs.shape == policy.model.observation_space.shape
     action = policy.act(obs)
     assert action.shape == (4,) and np.all(np.isfinite(action))
     env.close()
 
 
-@pytest.mark.parametrize("run", [PRETRAINED, PRETRAINED_RANDOMIZED], ids=["nominal", "randomized"])
+@pytest.mark.parametrize("run", SHIPPED, ids=SHIPPED_IDS)
 def test_run_folder_loads_and_steps_from_another_working_directory(
     run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
