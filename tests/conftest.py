@@ -1,7 +1,9 @@
-"""Shared test helpers: a kinematic backend (the unicycle model, no physics) and a recording PyBullet backend."""
+"""Shared test helpers: a kinematic backend (the unicycle model, no physics), a recording PyBullet backend and a
+short scenario file."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -65,3 +67,14 @@ def kinematic_backend() -> Any:
             return backend
 
     return Factory()
+
+
+@pytest.fixture
+def short_scenario(tmp_path: Path) -> Path:
+    """A scenario file: a 2 m straight run with one trolley, a few dozen control steps."""
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(
+        "name: short\ntrolleys: 1\nstart: [0.0, 0.0, 0.0]\ngoal: [2.0, 0.0, 0.0]\n"
+        "map:\n  bounds: [-2.0, -2.0, 4.5, 2.0]\n  obstacles: []\n"
+    )
+    return scenario

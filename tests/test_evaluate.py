@@ -177,19 +177,9 @@ def test_summary_statistics_are_those_of_the_absolute_distance_error() -> None:
     assert result["within_safe_band"] and result["fallbacks"]["mpc_fallback"] == 0
 
 
-def short_scenario(tmp_path: FilePath) -> FilePath:
-    """A 2 m straight run with one trolley: a few dozen control steps."""
-    scenario = tmp_path / "short.yaml"
-    scenario.write_text(
-        "name: short\ntrolleys: 1\nstart: [0.0, 0.0, 0.0]\ngoal: [2.0, 0.0, 0.0]\n"
-        "map:\n  bounds: [-2.0, -2.0, 4.5, 2.0]\n  obstacles: []\n"
-    )
-    return scenario
-
-
-def test_video_records_the_episode_as_a_gif(tmp_path: FilePath) -> None:
+def test_video_records_the_episode_as_a_gif(tmp_path: FilePath, short_scenario: FilePath) -> None:
     out = tmp_path / "sub" / "short.gif"
-    proc = run_cli("--scenario", str(short_scenario(tmp_path)), "--video", str(out))
+    proc = run_cli("--scenario", str(short_scenario), "--video", str(out))
     assert proc.returncode == 0, proc.stderr
     steps = json.loads(proc.stdout)["steps"]
     render = EnvConfig().render
@@ -204,7 +194,7 @@ def test_video_records_the_episode_as_a_gif(tmp_path: FilePath) -> None:
     assert sum(durations) == 100 * (steps + 1)
 
 
-def test_without_video_the_env_does_not_render(tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_without_video_the_env_does_not_render(short_scenario: FilePath, monkeypatch: pytest.MonkeyPatch) -> None:
     modes: list[str | None] = []
     make_env = trolley_env.evaluation.runner.make_env
 
@@ -214,9 +204,9 @@ def test_without_video_the_env_does_not_render(tmp_path: FilePath, monkeypatch: 
         return env
 
     monkeypatch.setattr(trolley_env.evaluation.runner, "make_env", spy)
-    assert main(["--scenario", str(short_scenario(tmp_path))]) == 0
+    assert main(["--scenario", str(short_scenario)]) == 0
     recording = Recording()
-    evaluate(str(short_scenario(tmp_path)), load_controller_config(), EnvConfig(), episodes=2, recording=recording)
+    evaluate(str(short_scenario), load_controller_config(), EnvConfig(), episodes=2, recording=recording)
     assert modes == [None, "rgb_array"]
     assert recording.fps == 10.0 and 5 < len(recording.frames) < 100  # the first episode only
 

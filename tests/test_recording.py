@@ -154,17 +154,6 @@ def run_cli(module: str, *args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-@pytest.fixture
-def short(tmp_path: Path) -> Path:
-    """A 2 m straight run with one trolley: about 30 control steps."""
-    scenario = tmp_path / "short.yaml"
-    scenario.write_text(
-        "name: short\ntrolleys: 1\nstart: [0.0, 0.0, 0.0]\ngoal: [2.0, 0.0, 0.0]\n"
-        "map:\n  bounds: [-2.0, -2.0, 4.5, 2.0]\n  obstacles: []\n"
-    )
-    return scenario
-
-
 def test_a_simulated_run_is_a_bag_both_readers_open(tmp_path: Path) -> None:
     bag = tmp_path / "sim_bag"
     proc = run_cli("baselines.evaluate", "--scenario", "straight", "--record", str(bag))
@@ -186,14 +175,14 @@ def test_a_simulated_run_is_a_bag_both_readers_open(tmp_path: Path) -> None:
     assert (bag / "metadata.yaml").read_text().count("trolley_env.clock: sim_time") == 1
 
 
-def test_a_run_against_the_emulator_is_recorded_on_both_sides(tmp_path: Path, short: Path) -> None:
+def test_a_run_against_the_emulator_is_recorded_on_both_sides(tmp_path: Path, short_scenario: Path) -> None:
     run_bag, emu_bag = tmp_path / "run", tmp_path / "emu"
-    with EmulatorProcess("--scenario", str(short), "--record", str(emu_bag)) as emu:
+    with EmulatorProcess("--scenario", str(short_scenario), "--record", str(emu_bag)) as emu:
         link = tmp_path / "link.yaml"
         # generous waits: a loaded CI machine can starve the emulator's real-time loop for a while
         link.write_text(f"endpoint: {emu.endpoint}\npose_wait_s: 10.0\nstale_timeout_periods: 10.0\n")
         proc = run_cli(
-            "baselines.evaluate", "--scenario", str(short), "--env", "TrolleyQueueReal-v0", "--link", str(link),
+            "baselines.evaluate", "--scenario", str(short_scenario), "--env", "TrolleyQueueReal-v0", "--link", str(link),
             "--record", str(run_bag),
         )
         assert proc.returncode == 0, proc.stderr
@@ -240,8 +229,8 @@ class Forward:
         return np.array([0.6, 0.0, 0.6, 0.0], np.float32)
 
 
-def test_episodes_follow_each_other_in_one_bag_and_the_shield_reports_every_step(tmp_path: Path, short: Path) -> None:
-    logs = evaluate(Forward(), [str(short)], EnvConfig(), episodes=2, record=tmp_path / "bag", progress=False)
+def test_episodes_follow_each_other_in_one_bag_and_the_shield_reports_every_step(tmp_path: Path, short_scenario: Path) -> None:
+    logs = evaluate(Forward(), [str(short_scenario)], EnvConfig(), episodes=2, record=tmp_path / "bag", progress=False)
     for messages in read_bag(tmp_path / "bag"):
         events = [m for m in messages if m.topic == "/trolley_env/events"]
         assert [(e.data.kind, e.data.episode) for e in events] == [(EVENT_START, 0), (EVENT_TERMINATION, 0),
@@ -254,9 +243,9 @@ def test_episodes_follow_each_other_in_one_bag_and_the_shield_reports_every_step
             np.testing.assert_allclose([r.u_safe for r in reports], log.commands, atol=1e-9)
 
 
-def test_an_exception_inside_an_episode_ends_it_with_an_aborted_event(tmp_path: Path, short: Path) -> None:
+def test_an_exception_inside_an_episode_ends_it_with_an_aborted_event(tmp_path: Path, short_scenario: Path) -> None:
     with pytest.raises(RuntimeError, match="the policy broke"):
-        evaluate(Forward(fail_at=4), [str(short)], EnvConfig(), record=tmp_path / "bag", progress=False)
+        evaluate(Forward(fail_at=4), [str(short_scenario)], EnvConfig(), record=tmp_path / "bag", progress=False)
     for messages in read_bag(tmp_path / "bag"):
         events = [m.data for m in messages if m.topic == "/trolley_env/events"]
         assert [e.kind for e in events] == [EVENT_START, EVENT_ABORTED]
@@ -265,20 +254,20 @@ def test_an_exception_inside_an_episode_ends_it_with_an_aborted_event(tmp_path: 
 
 
 def test_agents_evaluate_records_the_shielded_ppo_policy(
-    tmp_path: Path, short: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, short_scenario: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     bag = tmp_path / "ppo"
-    assert agents.evaluate.main(["--model", str(PRETRAINED), "--scenario", str(short), "--record", str(bag)]) == 0
+    assert agents.evaluate.main(["--model", str(PRETRAINED), "--scenario", str(short_scenario), "--record", str(bag)]) == 0
     result = json.loads(capsys.readouterr().out)
     for messages in read_bag(bag):
         check_episode(messages, result["steps"], result["termination"], queue=True, source="shield")
 
 
-def test_the_links_namespace_and_distribution_shape_the_bag(tmp_path: Path, short: Path) -> None:
+def test_the_links_namespace_and_distribution_shape_the_bag(tmp_path: Path, short_scenario: Path) -> None:
     link = LinkConfig(namespace="lab1", ros_distro="humble")
     recorder = BagRecorder(tmp_path / "bag", link)
     policy = Forward()
-    env = make_eval_env(policy, [str(short)], EnvConfig())
+    env = make_eval_env(policy, [str(short_scenario)], EnvConfig())
     try:
         log = run_episode(env, policy, 0, recorder=recorder)
     finally:
