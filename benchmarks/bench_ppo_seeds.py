@@ -75,9 +75,14 @@ def _evaluate_run(run: Path, world: str, sets: dict[str, list[tuple[str, int]]],
     return {"run": str(run), "world": world, **_policy_rows(load_policy(run), world, sets, seed)}
 
 
+def world_config(policy: LoadedPolicy, world: str) -> EnvConfig:
+    """The env config of ``world``: the run's own (``own``) or the same at nominal physics (``nominal``)."""
+    return policy.env_config if world == "own" else policy.env_config.nominal()
+
+
 def _policy_rows(policy: LoadedPolicy, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
     """``policy``'s row per scenario set, in its shield as it trained, in ``world``."""
-    env_config = policy.env_config if world == "own" else policy.env_config.nominal()
+    env_config = world_config(policy, world)
     out: dict[str, Any] = {}
     for label, items in sets.items():
         logs: list[EpisodeLog] = []
@@ -98,9 +103,11 @@ class TrackerAlone(LoadedPolicy):
         return np.zeros(self.model.action_space.shape, dtype=np.float32)
 
 
-def evaluate_tracker_world(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
-    """The pursuit tracker in the shield, without the learned residual, on the same episodes of ``world``."""
-    loaded = load_policy(run)
+def evaluate_tracker_world(
+    loaded: LoadedPolicy, world: str, sets: dict[str, list[tuple[str, int]]], seed: int
+) -> dict[str, Any]:
+    """``loaded``'s pursuit tracker, in its shield as it trained, without the learned residual, on the same
+    episodes of ``world``."""
     policy = TrackerAlone(**{f.name: getattr(loaded, f.name) for f in dataclasses.fields(LoadedPolicy)})
     return _policy_rows(policy, world, sets, seed)
 
@@ -142,13 +149,14 @@ def main() -> None:
         rows = [evaluate_run(run, world, sets, args.seed) for run in args.runs]
         if args.runs_only:
             continue
-        first, keep = load_policy(args.runs[0]).env_config, args.runs[0]  # the first run's folder keeps these too
-        reference = cached(keep / f"reference_{world}.json", sets, args.seed, lambda: evaluate_reference_world(
-            first if world == "own" else first.nominal(), sets, args.seed))
+        keep = args.runs[0]  # the first run's folder keeps the reference's and the tracker's rows too
+        first = load_policy(keep)
+        reference = cached(keep / f"reference_{world}.json", sets, args.seed,
+                           lambda: evaluate_reference_world(world_config(first, world), sets, args.seed))
         result["worlds"][world] = {"seeds": rows, "iqm": aggregate(rows, list(sets)), "reference": reference}
-        if load_policy(args.runs[0]).config.action.mode == "residual":
+        if first.config.action.mode == "residual":
             result["worlds"][world]["tracker"] = cached(keep / f"tracker_{world}.json", sets, args.seed,
-                                                        lambda: evaluate_tracker_world(keep, world, sets, args.seed))
+                                                        lambda: evaluate_tracker_world(first, world, sets, args.seed))
         for row in rows:
             cells = "  ".join(f"{label}: {row[label]['success_rate']:.0%} ok, {row[label]['breaks']} breaks"
                               for label in sets)

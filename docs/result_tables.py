@@ -189,6 +189,14 @@ def ppo_runs_table(folders: Sequence[Path]) -> str:
     return table(header, rows)
 
 
+def ordered_cells(summary: dict[str, Any], policy_order: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """A sweep summary's cells ordered by ``policy_order`` (the sweep file's), then as the file lists them."""
+    cells = list(summary["cells"])
+    rank = {name: i for i, name in enumerate(policy_order)}
+    first_seen = {name: i for i, name in reversed(list(enumerate(c["policy"] for c in cells)))}
+    return sorted(cells, key=lambda c: (rank.get(c["policy"], len(rank)), first_seen[c["policy"]]))
+
+
 def robustness_table(summary: dict[str, Any], policy_order: Sequence[str] = ()) -> str:
     """The robustness sweep's cells (``summary.json`` of ``trolley_env.evaluation.sweep``).
 
@@ -196,10 +204,7 @@ def robustness_table(summary: dict[str, Any], policy_order: Sequence[str] = ()) 
     the measured maxima (``distance_error_cm_max_measured``, ``phi_max_deg.max_measured``: newer sweeps),
     they are shown beside the plant's true value when they differ at the shown precision.
     """
-    cells = list(summary["cells"])
-    rank = {name: i for i, name in enumerate(policy_order)}
-    first_seen = {name: i for i, name in reversed(list(enumerate(c["policy"] for c in cells)))}
-    cells.sort(key=lambda c: (rank.get(c["policy"], len(rank)), first_seen[c["policy"]]))
+    cells = ordered_cells(summary, policy_order)
     several_scenarios = len({c["scenario"] for c in cells}) > 1
 
     def rate(stats: dict[str, Any]) -> str:
@@ -291,11 +296,9 @@ def readme_seeds(reports: Sequence[dict[str, Any]]) -> str:
 
 def readme_results(summary: dict[str, Any], policy_order: Sequence[str]) -> str:
     """The README's robustness table: per policy and physics, success, breaks and the worst of the plant's state."""
-    rank = {name: i for i, name in enumerate(policy_order)}
-    cells = sorted(summary["cells"], key=lambda c: rank.get(c["policy"], len(rank)))
     rows = [[c["policy"], c["condition"], f"{num(100 * c['success']['rate'], 1)}%",
              f"{num(100 * c['break']['rate'], 1)}%", num(c["phi_max_deg"].get("max"), 1),
-             num(c.get("distance_error_cm_max"), 2), num(c["time_to_goal_s"].get("mean"), 1)] for c in cells]
+             num(c.get("distance_error_cm_max"), 2), num(c["time_to_goal_s"].get("mean"), 1)] for c in ordered_cells(summary, policy_order)]
     return table(["policy", "physics", "success", "breaks", "max abs(phi) (deg)", "max abs(L - L_ref) (cm)",
                   "time to goal (s)"], rows)
 
