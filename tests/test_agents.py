@@ -26,13 +26,12 @@ from trolley_env.config import ConfigError
 from trolley_env.wrappers import SafetyShield
 
 ROOT = Path(__file__).resolve().parents[1]
+#: seed 0 of the five-seed study of each config as it ships (the residual action; issue 17)
 PRETRAINED = ROOT / "agents" / "pretrained" / "ppo_shielded"
 PRETRAINED_RANDOMIZED = ROOT / "agents" / "pretrained" / "ppo_shielded_randomized"
-#: seed 0 of the five-seed study of the configs as they ship (the residual action; issue 17)
-PRETRAINED_RESIDUAL = ROOT / "agents" / "pretrained" / "ppo_shielded_residual"
-PRETRAINED_RESIDUAL_RANDOMIZED = ROOT / "agents" / "pretrained" / "ppo_shielded_randomized_residual"
-SHIPPED = [PRETRAINED, PRETRAINED_RANDOMIZED, PRETRAINED_RESIDUAL, PRETRAINED_RESIDUAL_RANDOMIZED]
-SHIPPED_IDS = ["nominal", "randomized", "residual", "residual-randomized"]
+PRETRAINED_UNSHIELDED = ROOT / "agents" / "pretrained" / "ppo_unshielded"
+SHIPPED = [PRETRAINED, PRETRAINED_RANDOMIZED, PRETRAINED_UNSHIELDED]
+SHIPPED_IDS = ["nominal", "randomized", "unshielded"]
 EVAL_KEYS = {
     "episodes",
     "success_rate",
@@ -258,10 +257,11 @@ def test_shipped_randomized_policy_reaches_the_goal_in_the_randomized_world() ->
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("run", [PRETRAINED_RESIDUAL, PRETRAINED_RESIDUAL_RANDOMIZED], ids=["nominal", "randomized"])
-def test_shipped_residual_policies_reach_the_goal_in_their_world(run: Path) -> None:
+@pytest.mark.parametrize("run", SHIPPED, ids=SHIPPED_IDS)
+def test_shipped_policies_reach_the_u_turn_goal_in_their_world(run: Path) -> None:
     policy = agents_evaluate.load_policy(run)
-    assert policy.config.action.mode == "residual" and policy.config.shield.enabled
+    assert policy.config.action.mode == "residual"
+    assert policy.config.shield.enabled == (run != PRETRAINED_UNSHIELDED)
     logs = agents_evaluate.evaluate(policy, ["u_turn"], True, policy.env_config, episodes=2, progress=False)
     assert all(log.success for log in logs), [log.termination for log in logs]
     assert max(np.max(np.abs(log.l_error)) for log in logs) < 0.05

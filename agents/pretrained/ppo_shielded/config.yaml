@@ -6,19 +6,25 @@ env_config: null
 shield:
   enabled: true
   penalty: 0.5
+  observe_correction: true
   config: {}
+action:
+  mode: residual
+  residual_scale: 0.3
+  tracker_speed: null
+  tracker_lookahead: 0.6
 normalize:
   observation: true
   reward: false
   clip_obs: 10.0
 eval:
-  every_steps: 100000
+  every_steps: 25000
   episodes: 30
   seed: 10000000
-timesteps: 1000000
+timesteps: 100000
 n_envs: 4
 seed: 0
-checkpoint_every: 250000
+checkpoint_every: 50000
 ppo:
   n_steps: 512
   batch_size: 256

@@ -44,6 +44,7 @@ observation:
   lookahead_spacing: 0.5
   velocity_source: truth
   velocity_filter_tau_s: 0.05
+  clearance: false
 start:
   position_noise: 0.05
   yaw_noise_deg: 2.0

@@ -42,6 +42,9 @@ reward:
 observation:
   lookahead_points: 5
   lookahead_spacing: 0.5
+  velocity_source: truth
+  velocity_filter_tau_s: 0.05
+  clearance: false
 start:
   position_noise: 0.05
   yaw_noise_deg: 2.0
@@ -71,3 +74,19 @@ render:
   height: 360
   margin: 0.5
   follow_span: 8.0
+randomization:
+  enabled: false
+  trolley_mass: null
+  rolling_resistance: null
+  free_play: null
+  stiffness: null
+  holding_force: null
+  drive_force_max: null
+  lateral_grip: null
+  robot_mass: null
+  pose_noise: null
+  yaw_noise_deg: null
+  latency_s: null
+  dead_time_s: null
+  jitter_s: null
+  velocity_from_poses: false
