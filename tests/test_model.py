@@ -165,3 +165,21 @@ def test_step_is_euler_of_state_derivative() -> None:
     expected = x + 0.1 * model.state_derivative(x, u)
     np.testing.assert_allclose(nxt[[0, 1, 3, 4]], expected[[0, 1, 3, 4]])
     np.testing.assert_allclose(model.wrap_angle(nxt[[2, 5]] - expected[[2, 5]]), 0.0, atol=1e-12)
+
+
+def test_one_state_fast_paths_equal_the_batched_functions_bit_for_bit() -> None:
+    """The one-state paths (Python floats) do the batched (numpy) path's operations: equal, not just close.
+
+    Includes headings near +-pi and coincident-ish robots, where a different formula would show."""
+    rng = np.random.default_rng(11)
+    xs = rng.uniform(-4.0, 4.0, (500, 6))
+    xs[:, [2, 5]] = rng.uniform(-np.pi, np.pi, (500, 2))
+    xs[:50, [2, 5]] = np.pi - rng.uniform(0, 1e-12, (50, 2))
+    xs[50:100, 3:5] = xs[50:100, 0:2] + rng.normal(0, 1e-9, (50, 2))
+    for fn in (model.distance, model.queue_yaw, model.system_pose, model.steering_angles):
+        batched = np.asarray(fn(xs))
+        single = np.array([fn(x) for x in xs])
+        assert np.array_equal(single, batched), fn.__name__
+    angles = rng.uniform(-20.0, 20.0, 1000)
+    assert np.array_equal([model.wrap_angle(float(a)) for a in angles], model.wrap_angle(angles))
+    assert all(type(model.wrap_angle(float(a))) is float for a in angles[:5])

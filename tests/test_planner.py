@@ -323,3 +323,19 @@ def test_footprint_covers_robots_steered_to_the_break_angle(n: int) -> None:
                     # inside the inflated circles with at least a fifth of the margin to spare
                     gap = footprint.radius - np.min(np.linalg.norm(centres - corner, axis=1))
                     assert gap >= 0.2 * cfg.planner.margin
+
+
+def test_pose_at_of_one_arc_length_equals_the_interpolated_array_bit_for_bit() -> None:
+    """``Path.pose_at(float)`` (Python floats, the env's hot path) is ``np.interp``'s result exactly: between
+    knots, on knots, at and past both ends, on a path with a zero-length segment and yaw wrapping at pi."""
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        poses = np.cumsum(rng.normal(0.0, 0.2, (int(rng.integers(2, 200)), 3)), axis=0)
+        if trial % 4 == 0 and len(poses) > 3:
+            poses[3] = poses[2]
+        path = Path.from_poses(poses)
+        arcs = np.concatenate([rng.uniform(-1.0, path.length + 1.0, 200), path.s, [0.0, path.length]])
+        batched = path.pose_at(arcs)
+        assert np.array_equal(np.array([path.pose_at(float(a)) for a in arcs]), batched)
+        assert np.array_equal(np.array([path.pose_at(a) for a in arcs]), batched)  # numpy float64 scalars
+    assert np.all(np.isnan(path.pose_at(float("nan"))))  # not finite: numpy's own path

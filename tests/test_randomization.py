@@ -241,3 +241,23 @@ def test_pose_noise_alone_never_ends_an_episode() -> None:
     env.close()
     assert max(abs(e) for e in measured) > 0.05  # the sensor alone would have called a distance break
     assert max(abs(e) for e in plant) < 0.005 and not any(costs)  # the plant stands still, in the safe set
+
+
+def test_progress_is_the_plants_and_progress_measured_the_sensors() -> None:
+    """``info["progress"]`` projects the true pose, ``progress_measured`` the measured one (what the
+    observation and ``TrackerResidual`` use), each with its own projection window moved along."""
+    from trolley_env import model
+    from trolley_env.tracking import PathProgress
+
+    env = gym.make("TrolleyQueue-v0", scenario="right_angle", config=randomized(pose_noise=[0.05, 0.05]))
+    _, info = env.reset(seed=3)
+    plant, sensor = PathProgress(info["path"]), PathProgress(info["path"])
+    differ = 0
+    for step in range(60):
+        assert info["progress"] == plant.update(model.system_pose(info.get("true_state", info["state"]))).s
+        assert info["progress_measured"] == sensor.update(model.system_pose(info["state"])).s
+        differ += info["progress"] != info["progress_measured"]
+        _, _, terminated, truncated, info = env.step(np.array([0.8, 0.0, 0.8, 0.0], dtype=np.float32))
+        assert not (terminated or truncated)
+    env.close()
+    assert differ > 50  # 5 cm of pose noise moves the measured projection off the true one

@@ -140,7 +140,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     randomization); ``termination`` (when terminated),
     ``is_success``, ``cost`` (1.0 outside the soft safe set of ``config.cost``, else 0.0; the plant's),
     ``reward_terms``, ``action_clipped``, ``command`` (the applied ``[v0, w0, v1, w1]``),
-    ``progress`` (m), ``time`` (s), plus the backend's per-step ``Measurement.info`` (on hardware
+    ``progress`` (m; the plant's arc length along the path) and ``progress_measured`` (m; the measured
+    pose's, what the observation uses), ``time`` (s), plus the backend's per-step ``Measurement.info`` (on hardware
     ``step_duration_s``, ``overrun_s``, ...); at reset also ``path`` (a :class:`~trolley_env.planning.Path`),
     ``scenario`` (a :class:`~trolley_env.scenarios.Scenario`) and ``planner_ms`` (the planning time
     of this reset, ms; None when a fixed scenario's plan was reused). With ``config.randomization``
@@ -277,7 +278,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             with contextlib.suppress(BackendError):  # a backend that is gone has nothing left to stop
                 self._backend.stop()
         info = self._info(termination)
-        info.update(reward_terms=terms, action_clipped=bool(np.any(clipped != a)), command=command.copy())
+        info.update(reward_terms=terms, action_clipped=bool((clipped != a).any()), command=command.copy())
         if fault_message is not None:
             info["fault"] = fault_message  # what the backend said (which robot, how stale, poses rejected and why)
         if self.render_mode == "human":
@@ -399,6 +400,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "is_success": termination == "goal_reached",
             "cost": float(unsafe or termination not in (None, "goal_reached")),
             "progress": snap.errors.s,
+            "progress_measured": sensed.errors.s,
             "time": m.time,
             **m.info,
         }

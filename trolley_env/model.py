@@ -16,6 +16,8 @@ Every function accepts a single state of shape ``(6,)`` or a batch of shape ``(B
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -29,6 +31,8 @@ L_REF_PER_TROLLEY = 0.193
 
 def wrap_angle(angle: ArrayLike) -> FloatArray | float:
     """Wrap angles (rad) to ``[-pi, pi)``."""
+    if type(angle) is float:  # the hot path of one angle; the same operations on a Python float
+        return (angle + math.pi) % (2.0 * math.pi) - math.pi
     wrapped = (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
     return float(wrapped) if wrapped.ndim == 0 else wrapped
 
@@ -52,7 +56,7 @@ def finite_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
         raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
 
@@ -92,6 +96,9 @@ def step(x: ArrayLike, u: ArrayLike, dt: float) -> FloatArray:
 def distance(x: ArrayLike) -> FloatArray | float:
     """Inter-robot distance ``L`` (m)."""
     x = _state(x)
+    if x.ndim == 1:  # one state: Python floats, the same operations (np.hypot, not math.hypot: they differ)
+        x0, y0, _, x1, y1, _ = x.tolist()
+        return float(np.hypot(x0 - x1, y0 - y1))
     d = np.hypot(x[..., 0] - x[..., 3], x[..., 1] - x[..., 4])
     return float(d) if d.ndim == 0 else d
 
@@ -99,6 +106,9 @@ def distance(x: ArrayLike) -> FloatArray | float:
 def queue_yaw(x: ArrayLike) -> FloatArray | float:
     """Queue direction ``psi = atan2(y0 - y1, x0 - x1)`` (rad), pointing from follower to leader."""
     x = _state(x)
+    if x.ndim == 1:  # one state: math.atan2 is the same libm call as np.arctan2, without the array
+        x0, y0, _, x1, y1, _ = x.tolist()
+        return math.atan2(y0 - y1, x0 - x1)
     psi = np.arctan2(x[..., 1] - x[..., 4], x[..., 0] - x[..., 3])
     return float(psi) if psi.ndim == 0 else psi
 
@@ -106,6 +116,9 @@ def queue_yaw(x: ArrayLike) -> FloatArray | float:
 def system_pose(x: ArrayLike) -> FloatArray:
     """System pose ``p = [alpha, beta, psi]`` (m, m, rad), shape ``(3,)`` or ``(B, 3)``."""
     x = _state(x)
+    if x.ndim == 1:  # one state, in Python floats (the env's hot path): the same operations
+        x0, y0, _, x1, y1, _ = x.tolist()
+        return np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), math.atan2(y0 - y1, x0 - x1)])
     out = np.empty(x.shape[:-1] + (3,))  # column by column: cheaper than np.stack on the env's hot path
     out[..., 0] = 0.5 * (x[..., 0] + x[..., 3])
     out[..., 1] = 0.5 * (x[..., 1] + x[..., 4])
@@ -137,6 +150,10 @@ def state_from_pose(pose: ArrayLike, length: float, phi: ArrayLike = (0.0, 0.0))
 def steering_angles(x: ArrayLike) -> FloatArray:
     """Steering angles ``phi_i = wrap(th_i - psi)`` (rad) of both robots, shape ``(2,)`` or ``(B, 2)``."""
     x = _state(x)
+    if x.ndim == 1:  # one state, in Python floats (the env's and the shield's hot path): the same operations
+        x0, y0, th0, x1, y1, th1 = x.tolist()
+        psi = math.atan2(y0 - y1, x0 - x1)
+        return np.array([wrap_angle(th0 - psi), wrap_angle(th1 - psi)])
     psi = np.asarray(queue_yaw(x))
     return np.asarray(wrap_angle(x[..., [2, 5]] - psi[..., None]))  # both robots in one wrap
 

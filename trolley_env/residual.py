@@ -24,7 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env import model
-from trolley_env.tracking import PathProgress, PursuitTracker
+from trolley_env.planning import Path
+from trolley_env.tracking import PursuitTracker
 
 
 class TrackerResidual(
@@ -34,7 +35,8 @@ class TrackerResidual(
     """The policy's action is ``scale`` times a correction on the tracker's normalised command (module docstring).
 
     Args:
-        env: a ``TrolleyQueue`` env stack whose info has ``state`` and whose reset info has ``path``.
+        env: a ``TrolleyQueue`` env stack whose info has ``state`` and ``progress_measured`` and whose reset
+            info has ``path``.
         scale: how far (normalised units) an action of +-1 moves the tracker's command; > 0.
         speed: the tracker's cruise speed (m/s; None: the env's ``v_max``).
         lookahead: the tracker's pure-pursuit lookahead (m).
@@ -60,18 +62,18 @@ class TrackerResidual(
             np.concatenate([box.high, np.full(4, 1.0, np.float32)]),
             dtype=np.float32,
         )
-        self._progress: PathProgress | None = None
+        self._path: Path | None = None
         self._state: NDArray[np.float64] | None = None
         self._u = np.zeros(4)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
-        self._progress = PathProgress(info["path"])
+        self._path = info["path"]
         return self._observe(obs, info), info
 
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
-        if self._progress is None:
+        if self._path is None:
             raise RuntimeError("call reset() before step()")
         a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
         sent = np.clip(self._u / self._limits + self.scale * np.clip(a, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
@@ -82,9 +84,8 @@ class TrackerResidual(
 
     def _observe(self, obs: NDArray[np.float32], info: dict[str, Any]) -> NDArray[np.float32]:
         """``obs`` with the tracker's next normalised command appended (computed on the measured state)."""
-        assert self._progress is not None
+        assert self._path is not None
         state = np.asarray(info["state"], dtype=float)
-        pose = model.system_pose(state)
-        s = self._progress.update(pose).s
-        self._u = self.tracker.command(state, self._progress.path, s, float(model.distance(state)))
+        s = float(info["progress_measured"])  # the env's projection of this measured pose onto the path
+        self._u = self.tracker.command(state, self._path, s, float(model.distance(state)))
         return np.concatenate([obs, (self._u / self._limits).astype(np.float32)]).astype(np.float32)
