@@ -123,11 +123,15 @@ class TrainConfig:
     #: (:attr:`worker_seeds`, recorded as the run folder's ``worker_seeds.json``)
     seed: int = 0
     checkpoint_every: int = 200_000  #: save model + normalisation every this many steps
+    #: torch's CPU threads in the training process (its forward passes and updates; the env workers are
+    #: processes of their own). 1: with 4 env workers on 2 cores a second torch thread only waits for a
+    #: core (benchmarks/bench_train.py: 1 thread trained 1.3x faster than torch's default of 2).
+    torch_threads: int = 1
     ppo: dict[str, Any] = field(default_factory=dict)  #: flat stable-baselines3 PPO keyword arguments
 
     def __post_init__(self) -> None:
         check_field(len(self.scenarios) > 0, "scenarios", "must name at least one scenario")
-        for name in ("timesteps", "n_envs", "checkpoint_every"):
+        for name in ("timesteps", "n_envs", "checkpoint_every", "torch_threads"):
             value = getattr(self, name)
             check_field(value > 0, name, f"must be > 0, got {value!r}")
         check_field(self.seed >= 0, "seed", f"must be >= 0, got {self.seed!r}")

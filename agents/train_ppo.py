@@ -15,7 +15,8 @@ One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everyth
 * ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard).
 
 Training envs run in a ``SubprocVecEnv`` (one process per worker; ``--n-envs 1`` runs in-process), each
-``Monitor(SafetyShield(ScenarioMix(env)))`` (:mod:`agents.envs`). A bad config prints ``error: ...`` and
+``Monitor(SafetyShield(ScenarioMix(env)))`` (:mod:`agents.envs`); the training process runs torch on
+``torch_threads`` threads (default 1, restored afterwards). A bad config prints ``error: ...`` and
 exits 2.
 
 Seeding: ``PPO(seed=K)`` seeds python, numpy and torch and then (SB3 2.x ``set_random_seed``) calls
@@ -34,6 +35,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import torch
 import yaml
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
@@ -143,6 +145,8 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
     # held-out episode i is the episode of seed eval.seed + i (as agents.evaluate --seed eval.seed runs it)
     eval_env = _normalized(_vec_env(config, 1, config.all_scenarios, shield, consecutive_seeds=True), config, False)
     eval_env.seed(config.eval.seed)  # and again before every evaluation (TrolleyEvalCallback)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.torch_threads)  # process-wide: restored below
     try:
         model = PPO(
             "MlpPolicy",
@@ -164,6 +168,7 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
         (out / "training_time.txt").write_text(f"{minutes:.2f} min for {model.num_timesteps} steps\n")
         print(f"trained {model.num_timesteps:,} steps in {minutes:.1f} min -> {out}", file=sys.stderr)
     finally:
+        torch.set_num_threads(threads)
         train_env.close()
         eval_env.close()
     if (out / HISTORY_FILE).exists():

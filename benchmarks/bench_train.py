@@ -1,11 +1,13 @@
 """Benchmark PPO training inside the shield: env steps/s including the updates, working tree against a revision.
 
-``configs/ppo_shielded.yaml`` (each tree its own copy), 4 workers in a ``SubprocVecEnv`` (forkserver) of
+``configs/ppo_shielded.yaml`` (each tree its own copy; ``--config-tree old``: both the baseline's copy, so
+both trees train the same settings and action mode), 4 workers in a ``SubprocVecEnv`` (forkserver) of
 ``agents.envs.env_factory`` envs (``Monitor(SafetyShield(ScenarioMix(env)))``) under ``VecNormalize``,
 ``PPO("MlpPolicy", ..., **ppo_kwargs(config))`` on the CPU: what ``agents/train_ppo.py`` builds, from each
 revision's own functions (``load_train_config``, ``ppo_kwargs``, ``env_factory``, ``train_ppo._normalized``,
-all present in both). Not included: the run folder, held-out evaluations and checkpoints (every 100k
-and 250k steps; none would fall into a 20k chunk).
+all present in both) and, where the tree's config has it, its ``torch_threads`` as ``train_ppo`` sets
+them. Not included: the run folder, held-out evaluations and checkpoints (every 100k and 250k steps; none
+would fall into a 20k chunk).
 
 Mode ``worker`` (default): one persistent process per tree builds its model once (start-up timed apart),
 trains an untimed warm-up chunk, then the driver alternates ``model.learn(chunk, reset_num_timesteps=False)``
@@ -20,8 +22,8 @@ teardown), and the rate is the step difference over the time difference.
 
 Usage::
 
-    python benchmarks/bench_train.py [--baseline REV] [--new WORKTREE|REV] [--rounds 3] [--chunk 20480]
-                                     [--mode worker|cli] [--json FILE]
+    python benchmarks/bench_train.py [--baseline REV] [--new WORKTREE|REV] [--config-tree own|old]
+                                     [--rounds 3] [--chunk 20480] [--mode worker|cli] [--json FILE]
 """
 
 from __future__ import annotations
@@ -91,6 +93,11 @@ class TrainWorker:
 
         t0 = time.perf_counter()
         config = dataclasses.replace(load_train_config(msg["config"]), n_envs=msg["n_envs"], seed=msg["seed"])
+        threads = getattr(config, "torch_threads", None)  # a tree whose config has them: as its train_ppo does
+        if threads is not None:
+            import torch
+
+            torch.set_num_threads(threads)
         scenarios, shield = config.stage_scenarios(0), config.shield.enabled
         thunks = [checked(env_factory(config, scenarios, shield), self.root) for _ in range(config.n_envs)]
         venv = SubprocVecEnv(thunks, start_method="forkserver") if config.n_envs > 1 else DummyVecEnv(thunks)
@@ -146,7 +153,8 @@ def rounds_worker(trees: dict[str, Path], args: argparse.Namespace) -> tuple[lis
     try:
         for tag, root in trees.items():
             workers[tag] = Worker(f"bench_train-{tag}", __file__, root)
-            setup = workers[tag].request(cmd="setup", config=args.config, n_envs=args.n_envs, seed=args.seed)
+            config = str(trees["old"] / args.config) if args.config_tree == "old" else args.config
+            setup = workers[tag].request(cmd="setup", config=config, n_envs=args.n_envs, seed=args.seed)
             info[tag] = {**setup, "imports": workers[tag].hello["imports"], "digest": workers[tag].hello["digest"]}
             if args.warmup_steps:
                 info[tag]["warmup"] = workers[tag].request(cmd="chunk", steps=args.warmup_steps)
@@ -184,7 +192,7 @@ def paired(k: int, order: list[str], replies: dict[str, dict[str, Any]]) -> dict
     return row
 
 
-def cli_run(root: Path, args: argparse.Namespace, timesteps: int) -> dict[str, Any]:
+def cli_run(root: Path, args: argparse.Namespace, timesteps: int, config: str) -> dict[str, Any]:
     """Wall time of ``python -m agents.train_ppo`` in ``root`` (its own tree, checked by its import path)."""
     with tempfile.TemporaryDirectory(prefix="bench_train.") as out:
         cmd = [
@@ -192,7 +200,7 @@ def cli_run(root: Path, args: argparse.Namespace, timesteps: int) -> dict[str, A
             "-m",
             "agents.train_ppo",
             "--config",
-            args.config,
+            config,
             "--timesteps",
             str(timesteps),
             "--out",
@@ -226,12 +234,13 @@ def rounds_cli(trees: dict[str, Path], args: argparse.Namespace) -> tuple[list[d
         if not Path(probe.stdout.strip()).resolve().is_relative_to(root.resolve()):
             raise ImportError(f"{tag}: agents.train_ppo comes from {probe.stdout.strip()!r}, not {root}")
     short = args.warmup_steps
+    config = str(trees["old"] / args.config) if args.config_tree == "old" else args.config
     rounds = []
     for k in range(args.rounds):
         order = ["old", "new"] if k % 2 == 0 else ["new", "old"]
         replies = {}
         for tag in order:
-            base, full = cli_run(trees[tag], args, short), cli_run(trees[tag], args, args.chunk)
+            base, full = cli_run(trees[tag], args, short, config), cli_run(trees[tag], args, args.chunk, config)
             replies[tag] = {
                 "steps": full["steps"] - base["steps"],
                 "seconds": full["seconds"] - base["seconds"],
@@ -285,6 +294,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--new", metavar="REV", default="WORKTREE", help="WORKTREE (default: this checkout) or a revision"
     )
     parser.add_argument("--config", default=CONFIG, help="training YAML, relative to each tree (default %(default)s)")
+    parser.add_argument(
+        "--config-tree",
+        choices=("own", "old"),
+        default="own",
+        help="own: each tree trains its own copy of --config; old: both train the baseline's copy (the same "
+        "settings and action mode on both sides, loaded by each tree's own code)",
+    )
     parser.add_argument("--n-envs", type=int, default=4, help="SubprocVecEnv workers")
     parser.add_argument("--rounds", type=int, default=3, help="paired rounds")
     parser.add_argument(

@@ -10,6 +10,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 import yaml
 from matplotlib.image import imread
 from stable_baselines3 import PPO
@@ -71,6 +72,7 @@ def test_shipped_training_configs_load(name: str) -> None:
         ({"n_envs": 1001}, "n_envs"),  # worker 1000 of seed k would be worker 0 of seed k + 1
         ({"curriculum": [{"scenarios": ["straight"]}, {"scenarios": ["random"]}]}, "until_steps"),
         ({"scenarios": []}, "scenarios"),
+        ({"torch_threads": 0}, "torch_threads"),
     ],
 )
 def test_bad_training_configs_name_the_field(data: dict[str, Any], field: str) -> None:
@@ -193,6 +195,36 @@ def test_training_workers_reset_from_their_recorded_seeds(tmp_path: Path) -> Non
         assert halls[seed] == [_hall(s) for s in seeds[seed]]  # the hall each worker first trained on
     assert not set(seeds[0]) & set(seeds[1])
     assert not {h.name for h in halls[0]} & {h.name for h in halls[1]}
+
+
+class _ThreadSpy(BaseCallback):
+    """torch's thread count while the model trains."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: set[int] = set()
+
+    def _on_step(self) -> bool:
+        self.seen.add(torch.get_num_threads())
+        return True
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_training_runs_torch_on_the_configs_threads_and_restores_them(tmp_path: Path, threads: int) -> None:
+    data = {
+        "scenarios": ["straight"],
+        "eval": {"every_steps": 10**6, "episodes": 1},
+        "timesteps": 64,
+        "n_envs": 1,
+        "checkpoint_every": 10**6,
+        "torch_threads": threads,
+        "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
+    }
+    before = torch.get_num_threads()
+    spy = _ThreadSpy()
+    train_ppo.train(load_train_config(data), tmp_path / "run", callbacks=[spy])
+    assert spy.seen == {threads}
+    assert torch.get_num_threads() == before
 
 
 @pytest.mark.slow
