@@ -149,10 +149,11 @@ def _history(folder: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
 
 
-#: What the page cannot read from a run folder: which run shipped.
+#: What the page cannot read from a run folder: which of the earlier (direct-action) runs shipped, until
+#: seed 0 of the residual configs replaced them on 2026-12-18.
 SHIPPED = {
-    "ppo_shielded_seed0": "agents/pretrained/ppo_shielded",
-    "ppo_shielded_randomized_seed0": "agents/pretrained/ppo_shielded_randomized",
+    "ppo_shielded_seed0": "agents/pretrained/ppo_shielded until 2026-12-18",
+    "ppo_shielded_randomized_seed0": "agents/pretrained/ppo_shielded_randomized until 2026-12-18",
 }
 
 
