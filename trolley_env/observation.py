@@ -83,6 +83,7 @@ class ObservationBuilder:
         self._scale = np.array(config.limits.command_scale)
         self._map: OccupancyMap | None = None
         self._probes = np.zeros((0, 2))
+        self._out = np.empty(self.space.shape)  # the observation before its cast to float32
 
     def start_episode(self, occupancy: OccupancyMap | None, footprint_length: float, footprint_width: float) -> None:
         """The episode's map (None: no clearance entries) and footprint (m)."""
@@ -98,27 +99,25 @@ class ObservationBuilder:
         progress: PathProgress,
     ) -> NDArray[np.float32]:
         """The observation of a measured ``snap`` (module docstring; units in the env's table)."""
-        cfg, pose = self.config, snap.pose
+        cfg, pose, errors, out = self.config, snap.pose, snap.errors, self._out
         c, s = math.cos(pose[2]), math.sin(pose[2])
         gx, gy = goal[0] - pose[0], goal[1] - pose[1]
-        head = [
-            snap.errors.lateral,
-            snap.errors.heading,
-            snap.l_error / cfg.termination.distance_tolerance,
-            snap.phi[0],
-            snap.phi[1],
-            *(velocity / self._scale),
-            *prev_action,
-            c * gx + s * gy,
-            -s * gx + c * gy,
-            snap.errors.s / max(progress.path.length, 1e-9),
-        ]
-        ahead = progress.lookahead(pose, cfg.observation.lookahead_points, cfg.observation.lookahead_spacing)
-        parts = [head, ahead.ravel()]
+        out[0] = errors.lateral  # written into one float64 buffer: no list, no concatenation
+        out[1] = errors.heading
+        out[2] = snap.l_error / cfg.termination.distance_tolerance
+        out[3:5] = snap.phi
+        out[5:9] = velocity / self._scale
+        out[9:13] = prev_action
+        out[13] = c * gx + s * gy
+        out[14] = -s * gx + c * gy
+        out[15] = errors.s / max(progress.path.length, 1e-9)
+        k = cfg.observation.lookahead_points
+        out[HEAD : HEAD + 4 * k] = progress.lookahead(pose, k, cfg.observation.lookahead_spacing).ravel()
         if cfg.observation.clearance:
-            parts.append(self.clearance(pose))
-        obs = np.concatenate(parts)
-        return np.minimum(np.maximum(obs, self._low), self._high).astype(np.float32)  # np.clip, cheaper
+            out[HEAD + 4 * k :] = self.clearance(pose)
+        np.maximum(out, self._low, out=out)  # np.clip, cheaper
+        np.minimum(out, self._high, out=out)
+        return out.astype(np.float32)
 
     def clearance(self, pose: FloatArray) -> FloatArray:
         """``(11,)`` signed distance (m) from each probe at ``pose`` to the nearest obstacle or wall, capped."""

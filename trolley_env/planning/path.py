@@ -37,6 +37,9 @@ class Path:
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "_unwrapped_yaw", np.unwrap(self.poses[:, 2]))
+        # each segment's vector and squared length, for project() (the same values it computed per call)
+        sx, sy = np.diff(self.poses[:, 0]), np.diff(self.poses[:, 1])
+        object.__setattr__(self, "_segments", (sx, sy, np.maximum(sx * sx + sy * sy, 1e-18)))
         # the same columns as Python lists, for pose_at of one arc length (the env's hot path)
         columns = (self.s.tolist(), self.poses[:, 0].tolist(), self.poses[:, 1].tolist(), self._unwrapped_yaw.tolist())
         object.__setattr__(self, "_columns", columns)
@@ -75,8 +78,7 @@ class Path:
         stop = max(stop, start + 1)
         # x and y columns apart: the same products and sums as np.sum(..., axis=1) over two columns, cheaper
         ax, ay = self.poses[start:stop, 0], self.poses[start:stop, 1]
-        sx, sy = self.poses[start + 1 : stop + 1, 0] - ax, self.poses[start + 1 : stop + 1, 1] - ay
-        seg_sq = np.maximum(sx * sx + sy * sy, 1e-18)
+        sx, sy, seg_sq = (column[start:stop] for column in self._segments)
         point = np.asarray(xy, dtype=float)
         rx, ry = point[0] - ax, point[1] - ay
         t = np.minimum(np.maximum((rx * sx + ry * sy) / seg_sq, 0.0), 1.0)
