@@ -202,12 +202,19 @@ def env_speed_table(data: dict[str, Any]) -> str:
     return _join(lead, table(header, rows), machine_line(data))
 
 
-def train_speed_table(data: dict[str, Any]) -> str:
-    """``bench_train.py``: PPO training env steps/s (updates included), the working tree against the baseline."""
-    s, old = data["summary"], data["trees"]["old"]
-    rows = [["PPO in the shield, 4 workers", num(s["old_steps_per_s"][0], 0), num(s["new_steps_per_s"][0], 0),
-             _ci(s["ratio"]), _ci(s["ratio_cpu"])]]
-    header = ["run", "old steps/s", "new steps/s", "new/old (wall) [95%]", "new/old (CPU s) [95%]"]
-    lead = (f"Against `{old['rev']}`, {data['settings']['rounds']} paired rounds of {data['settings']['chunk']:,} "
-            f"steps of `{data['settings']['config']}`, measured {data['date'][:10]}.")
-    return _join(lead, table(header, rows), machine_line(data))
+def train_speed_table(runs: Sequence[dict[str, Any]]) -> str:
+    """``bench_train.py``: PPO training env steps/s (updates included), the working tree against the baseline,
+    one row per JSON (``--config-tree own``: each tree its own config; ``old``: both the baseline's)."""
+    labels = {"own": "each tree its own config", "old": "both trees the baseline's config"}
+    rows, leads = [], []
+    for data in runs:
+        s, settings = data["summary"], data["settings"]
+        tree = settings.get("config_tree", "own")
+        rows.append([f"`{settings['config']}`, {labels[tree]}", num(s["old_steps_per_s"][0], 0),
+                     num(s["new_steps_per_s"][0], 0), _ci(s["ratio"]), _ci(s["ratio_cpu"])])
+        leads.append(f"{settings['rounds']} paired rounds of {settings['chunk']:,} steps ({labels[tree]}, "
+                     f"{data['date'][:10]})")
+    header = ["PPO in the shield, 4 workers", "old steps/s", "new steps/s", "new/old (wall) [95%]",
+              "new/old (CPU s) [95%]"]
+    lead = f"Against `{runs[0]['trees']['old']['rev']}`: " + "; ".join(leads) + "."
+    return _join(lead, table(header, rows), machine_line(runs[0]))

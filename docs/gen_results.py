@@ -61,6 +61,9 @@ RANDOMIZED_RUNS = ("ppo_shielded_randomized_seed0", "ppo_shielded_randomized_see
                    "ppo_shielded_randomized_seed2", "attempt3_randomized_paper_clf_seed0")
 
 
+#: ``bench_train.py``'s JSONs, a row each: each tree's own config, then the baseline's in both trees.
+TRAIN_SPEED = ("train_speed.json", "train_speed_same_config.json")
+
 #: The configs whose five independent seeds ``benchmarks/bench_ppo_seeds.py`` evaluated (issue 17), and
 #: whether each trains and runs inside the shield (its tracker-alone row then did too).
 SEED_CONFIGS = {"ppo_shielded": True, "ppo_shielded_randomized": True, "ppo": False}
@@ -99,8 +102,8 @@ def snippets() -> list[Snippet]:
         Snippet("certify_stages.md", (r + "safety.json",), lambda: B.certify_stages_table(load(RESULTS / "safety.json"))),
         Snippet("env.md", (r + "env.json",), lambda: B.env_table(load(RESULTS / "env.json"))),
         Snippet("env_speed.md", (r + "env_speed.json",), lambda: B.env_speed_table(load(RESULTS / "env_speed.json"))),
-        Snippet("train_speed.md", (r + "train_speed.json",),
-                lambda: B.train_speed_table(load(RESULTS / "train_speed.json"))),
+        Snippet("train_speed.md", tuple(r + n for n in TRAIN_SPEED),
+                lambda: B.train_speed_table([load(RESULTS / n) for n in TRAIN_SPEED])),
         Snippet("physics.md", (r + "physics.json",), lambda: B.physics_table(load(RESULTS / "physics.json"))),
         Snippet("planner.md", (r + "planner.json",), lambda: B.planner_table(load(RESULTS / "planner.json"))),
         Snippet("shield.md", (r + "shield.json",), lambda: B.shield_table(load(RESULTS / "shield.json"))),
