@@ -24,7 +24,7 @@ from agents.config import TrainConfig, load_train_config
 from agents.envs import make_env, with_action
 from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
 from trolley_env.config import ConfigError, EnvConfig, load_config
-from trolley_env.wrappers import SafetyShield
+from trolley_env.wrappers import SafetyShield, correction_space
 
 #: ``cbf`` choices of :func:`load`: the shield's CBF whatever the run trained with.
 CBF_CHOICES = ("paper", "robust")
@@ -59,13 +59,21 @@ class LoadedPolicy:
         return np.asarray(action, dtype=np.float32)
 
     def wrap_env(self, env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
-        """``env`` inside the run's shield (when :attr:`shield`) and its action mode, as in training."""
+        """``env`` inside the run's shield (when :attr:`shield`) and its action mode, as in training.
+
+        Without the shield, a run that observed the shield's correction sees a correction of zeros (there
+        is no shield to correct its commands), so it can drive without one."""
         if self.shield:
             env = SafetyShield(
                 env,
                 config=self.config.shield.config,
                 penalty=self.config.shield.penalty,
                 observe_correction=self.config.shield.observe_correction,
+            )
+        elif self.config.shield.observe_correction:
+            zeros = np.zeros(4, np.float32)
+            env = gym.wrappers.TransformObservation(
+                env, lambda obs: np.concatenate([obs, zeros]), correction_space(env.observation_space)
             )
         return with_action(env, self.config)
 

@@ -3,6 +3,7 @@ policies (loaded from any working directory)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -312,6 +313,22 @@ def test_shipped_policy_is_small_and_complete(run: Path) -> None:
     action = policy.act(obs)
     assert action.shape == (4,) and np.all(np.isfinite(action))
     env.close()
+
+
+def test_a_run_that_observed_the_shields_correction_drives_without_the_shield() -> None:
+    """Out of its shield the correction entries are zeros (nothing corrects the commands): the same space."""
+    policy = agents_evaluate.load_policy(PRETRAINED)
+    assert policy.config.shield.observe_correction
+    shielded = policy.wrap_env(gym.make("TrolleyQueue-v0", scenario="straight"))
+    bare = dataclasses.replace(policy, shield=False).wrap_env(gym.make("TrolleyQueue-v0", scenario="straight"))
+    assert bare.observation_space == shielded.observation_space == policy.model.observation_space
+    obs, _ = bare.reset(seed=0)
+    for _ in range(5):
+        assert np.all(obs[-8:-4] == 0.0)  # the correction's 4 entries, before the tracker's 4
+        obs, _, terminated, truncated, info = bare.step(policy.act(obs))
+        assert "shield" not in info and not (terminated or truncated)
+    bare.close()
+    shielded.close()
 
 
 @pytest.mark.parametrize("run", SHIPPED, ids=SHIPPED_IDS)

@@ -86,6 +86,16 @@ def _with_env_step(config: SafetyConfig, env_config: Any) -> SafetyConfig:
     return dataclasses.replace(config, **changed)
 
 
+def correction_space(box: gym.spaces.Box) -> gym.spaces.Box:
+    """``box`` with the 4 entries of :class:`SafetyShield`'s ``observe_correction`` appended: the last
+    step's ``(u_safe - u_nominal) / limits``, each in [-2, 2]."""
+    return gym.spaces.Box(
+        np.concatenate([box.low, np.full(4, -2.0, np.float32)]),
+        np.concatenate([box.high, np.full(4, 2.0, np.float32)]),
+        dtype=np.float32,
+    )
+
+
 class SafetyShield(
     gym.Wrapper[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]],
     gym.utils.RecordConstructorArgs,
@@ -141,12 +151,7 @@ class SafetyShield(
         self.penalty = float(penalty)
         self.observe_correction = bool(observe_correction)
         if self.observe_correction:  # the last step's u_safe - u_nominal over the limits, appended
-            box = env.observation_space
-            self.observation_space = gym.spaces.Box(
-                np.concatenate([box.low, np.full(4, -2.0, np.float32)]),
-                np.concatenate([box.high, np.full(4, 2.0, np.float32)]),
-                dtype=np.float32,
-            )
+            self.observation_space = correction_space(env.observation_space)
         self._scale = np.array(env.unwrapped.config.limits.command_scale)
         self._state: NDArray[np.float64] | None = None
         self._l_ref = 0.0
