@@ -224,9 +224,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             planner_ms = (time.perf_counter() - start) * 1e3
         self._current = scenario
         self._path = path
-        show_plan = getattr(self._backend, "show_plan", None)  # a backend that draws (the simulation)
+        show_plan = getattr(self._backend, "show_plan", None)  # draws it (the sim) or publishes it (the robots)
         if show_plan is not None:
-            show_plan(path.poses[:, :2], scenario.goal[:2], scenario.goal_radius)
+            show_plan(path.poses, scenario.goal, scenario.goal_radius)
         self._progress, self._plant_progress = PathProgress(path), PathProgress(path)
         footprint = Footprint.for_system(scenario.trolleys, self.config)
         occupancy = build_map(scenario, self.config)[0] if self.config.observation.clearance else None

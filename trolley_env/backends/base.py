@@ -62,8 +62,9 @@ class Backend(Protocol):
     :class:`BackendError` (with a ``reason``) when it cannot go on, having stopped the robots.
     ``render`` returns an ``(H, W, 3)`` uint8 frame or None; ``stop`` commands zero velocity at once
     (the env calls it at every episode end); ``close`` stops and releases everything (idempotent).
-    A backend that draws may also have ``show_plan(path_xy, goal_xy, goal_radius)``: the env calls it
-    after planning at every reset, with the path's ``(K, 2)`` points and the goal (m), to draw them.
+    A backend that shows the plan may also have ``show_plan(path_poses, goal_pose, goal_radius)``: the env
+    calls it after planning at every reset, with the path's ``(K, 3)`` system poses and the goal pose (m, m,
+    rad), to draw them (the simulation) or publish them (the real robots, with ``link.publish_plan``).
     """
 
     #: whether ``reset`` can place (teleport) the robots at ``start_state``

@@ -327,9 +327,11 @@ class PyBulletBackend:
         return self._dynamics.diagnostics()
 
     # ------------------------------------------------------------------ rendering
-    def show_plan(self, path_xy: FloatArray, goal: tuple[float, float], goal_radius: float) -> None:
-        """Draw the planned path ``(K, 2)`` (m) and the goal circle (m) in frames and the GUI until the next plan."""
-        self._plan = scene.plan_overlay(np.asarray(path_xy, dtype=float), goal, goal_radius)
+    def show_plan(self, path_poses: FloatArray, goal: tuple[float, ...], goal_radius: float) -> None:
+        """Draw the planned path (``(K, 3)`` poses, m and rad: their xy) and the goal circle (m) in frames and
+        the GUI until the next plan."""
+        path_xy = np.asarray(path_poses, dtype=float)[:, :2]
+        self._plan = scene.plan_overlay(path_xy, (float(goal[0]), float(goal[1])), goal_radius)
         if self.gui_open:
             p = self._require_client()
             p.removeAllUserDebugItems()

@@ -42,7 +42,7 @@ from trolley_env import model
 from trolley_env.backends.base import BackendError, Measurement
 from trolley_env.config import EnvConfig
 from trolley_env.planning import build_map
-from trolley_env.real import graph, wire
+from trolley_env.real import graph, live, wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
 from trolley_env.scenarios import Scenario
 from trolley_env.velocity import PoseVelocityEstimator, state_from_chassis_poses
@@ -104,6 +104,7 @@ class RealBackend:
     def __init__(self, config: EnvConfig, link: LinkConfig) -> None:
         self.config, self.link = config, link
         self._session: zenoh.Session | None = None  # first, so close() works if connecting fails
+        self._plan: live.PlanPublisher | None = None
         self.stale_timeout_s = link.stale_timeout_periods * config.dt  #: no fresh pose for this long: stop (s)
         self._faces = (link.leader_faces_backward, False)
         self._fresh: list[_Fresh | None] = [None, None]
@@ -133,6 +134,7 @@ class RealBackend:
         ]
         for topic in link.pose_topics:
             self._graph.subscription(topic, POSE_TYPE, graph.POSE_SUBSCRIPTION)
+        self._plan = live.PlanPublisher(self._session, link, self._graph) if link.publish_plan else None
         atexit.register(_close_at_exit, weakref.ref(self))
 
     # ------------------------------------------------------------------ receiving
@@ -361,6 +363,13 @@ class RealBackend:
             raise BackendError("the real-robot backend is closed", "closed")
         return self._session
 
+    def show_plan(self, path_poses: FloatArray, goal: tuple[float, ...], goal_radius: float) -> None:
+        """Publish the episode's plan ``(K, 3)`` and goal pose on the link when ``link.publish_plan`` is on
+        (:mod:`trolley_env.real.live`); nothing otherwise. ``goal_radius`` (m) is not published."""
+        if self._plan is not None:
+            self._require_open()
+            self._plan.publish(path_poses, goal)
+
     def close(self) -> None:
         """Send zero twists, then close the link (idempotent)."""
         if self._session is None:
@@ -369,6 +378,8 @@ class RealBackend:
         session, self._session = self._session, None
         with contextlib.suppress(Exception):
             self._graph.undeclare()
+            if self._plan is not None:
+                self._plan.undeclare()
             for entity in [*self._subscribers, *self._publishers]:
                 entity.undeclare()
             session.close()

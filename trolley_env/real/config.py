@@ -52,6 +52,9 @@ class LinkConfig:
     #: inflation (m) of the planner's footprint for the collision check on the measured pose; the
     #: planner plans with planner.margin (0.15 m) and tracking uses some of it, so less here
     collision_margin: float = 0.05
+    #: publish each episode's plan (nav_msgs/Path) and goal (PoseStamped) on the link at reset, on the bag's
+    #: topics (trolley_env/path, trolley_env/goal), for RViz or Foxglove on the robots' network
+    publish_plan: bool = False
 
     def __post_init__(self) -> None:
         check_field(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")

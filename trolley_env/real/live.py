@@ -1,0 +1,63 @@
+"""The plan live on the robots' network: ``link.publish_plan`` on ``TrolleyQueueReal-v0``.
+
+At every reset, once the env has planned from the measured pose, :class:`PlanPublisher` publishes the
+planned path (``nav_msgs/msg/Path``, the system poses) and the goal (``geometry_msgs/msg/PoseStamped``) in
+the ``world`` frame of the motion capture, on the topics and with the messages a recorded bag has
+(:mod:`trolley_env.real.bag`: ``/trolley_env/path`` and ``/trolley_env/goal``, the link's namespace in
+front), so RViz or Foxglove on the robots' network shows the plan next to the mocap poses while the run goes.
+Under rmw_zenoh both publishers are in the ROS graph (``ros2 topic list`` shows them) with the QoS their
+tokens give: reliable, volatile, depth 1, so a viewer shows the plan of the resets after it subscribed.
+
+The queue's trolleys are not published: on the robots only the robots' poses are measured, and the
+motion capture publishes those already.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import zenoh
+from numpy.typing import NDArray
+
+from trolley_env.real import bag, graph, wire
+from trolley_env.real.config import POSE_TYPE, LinkConfig
+
+#: the plan's publishers: reliable, volatile, the last plan only
+PLAN_PUBLISHER = graph.Qos(graph.RELIABLE, graph.VOLATILE, graph.KEEP_LAST, 1)
+
+
+class PlanPublisher:
+    """Publishes each episode's plan and goal on the link (module docstring).
+
+    Args:
+        session: the backend's Zenoh session.
+        link: the link config (mode, namespace, distribution: keys, type hashes and CDR).
+        tokens: the backend's node in rmw_zenoh's graph, where the two publishers are announced.
+    """
+
+    def __init__(self, session: zenoh.Session, link: LinkConfig, tokens: graph.GraphTokens) -> None:
+        self._store = bag.bag_typestore(link.ros_distro)
+        self._path = self._publisher(session, link, tokens, bag.PATH_TOPIC, bag.PATH_TYPE)
+        self._goal = self._publisher(session, link, tokens, bag.GOAL_TOPIC, POSE_TYPE)
+
+    @staticmethod
+    def _publisher(
+        session: zenoh.Session, link: LinkConfig, tokens: graph.GraphTokens, topic: str, msgtype: str
+    ) -> wire.TopicPublisher:
+        gid = tokens.publisher(topic, msgtype, PLAN_PUBLISHER)
+        return wire.TopicPublisher(session, link, topic, msgtype, gid)
+
+    def publish(self, path_poses: NDArray[np.float64], goal: tuple[float, ...], stamp_ns: int | None = None) -> None:
+        """Publish ``path_poses`` ``(K, 3)`` and ``goal`` ``(x, y, yaw)`` (m, m, rad), stamped ``stamp_ns``
+        (ns; None: the wall clock now, the clock of the mocap's stamps)."""
+        stamp = time.time_ns() if stamp_ns is None else int(stamp_ns)
+        path = bag.path_message(self._store, np.asarray(path_poses, dtype=float), stamp)
+        target = bag.pose_stamped(self._store, [float(v) for v in goal[:3]], stamp)
+        self._path.put(bytes(self._store.serialize_cdr(path, bag.PATH_TYPE)), stamp)
+        self._goal.put(bytes(self._store.serialize_cdr(target, POSE_TYPE)), stamp)
+
+    def undeclare(self) -> None:
+        """Withdraw both publishers (the tokens go with the backend's node)."""
+        self._path.undeclare()
+        self._goal.undeclare()
