@@ -125,7 +125,7 @@ class TrainConfig:
     checkpoint_every: int = 200_000  #: save model + normalisation every this many steps
     #: torch's CPU threads in the training process (its forward passes and updates; the env workers are
     #: processes of their own). 1: with 4 env workers on 2 cores a second torch thread only waits for a
-    #: core (benchmarks/bench_train.py: 1 thread trained 1.3x faster than torch's default of 2).
+    #: core (1 thread: 1.1-1.3x the training steps/s of torch's default of 2; docs/benchmarks.md).
     torch_threads: int = 1
     ppo: dict[str, Any] = field(default_factory=dict)  #: flat stable-baselines3 PPO keyword arguments
 
