@@ -67,7 +67,7 @@ class EmulatorProcess:
         if self.proc.poll() is None:
             self.proc.terminate()
         status = self.proc.wait(timeout)
-        self._reader.join(timeout)  # its last lines (the shutdown summary) are in self.lines
+        self._close_stderr(timeout)  # its last lines (the shutdown summary) are in self.lines
         return status
 
     def kill(self) -> None:
@@ -75,6 +75,14 @@ class EmulatorProcess:
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait(10)
+        self._close_stderr(10.0)
+
+    def _close_stderr(self, timeout: float) -> None:
+        """Let the reader reach the end of the dead process's stderr, then close the pipe (left open, the
+        garbage collector would close it later with a ResourceWarning in whatever test runs then)."""
+        self._reader.join(timeout)
+        if self.proc.stderr is not None and not self._reader.is_alive():
+            self.proc.stderr.close()
 
     def __enter__(self) -> EmulatorProcess:
         return self

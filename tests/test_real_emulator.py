@@ -263,7 +263,8 @@ def test_check_env_against_the_emulator(checker: str) -> None:
             else:
                 sb3_check_env(env.unwrapped, warn=True)
         env.close()
-        messages = [str(w.message) for w in caught]
+        # the checkers' own warnings; a ResourceWarning is the garbage collector closing another object then
+        messages = [str(w.message) for w in caught if not issubclass(w.category, ResourceWarning)]
         assert messages == [], messages
 
 
