@@ -146,6 +146,11 @@ def worker_main(root: str) -> None:
 # --- driver side -------------------------------------------------------------------------------------------
 
 
+def config_file(trees: dict[str, Path], args: argparse.Namespace) -> str:
+    """The config each tree trains: ``--config`` in each tree's own root, or (``--config-tree old``) the baseline's."""
+    return str(trees["old"] / args.config) if args.config_tree == "old" else args.config
+
+
 def rounds_worker(trees: dict[str, Path], args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Mode ``worker``: set-up and warm-up per tree, then ``args.rounds`` alternating chunks."""
     workers: dict[str, Worker] = {}
@@ -153,7 +158,7 @@ def rounds_worker(trees: dict[str, Path], args: argparse.Namespace) -> tuple[lis
     try:
         for tag, root in trees.items():
             workers[tag] = Worker(f"bench_train-{tag}", __file__, root)
-            config = str(trees["old"] / args.config) if args.config_tree == "old" else args.config
+            config = config_file(trees, args)
             setup = workers[tag].request(cmd="setup", config=config, n_envs=args.n_envs, seed=args.seed)
             info[tag] = {**setup, "imports": workers[tag].hello["imports"], "digest": workers[tag].hello["digest"]}
             if args.warmup_steps:
@@ -234,7 +239,7 @@ def rounds_cli(trees: dict[str, Path], args: argparse.Namespace) -> tuple[list[d
         if not Path(probe.stdout.strip()).resolve().is_relative_to(root.resolve()):
             raise ImportError(f"{tag}: agents.train_ppo comes from {probe.stdout.strip()!r}, not {root}")
     short = args.warmup_steps
-    config = str(trees["old"] / args.config) if args.config_tree == "old" else args.config
+    config = config_file(trees, args)
     rounds = []
     for k in range(args.rounds):
         order = ["old", "new"] if k % 2 == 0 else ["new", "old"]

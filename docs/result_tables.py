@@ -246,9 +246,9 @@ def ppo_seeds_table(data: dict[str, Any], shield: bool = True) -> str:
         out = []
         for label in sets:
             r = row[label]
-            shield = pct(r["intervention_rate"]) if r.get("intervention_rate") is not None else "-"
+            changed = pct(r["intervention_rate"]) if r.get("intervention_rate") is not None else "-"
             out += [pct(r["success_rate"]), f"{r['breaks']} / {r['collisions']} / {r['timeouts']}",
-                    num(r.get("time_to_goal_s"), 1), num(r.get("phi_max_deg"), 1), shield]
+                    num(r.get("time_to_goal_s"), 1), num(r.get("phi_max_deg"), 1), changed]
         return out
 
     header = ["world", "run"] + [f"{label}: {col}" for label in sets

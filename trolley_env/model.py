@@ -103,12 +103,17 @@ def distance(x: ArrayLike) -> FloatArray | float:
     return float(d) if d.ndim == 0 else d
 
 
+def _yaw(x0: float, y0: float, x1: float, y1: float) -> float:
+    """:func:`queue_yaw` of one state in Python floats: ``math.atan2`` is the same libm call as ``np.arctan2``."""
+    return math.atan2(y0 - y1, x0 - x1)
+
+
 def queue_yaw(x: ArrayLike) -> FloatArray | float:
     """Queue direction ``psi = atan2(y0 - y1, x0 - x1)`` (rad), pointing from follower to leader."""
     x = _state(x)
-    if x.ndim == 1:  # one state: math.atan2 is the same libm call as np.arctan2, without the array
+    if x.ndim == 1:  # one state, without the arrays
         x0, y0, _, x1, y1, _ = x.tolist()
-        return math.atan2(y0 - y1, x0 - x1)
+        return _yaw(x0, y0, x1, y1)
     psi = np.arctan2(x[..., 1] - x[..., 4], x[..., 0] - x[..., 3])
     return float(psi) if psi.ndim == 0 else psi
 
@@ -118,7 +123,7 @@ def system_pose(x: ArrayLike) -> FloatArray:
     x = _state(x)
     if x.ndim == 1:  # one state, in Python floats (the env's hot path): the same operations
         x0, y0, _, x1, y1, _ = x.tolist()
-        return np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), math.atan2(y0 - y1, x0 - x1)])
+        return np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), _yaw(x0, y0, x1, y1)])
     out = np.empty(x.shape[:-1] + (3,))  # column by column: cheaper than np.stack on the env's hot path
     out[..., 0] = 0.5 * (x[..., 0] + x[..., 3])
     out[..., 1] = 0.5 * (x[..., 1] + x[..., 4])
@@ -152,7 +157,7 @@ def steering_angles(x: ArrayLike) -> FloatArray:
     x = _state(x)
     if x.ndim == 1:  # one state, in Python floats (the env's and the shield's hot path): the same operations
         x0, y0, th0, x1, y1, th1 = x.tolist()
-        psi = math.atan2(y0 - y1, x0 - x1)
+        psi = _yaw(x0, y0, x1, y1)
         return np.array([wrap_angle(th0 - psi), wrap_angle(th1 - psi)])
     psi = np.asarray(queue_yaw(x))
     return np.asarray(wrap_angle(x[..., [2, 5]] - psi[..., None]))  # both robots in one wrap

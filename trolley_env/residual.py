@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from trolley_env import model
 from trolley_env.planning import Path
 from trolley_env.tracking import PursuitTracker
+from trolley_env.wrappers import appended_space
 
 
 class TrackerResidual(
@@ -56,14 +57,8 @@ class TrackerResidual(
         self.scale = float(scale)
         self.tracker = PursuitTracker(limits.v_max, limits.w_max, limits.v_max if speed is None else speed, lookahead)
         self._limits = np.array(limits.command_scale)
-        box = env.observation_space
-        self.observation_space = gym.spaces.Box(
-            np.concatenate([box.low, np.full(4, -1.0, np.float32)]),
-            np.concatenate([box.high, np.full(4, 1.0, np.float32)]),
-            dtype=np.float32,
-        )
+        self.observation_space = appended_space(env.observation_space, 1.0)
         self._path: Path | None = None
-        self._state: NDArray[np.float64] | None = None
         self._u = np.zeros(4)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -86,14 +86,19 @@ def _with_env_step(config: SafetyConfig, env_config: Any) -> SafetyConfig:
     return dataclasses.replace(config, **changed)
 
 
+def appended_space(box: gym.spaces.Box, bound: float) -> gym.spaces.Box:
+    """``box`` with 4 entries in ``[-bound, bound]`` appended: a wrapper's extra observation entries."""
+    return gym.spaces.Box(
+        np.concatenate([box.low, np.full(4, -bound, np.float32)]),
+        np.concatenate([box.high, np.full(4, bound, np.float32)]),
+        dtype=np.float32,
+    )
+
+
 def correction_space(box: gym.spaces.Box) -> gym.spaces.Box:
     """``box`` with the 4 entries of :class:`SafetyShield`'s ``observe_correction`` appended: the last
     step's ``(u_safe - u_nominal) / limits``, each in [-2, 2]."""
-    return gym.spaces.Box(
-        np.concatenate([box.low, np.full(4, -2.0, np.float32)]),
-        np.concatenate([box.high, np.full(4, 2.0, np.float32)]),
-        dtype=np.float32,
-    )
+    return appended_space(box, 2.0)
 
 
 class SafetyShield(

@@ -53,7 +53,7 @@ class PlanPublisher:
         (ns; None: the wall clock now, the clock of the mocap's stamps)."""
         stamp = time.time_ns() if stamp_ns is None else int(stamp_ns)
         path = bag.path_message(self._store, np.asarray(path_poses, dtype=float), stamp)
-        target = bag.pose_stamped(self._store, [float(v) for v in goal[:3]], stamp)
+        target = bag.pose_stamped(self._store, goal, stamp)
         self._path.put(bytes(self._store.serialize_cdr(path, bag.PATH_TYPE)), stamp)
         self._goal.put(bytes(self._store.serialize_cdr(target, POSE_TYPE)), stamp)
 
