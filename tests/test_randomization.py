@@ -13,9 +13,11 @@ import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
 from tests.conftest import KinematicBackend
+from trolley_env import model
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import RANDOMIZATION_BOUNDS, ConfigError, EnvConfig, config_to_dict, load_config
 from trolley_env.randomization import PHYSICS_FACTORS, physical_config
+from trolley_env.tracking import PathProgress
 
 RANDOMIZED = Path(__file__).resolve().parents[1] / "configs" / "randomized.yaml"
 
@@ -246,9 +248,6 @@ def test_pose_noise_alone_never_ends_an_episode() -> None:
 def test_progress_is_the_plants_and_progress_measured_the_sensors() -> None:
     """``info["progress"]`` projects the true pose, ``progress_measured`` the measured one (what the
     observation and ``TrackerResidual`` use), each with its own projection window moved along."""
-    from trolley_env import model
-    from trolley_env.tracking import PathProgress
-
     env = gym.make("TrolleyQueue-v0", scenario="right_angle", config=randomized(pose_noise=[0.05, 0.05]))
     _, info = env.reset(seed=3)
     plant, sensor = PathProgress(info["path"]), PathProgress(info["path"])
