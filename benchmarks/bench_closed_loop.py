@@ -18,6 +18,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from common import run_stamp
+
 from baselines.evaluate import evaluate, summarize
 from baselines.policy import ControllerConfig, load_controller_config
 from trolley_env.config import EnvConfig, load_config
@@ -106,7 +108,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=1, help="episodes per case")
     parser.add_argument("--controller", metavar="FILE", help="controller YAML (default: configs/controller.yaml)")
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the env defaults)")
-    parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    parser.add_argument("--json", metavar="FILE", help="also write the rows, machine and date as JSON")
     args = parser.parse_args(argv)
     controller, env_config = load_controller_config(args.controller), load_config(args.env_config)
     cases = [c for c in all_cases() if args.only is None or args.only in c.label]
@@ -122,8 +124,8 @@ def main(argv: list[str] | None = None) -> None:
     print(format_table(rows))
     if skipped:
         print(f"unplannable (no row): {', '.join(skipped)}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+    if args.json:  # the rows with the machine and the date they were measured on
+        Path(args.json).write_text(json.dumps({**run_stamp(), "rows": rows}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

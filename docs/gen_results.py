@@ -74,7 +74,7 @@ def snippets() -> list[Snippet]:
     r = "benchmarks/results/"
 
     def closed() -> Any:
-        return load(RESULTS / "closed_loop.json")
+        return load(RESULTS / "closed_loop.json")["rows"]
 
     return [
         Snippet("ppo_table.md", tuple(str(p.relative_to(ROOT)) for p in T.ppo_table_files()),
@@ -123,6 +123,8 @@ README_END = "<!-- results:end -->"
 def readme_block() -> str:
     """The README's results section between its markers: the robustness sweep and the paper's scenarios."""
     summary = load(RESULTS / "sweep_robustness" / "summary.json")
+    closed_loop = load(RESULTS / "closed_loop.json")
+    seeds = [load(RESULTS / f"ppo_seeds_{cfg}.json") for cfg in SEED_CONFIGS]
     return T._join(
         f"{summary.get('episodes', '?')} episodes of the robustness sweep, 1000 random halls per row, at nominal "
         "and randomized physics (pose noise, latency, wheel slip, mass); every figure is the plant's true state "
@@ -130,9 +132,12 @@ def readme_block() -> str:
         T.readme_results(summary, T.sweep_policy_order()),
         "PPO on a pursuit tracker (residual action), independent seeds, held-out halls "
         "([training PPO](docs/training-ppo.md#five-independent-seeds-of-each-config)):",
-        T.readme_seeds([load(RESULTS / f"ppo_seeds_{cfg}.json") for cfg in SEED_CONFIGS]),
+        T.readme_seeds(seeds),
+        T.machine_line(seeds[0]),
         "The reference stack on the paper's three scenarios, 5 trolleys ([benchmarks](docs/benchmarks.md)):",
-        B.closed_loop_table(load(RESULTS / "closed_loop.json")))
+        B.closed_loop_table(closed_loop["rows"]),
+        f"The reference stack's table was measured on {closed_loop['date'][:10]}. "
+        + T.machine_line(closed_loop))
 
 
 def readme_text(readme: Path = README) -> str:

@@ -106,7 +106,7 @@ def test_the_robustness_rows_reproduce(local_ray: None, tmp_path: Path) -> None:
 @pytest.mark.parametrize("scenario", ["straight", "right_angle", "u_turn"])
 def test_the_reference_stacks_paper_rows_reproduce(scenario: str) -> None:
     """``benchmarks/results/closed_loop.json``: the full stack on a built-in, 5 trolleys, seed 0."""
-    stored = {r["case"]: r for r in json.loads((RESULTS / "closed_loop.json").read_text())}[f"{scenario} n=5"]
+    stored = {r["case"]: r for r in json.loads((RESULTS / "closed_loop.json").read_text())["rows"]}[f"{scenario} n=5"]
     logs = evaluate(scenario, load_controller_config(None), load_config(None), 5, 0, 1, progress=False)
     got = summarize(logs)
     assert (got["success"], got["termination"]) == (stored["success"], stored["termination"])
