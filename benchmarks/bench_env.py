@@ -11,6 +11,13 @@ Per unit each worker times:
 * ``env.step`` over the episodes (env steps/s; resets timed apart);
 * bare ``stepSimulation`` of the same world right after a reset (its physics rate against the env's:
   ``bare/env`` = bare physics steps/s over env steps/s x substeps, target <= 2);
+* PyBullet's own time in the env's episodes: the same episodes again with ``pybullet.stepSimulation``
+  timed call by call (the new tree only: its physics loop calls the module's function; the old tree's
+  ``BulletClient`` would lose its client id under a Python wrapper). A world at rest right after a reset
+  steps faster than one whose wheels roll and whose contacts change (Bullet's solver stops early once it
+  has converged), so ``env/PyBullet`` (the env step's time over the ``stepSimulation`` time inside it, the
+  old tree's against the new tree's physics of the same episodes) is the env's distance from the physics
+  it really runs, where ``bare/env`` measures it from a world at rest;
 * the same episodes through ``SafetyShield`` (default config): ``SafetyShield.step`` against the env step
   inside it, and ``certify`` alone (so the wrapper's own cost is the rest).
 
@@ -85,6 +92,7 @@ class EnvWorker:
         """``{"cmd": "unit", "scenario", "seeds", "max_steps", "bare_steps"}``: the unit's timings."""
         env, shield, inner, certify = self.env(msg["scenario"])
         plain = run_episodes(env, msg["seeds"], msg["max_steps"])
+        physics_s = physics_seconds(env, msg["seeds"], msg["max_steps"]) if msg.get("time_physics") else None
         bare_s, bare_cpu_s, substeps = bare_physics(env, msg["seeds"][0], msg["bare_steps"])
         inner.seconds = certify.seconds = 0.0
         shielded = run_episodes(shield, msg["seeds"], msg["max_steps"])
@@ -94,6 +102,7 @@ class EnvWorker:
             "bare_steps": msg["bare_steps"],
             "bare_s": bare_s,
             "bare_cpu_s": bare_cpu_s,
+            "physics_s": physics_s,
             "shield_steps": shielded["steps"],
             "shield_s": shielded["step_s"],
             "shield_inner_s": inner.seconds,
@@ -132,6 +141,26 @@ def run_episodes(env: Any, seeds: list[int], max_steps: int) -> dict[str, Any]:
     }
 
 
+def physics_seconds(env: Any, seeds: list[int], max_steps: int) -> float:
+    """Seconds spent inside ``pybullet.stepSimulation`` over :func:`run_episodes`' episodes, run again."""
+    import pybullet
+
+    step, spent = pybullet.stepSimulation, [0.0]
+    clock = time.perf_counter
+
+    def timed(client_id: int) -> None:
+        t0 = clock()
+        step(client_id)
+        spent[0] += clock() - t0
+
+    pybullet.stepSimulation = timed
+    try:
+        run_episodes(env, seeds, max_steps)
+    finally:
+        pybullet.stepSimulation = step
+    return spent[0]
+
+
 def bare_physics(env: Any, seed: int, steps: int) -> tuple[float, float, int]:
     """Wall and CPU seconds for ``steps`` bare ``stepSimulation`` calls on the env's world right after
     ``reset(seed)``, and the env's physics steps per env step."""
@@ -168,6 +197,9 @@ def unit_stats(old: dict[str, Any], new: dict[str, Any]) -> dict[str, float]:
         out[f"{tag}_certify_us"] = 1e6 * r["certify_s"] / r["shield_steps"]
         out[f"{tag}_shield_steps_per_s"] = r["shield_steps"] / r["shield_s"]
         out[f"{tag}_reset_ms"] = 1e3 * float(np.median(r["reset_s"]))
+    if new.get("physics_s") and new["episode_steps"] == old["episode_steps"]:  # the same episodes' PyBullet time (new tree)
+        for tag, r in (("old", old), ("new", new)):
+            out[f"{tag}_env_over_physics"] = r["step_s"] / new["physics_s"]
     out["ratio"] = out["new_steps_per_s"] / out["old_steps_per_s"]
     out["ratio_cpu"] = out["new_cpu_steps_per_s"] / out["old_cpu_steps_per_s"]
     out["shield_ratio"] = out["new_shield_steps_per_s"] / out["old_shield_steps_per_s"]
@@ -190,7 +222,7 @@ def run_rounds(workers: dict[str, Worker], args: argparse.Namespace) -> list[dic
                 "bare_steps": args.bare_steps,
             }
             order = ["old", "new"] if (k + si) % 2 == 0 else ["new", "old"]
-            replies = {tag: workers[tag].request(**msg) for tag in order}
+            replies = {tag: workers[tag].request(**msg, time_physics=tag == "new") for tag in order}
             if k >= 0:
                 units.append(
                     {
@@ -228,7 +260,11 @@ def summarize(units: list[dict[str, Any]], scenarios: list[str]) -> list[dict[st
         "ratio",
         "ratio_cpu",
         "shield_ratio",
-        *(f"{t}_{k}" for t in ("old", "new") for k in ("bare_over_env", "bare_over_env_cpu", "shield_over_env")),
+        *(
+            f"{t}_{k}"
+            for t in ("old", "new")
+            for k in ("bare_over_env", "bare_over_env_cpu", "env_over_physics", "shield_over_env")
+        ),
     )
     rows = []
     for scenario in [*scenarios, "all"]:
@@ -288,14 +324,15 @@ def print_tables(rows: list[dict[str, Any]], trees: dict[str, dict[str, Any]], s
 
 
 def print_env_table(rows: list[dict[str, Any]]) -> None:
-    """Env steps/s per tree, the paired ratio new/old (wall and CPU time), bare physics over the env's."""
+    """Env steps/s per tree, the paired ratio new/old (wall and CPU time), the env against PyBullet's physics."""
     print(
         "\nenv.step steps/s (medians over paired rounds); new/old: median [bootstrap 95% CI] of the paired ratios;"
-        "\nbare/env: bare stepSimulation rate over the env's physics rate (env steps/s x substeps), same world"
+        "\nbare/env: bare stepSimulation rate (world at rest) over the env's physics rate (env steps/s x substeps);"
+        "\nenv/PyBullet: env.step time over the stepSimulation time inside it (the same episodes' physics)"
     )
     head = (
         f"{'scenario':<19}{'old st/s':>9}{'new st/s':>9}  {'new/old wall':<20}{'new/old CPU':<20}"
-        f"{'bare/env old':>12}  {'bare/env new':<20}{'reset ms o/n':>12}"
+        f"{'bare/env old':>12}  {'bare/env new':<20}{'env/PyB old':>11}  {'env/PyB new':<20}{'reset ms o/n':>12}"
     )
     print(head + "\n" + "-" * len(head))
     for r in rows:
@@ -303,6 +340,10 @@ def print_env_table(rows: list[dict[str, Any]]) -> None:
         line += f"{fmt_ci(r['ratio']):<20}{fmt_ci(r['ratio_cpu']):<20}"
         if r["scenario"] != "all":
             line += f"{r['old_bare_over_env'][0]:>12.2f}  {fmt_ci(r['new_bare_over_env']):<20}"
+            if "new_env_over_physics" in r:
+                line += f"{r['old_env_over_physics'][0]:>11.2f}  {fmt_ci(r['new_env_over_physics']):<20}"
+            else:
+                line += f"{'-':>11}  {'-':<20}"
             line += f"{r['old_reset_ms']:>6.1f}/{r['new_reset_ms']:<5.1f}"
         print(line)
 
