@@ -30,12 +30,39 @@ HISTORY_COLUMNS = (
 )
 
 
+class RowwisePredictor:
+    """``model`` whose ``predict`` acts on each row of a batch of observations alone, in a batch of one.
+
+    A batch of several rows takes other matrix-multiply kernels than a batch of one, whose results differ
+    in the last bits, and a closed loop amplifies them: with one row at a time, an episode in one of several
+    eval envs gets the actions it gets in a single env. Everything else is ``model``'s.
+    """
+
+    def __init__(self, model: Any) -> None:
+        self._model = model
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = False
+    ) -> tuple[np.ndarray, None]:
+        """``model.predict`` of each row of ``observation`` ``(n, obs_dim)``, stacked: ``((n, action_dim), None)``."""
+        if state is not None:
+            raise ValueError("RowwisePredictor is for feed-forward policies (no recurrent state)")
+        rows = [self._model.predict(observation[i : i + 1], deterministic=deterministic)[0] for i in range(len(observation))]
+        return np.concatenate(rows), None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._model, name)
+
+
 class TrolleyEvalCallback(EvalCallback):
     """``EvalCallback`` on fixed held-out seeds that also logs break, collision and intervention rates.
 
-    Before every evaluation the eval env is reseeded with ``eval_seed``; its env resets episode ``i`` with
-    seed ``eval_seed + i`` (``ScenarioMix(consecutive_seeds=True)``), so each evaluation drives the same
-    episodes, the ones ``agents.evaluate --seed eval_seed`` drives. Each evaluation appends a row to ``history_path`` (CSV, :data:`HISTORY_COLUMNS`) and
+    Before every evaluation the eval env is reseeded with ``eval_seed``; with one env it resets episode ``i``
+    with seed ``eval_seed + i`` (``ScenarioMix(seed_step=1)``), so each evaluation drives the same episodes,
+    the ones ``agents.evaluate --seed eval_seed`` drives. With ``n`` envs (``eval.workers``, each env
+    ``ScenarioMix(seed_step=n)``) env ``j`` drives ``eval_seed + j, eval_seed + j + n, ...``: the same
+    episodes, and the policy acts on each env's observation alone (:class:`RowwisePredictor`), so they
+    are the same to the last bit. Each evaluation appends a row to ``history_path`` (CSV, :data:`HISTORY_COLUMNS`) and
     records ``eval/success_rate``, ``eval/break_rate``, ``eval/collision_rate``,
     ``eval/intervention_rate`` in the logger (TensorBoard).
     """
@@ -60,12 +87,18 @@ class TrolleyEvalCallback(EvalCallback):
 
     def _on_step(self) -> bool:
         evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
-        if evaluating:
-            self.eval_env.seed(self.eval_seed)
-            self._ends = []
-        keep_going = super()._on_step()
-        if evaluating:
-            self._record()
+        if not evaluating:
+            return super()._on_step()
+        self.eval_env.seed(self.eval_seed)
+        self._ends = []
+        model = self.model
+        if self.eval_env.num_envs > 1:  # evaluate_policy predicts for every env at once
+            self.model = RowwisePredictor(model)  # type: ignore[assignment]
+        try:
+            keep_going = super()._on_step()
+        finally:
+            self.model = model
+        self._record()
         return keep_going
 
     def _record(self) -> None:

@@ -86,10 +86,22 @@ class EvalSettings:
     #: episodes ``agents.evaluate --seed`` drives), whatever the episodes before it did. Above every
     #: training worker seed (``TrainConfig.worker_seeds``).
     seed: int = 10_000_000
+    #: eval envs, each in its own process (1: in the training process). Env ``j`` drives the episodes
+    #: ``seed + j, seed + j + workers, ...``: the same episodes as one env, with the same floats (the policy
+    #: acts on each env's observation alone), while the training workers wait. On the 2-core development VM
+    #: 2 workers took longer than 1 (``benchmarks/bench_eval.py``): use it where there are cores to spare.
+    workers: int = 1
 
     def __post_init__(self) -> None:
         check_field(self.every_steps > 0, "every_steps", f"must be > 0, got {self.every_steps!r}")
         check_field(self.episodes > 0, "episodes", f"must be > 0, got {self.episodes!r}")
+        check_field(self.workers > 0, "workers", f"must be > 0, got {self.workers!r}")
+        check_field(
+            self.episodes % self.workers == 0,
+            "workers",
+            f"must divide episodes={self.episodes} (each eval env drives the same number of the held-out "
+            f"episodes), got {self.workers!r}",
+        )
 
 
 @dataclass(frozen=True)

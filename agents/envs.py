@@ -35,19 +35,19 @@ def make_env(
     render_mode: str | None = None,
     env_id: str | None = None,
     link: LinkSource = None,
-    consecutive_seeds: bool = False,
+    seed_step: int = 0,
 ) -> gym.Env[Any, Any]:
     """One env of the stack (module docstring), ``Monitor`` outermost.
 
     ``env_id`` defaults to the run's (``config.env_id``); ``link`` is for ``TrolleyQueueReal-v0`` only;
-    ``consecutive_seeds``: see :class:`ScenarioMix`.
+    ``seed_step``: see :class:`ScenarioMix`.
     """
     env_config = env_config or load_config(config.env_config)
     env_id = env_id or config.env_id
     env: gym.Env[Any, Any] = make_any_env(
         env_id, scenario_spec(scenarios[0]), env_config, link=link, render_mode=render_mode
     )
-    env = ScenarioMix(env, scenarios, consecutive_seeds)
+    env = ScenarioMix(env, scenarios, seed_step)
     if shield:
         env = SafetyShield(
             env,
@@ -68,11 +68,11 @@ def with_action(env: gym.Env[Any, Any], config: TrainConfig) -> gym.Env[Any, Any
 
 
 def env_factory(
-    config: TrainConfig, scenarios: Sequence[str], shield: bool, consecutive_seeds: bool = False
+    config: TrainConfig, scenarios: Sequence[str], shield: bool, seed_step: int = 0
 ) -> Callable[[], gym.Env[Any, Any]]:
     """A picklable thunk for ``SubprocVecEnv``."""
 
     def thunk() -> gym.Env[Any, Any]:
-        return make_env(config, scenarios, shield, consecutive_seeds=consecutive_seeds)
+        return make_env(config, scenarios, shield, seed_step=seed_step)
 
     return thunk

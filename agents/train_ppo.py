@@ -56,9 +56,9 @@ WORKER_SEEDS_FILE = "worker_seeds.json"
 
 
 def _vec_env(
-    config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool, consecutive_seeds: bool = False
+    config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool, seed_step: int = 0
 ) -> VecEnv:
-    thunks = [env_factory(config, scenarios, shield, consecutive_seeds) for _ in range(n_envs)]
+    thunks = [env_factory(config, scenarios, shield, seed_step) for _ in range(n_envs)]
     return SubprocVecEnv(thunks, start_method="forkserver") if n_envs > 1 else DummyVecEnv(thunks)
 
 
@@ -143,7 +143,9 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
     shield = config.shield.enabled
     train_env = _normalized(_vec_env(config, config.n_envs, config.stage_scenarios(0), shield), config, True)
     # held-out episode i is the episode of seed eval.seed + i (as agents.evaluate --seed eval.seed runs it)
-    eval_env = _normalized(_vec_env(config, 1, config.all_scenarios, shield, consecutive_seeds=True), config, False)
+    eval_env = _normalized(
+        _vec_env(config, config.eval.workers, config.all_scenarios, shield, seed_step=config.eval.workers), config, False
+    )
     eval_env.seed(config.eval.seed)  # and again before every evaluation (TrolleyEvalCallback)
     threads = torch.get_num_threads()
     torch.set_num_threads(config.torch_threads)  # process-wide: restored below

@@ -21,6 +21,7 @@ eval:
   every_steps: 25000
   episodes: 30
   seed: 10000000               # held-out eval halls: seeds 10,000,000.. (training: seed * 1000 + i)
+  workers: 1                   # eval envs in own processes if > 1: same episodes bit for bit (slower here: bench_eval.py)
 timesteps: 100000             # five seeds of three configs in one session on two cores; the residual starts at the tracker (100 of 100 halls alone)
 n_envs: 4                      # SubprocVecEnv workers (2 cores here: 4 workers keep both busy)
 seed: 0

@@ -198,6 +198,40 @@ def test_training_workers_reset_from_their_recorded_seeds(tmp_path: Path) -> Non
     assert not {h.name for h in halls[0]} & {h.name for h in halls[1]}
 
 
+@pytest.mark.slow
+def test_evaluation_in_two_workers_drives_the_same_episodes_to_the_last_bit(tmp_path: Path) -> None:
+    """eval.workers 2 against 1: the same held-out halls, each episode's return and length bit for bit."""
+    data = {
+        "scenarios": ["random"],
+        "eval": {"every_steps": 256, "episodes": 4, "seed": 777},
+        "timesteps": 512,
+        "n_envs": 2,
+        "checkpoint_every": 10**6,
+        "ppo": {"n_steps": 128, "batch_size": 128, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
+    }
+    runs = {}
+    for workers in (1, 2):
+        config = load_train_config({**data, "eval": {**data["eval"], "workers": workers}})
+        out = tmp_path / f"workers{workers}"
+        train_ppo.train(config, out)
+        with np.load(out / "evaluations.npz") as npz:
+            pairs = [sorted(zip(r.tolist(), n.tolist())) for r, n in zip(npz["results"], npz["ep_lengths"])]
+        history = read_history(out / "eval_history.csv")
+        runs[workers] = (pairs, history)
+    (pairs1, history1), (pairs2, history2) = runs[1], runs[2]
+    assert len(pairs1) == 2 and pairs1 == pairs2  # exact: the same episodes in another order
+    for column in ("episodes", "success_rate", "break_rate", "collision_rate", "timeout_rate", "mean_length"):
+        assert np.array_equal(history1[column], history2[column]), column
+    # the mean of the same 4 returns summed in another order: equal within a few ulps
+    np.testing.assert_allclose(history1["mean_return"], history2["mean_return"], rtol=1e-12)
+
+
+def test_eval_workers_must_divide_the_episodes() -> None:
+    with pytest.raises(ConfigError, match=r"eval\.workers.*divide episodes=30"):
+        load_train_config({"eval": {"episodes": 30, "workers": 4}})
+    assert load_train_config({"eval": {"episodes": 30, "workers": 3}}).eval.workers == 3
+
+
 class _ThreadSpy(BaseCallback):
     """torch's thread count while the model trains."""
 
@@ -365,7 +399,7 @@ def test_run_folder_without_env_config_names_the_missing_file(
 def test_held_out_episode_i_is_the_episode_of_seed_plus_i() -> None:
     """Training-time evaluation: episode i after reset(seed=s) is reset(seed=s + i), whatever came before."""
     config = TrainConfig(scenarios=("random",), env_config=str(ROOT / "configs" / "randomized.yaml"))
-    env = make_env(config, ["random"], shield=False, consecutive_seeds=True)
+    env = make_env(config, ["random"], shield=False, seed_step=1)
     halls = []
     env.reset(seed=500)
     for steps in (3, 7, 1):  # episodes of different lengths consume different amounts of per-step noise
@@ -377,6 +411,25 @@ def test_held_out_episode_i_is_the_episode_of_seed_plus_i() -> None:
         assert alone.reset(seed=500 + i)[1]["scenario"] == hall
         alone.close()
     env.close()
+
+
+def test_two_eval_envs_drive_the_held_out_episodes_by_turns() -> None:
+    """seed_step 2: envs seeded s and s + 1 drive s, s + 2, ... and s + 1, s + 3, ...: the episodes of one env."""
+    config = TrainConfig(scenarios=("random",))
+    envs = [make_env(config, ["random"], shield=False, seed_step=2) for _ in range(2)]
+    halls: dict[int, Any] = {}
+    for j, env in enumerate(envs):
+        halls[40 + j] = env.reset(seed=40 + j)[1]["scenario"]
+        for k in (1, 2):
+            env.step(np.array([0.3, 0.0, 0.3, 0.0], dtype=np.float32))
+            halls[40 + j + 2 * k] = env.reset()[1]["scenario"]
+        env.close()
+    alone = make_env(config, ["random"], shield=False)
+    for seed, hall in halls.items():
+        assert alone.reset(seed=seed)[1]["scenario"] == hall, seed
+    alone.close()
+    with pytest.raises(ValueError, match="seed_step"):
+        ScenarioMix(gym.make("TrolleyQueue-v0"), ["straight"], seed_step=-1)
 
 
 def test_action_settings_load_strictly() -> None:

@@ -256,17 +256,21 @@ class ScenarioMix(gym.Wrapper[Any, Any, Any, Any]):
     ``seeded_resets`` records every reset that received a seed, as ``(seed, scenario drawn)`` (a training
     worker has one: its first reset, from ``TrainConfig.worker_seeds``; later ones continue its RNGs).
 
-    With ``consecutive_seeds`` a reset without a seed after one with seed ``s`` resets with ``s + 1``, then
-    ``s + 2``, ...: episode ``i`` after ``reset(seed=s)`` is the episode of seed ``s + i`` whatever the
+    With ``seed_step`` ``k >= 1`` a reset without a seed after one with seed ``s`` resets with ``s + k``, then
+    ``s + 2 k``, ...: episode ``i`` after ``reset(seed=s)`` is the episode of seed ``s + i k`` whatever the
     episodes before it did (the held-out evaluation: under randomization the per-step noise draws from the
-    env's RNG, so continuing the stream would make later halls depend on the policy).
+    env's RNG, so continuing the stream would make later halls depend on the policy). ``k`` envs seeded
+    ``s, s + 1, ..., s + k - 1`` drive the episodes ``s, s + 1, ...`` by turns. ``seed_step = 0`` (the
+    default): later resets continue the RNG streams.
     """
 
-    def __init__(self, env: gym.Env[Any, Any], scenarios: Sequence[str], consecutive_seeds: bool = False) -> None:
+    def __init__(self, env: gym.Env[Any, Any], scenarios: Sequence[str], seed_step: int = 0) -> None:
         super().__init__(env)
+        if seed_step < 0:
+            raise ValueError(f"ScenarioMix seed_step must be >= 0, got {seed_step}")
         self._rng = np.random.default_rng()
         self.seeded_resets: list[tuple[int, Scenario | None]] = []
-        self.consecutive_seeds = consecutive_seeds
+        self.seed_step = int(seed_step)
         self._next_seed: int | None = None
         self.set_scenarios(scenarios)
 
@@ -282,7 +286,7 @@ class ScenarioMix(gym.Wrapper[Any, Any, Any, Any]):
             seed = self._next_seed
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-            self._next_seed = int(seed) + 1 if self.consecutive_seeds else None
+            self._next_seed = int(seed) + self.seed_step if self.seed_step else None
         options = dict(options or {})
         if "scenario" not in options and (self._switch or len(self._specs) > 1):
             options["scenario"] = self._specs[int(self._rng.integers(len(self._specs)))]
