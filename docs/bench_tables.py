@@ -221,3 +221,31 @@ def train_speed_table(runs: Sequence[dict[str, Any]]) -> str:
               "new/old (CPU s) [95%]"]
     lead = f"Against `{runs[0]['trees']['old']['rev']}`: " + "; ".join(leads) + "."
     return _join(lead, table(header, rows), machine_line(runs[0]))
+
+
+def train_wall_table(data: dict[str, Any]) -> str:
+    """``run_wall_time.py``: one training run's wall time, its held-out evaluations apart."""
+    cfg, ev = data["config"], data["config"]["eval"]
+    rows = [[f"`{data['run']}`", f"{data['steps']:,}", num(data["learn_s"] / 60, 1), num(data["steps_per_s"], 0),
+             f"{data['evaluations']} x {ev['episodes']} episodes", num(data["eval_s"] / 60, 1),
+             num(data["training_s"] / 60, 1), num(data["training_steps_per_s"], 0),
+             " / ".join(num(q, 0) for q in data["rollout_steps_per_s_quantiles"])]]
+    header = ["run", "steps", "wall min", "steps/s", "evaluations", "eval min", "training min", "training steps/s",
+              "rollout + update steps/s (10th / 50th / 90th pct)"]
+    lead = (f"`python -m agents.train_ppo --config configs/ppo_shielded.yaml --timesteps {cfg['timesteps']:,} "
+            f"--seed {cfg['seed']}` ({cfg['n_envs']} workers, held-out evaluation every {ev['every_steps']:,} "
+            f"steps), on the otherwise idle VM, {data['date'][:10]}; the evaluations' time from the run's "
+            "TensorBoard log (`benchmarks/run_wall_time.py`).")
+    return _join(lead, table(header, rows), machine_line(data))
+
+
+def eval_workers_table(data: dict[str, Any]) -> str:
+    """``bench_eval.py``: one training-time evaluation with 1 eval env against ``workers`` processes."""
+    s, settings = data["summary"], data["settings"]
+    n = settings["workers"]
+    rows = [[f"{settings['episodes']} episodes ({s['steps']:,} steps)", num(s["seconds_1"][0], 1),
+             num(s["seconds_n"][0], 1), _ci(s["ratio"]), "yes" if s["same_episodes"] else "**no**"]]
+    header = ["evaluation", "1 env s", f"{n} workers s", "speed-up [95%]", "same episodes, bit for bit"]
+    lead = (f"`benchmarks/bench_eval.py`: the shipped `{settings['run'].rstrip('/').split('/')[-1]}` run's held-out "
+            f"evaluation, {settings['rounds']} paired rounds, {data['date'][:10]}.")
+    return _join(lead, table(header, rows), machine_line(data))

@@ -1,0 +1,85 @@
+"""Where a training run's wall time went: the rollouts and updates, and the held-out evaluations, from its logs.
+
+Reads a run folder of ``python -m agents.train_ppo`` (its ``training_time.txt`` and the TensorBoard events
+SB3 writes in ``tb/``). SB3 logs once per rollout (after collecting it, before its update), so the time
+between two of those logs is one update and one rollout; a rollout during which the
+:class:`~agents.callbacks.TrolleyEvalCallback` evaluated took longer by the evaluation. The evaluations'
+time is that excess over the median rollout without one; the rest is training (rollouts, updates,
+checkpoints).
+
+Usage::
+
+    python benchmarks/run_wall_time.py RUN_DIR [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from common import run_stamp
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+
+def wall_time(run: Path) -> dict[str, Any]:
+    """The run's wall-time breakdown (seconds, steps, steps/s); see the module docstring."""
+    (tb,) = sorted((run / "tb").iterdir())[-1:]  # the last training of this folder
+    events = EventAccumulator(str(tb))
+    events.Reload()
+    logs = events.Scalars("time/fps")
+    steps = np.array([e.step for e in logs], dtype=float)
+    wall = np.array([e.wall_time for e in logs])
+    evals = [e.step for e in events.Scalars("eval/mean_reward")]
+    span = np.diff(wall)
+    with_eval = np.array([any(a < s <= b for s in evals) for a, b in zip(steps[:-1], steps[1:])])
+    plain = float(np.median(span[~with_eval]))
+    eval_s = float(np.sum(span[with_eval] - plain))
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    minutes, _, rest = (run / "training_time.txt").read_text().partition(" min for ")
+    total_steps = int(rest.split()[0])
+    learn_s = 60.0 * float(minutes)
+    return {
+        "run": run.name,
+        "config": {k: config[k] for k in ("timesteps", "n_envs", "seed")} | {"eval": config["eval"]},
+        "steps": total_steps,
+        "learn_s": learn_s,
+        "evaluations": len(evals),
+        "eval_s": eval_s,
+        "eval_s_each": eval_s / max(len(evals), 1),
+        "training_s": learn_s - eval_s,
+        "steps_per_s": total_steps / learn_s,
+        "training_steps_per_s": total_steps / (learn_s - eval_s),
+        "rollout_steps": float(np.median(np.diff(steps))),
+        "rollout_s_median": plain,
+        # the VM's speed swings: the spread over the rollouts (each with its update) without an evaluation,
+        # steps/s, 10/50/90th percentile
+        "rollout_steps_per_s_quantiles": [
+            float(q) for q in np.percentile(np.diff(steps)[~with_eval] / span[~with_eval], [10, 50, 90])
+        ],
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--json", metavar="FILE")
+    args = parser.parse_args(argv)
+    result = {**run_stamp(), **wall_time(args.run)}
+    print(
+        f"{result['run']}: {result['steps']:,} steps in {result['learn_s'] / 60:.1f} min "
+        f"({result['steps_per_s']:.0f} steps/s); {result['evaluations']} evaluations "
+        f"{result['eval_s'] / 60:.1f} min ({result['eval_s_each']:.1f} s each); training alone "
+        f"{result['training_s'] / 60:.1f} min ({result['training_steps_per_s']:.0f} steps/s); rollouts "
+        "{:.0f} / {:.0f} / {:.0f} steps/s (10/50/90th percentile)".format(*result["rollout_steps_per_s_quantiles"])
+    )
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    return result
+
+
+if __name__ == "__main__":
+    main()
