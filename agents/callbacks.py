@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecEnv
 from tqdm import tqdm
 
 from agents.config import TrainConfig
@@ -54,6 +55,12 @@ class RowwisePredictor:
         return getattr(self._model, name)
 
 
+def eval_model(model: Any, eval_env: VecEnv) -> Any:
+    """What ``evaluate_policy`` should predict with on ``eval_env``: ``model`` for one env, else
+    :class:`RowwisePredictor` (``evaluate_policy`` predicts for every env at once)."""
+    return model if eval_env.num_envs == 1 else RowwisePredictor(model)
+
+
 class TrolleyEvalCallback(EvalCallback):
     """``EvalCallback`` on fixed held-out seeds that also logs break, collision and intervention rates.
 
@@ -92,8 +99,7 @@ class TrolleyEvalCallback(EvalCallback):
         self.eval_env.seed(self.eval_seed)
         self._ends = []
         model = self.model
-        if self.eval_env.num_envs > 1:  # evaluate_policy predicts for every env at once
-            self.model = RowwisePredictor(model)  # type: ignore[assignment]
+        self.model = eval_model(model, self.eval_env)  # type: ignore[assignment]
         try:
             keep_going = super()._on_step()
         finally:

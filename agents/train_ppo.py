@@ -93,6 +93,15 @@ def _normalized(venv: VecEnv, config: TrainConfig, training: bool) -> VecEnv:
     )
 
 
+def held_out_env(config: TrainConfig) -> VecEnv:
+    """The run's held-out eval env: ``eval.workers`` envs (frozen normalisation) whose episode ``i``, taken by
+    turns, is the episode of seed ``eval.seed + i`` once seeded with ``eval.seed`` (as ``agents.evaluate
+    --seed eval.seed`` runs it)."""
+    workers = config.eval.workers
+    venv = _vec_env(config, workers, config.all_scenarios, config.shield.enabled, seed_step=workers)
+    return _normalized(venv, config, False)
+
+
 def _write_run_files(config: TrainConfig, out: Path, command: str) -> None:
     """The run folder's config files; a previous run's history and worker seeds removed."""
     out.mkdir(parents=True, exist_ok=True)
@@ -142,10 +151,7 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
     _write_run_files(config, out, command)
     shield = config.shield.enabled
     train_env = _normalized(_vec_env(config, config.n_envs, config.stage_scenarios(0), shield), config, True)
-    # held-out episode i is the episode of seed eval.seed + i (as agents.evaluate --seed eval.seed runs it)
-    eval_env = _normalized(
-        _vec_env(config, config.eval.workers, config.all_scenarios, shield, seed_step=config.eval.workers), config, False
-    )
+    eval_env = held_out_env(config)
     eval_env.seed(config.eval.seed)  # and again before every evaluation (TrolleyEvalCallback)
     threads = torch.get_num_threads()
     torch.set_num_threads(config.torch_threads)  # process-wide: restored below

@@ -32,7 +32,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents import train_ppo
-from agents.callbacks import RowwisePredictor
+from agents.callbacks import eval_model
 from agents.config import TrainConfig
 from agents.policy import LoadedPolicy, load_policy
 
@@ -40,11 +40,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def eval_env(policy: LoadedPolicy, workers: int, episodes: int) -> tuple[VecEnv, TrainConfig]:
-    """The run's eval env with ``workers`` envs, its normalisation the run's (frozen)."""
+    """The run's held-out eval env with ``workers`` envs, its normalisation the run's (frozen)."""
     config = policy.config
     config = dataclasses.replace(config, eval=dataclasses.replace(config.eval, workers=workers, episodes=episodes))
-    venv = train_ppo._vec_env(config, workers, config.all_scenarios, config.shield.enabled, seed_step=workers)
-    env = train_ppo._normalized(venv, config, False)
+    env = train_ppo.held_out_env(config)
     if policy.normalizer is not None:
         env.obs_rms = policy.normalizer.obs_rms  # type: ignore[attr-defined]
     return env, config
@@ -53,7 +52,7 @@ def eval_env(policy: LoadedPolicy, workers: int, episodes: int) -> tuple[VecEnv,
 def one_evaluation(policy: LoadedPolicy, env: VecEnv, config: TrainConfig) -> tuple[float, list[tuple[float, int]]]:
     """Seconds for one evaluation of ``config.eval.episodes`` episodes, and its sorted (return, length) pairs."""
     env.seed(config.eval.seed)
-    model: Any = policy.model if env.num_envs == 1 else RowwisePredictor(policy.model)
+    model = eval_model(policy.model, env)
     t0 = time.perf_counter()
     returns, lengths = evaluate_policy(
         model, env, n_eval_episodes=config.eval.episodes, deterministic=True, return_episode_rewards=True

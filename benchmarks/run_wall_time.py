@@ -15,6 +15,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 from typing import Any
@@ -25,9 +26,21 @@ from common import run_stamp
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 
+def latest_log(run: Path) -> Path:
+    """The TensorBoard folder of the run's last training (SB3 numbers them ``ppo_1``, ``ppo_2``, ...).
+
+    Raises:
+        FileNotFoundError: the run folder has no ``tb/ppo_N`` log.
+    """
+    logs = [d for d in (run / "tb").glob("*_*") if d.is_dir() and d.name.rsplit("_", 1)[1].isdigit()]
+    if not logs:
+        raise FileNotFoundError(f"{run / 'tb'}: no TensorBoard log of a training (tb/ppo_N)")
+    return max(logs, key=lambda d: int(d.name.rsplit("_", 1)[1]))
+
+
 def wall_time(run: Path) -> dict[str, Any]:
     """The run's wall-time breakdown (seconds, steps, steps/s); see the module docstring."""
-    (tb,) = sorted((run / "tb").iterdir())[-1:]  # the last training of this folder
+    tb = latest_log(run)
     events = EventAccumulator(str(tb))
     events.Reload()
     logs = events.Scalars("time/fps")
@@ -35,7 +48,7 @@ def wall_time(run: Path) -> dict[str, Any]:
     wall = np.array([e.wall_time for e in logs])
     evals = [e.step for e in events.Scalars("eval/mean_reward")]
     span = np.diff(wall)
-    with_eval = np.array([any(a < s <= b for s in evals) for a, b in zip(steps[:-1], steps[1:])])
+    with_eval = np.array([any(a < s <= b for s in evals) for a, b in itertools.pairwise(steps)])
     plain = float(np.median(span[~with_eval]))
     eval_s = float(np.sum(span[with_eval] - plain))
     config = yaml.safe_load((run / "config.yaml").read_text())
@@ -44,6 +57,7 @@ def wall_time(run: Path) -> dict[str, Any]:
     learn_s = 60.0 * float(minutes)
     return {
         "run": run.name,
+        "command": (run / "command.txt").read_text().strip(),
         "config": {k: config[k] for k in ("timesteps", "n_envs", "seed")} | {"eval": config["eval"]},
         "steps": total_steps,
         "learn_s": learn_s,
@@ -73,7 +87,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"{result['run']}: {result['steps']:,} steps in {result['learn_s'] / 60:.1f} min "
         f"({result['steps_per_s']:.0f} steps/s); {result['evaluations']} evaluations "
         f"{result['eval_s'] / 60:.1f} min ({result['eval_s_each']:.1f} s each); training alone "
-        f"{result['training_s'] / 60:.1f} min ({result['training_steps_per_s']:.0f} steps/s); rollouts "
+        f"{result['training_s'] / 60:.1f} min ({result['training_steps_per_s']:.0f} steps/s); rollouts with their updates "
         "{:.0f} / {:.0f} / {:.0f} steps/s (10/50/90th percentile)".format(*result["rollout_steps_per_s_quantiles"])
     )
     if args.json:

@@ -6,6 +6,7 @@ Loaded after :mod:`result_tables` (its formatting helpers), by ``docs/gen_result
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import PurePath
 from typing import Any
 
 from result_tables import _join, machine_line, num, pct, span, table
@@ -232,8 +233,7 @@ def train_wall_table(data: dict[str, Any]) -> str:
              " / ".join(num(q, 0) for q in data["rollout_steps_per_s_quantiles"])]]
     header = ["run", "steps", "wall min", "steps/s", "evaluations", "eval min", "training min", "training steps/s",
               "rollout + update steps/s (10th / 50th / 90th pct)"]
-    lead = (f"`python -m agents.train_ppo --config configs/ppo_shielded.yaml --timesteps {cfg['timesteps']:,} "
-            f"--seed {cfg['seed']}` ({cfg['n_envs']} workers, held-out evaluation every {ev['every_steps']:,} "
+    lead = (f"`{data['command']}` ({cfg['n_envs']} workers, held-out evaluation every {ev['every_steps']:,} "
             f"steps), on the otherwise idle VM, {data['date'][:10]}; the evaluations' time from the run's "
             "TensorBoard log (`benchmarks/run_wall_time.py`).")
     return _join(lead, table(header, rows), machine_line(data))
@@ -246,6 +246,6 @@ def eval_workers_table(data: dict[str, Any]) -> str:
     rows = [[f"{settings['episodes']} episodes ({s['steps']:,} steps)", num(s["seconds_1"][0], 1),
              num(s["seconds_n"][0], 1), _ci(s["ratio"]), "yes" if s["same_episodes"] else "**no**"]]
     header = ["evaluation", "1 env s", f"{n} workers s", "speed-up [95%]", "same episodes, bit for bit"]
-    lead = (f"`benchmarks/bench_eval.py`: the shipped `{settings['run'].rstrip('/').split('/')[-1]}` run's held-out "
+    lead = (f"`benchmarks/bench_eval.py`: the shipped `{PurePath(settings['run']).name}` run's held-out "
             f"evaluation, {settings['rounds']} paired rounds, {data['date'][:10]}.")
     return _join(lead, table(header, rows), machine_line(data))
