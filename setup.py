@@ -39,6 +39,7 @@ setup(
         "scipy>=1.10",
         "gymnasium>=1.0",
         "pybullet>=3.2.5",
+        "pyelftools>=0.29",  # finds PyBullet's C API in its module (trolley_env/backends/bullet_capi.py)
         "pyyaml>=6.0",
         "rsplan>=1.0.10",
         "casadi>=3.6",

@@ -142,22 +142,28 @@ def run_episodes(env: Any, seeds: list[int], max_steps: int) -> dict[str, Any]:
 
 
 def physics_seconds(env: Any, seeds: list[int], max_steps: int) -> float:
-    """Seconds spent inside ``pybullet.stepSimulation`` over :func:`run_episodes`' episodes, run again."""
+    """Seconds spent inside ``pybullet.stepSimulation`` over :func:`run_episodes`' episodes, run again.
+
+    A backend that steps through PyBullet's C API (``c_api``) makes the same calls through pybullet's Python
+    functions for this pass (the same episodes bit for bit), so its steps can be timed one by one.
+    """
     import pybullet
 
     step, spent = pybullet.stepSimulation, [0.0]
     clock = time.perf_counter
+    backend = env.unwrapped.backend
+    c_api = getattr(backend, "c_api", False)
 
     def timed(client_id: int) -> None:
         t0 = clock()
         step(client_id)
         spent[0] += clock() - t0
 
-    pybullet.stepSimulation = timed
+    pybullet.stepSimulation, backend.c_api = timed, False
     try:
         run_episodes(env, seeds, max_steps)
     finally:
-        pybullet.stepSimulation = step
+        pybullet.stepSimulation, backend.c_api = step, c_api
     return spent[0]
 
 

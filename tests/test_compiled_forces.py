@@ -31,10 +31,13 @@ import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env import model
+from trolley_env.backends import bullet_capi
 from trolley_env.backends import compiled_forces as cf
+from trolley_env.backends import physics_loop
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends import queue_dynamics
-from trolley_env.backends.physics_loop import CONTACT_SLACK
+from trolley_env.backends.base import BackendError
+from trolley_env.backends.physics_loop import CONTACT_SLACK, CompiledQueueDynamics
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.backends.queue_dynamics import ChainGeometry, QueueDynamics
 from trolley_env.backends.quiet import BulletClient, silenced
@@ -74,7 +77,7 @@ def run_both(n: int, trials: int, substeps: int, seed: int) -> int:
     config = EnvConfig()
     geometry = ChainGeometry.build(n, config.trolley.length)
     reference = QueueDynamics(config, geometry)
-    compiled = cf.CompiledQueueDynamics(config, geometry)
+    compiled = CompiledQueueDynamics(config, geometry)
     rng = np.random.default_rng(seed)
     count = 0
     for _ in range(trials):
@@ -163,14 +166,14 @@ def plain_sum(values: list[float]) -> float:
 def test_forces_follow_the_interpreters_sum(monkeypatch: pytest.MonkeyPatch, compensated: bool) -> None:
     """Both of CPython's sum() algorithms: the kernel's flag picks the one the reference's builtin sum uses."""
     monkeypatch.setattr(queue_dynamics, "sum", neumaier_sum if compensated else plain_sum, raising=False)
-    original = cf.pack_params
+    original = physics_loop.pack_params
 
     def packed(dynamics: QueueDynamics, config: EnvConfig) -> np.ndarray:
         params = original(dynamics, config)
         params[cf.P_COMPENSATED_SUM] = float(compensated)
         return params
 
-    monkeypatch.setattr(cf, "pack_params", packed)
+    monkeypatch.setattr(physics_loop, "pack_params", packed)
     assert run_both(8, 20, 12, seed=11) == 240
 
 
@@ -260,7 +263,7 @@ def assert_same_traces(a: list, b: list) -> None:
 @pytest.fixture(scope="module")
 def backends() -> Iterator[dict[str, PyBulletBackend]]:
     made = {"reference": PyBulletBackend(EnvConfig(), compiled=False), "gated": PyBulletBackend(EnvConfig()),
-            "every_step": PyBulletBackend(EnvConfig())}
+            "every_step": PyBulletBackend(EnvConfig()), "python_calls": PyBulletBackend(EnvConfig(), c_api=False)}
     made["every_step"].contact_slack = math.inf
     yield made
     for backend in made.values():
@@ -287,16 +290,29 @@ def test_fixed_commands_give_the_reference_episode(backends: dict[str, PyBulletB
     collided = 0
     for _ in range(3):
         commands, phi = random_commands(rng, 120, where not in BUILTINS), tuple(rng.uniform(-0.3, 0.3, 2))
-        before = backends["gated"].contact_queries, backends["reference"].contact_queries
+        names = ("gated", "reference", "python_calls")
+        before = [backends[name].contact_queries for name in names]
         reference = drive_trace(backends["reference"], scenario, commands, phi)
         gated = drive_trace(backends["gated"], scenario, commands, phi)
-        queries = backends["gated"].contact_queries - before[0], backends["reference"].contact_queries - before[1]
         assert_same_traces(reference, gated)
         assert_same_traces(gated, drive_trace(backends["every_step"], scenario, commands, phi))
+        assert_same_traces(gated, drive_trace(backends["python_calls"], scenario, commands, phi))
+        queries = [backends[name].contact_queries - b for name, b in zip(names, before)]
         collided += any(step[2] for step in gated)
         assert queries[0] <= queries[1]
+        assert queries[0] == queries[2]  # the C API loop queries where the Python calls' loop does
     if where in ("box", "cylinder", "walls"):
         assert collided, "these commands drive into the obstacle"
+
+
+def test_the_backends_run_the_physics_paths_they_say(backends: dict[str, PyBulletBackend]) -> None:
+    scenario = load_scenario("straight")
+    for backend in backends.values():
+        drive_trace(backend, scenario, np.zeros((1, 4)), (0.0, 0.0))
+    expected = {"reference": "reference", "gated": "c_api", "every_step": "c_api", "python_calls": "python_calls"}
+    assert {name: backend.physics_path for name, backend in backends.items()} == expected
+    assert backends["gated"].c_api_unavailable is None
+    assert backends["python_calls"].c_api_unavailable == "c_api=False"
 
 
 def test_open_floor_needs_no_contact_query(backends: dict[str, PyBulletBackend]) -> None:
@@ -377,7 +393,7 @@ def kernel_outputs() -> np.ndarray:
     config = EnvConfig()
     rng = np.random.default_rng(2024)
     for n in (1, 3, 5, 8):
-        dynamics = cf.CompiledQueueDynamics(config, ChainGeometry.build(n, config.trolley.length))
+        dynamics = CompiledQueueDynamics(config, ChainGeometry.build(n, config.trolley.length))
         dynamics.reset(np.zeros(n + 4))
         dynamics.set_command(np.array([0.5, -0.7, 0.4, 0.9]))
         footprints = scene.footprints(load_scenario("u_turn").map)
@@ -392,19 +408,21 @@ def kernel_outputs() -> np.ndarray:
 
 
 def code_report() -> dict[str, int]:
-    """Counts in the host compile's assembly and LLVM IR of the per-step kernel (a fresh compile: numba
-    cannot inspect code it loaded from its cache)."""
+    """Counts in the host compile's assembly and LLVM IR of the per-step kernel and of the C API loop that
+    inlines it (a fresh compile: numba cannot inspect code it loaded from its cache)."""
     import re
 
-    signature = cf.substep.signatures[0]
-    asm, ir = cf.substep.inspect_asm(signature), cf.substep.inspect_llvm(signature)
-    return {
-        "multiplies": len(re.findall(r"\bv?mulsd\b", asm)),
-        "fused": len(re.findall(r"\bv?f(?:n)?m(?:add|sub)\w*", asm)),
-        "fast_flags": len(re.findall(r"= f(?:add|sub|mul|div|neg) (?:fast|contract|reassoc|nnan|ninf|nsz|arcp|afn)\b",
-                                     ir)),
-        "fma_intrinsics": len(re.findall(r"llvm\.(?:fma|fmuladd)\.", ir)),
-    }
+    counts = {"multiplies": 0, "fused": 0, "fast_flags": 0, "fma_intrinsics": 0}
+    for function in (cf.substep, cf.control_period):
+        signature = function.signatures[0]
+        asm, ir = function.inspect_asm(signature), function.inspect_llvm(signature)
+        counts["multiplies"] += len(re.findall(r"\bv?mulsd\b", asm))
+        counts["fused"] += len(re.findall(r"\bv?f(?:n)?m(?:add|sub)\w*", asm))
+        counts["fast_flags"] += len(
+            re.findall(r"= f(?:add|sub|mul|div|neg) (?:fast|contract|reassoc|nnan|ninf|nsz|arcp|afn)\b", ir)
+        )
+        counts["fma_intrinsics"] += len(re.findall(r"llvm\.(?:fma|fmuladd)\.", ir))
+    return counts
 
 
 @pytest.fixture(scope="module")

@@ -1,10 +1,12 @@
 """The force model of :mod:`trolley_env.backends.queue_dynamics`, compiled with numba, and the contact gate.
 
-:func:`substep` is all the Python a physics step needs between PyBullet's calls: the chain's generalized
-forces (drives, tyres, rolling resistance, couplings, ``tau = J^T F``) written into ``tau``, and whether the
-system is near enough an obstacle for PyBullet's contact query to be worth asking (:func:`clearance`).
-:class:`CompiledQueueDynamics` holds its arrays; the scalar :class:`~queue_dynamics.QueueDynamics` stays the
-reference that ``tests/test_compiled_forces.py`` compares it with.
+:func:`substep` is all a physics step computes between PyBullet's calls: the chain's generalized forces
+(drives, tyres, rolling resistance, couplings, ``tau = J^T F``) written into ``tau``, and whether the system is
+near enough an obstacle for PyBullet's contact query to be worth asking (:func:`clearance`).
+:func:`control_period` runs whole physics steps, PyBullet's calls included, through its C API
+(:mod:`~trolley_env.backends.bullet_capi`). :class:`~trolley_env.backends.physics_loop.CompiledQueueDynamics`
+holds the arrays; the scalar :class:`~queue_dynamics.QueueDynamics` stays the reference that
+``tests/test_compiled_forces.py`` compares it with.
 
 Same results, on any x86-64 CPU:
 
@@ -24,8 +26,9 @@ positive parameters the config enforces).
 
 Compile: ``cache=True``; the first process on a machine compiles (~10 s on the 2-core development machine,
 silently) and writes the cache beside this file or in ``NUMBA_CACHE_DIR``; later processes load it (~0.5 s).
-Without a writable cache directory each process compiles for itself. :class:`CompiledQueueDynamics` does
-either when it is built (at the backend's world build), so no physics step waits for it.
+Without a writable cache directory each process compiles for itself. The backend does either when it builds a
+world, so no physics step waits for it. numba checks a cached function against its own file only: the kernels
+and the loop that inlines them share this file, so an edit to any of them recompiles all.
 
 Array layouts: ``joint`` (2 N + 8,) the joint coordinates and rates interleaved, as PyBullet reports them,
 ``[q_0, qd_0, q_1, qd_1, ...]``; ``params`` the ``P_*`` entries then the N trolley
@@ -38,19 +41,38 @@ half_x, half_y]``, kind 0 a box, 1 a cylinder of radius ``half_x``
 from __future__ import annotations
 
 import math
-import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from trolley_env.backends.bullet_capi import (
+    F_CAN_SUBMIT,
+    F_CONTROL_INIT,
+    F_JOINT_STATE,
+    F_SET_TORQUE,
+    F_STATE_INIT,
+    F_STATUS_TYPE,
+    F_STEP_INIT,
+    F_SUBMIT,
+    L_BODY,
+    L_DOFS,
+    L_STATE_OK,
+    L_TORQUE_MODE,
+    call_i_p,
+    call_i_pid,
+    call_i_ppip,
+    call_p_p,
+    call_p_pi,
+    call_p_pii,
+    call_p_pp,
+)
 from trolley_env.backends.pybullet_scene import CYLINDER_SHAPE
-from trolley_env.backends.queue_dynamics import ChainGeometry, QueueDynamics
-from trolley_env.config import EnvConfig
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 #: ``params`` entries (the drives share one robot config).
 (P_DT, P_HALF_TRACK, P_GAIN, P_INTEGRAL_RATIO, P_FORCE_MAX, P_LAT_DAMPING, P_LAT_STIFFNESS, P_GRIP, P_ROLLING,
@@ -328,69 +350,48 @@ def substep(
     return clearance(joint[0::2], p, obstacles, slack) <= slack
 
 
-def pack_params(dynamics: QueueDynamics, config: EnvConfig) -> FloatArray:
-    """The ``params`` array of a reference model: its own parameter values (so both compute alike)."""
-    drive, coupling, geometry = dynamics.drives[0], dynamics.couplings, dynamics.geometry
-    head = [
-        dynamics.dt, drive.half_track, drive.gain, drive.integral_ratio, drive.force_max, drive.lateral_damping,
-        drive.lateral_stiffness, drive.grip, dynamics.rolling, dynamics.rolling_eps2, coupling.half_play,
-        coupling.stiffness, coupling.damping, coupling.holding, geometry.robot1_offset,
-        0.5 * config.robot.length, 0.5 * config.robot.width, 0.5 * config.trolley.length, 0.5 * config.trolley.width,
-        1.0 if sys.version_info >= (3, 12) else 0.0,  # the reference's builtin sum() is compensated from 3.12 on
-    ]
-    assert len(head) == P_OFFSETS
-    return np.array(head + [float(v) for v in geometry.trolley_offsets], dtype=np.float64)
+@_jit
+def control_period(
+    functions: IntArray,
+    handle: int,
+    link: IntArray,
+    steps: int,
+    stop_near: bool,
+    joint: FloatArray,
+    sensor: FloatArray,
+    p: FloatArray,
+    st: FloatArray,
+    tau: FloatArray,
+    obstacles: FloatArray,
+    slack: float,
+) -> tuple[int, bool]:
+    """Up to ``steps`` physics steps through PyBullet's C API (:mod:`~trolley_env.backends.bullet_capi`): per
+    step, read the joint states into ``joint``, :func:`substep` into ``tau``, write
+    ``tau`` as joint torques, step. Returns ``(steps made, whether the last one was near an obstacle)``; with
+    ``stop_near`` it returns right after a near step, for the caller's contact query. ``(-1, False)``: the
+    connection cannot take commands, ``(-2, False)``: a joint-state request failed (no step made then).
 
-
-class CompiledQueueDynamics(QueueDynamics):
-    """:class:`QueueDynamics` computed by the compiled kernel: the same interface and forces.
-
-    The inherited ``drives``, ``couplings`` and ``rolling`` carry the parameters (packed into ``params``);
-    the controller, tyre and fastener state lives in ``state``, read it with :meth:`diagnostics`. The
-    backend calls :func:`substep` on ``params``, ``state`` and ``tau`` directly.
+    ``functions``, ``link``: :class:`~bullet_capi.CApi` and :class:`~bullet_capi.Connection`; ``handle`` the
+    client handle; ``sensor`` (:data:`~bullet_capi.SENSOR_SIZE`,) scratch. The calls and their order are
+    pybullet's own ``getJointStates``, ``setJointMotorControlArray(TORQUE_CONTROL)`` and ``stepSimulation``.
     """
-
-    def __init__(self, config: EnvConfig, geometry: ChainGeometry) -> None:
-        super().__init__(config, geometry)
-        self.params = pack_params(self, config)
-        self.state = np.zeros(S_COUPLINGS + 2 * geometry.n_couplings)
-        self.tau = np.zeros(geometry.n_joints)  #: the kernel's output
-        # Load (or compile) the kernel now, at world build, not in the first physics step: on scratch copies,
-        # with the hot path's argument types (~0.5 s from the cache once per process; a first compile takes longer).
-        scratch = np.zeros(2 * geometry.n_joints)
-        substep(scratch, self.params, self.state.copy(), self.tau.copy(), np.zeros((0, 7)), 0.0)
-
-    def reset(self, q: FloatArray) -> None:
-        """Reset controller and coupling state for a system at rest at joint coordinates ``q``."""
-        super().reset(q)
-        self.state[:] = 0.0
-        m = self.geometry.n_couplings
-        self.state[S_COUPLINGS : S_COUPLINGS + m] = self.couplings.slip  # the reference's relaxed slips
-
-    def set_command(self, u: FloatArray) -> None:
-        """Set the travel-frame command ``u = [v0, w0, v1, w1]`` (m/s, rad/s), held until changed.
-
-        :func:`model.travel_to_chassis` without its (unused) heading wrap: the leader faces backward.
-        """
-        v0, w0, v1, w1 = self.command = (-float(u[0]), float(u[1]), float(u[2]), float(u[3]))
-        st = self.state
-        st[S_COMMAND], st[S_COMMAND + 1], st[S_COMMAND + 2], st[S_COMMAND + 3] = v0, w0, v1, w1
-
-    def generalized_forces(self, q: Sequence[float], qd: Sequence[float]) -> list[float]:
-        """Generalized forces ``tau`` (N or N m), length N + 4, at state ``q, qd`` (advances the state)."""
-        joint = np.empty(2 * self.geometry.n_joints)
-        joint[0::2], joint[1::2] = q, qd
-        forces(joint, self.params, self.state, self.tau)
-        return self.tau.tolist()
-
-    def diagnostics(self) -> dict[str, FloatArray]:
-        """The internal forces of the last physics step (keys of :meth:`QueueDynamics.diagnostics`)."""
-        st, m = self.state, self.geometry.n_couplings
-        drives = [st[S_DRIVE0 : S_DRIVE0 + D_SIZE], st[S_DRIVE1 : S_DRIVE1 + D_SIZE]]
-        return {
-            "coupling_tension": st[S_COUPLINGS + m : S_COUPLINGS + 2 * m].copy(),
-            "coupling_slip": st[S_COUPLINGS : S_COUPLINGS + m].copy(),
-            "lateral_speed": np.array([d[D_LATERAL_SPEED] for d in drives]),
-            "lateral_force": np.array([d[D_LATERAL_FORCE] for d in drives]),
-            "wheel_forces": np.array([d[D_WHEELS : D_WHEELS + 2] for d in drives]),
-        }
+    body, torque_mode, n = np.int32(link[L_BODY]), np.int32(link[L_TORQUE_MODE]), tau.shape[0]
+    if call_i_p(functions[F_CAN_SUBMIT], handle) == 0:
+        return -1, False
+    buffer = sensor.ctypes.data
+    for k in range(steps):
+        status = call_p_pp(functions[F_SUBMIT], handle, call_p_pi(functions[F_STATE_INIT], handle, body))
+        if call_i_p(functions[F_STATUS_TYPE], status) != link[L_STATE_OK]:
+            return -2, False
+        for j in range(n):
+            call_i_ppip(functions[F_JOINT_STATE], handle, status, np.int32(j), buffer)
+            joint[2 * j], joint[2 * j + 1] = sensor[0], sensor[1]
+        near = substep(joint, p, st, tau, obstacles, slack)
+        command = call_p_pii(functions[F_CONTROL_INIT], handle, body, torque_mode)
+        for j in range(n):
+            call_i_pid(functions[F_SET_TORQUE], command, np.int32(link[L_DOFS + j]), tau[j])
+        call_p_pp(functions[F_SUBMIT], handle, command)
+        call_p_pp(functions[F_SUBMIT], handle, call_p_p(functions[F_STEP_INIT], handle))
+        if near and stop_near:
+            return k + 1, True
+    return steps, False

@@ -34,12 +34,12 @@ With zero coupling displacement the robots stand exactly ``reference_distance(N)
 world poses and velocities read back from PyBullet, converted to the travel frame. Obstacles and the
 map's walls are static bodies; any contact point between the system and them sets ``collision``.
 
-What a control step costs (:mod:`trolley_env.backends.physics_loop`): per physics step three PyBullet
-calls (read joint states, write torques, step) and one compiled call (forces and contact gate): ~31 us of
-CPU time on the shared 2-core development machine (u_turn, 5 trolleys), of which PyBullet's own step of the
-moving system and its torque write take ~16 us (the scalar Python reference took ~51 us); a contact query
-only on physics steps where the system may be within ``CONTACT_SLACK`` (0.1 m) of a static body, until a
-contact is found; then one ``getLinkStates`` for the measurement. A world is rebuilt only when the map or the trolley count changes.
+What a control step costs (:mod:`trolley_env.backends.physics_loop`): per physics step PyBullet's three
+calls (read joint states, write torques, step) and the compiled forces and contact gate, all made from compiled
+code through PyBullet's C API (:mod:`trolley_env.backends.bullet_capi`; where it cannot be reached, the same
+calls through pybullet's Python functions, with the same results); a contact query only on physics steps where
+the system may be within ``CONTACT_SLACK`` (0.1 m) of a static body, until a contact is found; then one
+``getLinkStates`` for the measurement. A world is rebuilt only when the map or the trolley count changes.
 ``PyBulletBackend(config, compiled=False)`` runs the reference (Python forces, a contact query every
 physics step), for comparisons; both give the same results. Frames come
 from a near-orthographic top camera and TinyRenderer (~10 ms for 480 x 360): leader red, follower
@@ -67,8 +67,15 @@ from numpy.typing import NDArray
 from trolley_env import model
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.base import BackendError, Measurement
-from trolley_env.backends.compiled_forces import CompiledQueueDynamics
-from trolley_env.backends.physics_loop import CONTACT_SLACK, run_compiled, run_reference, touching
+from trolley_env.backends import bullet_capi
+from trolley_env.backends.physics_loop import (
+    CONTACT_SLACK,
+    CLoop,
+    CompiledQueueDynamics,
+    run_compiled,
+    run_reference,
+    touching,
+)
 from trolley_env.backends.queue_dynamics import JOINT_YAW0, ChainGeometry, QueueDynamics
 from trolley_env.backends.quiet import BulletClient, pybullet, silenced
 from trolley_env.config import EnvConfig
@@ -117,15 +124,23 @@ class PyBulletBackend:
         gui: open the PyBullet GUI instead of a headless (DIRECT) connection.
         compiled: the compiled force model and the contact gate (default); False runs the reference, the
             scalar Python :class:`QueueDynamics` with a contact query every physics step, for comparisons.
+        c_api: with ``compiled``, run the physics steps through PyBullet's C API where it can be reached
+            (:mod:`~trolley_env.backends.bullet_capi`, the default); False makes the same calls through
+            pybullet's Python functions. The same results either way; :attr:`physics_path` says which runs. The
+            attribute may be switched off and on between steps (a benchmark times PyBullet's calls that way).
 
     With ``gui=True`` but no display (headless Linux, where PyBullet's GUI would exit the process)
     the backend logs a warning and simulates headless; :meth:`render` still returns None.
     """
 
-    def __init__(self, config: EnvConfig, gui: bool = False, *, compiled: bool = True) -> None:
+    def __init__(self, config: EnvConfig, gui: bool = False, *, compiled: bool = True, c_api: bool = True) -> None:
         self.config = config
         self.gui = gui
         self.compiled = compiled
+        self.c_api = c_api and compiled
+        self._loop: CLoop | None = None  # the C API loop of the current world, if it can be reached
+        #: why the C API loop does not run (None while it does, or before the first world build)
+        self.c_api_unavailable: str | None = None if self.c_api else "c_api=False"
         #: m, see :data:`CONTACT_SLACK`; ``math.inf`` queries contacts at every physics step
         self.contact_slack = CONTACT_SLACK
         self.contact_queries = 0  #: PyBullet contact queries made in steps, for tests and benchmarks
@@ -210,9 +225,33 @@ class PyBulletBackend:
         self._footprints = scene.footprints(scenario.map)
         self._geometry = geometry
         self._dynamics = self._model(self.config, geometry)
+        self._loop = self._c_loop(self._dynamics)
         self._joints = list(range(geometry.n_joints))
         self._world = (scenario.map, scenario.trolleys)
         self.world_builds += 1
+
+    def _c_loop(self, dynamics: QueueDynamics) -> CLoop | None:
+        """The C API loop for the world just built, or None (then :attr:`c_api_unavailable` says why)."""
+        if not (self.c_api and isinstance(dynamics, CompiledQueueDynamics)):
+            return None
+        connection = bullet_capi.connect(self._cid, self._body, dynamics.geometry.n_joints)
+        if isinstance(connection, str):
+            if self.c_api_unavailable != connection:
+                _LOG.info("physics steps through pybullet's Python API: %s", connection)
+            self.c_api_unavailable = connection
+            return None
+        self.c_api_unavailable = None
+        return CLoop(connection, dynamics)
+
+    @property
+    def physics_path(self) -> str:
+        """What runs the physics steps: ``"c_api"`` (:class:`CLoop`), ``"python_calls"`` (:func:`run_compiled`)
+        or ``"reference"`` (:func:`run_reference`); ``"none"`` before the first world build."""
+        if self._dynamics is None:
+            return "none"
+        if not isinstance(self._dynamics, CompiledQueueDynamics):
+            return "reference"
+        return "c_api" if self._loop is not None and self.c_api else "python_calls"
 
     def _model(self, config: EnvConfig, geometry: ChainGeometry) -> QueueDynamics:
         return (CompiledQueueDynamics if self.compiled else QueueDynamics)(config, geometry)
@@ -278,7 +317,9 @@ class PyBulletBackend:
         if dynamics is None:
             raise BackendError("step() before reset()")
         dynamics.set_command(u)
-        if isinstance(dynamics, CompiledQueueDynamics):
+        if self._loop is not None and self.c_api and isinstance(dynamics, CompiledQueueDynamics):
+            collision, queries = self._loop.run(self.config.substeps, dynamics, self._footprints, self.contact_slack)
+        elif isinstance(dynamics, CompiledQueueDynamics):
             collision, queries = run_compiled(
                 self._cid, self._body, self.config.substeps, dynamics, self._footprints, self.contact_slack
             )

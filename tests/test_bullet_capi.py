@@ -1,0 +1,92 @@
+"""PyBullet's C API from compiled code: found in this process, checked against the Python API before use,
+and when it cannot be reached, the backend says why and keeps pybullet's Python calls (the same physics:
+``tests/test_compiled_forces.py`` compares whole episodes both ways, bit for bit)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pybullet
+import pytest
+
+from trolley_env.backends import bullet_capi
+from trolley_env.backends.base import BackendError
+from trolley_env.backends.pybullet_sim import PyBulletBackend
+from trolley_env.config import EnvConfig
+from trolley_env.scenarios import load_scenario
+from trolley_env import model
+
+
+def reset(backend: PyBulletBackend, name: str = "straight") -> None:
+    scenario = load_scenario(name)
+    backend.reset(scenario, model.state_from_pose(scenario.start, model.reference_distance(scenario.trolleys)))
+
+
+def test_the_c_api_is_found_in_this_process() -> None:
+    api = bullet_capi.load()
+    assert isinstance(api, bullet_capi.CApi), api
+    assert len(api.functions) == len(bullet_capi.FUNCTIONS) and np.all(api.functions != 0)
+    assert len(api.clients) == 1024  # pybullet.c's MAX_PHYSICS_CLIENTS
+    assert not api.clients.flags.writeable
+
+
+def test_the_client_table_follows_pybullets_connections() -> None:
+    api = bullet_capi.load()
+    assert isinstance(api, bullet_capi.CApi)
+    client = pybullet.connect(pybullet.DIRECT)
+    assert api.clients[client] != 0
+    pybullet.disconnect(client)
+    assert api.clients[client] == 0
+
+
+def test_connect_checks_the_body_against_the_python_api() -> None:
+    backend = PyBulletBackend(EnvConfig())
+    try:
+        reset(backend)
+        n = pybullet.getNumJoints(backend.body, physicsClientId=backend._cid)
+        connection = bullet_capi.connect(backend._cid, backend.body, n)
+        assert isinstance(connection, bullet_capi.Connection), connection
+        assert connection.link[bullet_capi.L_TORQUE_MODE] == pybullet.TORQUE_CONTROL
+        dofs = [pybullet.getJointInfo(backend.body, j, physicsClientId=backend._cid)[4] for j in range(n)]
+        assert connection.link[bullet_capi.L_DOFS:].tolist() == dofs
+        assert "joints" in bullet_capi.connect(backend._cid, backend.body, n + 1)
+        assert "not in pybullet's client table" in bullet_capi.connect(1023, backend.body, n)
+    finally:
+        backend.close()
+
+
+def test_a_file_without_elf_symbols_names_itself(tmp_path: Path) -> None:
+    fake = tmp_path / "pybullet.so"
+    fake.write_bytes(b"not an ELF file")
+    with pytest.raises(bullet_capi.CApiUnavailable, match="pybullet.so"):
+        bullet_capi._symbols(str(fake), ("b3CanSubmitCommand",))
+
+
+def test_without_the_c_api_the_backend_says_why_and_keeps_the_python_calls(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.setattr(bullet_capi, "connect", lambda *args: "no symbols here")
+    backend = PyBulletBackend(EnvConfig())
+    try:
+        with caplog.at_level(logging.INFO, logger="trolley_env.backends.pybullet_sim"):
+            reset(backend)
+        assert backend.physics_path == "python_calls"
+        assert backend.c_api_unavailable == "no symbols here"
+        assert "no symbols here" in caplog.text
+        backend.step(np.array([0.3, 0.0, 0.3, 0.0]))
+    finally:
+        backend.close()
+
+
+def test_a_connection_pybullet_dropped_fails_as_pybullet_would() -> None:
+    backend = PyBulletBackend(EnvConfig())
+    try:
+        reset(backend)
+        assert backend.physics_path == "c_api"
+        pybullet.disconnect(backend._cid)  # behind the backend's back
+        with pytest.raises(BackendError, match="Not connected to physics server"):
+            backend.step(np.array([0.3, 0.0, 0.3, 0.0]))
+    finally:
+        backend.close()

@@ -1,0 +1,244 @@
+"""PyBullet's C client API, called from compiled code: a physics step without a Python call per PyBullet call.
+
+pybullet's Python functions are thin wrappers around Bullet's C client API (the ``b3...`` functions, which the
+pybullet extension module exports): ``getJointStates`` is ``b3RequestActualStateCommandInit``,
+``b3SubmitClientCommandAndWaitStatus`` and one ``b3GetJointState`` per joint; ``setJointMotorControlArray``
+with ``TORQUE_CONTROL`` is ``b3JointControlCommandInit2``, one ``b3JointControlSetDesiredForceTorque`` per joint
+(at the joint's velocity index) and a submit; ``stepSimulation`` submits ``b3InitStepSimulationCommand``
+(pybullet 3.2.7's ``pybullet.c``). Around those calls the Python functions parse arguments and build tuples,
+which costs more than the calls themselves. :func:`~trolley_env.backends.compiled_forces.control_period` makes
+the same C calls in the same order from numba-compiled code, so the physics is the same, bit for bit
+(``tests/test_compiled_forces.py`` runs whole episodes both ways).
+
+The one thing pybullet does not export is the table from its Python client ids to the C client handles (a
+static array, ``sPhysicsClients1`` in ``pybullet.c``). Its address comes from the extension's ELF symbol table
+(the PyPI wheels keep it), read with pyelftools, at the load address of an exported function. Before any of it
+is used, :func:`connect` checks it against the Python API on the live connection: the handle behind the client
+id must report the body's joint count and the very joint states ``getJointStates`` reports. When anything is
+missing or differs (another platform, a stripped build, another pybullet), :func:`load` or :func:`connect`
+returns the reason and the backend keeps the Python calls, with the same results
+(``PyBulletBackend.physics_path`` says which runs).
+
+The numba call helpers (``call_*``) take a function's address as their first argument, so compiled code that
+uses them holds no address and numba can cache it; the addresses differ from process to process.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import functools
+from typing import Any
+
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+from elftools.common.exceptions import ELFError
+from elftools.elf.elffile import ELFFile
+from numpy.typing import NDArray
+
+from trolley_env.backends.quiet import pybullet
+
+#: The C functions the compiled loop calls, in the order of :attr:`CApi.functions`.
+FUNCTIONS = (
+    "b3CanSubmitCommand",
+    "b3RequestActualStateCommandInit",
+    "b3SubmitClientCommandAndWaitStatus",
+    "b3GetStatusType",
+    "b3GetJointState",
+    "b3JointControlCommandInit2",
+    "b3JointControlSetDesiredForceTorque",
+    "b3InitStepSimulationCommand",
+    "b3GetNumJoints",
+)
+F_CAN_SUBMIT, F_STATE_INIT, F_SUBMIT, F_STATUS_TYPE, F_JOINT_STATE, F_CONTROL_INIT, F_SET_TORQUE, F_STEP_INIT, \
+    F_NUM_JOINTS = range(len(FUNCTIONS))
+L_BODY, L_STATE_OK, L_TORQUE_MODE, L_DOFS = range(4)
+#: pybullet's client table (``static b3PhysicsClientHandle sPhysicsClients1[MAX_PHYSICS_CLIENTS]``).
+CLIENT_TABLE = "sPhysicsClients1"
+#: float64 entries of the buffer ``b3GetJointState`` writes (``struct b3JointSensorState``: position, velocity,
+#: six reaction forces, motor torque = 9), with room to spare should a pybullet grow the struct.
+SENSOR_SIZE = 64
+
+_ELF_SYMBOL = [("name", "u4"), ("info", "u1"), ("other", "u1"), ("shndx", "u2"), ("value", "u8"), ("size", "u8")]
+_STT_OBJECT, _STT_FUNC = 1, 2
+
+
+class CApiUnavailable(Exception):
+    """PyBullet's C API cannot be reached from compiled code here (the message says why)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CApi:
+    """Where PyBullet's C API lies in this process."""
+
+    functions: NDArray[np.int64]  #: the addresses of :data:`FUNCTIONS`, in that order
+    clients: NDArray[np.uint64]  #: a read-only view of pybullet's client table (handles by client id)
+
+
+@dataclasses.dataclass(frozen=True)
+class Connection:
+    """One checked PyBullet connection and body, as :func:`~compiled_forces.control_period` takes them."""
+
+    api: CApi
+    client_id: int
+    #: ``[body, status of a completed joint-state request, TORQUE_CONTROL, velocity index of joint 0, of 1, ...]``
+    #: (indexed by :data:`L_BODY`, :data:`L_STATE_OK`, :data:`L_TORQUE_MODE`, :data:`L_DOFS`)
+    link: NDArray[np.int64]
+
+    def handle(self) -> int:
+        """The C client handle behind the client id now (0 once pybullet has disconnected it)."""
+        return int(self.api.clients[self.client_id])
+
+
+def _symbols(path: str, names: tuple[str, ...]) -> dict[str, tuple[int, int, int]]:
+    """``name -> (value, size, type)`` of each of ``names`` in the ELF file ``path``'s symbol table."""
+    try:
+        with open(path, "rb") as fh:
+            elf = ELFFile(fh)
+            table = elf.get_section_by_name(".symtab")
+            if table is None:
+                raise CApiUnavailable(f"{path} has no symbol table (a stripped build)")
+            strings = elf.get_section(table["sh_link"]).data()
+            order = "<" if elf.little_endian else ">"
+            rows = np.frombuffer(table.data(), dtype=np.dtype([(k, order + t) for k, t in _ELF_SYMBOL]))
+    except (OSError, ELFError) as err:
+        raise CApiUnavailable(f"cannot read {path} as ELF: {err}") from None
+    found = {}
+    for name in names:
+        key, offsets, at = b"\0" + name.encode() + b"\0", [], strings.find(b"\0" + name.encode() + b"\0")
+        while at >= 0:
+            offsets.append(at + 1)
+            at = strings.find(key, at + 1)
+        hits = rows[np.isin(rows["name"], offsets) & (rows["value"] != 0)]
+        if len(hits) != 1:
+            raise CApiUnavailable(f"{path}: {len(hits)} definitions of {name} in its symbol table, not 1")
+        found[name] = (int(hits["value"][0]), int(hits["size"][0]), int(hits["info"][0]) & 0xF)
+    return found
+
+
+@functools.cache
+def load() -> CApi | str:
+    """PyBullet's C API in this process, or why it cannot be reached (looked up once per process, ~10 ms)."""
+    path = pybullet.__file__
+    if path is None:
+        return "pybullet has no file to read its symbols from"
+    try:
+        library = ctypes.CDLL(path)  # the module already loaded: dlopen returns it
+        addresses = [ctypes.cast(getattr(library, name), ctypes.c_void_p).value or 0 for name in FUNCTIONS]
+        symbols = _symbols(path, FUNCTIONS + (CLIENT_TABLE,))
+    except (OSError, AttributeError) as err:
+        return f"pybullet's C API is not exported here: {err}"
+    except CApiUnavailable as err:
+        return str(err)
+    bases = {address - symbols[name][0] for name, address in zip(FUNCTIONS, addresses)}
+    value, size, kind = symbols[CLIENT_TABLE]
+    if len(bases) != 1 or kind != _STT_OBJECT or size == 0 or size % 8:
+        return f"{path}'s symbol table does not match the loaded module ({CLIENT_TABLE}: {size} bytes)"
+    table = (ctypes.c_uint64 * (size // 8)).from_address(bases.pop() + value)
+    clients = np.ctypeslib.as_array(table)
+    clients.flags.writeable = False
+    return CApi(np.array(addresses, dtype=np.int64), clients)
+
+
+def connect(client_id: int, body: int, n_joints: int) -> Connection | str:
+    """The checked C connection for ``body`` (joints ``0 .. n_joints - 1``) on pybullet client ``client_id``, or
+    why there is none: the handle must report ``body``'s joint count and the joint states that
+    ``pybullet.getJointStates`` reports now, bit for bit. Reads the state, changes nothing."""
+    api = load()
+    if isinstance(api, str):
+        return api
+    if not 0 <= client_id < len(api.clients) or api.clients[client_id] == 0:
+        return f"client id {client_id} is not in pybullet's client table"
+    handle, f = int(api.clients[client_id]), api.functions
+    if pybullet.getNumJoints(body, physicsClientId=client_id) != n_joints or (
+        ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_int)(int(f[F_NUM_JOINTS]))(handle, body) != n_joints
+    ):
+        return f"the C client handle of client {client_id} does not report body {body}'s {n_joints} joints"
+    status, states = _c_joint_states(api, handle, body, n_joints)
+    expected = [s[:2] for s in pybullet.getJointStates(body, list(range(n_joints)), physicsClientId=client_id)]
+    if states != expected:
+        return "joint states read through the C API differ from pybullet.getJointStates"
+    dofs = [pybullet.getJointInfo(body, j, physicsClientId=client_id)[4] for j in range(n_joints)]
+    return Connection(api, client_id, np.array([body, status, pybullet.TORQUE_CONTROL, *dofs], dtype=np.int64))
+
+
+def _c_joint_states(api: CApi, handle: int, body: int, n_joints: int) -> tuple[int, list[tuple[float, float]]]:
+    """The status type of a joint-state request through the C API and the ``(position, rate)`` it reports."""
+    f, void = api.functions, ctypes.c_void_p
+    init = ctypes.CFUNCTYPE(void, void, ctypes.c_int)(int(f[F_STATE_INIT]))
+    submit = ctypes.CFUNCTYPE(void, void, void)(int(f[F_SUBMIT]))
+    status_type = ctypes.CFUNCTYPE(ctypes.c_int, void)(int(f[F_STATUS_TYPE]))
+    read = ctypes.CFUNCTYPE(ctypes.c_int, void, void, ctypes.c_int, void)(int(f[F_JOINT_STATE]))
+    status, sensor = submit(handle, init(handle, body)), np.zeros(SENSOR_SIZE)
+    states = []
+    for j in range(n_joints):
+        read(handle, status, j, sensor.ctypes.data)
+        states.append((float(sensor[0]), float(sensor[1])))
+    return int(status_type(status)), states
+
+
+# --- numba: call a C function at an address ------------------------------------------------------------------
+_VOID_P = ir.IntType(8).as_pointer()
+_LLVM = {"p": _VOID_P, "i": ir.IntType(32), "d": ir.DoubleType()}
+_NUMBA = {"p": types.intp, "i": types.int32, "d": types.float64}
+
+
+def _codegen(result: str, arguments: str) -> Any:
+    """The codegen of a call to a C function ``result f(arguments)`` (``p`` pointer, ``i`` int, ``d`` double)."""
+
+    def codegen(context: Any, builder: Any, signature: Any, values: Any) -> Any:
+        c_type = ir.FunctionType(_LLVM[result], [_LLVM[a] for a in arguments])
+        function = builder.inttoptr(values[0], c_type.as_pointer())
+        args = [builder.inttoptr(v, _VOID_P) if a == "p" else v for a, v in zip(arguments, values[1:])]
+        out = builder.call(function, args)
+        return builder.ptrtoint(out, ir.IntType(64)) if result == "p" else out
+
+    return codegen
+
+
+def _signature(result: str, arguments: str) -> Any:
+    return _NUMBA[result](types.intp, *[_NUMBA[a] for a in arguments]), _codegen(result, arguments)
+
+
+@intrinsic
+def call_i_p(typingctx: Any, address: Any, a: Any) -> Any:
+    """``int f(void*)`` at ``address``."""
+    return _signature("i", "p")
+
+
+@intrinsic
+def call_p_p(typingctx: Any, address: Any, a: Any) -> Any:
+    """``void* f(void*)`` at ``address``."""
+    return _signature("p", "p")
+
+
+@intrinsic
+def call_p_pi(typingctx: Any, address: Any, a: Any, b: Any) -> Any:
+    """``void* f(void*, int)`` at ``address``."""
+    return _signature("p", "pi")
+
+
+@intrinsic
+def call_p_pp(typingctx: Any, address: Any, a: Any, b: Any) -> Any:
+    """``void* f(void*, void*)`` at ``address``."""
+    return _signature("p", "pp")
+
+
+@intrinsic
+def call_p_pii(typingctx: Any, address: Any, a: Any, b: Any, c: Any) -> Any:
+    """``void* f(void*, int, int)`` at ``address``."""
+    return _signature("p", "pii")
+
+
+@intrinsic
+def call_i_pid(typingctx: Any, address: Any, a: Any, b: Any, c: Any) -> Any:
+    """``int f(void*, int, double)`` at ``address``."""
+    return _signature("i", "pid")
+
+
+@intrinsic
+def call_i_ppip(typingctx: Any, address: Any, a: Any, b: Any, c: Any, d: Any) -> Any:
+    """``int f(void*, void*, int, void*)`` at ``address``."""
+    return _signature("i", "ppip")
