@@ -42,6 +42,8 @@ from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.backends.queue_dynamics import ChainGeometry, QueueDynamics
 from trolley_env.backends.quiet import BulletClient, silenced
 from trolley_env.config import EnvConfig
+from trolley_env.planning import path_kernels
+from trolley_env.planning.planner import plan
 from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario, load_scenario
 
 TESTS = Path(__file__).resolve().parent
@@ -404,16 +406,23 @@ def kernel_outputs() -> np.ndarray:
             near = cf.substep(joint, dynamics.params, dynamics.state, dynamics.tau, footprints, CONTACT_SLACK)
             bound = cf.clearance(q, dynamics.params, footprints, -math.inf)
             out.append(np.concatenate([dynamics.tau, dynamics.state, [near, bound]]))
+    path = plan(load_scenario("u_turn"), config)  # and the env's compiled path geometry
+    lookahead = np.empty((5, 4))
+    for pose in path.pose_at(rng.uniform(-1.0, path.length + 1.0, 300)) + rng.normal(size=(300, 3)) * 0.3:
+        start = int(rng.integers(0, len(path.poses)))
+        tracked = path_kernels.track(path.table, path.segments, pose, start, min(start + 70, len(path.poses) - 1))
+        path_kernels.lookahead(lookahead, path.table, pose, tracked[1], 0.5)
+        out.append(np.concatenate([tracked, lookahead.ravel()]))
     return np.concatenate(out)
 
 
 def code_report() -> dict[str, int]:
-    """Counts in the host compile's assembly and LLVM IR of the per-step kernel and of the C API loop that
-    inlines it (a fresh compile: numba cannot inspect code it loaded from its cache)."""
+    """Counts in the host compile's assembly and LLVM IR of the per-step kernel, the C API loop that inlines
+    it and the env's path kernels (a fresh compile: numba cannot inspect code it loaded from its cache)."""
     import re
 
     counts = {"multiplies": 0, "fused": 0, "fast_flags": 0, "fma_intrinsics": 0}
-    for function in (cf.substep, cf.control_period):
+    for function in (cf.substep, cf.control_period, path_kernels.track, path_kernels.lookahead):
         signature = function.signatures[0]
         asm, ir = function.inspect_asm(signature), function.inspect_llvm(signature)
         counts["multiplies"] += len(re.findall(r"\bv?mulsd\b", asm))

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env.model import wrap_angle
+from trolley_env.planning import path_kernels as kernels
 from trolley_env.planning.path import Path
 
 
@@ -46,10 +47,14 @@ class PathProgress:
         self.s = 0.0
 
     def update(self, pose: NDArray[np.float64]) -> PathErrors:
-        """Move the projection to ``pose`` ``(3,)`` and return the errors there."""
-        start = max(0, self.index - self.back)
-        self.index, self.s = self.path.project(pose[:2], start, self.back + self.ahead)
-        return self.errors(pose)
+        """Move the projection to ``pose`` ``(3,)`` and return the errors there (:meth:`errors`, computed with
+        the projection in one compiled call, :func:`path_kernels.track`: the same values)."""
+        last = len(self.path.poses) - 1
+        start = min(max(self.index - self.back, 0), last - 1)  # Path.project's window
+        stop = max(min(last, start + self.back + self.ahead), start + 1)
+        point = pose if type(pose) is np.ndarray and pose.dtype == np.float64 else np.asarray(pose, dtype=float)
+        self.index, self.s, lateral, heading = kernels.track(self.path.table, self.path.segments, point, start, stop)
+        return PathErrors(index=self.index, s=self.s, lateral=lateral, heading=heading)
 
     def errors(self, pose: NDArray[np.float64]) -> PathErrors:
         """Errors of ``pose`` ``(3,)`` against the path pose at the current projection."""
@@ -69,9 +74,10 @@ class PathProgress:
         Each row is ``[x (m), y (m), sin(dyaw), cos(dyaw)]`` with ``dyaw`` the path yaw relative to
         the system yaw; points beyond the end repeat the end pose.
         """
-        s = self.s + spacing * np.arange(1, count + 1)
-        pts = self.path.pose_at(s)
-        return to_frame(pose, pts)
+        out = np.empty((count, 4))
+        point = pose if type(pose) is np.ndarray and pose.dtype == np.float64 else np.asarray(pose, dtype=float)
+        kernels.lookahead(out, self.path.table, point, self.s, spacing)  # to_frame(pose, path.pose_at(s + ...))
+        return out
 
 
 def to_frame(pose: NDArray[np.float64], points: NDArray[np.float64]) -> NDArray[np.float64]:

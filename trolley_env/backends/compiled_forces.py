@@ -41,10 +41,8 @@ half_x, half_y]``, kind 0 a box, 1 a cylinder of radius ``half_x``
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -70,6 +68,7 @@ from trolley_env.backends.bullet_capi import (
     call_p_pp,
 )
 from trolley_env.backends.pybullet_scene import CYLINDER_SHAPE
+from trolley_env.compiled import jit as _jit
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -84,14 +83,6 @@ D_INTEGRAL, D_BRISTLE, D_LATERAL_SPEED, D_LATERAL_FORCE, D_WHEELS, D_SIZE = 0, 2
 S_COMMAND, S_DRIVE0, S_DRIVE1, S_COUPLINGS = 0, 4, 4 + D_SIZE, 4 + 2 * D_SIZE
 _VELTKAMP = 134217729.0  # 2 ** 27 + 1
 _DBL_MIN = 2.2250738585072014e-308
-
-
-def _jit(function: Callable[..., Any]) -> Any:
-    """``numba.njit`` without fastmath, cached where a cache directory is writable."""
-    try:
-        return numba.njit(cache=True, error_model="numpy")(function)
-    except RuntimeError:  # numba found no writable cache location: compile in each process
-        return numba.njit(error_model="numpy")(function)
 
 
 @_jit

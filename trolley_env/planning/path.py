@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env.model import wrap_angle
+from trolley_env.planning import path_kernels as kernels
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,7 +40,12 @@ class Path:
         object.__setattr__(self, "_unwrapped_yaw", np.unwrap(self.poses[:, 2]))
         # each segment's vector and squared length, for project() (the same values it computed per call)
         sx, sy = np.diff(self.poses[:, 0]), np.diff(self.poses[:, 1])
-        object.__setattr__(self, "_segments", (sx, sy, np.maximum(sx * sx + sy * sy, 1e-18)))
+        segments = np.array([sx, sy, np.maximum(sx * sx + sy * sy, 1e-18)])
+        table = np.array([self.s, self.poses[:, 0], self.poses[:, 1], self._unwrapped_yaw])
+        for arr in (segments, table):
+            arr.setflags(write=False)
+        object.__setattr__(self, "segments", segments)  #: (3, K - 1) for :mod:`path_kernels`
+        object.__setattr__(self, "table", table)  #: (4, K) for :mod:`path_kernels`
         # the same columns as Python lists, for pose_at of one arc length (the env's hot path)
         columns = (self.s.tolist(), self.poses[:, 0].tolist(), self.poses[:, 1].tolist(), self._unwrapped_yaw.tolist())
         object.__setattr__(self, "_columns", columns)
@@ -76,16 +82,7 @@ class Path:
         stop = last if window is None else min(last, start + window)
         start = min(max(start, 0), last - 1)
         stop = max(stop, start + 1)
-        # x and y columns apart: the same products and sums as np.sum(..., axis=1) over two columns, cheaper
-        ax, ay = self.poses[start:stop, 0], self.poses[start:stop, 1]
-        sx, sy, seg_sq = (column[start:stop] for column in self._segments)
-        point = np.asarray(xy, dtype=float)
-        rx, ry = point[0] - ax, point[1] - ay
-        t = np.minimum(np.maximum((rx * sx + ry * sy) / seg_sq, 0.0), 1.0)
-        gx, gy = rx - t * sx, ry - t * sy
-        k = int(np.argmin(gx * gx + gy * gy))
-        i = start + k
-        return i, float(self.s[i] + t[k] * (self.s[i + 1] - self.s[i]))
+        return kernels.project(self.table, self.segments, float(xy[0]), float(xy[1]), start, stop)
 
     def pose_at(self, s: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Poses at arc length(s) ``s`` (m), linear in xy and in wrapped yaw, clamped to the ends."""

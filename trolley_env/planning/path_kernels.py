@@ -1,0 +1,95 @@
+"""The env's per-step path geometry, compiled: projection onto the path, the errors there, the lookahead points.
+
+Each function repeats, operation for operation, the numpy code it replaces (``tests/test_path_kernels.py``
+keeps that code as the reference and compares bit for bit on random paths and poses):
+
+* :func:`project` is :meth:`Path.project`'s vectorized foot points and ``argmin`` (the first minimum; a NaN
+  wins, as in ``np.argmin``) as one loop; ``np.maximum``/``np.minimum`` keep a NaN, as here;
+* :func:`pose_at` is ``np.interp``'s arithmetic (``xp[j] <= x < xp[j + 1]``; at a knot, and at the last, the
+  knot's value; else ``slope * (x - xp[j]) + fp[j]``) for x, y and the unwrapped yaw, the yaw then wrapped
+  as :func:`trolley_env.model.wrap_angle` does (numpy's float remainder is Python's);
+* ``sin``, ``cos`` are the libm calls numpy's float64 loops make on x86-64 (the test checks it on this CPU).
+
+Array layouts: ``table`` (4, K) rows arc length, x, y, unwrapped yaw of the K path poses; ``segments``
+(3, K - 1) rows the segment vectors' x and y and their squared lengths (floored at 1e-18).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trolley_env.compiled import jit
+
+FloatArray = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+
+
+@jit
+def wrap(angle: float) -> float:
+    """:func:`trolley_env.model.wrap_angle` of one angle (rad)."""
+    return (angle + math.pi) % TWO_PI - math.pi
+
+
+@jit
+def _interp(knots: FloatArray, values: FloatArray, j: int, x: float) -> float:
+    """``np.interp(x, knots, values)`` with ``knots[j] <= x`` and ``j`` the last such knot (x within the knots)."""
+    if j >= knots.shape[0] - 1 or knots[j] == x:
+        return values[j]
+    return (values[j + 1] - values[j]) / (knots[j + 1] - knots[j]) * (x - knots[j]) + values[j]
+
+
+@jit
+def pose_at(table: FloatArray, s: float) -> tuple[float, float, float]:
+    """The path pose ``(x, y, yaw)`` (m, m, rad) at arc length ``s`` (m), clamped to the ends."""
+    knots = table[0]
+    x = min(max(s, 0.0), knots[knots.shape[0] - 1])
+    j = np.searchsorted(knots, x, side="right") - 1
+    return _interp(knots, table[1], j, x), _interp(knots, table[2], j, x), wrap(_interp(knots, table[3], j, x))
+
+
+@jit
+def project(table: FloatArray, segments: FloatArray, x: float, y: float, start: int, stop: int) -> tuple[int, float]:
+    """The nearest of segments ``[start, stop)`` to ``(x, y)`` (m) and the arc length of the foot point on it."""
+    best, best_t, best_d = start, 0.0, math.inf
+    for i in range(start, stop):
+        sx, sy = segments[0, i], segments[1, i]
+        rx, ry = x - table[1, i], y - table[2, i]
+        t = (rx * sx + ry * sy) / segments[2, i]
+        t = t if t >= 0.0 or t != t else 0.0
+        t = t if t <= 1.0 or t != t else 1.0
+        gx, gy = rx - t * sx, ry - t * sy
+        d = gx * gx + gy * gy
+        if d != d:  # np.argmin returns the first NaN
+            return i, table[0, i] + t * (table[0, i + 1] - table[0, i])
+        if d < best_d:
+            best, best_t, best_d = i, t, d
+    return best, table[0, best] + best_t * (table[0, best + 1] - table[0, best])
+
+
+@jit
+def track(
+    table: FloatArray, segments: FloatArray, pose: FloatArray, start: int, stop: int
+) -> tuple[int, float, float, float]:
+    """:func:`project` of ``pose`` (3,) and the errors there: ``(segment, s (m), lateral (m), heading (rad))``."""
+    index, s = project(table, segments, pose[0], pose[1], start, stop)
+    rx, ry, ryaw = pose_at(table, s)
+    dx, dy = pose[0] - rx, pose[1] - ry
+    lateral = -math.sin(ryaw) * dx + math.cos(ryaw) * dy
+    return index, s, lateral, wrap(pose[2] - ryaw)
+
+
+@jit
+def lookahead(out: FloatArray, table: FloatArray, pose: FloatArray, s: float, spacing: float) -> None:
+    """Into ``out`` (K, 4): the path poses at ``s + spacing * (1 .. K)`` in the frame of ``pose`` (3,), rows
+    ``[x (m), y (m), sin(dyaw), cos(dyaw)]`` (:func:`trolley_env.tracking.to_frame`)."""
+    c, sn = math.cos(pose[2]), math.sin(pose[2])
+    for k in range(out.shape[0]):
+        px, py, yaw = pose_at(table, s + spacing * float(k + 1))
+        dx, dy, dyaw = px - pose[0], py - pose[1], yaw - pose[2]
+        out[k, 0] = c * dx + sn * dy
+        out[k, 1] = -sn * dx + c * dy
+        out[k, 2] = math.sin(dyaw)
+        out[k, 3] = math.cos(dyaw)
