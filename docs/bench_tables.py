@@ -137,7 +137,7 @@ def env_table(data: dict[str, Any]) -> str:
              f"{num(r['reset_ms_median'])} / {num(r['reset_ms_max'], 1)}", str(r["episodes"]), num(r["rss_mb"], 0)]
             for r in data["rows"]]
     header = ["scenario", "env steps/s", "physics steps / env step", "raw PyBullet steps/s",
-              "raw / env physics rate", "reset ms (median / max)", "episodes", "RSS MB"]
+              "raw / env physics rate", "reset ms (median / max)", "episodes", "worker RSS MB"]
     return _join(table(header, rows), machine_line(data))
 
 
