@@ -9,7 +9,7 @@ checkpoints).
 
 Usage::
 
-    python benchmarks/run_wall_time.py RUN_DIR [--json FILE]
+    python benchmarks/run_wall_time.py RUN_DIR [--commit REV] [--json FILE]
 """
 
 from __future__ import annotations
@@ -81,8 +81,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
     parser.add_argument("--json", metavar="FILE")
+    parser.add_argument("--commit", metavar="REV", help="the code revision the run trained with (recorded as is)")
     args = parser.parse_args(argv)
-    result = {**run_stamp(), **wall_time(args.run)}
+    result = {**run_stamp(), **wall_time(args.run), "commit": args.commit}
     print(
         f"{result['run']}: {result['steps']:,} steps in {result['learn_s'] / 60:.1f} min "
         f"({result['steps_per_s']:.0f} steps/s); {result['evaluations']} evaluations "

@@ -224,19 +224,21 @@ def train_speed_table(runs: Sequence[dict[str, Any]]) -> str:
     return _join(lead, table(header, rows), machine_line(runs[0]))
 
 
-def train_wall_table(data: dict[str, Any]) -> str:
-    """``run_wall_time.py``: one training run's wall time, its held-out evaluations apart."""
-    cfg, ev = data["config"], data["config"]["eval"]
-    rows = [[f"`{data['run']}`", f"{data['steps']:,}", num(data["learn_s"] / 60, 1), num(data["steps_per_s"], 0),
-             f"{data['evaluations']} x {ev['episodes']} episodes", num(data["eval_s"] / 60, 1),
-             num(data["training_s"] / 60, 1), num(data["training_steps_per_s"], 0),
-             " / ".join(num(q, 0) for q in data["rollout_steps_per_s_quantiles"])]]
-    header = ["run", "steps", "wall min", "steps/s", "evaluations", "eval min", "training min", "training steps/s",
-              "rollout + update steps/s (10th / 50th / 90th pct)"]
-    lead = (f"`{data['command']}` ({cfg['n_envs']} workers, held-out evaluation every {ev['every_steps']:,} "
-            f"steps), on the otherwise idle VM, {data['date'][:10]}; the evaluations' time from the run's "
+def train_wall_table(runs: list[dict[str, Any]]) -> str:
+    """``run_wall_time.py``: training runs' wall time, their held-out evaluations apart (newest first)."""
+    rows = [[f"`{d['commit']}`" if d.get("commit") else "-", d["date"][:10], f"{d['steps']:,}",
+             num(d["learn_s"] / 60, 1), num(d["steps_per_s"], 0),
+             f"{d['evaluations']} x {d['config']['eval']['episodes']} episodes", num(d["eval_s"] / 60, 1),
+             num(d["training_s"] / 60, 1), num(d["training_steps_per_s"], 0),
+             " / ".join(num(q, 0) for q in d["rollout_steps_per_s_quantiles"])] for d in runs]
+    header = ["code", "date", "steps", "wall min", "steps/s", "evaluations", "eval min", "training min",
+              "training steps/s", "rollout + update steps/s (10th / 50th / 90th pct)"]
+    first = runs[0]
+    cfg, ev = first["config"], first["config"]["eval"]
+    lead = (f"`{first['command']}` ({cfg['n_envs']} workers, held-out evaluation every {ev['every_steps']:,} "
+            "steps; each run its own `--out`), on the otherwise idle VM; the evaluations' time from the run's "
             "TensorBoard log (`benchmarks/run_wall_time.py`).")
-    return _join(lead, table(header, rows), machine_line(data))
+    return _join(lead, table(header, rows), machine_line(first))
 
 
 def eval_workers_table(data: dict[str, Any]) -> str:
