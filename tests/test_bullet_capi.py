@@ -11,12 +11,12 @@ import numpy as np
 import pybullet
 import pytest
 
+from trolley_env import model
 from trolley_env.backends import bullet_capi
 from trolley_env.backends.base import BackendError
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import EnvConfig
 from trolley_env.scenarios import load_scenario
-from trolley_env import model
 
 
 def reset(backend: PyBulletBackend, name: str = "straight") -> None:

@@ -36,7 +36,6 @@ from trolley_env.backends import compiled_forces as cf
 from trolley_env.backends import physics_loop
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends import queue_dynamics
-from trolley_env.backends.base import BackendError
 from trolley_env.backends.physics_loop import CONTACT_SLACK, CompiledQueueDynamics
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.backends.queue_dynamics import ChainGeometry, QueueDynamics

@@ -16,8 +16,8 @@ import pytest
 
 from trolley_env.config import EnvConfig
 from trolley_env.planning import path_kernels as kernels
-from trolley_env.planning.planner import plan
 from trolley_env.planning.path import Path
+from trolley_env.planning.planner import plan
 from trolley_env.scenarios import load_scenario, random_hall
 from trolley_env.tracking import PathProgress, to_frame
 

@@ -31,11 +31,11 @@ import functools
 from typing import Any
 
 import numpy as np
+from elftools.common.exceptions import ELFError
+from elftools.elf.elffile import ELFFile
 from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
-from elftools.common.exceptions import ELFError
-from elftools.elf.elffile import ELFFile
 from numpy.typing import NDArray
 
 from trolley_env.backends.quiet import pybullet

@@ -41,7 +41,6 @@ half_x, half_y]``, kind 0 a box, 1 a cylinder of radius ``half_x``
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray

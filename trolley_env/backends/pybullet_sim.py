@@ -65,9 +65,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env import model
+from trolley_env.backends import bullet_capi
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.base import BackendError, Measurement
-from trolley_env.backends import bullet_capi
 from trolley_env.backends.physics_loop import (
     CONTACT_SLACK,
     CLoop,

@@ -58,11 +58,11 @@ def project(table: FloatArray, segments: FloatArray, x: float, y: float, start: 
         sx, sy = segments[0, i], segments[1, i]
         rx, ry = x - table[1, i], y - table[2, i]
         t = (rx * sx + ry * sy) / segments[2, i]
-        t = t if t >= 0.0 or t != t else 0.0
-        t = t if t <= 1.0 or t != t else 1.0
+        t = t if t >= 0.0 or math.isnan(t) else 0.0
+        t = t if t <= 1.0 or math.isnan(t) else 1.0
         gx, gy = rx - t * sx, ry - t * sy
         d = gx * gx + gy * gy
-        if d != d:  # np.argmin returns the first NaN
+        if math.isnan(d):  # np.argmin returns the first NaN
             return i, table[0, i] + t * (table[0, i + 1] - table[0, i])
         if d < best_d:
             best, best_t, best_d = i, t, d
