@@ -49,11 +49,9 @@ class PathProgress:
     def update(self, pose: NDArray[np.float64]) -> PathErrors:
         """Move the projection to ``pose`` ``(3,)`` and return the errors there (:meth:`errors`, computed with
         the projection in one compiled call, :func:`path_kernels.track`: the same values)."""
-        last = len(self.path.poses) - 1
-        start = min(max(self.index - self.back, 0), last - 1)  # Path.project's window
-        stop = max(min(last, start + self.back + self.ahead), start + 1)
-        point = pose if type(pose) is np.ndarray and pose.dtype == np.float64 else np.asarray(pose, dtype=float)
-        self.index, self.s, lateral, heading = kernels.track(self.path.table, self.path.segments, point, start, stop)
+        start, stop = self.path.segment_window(max(0, self.index - self.back), self.back + self.ahead)
+        path = self.path
+        self.index, self.s, lateral, heading = kernels.track(path.table, path.segments, _floats(pose), start, stop)
         return PathErrors(index=self.index, s=self.s, lateral=lateral, heading=heading)
 
     def errors(self, pose: NDArray[np.float64]) -> PathErrors:
@@ -75,9 +73,13 @@ class PathProgress:
         the system yaw; points beyond the end repeat the end pose.
         """
         out = np.empty((count, 4))
-        point = pose if type(pose) is np.ndarray and pose.dtype == np.float64 else np.asarray(pose, dtype=float)
-        kernels.lookahead(out, self.path.table, point, self.s, spacing)  # to_frame(pose, path.pose_at(s + ...))
+        kernels.lookahead(out, self.path.table, _floats(pose), self.s, spacing)  # to_frame(pose, path.pose_at(s + ...))
         return out
+
+
+def _floats(pose: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``pose`` as a float64 array for the kernels (itself when it already is one)."""
+    return pose if type(pose) is np.ndarray and pose.dtype == np.float64 else np.asarray(pose, dtype=float)
 
 
 def to_frame(pose: NDArray[np.float64], points: NDArray[np.float64]) -> NDArray[np.float64]:

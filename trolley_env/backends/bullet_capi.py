@@ -62,7 +62,7 @@ CLIENT_TABLE = "sPhysicsClients1"
 SENSOR_SIZE = 64
 
 _ELF_SYMBOL = [("name", "u4"), ("info", "u1"), ("other", "u1"), ("shndx", "u2"), ("value", "u8"), ("size", "u8")]
-_STT_OBJECT, _STT_FUNC = 1, 2
+_STT_OBJECT = 1  # an ELF symbol of a data object
 
 
 class CApiUnavailable(Exception):
@@ -107,7 +107,8 @@ def _symbols(path: str, names: tuple[str, ...]) -> dict[str, tuple[int, int, int
         raise CApiUnavailable(f"cannot read {path} as ELF: {err}") from None
     found = {}
     for name in names:
-        key, offsets, at = b"\0" + name.encode() + b"\0", [], strings.find(b"\0" + name.encode() + b"\0")
+        key, offsets = b"\0" + name.encode() + b"\0", []
+        at = strings.find(key)
         while at >= 0:
             offsets.append(at + 1)
             at = strings.find(key, at + 1)

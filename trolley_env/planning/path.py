@@ -78,11 +78,16 @@ class Path:
         ``s`` (m) of the foot point on it, clamped to the segment, so ``s`` moves continuously with ``xy``
         (the nearest *pose*'s arc length jumps by the waypoint spacing).
         """
+        start, stop = self.segment_window(start, window)
+        return kernels.project(self.table, self.segments, float(xy[0]), float(xy[1]), start, stop)
+
+    def segment_window(self, start: int, window: int | None) -> tuple[int, int]:
+        """The segments ``[start, stop)`` that :meth:`project` searches for ``start`` and ``window``: clamped to
+        the path, at least one."""
         last = len(self.poses) - 1
         stop = last if window is None else min(last, start + window)
         start = min(max(start, 0), last - 1)
-        stop = max(stop, start + 1)
-        return kernels.project(self.table, self.segments, float(xy[0]), float(xy[1]), start, stop)
+        return start, max(stop, start + 1)
 
     def pose_at(self, s: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Poses at arc length(s) ``s`` (m), linear in xy and in wrapped yaw, clamped to the ends."""
