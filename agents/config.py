@@ -25,6 +25,8 @@ SEED_STRIDE = 1000
 #: The first reset seed of ``python -m agents.evaluate``'s held-out episodes by default; training worker
 #: seeds stay below it.
 HELD_OUT_SEED = 1_000_000
+#: How the training envs run (:attr:`TrainConfig.vec_env`).
+VEC_ENVS = ("dummy", "subproc")
 
 
 @dataclass(frozen=True)
@@ -130,14 +132,20 @@ class TrainConfig:
     normalize: NormalizeSettings = field(default_factory=NormalizeSettings)
     eval: EvalSettings = field(default_factory=EvalSettings)
     timesteps: int = 1_000_000  #: total environment steps (-)
-    n_envs: int = 4  #: SubprocVecEnv workers (at most ``SEED_STRIDE``)
+    n_envs: int = 4  #: parallel training envs (at most ``SEED_STRIDE``)
+    #: how the ``n_envs`` envs run: "dummy" (in the training process, one after another: SB3's
+    #: ``DummyVecEnv``) or "subproc" (a process each: ``SubprocVecEnv``, forkserver). The same training bit
+    #: for bit (:func:`agents.envs.vec_env`); on this project's 2-core VMs "dummy" trains 1.3-1.5x
+    #: faster (no pipes, no pickled infos, no 5 processes on 2 cores: docs/benchmarks.md); "subproc" pays
+    #: off with more cores than envs.
+    vec_env: str = "dummy"
     #: PPO's seed (python, numpy, torch); training worker i first resets with seed * 1000 + i
     #: (:attr:`worker_seeds`, recorded as the run folder's ``worker_seeds.json``)
     seed: int = 0
     checkpoint_every: int = 200_000  #: save model + normalisation every this many steps
-    #: torch's CPU threads in the training process (its forward passes and updates; the env workers are
-    #: processes of their own). 1: with 4 env workers on 2 cores a second torch thread only waits for a
-    #: core (1 thread: 1.1-1.3x the training steps/s of torch's default of 2; docs/benchmarks.md).
+    #: torch's CPU threads in the training process (its forward passes and updates). 1: for the 64x64
+    #: policy a second thread only waits for a core (with 4 env workers on 2 cores, 1 thread gave 1.1-1.3x
+    #: the training steps/s of torch's default of 2; docs/benchmarks.md).
     torch_threads: int = 1
     ppo: dict[str, Any] = field(default_factory=dict)  #: flat stable-baselines3 PPO keyword arguments
 
@@ -147,6 +155,7 @@ class TrainConfig:
             value = getattr(self, name)
             check_field(value > 0, name, f"must be > 0, got {value!r}")
         check_field(self.seed >= 0, "seed", f"must be >= 0, got {self.seed!r}")
+        check_field(self.vec_env in VEC_ENVS, "vec_env", f"must be one of {', '.join(VEC_ENVS)}, got {self.vec_env!r}")
         check_field(
             self.n_envs <= SEED_STRIDE,
             "n_envs",

@@ -12,6 +12,7 @@ from typing import Any
 
 import gymnasium as gym
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.config import EnvConfig, load_config
@@ -70,9 +71,24 @@ def with_action(env: gym.Env[Any, Any], config: TrainConfig) -> gym.Env[Any, Any
 def env_factory(
     config: TrainConfig, scenarios: Sequence[str], shield: bool, seed_step: int = 0
 ) -> Callable[[], gym.Env[Any, Any]]:
-    """A picklable thunk for ``SubprocVecEnv``."""
+    """A picklable thunk for :func:`vec_env` (``SubprocVecEnv`` pickles it into each worker)."""
 
     def thunk() -> gym.Env[Any, Any]:
         return make_env(config, scenarios, shield, seed_step=seed_step)
 
     return thunk
+
+
+def vec_env(thunks: Sequence[Callable[[], gym.Env[Any, Any]]], kind: str) -> VecEnv:
+    """The envs of ``thunks`` as one SB3 ``VecEnv``: ``kind`` "dummy" in this process (``DummyVecEnv``),
+    "subproc" one process each (``SubprocVecEnv``, forkserver; a single env stays in this process).
+
+    Both give PPO the same arrays (``DummyVecEnv`` rounds rewards to float32 where ``SubprocVecEnv``
+    keeps the env's float64, but PPO's rollout buffer rounds them to float32 either way, a truncated
+    episode's bootstrapped value included): the same training bit for bit (``tests/test_agents.py``).
+    """
+    if kind == "subproc" and len(thunks) > 1:
+        return SubprocVecEnv(list(thunks), start_method="forkserver")
+    if kind in ("dummy", "subproc"):
+        return DummyVecEnv(list(thunks))
+    raise ValueError(f"vec env kind must be 'dummy' or 'subproc', got {kind!r}")

@@ -14,8 +14,9 @@ One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everyth
   ``evaluations.npz`` (SB3's), ``best_model.zip``, ``learning_curve.png``;
 * ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard).
 
-Training envs run in a ``SubprocVecEnv`` (one process per worker; ``--n-envs 1`` runs in-process), each
-``Monitor(SafetyShield(ScenarioMix(env)))`` (:mod:`agents.envs`); the training process runs torch on
+The ``n_envs`` training envs, each ``Monitor(SafetyShield(ScenarioMix(env)))`` (:mod:`agents.envs`), run as
+``vec_env`` says: in the training process (``dummy``, the default) or a
+process each (``subproc``), the same training bit for bit; the training process runs torch on
 ``torch_threads`` threads (default 1, restored afterwards). A bad config prints ``error: ...`` and
 exits 2.
 
@@ -39,11 +40,11 @@ import torch
 import yaml
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from agents.callbacks import CurriculumCallback, ProgressCallback, TrolleyEvalCallback, WorkerSeedsCallback
 from agents.config import TrainConfig, load_train_config, ppo_kwargs
-from agents.envs import env_factory
+from agents.envs import env_factory, vec_env
 from trolley_env.config import ConfigError, config_to_dict, load_config
 from trolley_env.planning import PlanningError
 
@@ -56,10 +57,9 @@ WORKER_SEEDS_FILE = "worker_seeds.json"
 
 
 def _vec_env(
-    config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool, seed_step: int = 0
+    config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool, seed_step: int = 0, kind: str = "subproc"
 ) -> VecEnv:
-    thunks = [env_factory(config, scenarios, shield, seed_step) for _ in range(n_envs)]
-    return SubprocVecEnv(thunks, start_method="forkserver") if n_envs > 1 else DummyVecEnv(thunks)
+    return vec_env([env_factory(config, scenarios, shield, seed_step) for _ in range(n_envs)], kind)
 
 
 def seed_workers(venv: VecEnv, seeds: Sequence[int]) -> None:
@@ -150,7 +150,8 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
     """
     _write_run_files(config, out, command)
     shield = config.shield.enabled
-    train_env = _normalized(_vec_env(config, config.n_envs, config.stage_scenarios(0), shield), config, True)
+    venv = _vec_env(config, config.n_envs, config.stage_scenarios(0), shield, kind=config.vec_env)
+    train_env = _normalized(venv, config, True)
     eval_env = held_out_env(config)
     eval_env.seed(config.eval.seed)  # and again before every evaluation (TrolleyEvalCallback)
     threads = torch.get_num_threads()

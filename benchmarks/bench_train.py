@@ -1,7 +1,9 @@
 """Benchmark PPO training inside the shield: env steps/s including the updates, working tree against a revision.
 
 ``configs/ppo_shielded.yaml`` (each tree its own copy; ``--config-tree old``: both the baseline's copy, so
-both trees train the same settings and action mode), 4 workers in a ``SubprocVecEnv`` (forkserver) of
+both trees train the same settings and action mode), 4 envs run as the tree's config says (``vec_env``:
+a ``DummyVecEnv`` in the worker process or a ``SubprocVecEnv`` (forkserver) of a process each; a tree
+without the field: ``SubprocVecEnv``, as it trained; ``--vec-env-old/--vec-env-new`` override it) of
 ``agents.envs.env_factory`` envs (``Monitor(SafetyShield(ScenarioMix(env)))``) under ``VecNormalize``,
 ``PPO("MlpPolicy", ..., **ppo_kwargs(config))`` on the CPU: what ``agents/train_ppo.py`` builds, from each
 revision's own functions (``load_train_config``, ``ppo_kwargs``, ``env_factory``, ``train_ppo._normalized``,
@@ -23,7 +25,8 @@ teardown), and the rate is the step difference over the time difference.
 Usage::
 
     python benchmarks/bench_train.py [--baseline REV] [--new WORKTREE|REV] [--config-tree own|old]
-                                     [--rounds 3] [--chunk 20480] [--mode worker|cli] [--json FILE]
+                                     [--vec-env-old K] [--vec-env-new K] [--rounds 3] [--chunk 20480]
+                                     [--mode worker|cli] [--json FILE]
 """
 
 from __future__ import annotations
@@ -93,6 +96,8 @@ class TrainWorker:
 
         t0 = time.perf_counter()
         config = dataclasses.replace(load_train_config(msg["config"]), n_envs=msg["n_envs"], seed=msg["seed"])
+        # how the tree's own training runs its envs: its config's vec_env (a tree without one: subproc)
+        kind = msg["vec_env"] or getattr(config, "vec_env", "subproc")
         threads = getattr(config, "torch_threads", None)  # a tree whose config has them: as its train_ppo does
         if threads is not None:
             import torch
@@ -100,7 +105,8 @@ class TrainWorker:
             torch.set_num_threads(threads)
         scenarios, shield = config.stage_scenarios(0), config.shield.enabled
         thunks = [checked(env_factory(config, scenarios, shield), self.root) for _ in range(config.n_envs)]
-        venv = SubprocVecEnv(thunks, start_method="forkserver") if config.n_envs > 1 else DummyVecEnv(thunks)
+        in_workers = kind == "subproc" and config.n_envs > 1
+        venv = SubprocVecEnv(thunks, start_method="forkserver") if in_workers else DummyVecEnv(thunks)
         self.env = _normalized(venv, config, True)
         self.model = PPO("MlpPolicy", self.env, seed=config.seed, verbose=0, device="cpu", **ppo_kwargs(config))
         self.env.seed(config.seed * 1000)  # worker i first resets with seed * 1000 + i (both trees alike)
@@ -112,6 +118,7 @@ class TrainWorker:
             "scenarios": list(scenarios),
             "n_steps": int(self.model.n_steps),
             "n_envs": config.n_envs,
+            "vec_env": "subproc" if in_workers else "dummy",
         }
 
     def chunk(self, steps: int) -> dict[str, Any]:
@@ -159,7 +166,8 @@ def rounds_worker(trees: dict[str, Path], args: argparse.Namespace) -> tuple[lis
         for tag, root in trees.items():
             workers[tag] = Worker(f"bench_train-{tag}", __file__, root)
             config = config_file(trees, args)
-            setup = workers[tag].request(cmd="setup", config=config, n_envs=args.n_envs, seed=args.seed)
+            kind = getattr(args, f"vec_env_{tag}")
+            setup = workers[tag].request(cmd="setup", config=config, n_envs=args.n_envs, seed=args.seed, vec_env=kind)
             info[tag] = {**setup, "imports": workers[tag].hello["imports"], "digest": workers[tag].hello["digest"]}
             if args.warmup_steps:
                 info[tag]["warmup"] = workers[tag].request(cmd="chunk", steps=args.warmup_steps)
@@ -264,7 +272,7 @@ def print_table(
     print(f"{stamp['date']}  {m['cpu']}, {m['cores']} CPUs, Python {m['python']}, {m['platform']}")
     for tag, t in trees.items():
         extra = f" + {t['modified_files']} modified files" if t["modified_files"] else ""
-        setup = f", start-up {info[tag]['setup_s']:.1f} s (not counted)" if tag in info else ""
+        setup = f", {info[tag].get('vec_env', 'subproc')}, start-up {info[tag]['setup_s']:.1f} s (not counted)" if tag in info else ""
         edited = tag in info and info[tag]["digest"] != info[tag]["digest_at_end"]
         setup += ", sources edited during the run (the worker kept what it imported)" if edited else ""
         print(f"  {tag}: {t['rev']} = {t['commit'][:10]}{extra}, {t['root']}{setup}")
@@ -306,7 +314,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="own: each tree trains its own copy of --config; old: both train the baseline's copy (the same "
         "settings and action mode on both sides, loaded by each tree's own code)",
     )
-    parser.add_argument("--n-envs", type=int, default=4, help="SubprocVecEnv workers")
+    parser.add_argument("--n-envs", type=int, default=4, help="parallel training envs")
+    for tag in ("old", "new"):
+        parser.add_argument(
+            f"--vec-env-{tag}",
+            choices=("dummy", "subproc"),
+            help=f"how the {tag} tree runs its envs (default: its config's vec_env; a tree without one: subproc)",
+        )
     parser.add_argument("--rounds", type=int, default=3, help="paired rounds")
     parser.add_argument(
         "--chunk", type=int, default=20480, help="env steps per tree and round (a multiple of n_steps * n_envs)"

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -451,3 +452,48 @@ def test_seed_curves_draw_each_seed_and_the_intervention_rate_when_logged(tmp_pa
     two = plot_seed_curves({"seed0": tmp_path / "s0.csv", "old": tmp_path / "old.csv"}, tmp_path / "b.png", "cfg")
     width3, width2 = imread(three).shape[1], imread(two).shape[1]
     assert width3 == pytest.approx(1.5 * width2, rel=0.02)  # a third panel, only where every history has the rate
+
+
+@pytest.mark.slow
+def test_training_in_process_and_in_worker_processes_gives_the_same_bits(tmp_path: Path) -> None:
+    """vec_env "dummy" against "subproc": the same model parameters and normalisation, exactly.
+
+    Exact, not within a tolerance: both run the same env code under the same kernels on this machine and
+    feed PPO the same arrays; only where the envs run differs (four PyBullet worlds in one process or one
+    each). Time-outs every 3 s (30 steps) make PPO bootstrap truncated episodes from their last
+    observation, which the two pass on differently (a worker's info dict, pickled)."""
+    env_yaml = tmp_path / "env.yaml"
+    env_yaml.write_text(yaml.safe_dump({"termination": {"time_limit_s": 3.0}}))
+    data = {
+        "scenarios": ["straight", "right_angle"],
+        "env_config": str(env_yaml),
+        "eval": {"every_steps": 10**6, "episodes": 1},
+        "timesteps": 256,
+        "n_envs": 2,
+        "checkpoint_every": 10**6,
+        "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 2, "policy_kwargs": {"net_arch": [8]}},
+    }
+    trained = {}
+    for kind in ("dummy", "subproc"):
+        out = tmp_path / kind
+        model = train_ppo.train(load_train_config({**data, "vec_env": kind}), out)
+        with (out / "vecnormalize.pkl").open("rb") as f:
+            norm = pickle.load(f)
+        trained[kind] = (
+            {k: v.clone() for k, v in model.policy.state_dict().items()},
+            norm.obs_rms.mean.copy(),
+            norm.obs_rms.var.copy(),
+            model.rollout_buffer.rewards.copy(),
+        )
+    (params_d, mean_d, var_d, rew_d), (params_s, mean_s, var_s, rew_s) = trained["dummy"], trained["subproc"]
+    assert params_d.keys() == params_s.keys()
+    for name in params_d:
+        assert torch.equal(params_d[name], params_s[name]), name
+    assert np.array_equal(mean_d, mean_s) and np.array_equal(var_d, var_s)
+    assert np.array_equal(rew_d, rew_s)
+
+
+def test_vec_env_names_what_it_takes() -> None:
+    with pytest.raises(ConfigError, match=r"vec_env.*dummy, subproc.*'threads'"):
+        load_train_config({"vec_env": "threads"})
+    assert TrainConfig().vec_env == "dummy"
