@@ -135,17 +135,18 @@ class TrainConfig:
     n_envs: int = 4  #: parallel training envs (at most ``SEED_STRIDE``)
     #: how the ``n_envs`` envs run: "dummy" (in the training process, one after another: SB3's
     #: ``DummyVecEnv``) or "subproc" (a process each: ``SubprocVecEnv``, forkserver). The same training bit
-    #: for bit (:func:`agents.envs.vec_env`); on this project's 2-core VMs "dummy" trains 1.3-1.5x
-    #: faster (no pipes, no pickled infos, no 5 processes on 2 cores: docs/benchmarks.md); "subproc" pays
-    #: off with more cores than envs.
+    #: for bit (:func:`agents.envs.vec_env`); on this project's 2-core VMs "dummy" trains 1.15x
+    #: [1.03, 1.23] as fast (no pipes, no pickled infos, no 5 processes on 2 cores: docs/benchmarks.md);
+    #: "subproc" may pay off with more cores than envs.
     vec_env: str = "dummy"
     #: PPO's seed (python, numpy, torch); training worker i first resets with seed * 1000 + i
     #: (:attr:`worker_seeds`, recorded as the run folder's ``worker_seeds.json``)
     seed: int = 0
     checkpoint_every: int = 200_000  #: save model + normalisation every this many steps
-    #: torch's CPU threads in the training process (its forward passes and updates). 1: for the 64x64
-    #: policy a second thread only waits for a core (with 4 env workers on 2 cores, 1 thread gave 1.1-1.3x
-    #: the training steps/s of torch's default of 2; docs/benchmarks.md).
+    #: torch's CPU threads in the training process (its forward passes and updates). 1: with 4 env worker
+    #: processes on 2 cores a second thread only waited for a core (1 thread: 1.1-1.3x the training steps/s
+    #: of torch's default of 2); with the envs in the training process 2 threads gave the same steps/s
+    #: (0.98-1.02x) for the 64x64 policy (docs/benchmarks.md).
     torch_threads: int = 1
     ppo: dict[str, Any] = field(default_factory=dict)  #: flat stable-baselines3 PPO keyword arguments
 

@@ -193,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--timesteps", type=int, help="total environment steps (overrides the config)")
     parser.add_argument("--out", help="run folder (default: runs/<config name>_seed<K>)")
     parser.add_argument("--seed", type=int, help="PPO and env seed (overrides the config)")
-    parser.add_argument("--n-envs", type=int, help="parallel env workers (overrides the config)")
+    parser.add_argument("--n-envs", type=int, help="parallel training envs (overrides the config)")
     return parser
 
 

@@ -58,7 +58,9 @@ def wall_time(run: Path) -> dict[str, Any]:
     return {
         "run": run.name,
         "command": (run / "command.txt").read_text().strip(),
-        "config": {k: config[k] for k in ("timesteps", "n_envs", "seed")} | {"eval": config["eval"]},
+        # vec_env: a run folder written before the field existed trained in SubprocVecEnv workers
+        "config": {k: config[k] for k in ("timesteps", "n_envs", "seed")}
+        | {"vec_env": config.get("vec_env", "subproc"), "eval": config["eval"]},
         "steps": total_steps,
         "learn_s": learn_s,
         "evaluations": len(evals),

@@ -25,7 +25,7 @@ eval:
   workers: 1                   # eval envs in own processes if > 1: same episodes bit for bit (slower here: bench_eval.py)
 timesteps: 100000             # five seeds of three configs in one session on two cores; the residual starts at the tracker (100 of 100 halls alone)
 n_envs: 4                      # parallel training envs
-vec_env: dummy                 # dummy: in the training process (1.3-1.5x faster on 2 cores); subproc: a process each
+vec_env: dummy                 # dummy: in the training process (1.15x as fast on 2 cores); subproc: a process each
 seed: 0
 checkpoint_every: 50000
 ppo:                           # flat stable-baselines3 PPO keyword arguments

@@ -207,37 +207,45 @@ def env_speed_table(data: dict[str, Any]) -> str:
 
 
 def train_speed_table(runs: Sequence[dict[str, Any]]) -> str:
-    """``bench_train.py``: PPO training env steps/s (updates included), the working tree against the baseline,
-    one row per JSON (``--config-tree own``: each tree its own config; ``old``: both the baseline's)."""
+    """``bench_train.py``: PPO training env steps/s (updates included), a revision against a baseline, one row
+    per JSON (``--config-tree own``: each tree its own config; ``old``: both the baseline's), with how each
+    side ran its 4 envs (a JSON from before ``vec_env`` was recorded: ``SubprocVecEnv`` workers)."""
     labels = {"own": "each tree its own config", "old": "both trees the baseline's config"}
-    rows, leads = [], []
+    rows = []
     for data in runs:
-        s, settings = data["summary"], data["settings"]
+        s, settings, trees = data["summary"], data["settings"], data["trees"]
         tree = settings.get("config_tree", "own")
-        rows.append([f"`{settings['config']}`, {labels[tree]}", num(s["old_steps_per_s"][0], 0),
-                     num(s["new_steps_per_s"][0], 0), _ci(s["ratio"]), _ci(s["ratio_cpu"])])
-        leads.append(f"{settings['rounds']} paired rounds of {settings['chunk']:,} steps ({labels[tree]}, "
-                     f"{data['date'][:10]})")
-    header = ["PPO in the shield, 4 workers", "old steps/s", "new steps/s", "new/old (wall) [95%]",
-              "new/old (CPU s) [95%]"]
-    lead = f"Against `{runs[0]['trees']['old']['rev']}`: " + "; ".join(leads) + "."
+        kinds = [data["workers"][tag].get("vec_env", "subproc") for tag in ("old", "new")]
+        revs = [f"`{trees[tag]['rev']}`" for tag in ("old", "new")]
+        same = trees["old"]["commit"] == trees["new"]["commit"] and not trees["new"]["modified_files"]
+        code = f"{revs[0]}, both sides" if same else f"{revs[0]} -> {revs[1]}"
+        rows.append([f"`{settings['config']}`, {labels[tree]}", code, f"{kinds[0]} -> {kinds[1]}",
+                     num(s["old_steps_per_s"][0], 0), num(s["new_steps_per_s"][0], 0), _ci(s["ratio"]),
+                     _ci(s["ratio_cpu"]), f"{settings['rounds']} x {settings['chunk']:,}, {data['date'][:10]}"])
+    header = ["PPO in the shield, 4 envs", "code (old -> new)", "envs (old -> new)", "old steps/s", "new steps/s",
+              "new/old (wall) [95%]", "new/old (CPU s) [95%]", "paired rounds x steps, date"]
+    lead = ("`benchmarks/bench_train.py`, each row one run: medians of the per-round ratios with bootstrap 95% "
+            "intervals. Envs: `subproc`, a `SubprocVecEnv` worker process per env; `dummy`, a `DummyVecEnv` "
+            "in the training process (`vec_env` in the training config).")
     return _join(lead, table(header, rows), machine_line(runs[0]))
 
 
 def train_wall_table(runs: list[dict[str, Any]]) -> str:
     """``run_wall_time.py``: training runs' wall time, their held-out evaluations apart (newest first)."""
-    rows = [[f"`{d['commit']}`" if d.get("commit") else "-", d["date"][:10], f"{d['steps']:,}",
+    rows = [[f"`{d['commit']}`" if d.get("commit") else "-", d["date"][:10],
+             d["config"].get("vec_env", "subproc"), f"{d['steps']:,}",
              num(d["learn_s"] / 60, 1), num(d["steps_per_s"], 0),
              f"{d['evaluations']} x {d['config']['eval']['episodes']} episodes", num(d["eval_s"] / 60, 1),
              num(d["training_s"] / 60, 1), num(d["training_steps_per_s"], 0),
              " / ".join(num(q, 0) for q in d["rollout_steps_per_s_quantiles"])] for d in runs]
-    header = ["code", "date", "steps", "wall min", "steps/s", "evaluations", "eval min", "training min",
+    header = ["code", "date", "envs", "steps", "wall min", "steps/s", "evaluations", "eval min", "training min",
               "training steps/s", "rollout + update steps/s (10th / 50th / 90th pct)"]
     first = runs[0]
     cfg, ev = first["config"], first["config"]["eval"]
-    lead = (f"`{first['command']}` ({cfg['n_envs']} workers, held-out evaluation every {ev['every_steps']:,} "
-            "steps; each run its own `--out`), on the otherwise idle VM; the evaluations' time from the run's "
-            "TensorBoard log (`benchmarks/run_wall_time.py`).")
+    lead = (f"`{first['command']}` ({cfg['n_envs']} envs, held-out evaluation every {ev['every_steps']:,} "
+            "steps; each run its own `--out`), on the otherwise idle VM; envs: `dummy` in the training process, "
+            "`subproc` a worker process each; the evaluations' time from the run's TensorBoard log "
+            "(`benchmarks/run_wall_time.py`).")
     return _join(lead, table(header, rows), machine_line(first))
 
 

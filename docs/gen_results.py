@@ -62,7 +62,9 @@ RANDOMIZED_RUNS = ("ppo_shielded_randomized_seed0", "ppo_shielded_randomized_see
 
 
 #: ``bench_train.py``'s JSONs, a row each: each tree's own config, then the baseline's in both trees.
-TRAIN_SPEED = ("train_speed.json", "train_speed_same_config.json")
+#: 1M-step runs' wall times, newest first
+TRAIN_WALL = ("train_wall_1M_in_process.json", "train_wall_1M.json", "train_wall_1M_before.json")
+TRAIN_SPEED = ("train_speed.json", "train_speed_same_config.json", "train_speed_vec_env.json")
 
 #: The configs whose five independent seeds ``benchmarks/bench_ppo_seeds.py`` evaluated (issue 17), and
 #: whether each trains and runs inside the shield (its tracker-alone row then did too).
@@ -104,9 +106,8 @@ def snippets() -> list[Snippet]:
         Snippet("env_speed.md", (r + "env_speed.json",), lambda: B.env_speed_table(load(RESULTS / "env_speed.json"))),
         Snippet("train_speed.md", tuple(r + n for n in TRAIN_SPEED),
                 lambda: B.train_speed_table([load(RESULTS / n) for n in TRAIN_SPEED])),
-        Snippet("train_wall.md", (r + "train_wall_1M.json", r + "train_wall_1M_before.json"),
-                lambda: B.train_wall_table([load(RESULTS / "train_wall_1M.json"),
-                                            load(RESULTS / "train_wall_1M_before.json")])),
+        Snippet("train_wall.md", tuple(r + n for n in TRAIN_WALL),
+                lambda: B.train_wall_table([load(RESULTS / n) for n in TRAIN_WALL])),
         Snippet("eval_workers.md", (r + "eval_workers.json",),
                 lambda: B.eval_workers_table(load(RESULTS / "eval_workers.json"))),
         Snippet("physics.md", (r + "physics.json",), lambda: B.physics_table(load(RESULTS / "physics.json"))),
