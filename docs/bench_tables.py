@@ -201,8 +201,9 @@ def env_speed_table(data: dict[str, Any]) -> str:
     old = data["trees"]["old"]
     lead = (f"Against `{old['rev']}` ({old['commit'][:10]}), {data['settings']['rounds']} paired rounds, measured "
             f"{data['date'][:10]}; medians of the per-round ratios with bootstrap 95% intervals. bare/env: bare "
-            "`stepSimulation` of the same world at rest over the env's physics rate (target <= 2); env/PyBullet: the env "
-            "step's time over the `stepSimulation` time inside it, on the same episodes.")
+            "`stepSimulation` of the same world at rest over the env's physics rate; env/PyBullet: the env step's "
+            "time over the `stepSimulation` time inside it, on the same episodes (the target, within 2x of bare "
+            "physics, and the two measures: below the table).")
     return _join(lead, table(header, rows), machine_line(data))
 
 
