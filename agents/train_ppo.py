@@ -15,8 +15,8 @@ One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everyth
 * ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard).
 
 The ``n_envs`` training envs, each ``Monitor(SafetyShield(ScenarioMix(env)))`` (:mod:`agents.envs`), run as
-``vec_env`` says: in the training process (``dummy``, the default) or a
-process each (``subproc``), the same training bit for bit; the training process runs torch on
+``vec_env`` says: in the training process (``dummy``, the default) or a process each (``subproc``), the
+same training bit for bit; the training process runs torch on
 ``torch_threads`` threads (default 1, restored afterwards). A bad config prints ``error: ...`` and
 exits 2.
 
@@ -57,8 +57,14 @@ WORKER_SEEDS_FILE = "worker_seeds.json"
 
 
 def _vec_env(
-    config: TrainConfig, n_envs: int, scenarios: Sequence[str], shield: bool, seed_step: int = 0, kind: str = "subproc"
+    config: TrainConfig,
+    n_envs: int,
+    scenarios: Sequence[str],
+    shield: bool,
+    seed_step: int = 0,
+    kind: str = "subproc",
 ) -> VecEnv:
+    """``n_envs`` envs of the run's stack as :func:`~agents.envs.vec_env` of ``kind`` builds them."""
     return vec_env([env_factory(config, scenarios, shield, seed_step) for _ in range(n_envs)], kind)
 
 
