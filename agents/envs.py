@@ -22,7 +22,7 @@ from trolley_env.scenarios import scenario_spec
 from trolley_env.residual import TrackerResidual
 from trolley_env.wrappers import SafetyShield, ScenarioMix
 
-from agents.config import TrainConfig
+from agents.config import VEC_ENVS, TrainConfig
 
 #: Keys of ``info`` that ``Monitor`` copies into the episode record (and so into SB3's ``ep_info_buffer``).
 MONITOR_KEYS = ("is_success",)
@@ -89,6 +89,6 @@ def vec_env(thunks: Sequence[Callable[[], gym.Env[Any, Any]]], kind: str) -> Vec
     """
     if kind == "subproc" and len(thunks) > 1:
         return SubprocVecEnv(list(thunks), start_method="forkserver")
-    if kind in ("dummy", "subproc"):
+    if kind in VEC_ENVS:
         return DummyVecEnv(list(thunks))
-    raise ValueError(f"vec env kind must be 'dummy' or 'subproc', got {kind!r}")
+    raise ValueError(f"vec env kind must be one of {', '.join(VEC_ENVS)}, got {kind!r}")

@@ -93,6 +93,8 @@ def test_pose_at_is_np_interp(paths: list[Path]) -> None:
         expected = path.pose_at(s)  # numpy: np.interp and wrap_angle of arrays
         got = np.array([kernels.pose_at(path.table, float(v)) for v in s])
         np.testing.assert_array_equal(bits(got), bits(expected))
+        one_at_a_time = np.array([path.pose_at(float(v)) for v in s])  # Path.pose_at of one float: the kernel
+        np.testing.assert_array_equal(bits(one_at_a_time), bits(expected))
 
 
 def test_progress_update_and_lookahead_are_the_numpy_errors_and_frames(paths: list[Path]) -> None:
@@ -102,7 +104,7 @@ def test_progress_update_and_lookahead_are_the_numpy_errors_and_frames(paths: li
         for pose in probe_poses(rng, path, 40):
             errors = progress.update(pose)
             assert (errors.index, bits(errors.s)) == (progress.index, bits(progress.s))
-            expected = progress.errors(pose)  # numpy: Path.pose_at of one s, np.sin, np.cos, wrap_angle
+            expected = progress.errors(pose)  # Path.pose_at of one s (checked above), np.sin, np.cos, wrap_angle
             assert bits([errors.lateral, errors.heading]).tolist() == bits([expected.lateral, expected.heading]).tolist()
             count, spacing = int(rng.integers(1, 8)), float(rng.uniform(0.1, 1.0))
             reference = to_frame(pose, path.pose_at(progress.s + spacing * np.arange(1, count + 1)))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,9 +45,6 @@ class Path:
             arr.setflags(write=False)
         object.__setattr__(self, "segments", segments)  #: (3, K - 1) for :mod:`path_kernels`
         object.__setattr__(self, "table", table)  #: (4, K) for :mod:`path_kernels`
-        # the same columns as Python lists, for pose_at of one arc length (the env's hot path)
-        columns = (self.s.tolist(), self.poses[:, 0].tolist(), self.poses[:, 1].tolist(), self._unwrapped_yaw.tolist())
-        object.__setattr__(self, "_columns", columns)
 
     @classmethod
     def from_poses(cls, poses: NDArray[np.float64], direction: NDArray[np.int8] | None = None) -> Path:
@@ -91,32 +87,11 @@ class Path:
 
     def pose_at(self, s: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Poses at arc length(s) ``s`` (m), linear in xy and in wrapped yaw, clamped to the ends."""
-        if isinstance(s, float) and math.isfinite(s):
-            return self._pose_at_one(s)
+        if isinstance(s, float) and math.isfinite(s):  # one arc length (the hot path): np.interp's arithmetic
+            return np.array(kernels.pose_at(self.table, s))
         s_arr = np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.length)  # np.clip, cheaper
         out = np.empty((*s_arr.shape, 3))  # filled column by column: np.stack costs more than the interps
         out[..., 0] = np.interp(s_arr, self.s, self.poses[:, 0])
         out[..., 1] = np.interp(s_arr, self.s, self.poses[:, 1])
         out[..., 2] = wrap_angle(np.interp(s_arr, self.s, self._unwrapped_yaw))
         return out
-
-    def _pose_at_one(self, s: float) -> NDArray[np.float64]:
-        """:meth:`pose_at` of one finite ``s``: ``np.interp``'s arithmetic on Python floats, bit for bit.
-
-        ``np.interp`` finds ``j`` with ``xp[j] <= x < xp[j + 1]``, returns ``fp[j]`` where ``x == xp[j]``
-        (and at the last knot), else ``fp[j] + slope (x - xp[j])`` with ``slope`` from the two knots.
-        """
-        knots, xs, ys, yaws = self._columns
-        x = min(max(s, 0.0), knots[-1])
-        j = bisect_right(knots, x) - 1
-        if j >= len(knots) - 1 or knots[j] == x:
-            return np.array([xs[j], ys[j], wrap_angle(yaws[j])])
-        span = knots[j + 1] - knots[j]
-        t = x - knots[j]
-        return np.array(
-            [
-                (xs[j + 1] - xs[j]) / span * t + xs[j],
-                (ys[j + 1] - ys[j]) / span * t + ys[j],
-                wrap_angle((yaws[j + 1] - yaws[j]) / span * t + yaws[j]),
-            ]
-        )
