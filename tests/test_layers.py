@@ -21,7 +21,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("trolley_env.safety",),
     ("trolley_env.backends",),
     ("trolley_env.real",),
-    ("trolley_env.env",),
+    ("trolley_env.env", "trolley_env.outcome"),
     ("trolley_env.wrappers", "trolley_env.factory", "trolley_env.residual"),
     ("trolley_env.evaluation",),
     ("baselines", "agents"),

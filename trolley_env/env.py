@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from trolley_env import model
+from trolley_env import model, outcome
 from trolley_env.backends.base import Backend, BackendError, Measurement
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
@@ -273,8 +273,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             fault, fault_message = err.reason, str(err)
         self._steps += 1
         self._snapshot, self._plant = self._digest(self._measurement)
-        termination = fault or self._termination()
-        terms = self._reward_terms(self._plant.errors.s - s_before, clipped, termination)
+        assert self._measurement is not None and self._current is not None
+        termination = fault or outcome.termination(self.config, self._plant, self._measurement.collision, self._current)
+        terms = outcome.reward_terms(self.config, self._plant, self._plant.errors.s - s_before, clipped, termination)
         self._prev_action = clipped
         terminated = termination is not None
         truncated = not terminated and self._steps >= self._max_steps
@@ -371,58 +372,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             errors=progress.update(pose),
         )
 
-    def _termination(self) -> str | None:
-        snap, term, scenario = self._plant, self.config.termination, self._current
-        assert snap is not None and self._measurement is not None and scenario is not None
-        if self._measurement.collision:
-            return "collision"
-        if abs(snap.l_error) > term.distance_tolerance:
-            return "distance_break"
-        if max(abs(snap.phi[0]), abs(snap.phi[1])) > math.radians(term.angle_limit_deg):
-            return "angle_break"
-        goal = scenario.goal
-        if math.hypot(snap.pose[0] - goal[0], snap.pose[1] - goal[1]) <= scenario.goal_radius:
-            return "goal_reached"
-        return None
-
-    def _reward_terms(self, progress: float, action: NDArray[np.float64], termination: str | None) -> dict[str, float]:
-        w, snap, term = self.config.reward, self._plant, self.config.termination
-        assert snap is not None
-        l_err = snap.l_error / term.distance_tolerance
-        phi0, phi1 = (float(p) / math.radians(term.angle_limit_deg) for p in snap.phi)
-        a = [float(v) * float(v) for v in action]  # x * x, as numpy squares (pow(x, 2) can differ in the last bit)
-        # np.mean written out: the same products and sums, in numpy's order, at a fraction of its cost
-        return {
-            "progress": w.progress * progress / (self.config.limits.v_max * self.config.dt),
-            "tracking": -w.tracking * snap.errors.lateral**2,
-            "heading": -w.heading * snap.errors.heading**2,
-            "formation": -w.formation * (l_err**2 + (phi0 * phi0 + phi1 * phi1) / 2),
-            "effort": -w.effort * ((((a[0] + a[1]) + a[2]) + a[3]) / 4),
-            "success": w.success if termination == "goal_reached" else 0.0,
-            "failure": -w.failure if termination not in (None, "goal_reached") else 0.0,
-        }
-
-    def _info(self, termination: str | None) -> dict[str, Any]:
-        snap, sensed, m, cost_cfg = self._plant, self._snapshot, self._measurement, self.config.cost
-        assert snap is not None and sensed is not None and m is not None
-        phi_max = max(abs(snap.phi[0]), abs(snap.phi[1]))
-        unsafe = abs(snap.l_error) > cost_cfg.safe_distance or phi_max > math.radians(cost_cfg.safe_angle_deg)
-        info: dict[str, Any] = {
-            "state": m.state.copy(),
-            "L_error": snap.l_error,
-            "phi": snap.phi.copy(),
-            "L_error_measured": sensed.l_error,
-            "phi_measured": sensed.phi.copy(),
-            "is_success": termination == "goal_reached",
-            "cost": float(unsafe or termination not in (None, "goal_reached")),
-            "progress": snap.errors.s,
-            "progress_measured": sensed.errors.s,
-            "time": m.time,
-            **m.info,
-        }
-        if termination is not None:
-            info["termination"] = termination
-        return info
+    def _info(self, ending: str | None) -> dict[str, Any]:
+        assert self._plant is not None and self._snapshot is not None and self._measurement is not None
+        return outcome.step_info(self.config, self._plant, self._snapshot, self._measurement, ending)
 
     def _observation(self) -> NDArray[np.float32]:
         snap, m, progress = self._snapshot, self._measurement, self._progress
