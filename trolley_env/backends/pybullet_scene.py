@@ -286,3 +286,39 @@ def draw_points(
             r, c = r[ok], c[ok]
             floor = np.all(frame[r, c] == FLOOR, axis=1)
             frame[r[floor], c[floor]] = colour
+
+
+def draw_plan_lines(client: Any, plan: tuple[NDArray[np.float64], NDArray[np.float64]]) -> None:
+    """Show :func:`plan_overlay`'s path and goal points as debug lines in the GUI (replacing the last plan's)."""
+    client.removeAllUserDebugItems()
+    for points, colour in zip(plan, (PATH_COLOUR, GOAL_COLOUR)):
+        rgb = [c / 255.0 for c in colour]
+        step = max(1, len(points) // 200)  # a few hundred segments at most
+        ends = points[::step]
+        for a, b in zip(ends[:-1], ends[1:]):
+            client.addUserDebugLine([a[0], a[1], 0.01], [b[0], b[1], 0.01], rgb, lineWidth=3.0)
+
+
+def render_frame(
+    client: Any,
+    render: RenderConfig,
+    window: tuple[float, float, float, float],
+    plan: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+) -> NDArray[np.uint8]:
+    """A ``(render.height, render.width, 3)`` uint8 TinyRenderer frame of :func:`view_window`'s ``window``,
+    with the plan's path and goal drawn on the floor (``plan`` None: none)."""
+    view, projection = camera_matrices(window, render.width / render.height)
+    _, _, rgba, _, _ = client.getCameraImage(
+        render.width,
+        render.height,
+        viewMatrix=view,
+        projectionMatrix=projection,
+        renderer=pybullet.ER_TINY_RENDERER,
+        flags=pybullet.ER_NO_SEGMENTATION_MASK,
+        shadow=0,
+    )
+    frame = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(render.height, render.width, 4)[:, :, :3])
+    if plan is not None:
+        draw_points(frame, window, plan[0], PATH_COLOUR)
+        draw_points(frame, window, plan[1], GOAL_COLOUR)
+    return frame

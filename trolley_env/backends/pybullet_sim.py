@@ -374,14 +374,7 @@ class PyBulletBackend:
         path_xy = np.asarray(path_poses, dtype=float)[:, :2]
         self._plan = scene.plan_overlay(path_xy, (float(goal[0]), float(goal[1])), goal_radius)
         if self.gui_open:
-            p = self._require_client()
-            p.removeAllUserDebugItems()
-            for points, colour in zip(self._plan, (scene.PATH_COLOUR, scene.GOAL_COLOUR)):
-                rgb = [c / 255.0 for c in colour]
-                step = max(1, len(points) // 200)  # a few hundred segments at most
-                ends = points[::step]
-                for a, b in zip(ends[:-1], ends[1:]):
-                    p.addUserDebugLine([a[0], a[1], 0.01], [b[0], b[1], 0.01], rgb, lineWidth=3.0)
+            scene.draw_plan_lines(self._require_client(), self._plan)
 
     def render(self) -> NDArray[np.uint8] | None:
         """A top-down ``(H, W, 3)`` uint8 frame (TinyRenderer), or None in GUI mode (the GUI shows it).
@@ -392,30 +385,14 @@ class PyBulletBackend:
         if self._last is None or self._world is None:
             raise BackendError("render() before reset()")
         midpoint = model.system_pose(self._last.state)[:2]
-        render = self.config.render
-        window = scene.view_window(render, self._world[0], (float(midpoint[0]), float(midpoint[1])))
+        window = scene.view_window(self.config.render, self._world[0], (float(midpoint[0]), float(midpoint[1])))
         if self.gui:
-            if not self.gui_open:
-                return None
-            p.resetDebugVisualizerCamera(
-                cameraDistance=2.0 * max(window[2], window[3]),
-                cameraYaw=0.0,
-                cameraPitch=-89.0,
-                cameraTargetPosition=[window[0], window[1], 0.0],
-            )
+            if self.gui_open:
+                p.resetDebugVisualizerCamera(
+                    cameraDistance=2.0 * max(window[2], window[3]),
+                    cameraYaw=0.0,
+                    cameraPitch=-89.0,
+                    cameraTargetPosition=[window[0], window[1], 0.0],
+                )
             return None
-        view, projection = scene.camera_matrices(window, render.width / render.height)
-        _, _, rgba, _, _ = p.getCameraImage(
-            render.width,
-            render.height,
-            viewMatrix=view,
-            projectionMatrix=projection,
-            renderer=pybullet.ER_TINY_RENDERER,
-            flags=pybullet.ER_NO_SEGMENTATION_MASK,
-            shadow=0,
-        )
-        frame = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(render.height, render.width, 4)[:, :, :3])
-        if self._plan is not None:
-            scene.draw_points(frame, window, self._plan[0], scene.PATH_COLOUR)
-            scene.draw_points(frame, window, self._plan[1], scene.GOAL_COLOUR)
-        return frame
+        return scene.render_frame(p, self.config.render, window, self._plan)
