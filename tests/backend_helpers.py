@@ -1,8 +1,11 @@
-"""Helpers of the PyBullet backend's tests: an open-floor scenario, its aligned start state, a held command."""
+"""Helpers of the PyBullet backend's tests: an open-floor scenario, its aligned start state, a held command,
+random joint states over every regime of the force model, and floats as their bits."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -25,3 +28,22 @@ def start_state(scenario: Scenario, phi: tuple[float, float] = (0.0, 0.0)) -> np
 def drive(backend: PyBulletBackend, u: Sequence[float], seconds: float) -> list[Measurement]:
     """Hold travel-frame command ``u`` for ``seconds`` (10 Hz control steps)."""
     return [backend.step(np.asarray(u, dtype=float)) for _ in range(round(seconds * 10))]
+
+
+def bits(values: Any) -> np.ndarray:
+    """``values`` as float64, viewed as int64: equal bits compare equal, and a difference shows in every bit."""
+    return np.asarray(values, dtype=np.float64).view(np.int64)
+
+
+def random_state(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Joint coordinates and rates of N trolleys, over every regime of the force model.
+
+    Rates of 1e-4 keep every trolley below ``rolling_speed_eps`` (the rolling resistance fades); 0.05 to 2
+    m/s and sideways rates drive the wheel loops into saturation and the tyres into sliding; coupling
+    displacements of 2 mm to 3 cm cover the free play (5 mm), the spring and the fastener's slipping.
+    """
+    rate, play = rng.choice([1e-4, 0.05, 0.5, 2.0]), rng.choice([0.002, 0.01, 0.03])
+    q = np.concatenate([rng.uniform(-10.0, 10.0, 2), rng.uniform(-math.pi, math.pi, 1), rng.uniform(-1.2, 1.2, 1),
+                        rng.normal(size=n - 1) * play, rng.uniform(-1.2, 1.2, 1)])
+    qd = rng.normal(size=n + 4) * rate
+    return q, qd

@@ -1,6 +1,7 @@
 """The PyBullet backend's life cycle and input checks: fast resets and rebuilt worlds leak no memory, no
 connection outlives its backend, a closed backend and bad input raise, the GUI falls back to headless without
-a display, frames show the system, and the same commands give the same states."""
+a display, frames show the system, and the same commands give the same states; the env stops its backend
+at every episode end, and pose-difference velocities in the sim match PyBullet's."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import gc
 import sys
 from collections.abc import Iterator
 
+import gymnasium as gym
 import numpy as np
 import psutil
 import pybullet
@@ -16,6 +18,7 @@ import pytest
 from trolley_env.backends.base import BackendError
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import EnvConfig
+from trolley_env.env import TrolleyQueueEnv
 from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario
 from tests.backend_helpers import open_floor, start_state
 
@@ -180,3 +183,57 @@ def test_same_commands_give_the_same_states(backend: PyBulletBackend) -> None:
     # exact: the same process and kernels, so a reset must restore the world bit for bit
     np.testing.assert_array_equal(first, again)
     np.testing.assert_array_equal(first, fresh)
+
+
+# ---------------------------------------------------------------------------- the env contract, in the sim too
+class _Spy(PyBulletBackend):
+    """The simulation, counting stops and failing with a BackendError at step ``fail_at``."""
+
+    def __init__(self, config: EnvConfig, fail_at: int | None) -> None:
+        super().__init__(config)
+        self.stops, self.steps, self.fail_at = 0, 0, fail_at
+
+    def stop(self) -> None:
+        self.stops += 1
+        super().stop()
+
+    def step(self, command: np.ndarray):  # type: ignore[no-untyped-def]
+        self.steps += 1
+        if self.steps == self.fail_at:
+            raise BackendError("simulated fault", "link_lost")
+        return super().step(command)
+
+
+@pytest.mark.parametrize("fail_at", [None, 3])
+def test_the_env_stops_the_backend_at_every_episode_end(fail_at: int | None) -> None:
+    spy: list[_Spy] = []
+
+    def factory(config: EnvConfig, _mode: str | None) -> _Spy:
+        spy.append(_Spy(config, fail_at))
+        return spy[0]
+
+    env = TrolleyQueueEnv("straight", config={"termination": {"time_limit_s": 0.5}}, backend=factory)
+    env.reset(seed=0)
+    for k in range(1, 6):
+        _, _, terminated, truncated, info = env.step(np.full(4, 0.5, np.float32))
+        assert spy[0].stops == int(terminated or truncated)
+        if terminated or truncated:
+            break
+    if fail_at is None:
+        assert truncated and "termination" not in info and k == 5
+    else:
+        assert terminated and info["termination"] == "link_lost" and k == 3
+    env.close()
+
+
+def test_sim_pose_estimate_velocity_matches_the_truth() -> None:
+    obs = {}
+    for source in ("truth", "pose_estimate"):
+        env = gym.make("TrolleyQueue-v0", scenario="straight", config={"observation": {"velocity_source": source}})
+        env.reset(seed=0)
+        for _ in range(15):
+            o, *_ = env.step(np.array([0.6, 0.0, 0.6, 0.0], np.float32))
+        obs[source] = o[5:9]
+        env.close()
+    assert obs["truth"][0] > 0.5  # moving at ~0.36 m/s over v_max = 0.6
+    np.testing.assert_allclose(obs["pose_estimate"], obs["truth"], atol=0.03)

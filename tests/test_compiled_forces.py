@@ -1,4 +1,4 @@
-"""The compiled force model and the contact gate give the reference's results, on any CPU, silently.
+"""The compiled force model and the contact gate give the reference's results.
 
 * Forces: :class:`CompiledQueueDynamics` against the scalar :class:`QueueDynamics` on thousands of random
   states in every regime (a line trace of the reference proves each branch ran), bit for bit (the brief's
@@ -8,20 +8,17 @@
   with the reference controller: measured tolerance 0, every state, metric and collision is the same.
 * The contact gate: its distance bound never exceeds PyBullet's own closest-point distance, and the same
   collisions are found at the same step as with a query every physics step.
-* CPUs: no fused multiply-adds or fast-math flags in the compiled code, and a ``NUMBA_CPU_NAME=generic``
-  compile gives the host compile's forces bit for bit; a fresh process with an empty cache prints nothing.
+
+The compiled code on other CPUs and from a fresh process (no fused multiply-adds, a generic compile's bits,
+silence while compiling): ``tests/test_compile_cache.py``.
 """
 
 from __future__ import annotations
 
 import inspect
-import json
 import math
-import os
-import subprocess
 import sys
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -31,7 +28,6 @@ import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env import model
-from trolley_env.backends import bullet_capi
 from trolley_env.backends import compiled_forces as cf
 from trolley_env.backends import physics_loop
 from trolley_env.backends import pybullet_scene as scene
@@ -41,11 +37,9 @@ from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.backends.queue_dynamics import ChainGeometry, QueueDynamics
 from trolley_env.backends.quiet import BulletClient, silenced
 from trolley_env.config import EnvConfig
-from trolley_env.planning import path_kernels
-from trolley_env.planning.planner import plan
+from tests.backend_helpers import bits, random_state
 from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario, load_scenario
 
-TESTS = Path(__file__).resolve().parent
 BUILTINS = ["straight", "right_angle", "u_turn", "straight_mirror", "right_angle_mirror", "u_turn_mirror"]
 OBSTACLE_MAPS = [
     MapSpec(obstacles=(BoxObstacle((3.2, 0.0), (0.6, 2.0), 0.3),)),
@@ -54,25 +48,7 @@ OBSTACLE_MAPS = [
 ]
 
 
-def bits(values: Any) -> np.ndarray:
-    return np.asarray(values, dtype=np.float64).view(np.int64)
-
-
 # ------------------------------------------------------------------------------------------- forces
-def random_state(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Joint coordinates and rates of N trolleys, over every regime of the force model.
-
-    Rates of 1e-4 keep every trolley below ``rolling_speed_eps`` (the rolling resistance fades); 0.05 to 2
-    m/s and sideways rates drive the wheel loops into saturation and the tyres into sliding; coupling
-    displacements of 2 mm to 3 cm cover the free play (5 mm), the spring and the fastener's slipping.
-    """
-    rate, play = rng.choice([1e-4, 0.05, 0.5, 2.0]), rng.choice([0.002, 0.01, 0.03])
-    q = np.concatenate([rng.uniform(-10.0, 10.0, 2), rng.uniform(-math.pi, math.pi, 1), rng.uniform(-1.2, 1.2, 1),
-                        rng.normal(size=n - 1) * play, rng.uniform(-1.2, 1.2, 1)])
-    qd = rng.normal(size=n + 4) * rate
-    return q, qd
-
-
 def run_both(n: int, trials: int, substeps: int, seed: int) -> int:
     """Step the reference and the compiled model through the same random states; assert equal; count states."""
     config = EnvConfig()
@@ -366,112 +342,3 @@ def test_reference_controller_episodes_are_the_same(name: str) -> None:
     assert episode_metrics(compiled_log) == episode_metrics(reference)
     for field in ("states", "measured_states", "commands", "nominal", "rewards", "l_error", "phi"):
         np.testing.assert_array_equal(getattr(compiled_log, field), getattr(reference, field), err_msg=field)
-
-
-# ---------------------------------------------------------------------------------------- fresh processes
-FRESH_PROCESS = """
-import json, sys, warnings
-import numpy as np
-import gymnasium as gym
-import trolley_env
-env = gym.make("TrolleyQueue-v0", scenario="u_turn")
-env.reset(seed=0)
-for _ in range(3):
-    env.step(np.full(4, 0.3, np.float32))
-env.close()
-sys.path.insert(0, sys.argv[2])
-from test_compiled_forces import kernel_outputs, code_report
-np.save(sys.argv[1] + ".npy", kernel_outputs())
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore")
-    json.dump(code_report(), open(sys.argv[1] + ".json", "w"))
-"""
-
-
-def kernel_outputs() -> np.ndarray:
-    """The kernels' results on seeded random states: forces (every N), then clearances on u_turn's map."""
-    out = []
-    config = EnvConfig()
-    rng = np.random.default_rng(2024)
-    for n in (1, 3, 5, 8):
-        dynamics = CompiledQueueDynamics(config, ChainGeometry.build(n, config.trolley.length))
-        dynamics.reset(np.zeros(n + 4))
-        dynamics.set_command(np.array([0.5, -0.7, 0.4, 0.9]))
-        footprints = scene.footprints(load_scenario("u_turn").map)
-        for _ in range(300):
-            q, qd = random_state(rng, n)
-            joint = np.empty(2 * (n + 4))
-            joint[0::2], joint[1::2] = q, qd
-            near = cf.substep(joint, dynamics.params, dynamics.state, dynamics.tau, footprints, CONTACT_SLACK)
-            bound = cf.clearance(q, dynamics.params, footprints, -math.inf)
-            out.append(np.concatenate([dynamics.tau, dynamics.state, [near, bound]]))
-    path = plan(load_scenario("u_turn"), config)  # and the env's compiled path geometry
-    lookahead = np.empty((5, 4))
-    for pose in path.pose_at(rng.uniform(-1.0, path.length + 1.0, 300)) + rng.normal(size=(300, 3)) * 0.3:
-        start = int(rng.integers(0, len(path.poses)))
-        tracked = path_kernels.track(path.table, path.segments, pose, start, min(start + 70, len(path.poses) - 1))
-        path_kernels.lookahead(lookahead, path.table, pose, tracked[1], 0.5)
-        out.append(np.concatenate([tracked, lookahead.ravel()]))
-    return np.concatenate(out)
-
-
-def code_report() -> dict[str, int]:
-    """Counts in the host compile's assembly and LLVM IR of the per-step kernel, the C API loop that inlines
-    it and the env's path kernels (a fresh compile: numba cannot inspect code it loaded from its cache)."""
-    import re
-
-    counts = {"multiplies": 0, "fused": 0, "fast_flags": 0, "fma_intrinsics": 0}
-    for function in (cf.substep, cf.control_period, path_kernels.track, path_kernels.lookahead):
-        signature = function.signatures[0]
-        asm, ir = function.inspect_asm(signature), function.inspect_llvm(signature)
-        # x86-64: (v)mulsd/(v)mulpd and the vfmadd/vfnmsub families; aarch64: fmul and fmadd/fmsub/fnmadd/
-        # fnmsub (scalar), fmla/fmls (vector)
-        counts["multiplies"] += len(re.findall(r"\b(?:v?mul[sp]d|fmul)\b", asm))
-        counts["fused"] += len(re.findall(r"\b(?:v?f(?:n)?m(?:add|sub)\w*|fml[as])\b", asm))
-        counts["fast_flags"] += len(
-            re.findall(r"= f(?:add|sub|mul|div|neg) (?:fast|contract|reassoc|nnan|ninf|nsz|arcp|afn)\b", ir)
-        )
-        counts["fma_intrinsics"] += len(re.findall(r"llvm\.(?:fma|fmuladd)\.", ir))
-    return counts
-
-
-@pytest.fixture(scope="module")
-def fresh_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
-    """Two fresh processes with empty compile caches, side by side: the host CPU and NUMBA_CPU_NAME=generic."""
-    root = tmp_path_factory.mktemp("fresh")
-    started = {}
-    for target in ("host", "generic"):
-        env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
-        env["NUMBA_CACHE_DIR"] = str(root / f"cache_{target}")
-        if target == "generic":
-            env["NUMBA_CPU_NAME"] = "generic"
-        command = [sys.executable, "-c", FRESH_PROCESS, str(root / target), str(TESTS)]
-        started[target] = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    runs = {}
-    for target, process in started.items():
-        stdout, stderr = process.communicate(timeout=600)
-        assert process.returncode == 0, stderr.decode()[-3000:]
-        runs[target] = {"stdout": stdout, "values": np.load(root / f"{target}.npy"),
-                        "code": json.loads((root / f"{target}.json").read_text())}
-    return runs
-
-
-def test_fresh_process_without_a_cache_compiles_silently(fresh_runs: dict[str, dict[str, Any]]) -> None:
-    """make, reset, step, close in a process whose NUMBA_CACHE_DIR is empty: nothing on stdout."""
-    for target, run in fresh_runs.items():
-        assert run["stdout"] == b"", (target, run["stdout"][:500])
-
-
-def test_generic_cpu_compile_equals_the_host_compile_bit_for_bit(fresh_runs: dict[str, dict[str, Any]]) -> None:
-    host, generic = fresh_runs["host"]["values"], fresh_runs["generic"]["values"]
-    np.testing.assert_array_equal(bits(generic), bits(host))
-    np.testing.assert_array_equal(bits(kernel_outputs()), bits(host))  # and this process's (maybe cached) code
-
-
-def test_compiled_code_has_no_fused_multiply_adds_or_fast_math(fresh_runs: dict[str, dict[str, Any]]) -> None:
-    """No contraction or reassociation: what makes results depend on the CPU (the host here has FMA if
-    ``/proc/cpuinfo`` says so; the generic target has none, and gives the same bits anyway)."""
-    for target, run in fresh_runs.items():
-        code = run["code"]
-        assert code["multiplies"] > 50, (target, code)  # the inspection saw the kernel
-        assert code["fused"] == code["fast_flags"] == code["fma_intrinsics"] == 0, (target, code)

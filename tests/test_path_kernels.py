@@ -14,16 +14,13 @@ import math
 import numpy as np
 import pytest
 
+from tests.backend_helpers import bits
 from trolley_env.config import EnvConfig
 from trolley_env.planning import path_kernels as kernels
 from trolley_env.planning.path import Path
 from trolley_env.planning.planner import plan
 from trolley_env.scenarios import load_scenario, random_hall
 from trolley_env.tracking import PathProgress, to_frame
-
-
-def bits(values: object) -> np.ndarray:
-    return np.asarray(values, dtype=np.float64).view(np.int64)
 
 
 def reference_project(path: Path, xy: np.ndarray, start: int, window: int | None) -> tuple[int, float]:

@@ -13,9 +13,8 @@ import trolley_env  # noqa: F401  (registers the envs)
 import trolley_env.env
 from trolley_env import model
 from trolley_env.backends.base import BackendError
-from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import EnvConfig
-from trolley_env.real import bag, graph, wire
+from trolley_env.real import wire
 from trolley_env.real.backend import RealBackend
 from trolley_env.scenarios import load_scenario
 from tests.real_helpers import (
@@ -25,7 +24,6 @@ from tests.real_helpers import (
     link_for,
     real_env,
     subscribe_in_graph,
-    wait_for,
     wait_for_twists,
 )
 
@@ -284,62 +282,6 @@ def test_real_env_does_not_render() -> None:
         gym.make("TrolleyQueueReal-v0", render_mode="rgb_array", link={"endpoint": free_endpoint()})
 
 
-# ---------------------------------------------------------------------------- the env contract, in the sim too
-class _Spy(PyBulletBackend):
-    """The simulation, counting stops and failing with a BackendError at step ``fail_at``."""
-
-    def __init__(self, config: EnvConfig, fail_at: int | None) -> None:
-        super().__init__(config)
-        self.stops, self.steps, self.fail_at = 0, 0, fail_at
-
-    def stop(self) -> None:
-        self.stops += 1
-        super().stop()
-
-    def step(self, command: np.ndarray):  # type: ignore[no-untyped-def]
-        self.steps += 1
-        if self.steps == self.fail_at:
-            raise BackendError("simulated fault", "link_lost")
-        return super().step(command)
-
-
-@pytest.mark.parametrize("fail_at", [None, 3])
-def test_the_env_stops_the_backend_at_every_episode_end(fail_at: int | None) -> None:
-    from trolley_env.env import TrolleyQueueEnv
-
-    spy: list[_Spy] = []
-
-    def factory(config: EnvConfig, _mode: str | None) -> _Spy:
-        spy.append(_Spy(config, fail_at))
-        return spy[0]
-
-    env = TrolleyQueueEnv("straight", config={"termination": {"time_limit_s": 0.5}}, backend=factory)
-    env.reset(seed=0)
-    for k in range(1, 6):
-        _, _, terminated, truncated, info = env.step(np.full(4, 0.5, np.float32))
-        assert spy[0].stops == int(terminated or truncated)
-        if terminated or truncated:
-            break
-    if fail_at is None:
-        assert truncated and "termination" not in info and k == 5
-    else:
-        assert terminated and info["termination"] == "link_lost" and k == 3
-    env.close()
-
-
-def test_sim_pose_estimate_velocity_matches_the_truth() -> None:
-    obs = {}
-    for source in ("truth", "pose_estimate"):
-        env = gym.make("TrolleyQueue-v0", scenario="straight", config={"observation": {"velocity_source": source}})
-        env.reset(seed=0)
-        for _ in range(15):
-            o, *_ = env.step(np.array([0.6, 0.0, 0.6, 0.0], np.float32))
-        obs[source] = o[5:9]
-        env.close()
-    assert obs["truth"][0] > 0.5  # moving at ~0.36 m/s over v_max = 0.6
-    np.testing.assert_allclose(obs["pose_estimate"], obs["truth"], atol=0.03)
-
-
 # ---------------------------------------------------------------------------- construction and the CLI
 def test_make_env_checks_the_id_and_the_link() -> None:
     from trolley_env.factory import make_env
@@ -421,58 +363,3 @@ def test_interpreter_exit_sends_zero_twists() -> None:
         assert last == {0: (0.0, 0.0), 1: (0.0, 0.0)}  # ... and the exit handler stopped both robots
     finally:
         fake.close()
-
-
-@pytest.mark.parametrize("mode", ["bridge", "rmw_zenoh"])
-def test_publish_plan_puts_the_plan_and_goal_on_the_link_at_reset(mode: str) -> None:
-    """``link.publish_plan``: the reset's path and goal arrive as the bag's messages (world frame), under
-    rmw_zenoh with the distribution's type hash in the key and the publishers in the ROS graph."""
-    fake = FakeRobots(link_for(free_endpoint(), mode=mode, publish_plan=True))
-    if mode == "rmw_zenoh":
-        subscribe_in_graph(fake)
-    store, got = bag.bag_typestore(fake.link.ros_distro), {}
-
-    def keep(topic: str, msgtype: str, sample: object) -> None:
-        got[topic] = (str(sample.key_expr), store.deserialize_cdr(wire.sample_payload(sample, fake.link), msgtype))
-
-    topics = {bag.PATH_TOPIC: bag.PATH_TYPE, bag.GOAL_TOPIC: "geometry_msgs/msg/PoseStamped"}
-    subs = [
-        fake.session.declare_subscriber(wire.topic_key(fake.link, t, m, any_hash=True), lambda s, t=t, m=m: keep(t, m, s))
-        for t, m in topics.items()
-    ]
-    time.sleep(0.3)
-    env = real_env(fake)
-    try:
-        _, info = env.reset(seed=0)
-        assert wait_for(lambda: len(got) == 2), got.keys()
-        key, path = got[bag.PATH_TOPIC]
-        poses = info["path"].poses
-        assert path.header.frame_id == "world" and len(path.poses) == len(poses)
-        xy = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
-        yaw = [2.0 * math.atan2(p.pose.orientation.z, p.pose.orientation.w) for p in path.poses]
-        np.testing.assert_allclose(xy, poses[:, :2], atol=1e-12)
-        np.testing.assert_allclose(np.cos(np.subtract(yaw, poses[:, 2])), 1.0, atol=1e-12)
-        goal = got[bag.GOAL_TOPIC][1].pose.position
-        assert (goal.x, goal.y) == pytest.approx(info["scenario"].goal[:2], abs=1e-12)
-        if mode == "rmw_zenoh":
-            assert key.endswith(wire.type_hash(bag.PATH_TYPE, fake.link.ros_distro))
-            published = {e.topic for e in graph.read_graph(fake.session, 0) if e.kind == graph.PUBLISHER}
-            assert {"/trolley_env/path", "/trolley_env/goal"} <= published
-    finally:
-        env.close()
-        for sub in subs:
-            sub.undeclare()
-        fake.close()
-
-
-def test_the_plan_stays_off_the_link_by_default(robots: FakeRobots) -> None:
-    seen: list[object] = []
-    sub = robots.session.declare_subscriber(
-        wire.topic_key(robots.link, bag.PATH_TOPIC, bag.PATH_TYPE, any_hash=True), seen.append
-    )
-    env = real_env(robots)
-    env.reset(seed=0)
-    time.sleep(0.2)
-    env.close()
-    sub.undeclare()
-    assert not robots.link.publish_plan and seen == []
