@@ -6,7 +6,10 @@ variables make this machine pick the kernels another CPU would:
 
 * ``ATEN_CPU_CAPABILITY=default`` (or ``avx2``): torch's kernels (the PPO policy's MLP);
 * ``OPENBLAS_CORETYPE=Prescott``: numpy's BLAS (matrix products, solves);
-* ``MKL_ENABLE_INSTRUCTIONS=SSE4_2``: MKL's, where a library uses it.
+* ``MKL_ENABLE_INSTRUCTIONS=SSE4_2``: MKL's, where a library uses it;
+* ``NPY_DISABLE_CPU_FEATURES=X86_V3``: numpy's own SIMD loops as on an x86-64 CPU without AVX2 (its float64
+  ``tanh`` and float32 transcendentals, among others, round differently). An AVX-512 CPU's loops (numpy's
+  float64 ``sin``, ``cos``, ``exp``, ...) cannot be had on a machine without AVX-512.
 
 Each setting runs the first ``--seeds`` seeds of every cell of a sweep file in its own process (a plain loop of
 :func:`trolley_env.evaluation.sweep.grid.run_episode`, no Ray); rows are compared with the ``native`` setting's and, with
@@ -42,9 +45,10 @@ SETTINGS: dict[str, dict[str, str]] = {
     "aten_avx2": {"ATEN_CPU_CAPABILITY": "avx2"},
     "blas_prescott": {"OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
     "all_other": {"ATEN_CPU_CAPABILITY": "default", "OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
+    "numpy_baseline": {"NPY_DISABLE_CPU_FEATURES": "X86_V3"},
 }
 EXACT = ("termination", "success", "steps")
-KERNEL_VARIABLES = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE", "MKL_ENABLE_INSTRUCTIONS")
+KERNEL_VARIABLES = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE", "MKL_ENABLE_INSTRUCTIONS", "NPY_DISABLE_CPU_FEATURES")
 
 
 def _worker(config_path: str, seeds: int, out: str) -> None:

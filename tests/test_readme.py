@@ -39,6 +39,8 @@ def test_ci_runs_the_readmes_two_set_up_commands() -> None:
     assert len(commands) == 2
     ci = [line for line in (README.parent / ".ci" / "run").read_text().splitlines() if line and line[0] != "#"]
     assert commands[0] in ci and ci.index(commands[0]) < ci.index(commands[1] + " -ra")
-    kernels = "ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2 OPENBLAS_CORETYPE=Prescott"
+    kernels = (
+        "ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2 OPENBLAS_CORETYPE=Prescott NPY_DISABLE_CPU_FEATURES=X86_V3"
+    )
     assert any(line.startswith(kernels + " " + commands[1]) and "reproduce" not in line for line in ci), ci
     assert any(line.startswith("ATEN_CPU_CAPABILITY=avx2 " + commands[1]) and "reproduce" in line for line in ci), ci
