@@ -49,8 +49,9 @@ def test_connect_checks_the_body_against_the_python_api() -> None:
         connection = bullet_capi.connect(backend._cid, backend.body, n)
         assert isinstance(connection, bullet_capi.Connection), connection
         assert connection.link[bullet_capi.L_TORQUE_MODE] == pybullet.TORQUE_CONTROL
-        dofs = [pybullet.getJointInfo(backend.body, j, physicsClientId=backend._cid)[4] for j in range(n)]
-        assert connection.link[bullet_capi.L_DOFS:].tolist() == dofs
+        infos = [pybullet.getJointInfo(backend.body, j, physicsClientId=backend._cid) for j in range(n)]
+        # the velocity indices (torques, rates), then the position indices: where b3GetJointState reads
+        assert connection.link[bullet_capi.L_DOFS:].tolist() == [i[4] for i in infos] + [i[3] for i in infos]
         assert "joints" in bullet_capi.connect(backend._cid, backend.body, n + 1)
         assert "not in pybullet's client table" in bullet_capi.connect(1023, backend.body, n)
     finally:

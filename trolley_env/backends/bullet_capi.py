@@ -7,8 +7,12 @@ with ``TORQUE_CONTROL`` is ``b3JointControlCommandInit2``, one ``b3JointControlS
 (at the joint's velocity index) and a submit; ``stepSimulation`` submits ``b3InitStepSimulationCommand``
 (pybullet 3.2.7's ``pybullet.c``). Around those calls the Python functions parse arguments and build tuples,
 which costs more than the calls themselves. :func:`~trolley_env.backends.compiled_forces.control_period` makes
-the same C calls in the same order from numba-compiled code, so the physics is the same, bit for bit
-(``tests/test_compiled_forces.py`` runs whole episodes both ways).
+the same requests in the same order from numba-compiled code, so the physics is the same, bit for bit
+(``tests/test_compiled_forces.py`` runs whole episodes both ways). One call differs: ``b3GetJointState`` copies
+the joint's whole ``b3JointInfo`` (two 1 kB names among it) to find where its position and rate lie in the
+status's state arrays, ``actualStateQ[qIndex]`` and ``actualStateQdot[uIndex]`` (``PhysicsClientC_API.cpp``);
+the loop takes the two arrays once per request from ``b3GetStatusActualState`` and reads the same entries,
+with the indices ``getJointInfo`` reports (checked against ``getJointStates`` at :func:`connect`).
 
 The one thing pybullet does not export is the table from its Python client ids to the C client handles (a
 static array, ``sPhysicsClients1`` in ``pybullet.c``). Its address comes from the extension's ELF symbol table
@@ -46,20 +50,20 @@ FUNCTIONS = (
     "b3RequestActualStateCommandInit",
     "b3SubmitClientCommandAndWaitStatus",
     "b3GetStatusType",
-    "b3GetJointState",
+    "b3GetStatusActualState",
     "b3JointControlCommandInit2",
     "b3JointControlSetDesiredForceTorque",
     "b3InitStepSimulationCommand",
     "b3GetNumJoints",
 )
-F_CAN_SUBMIT, F_STATE_INIT, F_SUBMIT, F_STATUS_TYPE, F_JOINT_STATE, F_CONTROL_INIT, F_SET_TORQUE, F_STEP_INIT, \
+F_CAN_SUBMIT, F_STATE_INIT, F_SUBMIT, F_STATUS_TYPE, F_ACTUAL_STATE, F_CONTROL_INIT, F_SET_TORQUE, F_STEP_INIT, \
     F_NUM_JOINTS = range(len(FUNCTIONS))
 L_BODY, L_STATE_OK, L_TORQUE_MODE, L_DOFS = range(4)
 #: pybullet's client table (``static b3PhysicsClientHandle sPhysicsClients1[MAX_PHYSICS_CLIENTS]``).
 CLIENT_TABLE = "sPhysicsClients1"
-#: float64 entries of the buffer ``b3GetJointState`` writes (``struct b3JointSensorState``: position, velocity,
-#: six reaction forces, motor torque = 9), with room to spare should a pybullet grow the struct.
-SENSOR_SIZE = 64
+#: 8-byte entries of the loop's scratch buffer: the two array pointers ``b3GetStatusActualState`` writes, with
+#: room to spare.
+SENSOR_SIZE = 8
 
 _ELF_SYMBOL = [("name", "u4"), ("info", "u1"), ("other", "u1"), ("shndx", "u2"), ("value", "u8"), ("size", "u8")]
 _STT_OBJECT = 1  # an ELF symbol of a data object
@@ -83,8 +87,9 @@ class Connection:
 
     api: CApi
     client_id: int
-    #: ``[body, status of a completed joint-state request, TORQUE_CONTROL, velocity index of joint 0, of 1, ...]``
-    #: (indexed by :data:`L_BODY`, :data:`L_STATE_OK`, :data:`L_TORQUE_MODE`, :data:`L_DOFS`)
+    #: ``[body, status of a completed joint-state request, TORQUE_CONTROL, velocity index of joint 0, of 1, ...,
+    #: position index of joint 0, of 1, ...]`` (indexed by :data:`L_BODY`, :data:`L_STATE_OK`,
+    #: :data:`L_TORQUE_MODE`, :data:`L_DOFS`; joint ``j``'s position index at ``L_DOFS + n_joints + j``)
     link: NDArray[np.int64]
 
     def handle(self) -> int:
@@ -157,27 +162,35 @@ def connect(client_id: int, body: int, n_joints: int) -> Connection | str:
         ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_int)(int(f[F_NUM_JOINTS]))(handle, body) != n_joints
     ):
         return f"the C client handle of client {client_id} does not report body {body}'s {n_joints} joints"
-    status, states = _c_joint_states(api, handle, body, n_joints)
+    infos = [pybullet.getJointInfo(body, j, physicsClientId=client_id) for j in range(n_joints)]
+    qs, dofs = [info[3] for info in infos], [info[4] for info in infos]
+    if min(qs + dofs) < 0:
+        return f"body {body} has a joint without a position or velocity index (a fixed joint)"
+    status, states = _c_joint_states(api, handle, body, qs, dofs)
     expected = [s[:2] for s in pybullet.getJointStates(body, list(range(n_joints)), physicsClientId=client_id)]
     if states != expected:
         return "joint states read through the C API differ from pybullet.getJointStates"
-    dofs = [pybullet.getJointInfo(body, j, physicsClientId=client_id)[4] for j in range(n_joints)]
-    return Connection(api, client_id, np.array([body, status, pybullet.TORQUE_CONTROL, *dofs], dtype=np.int64))
+    link = np.array([body, status, pybullet.TORQUE_CONTROL, *dofs, *qs], dtype=np.int64)
+    return Connection(api, client_id, link)
 
 
-def _c_joint_states(api: CApi, handle: int, body: int, n_joints: int) -> tuple[int, list[tuple[float, float]]]:
-    """The status type of a joint-state request through the C API and the ``(position, rate)`` it reports."""
+def _c_joint_states(
+    api: CApi, handle: int, body: int, qs: list[int], dofs: list[int]
+) -> tuple[int, list[tuple[float, float]]]:
+    """The status type of a joint-state request through the C API and the ``(position, rate)`` of each joint,
+    read from the status's state arrays at position indices ``qs`` and velocity indices ``dofs``, as the
+    compiled loop reads them."""
     f, void = api.functions, ctypes.c_void_p
     init = ctypes.CFUNCTYPE(void, void, ctypes.c_int)(int(f[F_STATE_INIT]))
     submit = ctypes.CFUNCTYPE(void, void, void)(int(f[F_SUBMIT]))
     status_type = ctypes.CFUNCTYPE(ctypes.c_int, void)(int(f[F_STATUS_TYPE]))
-    read = ctypes.CFUNCTYPE(ctypes.c_int, void, void, ctypes.c_int, void)(int(f[F_JOINT_STATE]))
-    status, sensor = submit(handle, init(handle, body)), np.zeros(SENSOR_SIZE)
-    states = []
-    for j in range(n_joints):
-        read(handle, status, j, sensor.ctypes.data)
-        states.append((float(sensor[0]), float(sensor[1])))
-    return int(status_type(status)), states
+    arrays = ctypes.CFUNCTYPE(ctypes.c_int, *[void] * 8)(int(f[F_ACTUAL_STATE]))
+    status = submit(handle, init(handle, body))
+    kind = int(status_type(status))
+    q, qd = ctypes.POINTER(ctypes.c_double)(), ctypes.POINTER(ctypes.c_double)()
+    if not arrays(status, None, None, None, None, ctypes.byref(q), ctypes.byref(qd), None):  # not a state reply
+        return kind, []
+    return kind, [(float(q[i]), float(qd[u])) for i, u in zip(qs, dofs)]
 
 
 # --- numba: call a C function at an address ------------------------------------------------------------------
@@ -240,6 +253,19 @@ def call_i_pid(typingctx: Any, address: Any, a: Any, b: Any, c: Any) -> Any:
 
 
 @intrinsic
-def call_i_ppip(typingctx: Any, address: Any, a: Any, b: Any, c: Any, d: Any) -> Any:
-    """``int f(void*, void*, int, void*)`` at ``address``."""
-    return _signature("i", "ppip")
+def call_i_pppppppp(
+    typingctx: Any, address: Any, a: Any, b: Any, c: Any, d: Any, e: Any, f: Any, g: Any, h: Any
+) -> Any:
+    """``int f(void*, void*, void*, void*, void*, void*, void*, void*)`` at ``address``."""
+    return _signature("i", "pppppppp")
+
+
+@intrinsic
+def load_f64(typingctx: Any, address: Any, index: Any) -> Any:
+    """``((const double*) address)[index]``."""
+
+    def codegen(context: Any, builder: Any, signature: Any, values: Any) -> Any:
+        pointer = builder.inttoptr(values[0], ir.DoubleType().as_pointer())
+        return builder.load(builder.gep(pointer, [values[1]]))
+
+    return types.float64(types.intp, types.intp), codegen

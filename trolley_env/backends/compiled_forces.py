@@ -46,9 +46,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env.backends.bullet_capi import (
+    F_ACTUAL_STATE,
     F_CAN_SUBMIT,
     F_CONTROL_INIT,
-    F_JOINT_STATE,
     F_SET_TORQUE,
     F_STATE_INIT,
     F_STATUS_TYPE,
@@ -60,11 +60,12 @@ from trolley_env.backends.bullet_capi import (
     L_TORQUE_MODE,
     call_i_p,
     call_i_pid,
-    call_i_ppip,
+    call_i_pppppppp,
     call_p_p,
     call_p_pi,
     call_p_pii,
     call_p_pp,
+    load_f64,
 )
 from trolley_env.backends.pybullet_scene import CYLINDER_SHAPE
 from trolley_env.compiled import jit as _jit
@@ -362,20 +363,25 @@ def control_period(
     connection cannot take commands, ``(-2, False)``: a joint-state request failed (no step made then).
 
     ``functions``, ``link``: :class:`~bullet_capi.CApi` and :class:`~bullet_capi.Connection`; ``handle`` the
-    client handle; ``sensor`` (:data:`~bullet_capi.SENSOR_SIZE`,) scratch. The calls and their order are
-    pybullet's own ``getJointStates``, ``setJointMotorControlArray(TORQUE_CONTROL)`` and ``stepSimulation``.
+    client handle; ``sensor`` (:data:`~bullet_capi.SENSOR_SIZE`,) scratch. The requests and their order are
+    pybullet's own ``getJointStates``, ``setJointMotorControlArray(TORQUE_CONTROL)`` and ``stepSimulation``; the
+    joint states are read from the request's state arrays at the joints' indices, as ``b3GetJointState`` does.
     """
     body, torque_mode, n = np.int32(link[L_BODY]), np.int32(link[L_TORQUE_MODE]), tau.shape[0]
     if call_i_p(functions[F_CAN_SUBMIT], handle) == 0:
         return -1, False
-    buffer = sensor.ctypes.data
+    arrays = sensor.view(np.int64)  # where b3GetStatusActualState writes its two pointers
+    q_out, qd_out = arrays[0:1].ctypes.data, arrays[1:2].ctypes.data
     for k in range(steps):
         status = call_p_pp(functions[F_SUBMIT], handle, call_p_pi(functions[F_STATE_INIT], handle, body))
-        if call_i_p(functions[F_STATUS_TYPE], status) != link[L_STATE_OK]:
+        if call_i_p(functions[F_STATUS_TYPE], status) != link[L_STATE_OK] or (
+            call_i_pppppppp(functions[F_ACTUAL_STATE], status, 0, 0, 0, 0, q_out, qd_out, 0) == 0
+        ):
             return -2, False
-        for j in range(n):
-            call_i_ppip(functions[F_JOINT_STATE], handle, status, np.int32(j), buffer)
-            joint[2 * j], joint[2 * j + 1] = sensor[0], sensor[1]
+        q, qd = arrays[0], arrays[1]
+        for j in range(n):  # b3GetJointState's reads: actualStateQ[qIndex], actualStateQdot[uIndex]
+            joint[2 * j] = load_f64(q, link[L_DOFS + n + j])
+            joint[2 * j + 1] = load_f64(qd, link[L_DOFS + j])
         near = substep(joint, p, st, tau, obstacles, slack)
         command = call_p_pii(functions[F_CONTROL_INIT], handle, body, torque_mode)
         for j in range(n):
