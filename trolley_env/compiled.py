@@ -2,7 +2,7 @@
 
 Without ``fastmath`` numba neither reassociates nor fuses multiply-adds, so compiled code repeats the
 floating-point operations of the Python or numpy code it replaces, in order, and gives its results bit for bit
-on any x86-64 CPU (``tests/test_compiled_forces.py`` checks the generated code for it). ``error_model="numpy"``:
+on any x86-64 CPU (``tests/test_compile_cache.py`` checks the generated code for it). ``error_model="numpy"``:
 no division-by-zero checks, as numpy does not check either.
 """
 
