@@ -45,10 +45,9 @@ from typing import Any
 
 import numpy as np
 from bench_env_tables import print_tables
-from common import Clock, Worker, bootstrap_median, revision_tree, rss_mb, run_stamp, serve
+from common import Clock, Worker, add_revision_args, bootstrap_median, revision_tree, rss_mb, run_stamp, serve
 
 SCENARIOS = ["straight", "right_angle", "u_turn", "straight_mirror", "right_angle_mirror", "u_turn_mirror", "random"]
-DEFAULT_BASELINE = "8664a5b"
 
 
 # --- worker side: runs inside one tree's process ------------------------------------------------------------
@@ -315,12 +314,7 @@ def single_rows(units: list[dict[str, Any]], scenarios: list[str], tag: str = "n
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--baseline", metavar="REV", default=DEFAULT_BASELINE, help="the old implementation (a git revision)"
-    )
-    parser.add_argument(
-        "--new", metavar="REV", default="WORKTREE", help="the new one: WORKTREE (default: this checkout) or a revision"
-    )
+    add_revision_args(parser)
     parser.add_argument("--scenarios", nargs="+", default=SCENARIOS)
     parser.add_argument("--rounds", type=int, default=12, help="paired rounds (each: one unit per scenario)")
     parser.add_argument("--warmup", type=int, default=1, help="untimed rounds first")

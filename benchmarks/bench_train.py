@@ -41,9 +41,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common import Worker, bootstrap_median, fmt_ci, revision_tree, run_stamp, serve, tree_check
+from common import Worker, add_revision_args, bootstrap_median, fmt_ci, revision_tree, run_stamp, serve, tree_check
 
-DEFAULT_BASELINE = "8664a5b"
 CONFIG = "configs/ppo_shielded.yaml"
 
 
@@ -300,12 +299,7 @@ def print_table(
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--baseline", metavar="REV", default=DEFAULT_BASELINE, help="the old implementation (a git revision)"
-    )
-    parser.add_argument(
-        "--new", metavar="REV", default="WORKTREE", help="WORKTREE (default: this checkout) or a revision"
-    )
+    add_revision_args(parser)
     parser.add_argument("--config", default=CONFIG, help="training YAML, relative to each tree (default %(default)s)")
     parser.add_argument(
         "--config-tree",

@@ -7,6 +7,7 @@ import this module as ``common``.
 
 from __future__ import annotations
 
+import argparse
 import datetime
 import hashlib
 import importlib.util
@@ -75,6 +76,21 @@ BENCH_TMP = Path(os.environ.get("TMPDIR", "/tmp")) / "trolley_bench"
 def git(*args: str, repo: Path = REPO) -> str:
     """``git -C repo ARGS`` (read-only commands only), stripped stdout."""
     return subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True, text=True).stdout.strip()
+
+
+#: The revision before the speed work, the default baseline of the side-by-side benchmarks.
+DEFAULT_BASELINE = "8664a5b"
+
+
+def add_revision_args(parser: argparse.ArgumentParser) -> None:
+    """``--baseline REV`` (the old implementation) and ``--new WORKTREE|REV`` (the new one), as
+    :func:`revision_tree` takes them."""
+    parser.add_argument(
+        "--baseline", metavar="REV", default=DEFAULT_BASELINE, help="the old implementation (a git revision)"
+    )
+    parser.add_argument(
+        "--new", metavar="REV", default="WORKTREE", help="the new one: WORKTREE (default: this checkout) or a revision"
+    )
 
 
 def revision_tree(rev: str, repo: Path = REPO) -> tuple[Path, dict[str, object]]:
