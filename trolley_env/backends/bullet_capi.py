@@ -61,9 +61,9 @@ F_CAN_SUBMIT, F_STATE_INIT, F_SUBMIT, F_STATUS_TYPE, F_ACTUAL_STATE, F_CONTROL_I
 L_BODY, L_STATE_OK, L_TORQUE_MODE, L_DOFS = range(4)
 #: pybullet's client table (``static b3PhysicsClientHandle sPhysicsClients1[MAX_PHYSICS_CLIENTS]``).
 CLIENT_TABLE = "sPhysicsClients1"
-#: 8-byte entries of the loop's scratch buffer: the two array pointers ``b3GetStatusActualState`` writes, with
-#: room to spare.
-SENSOR_SIZE = 8
+#: int64 entries of the loop's scratch buffer: the two array pointers ``b3GetStatusActualState`` writes
+#: (``actualStateQ``, ``actualStateQdot``).
+POINTERS_SIZE = 2
 
 _ELF_SYMBOL = [("name", "u4"), ("info", "u1"), ("other", "u1"), ("shndx", "u2"), ("value", "u8"), ("size", "u8")]
 _STT_OBJECT = 1  # an ELF symbol of a data object

@@ -349,7 +349,7 @@ def control_period(
     steps: int,
     stop_near: bool,
     joint: FloatArray,
-    sensor: FloatArray,
+    pointers: IntArray,
     p: FloatArray,
     st: FloatArray,
     tau: FloatArray,
@@ -363,22 +363,21 @@ def control_period(
     connection cannot take commands, ``(-2, False)``: a joint-state request failed (no step made then).
 
     ``functions``, ``link``: :class:`~bullet_capi.CApi` and :class:`~bullet_capi.Connection`; ``handle`` the
-    client handle; ``sensor`` (:data:`~bullet_capi.SENSOR_SIZE`,) scratch. The requests and their order are
+    client handle; ``pointers`` (:data:`~bullet_capi.POINTERS_SIZE`,) scratch for the state arrays' addresses. The requests and their order are
     pybullet's own ``getJointStates``, ``setJointMotorControlArray(TORQUE_CONTROL)`` and ``stepSimulation``; the
     joint states are read from the request's state arrays at the joints' indices, as ``b3GetJointState`` does.
     """
     body, torque_mode, n = np.int32(link[L_BODY]), np.int32(link[L_TORQUE_MODE]), tau.shape[0]
     if call_i_p(functions[F_CAN_SUBMIT], handle) == 0:
         return -1, False
-    arrays = sensor.view(np.int64)  # where b3GetStatusActualState writes its two pointers
-    q_out, qd_out = arrays[0:1].ctypes.data, arrays[1:2].ctypes.data
+    q_out, qd_out = pointers[0:1].ctypes.data, pointers[1:2].ctypes.data  # where b3GetStatusActualState writes
     for k in range(steps):
         status = call_p_pp(functions[F_SUBMIT], handle, call_p_pi(functions[F_STATE_INIT], handle, body))
         if call_i_p(functions[F_STATUS_TYPE], status) != link[L_STATE_OK] or (
             call_i_pppppppp(functions[F_ACTUAL_STATE], status, 0, 0, 0, 0, q_out, qd_out, 0) == 0
         ):
             return -2, False
-        q, qd = arrays[0], arrays[1]
+        q, qd = pointers[0], pointers[1]
         for j in range(n):  # b3GetJointState's reads: actualStateQ[qIndex], actualStateQdot[uIndex]
             joint[2 * j] = load_f64(q, link[L_DOFS + n + j])
             joint[2 * j + 1] = load_f64(qd, link[L_DOFS + j])

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env.backends.base import BackendError
-from trolley_env.backends.bullet_capi import L_BODY, SENSOR_SIZE, Connection
+from trolley_env.backends.bullet_capi import L_BODY, POINTERS_SIZE, Connection
 from trolley_env.backends.compiled_forces import (
     D_LATERAL_FORCE,
     D_LATERAL_SPEED,
@@ -117,7 +117,7 @@ class CLoop:
         self.connection = connection
         self._body = int(connection.link[L_BODY])
         self._joint = np.zeros(2 * dynamics.geometry.n_joints)
-        self._sensor = np.zeros(SENSOR_SIZE)
+        self._pointers = np.zeros(POINTERS_SIZE, dtype=np.int64)
         self._run(dynamics, 0, True, np.zeros((0, 7)), 0.0)  # load (or compile) the loop now; no step is made
 
     def run(self, substeps: int, dynamics: CompiledQueueDynamics, footprints: Any, slack: float) -> tuple[bool, int]:
@@ -138,7 +138,7 @@ class CLoop:
         connection = self.connection
         handle = connection.handle()
         made, near = (-1, False) if handle == 0 else control_period(
-            connection.api.functions, handle, connection.link, steps, stop_near, self._joint, self._sensor,
+            connection.api.functions, handle, connection.link, steps, stop_near, self._joint, self._pointers,
             dynamics.params, dynamics.state, dynamics.tau, footprints, slack,
         )
         if made < 0:
