@@ -24,18 +24,21 @@ def print_tables(rows: list[dict[str, Any]], trees: dict[str, dict[str, Any]], s
         print(f"\nnote: episode lengths differ between the trees on {', '.join(differing)} (rates still compare)")
 
 
+def print_head(legend: str, head: str) -> None:
+    """A table's legend after a blank line, its column heads and a rule as wide as they are."""
+    print("\n" + legend)
+    print(head + "\n" + "-" * len(head))
+
+
 def print_env_table(rows: list[dict[str, Any]]) -> None:
     """Env steps/s per tree, the paired ratio new/old (wall and CPU time), the env against PyBullet's physics."""
-    print(
-        "\nenv.step steps/s (medians over paired rounds); new/old: median [bootstrap 95% CI] of the paired ratios;"
+    print_head(
+        "env.step steps/s (medians over paired rounds); new/old: median [bootstrap 95% CI] of the paired ratios;"
         "\nbare/env: bare stepSimulation rate (world at rest) over the env's physics rate (env steps/s x substeps);"
-        "\nenv/PyBullet: env.step time over the stepSimulation time inside it (the same episodes' physics)"
-    )
-    head = (
+        "\nenv/PyBullet: env.step time over the stepSimulation time inside it (the same episodes' physics)",
         f"{'scenario':<19}{'old st/s':>9}{'new st/s':>9}  {'new/old wall':<20}{'new/old CPU':<20}"
-        f"{'bare/env old':>12}  {'bare/env new':<20}{'env/PyB old':>11}  {'env/PyB new':<20}{'reset ms o/n':>12}"
+        f"{'bare/env old':>12}  {'bare/env new':<20}{'env/PyB old':>11}  {'env/PyB new':<20}{'reset ms o/n':>12}",
     )
-    print(head + "\n" + "-" * len(head))
     for r in rows:
         line = f"{r['scenario']:<19}{r['old_steps_per_s']:>9.0f}{r['new_steps_per_s']:>9.0f}  "
         line += f"{fmt_ci(r['ratio']):<20}{fmt_ci(r['ratio_cpu']):<20}"
@@ -51,15 +54,12 @@ def print_env_table(rows: list[dict[str, Any]]) -> None:
 
 def print_shield_table(rows: list[dict[str, Any]]) -> None:
     """The shield's own cost per step (certify and the rest), shield.step over the env step inside it."""
-    print(
-        "\nSafetyShield.step on the same episodes: us = its own cost per step (step minus the env step inside),"
-        "\ncertify = the filter alone; shield/env = SafetyShield.step time over the env step time inside it"
-    )
-    head = (
+    print_head(
+        "SafetyShield.step on the same episodes: us = its own cost per step (step minus the env step inside),"
+        "\ncertify = the filter alone; shield/env = SafetyShield.step time over the env step time inside it",
         f"{'scenario':<19}{'old us':>7}{'certify':>8}{'new us':>7}{'certify':>8}  "
-        f"{'shield/env old':<15}{'shield/env new':<20}{'shielded steps/s new/old':<24}"
+        f"{'shield/env old':<15}{'shield/env new':<20}{'shielded steps/s new/old':<24}",
     )
-    print(head + "\n" + "-" * len(head))
     for r in rows:
         print(
             f"{r['scenario']:<19}{r['old_shield_us']:>7.0f}{r['old_certify_us']:>8.0f}{r['new_shield_us']:>7.0f}"
