@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import time
 import warnings
 
@@ -15,6 +16,7 @@ import trolley_env  # noqa: F401  (registers the envs)
 from tests.real_helpers import (
     CmdVelTap,
     EmulatorProcess,
+    free_endpoint,
     moving_speeds,
     step_action,
     step_speed,
@@ -154,6 +156,33 @@ def test_the_emulator_refuses_bad_distros_and_offsets(capsys: pytest.CaptureFixt
     assert "rmw_zenoh has no 'iron' release" in capsys.readouterr().err
     assert main(["--start-offset", "-5", "--endpoint", "tcp/127.0.0.1:1"]) == 2
     assert "--start-offset: must keep the robots apart" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(60)  # a lock taken in the handler would hang here, not fail
+def test_a_signal_stops_the_emulator_wherever_it_interrupts_the_loop() -> None:
+    """A signal handler runs in the thread it interrupts, between any two bytecodes of the run loop, so stopping
+    must take no lock the loop may hold (a ``threading.Event`` did: a SIGTERM that came while the loop's own
+    ``wait()`` held the event's lock deadlocked the emulator, once in CI)."""
+    from trolley_env.real.emulator import Emulator, stop_on_signals
+    from trolley_env.scenarios import load_scenario
+
+    emulator = Emulator(load_scenario("straight"), LinkConfig(endpoint=free_endpoint()))
+    previous = signal.getsignal(signal.SIGALRM)
+    try:
+        stop_on_signals(emulator, (signal.SIGALRM,))
+        signal.setitimer(signal.ITIMER_REAL, 0.3)  # a signal while it runs
+        t = time.monotonic()
+        emulator.run(duration_s=10.0)
+        assert 0.25 < time.monotonic() - t < 2.0  # stopped by the signal, within a tick or so of it
+        with emulator._lock:  # the lock the loop holds while it reads the command in force
+            signal.raise_signal(signal.SIGALRM)  # the handler runs now, in this thread
+        t = time.monotonic()
+        emulator.run(duration_s=10.0)  # asked to stop: returns at once
+        assert time.monotonic() - t < 0.5
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        emulator.close()
 
 
 def test_killed_emulator_ends_the_episode_within_the_timeout() -> None:

@@ -147,7 +147,7 @@ class Emulator:
         self._commands: list[tuple[float, float, float]] = [(0.0, 0.0, -math.inf)] * 2  # (v, w, received)
         self.received = [0, 0]  #: cmd_vel samples accepted per robot
         self.dropped = [0, 0]  #: cmd_vel samples refused (bad attachment or payload) per robot
-        self._stop = threading.Event()
+        self._stopping = False  # a plain flag: a signal handler must not take a lock (see stop())
         self._sim = PyBulletBackend(self.config)
         start = model.state_from_pose(scenario.start, length)
         self._sim.reset(scenario, start)
@@ -228,8 +228,12 @@ class Emulator:
         return [p.key for p in self._publishers]
 
     def stop(self) -> None:
-        """Ask :meth:`run` to return (thread- and signal-safe)."""
-        self._stop.set()
+        """Ask :meth:`run` to return within one physics tick (thread- and signal-safe).
+
+        It only sets a flag. A ``threading.Event`` would deadlock here: its ``set()`` takes the lock that
+        :meth:`run`'s own ``wait()`` holds for a moment on every tick, and a signal handler runs in that thread.
+        """
+        self._stopping = True
 
     def run(self, duration_s: float | None = None) -> None:
         """Run in real time until :meth:`stop` (or for ``duration_s`` s)."""
@@ -241,7 +245,7 @@ class Emulator:
         order = itertools.count()
         latency = self.faults.latency_s
         freeze = self.faults.freeze_after_s
-        while not self._stop.is_set():
+        while not self._stopping:
             now = time.monotonic()
             if duration_s is not None and now - start >= duration_s:
                 break
@@ -268,7 +272,7 @@ class Emulator:
             wake = min(start + ticks * tick, next_echo) if self._echoes else start + ticks * tick
             if outbox:
                 wake = min(wake, outbox[0][0])
-            self._stop.wait(max(0.0, wake - time.monotonic()))
+            time.sleep(max(0.0, wake - time.monotonic()))  # a signal wakes it, then it sleeps the rest
 
     def close(self) -> None:
         """Close the Zenoh session and the simulation (idempotent)."""
@@ -278,6 +282,12 @@ class Emulator:
         self._sim.close()
         if self.recorder is not None:
             self.recorder.close()
+
+
+def stop_on_signals(emulator: Emulator, signums: Sequence[int] = (signal.SIGTERM, signal.SIGINT)) -> None:
+    """Make each of ``signums`` stop ``emulator`` cleanly (its :meth:`Emulator.run` returns; call from the main thread)."""
+    for signum in signums:
+        signal.signal(signum, lambda *_: emulator.stop())
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -338,8 +348,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     emulator.recorder = recorder
-    for signum in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(signum, lambda *_: emulator.stop())
+    stop_on_signals(emulator)
     keys = ", ".join(emulator.pose_keys)
     print(
         f"emulator ready: mode={link.mode} ros_distro={link.ros_distro} endpoint={link.endpoint} "
