@@ -14,8 +14,8 @@ Per unit each worker times:
 * PyBullet's own time in the env's episodes: the same episodes again with ``pybullet.stepSimulation``
   timed call by call (the new tree only: its physics loop calls the module's function; the old tree's
   ``BulletClient`` would lose its client id under a Python wrapper). A world at rest right after a reset
-  steps faster than one whose wheels roll and whose contacts change (Bullet's solver stops early once it
-  has converged), so ``env/PyBullet`` (the env step's time over the ``stepSimulation`` time inside it, the
+  steps faster than one whose links move (Bullet's broadphase then updates its tree of their bounding
+  boxes every step), so ``env/PyBullet`` (the env step's time over the ``stepSimulation`` time inside it, the
   old tree's against the new tree's physics of the same episodes) is the env's distance from the physics
   it really runs, where ``bare/env`` measures it from a world at rest;
 * the same episodes through ``SafetyShield`` (default config): ``SafetyShield.step`` against the env step
