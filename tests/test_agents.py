@@ -1,5 +1,5 @@
-"""agents: strict training configs, the env stack, worker seeds, held-out evaluation seeds and a short PPO run
-through both CLIs (the shipped runs: ``tests/test_pretrained.py``)."""
+"""agents: strict training configs, the env stack, torch threads, a short PPO run through both CLIs and the
+seed curves (the seeds: ``tests/test_training_seeds.py``; the shipped runs: ``tests/test_pretrained.py``)."""
 
 from __future__ import annotations
 
@@ -8,24 +8,20 @@ import pickle
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 import yaml
 from matplotlib.image import imread
-from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents import evaluate as agents_evaluate
 from agents import train_ppo
-from agents.config import HELD_OUT_SEED, TrainConfig, load_train_config, ppo_kwargs
+from agents.config import TrainConfig, load_train_config, ppo_kwargs
 from agents.envs import make_env
-from trolley_env.wrappers import ScenarioMix
 from agents.plots import plot_seed_curves, read_history
 from trolley_env.config import ConfigError
-from trolley_env.wrappers import SafetyShield
+from trolley_env.wrappers import SafetyShield, ScenarioMix
 
 ROOT = Path(__file__).resolve().parents[1]
 EVAL_KEYS = {
@@ -75,31 +71,6 @@ def test_bad_training_configs_name_the_field(data: dict[str, Any], field: str) -
         load_train_config(data)
 
 
-def test_worker_seeds_follow_the_documented_scheme() -> None:
-    assert TrainConfig(seed=7, n_envs=4).worker_seeds == (7000, 7001, 7002, 7003)
-    assert TrainConfig(seed=0, n_envs=2).worker_seeds == (0, 1)
-    top = TrainConfig(seed=999, n_envs=1000).worker_seeds
-    assert top[-1] == 999_999 < HELD_OUT_SEED == agents_evaluate.DEFAULT_SEED
-
-
-def test_workers_keep_their_seeds_after_ppo_seeds_the_env() -> None:
-    """SB3's ``PPO(seed=K)`` reseeds the env with K + i; ``seed_workers`` afterwards wins at the first reset."""
-    config = TrainConfig(scenarios=("straight",), n_envs=2, seed=1)
-    venv = DummyVecEnv([lambda: make_env(config, config.scenarios, shield=False) for _ in range(2)])
-    try:
-        train_ppo.seed_workers(venv, config.worker_seeds)  # where the old script seeded them: before PPO(...)
-        PPO("MlpPolicy", venv, seed=config.seed, n_steps=8, batch_size=8, device="cpu")
-        venv.reset()  # so they reset with PPO's seed + i
-        train_ppo.seed_workers(venv, config.worker_seeds)  # what the script does now, after PPO(...)
-        venv.reset()
-        venv.reset()  # unseeded: continues each env's RNGs
-        assert [[seed for seed, _ in r] for r in venv.get_attr("seeded_resets")] == [[1, 1000], [2, 1001]]
-        with pytest.raises(ValueError, match="consecutive"):
-            train_ppo.seed_workers(venv, [5, 7])
-    finally:
-        venv.close()
-
-
 def test_curriculum_stages() -> None:
     config = load_train_config(
         {"curriculum": [{"scenarios": ["straight"], "until_steps": 1000}, {"scenarios": ["random", "u_turn"]}]}
@@ -135,60 +106,6 @@ def _tiny_config(tmp_path: Path, shield: bool) -> Path:
     path = tmp_path / f"tiny_{shield}.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
-
-
-class _SeededResetSpy(BaseCallback):
-    """Each training worker's seeded resets (``ScenarioMix.seeded_resets``) at training start and end."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.at_start: list[list[tuple[int, Any]]] = []
-        self.at_end: list[list[tuple[int, Any]]] = []
-
-    def _on_training_start(self) -> None:
-        self.at_start = self.training_env.get_attr("seeded_resets")
-
-    def _on_step(self) -> bool:
-        return True
-
-    def _on_training_end(self) -> None:
-        self.at_end = self.training_env.get_attr("seeded_resets")
-
-
-def _hall(seed: int) -> Any:
-    env = gym.make("TrolleyQueue-v0", scenario="random")
-    try:
-        return env.reset(seed=seed)[1]["scenario"]
-    finally:
-        env.close()
-
-
-@pytest.mark.slow
-def test_training_workers_reset_from_their_recorded_seeds(tmp_path: Path) -> None:
-    """Runs with seeds 0 and 1 (2 workers each, a curriculum switch): disjoint seeds, the halls they name."""
-    data = {
-        "curriculum": [{"scenarios": ["random"], "until_steps": 128}, {"scenarios": ["random", "straight"]}],
-        "eval": {"every_steps": 10**6, "episodes": 1},  # no evaluation in a run this short
-        "timesteps": 256,
-        "n_envs": 2,
-        "checkpoint_every": 10**6,
-        "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
-    }
-    seeds: dict[int, list[int]] = {}
-    halls: dict[int, list[Any]] = {}
-    for seed in (0, 1):
-        out, spy = tmp_path / f"seed{seed}", _SeededResetSpy()
-        train_ppo.train(load_train_config({**data, "seed": seed}), out, callbacks=[spy])
-        seeds[seed] = json.loads((out / "worker_seeds.json").read_text())
-        assert seeds[seed] == [seed * 1000, seed * 1000 + 1]
-        assert list(load_train_config(out / "config.yaml").worker_seeds) == seeds[seed]
-        # one seeded reset per worker, from its recorded seed, and no reseeding later (curriculum included)
-        assert [[s for s, _ in r] for r in spy.at_start] == [[s] for s in seeds[seed]]
-        assert spy.at_end == spy.at_start
-        halls[seed] = [r[0][1] for r in spy.at_start]
-        assert halls[seed] == [_hall(s) for s in seeds[seed]]  # the hall each worker first trained on
-    assert not set(seeds[0]) & set(seeds[1])
-    assert not {h.name for h in halls[0]} & {h.name for h in halls[1]}
 
 
 @pytest.mark.slow
@@ -297,42 +214,6 @@ def test_evaluate_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert "no model.zip" in capsys.readouterr().err
     assert train_ppo.main(["--config", str(tmp_path / "nope.yaml")]) == 2
     assert "no such file" in capsys.readouterr().err
-
-
-def test_held_out_episode_i_is_the_episode_of_seed_plus_i() -> None:
-    """Training-time evaluation: episode i after reset(seed=s) is reset(seed=s + i), whatever came before."""
-    config = TrainConfig(scenarios=("random",), env_config=str(ROOT / "configs" / "randomized.yaml"))
-    env = make_env(config, ["random"], shield=False, seed_step=1)
-    halls = []
-    env.reset(seed=500)
-    for steps in (3, 7, 1):  # episodes of different lengths consume different amounts of per-step noise
-        for _ in range(steps):
-            env.step(np.array([0.3, 0.0, 0.3, 0.0], dtype=np.float32))
-        halls.append(env.reset()[1]["scenario"])
-    for i, hall in enumerate(halls, start=1):
-        alone = make_env(config, ["random"], shield=False)
-        assert alone.reset(seed=500 + i)[1]["scenario"] == hall
-        alone.close()
-    env.close()
-
-
-def test_two_eval_envs_drive_the_held_out_episodes_by_turns() -> None:
-    """seed_step 2: envs seeded s and s + 1 drive s, s + 2, ... and s + 1, s + 3, ...: the episodes of one env."""
-    config = TrainConfig(scenarios=("random",))
-    envs = [make_env(config, ["random"], shield=False, seed_step=2) for _ in range(2)]
-    halls: dict[int, Any] = {}
-    for j, env in enumerate(envs):
-        halls[40 + j] = env.reset(seed=40 + j)[1]["scenario"]
-        for k in (1, 2):
-            env.step(np.array([0.3, 0.0, 0.3, 0.0], dtype=np.float32))
-            halls[40 + j + 2 * k] = env.reset()[1]["scenario"]
-        env.close()
-    alone = make_env(config, ["random"], shield=False)
-    for seed, hall in halls.items():
-        assert alone.reset(seed=seed)[1]["scenario"] == hall, seed
-    alone.close()
-    with pytest.raises(ValueError, match="seed_step"):
-        ScenarioMix(gym.make("TrolleyQueue-v0"), ["straight"], seed_step=-1)
 
 
 def test_action_settings_load_strictly() -> None:
