@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 from pathlib import PurePath
 from typing import Any
 
-from result_tables import _join, machine_line, num, pct, span, table
+from result_tables import _join, machine_line, machines_line, num, pct, span, table
 
 def _case(entry: dict[str, Any]) -> tuple[str, bool]:
     """(base scenario of a closed-loop case, planned at the tight 55 deg steering?)."""
@@ -242,7 +242,7 @@ def train_speed_table(runs: Sequence[dict[str, Any]]) -> str:
     lead = ("`benchmarks/bench_train.py`, each row one run: medians of the per-round ratios with bootstrap 95% "
             "intervals. Envs: `subproc`, a `SubprocVecEnv` worker process per env; `dummy`, a `DummyVecEnv` "
             "in the training process (`vec_env` in the training config).")
-    return _join(lead, table(header, rows), machine_line(runs[0]))
+    return _join(lead, table(header, rows), machines_line(runs))
 
 
 def train_wall_table(runs: list[dict[str, Any]]) -> str:
@@ -261,7 +261,7 @@ def train_wall_table(runs: list[dict[str, Any]]) -> str:
             "steps; each run its own `--out`), on the otherwise idle VM; envs: `dummy` in the training process, "
             "`subproc` a worker process each; the evaluations' time from the run's TensorBoard log "
             "(`benchmarks/run_wall_time.py`).")
-    return _join(lead, table(header, rows), machine_line(first))
+    return _join(lead, table(header, rows), machines_line(runs))
 
 
 def eval_workers_table(data: dict[str, Any]) -> str:

@@ -69,6 +69,21 @@ def machine_line(data: dict[str, Any]) -> str:
     return "Machine of this run (from the JSON): " + ", ".join(p for p in parts if p) + "."
 
 
+def machines_line(reports: Sequence[dict[str, Any]]) -> str:
+    """:func:`machine_line` for a table whose rows come from ``reports``, one row each: the one machine, or each
+    machine with the rows measured on it."""
+    lines = [machine_line(r) for r in reports]
+    distinct = sorted(set(lines) - {""})
+    if len(distinct) <= 1:
+        return distinct[0] if distinct else ""
+    prefix = "Machine of this run (from the JSON): "
+    parts = []
+    for line in distinct:
+        rows = [str(i + 1) for i, x in enumerate(lines) if x == line]
+        parts.append(f"{line[len(prefix):-1]} ({'rows' if len(rows) > 1 else 'row'} {', '.join(rows)})")
+    return "Machines of these runs (from the JSON): " + "; ".join(parts) + "."
+
+
 def plural(n: int, word: str) -> str:
     """``"1 collision"``, ``"2 collisions"``."""
     return f"{n} {word}" + ("" if n == 1 else "s")

@@ -89,6 +89,14 @@ def test_robustness_table_old_and_new_summaries() -> None:
     assert "maximum the policy saw" in new
 
 
+def test_a_table_from_runs_on_two_machines_names_each_with_its_rows() -> None:
+    gen = generator()
+    runs = [{"machine": {"cpu": cpu, "cores": 2}} for cpu in ("B", "A", "B")]
+    assert gen.T.machines_line(runs) == "Machines of these runs (from the JSON): A, 2 cores (row 2); B, 2 cores (rows 1, 3)."
+    assert gen.T.machines_line(runs[:1]) == "Machine of this run (from the JSON): B, 2 cores."
+    assert gen.T.machines_line([{}]) == ""
+
+
 def test_api_reference_covers_every_module() -> None:
     """Each module of the three packages is on an API page: named by a ``:::`` line, or under a package shown
     with ``show_submodules: true``; and every ``:::`` line names a module that exists (mkdocs would fail)."""
