@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
+import threading
 import time
 import warnings
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -167,21 +171,38 @@ def test_a_signal_stops_the_emulator_wherever_it_interrupts_the_loop() -> None:
     from trolley_env.scenarios import load_scenario
 
     emulator = Emulator(load_scenario("straight"), LinkConfig(endpoint=free_endpoint()))
-    previous = signal.getsignal(signal.SIGALRM)
+    # SIGUSR1, not SIGALRM: pytest-timeout's alarm guards this test against a hang
+    previous = signal.getsignal(signal.SIGUSR1)
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGUSR1))  # a signal while it runs
     try:
-        stop_on_signals(emulator, (signal.SIGALRM,))
-        signal.setitimer(signal.ITIMER_REAL, 0.3)  # a signal while it runs
+        stop_on_signals(emulator, (signal.SIGUSR1,))
         t = time.monotonic()
+        timer.start()
         emulator.run(duration_s=10.0)
         assert 0.25 < time.monotonic() - t < 2.0  # stopped by the signal, within a tick or so of it
+        calls: list[str] = []  # what stop() calls in threading (an Event's set() and its lock) and any acquire
+
+        def profile(frame: Any, event: str, arg: Any) -> None:
+            if event == "call" and frame.f_code.co_filename == threading.__file__:
+                calls.append(frame.f_code.co_name)
+            elif event == "c_call" and getattr(arg, "__name__", "") in ("acquire", "__enter__"):
+                calls.append(arg.__name__)
+
+        sys.setprofile(profile)
+        try:
+            emulator.stop()
+        finally:
+            sys.setprofile(None)
+        assert calls == []
         with emulator._lock:  # the lock the loop holds while it reads the command in force
-            signal.raise_signal(signal.SIGALRM)  # the handler runs now, in this thread
+            signal.raise_signal(signal.SIGUSR1)  # the handler runs now, in this thread
         t = time.monotonic()
         emulator.run(duration_s=10.0)  # asked to stop: returns at once
         assert time.monotonic() - t < 0.5
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
+        timer.cancel()
+        timer.join()
+        signal.signal(signal.SIGUSR1, previous)
         emulator.close()
 
 
