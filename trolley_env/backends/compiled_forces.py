@@ -363,9 +363,10 @@ def control_period(
     connection cannot take commands, ``(-2, False)``: a joint-state request failed (no step made then).
 
     ``functions``, ``link``: :class:`~bullet_capi.CApi` and :class:`~bullet_capi.Connection`; ``handle`` the
-    client handle; ``pointers`` (:data:`~bullet_capi.POINTERS_SIZE`,) scratch for the state arrays' addresses. The requests and their order are
-    pybullet's own ``getJointStates``, ``setJointMotorControlArray(TORQUE_CONTROL)`` and ``stepSimulation``; the
-    joint states are read from the request's state arrays at the joints' indices, as ``b3GetJointState`` does.
+    client handle; ``pointers`` (:data:`~bullet_capi.POINTERS_SIZE`,) scratch for the state arrays' addresses.
+    The requests and their order are pybullet's own ``getJointStates``, ``setJointMotorControlArray(TORQUE_CONTROL)``
+    and ``stepSimulation``; the joint states are read from the request's state arrays at the joints' indices, as
+    ``b3GetJointState`` does.
     """
     body, torque_mode, n = np.int32(link[L_BODY]), np.int32(link[L_TORQUE_MODE]), tau.shape[0]
     if call_i_p(functions[F_CAN_SUBMIT], handle) == 0:

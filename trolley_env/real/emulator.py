@@ -285,7 +285,8 @@ class Emulator:
 
 
 def stop_on_signals(emulator: Emulator, signums: Sequence[int] = (signal.SIGTERM, signal.SIGINT)) -> None:
-    """Make each of ``signums`` stop ``emulator`` cleanly (its :meth:`Emulator.run` returns; call from the main thread)."""
+    """Make each of ``signums`` stop ``emulator`` cleanly: its :meth:`Emulator.run` returns (call this from the
+    main thread, where Python runs signal handlers)."""
     for signum in signums:
         signal.signal(signum, lambda *_: emulator.stop())
 
