@@ -10,7 +10,10 @@ Per unit each worker times:
 
 * ``env.step`` over the episodes (env steps/s; resets timed apart);
 * bare ``stepSimulation`` of the same world right after a reset (its physics rate against the env's:
-  ``bare/env`` = bare physics steps/s over env steps/s x substeps, target <= 2);
+  ``bare/env`` = bare physics steps/s over env steps/s x substeps, target <= 2), and again with its base
+  joint gliding at :data:`GLIDE` (``glide/env``): a world exactly at rest is the one Bullet steps fastest,
+  as its broadphase then has no bounding box to update; any motion at all, 1 um/s or 0.3 m/s, costs the
+  same more (``bench_bare_motion.py``), so the glide is the bare physics of a world that moves;
 * PyBullet's own time in the env's episodes: the same episodes again with ``pybullet.stepSimulation``
   timed call by call (the new tree only: its physics loop calls the module's function; the old tree's
   ``BulletClient`` would lose its client id under a Python wrapper). A world at rest right after a reset
@@ -46,6 +49,9 @@ from typing import Any
 import numpy as np
 from bench_env_tables import print_tables
 from common import Clock, Worker, add_revision_args, bootstrap_median, revision_tree, rss_mb, run_stamp, serve
+
+#: The base joint's speed (m/s) in the gliding bare measure: 2.4 cm in 2,400 physics steps, no forces.
+GLIDE = 0.001
 
 SCENARIOS = ["straight", "right_angle", "u_turn", "straight_mirror", "right_angle_mirror", "u_turn_mirror", "random"]
 
@@ -94,6 +100,7 @@ class EnvWorker:
         plain = run_episodes(env, msg["seeds"], msg["max_steps"])
         physics_s = physics_seconds(env, msg["seeds"], msg["max_steps"]) if msg.get("time_physics") else None
         bare_s, bare_cpu_s, substeps = bare_physics(env, msg["seeds"][0], msg["bare_steps"])
+        glide_s, glide_cpu_s, _ = bare_physics(env, msg["seeds"][0], msg["bare_steps"], GLIDE)
         inner.seconds = certify.seconds = 0.0
         shielded = run_episodes(shield, msg["seeds"], msg["max_steps"])
         return {
@@ -102,6 +109,8 @@ class EnvWorker:
             "bare_steps": msg["bare_steps"],
             "bare_s": bare_s,
             "bare_cpu_s": bare_cpu_s,
+            "glide_s": glide_s,
+            "glide_cpu_s": glide_cpu_s,
             "physics_s": physics_s,
             "shield_steps": shielded["steps"],
             "shield_s": shielded["step_s"],
@@ -167,11 +176,15 @@ def physics_seconds(env: Any, seeds: list[int], max_steps: int) -> float:
     return spent[0]
 
 
-def bare_physics(env: Any, seed: int, steps: int) -> tuple[float, float, int]:
+def bare_physics(env: Any, seed: int, steps: int, glide: float = 0.0) -> tuple[float, float, int]:
     """Wall and CPU seconds for ``steps`` bare ``stepSimulation`` calls on the env's world right after
-    ``reset(seed)``, and the env's physics steps per env step."""
+    ``reset(seed)``, at rest or with its base joint (world x) gliding at ``glide`` m/s (the env's force model
+    does not run here: it runs only in the env's own steps), and the env's physics steps per env step."""
     env.reset(seed=seed)
-    client = env.unwrapped.backend.client
+    backend = env.unwrapped.backend
+    client = backend.client
+    if glide:
+        client.resetJointState(backend.body, 0, client.getJointState(backend.body, 0)[0], glide)
     step = client.stepSimulation
     t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
@@ -194,6 +207,8 @@ def unit_stats(old: dict[str, Any], new: dict[str, Any]) -> dict[str, float]:
         rate = r["steps"] / r["step_s"]
         out[f"{tag}_steps_per_s"] = rate
         out[f"{tag}_bare_over_env"] = (r["bare_steps"] / r["bare_s"]) / (rate * r["substeps"])
+        if "glide_s" in r:
+            out[f"{tag}_glide_over_env"] = (r["bare_steps"] / r["glide_s"]) / (rate * r["substeps"])
         out[f"{tag}_cpu_steps_per_s"] = r["steps"] / r["step_cpu_s"]
         out[f"{tag}_bare_over_env_cpu"] = (r["bare_steps"] / r["bare_cpu_s"]) / (
             out[f"{tag}_cpu_steps_per_s"] * r["substeps"]
@@ -269,7 +284,7 @@ def summarize(units: list[dict[str, Any]], scenarios: list[str]) -> list[dict[st
         *(
             f"{t}_{k}"
             for t in ("old", "new")
-            for k in ("bare_over_env", "bare_over_env_cpu", "env_over_physics", "shield_over_env")
+            for k in ("bare_over_env", "bare_over_env_cpu", "glide_over_env", "env_over_physics", "shield_over_env")
         ),
     )
     rows = []
