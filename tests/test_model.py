@@ -183,3 +183,18 @@ def test_one_state_fast_paths_equal_the_batched_functions_bit_for_bit() -> None:
     angles = rng.uniform(-20.0, 20.0, 1000)
     assert np.array_equal([model.wrap_angle(float(a)) for a in angles], model.wrap_angle(angles))
     assert all(type(model.wrap_angle(float(a))) is float for a in angles[:5])
+
+
+def test_pose_angles_distance_is_the_three_functions_bit_for_bit() -> None:
+    """The env's one-pass snapshot of a state gives exactly what system_pose, steering_angles and distance give
+    (headings spread over several turns, so the wraps are exercised), and refuses a batch by name."""
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        x = rng.uniform(-20, 20, 6)
+        x[[2, 5]] = rng.uniform(-4 * np.pi, 4 * np.pi, 2)
+        pose, phi, length = model.pose_angles_distance(x)
+        assert pose.tobytes() == model.system_pose(x).tobytes()
+        assert phi.tobytes() == model.steering_angles(x).tobytes()
+        assert type(length) is float and length == model.distance(x)
+    with pytest.raises(ValueError, match=r"pose_angles_distance takes one state of shape \(6,\)"):
+        model.pose_angles_distance(np.zeros((2, 6)))

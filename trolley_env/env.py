@@ -262,7 +262,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             except ValueError:
                 self.halt()  # a policy that emits NaN must not leave the robots on their last command
                 raise
-            clipped = np.clip(a, -1.0, 1.0)
+            values = a.tolist()
+            clipped = np.array([min(max(v, -1.0), 1.0) for v in values])  # np.clip(a, -1, 1): the same floats
             command = clipped * self._scale
         assert self._plant is not None
         s_before = self._plant.errors.s
@@ -284,7 +285,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             with contextlib.suppress(BackendError):  # a backend that is gone has nothing left to stop
                 self._backend.stop()
         info = self._info(termination)
-        info.update(reward_terms=terms, action_clipped=bool((clipped != a).any()), command=command.copy())
+        info.update(reward_terms=terms, action_clipped=clipped.tolist() != a.tolist(), command=command.copy())
         if fault_message is not None:
             info["fault"] = fault_message  # what the backend said (which robot, how stale, poses rejected and why)
         if self.render_mode == "human":
@@ -364,13 +365,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return sensed, sensed if true_state is None else self._snap(true_state, self._plant_progress)
 
     def _snap(self, state: NDArray[np.float64], progress: PathProgress) -> Snapshot:
-        pose = model.system_pose(state)
-        return Snapshot(
-            pose=pose,
-            phi=model.steering_angles(state),
-            l_error=float(model.distance(state) - self._l_ref),
-            errors=progress.update(pose),
-        )
+        pose, phi, length = model.pose_angles_distance(state)
+        return Snapshot(pose=pose, phi=phi, l_error=length - self._l_ref, errors=progress.update(pose))
 
     def _info(self, ending: str | None) -> dict[str, Any]:
         assert self._plant is not None and self._snapshot is not None and self._measurement is not None

@@ -56,7 +56,7 @@ def finite_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
         raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not all(map(math.isfinite, arr.tolist())):  # np.isfinite(arr).all(), cheaper on a few entries
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
 
@@ -161,6 +161,18 @@ def steering_angles(x: ArrayLike) -> FloatArray:
         return np.array([wrap_angle(th0 - psi), wrap_angle(th1 - psi)])
     psi = np.asarray(queue_yaw(x))
     return np.asarray(wrap_angle(x[..., [2, 5]] - psi[..., None]))  # both robots in one wrap
+
+
+def pose_angles_distance(x: ArrayLike) -> tuple[FloatArray, FloatArray, float]:
+    """:func:`system_pose` ``(3,)``, :func:`steering_angles` ``(2,)`` rad and :func:`distance` (m) of one state
+    ``(6,)`` in one pass: the same operations on the same Python floats, so the same values bit for bit."""
+    x = _state(x)
+    if x.ndim != 1:
+        raise ValueError(f"pose_angles_distance takes one state of shape (6,), got {x.shape}")
+    x0, y0, th0, x1, y1, th1 = x.tolist()
+    psi = _yaw(x0, y0, x1, y1)
+    pose = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), psi])
+    return pose, np.array([wrap_angle(th0 - psi), wrap_angle(th1 - psi)]), float(np.hypot(x0 - x1, y0 - y1))
 
 
 def queue_yaw_rate(x: ArrayLike, u: ArrayLike) -> FloatArray | float:

@@ -26,10 +26,11 @@ def termination(config: EnvConfig, plant: Snapshot, collision: bool, scenario: S
         return "collision"
     if abs(plant.l_error) > term.distance_tolerance:
         return "distance_break"
-    if max(abs(plant.phi[0]), abs(plant.phi[1])) > math.radians(term.angle_limit_deg):
+    phi0, phi1 = plant.phi.tolist()  # Python floats: the same values as the array's, cheaper to compare
+    if max(abs(phi0), abs(phi1)) > math.radians(term.angle_limit_deg):
         return "angle_break"
-    goal = scenario.goal
-    if math.hypot(plant.pose[0] - goal[0], plant.pose[1] - goal[1]) <= scenario.goal_radius:
+    goal, (x, y, _) = scenario.goal, plant.pose.tolist()
+    if math.hypot(x - goal[0], y - goal[1]) <= scenario.goal_radius:
         return "goal_reached"
     return None
 
@@ -41,8 +42,9 @@ def reward_terms(
     normalised action (4,), ``ending`` the step's termination (None: none)."""
     w, term = config.reward, config.termination
     l_err = plant.l_error / term.distance_tolerance
-    phi0, phi1 = (float(p) / math.radians(term.angle_limit_deg) for p in plant.phi)
-    a = [float(v) * float(v) for v in action]  # x * x, as numpy squares (pow(x, 2) can differ in the last bit)
+    limit = math.radians(term.angle_limit_deg)
+    phi0, phi1 = (p / limit for p in plant.phi.tolist())
+    a = [v * v for v in action.tolist()]  # x * x, as numpy squares (pow(x, 2) can differ in the last bit)
     # np.mean written out: the same products and sums, in numpy's order, at a fraction of its cost
     return {
         "progress": w.progress * progress / (config.limits.v_max * config.dt),
@@ -60,7 +62,7 @@ def step_info(
 ) -> dict[str, Any]:
     """The info every step and reset share (the env adds its step's or its reset's own keys)."""
     cost_cfg = config.cost
-    phi_max = max(abs(plant.phi[0]), abs(plant.phi[1]))
+    phi_max = max(map(abs, plant.phi.tolist()))
     unsafe = abs(plant.l_error) > cost_cfg.safe_distance or phi_max > math.radians(cost_cfg.safe_angle_deg)
     info: dict[str, Any] = {
         "state": measurement.state.copy(),
