@@ -1,8 +1,8 @@
 """The compiled kernels on any CPU, from a fresh process: silent, the same bits, no fused multiply-adds.
 
 Two fresh processes with empty numba caches, side by side (the host CPU and ``NUMBA_CPU_NAME=generic``):
-make, reset, step and close print nothing on stdout; the generic compile's forces, clearances and path
-geometry equal the host compile's bit for bit (and this process's, maybe cached, code); the compiled code
+make, reset, step and close print nothing on stdout; the generic compile's forces, clearances, path
+geometry and observations equal the host compile's bit for bit (and this process's, maybe cached, code); the compiled code
 has no fused multiply-adds or fast-math flags. (The episodes and forces against the reference:
 ``tests/test_compiled_forces.py``.)
 """
@@ -26,6 +26,7 @@ from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.physics_loop import CONTACT_SLACK, CompiledQueueDynamics
 from trolley_env.backends.queue_dynamics import ChainGeometry
 from trolley_env.config import EnvConfig
+from trolley_env.observation import ObservationBuilder, fill
 from trolley_env.planning import path_kernels
 from trolley_env.planning.planner import plan
 from trolley_env.scenarios import load_scenario
@@ -74,16 +75,23 @@ def kernel_outputs() -> np.ndarray:
         tracked = path_kernels.track(path.table, path.segments, pose, start, min(start + 70, len(path.poses) - 1))
         path_kernels.lookahead(lookahead, path.table, pose, tracked[1], 0.5)
         out.append(np.concatenate([tracked, lookahead.ravel()]))
+    builder = ObservationBuilder(config)  # and the env's compiled observation
+    low, high, obs = builder.space.low.astype(float), builder.space.high.astype(float), np.empty(builder.space.shape)
+    for pose in path.pose_at(rng.uniform(0.0, path.length, 100)) + rng.normal(size=(100, 3)) * 0.3:
+        fill(obs, low, high, pose, rng.normal(size=2), rng.normal(size=4), builder._scale, rng.uniform(-1, 1, 4),
+             *rng.uniform(-10, 10, 2), *rng.normal(size=4), path.table, float(rng.uniform(0, path.length)), 0.5,
+             np.zeros(0))
+        out.append(obs.copy())
     return np.concatenate(out)
 
 
 def code_report() -> dict[str, int]:
     """Counts in the host compile's assembly and LLVM IR of the per-step kernel, the C API loop that inlines
-    it and the env's path kernels (a fresh compile: numba cannot inspect code it loaded from its cache)."""
+    it, the env's path kernels and its observation (a fresh compile: numba cannot inspect code it loaded from its cache)."""
     import re
 
     counts = {"multiplies": 0, "fused": 0, "fast_flags": 0, "fma_intrinsics": 0}
-    for function in (cf.substep, cf.control_period, path_kernels.track, path_kernels.lookahead):
+    for function in (cf.substep, cf.control_period, path_kernels.track, path_kernels.lookahead, fill):
         signature = function.signatures[0]
         asm, ir = function.inspect_asm(signature), function.inspect_llvm(signature)
         # x86-64: (v)mulsd/(v)mulpd and the vfmadd/vfnmsub families; aarch64: fmul and fmadd/fmsub/fnmadd/

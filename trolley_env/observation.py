@@ -15,8 +15,10 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from trolley_env.compiled import jit
 from trolley_env.config import EnvConfig
 from trolley_env.planning.occupancy import OccupancyMap
+from trolley_env.planning.path_kernels import lookahead
 from trolley_env.tracking import PathErrors, PathProgress
 
 FloatArray = NDArray[np.float64]
@@ -84,6 +86,7 @@ class ObservationBuilder:
         self._map: OccupancyMap | None = None
         self._probes = np.zeros((0, 2))
         self._out = np.empty(self.space.shape)  # the observation before its cast to float32
+        self._no_clearance = np.zeros(0)
 
     def start_episode(self, occupancy: OccupancyMap | None, footprint_length: float, footprint_width: float) -> None:
         """The episode's map (None: no clearance entries) and footprint (m)."""
@@ -98,26 +101,19 @@ class ObservationBuilder:
         goal: tuple[float, float, float],
         progress: PathProgress,
     ) -> NDArray[np.float32]:
-        """The observation of a measured ``snap`` (module docstring; units in the env's table)."""
-        cfg, pose, errors, out = self.config, snap.pose, snap.errors, self._out
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        gx, gy = goal[0] - pose[0], goal[1] - pose[1]
-        out[0] = errors.lateral  # written into one float64 buffer: no list, no concatenation
-        out[1] = errors.heading
-        out[2] = snap.l_error / cfg.termination.distance_tolerance
-        out[3:5] = snap.phi
-        out[5:9] = velocity / self._scale
-        out[9:13] = prev_action
-        out[13] = c * gx + s * gy
-        out[14] = -s * gx + c * gy
-        out[15] = errors.s / max(progress.path.length, 1e-9)
-        k = cfg.observation.lookahead_points
-        out[HEAD : HEAD + 4 * k] = progress.lookahead(pose, k, cfg.observation.lookahead_spacing).ravel()
-        if cfg.observation.clearance:
-            out[HEAD + 4 * k :] = self.clearance(pose)
-        np.maximum(out, self._low, out=out)  # np.clip, cheaper
-        np.minimum(out, self._high, out=out)
-        return out.astype(np.float32)
+        """The observation of a measured ``snap`` (module docstring; units in the env's table).
+
+        One compiled call, :func:`fill`, writes it into a float64 buffer; then the cast to float32.
+        """
+        cfg, errors = self.config, snap.errors
+        extra = self.clearance(snap.pose) if cfg.observation.clearance else self._no_clearance
+        head = (errors.lateral, errors.heading, snap.l_error / cfg.termination.distance_tolerance)
+        fill(
+            self._out, self._low, self._high, snap.pose, snap.phi, velocity, self._scale, prev_action,
+            goal[0], goal[1], *head, errors.s / max(progress.path.length, 1e-9),
+            progress.path.table, progress.s, cfg.observation.lookahead_spacing, extra,
+        )
+        return self._out.astype(np.float32)
 
     def clearance(self, pose: FloatArray) -> FloatArray:
         """``(11,)`` signed distance (m) from each probe at ``pose`` to the nearest obstacle or wall, capped."""
@@ -127,3 +123,36 @@ class ObservationBuilder:
         p = self._probes
         world = np.column_stack([pose[0] + c * p[:, 0] - s * p[:, 1], pose[1] + s * p[:, 0] + c * p[:, 1]])
         return np.minimum(self._map.exact_clearance(world), CLEARANCE_RANGE)
+
+
+@jit
+def fill(
+    out: FloatArray, low: FloatArray, high: FloatArray, pose: FloatArray, phi: FloatArray, velocity: FloatArray,
+    scale: FloatArray, prev_action: FloatArray, goal_x: float, goal_y: float, lateral: float, heading: float,
+    distance: float, progress: float, table: FloatArray, s: float, spacing: float, extra: FloatArray,
+) -> None:
+    """Into ``out`` (16 + 4 K + E,): the observation's entries (the env's table), then clipped to ``[low, high]``.
+
+    ``distance`` is the scaled distance error, ``progress`` the path fraction, ``table``/``s``/``spacing`` the
+    path for the K lookahead points (:func:`~trolley_env.planning.path_kernels.lookahead`), ``extra`` (E,) the
+    clearance entries. The numpy code it replaced, operation for operation (``tests/test_observation.py``
+    compares bit for bit): ``np.maximum``/``np.minimum`` keep a NaN and, of two equal values, return the bound.
+    """
+    c, sn = math.cos(pose[2]), math.sin(pose[2])
+    gx, gy = goal_x - pose[0], goal_y - pose[1]
+    out[0], out[1], out[2], out[3], out[4] = lateral, heading, distance, phi[0], phi[1]
+    for i in range(4):
+        out[5 + i] = velocity[i] / scale[i]
+        out[9 + i] = prev_action[i]
+    out[13] = c * gx + sn * gy
+    out[14] = -sn * gx + c * gy
+    out[15] = progress
+    k = (out.shape[0] - HEAD - extra.shape[0]) // 4
+    lookahead(out[HEAD : HEAD + 4 * k].reshape((k, 4)), table, pose, s, spacing)
+    for i in range(extra.shape[0]):
+        out[HEAD + 4 * k + i] = extra[i]
+    for i in range(out.shape[0]):  # of two equal values np.maximum and np.minimum return the bound (a signed zero)
+        if out[i] <= low[i]:
+            out[i] = low[i]
+        if out[i] >= high[i]:
+            out[i] = high[i]
