@@ -311,6 +311,7 @@ def single_rows(units: list[dict[str, Any]], scenarios: list[str], tag: str = "n
         steps, step_s = sum(r["steps"] for r in mine), sum(r["step_s"] for r in mine)
         substeps, resets = mine[0]["substeps"], [1e3 * t for r in mine for t in r["reset_s"]]
         raw = sum(r["bare_steps"] for r in mine) / sum(r["bare_s"] for r in mine)
+        glide = sum(r["bare_steps"] for r in mine) / sum(r["glide_s"] for r in mine)
         rows.append(
             {
                 "scenario": scenario,
@@ -318,6 +319,8 @@ def single_rows(units: list[dict[str, Any]], scenarios: list[str], tag: str = "n
                 "physics_steps_per_env_step": substeps,
                 "raw_physics_steps_per_s": raw,
                 "overhead_ratio": raw / (steps / step_s * substeps),
+                "glide_physics_steps_per_s": glide,
+                "glide_ratio": glide / (steps / step_s * substeps),
                 "reset_ms_median": float(np.median(resets)),
                 "reset_ms_max": float(np.max(resets)),
                 "episodes": len(resets),

@@ -149,12 +149,18 @@ def certify_stages_table(safety: dict[str, Any]) -> str:
 
 def env_table(data: dict[str, Any]) -> str:
     """``bench_env.py``: env steps/s, reset times and memory per scenario."""
+    def glide(r: dict[str, Any]) -> list[str]:  # rows from before the gliding measure have none
+        if "glide_ratio" not in r:
+            return ["-", "-"]
+        return [num(r["glide_physics_steps_per_s"], 0, comma=True), num(r["glide_ratio"], 1)]
+
     rows = [[r["scenario"], num(r["env_steps_per_s"], 0, comma=True), str(r["physics_steps_per_env_step"]),
-             num(r["raw_physics_steps_per_s"], 0, comma=True), num(r["overhead_ratio"], 1),
+             num(r["raw_physics_steps_per_s"], 0, comma=True), num(r["overhead_ratio"], 1), *glide(r),
              f"{num(r['reset_ms_median'])} / {num(r['reset_ms_max'], 1)}", str(r["episodes"]), num(r["rss_mb"], 0)]
             for r in data["rows"]]
-    header = ["scenario", "env steps/s", "physics steps / env step", "raw PyBullet steps/s",
-              "raw / env physics rate", "reset ms (median / max)", "episodes", "worker RSS MB"]
+    header = ["scenario", "env steps/s", "physics steps / env step", "raw PyBullet steps/s (at rest)",
+              "raw / env physics rate", "raw steps/s (gliding)", "gliding / env physics rate",
+              "reset ms (median / max)", "episodes", "worker RSS MB"]
     return _join(table(header, rows), machine_line(data))
 
 
@@ -220,6 +226,18 @@ def env_speed_table(data: dict[str, Any]) -> str:
             "world's base joint gliding at 1 mm/s; env/PyBullet: the env step's time over the `stepSimulation` time "
             "inside it, on the same episodes (the target, within 2x of bare physics, and the three measures: below "
             "the table).")
+    return _join(lead, table(header, rows), machine_line(data))
+
+
+def bare_motion_table(data: dict[str, Any]) -> str:
+    """``bench_bare_motion.py``: bare ``stepSimulation`` of each world at rest and gliding, us per call."""
+    speeds = [s["speed"] for s in data["rows"][0]["speeds"]]
+    rows = [[r["scenario"], num(r["rest_us"][0], 1)]
+            + [f"{num(s['us'][0], 1)} ({_ci(s['over_rest'])})" for s in r["speeds"]] for r in data["rows"]]
+    header = ["world", "at rest (us)", *(f"gliding {v:g} m/s: us (x rest [95%])" for v in speeds)]
+    lead = (f"{data['settings']['rounds']} rounds of {data['settings']['steps']:,} bare calls per world and speed, "
+            f"measured {data['date'][:10]}; medians over rounds, each speed's paired ratio to rest with its "
+            "bootstrap 95% interval.")
     return _join(lead, table(header, rows), machine_line(data))
 
 

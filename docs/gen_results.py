@@ -108,6 +108,8 @@ def snippets() -> list[Snippet]:
         Snippet("certify_stages.md", (r + "safety.json",), lambda: B.certify_stages_table(load(RESULTS / "safety.json"))),
         Snippet("env.md", (r + "env.json",), lambda: B.env_table(load(RESULTS / "env.json"))),
         Snippet("env_speed.md", (r + "env_speed.json",), lambda: B.env_speed_table(load(RESULTS / "env_speed.json"))),
+        Snippet("bare_motion.md", (r + "bare_motion.json",),
+                lambda: B.bare_motion_table(load(RESULTS / "bare_motion.json"))),
         Snippet("train_speed.md", tuple(r + n for n in TRAIN_SPEED),
                 lambda: B.train_speed_table([load(RESULTS / n) for n in TRAIN_SPEED])),
         Snippet("train_wall.md", tuple(r + n for n in TRAIN_WALL),
