@@ -58,6 +58,20 @@ def test_connect_checks_the_body_against_the_python_api() -> None:
         backend.close()
 
 
+def test_connect_names_a_joint_state_request_without_a_state_reply(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A server that answers the C API's joint-state request with anything but a state reply is refused with
+    its own reason, not as states that differ from the Python API's."""
+    backend = PyBulletBackend(EnvConfig())
+    try:
+        reset(backend)
+        n = pybullet.getNumJoints(backend.body, physicsClientId=backend._cid)
+        monkeypatch.setattr(bullet_capi, "_c_joint_states", lambda *args: (17, []))
+        reason = bullet_capi.connect(backend._cid, backend.body, n)
+        assert reason == f"the C API's joint-state request for body {backend.body} got no state reply (status type 17)"
+    finally:
+        backend.close()
+
+
 def test_a_file_without_elf_symbols_names_itself(tmp_path: Path) -> None:
     fake = tmp_path / "pybullet.so"
     fake.write_bytes(b"not an ELF file")

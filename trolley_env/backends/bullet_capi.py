@@ -167,6 +167,8 @@ def connect(client_id: int, body: int, n_joints: int) -> Connection | str:
     if min(qs + dofs) < 0:
         return f"body {body} has a joint without a position or velocity index (a fixed joint)"
     status, states = _c_joint_states(api, handle, body, qs, dofs)
+    if not states:
+        return f"the C API's joint-state request for body {body} got no state reply (status type {status})"
     expected = [s[:2] for s in pybullet.getJointStates(body, list(range(n_joints)), physicsClientId=client_id)]
     if states != expected:
         return "joint states read through the C API differ from pybullet.getJointStates"
