@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from typing import Any
 
 import gymnasium as gym
+from bench_env import bare_physics
 from common import bootstrap_median, fmt_ci, run_stamp
 
 import trolley_env  # noqa: F401  (registers the env)
@@ -32,17 +32,8 @@ SCENARIOS = ["straight", "right_angle", "u_turn", "random"]
 
 def bare_step_us(env: Any, seed: int, speed: float, steps: int) -> float:
     """Microseconds per bare ``stepSimulation`` of the env's world after ``reset(seed)``, its base joint
-    gliding at ``speed`` m/s (0: at rest)."""
-    env.reset(seed=seed)
-    backend = env.unwrapped.backend
-    client, body = backend.client, backend.body
-    if speed:
-        client.resetJointState(body, 0, client.getJointState(body, 0)[0], speed)
-    step = client.stepSimulation
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        step()
-    return 1e6 * (time.perf_counter() - t0) / steps
+    gliding at ``speed`` m/s (0: at rest): :func:`bench_env.bare_physics`'s wall time per call."""
+    return 1e6 * bare_physics(env, seed, steps, speed)[0] / steps
 
 
 def measure(scenario: str, speeds: list[float], rounds: int, steps: int, seed: int) -> dict[str, Any]:

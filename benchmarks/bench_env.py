@@ -207,8 +207,7 @@ def unit_stats(old: dict[str, Any], new: dict[str, Any]) -> dict[str, float]:
         rate = r["steps"] / r["step_s"]
         out[f"{tag}_steps_per_s"] = rate
         out[f"{tag}_bare_over_env"] = (r["bare_steps"] / r["bare_s"]) / (rate * r["substeps"])
-        if "glide_s" in r:
-            out[f"{tag}_glide_over_env"] = (r["bare_steps"] / r["glide_s"]) / (rate * r["substeps"])
+        out[f"{tag}_glide_over_env"] = (r["bare_steps"] / r["glide_s"]) / (rate * r["substeps"])
         out[f"{tag}_cpu_steps_per_s"] = r["steps"] / r["step_cpu_s"]
         out[f"{tag}_bare_over_env_cpu"] = (r["bare_steps"] / r["bare_cpu_s"]) / (
             out[f"{tag}_cpu_steps_per_s"] * r["substeps"]
@@ -284,7 +283,9 @@ def summarize(units: list[dict[str, Any]], scenarios: list[str]) -> list[dict[st
         *(
             f"{t}_{k}"
             for t in ("old", "new")
-            for k in ("bare_over_env", "bare_over_env_cpu", "glide_over_env", "env_over_physics", "shield_over_env")
+            for k in (
+                "bare_over_env", "bare_over_env_cpu", "glide_over_env", "env_over_physics", "shield_over_env"
+            )
         ),
     )
     rows = []

@@ -38,7 +38,8 @@ def print_env_table(rows: list[dict[str, Any]]) -> None:
         "\nglide/env: the same with the world's base joint gliding (bench_env.GLIDE m/s);"
         "\nenv/PyBullet: env.step time over the stepSimulation time inside it (the same episodes' physics)",
         f"{'scenario':<19}{'old st/s':>9}{'new st/s':>9}  {'new/old wall':<20}{'new/old CPU':<20}"
-        f"{'bare/env old':>12}  {'bare/env new':<20}{'glide/env old':>13}  {'glide/env new':<20}{'env/PyB old':>11}  {'env/PyB new':<20}{'reset ms o/n':>12}",
+        f"{'bare/env old':>12}  {'bare/env new':<20}{'glide/env old':>13}  {'glide/env new':<20}"
+        f"{'env/PyB old':>11}  {'env/PyB new':<20}{'reset ms o/n':>12}",
     )
     for r in rows:
         line = f"{r['scenario']:<19}{r['old_steps_per_s']:>9.0f}{r['new_steps_per_s']:>9.0f}  "

@@ -217,8 +217,8 @@ def env_speed_table(data: dict[str, Any]) -> str:
              maybe(p, "new_glide_over_env", lambda v: _ci(v, 1)), maybe(p, "old_env_over_physics", lambda v: num(v[0], 1)),
              maybe(p, "new_env_over_physics", lambda v: _ci(v, 1)), maybe(p, "shield_ratio", _ci)] for p in data["paired"]]
     header = ["scenario", "old env steps/s", "new env steps/s", "new/old (wall) [95%]", "new/old (CPU s) [95%]",
-              "bare/env old", "bare/env new [95%]", "glide/env old", "glide/env new [95%]", "env/PyBullet old", "env/PyBullet new [95%]",
-              "shielded new/old [95%]"]
+              "bare/env old", "bare/env new [95%]", "glide/env old", "glide/env new [95%]", "env/PyBullet old",
+              "env/PyBullet new [95%]", "shielded new/old [95%]"]
     old = data["trees"]["old"]
     lead = (f"Against `{old['rev']}` ({old['commit'][:10]}), {data['settings']['rounds']} paired rounds, measured "
             f"{data['date'][:10]}; medians of the per-round ratios with bootstrap 95% intervals. bare/env: bare "

@@ -256,6 +256,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if isinstance(action, Command):  # physical, applied exactly (inside the limits)
             command = np.clip(action.u, -self._scale, self._scale)
             a, clipped = action.u / self._scale, command / self._scale
+            action_clipped = bool((clipped != a).any())
         else:
             try:
                 a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
@@ -263,7 +264,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 self.halt()  # a policy that emits NaN must not leave the robots on their last command
                 raise
             values = a.tolist()
-            clipped = np.array([min(max(v, -1.0), 1.0) for v in values])  # np.clip(a, -1, 1): the same floats
+            clipped_values = [min(max(v, -1.0), 1.0) for v in values]  # np.clip(a, -1, 1): the same floats
+            clipped, action_clipped = np.array(clipped_values), clipped_values != values
             command = clipped * self._scale
         assert self._plant is not None
         s_before = self._plant.errors.s
@@ -285,7 +287,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             with contextlib.suppress(BackendError):  # a backend that is gone has nothing left to stop
                 self._backend.stop()
         info = self._info(termination)
-        info.update(reward_terms=terms, action_clipped=clipped.tolist() != a.tolist(), command=command.copy())
+        info.update(reward_terms=terms, action_clipped=action_clipped, command=command.copy())
         if fault_message is not None:
             info["fault"] = fault_message  # what the backend said (which robot, how stale, poses rejected and why)
         if self.render_mode == "human":

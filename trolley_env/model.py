@@ -96,9 +96,9 @@ def step(x: ArrayLike, u: ArrayLike, dt: float) -> FloatArray:
 def distance(x: ArrayLike) -> FloatArray | float:
     """Inter-robot distance ``L`` (m)."""
     x = _state(x)
-    if x.ndim == 1:  # one state: Python floats, the same operations (np.hypot, not math.hypot: they differ)
+    if x.ndim == 1:  # one state: Python floats, the same operations
         x0, y0, _, x1, y1, _ = x.tolist()
-        return float(np.hypot(x0 - x1, y0 - y1))
+        return _distance(x0, y0, x1, y1)
     d = np.hypot(x[..., 0] - x[..., 3], x[..., 1] - x[..., 4])
     return float(d) if d.ndim == 0 else d
 
@@ -106,6 +106,22 @@ def distance(x: ArrayLike) -> FloatArray | float:
 def _yaw(x0: float, y0: float, x1: float, y1: float) -> float:
     """:func:`queue_yaw` of one state in Python floats: ``math.atan2`` is the same libm call as ``np.arctan2``."""
     return math.atan2(y0 - y1, x0 - x1)
+
+
+# One state in Python floats (the env's and the shield's hot paths): the array code's operations, in its order.
+def _distance(x0: float, y0: float, x1: float, y1: float) -> float:
+    """:func:`distance` (m): ``np.hypot``, not ``math.hypot`` (they differ in the last bit)."""
+    return float(np.hypot(x0 - x1, y0 - y1))
+
+
+def _pose(x0: float, y0: float, x1: float, y1: float, psi: float) -> FloatArray:
+    """:func:`system_pose` ``(3,)`` with the queue yaw ``psi`` (rad) already computed."""
+    return np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), psi])
+
+
+def _angles(th0: float, th1: float, psi: float) -> FloatArray:
+    """:func:`steering_angles` ``(2,)`` (rad) with the queue yaw ``psi`` (rad) already computed."""
+    return np.array([wrap_angle(th0 - psi), wrap_angle(th1 - psi)])
 
 
 def queue_yaw(x: ArrayLike) -> FloatArray | float:
@@ -123,7 +139,7 @@ def system_pose(x: ArrayLike) -> FloatArray:
     x = _state(x)
     if x.ndim == 1:  # one state, in Python floats (the env's hot path): the same operations
         x0, y0, _, x1, y1, _ = x.tolist()
-        return np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), _yaw(x0, y0, x1, y1)])
+        return _pose(x0, y0, x1, y1, _yaw(x0, y0, x1, y1))
     out = np.empty(x.shape[:-1] + (3,))  # column by column: cheaper than np.stack on the env's hot path
     out[..., 0] = 0.5 * (x[..., 0] + x[..., 3])
     out[..., 1] = 0.5 * (x[..., 1] + x[..., 4])
@@ -157,8 +173,7 @@ def steering_angles(x: ArrayLike) -> FloatArray:
     x = _state(x)
     if x.ndim == 1:  # one state, in Python floats (the env's and the shield's hot path): the same operations
         x0, y0, th0, x1, y1, th1 = x.tolist()
-        psi = _yaw(x0, y0, x1, y1)
-        return np.array([wrap_angle(th0 - psi), wrap_angle(th1 - psi)])
+        return _angles(th0, th1, _yaw(x0, y0, x1, y1))
     psi = np.asarray(queue_yaw(x))
     return np.asarray(wrap_angle(x[..., [2, 5]] - psi[..., None]))  # both robots in one wrap
 
@@ -171,8 +186,7 @@ def pose_angles_distance(x: ArrayLike) -> tuple[FloatArray, FloatArray, float]:
         raise ValueError(f"pose_angles_distance takes one state of shape (6,), got {x.shape}")
     x0, y0, th0, x1, y1, th1 = x.tolist()
     psi = _yaw(x0, y0, x1, y1)
-    pose = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), psi])
-    return pose, np.array([wrap_angle(th0 - psi), wrap_angle(th1 - psi)]), float(np.hypot(x0 - x1, y0 - y1))
+    return _pose(x0, y0, x1, y1, psi), _angles(th0, th1, psi), _distance(x0, y0, x1, y1)
 
 
 def queue_yaw_rate(x: ArrayLike, u: ArrayLike) -> FloatArray | float:

@@ -19,6 +19,11 @@ from trolley_env.observation import Snapshot
 from trolley_env.scenarios import Scenario
 
 
+def _phi_max(snap: Snapshot) -> float:
+    """``max |phi_i|`` (rad) of ``snap``, on Python floats: the array's values, cheaper to compare."""
+    return max(map(abs, snap.phi.tolist()))
+
+
 def termination(config: EnvConfig, plant: Snapshot, collision: bool, scenario: Scenario) -> str | None:
     """Why the episode ends at ``plant`` (``collision``: the step touched an obstacle), or None."""
     term = config.termination
@@ -26,8 +31,7 @@ def termination(config: EnvConfig, plant: Snapshot, collision: bool, scenario: S
         return "collision"
     if abs(plant.l_error) > term.distance_tolerance:
         return "distance_break"
-    phi0, phi1 = plant.phi.tolist()  # Python floats: the same values as the array's, cheaper to compare
-    if max(abs(phi0), abs(phi1)) > math.radians(term.angle_limit_deg):
+    if _phi_max(plant) > math.radians(term.angle_limit_deg):
         return "angle_break"
     goal, (x, y, _) = scenario.goal, plant.pose.tolist()
     if math.hypot(x - goal[0], y - goal[1]) <= scenario.goal_radius:
@@ -62,7 +66,7 @@ def step_info(
 ) -> dict[str, Any]:
     """The info every step and reset share (the env adds its step's or its reset's own keys)."""
     cost_cfg = config.cost
-    phi_max = max(map(abs, plant.phi.tolist()))
+    phi_max = _phi_max(plant)
     unsafe = abs(plant.l_error) > cost_cfg.safe_distance or phi_max > math.radians(cost_cfg.safe_angle_deg)
     info: dict[str, Any] = {
         "state": measurement.state.copy(),
