@@ -15,6 +15,7 @@ from trolley_env import model
 from trolley_env.backends import bullet_capi
 from trolley_env.backends.base import BackendError
 from trolley_env.backends.pybullet_sim import PyBulletBackend
+from trolley_env.backends.queue_dynamics import JOINT_YAW0
 from trolley_env.config import EnvConfig
 from trolley_env.scenarios import load_scenario
 
@@ -22,6 +23,12 @@ from trolley_env.scenarios import load_scenario
 def reset(backend: PyBulletBackend, name: str = "straight") -> None:
     scenario = load_scenario(name)
     backend.reset(scenario, model.state_from_pose(scenario.start, model.reference_distance(scenario.trolleys)))
+
+
+def measured_links(backend: PyBulletBackend) -> tuple[int, int]:
+    """The links the backend measures the robots at (leader's, follower's)."""
+    assert backend._geometry is not None
+    return JOINT_YAW0, backend._geometry.hinge1
 
 
 def test_the_c_api_is_found_in_this_process() -> None:
@@ -46,14 +53,37 @@ def test_connect_checks_the_body_against_the_python_api() -> None:
     try:
         reset(backend)
         n = pybullet.getNumJoints(backend.body, physicsClientId=backend._cid)
-        connection = bullet_capi.connect(backend._cid, backend.body, n)
+        links = measured_links(backend)
+        connection = bullet_capi.connect(backend._cid, backend.body, n, links)
         assert isinstance(connection, bullet_capi.Connection), connection
         assert connection.link[bullet_capi.L_TORQUE_MODE] == pybullet.TORQUE_CONTROL
+        assert (connection.link[bullet_capi.L_LEADER], connection.link[bullet_capi.L_FOLLOWER]) == links
         infos = [pybullet.getJointInfo(backend.body, j, physicsClientId=backend._cid) for j in range(n)]
         # the velocity indices (torques, rates), then the position indices: where b3GetJointState reads
-        assert connection.link[bullet_capi.L_DOFS:].tolist() == [i[4] for i in infos] + [i[3] for i in infos]
-        assert "joints" in bullet_capi.connect(backend._cid, backend.body, n + 1)
-        assert "not in pybullet's client table" in bullet_capi.connect(1023, backend.body, n)
+        assert connection.link[bullet_capi.L_DOFS : -2].tolist() == [i[4] for i in infos] + [i[3] for i in infos]
+        assert "joints" in bullet_capi.connect(backend._cid, backend.body, n + 1, links)
+        assert "not in pybullet's client table" in bullet_capi.connect(1023, backend.body, n, links)
+    finally:
+        backend.close()
+
+
+def test_connect_checks_the_link_states_against_the_python_api(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The C API's link states are pybullet.getLinkStates' own; a reader that differs is refused, naming it."""
+    backend = PyBulletBackend(EnvConfig())
+    try:
+        reset(backend)
+        for _ in range(5):  # moving: velocities and a turned frame, not the zeros of a world at rest
+            backend.step(np.array([0.4, 0.5, 0.4, 0.3]))
+        n, links = pybullet.getNumJoints(backend.body, physicsClientId=backend._cid), measured_links(backend)
+        api = bullet_capi.load()
+        assert isinstance(api, bullet_capi.CApi)
+        rows = bullet_capi._c_link_states(api, int(api.clients[backend._cid]), backend.body, links)
+        python = pybullet.getLinkStates(backend.body, list(links), 1, 1, physicsClientId=backend._cid)
+        assert rows == [[v for part in state[4:8] for v in part] for state in python]
+        assert all(any(v != 0.0 for v in row[7:]) for row in rows)  # both robots move
+        monkeypatch.setattr(bullet_capi, "_c_link_states", lambda *args: [])
+        reason = bullet_capi.connect(backend._cid, backend.body, n, links)
+        assert reason == "link states read through the C API differ from pybullet.getLinkStates"
     finally:
         backend.close()
 
@@ -66,7 +96,7 @@ def test_connect_names_a_joint_state_request_without_a_state_reply(monkeypatch: 
         reset(backend)
         n = pybullet.getNumJoints(backend.body, physicsClientId=backend._cid)
         monkeypatch.setattr(bullet_capi, "_c_joint_states", lambda *args: (17, []))
-        reason = bullet_capi.connect(backend._cid, backend.body, n)
+        reason = bullet_capi.connect(backend._cid, backend.body, n, measured_links(backend))
         assert reason == f"the C API's joint-state request for body {backend.body} got no state reply (status type 17)"
     finally:
         backend.close()

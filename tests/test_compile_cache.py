@@ -22,6 +22,7 @@ import pytest
 
 from tests.backend_helpers import bits, random_state
 from trolley_env.backends import compiled_forces as cf
+from trolley_env.backends import link_states
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.physics_loop import CONTACT_SLACK, CompiledQueueDynamics
 from trolley_env.backends.queue_dynamics import ChainGeometry
@@ -87,11 +88,12 @@ def kernel_outputs() -> np.ndarray:
 
 def code_report() -> dict[str, int]:
     """Counts in the host compile's assembly and LLVM IR of the per-step kernel, the C API loop that inlines
-    it, the env's path kernels and its observation (a fresh compile: numba cannot inspect code it loaded from its cache)."""
+    it, the robots' measurement, the env's path kernels and its observation (a fresh compile: numba cannot inspect code it loaded from its cache)."""
     import re
 
     counts = {"multiplies": 0, "fused": 0, "fast_flags": 0, "fma_intrinsics": 0}
-    for function in (cf.substep, cf.control_period, path_kernels.track, path_kernels.lookahead, fill):
+    for function in (cf.substep, cf.control_period, link_states.measure, path_kernels.track, path_kernels.lookahead,
+                     fill):
         signature = function.signatures[0]
         asm, ir = function.inspect_asm(signature), function.inspect_llvm(signature)
         # x86-64: (v)mulsd/(v)mulpd and the vfmadd/vfnmsub families; aarch64: fmul and fmadd/fmsub/fnmadd/

@@ -12,7 +12,10 @@ the same requests in the same order from numba-compiled code, so the physics is 
 the joint's whole ``b3JointInfo`` (two 1 kB names among it) to find where its position and rate lie in the
 status's state arrays, ``actualStateQ[qIndex]`` and ``actualStateQdot[uIndex]`` (``PhysicsClientC_API.cpp``);
 the loop takes the two arrays once per request from ``b3GetStatusActualState`` and reads the same entries,
-with the indices ``getJointInfo`` reports (checked against ``getJointStates`` at :func:`connect`).
+with the indices ``getJointInfo`` reports (checked against ``getJointStates`` at :func:`connect`). The robots'
+measurement after a control period is ``getLinkStates(body, links, computeLinkVelocity=1,
+computeForwardKinematics=1)``: the same state request with both flags set, a submit and one ``b3GetLinkState``
+per link (:func:`~trolley_env.backends.link_states.measure`, checked against ``getLinkStates`` at :func:`connect`).
 
 The one thing pybullet does not export is the table from its Python client ids to the C client handles (a
 static array, ``sPhysicsClients1`` in ``pybullet.c``). Its address comes from the extension's ELF symbol table
@@ -55,10 +58,21 @@ FUNCTIONS = (
     "b3JointControlSetDesiredForceTorque",
     "b3InitStepSimulationCommand",
     "b3GetNumJoints",
+    "b3RequestActualStateCommandComputeLinkVelocity",
+    "b3RequestActualStateCommandComputeForwardKinematics",
+    "b3GetLinkState",
 )
 F_CAN_SUBMIT, F_STATE_INIT, F_SUBMIT, F_STATUS_TYPE, F_ACTUAL_STATE, F_CONTROL_INIT, F_SET_TORQUE, F_STEP_INIT, \
-    F_NUM_JOINTS = range(len(FUNCTIONS))
+    F_NUM_JOINTS, F_LINK_VELOCITY, F_FORWARD_KINEMATICS, F_LINK_STATE = range(len(FUNCTIONS))
 L_BODY, L_STATE_OK, L_TORQUE_MODE, L_DOFS = range(4)
+L_LEADER, L_FOLLOWER = -2, -1  # the measured links: the last two entries
+#: doubles in a ``struct b3LinkState`` (``SharedMemoryPublic.h``): world position (3) and orientation (4) of the
+#: centre of mass, local inertial position (3) and orientation (4), world link frame position (3) and orientation
+#: (4), world linear (3) and angular (3) velocity, world AABB min (3) and max (3).
+LINK_STATE_SIZE = 33
+#: Offsets in a ``b3LinkState``: the link frame's position and orientation ``(x, y, z, w)``, its linear and
+#: angular velocity (the entries 4 to 7 of a ``pybullet.getLinkState`` tuple).
+LS_FRAME_POSITION, LS_FRAME_ORIENTATION, LS_LINEAR_VELOCITY, LS_ANGULAR_VELOCITY = 14, 17, 21, 24
 #: pybullet's client table (``static b3PhysicsClientHandle sPhysicsClients1[MAX_PHYSICS_CLIENTS]``).
 CLIENT_TABLE = "sPhysicsClients1"
 #: int64 entries of the loop's scratch buffer: the two array pointers ``b3GetStatusActualState`` writes
@@ -88,8 +102,9 @@ class Connection:
     api: CApi
     client_id: int
     #: ``[body, status of a completed joint-state request, TORQUE_CONTROL, velocity index of joint 0, of 1, ...,
-    #: position index of joint 0, of 1, ...]`` (indexed by :data:`L_BODY`, :data:`L_STATE_OK`,
-    #: :data:`L_TORQUE_MODE`, :data:`L_DOFS`; joint ``j``'s position index at ``L_DOFS + n_joints + j``)
+    #: position index of joint 0, of 1, ..., the leader's measured link, the follower's]`` (indexed by
+    #: :data:`L_BODY`, :data:`L_STATE_OK`, :data:`L_TORQUE_MODE`, :data:`L_DOFS`, :data:`L_LEADER`,
+    #: :data:`L_FOLLOWER`; joint ``j``'s position index at ``L_DOFS + n_joints + j``)
     link: NDArray[np.int64]
 
     def handle(self) -> int:
@@ -148,10 +163,11 @@ def load() -> CApi | str:
     return CApi(np.array(addresses, dtype=np.int64), clients)
 
 
-def connect(client_id: int, body: int, n_joints: int) -> Connection | str:
-    """The checked C connection for ``body`` (joints ``0 .. n_joints - 1``) on pybullet client ``client_id``, or
-    why there is none: the handle must report ``body``'s joint count and the joint states that
-    ``pybullet.getJointStates`` reports now, bit for bit. Reads the state, changes nothing."""
+def connect(client_id: int, body: int, n_joints: int, links: tuple[int, int]) -> Connection | str:
+    """The checked C connection for ``body`` (joints ``0 .. n_joints - 1``, the robots measured at ``links``,
+    leader's and follower's) on pybullet client ``client_id``, or why there is none: the handle must report
+    ``body``'s joint count, the joint states that ``pybullet.getJointStates`` reports now and the link states
+    of ``pybullet.getLinkStates(body, links, 1, 1)``, bit for bit. Reads the state, changes nothing."""
     api = load()
     if isinstance(api, str):
         return api
@@ -172,8 +188,32 @@ def connect(client_id: int, body: int, n_joints: int) -> Connection | str:
     expected = [s[:2] for s in pybullet.getJointStates(body, list(range(n_joints)), physicsClientId=client_id)]
     if states != expected:
         return "joint states read through the C API differ from pybullet.getJointStates"
-    link = np.array([body, status, pybullet.TORQUE_CONTROL, *dofs, *qs], dtype=np.int64)
+    python_links = pybullet.getLinkStates(body, list(links), 1, 1, physicsClientId=client_id)
+    if _c_link_states(api, handle, body, links) != [[v for part in s[4:8] for v in part] for s in python_links]:
+        return "link states read through the C API differ from pybullet.getLinkStates"
+    link = np.array([body, status, pybullet.TORQUE_CONTROL, *dofs, *qs, *links], dtype=np.int64)
     return Connection(api, client_id, link)
+
+
+def _c_link_states(api: CApi, handle: int, body: int, links: tuple[int, int]) -> list[list[float]]:
+    """Per link of ``links``: its frame's position (3) and orientation (4) and its linear (3) and angular (3)
+    velocity, through the C API's state request with link velocities and forward kinematics, as
+    :func:`~trolley_env.backends.link_states.measure` makes it ([] when a call fails)."""
+    f, void = api.functions, ctypes.c_void_p
+    init = ctypes.CFUNCTYPE(void, void, ctypes.c_int)(int(f[F_STATE_INIT]))
+    flag = ctypes.CFUNCTYPE(ctypes.c_int, void, ctypes.c_int)
+    submit = ctypes.CFUNCTYPE(void, void, void)(int(f[F_SUBMIT]))
+    get_link = ctypes.CFUNCTYPE(ctypes.c_int, void, void, ctypes.c_int, void)(int(f[F_LINK_STATE]))
+    command = init(handle, body)
+    flag(int(f[F_LINK_VELOCITY]))(command, 1)
+    flag(int(f[F_FORWARD_KINEMATICS]))(command, 1)
+    status = submit(handle, command)
+    rows, buffer = [], (ctypes.c_double * LINK_STATE_SIZE)()
+    for index in links:
+        if not get_link(handle, status, index, ctypes.addressof(buffer)):
+            return []
+        rows.append(list(buffer[LS_FRAME_POSITION : LS_ANGULAR_VELOCITY + 3]))
+    return rows
 
 
 def _c_joint_states(
@@ -252,6 +292,18 @@ def call_p_pii(typingctx: Any, address: Any, a: Any, b: Any, c: Any) -> Any:
 def call_i_pid(typingctx: Any, address: Any, a: Any, b: Any, c: Any) -> Any:
     """``int f(void*, int, double)`` at ``address``."""
     return _signature("i", "pid")
+
+
+@intrinsic
+def call_i_pi(typingctx: Any, address: Any, a: Any, b: Any) -> Any:
+    """``int f(void*, int)`` at ``address``."""
+    return _signature("i", "pi")
+
+
+@intrinsic
+def call_i_ppip(typingctx: Any, address: Any, a: Any, b: Any, c: Any, d: Any) -> Any:
+    """``int f(void*, void*, int, void*)`` at ``address``."""
+    return _signature("i", "ppip")
 
 
 @intrinsic

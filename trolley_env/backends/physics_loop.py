@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from trolley_env.backends import link_states
 from trolley_env.backends.base import BackendError
 from trolley_env.backends.bullet_capi import L_BODY, POINTERS_SIZE, Connection
 from trolley_env.backends.compiled_forces import (
@@ -111,18 +112,24 @@ def run_reference(client: Any, body: int, substeps: int, dynamics: QueueDynamics
 
 class CLoop:
     """:func:`run_compiled` through PyBullet's C API, for one world's ``connection``: the same calls from
-    compiled code (:func:`~trolley_env.backends.compiled_forces.control_period`), the same results."""
+    compiled code (:func:`~trolley_env.backends.compiled_forces.control_period`), the same results, and the
+    robots' measurement after them (:func:`~trolley_env.backends.link_states.measure`)."""
 
     def __init__(self, connection: Connection, dynamics: CompiledQueueDynamics) -> None:
         self.connection = connection
         self._body = int(connection.link[L_BODY])
         self._joint = np.zeros(2 * dynamics.geometry.n_joints)
         self._pointers = np.zeros(POINTERS_SIZE, dtype=np.int64)
+        self._scratch = link_states.scratch()
+        #: The state ``(6,)`` then the velocity ``(4,)`` measured after the last :meth:`run` (the travel frame's:
+        #: m, rad, m/s, rad/s), as ``PyBulletBackend._measure`` reads them through ``getLinkStates``.
+        self.measured = np.zeros(link_states.MEASURED_SIZE)
         self._run(dynamics, 0, True, np.zeros((0, 7)), 0.0)  # load (or compile) the loop now; no step is made
+        self._measure()  # and the measurement (a state request changes nothing)
 
     def run(self, substeps: int, dynamics: CompiledQueueDynamics, footprints: Any, slack: float) -> tuple[bool, int]:
-        """:func:`run_compiled`'s ``substeps`` physics steps: (whether the system touched an obstacle, the
-        contact queries made)."""
+        """:func:`run_compiled`'s ``substeps`` physics steps, then the measurement into :attr:`measured`:
+        (whether the system touched an obstacle, the contact queries made)."""
         done, collision, queries = 0, False, 0
         while done < substeps:
             made, near = self._run(dynamics, substeps - done, not collision, footprints, slack)
@@ -130,7 +137,19 @@ class CLoop:
             if near:
                 queries += 1
                 collision = touching(pybullet.getContactPoints(self._body, physicsClientId=self.connection.client_id))
+        self._measure()
         return collision, queries
+
+    def _measure(self) -> None:
+        connection = self.connection
+        handle = connection.handle()
+        made = -1 if handle == 0 else link_states.measure(
+            connection.api.functions, handle, connection.link, self._scratch, self.measured
+        )
+        if made < 0:
+            raise BackendError(
+                "Not connected to physics server." if made == -1 else "getLinkState failed (PyBullet's C API)"
+            )
 
     def _run(
         self, dynamics: CompiledQueueDynamics, steps: int, stop_near: bool, footprints: Any, slack: float

@@ -234,7 +234,8 @@ class PyBulletBackend:
         """The C API loop for the world just built, or None (then :attr:`c_api_unavailable` says why)."""
         if not (self.c_api and isinstance(dynamics, CompiledQueueDynamics)):
             return None
-        connection = bullet_capi.connect(self._cid, self._body, dynamics.geometry.n_joints)
+        links = (JOINT_YAW0, dynamics.geometry.hinge1)
+        connection = bullet_capi.connect(self._cid, self._body, dynamics.geometry.n_joints, links)
         if isinstance(connection, str):
             if self.c_api_unavailable != connection:
                 _LOG.info("physics steps through pybullet's Python API: %s", connection)
@@ -317,8 +318,9 @@ class PyBulletBackend:
         if dynamics is None:
             raise BackendError("step() before reset()")
         dynamics.set_command(u)
-        if self._loop is not None and self.c_api and isinstance(dynamics, CompiledQueueDynamics):
-            collision, queries = self._loop.run(self.config.substeps, dynamics, self._footprints, self.contact_slack)
+        loop = self._loop if self.c_api and isinstance(dynamics, CompiledQueueDynamics) else None
+        if loop is not None:
+            collision, queries = loop.run(self.config.substeps, dynamics, self._footprints, self.contact_slack)
         elif isinstance(dynamics, CompiledQueueDynamics):
             collision, queries = run_compiled(
                 self._cid, self._body, self.config.substeps, dynamics, self._footprints, self.contact_slack
@@ -327,7 +329,11 @@ class PyBulletBackend:
             collision, queries = run_reference(p, self._body, self.config.substeps, dynamics)
         self.contact_queries += queries
         self._time += self.config.dt
-        self._last = self._measure(collision)
+        if loop is not None:  # the loop measured through the C API what _measure reads: the same floats
+            measured = loop.measured
+            self._last = Measurement(measured[:6].copy(), measured[6:].copy(), self._time, bool(collision))
+        else:
+            self._last = self._measure(collision)
         if self._estimator is not None:
             estimate = self._estimator.update(self._last.state, self._time)
             self._last = dataclasses.replace(self._last, velocity=estimate)
