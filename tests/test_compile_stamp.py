@@ -14,7 +14,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+from numba.core.caching import FunctionCache
+
 import trolley_env
+from trolley_env import compiled
 from trolley_env.compiled import _package_imports, dependency_digest
 
 #: the trolley_env this process tests (not another install the subprocess might find first)
@@ -80,3 +84,21 @@ def test_the_package_kernels_stamp_covers_the_modules_their_constants_come_from(
     assert "trolley_env.planning.path_kernels" in _package_imports("trolley_env.observation", "trolley_env")
     assert "trolley_env.env" not in _package_imports("trolley_env.observation", "trolley_env")  # no needless recompiles
     assert len(dependency_digest("trolley_env.observation")) == 64
+
+
+def _twice(x: float) -> float:
+    return 2.0 * x
+
+
+def test_a_numba_whose_cache_internals_moved_warns_and_keeps_its_own_cache(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The wider stamp reads numba internals; without them the kernels still compile and cache (with a warning
+    that names the hazard), rather than the package failing to import."""
+
+    def moved(function: object) -> None:
+        raise AttributeError("'FunctionCache' object has no attribute '_impl'")
+
+    monkeypatch.setattr(compiled, "_DependencyCache", moved)
+    with pytest.warns(RuntimeWarning, match="cannot widen the compile cache's stamp"):
+        kernel = compiled.jit(_twice)
+    assert type(kernel._cache) is FunctionCache  # numba's own cache, stamped by this file
+    assert kernel(2.5) == 5.0

@@ -19,6 +19,7 @@ import ast
 import functools
 import hashlib
 import importlib.util
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,11 @@ def jit(function: Callable[..., Any]) -> Any:
         dispatcher._cache = _DependencyCache(function)  # what numba's enable_caching sets, with a wider stamp
     except RuntimeError:  # numba found no writable cache location: compile in each process
         pass
+    except (AttributeError, TypeError) as error:  # a numba whose cache internals moved: its own stamp only
+        warnings.warn(f"numba {numba.__version__}: cannot widen the compile cache's stamp ({error}); a cached "
+                      f"kernel is then stale when a module it imports changes (clear __pycache__/*.nbi, *.nbc)",
+                      RuntimeWarning, stacklevel=2)
+        dispatcher.enable_caching()
     return dispatcher
 
 
