@@ -8,6 +8,7 @@ second and the third.
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import subprocess
@@ -19,7 +20,7 @@ from numba.core.caching import FunctionCache
 
 import trolley_env
 from trolley_env import compiled
-from trolley_env.compiled import _package_imports, dependency_digest
+from trolley_env.compiled import _package_imports, _statements, dependency_digest
 
 #: the trolley_env this process tests (not another install the subprocess might find first)
 SOURCE_ROOT = Path(trolley_env.__file__).resolve().parents[1]
@@ -84,6 +85,39 @@ def test_the_package_kernels_stamp_covers_the_modules_their_constants_come_from(
     assert "trolley_env.planning.path_kernels" in _package_imports("trolley_env.observation", "trolley_env")
     assert "trolley_env.env" not in _package_imports("trolley_env.observation", "trolley_env")  # no needless recompiles
     assert len(dependency_digest("trolley_env.observation")) == 64
+
+
+NESTED_IMPORTS = """
+import a
+def f():
+    try:
+        import b
+    except E:
+        import c
+    else:
+        import d
+    finally:
+        import e
+    match x:
+        case 1:
+            import g
+    class K:
+        if y:
+            import h
+        else:
+            import i
+    with z:
+        for q in r:
+            import j
+        while w:
+            import k
+"""
+
+
+def test_the_import_walk_finds_imports_in_every_nested_block() -> None:
+    """A kernel's module may import inside a function, a try or a match: the stamp must still cover it."""
+    found = [n.names[0].name for n in _statements(ast.parse(NESTED_IMPORTS).body) if isinstance(n, ast.Import)]
+    assert sorted(found) == ["a", "b", "c", "d", "e", "g", "h", "i", "j", "k"]
 
 
 def _twice(x: float) -> float:

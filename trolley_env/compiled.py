@@ -10,7 +10,7 @@ code also bakes in what it reads from other modules at compile time (constants s
 offsets in :mod:`trolley_env.backends.bullet_capi`, the compiled functions it calls and inlines). Edit such a
 module and leave the caller's file alone, and numba would load the old machine code. So the cache's stamp here
 also covers the sources of every module of the same package the function's module imports, transitively: any
-edit to one of them recompiles (``tests/test_compile_cache.py`` edits a dependency between two processes).
+edit to one of them recompiles (``tests/test_compile_stamp.py`` edits a dependency between two processes).
 """
 
 from __future__ import annotations
@@ -112,14 +112,10 @@ def _statements(body: list[ast.stmt]) -> Iterator[ast.stmt]:
     """Every statement in ``body`` and in the blocks nested in it (functions, classes, ifs, trys, loops, withs)."""
     for statement in body:
         yield statement
-        for field in ("body", "orelse", "finalbody", "handlers", "cases"):
-            block = getattr(statement, field, None)
-            if isinstance(block, list):
-                for child in block:
-                    if isinstance(child, ast.stmt):
-                        yield from _statements([child])
-                    else:  # except handlers and match cases hold statements in their own body
-                        yield from _statements(child.body)
+        for field in ("body", "orelse", "finalbody"):
+            yield from _statements(getattr(statement, field, []))
+        for clause in getattr(statement, "handlers", []) + getattr(statement, "cases", []):
+            yield from _statements(clause.body)  # except handlers and match cases hold their own body
 
 
 def _within(name: str, package: str) -> bool:
