@@ -44,3 +44,31 @@ def test_ci_runs_the_readmes_two_set_up_commands() -> None:
     )
     assert any(line.startswith(kernels + " " + commands[1]) and "reproduce" not in line for line in ci), ci
     assert any(line.startswith("ATEN_CPU_CAPABILITY=avx2 " + commands[1]) and "reproduce" in line for line in ci), ci
+
+
+def test_constraints_pin_every_dependency_within_setup_py() -> None:
+    """``constraints.txt`` (the versions the committed results were checked with, docs/reproducibility.md) pins
+    each package once, exactly, and pins every requirement of the package and its extras to a version that
+    setup.py's own bounds accept: a dependency added to setup.py without a pin fails here."""
+    import importlib.metadata
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    lines = [line for line in (README.parent / "constraints.txt").read_text().splitlines() if line and line[0] != "#"]
+    pins: dict[str, str] = {}
+    for line in lines:
+        name, _, version = line.partition("==")
+        assert version and " " not in line, f"not an exact pin: {line!r}"
+        assert canonicalize_name(name) not in pins, f"{name} pinned twice"
+        pins[canonicalize_name(name)] = version
+    requirements = [Requirement(r) for r in importlib.metadata.requires("trolley-env") or []]
+    assert len(requirements) > 20
+    for req in requirements:
+        name = canonicalize_name(req.name)
+        if name == "torch":  # pinned in the README's set-up command itself
+            continue
+        assert name in pins, f"{req.name} (setup.py) has no pin in constraints.txt"
+        assert req.specifier.contains(pins[name]), f"constraints.txt pins {req.name}=={pins[name]}, setup.py: {req}"
+    guide = (README.parent / "docs" / "reproducibility.md").read_text()
+    assert 'python -m pip install torch==2.13.0 -c constraints.txt -e ".[rl,test,docs]"' in guide
