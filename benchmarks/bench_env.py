@@ -21,6 +21,10 @@ Per unit each worker times:
   boxes every step), so ``env/PyBullet`` (the env step's time over the ``stepSimulation`` time inside it, the
   old tree's against the new tree's physics of the same episodes) is the env's distance from the physics
   it really runs, where ``bare/env`` measures it from a world at rest;
+* the compiled physics loop's own time in the same episodes (the new tree only: ``CLoop.run`` timed, the same
+  episodes again): PyBullet's calls, the forces and the measurement without any of the env's Python, so
+  ``bare/loop`` (the at-rest rate over the loop's physics rate) is the lowest ``bare/env`` that any change to
+  the env's Python could reach;
 * the same episodes through ``SafetyShield`` (default config): ``SafetyShield.step`` against the env step
   inside it, and ``certify`` alone (so the wrapper's own cost is the rest).
 
@@ -99,6 +103,7 @@ class EnvWorker:
         env, shield, inner, certify = self.env(msg["scenario"])
         plain = run_episodes(env, msg["seeds"], msg["max_steps"])
         physics_s = physics_seconds(env, msg["seeds"], msg["max_steps"]) if msg.get("time_physics") else None
+        loop_s = loop_seconds(env, msg["seeds"], msg["max_steps"]) if msg.get("time_physics") else None
         bare_s, bare_cpu_s, substeps = bare_physics(env, msg["seeds"][0], msg["bare_steps"])
         glide_s, glide_cpu_s, _ = bare_physics(env, msg["seeds"][0], msg["bare_steps"], GLIDE)
         inner.seconds = certify.seconds = 0.0
@@ -112,6 +117,7 @@ class EnvWorker:
             "glide_s": glide_s,
             "glide_cpu_s": glide_cpu_s,
             "physics_s": physics_s,
+            "loop_s": loop_s,
             "shield_steps": shielded["steps"],
             "shield_s": shielded["step_s"],
             "shield_inner_s": inner.seconds,
@@ -176,6 +182,30 @@ def physics_seconds(env: Any, seeds: list[int], max_steps: int) -> float:
     return spent[0]
 
 
+def loop_seconds(env: Any, seeds: list[int], max_steps: int) -> float | None:
+    """Seconds spent inside the backend's compiled physics loop (``CLoop.run``: PyBullet's calls, the forces,
+    the measurement; none of the env's Python) over :func:`run_episodes`' episodes, run again; None when the
+    backend does not step through the C API loop."""
+    from trolley_env.backends.physics_loop import CLoop  # the new tree's (the old one has no such loop)
+
+    if getattr(env.unwrapped.backend, "physics_path", None) != "c_api":
+        return None
+    run, spent, clock = CLoop.run, [0.0], time.perf_counter
+
+    def timed(self: Any, *args: Any) -> Any:
+        t0 = clock()
+        out = run(self, *args)
+        spent[0] += clock() - t0
+        return out
+
+    CLoop.run = timed  # type: ignore[method-assign]
+    try:
+        run_episodes(env, seeds, max_steps)
+    finally:
+        CLoop.run = run  # type: ignore[method-assign]
+    return spent[0]
+
+
 def bare_physics(env: Any, seed: int, steps: int, glide: float = 0.0) -> tuple[float, float, int]:
     """Wall and CPU seconds for ``steps`` bare ``stepSimulation`` calls on the env's world right after
     ``reset(seed)``, at rest or with its base joint (world x) gliding at ``glide`` m/s (the env's force model
@@ -220,6 +250,8 @@ def unit_stats(old: dict[str, Any], new: dict[str, Any]) -> dict[str, float]:
     if new.get("physics_s") and new["episode_steps"] == old["episode_steps"]:  # the same episodes' PyBullet time (new tree)
         for tag, r in (("old", old), ("new", new)):
             out[f"{tag}_env_over_physics"] = r["step_s"] / new["physics_s"]
+    if new.get("loop_s"):  # the floor of bare/env: the at-rest rate over the physics loop's own rate
+        out["new_bare_over_loop"] = (new["bare_steps"] / new["bare_s"]) / (new["steps"] / new["loop_s"] * new["substeps"])
     out["ratio"] = out["new_steps_per_s"] / out["old_steps_per_s"]
     out["ratio_cpu"] = out["new_cpu_steps_per_s"] / out["old_cpu_steps_per_s"]
     out["shield_ratio"] = out["new_shield_steps_per_s"] / out["old_shield_steps_per_s"]
@@ -287,6 +319,7 @@ def summarize(units: list[dict[str, Any]], scenarios: list[str]) -> list[dict[st
                 "bare_over_env", "bare_over_env_cpu", "glide_over_env", "env_over_physics", "shield_over_env"
             )
         ),
+        "new_bare_over_loop",
     )
     rows = []
     for scenario in [*scenarios, "all"]:

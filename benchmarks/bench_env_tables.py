@@ -36,10 +36,11 @@ def print_env_table(rows: list[dict[str, Any]]) -> None:
         "env.step steps/s (medians over paired rounds); new/old: median [bootstrap 95% CI] of the paired ratios;"
         "\nbare/env: bare stepSimulation rate (world at rest) over the env's physics rate (env steps/s x substeps);"
         "\nglide/env: the same with the world's base joint gliding (bench_env.GLIDE m/s);"
-        "\nenv/PyBullet: env.step time over the stepSimulation time inside it (the same episodes' physics)",
+        "\nenv/PyBullet: env.step time over the stepSimulation time inside it (the same episodes' physics);"
+        "\nbare/loop: bare/env's floor, the at-rest rate over the rate of the compiled physics loop alone",
         f"{'scenario':<19}{'old st/s':>9}{'new st/s':>9}  {'new/old wall':<20}{'new/old CPU':<20}"
         f"{'bare/env old':>12}  {'bare/env new':<20}{'glide/env old':>13}  {'glide/env new':<20}"
-        f"{'env/PyB old':>11}  {'env/PyB new':<20}{'reset ms o/n':>12}",
+        f"{'env/PyB old':>11}  {'env/PyB new':<20}{'bare/loop new':<20}{'reset ms o/n':>12}",
     )
     for r in rows:
         line = f"{r['scenario']:<19}{r['old_steps_per_s']:>9.0f}{r['new_steps_per_s']:>9.0f}  "
@@ -51,6 +52,7 @@ def print_env_table(rows: list[dict[str, Any]]) -> None:
                 line += f"{r['old_env_over_physics'][0]:>11.2f}  {fmt_ci(r['new_env_over_physics']):<20}"
             else:
                 line += f"{'-':>11}  {'-':<20}"
+            line += f"{fmt_ci(r['new_bare_over_loop']) if 'new_bare_over_loop' in r else '-':<20}"
             line += f"{r['old_reset_ms']:>6.1f}/{r['new_reset_ms']:<5.1f}"
         print(line)
 
