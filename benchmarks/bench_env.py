@@ -252,6 +252,7 @@ def unit_stats(old: dict[str, Any], new: dict[str, Any]) -> dict[str, float]:
             out[f"{tag}_env_over_physics"] = r["step_s"] / new["physics_s"]
     if new.get("loop_s"):  # the floor of bare/env: the at-rest rate over the physics loop's own rate
         out["new_bare_over_loop"] = (new["bare_steps"] / new["bare_s"]) / (new["steps"] / new["loop_s"] * new["substeps"])
+        out["new_env_over_loop"] = new["step_s"] / new["loop_s"]  # the env step's time over the loop's inside it
     out["ratio"] = out["new_steps_per_s"] / out["old_steps_per_s"]
     out["ratio_cpu"] = out["new_cpu_steps_per_s"] / out["old_cpu_steps_per_s"]
     out["shield_ratio"] = out["new_shield_steps_per_s"] / out["old_shield_steps_per_s"]
@@ -320,6 +321,7 @@ def summarize(units: list[dict[str, Any]], scenarios: list[str]) -> list[dict[st
             )
         ),
         "new_bare_over_loop",
+        "new_env_over_loop",
     )
     rows = []
     for scenario in [*scenarios, "all"]:

@@ -215,19 +215,32 @@ def env_speed_table(data: dict[str, Any]) -> str:
              _ci(p["ratio"]), _ci(p["ratio_cpu"]), maybe(p, "old_bare_over_env", lambda v: num(v[0], 1)),
              maybe(p, "new_bare_over_env", lambda v: _ci(v, 1)), maybe(p, "old_glide_over_env", lambda v: num(v[0], 1)),
              maybe(p, "new_glide_over_env", lambda v: _ci(v, 1)), maybe(p, "old_env_over_physics", lambda v: num(v[0], 1)),
-             maybe(p, "new_env_over_physics", lambda v: _ci(v, 1)), maybe(p, "new_bare_over_loop", lambda v: _ci(v, 2)),
-             maybe(p, "shield_ratio", _ci)] for p in data["paired"]]
+             maybe(p, "new_env_over_physics", lambda v: _ci(v, 1)), maybe(p, "shield_ratio", _ci)] for p in data["paired"]]
     header = ["scenario", "old env steps/s", "new env steps/s", "new/old (wall) [95%]", "new/old (CPU s) [95%]",
               "bare/env old", "bare/env new [95%]", "glide/env old", "glide/env new [95%]", "env/PyBullet old",
-              "env/PyBullet new [95%]", "bare/loop new [95%]", "shielded new/old [95%]"]
+              "env/PyBullet new [95%]", "shielded new/old [95%]"]
     old = data["trees"]["old"]
     lead = (f"Against `{old['rev']}` ({old['commit'][:10]}), {data['settings']['rounds']} paired rounds, measured "
             f"{data['date'][:10]}; medians of the per-round ratios with bootstrap 95% intervals. bare/env: bare "
             "`stepSimulation` of the same world at rest over the env's physics rate; glide/env: the same with the "
             "world's base joint gliding at 1 mm/s; env/PyBullet: the env step's time over the `stepSimulation` time "
-            "inside it, on the same episodes; bare/loop: bare/env's floor, the at-rest rate over the rate of the "
-            "compiled physics loop alone (PyBullet's calls and the forces, none of the env's Python) on the same "
-            "episodes (the target, within 2x of bare physics, and the measures: below the table).")
+            "inside it, on the same episodes (the target, within 2x of bare physics, and the three measures: below "
+            "the table).")
+    return _join(lead, table(header, rows), machine_line(data))
+
+
+def env_floor_table(data: dict[str, Any]) -> str:
+    """``bench_env.py``'s floor of ``bare/env``: the compiled physics loop's time against the env step's and the
+    world at rest, per scenario (the new tree's paired medians)."""
+    rows = [[p["scenario"], _ci(p["new_bare_over_env"]), _ci(p["new_bare_over_loop"]), _ci(p["new_env_over_loop"]),
+             num(2.0 / p["new_bare_over_loop"][0], 2)] for p in data["paired"] if "new_bare_over_loop" in p]
+    header = ["scenario", "bare/env [95%]", "bare/loop [95%]", "env step / loop [95%]",
+              "env step / loop that bare/env = 2 allows"]
+    tree = data["trees"]["new"]
+    lead = (f"`bench_env.py` at `{tree['commit'][:7]}`, {data['settings']['rounds']} paired rounds, measured "
+            f"{data['date'][:10]}; medians over rounds with bootstrap 95% intervals. loop: the compiled physics loop "
+            "alone (`CLoop.run`: PyBullet's calls, the forces, the measurement; none of the env's Python), timed in "
+            "the same episodes.")
     return _join(lead, table(header, rows), machine_line(data))
 
 
