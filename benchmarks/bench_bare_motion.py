@@ -22,7 +22,7 @@ import json
 from typing import Any
 
 import gymnasium as gym
-from bench_env import bare_physics
+from bench_env_episodes import bare_physics
 from common import bootstrap_median, fmt_ci, run_stamp
 
 import trolley_env  # noqa: F401  (registers the env)
@@ -32,7 +32,7 @@ SCENARIOS = ["straight", "right_angle", "u_turn", "random"]
 
 def bare_step_us(env: Any, seed: int, speed: float, steps: int) -> float:
     """Microseconds per bare ``stepSimulation`` of the env's world after ``reset(seed)``, its base joint
-    gliding at ``speed`` m/s (0: at rest): :func:`bench_env.bare_physics`'s wall time per call."""
+    gliding at ``speed`` m/s (0: at rest): :func:`bench_env_episodes.bare_physics`'s wall time per call."""
     return 1e6 * bare_physics(env, seed, steps, speed)[0] / steps
 
 
