@@ -157,3 +157,14 @@ def load(run: str, shield: bool | None = None, cbf: str | None = None) -> Loaded
     if shield is not None:
         policy = dataclasses.replace(policy, shield=bool(shield))
     return policy
+
+
+def run_files(folder: Path) -> list[Path]:
+    """The files of a run folder that define its policy, as :func:`load_policy` reads them: the model, the
+    observation normalisation, the training config and the env config (those present). A sweep fingerprints
+    these (``load.definition_files``), so evaluations written into the folder later leave its rows valid."""
+    names = (MODEL_FILE, NORMALIZE_FILE, CONFIG_FILE, ENV_CONFIG_FILE)
+    return [folder / name for name in names if (folder / name).is_file()]
+
+
+load.definition_files = run_files  # type: ignore[attr-defined]

@@ -28,6 +28,7 @@ from tests.sweep_helpers import (
     slow_for_10,
 )
 from trolley_env.config import ConfigError
+from trolley_env.evaluation.policy import definition_files
 from trolley_env.evaluation.stats import wilson
 from trolley_env.evaluation.sweep.cli import main
 from trolley_env.evaluation.sweep.grid import COLUMNS, load_sweep_config
@@ -39,6 +40,7 @@ from trolley_env.evaluation.sweep.rows import (
     SUMMARY_FILE,
     TABLE_FILE,
     cell_fingerprints,
+    check_resumable,
     read_rows,
 )
 from trolley_env.evaluation.sweep.run import run_sweep
@@ -163,6 +165,37 @@ def test_cell_fingerprints_follow_the_definition_not_the_seeds(tmp_path: Path) -
     before = cell_fingerprints(config)
     scenario.write_text("name: line\ntrolleys: 4\nstart: [0.0, 0.0, 0.0]\ngoal: [6.0, 0.0, 0.0]\n")
     assert set(cell_fingerprints(config).values()).isdisjoint(before.values())
+
+
+def test_a_run_folders_fingerprint_is_its_model_not_the_evaluations_beside_it(tmp_path: Path) -> None:
+    """A PPO cell's fingerprint covers the files its entry point loads (``agents.policy.run_files``): an
+    evaluation written into the run folder afterwards leaves its rows resumable, a retrained model does not;
+    an entry point without ``definition_files`` fingerprints every file of the folder."""
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "env_config.yaml"):
+        (run / name).write_bytes(name.encode())
+    spec = {"name": "ppo", "entry_point": "agents.policy:load", "kwargs": {"run": str(run)}}
+    config = load_sweep_config({"name": "g", "policies": [spec], "scenarios": ["straight"], "episodes": 1})
+    before = cell_fingerprints(config)
+    (run / "heldout_own_seed3000000.json").write_text("{}")
+    (run / "learning_curve.png").write_bytes(b"png")
+    assert cell_fingerprints(config) == before
+    (run / "model.zip").write_bytes(b"retrained")
+    assert set(cell_fingerprints(config).values()).isdisjoint(before.values())
+    assert definition_files(REFERENCE, run) == sorted(run.iterdir())  # no such attribute: every file
+
+
+def test_the_committed_robustness_rows_are_resumable(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--resume`` of the committed robustness sweep accepts every row: each cell's fingerprint, as the
+    shipped grid defines it now, is the one stored with its rows (benchmarks/results/sweep_robustness)."""
+    monkeypatch.chdir(ROOT)  # the grid names its run folders relative to the repository root
+    out = ROOT / "benchmarks" / "results" / "sweep_robustness"
+    config = load_sweep_config(ROOT / "configs" / "sweeps" / "robustness.yaml")
+    rows = read_rows(out / EPISODES_FILE)
+    header = list(rows[0])
+    check_resumable(out, header, rows, cell_fingerprints(config))
+    assert {r[HASH_COLUMN] for r in rows} == set(cell_fingerprints(config).values())
 
 
 def test_a_failing_episode_is_retried_once_then_recorded(local_ray: None, tmp_path: Path) -> None:

@@ -17,9 +17,11 @@ present:
 A sweep file names each policy by an *entry point*, as Gymnasium's registry names envs: ``"module:attr"``
 (``attr`` may be dotted), a callable that takes the policy's keyword arguments and returns a policy, e.g.
 ``baselines.policy:load`` (the reference stack) or ``agents.policy:load`` (a PPO run folder). An entry point
-that takes an ``env_config`` argument gets the world's :class:`~trolley_env.config.EnvConfig`. The
-evaluation layer imports the entry point's module only when it builds the policy, so it depends on no
-policy package.
+that takes an ``env_config`` argument gets the world's :class:`~trolley_env.config.EnvConfig`. An entry point
+may carry a ``definition_files(folder) -> list[Path]`` attribute: the files of a folder it is given that define
+the policy (a PPO run folder's model, normalisation and configs, not the evaluations written beside them);
+a sweep fingerprints those (:func:`definition_files`). The evaluation layer imports the entry point's module
+only when it builds or fingerprints the policy, so it depends on no policy package.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from __future__ import annotations
 import importlib
 import inspect
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
@@ -74,6 +77,19 @@ def load_entry_point(path: str) -> Callable[..., Any]:
     if not callable(target):
         raise ConfigError(f"entry_point {path!r}: {attr!r} is not callable")
     return target  # type: ignore[no-any-return]
+
+
+def definition_files(path: str, folder: Path) -> list[Path]:
+    """The files of ``folder`` (a keyword argument's value) that define the policy of the entry point ``path``,
+    sorted: what the entry point's ``definition_files`` attribute names, if it has one, else every file
+    directly in ``folder``.
+
+    Raises:
+        ConfigError: a bad entry point (:func:`load_entry_point`).
+    """
+    named = getattr(load_entry_point(path), "definition_files", None)
+    files = named(folder) if callable(named) else [p for p in folder.iterdir() if p.is_file()]
+    return sorted(files)
 
 
 def check_kwargs(path: str, kwargs: Mapping[str, Any]) -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from trolley_env.config import ConfigError, config_to_dict
+from trolley_env.evaluation.policy import definition_files
 from trolley_env.evaluation.sweep.grid import CELL, COLUMNS, ConditionSpec, PolicySpec, SweepConfig, scenario_spec
 
 EPISODES_FILE = "episodes.csv"
@@ -51,8 +52,9 @@ def cell_fingerprints(config: SweepConfig) -> dict[Cell, str]:
     """A stable hash (16 hex digits) of every grid cell's definition, by its (policy, scenario, condition).
 
     A cell's definition is what its episodes depend on but its names do not say: the policy's entry point and
-    keyword arguments, with the content of every file they name (a file's bytes; a folder's files, e.g. a PPO
-    run folder); the scenario as loaded (a YAML file's content); the condition's env config as loaded (its
+    keyword arguments, with the content of every file they name (a file's bytes; a folder's files that define
+    the policy, :func:`~trolley_env.evaluation.policy.definition_files`: a PPO run folder's model, normalisation
+    and configs, not the evaluations written beside them); the scenario as loaded (a YAML file's content); the condition's env config as loaded (its
     content with the defaults filled in, not its file name). Seeds, episode count, timeout and sweep name are
     not in it, nor the code and its packaged defaults.
     """
@@ -72,14 +74,15 @@ def _policy_definition(policy: PolicySpec) -> dict[str, Any]:
     files = {}
     for key, value in sorted(policy.kwargs.items()):
         path = Path(str(value)) if isinstance(value, (str, Path)) else None
-        if path is not None and (path.is_file() or path.is_dir()):
-            files[key] = _content_hashes(path)
+        if path is not None and path.is_file():
+            files[key] = _content_hashes([path])
+        elif path is not None and path.is_dir():
+            files[key] = _content_hashes(definition_files(policy.entry_point, path))
     return {"entry_point": policy.entry_point, "kwargs": policy.kwargs, "files": files}
 
 
-def _content_hashes(path: Path) -> dict[str, str]:
-    """sha256 of a file, or of each file directly in a folder, by name."""
-    paths = [path] if path.is_file() else sorted(p for p in path.iterdir() if p.is_file())
+def _content_hashes(paths: list[Path]) -> dict[str, str]:
+    """sha256 of each file, by name."""
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in paths}
 
 
