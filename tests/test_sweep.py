@@ -336,6 +336,13 @@ def test_the_cli_runs_on_an_existing_cluster(tmp_path: Path) -> None:
          "unknown key.*seeds"),
         ({"policies": [{"name": "a", "entry_point": REFERENCE}], "scenarios": ["straight"],
           "conditions": [{"name": "x", "env_config": "no.yaml"}]}, r"conditions\[0\].env_config: no.yaml: no such file"),
+        # the format before entry points: rewritten for the user
+        ({"policies": [{"name": "a", "kind": "reference", "cbf": "paper"}], "scenarios": ["straight"]},
+         r'policies\[0\] \(a\): .kind: reference. is the sweep format before 2026-12-19; a policy is now named by its '
+         r'entry point: \{"name": "a", "entry_point": "baselines.policy:load", "kwargs": \{"cbf": "paper"\}\}'),
+        ({"policies": [{"name": "p", "kind": "ppo", "run": "agents/pretrained/ppo_shielded", "shield": True}],
+          "scenarios": ["straight"]},
+         r'"entry_point": "agents.policy:load", "kwargs": \{"run": "agents/pretrained/ppo_shielded", "shield": true\}'),
     ],
 )
 def test_bad_sweep_files_name_the_field(data: dict[str, Any], match: str) -> None:

@@ -41,6 +41,7 @@ from trolley_env.evaluation.metrics import METRICS, episode_metrics
 from trolley_env.evaluation.policy import build_policy, check_kwargs
 from trolley_env.evaluation.runner import make_eval_env
 from trolley_env.scenarios import scenario_spec
+from trolley_env.strict import read_yaml
 
 #: Columns of a row, in order: the grid cell, the outcome, the metrics, the physics draws.
 CELL = ("policy", "scenario", "condition", "seed")
@@ -121,6 +122,7 @@ def load_sweep_config(source: str | Path | dict[str, Any] | SweepConfig) -> Swee
     Raises:
         ConfigError: unknown key, bad value, an unknown scenario or a bad env config, named.
     """
+    _refuse_the_old_policy_format(source)
     config = load_yaml_config(SweepConfig, source)
     for i, policy in enumerate(config.policies):
         try:
@@ -138,6 +140,26 @@ def load_sweep_config(source: str | Path | dict[str, Any] | SweepConfig) -> Swee
         except ConfigError as err:
             raise ConfigError(f"conditions[{i}].env_config: {err}") from None
     return config
+
+
+#: The entry points that replaced the policy ``kind`` of the sweep files before 2026-12-19.
+_OLD_KINDS = {"reference": "baselines.policy:load", "ppo": "agents.policy:load"}
+
+
+def _refuse_the_old_policy_format(source: Any) -> None:
+    """A :class:`ConfigError` that rewrites a policy of the old format (``kind: reference|ppo`` and its
+    arguments beside it) into the entry point and ``kwargs`` that replaced it, for the user to paste."""
+    if isinstance(source, (str, Path)) and Path(source).is_file():
+        source = read_yaml(source)
+    policies = source.get("policies") if isinstance(source, dict) else None
+    for i, spec in enumerate(policies if isinstance(policies, list) else []):
+        if isinstance(spec, dict) and spec.get("kind") in _OLD_KINDS:
+            kwargs = {k: v for k, v in spec.items() if k not in ("name", "kind")}
+            new = {"name": spec.get("name"), "entry_point": _OLD_KINDS[spec["kind"]], "kwargs": kwargs}
+            raise ConfigError(
+                f"policies[{i}] ({spec.get('name')}): 'kind: {spec['kind']}' is the sweep format before 2026-12-19; "
+                f"a policy is now named by its entry point: {json.dumps(new)}"
+            )
 
 
 def check_policies(config: SweepConfig) -> None:
