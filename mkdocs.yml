@@ -57,6 +57,7 @@ nav:
   - Benchmarks and results: benchmarks.md
   - Reproducibility: reproducibility.md
   - Architecture: architecture.md
+  - Design notes: design.md
   - API reference:
       - api/index.md
       - Environment core: api/env.md
