@@ -16,8 +16,9 @@ rerunning the Intel-era revision on the AMD machine: the same steps and terminat
 Across those CPUs two PPO episodes of 2000 changed their termination (a goal and a time-out swapped, both
 at the CBF's boundary); a row of this test could flip likewise (~0.4% of runs on a new CPU). Those spreads are
 the direct-action PPO runs' (shipped until 2026-12-18); the residual runs shipped since were checked on the AMD
-EPYC only, under the kernel settings below, so their cross-CPU spread is assumed no larger, not measured (a
-residual policy corrects a tracker whose command does not depend on torch, so its outputs move less). ``.ci/run`` runs
+EPYC only, under the kernel settings below, so their cross-CPU spread is assumed no larger, not measured (the
+reason to expect it: a residual policy's command is mostly the tracker's, float64 numpy that torch does not
+touch, plus 0.3 of the network's output). ``.ci/run`` runs
 these tests a second time with ``ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2
 OPENBLAS_CORETYPE=Prescott``, the kernels another processor would pick (with the whole suite), and a third
 time with ``ATEN_CPU_CAPABILITY=avx2`` (on the AMD machine these settings moved no episode:
