@@ -24,6 +24,7 @@ EPISODE_TOPICS = {**ROBOT_TOPICS, "/trolley_env/path": "nav_msgs/msg/Path", "/tr
                   "/trolley_env/shield": "trolley_env_msgs/msg/ShieldReport",
                   "/trolley_env/events": "trolley_env_msgs/msg/EpisodeEvent"}
 QUEUE = {"/trolley_env/queue": "geometry_msgs/msg/PoseArray"}
+QUEUE_ESTIMATED = {"/trolley_env/queue_estimated": "geometry_msgs/msg/PoseArray"}  # the real robots'
 INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE (rmw/types.h)
 #: each topic's offered QoS: (reliability, durability, history, depth), rmw's enum names (version 9) and values
 #: (8): the env's cmd_vel publishers (graph.CMD_VEL_PUBLISHER), vrpn_mocap's SensorDataQoS (depth 5, best
@@ -115,12 +116,13 @@ def check_episode(messages: list[Message], steps: int, termination: str, queue: 
                   tapped: bool = False) -> tuple[int, int]:
     """One episode's bag, whatever the reader: counts, types, frames, stamps; its (start, end) log times (ns).
     ``tapped``: the link's own traffic (cmd_vel and poses not one per step; some before START, after the end)."""
-    topics = {**EPISODE_TOPICS, **(QUEUE if queue else {})}
+    topics = {**EPISODE_TOPICS, **(QUEUE if queue else QUEUE_ESTIMATED)}
     assert {m.topic: m.msgtype for m in messages} == topics
     counts = Counter(m.topic for m in messages)
     single = {"/trolley_env/path": 1, "/trolley_env/goal": 1, "/trolley_env/events": 2, "/trolley_env/shield": steps}
     if tapped:
         assert {t: counts[t] for t in single} == single
+        assert [counts[t] for t in QUEUE_ESTIMATED] == [steps + 1]  # at reset and after each step
         assert all(counts[t] > steps for t in ROBOT_TOPICS), counts  # the zeros; more poses than steps
     else:
         robots = {t: steps + ("pose" in t) for t in ROBOT_TOPICS}

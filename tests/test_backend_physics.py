@@ -290,3 +290,29 @@ def test_jacobian_transpose_matches_pybullet(backend: PyBulletBackend) -> None:
                 jl, ja = p.calculateJacobian(body, link, centre, list(q), [0.0] * dof, [0.0] * dof)
                 expected += np.array(jl).T @ [fx, fy, 0.0] + np.array(ja).T @ [0.0, 0.0, tz]
             np.testing.assert_allclose(tau, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_the_trolleys_stay_where_the_robots_poses_place_them() -> None:
+    """:func:`model.nominal_trolley_poses` (the queue a real run records, where only the robots are measured)
+    against the simulation's trolleys after every step of a drive through a turn and a pull on the queue: within
+    3 cm (measured 1.0-2.1 cm under random driving into walls and breaks; the fasteners' slides are what it
+    leaves out) and 0.5 deg."""
+    from trolley_env.real.bag import trolley_poses
+
+    config = EnvConfig()
+    sim = PyBulletBackend(config)
+    try:
+        scenario = open_floor(5)
+        sim.reset(scenario, start_state(scenario))
+        worst = (0.0, 0.0)
+        for u, steps in (([0.5, 0.0, 0.5, 0.0], 20), ([0.5, 0.2, 0.5, 0.2], 30), ([0.3, 0.0, 0.6, 0.0], 10)):
+            for _ in range(steps):
+                m = sim.step(np.array(u))
+                true = trolley_poses(sim, 5)
+                estimate = model.nominal_trolley_poses(m.state, 5, config.trolley.length)
+                offset = float(np.hypot(*(true[:, :2] - estimate[:, :2]).T).max())
+                turn = float(np.abs(model.wrap_angle(true[:, 2] - estimate[:, 2])).max())
+                worst = (max(worst[0], offset), max(worst[1], turn))
+        assert worst[0] < 0.03 and worst[1] < math.radians(0.5), worst
+    finally:
+        sim.close()

@@ -198,3 +198,24 @@ def test_pose_angles_distance_is_the_three_functions_bit_for_bit() -> None:
         assert type(length) is float and length == model.distance(x)
     with pytest.raises(ValueError, match=r"pose_angles_distance takes one state of shape \(6,\)"):
         model.pose_angles_distance(np.zeros((2, 6)))
+
+
+def test_nominal_trolley_poses_nest_the_queue_between_the_robots() -> None:
+    """Along +x with the robots L_ref apart: trolley 1's centre gap + length/2 behind the leader, the next ones
+    a pitch further each, all heading along the queue; the robots twice as far apart stretch it evenly."""
+    n, length = 5, 0.79
+    _, gap = model.queue_layout(n, length)
+    l_ref = model.reference_distance(n)
+    x = np.array([l_ref, 0.0, 0.3, 0.0, 0.0, -0.2])  # the robots' own headings do not move the trolleys
+    poses = model.nominal_trolley_poses(x, n, length)
+    assert poses.shape == (n, 3)
+    behind = gap + 0.5 * length + model.L_REF_PER_TROLLEY * np.arange(n)
+    np.testing.assert_allclose(poses[:, 0], l_ref - behind, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(poses[:, 1:], 0.0)
+    stretched = model.nominal_trolley_poses(np.array([2 * l_ref, 0.0, 0.0, 0.0, 0.0, 0.0]), n, length)
+    np.testing.assert_allclose(stretched[:, 0], 2 * l_ref - 2 * behind, rtol=0, atol=1e-12)
+    turned = model.nominal_trolley_poses(np.array([0.0, l_ref, 0.0, 0.0, 0.0, 0.0]), n, length)
+    np.testing.assert_allclose(turned[:, 1], l_ref - behind, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(turned[:, 2], np.pi / 2, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="one state"):
+        model.nominal_trolley_poses(np.zeros((2, 6)), n, length)

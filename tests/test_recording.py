@@ -108,6 +108,17 @@ def test_a_run_against_the_emulator_is_recorded_on_both_sides(tmp_path: Path, sh
         assert {m.topic: m.msgtype for m in received} == {**ROBOT_TOPICS, **QUEUE}
         assert f"accepted [{counts['/robot0/cmd_vel']}, {counts['/robot1/cmd_vel']}]" in accepted
     sent, received = read_rosbags(run_bag), read_rosbags(emu_bag)
+    # the env's estimated queue (from the robots' measured poses) against the emulator's trolleys at the same
+    # wall-clock time: within 5 cm (the estimate leaves out the fasteners' slides, ~1-2 cm; the poses are a
+    # mocap tick and the link's latency old)
+    truth = [(m.log_ns, m.data.poses) for m in received if m.topic == "/trolley_env/queue"]
+    estimates = [m for m in sent if m.topic == "/trolley_env/queue_estimated"]
+    assert len(estimates) == steps + 1
+    for m in estimates:
+        _, poses = min(truth, key=lambda item: abs(item[0] - m.log_ns))  # noqa: B023
+        gaps = [np.hypot(a.position.x - b.position.x, a.position.y - b.position.y)
+                for a, b in zip(m.data.poses, poses)]
+        assert len(gaps) == len(poses) and max(gaps) < 0.05, gaps
     for i in (0, 1):
         pose, cmd = f"/vrpn_mocap/robot{i}/pose", f"/robot{i}/cmd_vel"
         # the mocap's own messages at its rate (100 Hz), not re-encoded at the control rate

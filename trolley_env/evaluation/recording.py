@@ -22,7 +22,9 @@ with examples; in short:
   each step, and the command the env applied at each step (``info["command"]``), logged at the time of
   the measurement it answered (header stamp zero, as the link's twists);
 * ``/trolley_env/queue`` (``PoseArray``): the trolleys' poses at reset and after every step, in the
-  simulation only (:func:`~trolley_env.real.bag.trolley_poses`: the plant's true poses);
+  simulation (:func:`~trolley_env.real.bag.trolley_poses`: the plant's true poses); on the real robots, where
+  only the robots are measured, ``/trolley_env/queue_estimated`` instead: the trolleys where the measured
+  robot poses place them (:func:`~trolley_env.model.nominal_trolley_poses`, within ~1-2 cm in the simulation);
 * ``/trolley_env/shield`` (``ShieldReport``), one per step, stamped with the measurement the command
   answered: from ``info["shield"]`` under a :class:`~trolley_env.wrappers.SafetyShield` (``source:
   shield``), else from the policy's own records when it filters its commands (``source: policy``).
@@ -219,8 +221,12 @@ class BagRecorder:
                 yaw, _, _ = model.travel_to_chassis(float(theta), 0.0, 0.0, self._faces[robot])
                 self._add(topic, POSE_TYPE, wire.encode_pose(x, y, yaw, stamp_ns, self.link.ros_distro), stamp_ns)
         poses = bag.trolley_poses(env.unwrapped.backend, ep.scenario.trolleys)
-        if poses is not None:
-            self._add_message(bag.QUEUE_TOPIC, bag.QUEUE_TYPE, bag.pose_array(self.store, poses, stamp_ns))
+        topic = bag.QUEUE_TOPIC
+        if poses is None:  # only the robots are measured: the queue where their poses place it
+            length = env.unwrapped.config.trolley.length
+            poses = model.nominal_trolley_poses(info["state"], ep.scenario.trolleys, length)
+            topic = bag.QUEUE_ESTIMATE_TOPIC
+        self._add_message(topic, bag.QUEUE_TYPE, bag.pose_array(self.store, poses, stamp_ns))
 
     def _commands(self, command: np.ndarray, stamp_ns: int) -> None:
         """The travel-frame ``command`` (4,) (m/s, rad/s) as both robots' chassis twists, the link's bytes."""

@@ -51,6 +51,8 @@ GOAL_TYPE = POSE_TYPE
 QUEUE_TYPE = "geometry_msgs/msg/PoseArray"
 #: the project's topics beside the link's (without namespace or leading slash)
 PATH_TOPIC, GOAL_TOPIC, QUEUE_TOPIC = "trolley_env/path", "trolley_env/goal", "trolley_env/queue"
+#: where only the robots are measured (``TrolleyQueueReal-v0``): the queue as their poses place it
+QUEUE_ESTIMATE_TOPIC = "trolley_env/queue_estimated"
 SHIELD_TOPIC, EVENTS_TOPIC = "trolley_env/shield", "trolley_env/events"
 #: ``metadata.yaml`` ``custom_data`` key naming the bag's clock: ``sim_time`` or ``wall_clock``
 CLOCK_KEY = "trolley_env.clock"
