@@ -108,17 +108,17 @@ def test_a_run_against_the_emulator_is_recorded_on_both_sides(tmp_path: Path, sh
         assert {m.topic: m.msgtype for m in received} == {**ROBOT_TOPICS, **QUEUE}
         assert f"accepted [{counts['/robot0/cmd_vel']}, {counts['/robot1/cmd_vel']}]" in accepted
     sent, received = read_rosbags(run_bag), read_rosbags(emu_bag)
-    # the env's estimated queue (from the robots' measured poses) against the emulator's trolleys at the same
-    # wall-clock time: within 5 cm (the estimate leaves out the fasteners' slides, ~1-2 cm; the poses are a
-    # mocap tick and the link's latency old)
+    # the env's estimated queue (from the robots' measured poses) matches the emulator's own trolleys at one of
+    # its mocap ticks within 0.3 s of it (the recorder logs the estimate after the step, a loaded machine some
+    # time after the poses it rests on): within 5 cm (it leaves out the fasteners' slides, ~1-2 cm), where a
+    # layout off by a trolley's pitch (19 cm) would match none
     truth = [(m.log_ns, m.data.poses) for m in received if m.topic == "/trolley_env/queue"]
     estimates = [m for m in sent if m.topic == "/trolley_env/queue_estimated"]
-    assert len(estimates) == steps + 1
+    assert len(estimates) == steps + 1 and all(len(m.data.poses) == len(truth[0][1]) for m in estimates)
     for m in estimates:
-        _, poses = min(truth, key=lambda item: abs(item[0] - m.log_ns))  # noqa: B023
-        gaps = [np.hypot(a.position.x - b.position.x, a.position.y - b.position.y)
-                for a, b in zip(m.data.poses, poses)]
-        assert len(gaps) == len(poses) and max(gaps) < 0.05, gaps
+        gaps = [max(np.hypot(a.position.x - b.position.x, a.position.y - b.position.y)
+                    for a, b in zip(m.data.poses, poses)) for when, poses in truth if abs(when - m.log_ns) < 0.3e9]
+        assert gaps and min(gaps) < 0.05, (m.log_ns, min(gaps, default=None))
     for i in (0, 1):
         pose, cmd = f"/vrpn_mocap/robot{i}/pose", f"/robot{i}/cmd_vel"
         # the mocap's own messages at its rate (100 Hz), not re-encoded at the control rate
