@@ -306,20 +306,26 @@ def queue_layout(n_trolleys: int, trolley_length: float) -> tuple[float, float]:
     return queue_length, gap
 
 
+def trolley_centres(n_trolleys: int, trolley_length: float) -> FloatArray:
+    """How far (m) behind the leader's clamp hinge each trolley's centre sits on the queue axis, ``(N,)``, in
+    the nest at rest (:func:`queue_layout`): trolley 1's ``gap + trolley_length / 2``, each next one
+    ``L_REF_PER_TROLLEY`` further."""
+    _, gap = queue_layout(n_trolleys, trolley_length)
+    return (gap + 0.5 * trolley_length) + L_REF_PER_TROLLEY * np.arange(int(n_trolleys), dtype=float)
+
+
 def nominal_trolley_poses(x: ArrayLike, n_trolleys: int, trolley_length: float) -> FloatArray:
     """Each trolley's centre and heading ``(N, 3)`` (m, m, rad), trolley 1 the leader's, as the robots' state
     ``x`` ``(6,)`` places them: every trolley on the line between the robots' rotation centres, heading along
-    it (``psi``, follower to leader), at its place in the nest (:func:`queue_layout`: trolley 1's centre
-    ``gap + trolley_length / 2`` behind the leader, each next one ``L_REF_PER_TROLLEY`` further) with the
-    queue stretched or compressed evenly to the robots' distance ``L`` (the couplings in series share
+    it (``psi``, follower to leader), at its place in the nest (:func:`trolley_centres`) with the queue
+    stretched or compressed evenly to the robots' distance ``L`` (the couplings in series share
     ``L - L_ref``). An estimate where only the robots are measured: within ~1-2 cm of the simulation's
-    trolleys even under random driving (``tests/test_model.py``).
+    trolleys even under random driving (``tests/test_backend_physics.py``).
     """
     x = _state(x)
     if x.ndim != 1:
         raise ValueError(f"nominal_trolley_poses takes one state of shape (6,), got {x.shape}")
-    _, gap = queue_layout(n_trolleys, trolley_length)
     x0, y0, _, x1, y1, _ = x.tolist()
     psi, stretch = _yaw(x0, y0, x1, y1), _distance(x0, y0, x1, y1) / reference_distance(n_trolleys)
-    behind = stretch * (gap + 0.5 * trolley_length + L_REF_PER_TROLLEY * np.arange(int(n_trolleys), dtype=float))
+    behind = stretch * trolley_centres(n_trolleys, trolley_length)
     return np.column_stack([x0 - behind * math.cos(psi), y0 - behind * math.sin(psi), np.full(behind.shape, psi)])

@@ -65,10 +65,8 @@ class ChainGeometry:
     def build(cls, n_trolleys: int, trolley_length: float) -> ChainGeometry:
         """The layout of :func:`trolley_env.model.queue_layout` for ``n_trolleys`` of ``trolley_length`` (m)."""
         _, gap = model.queue_layout(n_trolleys, trolley_length)
-        pitch = model.L_REF_PER_TROLLEY
-        first = -(gap + 0.5 * trolley_length)
-        offsets = first - pitch * np.arange(n_trolleys, dtype=float)
-        return cls(int(n_trolleys), offsets, -model.reference_distance(n_trolleys), gap, pitch)
+        offsets = -model.trolley_centres(n_trolleys, trolley_length)  # behind the leader: negative
+        return cls(int(n_trolleys), offsets, -model.reference_distance(n_trolleys), gap, model.L_REF_PER_TROLLEY)
 
     @property
     def n_couplings(self) -> int:
