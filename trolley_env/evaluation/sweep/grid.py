@@ -122,8 +122,11 @@ def load_sweep_config(source: str | Path | dict[str, Any] | SweepConfig) -> Swee
     Raises:
         ConfigError: unknown key, bad value, an unknown scenario or a bad env config, named.
     """
-    _refuse_the_old_policy_format(source)
-    config = load_yaml_config(SweepConfig, source)
+    try:
+        config = load_yaml_config(SweepConfig, source)
+    except ConfigError:
+        _refuse_the_old_policy_format(source)  # if that is why it failed, say how to write it now
+        raise
     for i, policy in enumerate(config.policies):
         try:
             check_kwargs(policy.entry_point, policy.kwargs)
@@ -148,7 +151,8 @@ _OLD_KINDS = {"reference": "baselines.policy:load", "ppo": "agents.policy:load"}
 
 def _refuse_the_old_policy_format(source: Any) -> None:
     """A :class:`ConfigError` that rewrites a policy of the old format (``kind: reference|ppo`` and its
-    arguments beside it) into the entry point and ``kwargs`` that replaced it, for the user to paste."""
+    arguments beside it) into the entry point and ``kwargs`` that replaced it, for the user to paste; nothing
+    for a source without one. Called only once strict loading has refused ``source``."""
     if isinstance(source, (str, Path)) and Path(source).is_file():
         source = read_yaml(source)
     policies = source.get("policies") if isinstance(source, dict) else None

@@ -54,8 +54,8 @@ def cell_fingerprints(config: SweepConfig) -> dict[Cell, str]:
     A cell's definition is what its episodes depend on but its names do not say: the policy's entry point and
     keyword arguments, with the content of every file they name (a file's bytes; a folder's files that define
     the policy, :func:`~trolley_env.evaluation.policy.definition_files`: a PPO run folder's model, normalisation
-    and configs, not the evaluations written beside them); the scenario as loaded (a YAML file's content); the condition's env config as loaded (its
-    content with the defaults filled in, not its file name). Seeds, episode count, timeout and sweep name are
+    and configs, not the evaluations written beside them); the scenario as loaded (a YAML file's content); the
+    condition's env config as loaded (its content with the defaults filled in, not its file name). Seeds, episode count, timeout and sweep name are
     not in it, nor the code and its packaged defaults.
     """
     policies = {p.name: _policy_definition(p) for p in config.policies}
