@@ -16,3 +16,4 @@ pose_wait_s: 2.0                   # reset waits this long for fresh poses of bo
 connect_timeout_s: 5.0             # s to retry connecting; rmw_zenoh: to wait for the robots' cmd_vel subscriptions
 collision_margin: 0.05             # m, footprint inflation of the hardware collision check (the planner plans with 0.15)
 publish_plan: false                # true: plan (nav_msgs/Path) + goal at each reset on /trolley_env/path, /trolley_env/goal
+publish_queue: false               # true: the estimated trolleys (PoseArray) at reset and every step on /trolley_env/queue_estimated

@@ -79,6 +79,8 @@ class RealBackend:
         self.config, self.link = config, link
         self._session: zenoh.Session | None = None  # first, so close() works if connecting fails
         self._plan: live.PlanPublisher | None = None
+        self._queue: live.QueuePublisher | None = None
+        self._trolleys = 0  # the episode's queue, set at reset
         self.taps: list[LinkTap] = []  #: told every twist sent and every readable pose read (recording)
         self.stale_timeout_s = link.stale_timeout_periods * config.dt  #: no fresh pose for this long: stop (s)
         self._faces = (link.leader_faces_backward, False)
@@ -100,6 +102,8 @@ class RealBackend:
         for topic in link.pose_topics:
             self._graph.subscription(topic, POSE_TYPE, graph.POSE_SUBSCRIPTION)
         self._plan = live.PlanPublisher(self._session, link, self._graph) if link.publish_plan else None
+        if link.publish_queue:
+            self._queue = live.QueuePublisher(self._session, link, self._graph, config.trolley.length)
         atexit.register(_close_at_exit, weakref.ref(self))
 
     # ------------------------------------------------------------------ receiving
@@ -216,6 +220,8 @@ class RealBackend:
         planner = dataclasses.replace(self.config.planner, margin=self.link.collision_margin)
         self._map = build_map(scenario, dataclasses.replace(self.config, planner=planner))
         self._estimator.reset(state, stamps)
+        self._trolleys = scenario.trolleys
+        self._show_queue(state, stamps)
         self._t0 = self._deadline = time.monotonic()
         return Measurement(state, np.zeros(4), 0.0, self._collides(state), {"pose_age_s": max(ages)})
 
@@ -265,9 +271,16 @@ class RealBackend:
         fresh, ages = self.intake.poses()
         state, stamps = self._state(fresh)
         velocity = self._estimator.update(state, stamps)
+        self._show_queue(state, stamps)
         latency = time.time() - float(np.min(stamps))  # meaningful with synchronized clocks (NTP, PTP)
         info = {"step_duration_s": duration, "overrun_s": overrun, "pose_age_s": max(ages), "pose_latency_s": latency}
         return Measurement(state, velocity, target - self._t0, self._collides(state), info)
+
+    def _show_queue(self, state: FloatArray, stamps: FloatArray) -> None:
+        """Publish the queue where ``state`` places it when ``link.publish_queue`` is on, stamped with the older
+        pose's stamp (``stamps`` (2,), s); nothing otherwise."""
+        if self._queue is not None:
+            self._queue.publish(state, self._trolleys, round(float(np.min(stamps)) * 1e9))
 
     def _collides(self, state: FloatArray) -> bool:
         occupancy, footprint = self._map
@@ -303,8 +316,9 @@ class RealBackend:
         session, self._session = self._session, None
         with contextlib.suppress(Exception):
             self._graph.undeclare()
-            if self._plan is not None:
-                self._plan.undeclare()
+            for live_publisher in (self._plan, self._queue):
+                if live_publisher is not None:
+                    live_publisher.undeclare()
             for entity in [*self.intake.subscribers, *self._publishers]:
                 entity.undeclare()
             session.close()

@@ -108,7 +108,7 @@ string[] infeasible          # why not: clf, cbf, cbf_split, cbf_constraint
 _VERSION_8 = ("humble", "iron")
 #: the plan's live publishers (:mod:`trolley_env.real.live`): reliable, volatile, the last plan only
 PLAN_QOS = graph.Qos(graph.RELIABLE, graph.VOLATILE, graph.KEEP_LAST, 1)
-#: the topics nobody publishes on the link (queue, shield, events): rclcpp's default ``QoS(10)``
+#: the project's other topics (queue, shield, events; the estimated queue's live publisher): rclcpp's default ``QoS(10)``
 DEFAULT_QOS = graph.Qos(graph.RELIABLE, graph.VOLATILE, graph.KEEP_LAST, 10)
 #: ``RMW_DURATION_INFINITE`` (s, ns): the deadline, lifespan and liveliness lease of every profile here
 _INFINITE = QosTime(9223372036, 854775807)

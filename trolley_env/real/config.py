@@ -55,6 +55,9 @@ class LinkConfig:
     #: publish each episode's plan (nav_msgs/Path) and goal (PoseStamped) on the link at reset, on the bag's
     #: topics (trolley_env/path, trolley_env/goal), for RViz or Foxglove on the robots' network
     publish_plan: bool = False
+    #: publish the queue where the measured robot poses place it (geometry_msgs/PoseArray,
+    #: model.nominal_trolley_poses) at reset and after every step, on trolley_env/queue_estimated
+    publish_queue: bool = False
 
     def __post_init__(self) -> None:
         check_field(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")

@@ -1,4 +1,5 @@
-"""The plan live on the robots' network: ``link.publish_plan`` on ``TrolleyQueueReal-v0``.
+"""The plan and the queue live on the robots' network: ``link.publish_plan`` and ``link.publish_queue`` on
+``TrolleyQueueReal-v0``.
 
 At every reset, once the env has planned from the measured pose, :class:`PlanPublisher` publishes the
 planned path (``nav_msgs/msg/Path``, the system poses) and the goal (``geometry_msgs/msg/PoseStamped``) in
@@ -8,8 +9,10 @@ front), so RViz or Foxglove on the robots' network shows the plan next to the mo
 Under rmw_zenoh both publishers are in the ROS graph (``ros2 topic list`` shows them) with the QoS their
 tokens give: reliable, volatile, depth 1, so a viewer shows the plan of the resets after it subscribed.
 
-The queue's trolleys are not published: on the robots only the robots' poses are measured, and the
-motion capture publishes those already.
+At reset and after every step, :class:`QueuePublisher` publishes the queue where the measured robot poses
+place it (``geometry_msgs/msg/PoseArray`` of :func:`~trolley_env.model.nominal_trolley_poses`: on the robots
+only the robots are measured) on ``/trolley_env/queue_estimated``, the topic and message a recorded real run
+has, with rclcpp's default QoS (reliable, volatile, depth 10) that a bag of it names. Both are off by default.
 """
 
 from __future__ import annotations
@@ -20,8 +23,16 @@ import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
+from trolley_env import model
 from trolley_env.real import bag, graph, wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
+
+
+def _publisher(
+    session: zenoh.Session, link: LinkConfig, tokens: graph.GraphTokens, topic: str, msgtype: str, qos: graph.Qos
+) -> wire.TopicPublisher:
+    """A publisher on ``topic`` announced in rmw_zenoh's graph with ``qos`` (what a recorded bag says it offers)."""
+    return wire.TopicPublisher(session, link, topic, msgtype, tokens.publisher(topic, msgtype, qos))
 
 
 class PlanPublisher:
@@ -35,15 +46,8 @@ class PlanPublisher:
 
     def __init__(self, session: zenoh.Session, link: LinkConfig, tokens: graph.GraphTokens) -> None:
         self._store = bag.bag_typestore(link.ros_distro)
-        self._path = self._publisher(session, link, tokens, bag.PATH_TOPIC, bag.PATH_TYPE)
-        self._goal = self._publisher(session, link, tokens, bag.GOAL_TOPIC, POSE_TYPE)
-
-    @staticmethod
-    def _publisher(
-        session: zenoh.Session, link: LinkConfig, tokens: graph.GraphTokens, topic: str, msgtype: str
-    ) -> wire.TopicPublisher:
-        gid = tokens.publisher(topic, msgtype, bag.PLAN_QOS)  # what a recorded bag says they offer
-        return wire.TopicPublisher(session, link, topic, msgtype, gid)
+        self._path = _publisher(session, link, tokens, bag.PATH_TOPIC, bag.PATH_TYPE, bag.PLAN_QOS)
+        self._goal = _publisher(session, link, tokens, bag.GOAL_TOPIC, POSE_TYPE, bag.PLAN_QOS)
 
     def publish(self, path_poses: NDArray[np.float64], goal: tuple[float, ...], stamp_ns: int | None = None) -> None:
         """Publish ``path_poses`` ``(K, 3)`` and ``goal`` ``(x, y, yaw)`` (m, m, rad), stamped ``stamp_ns``
@@ -58,3 +62,30 @@ class PlanPublisher:
         """Withdraw both publishers (the tokens go with the backend's node)."""
         self._path.undeclare()
         self._goal.undeclare()
+
+
+class QueuePublisher:
+    """Publishes the queue's estimated trolley poses on the link (module docstring).
+
+    Args:
+        session, link, tokens: as for :class:`PlanPublisher`.
+        trolley_length: one trolley's length (m, ``config.trolley.length``): where the nest puts each one.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, link: LinkConfig, tokens: graph.GraphTokens, trolley_length: float
+    ) -> None:
+        self._store = bag.bag_typestore(link.ros_distro)
+        self._trolley_length = float(trolley_length)
+        self._queue = _publisher(session, link, tokens, bag.QUEUE_ESTIMATE_TOPIC, bag.QUEUE_TYPE, bag.DEFAULT_QOS)
+
+    def publish(self, state: NDArray[np.float64], trolleys: int, stamp_ns: int) -> None:
+        """Publish the ``trolleys`` trolleys where the measured travel-frame ``state`` ``(6,)`` (m, rad) places
+        them, stamped ``stamp_ns`` (ns; the older of the two poses' motion capture stamps)."""
+        poses = model.nominal_trolley_poses(state, trolleys, self._trolley_length)
+        message = bag.pose_array(self._store, poses, int(stamp_ns))
+        self._queue.put(bytes(self._store.serialize_cdr(message, bag.QUEUE_TYPE)), time.time_ns())
+
+    def undeclare(self) -> None:
+        """Withdraw the publisher (its token goes with the backend's node)."""
+        self._queue.undeclare()
