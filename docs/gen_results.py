@@ -89,6 +89,8 @@ def snippets() -> list[Snippet]:
         *[Snippet(f"ppo_seeds_{cfg}.md", (f"{r}ppo_seeds_{cfg}.json",),
                   lambda cfg=cfg: P.ppo_seeds_table(load(RESULTS / f"ppo_seeds_{cfg}.json"), SEED_CONFIGS[cfg]))
           for cfg in SEED_CONFIGS],
+        Snippet("ppo_attempts.md", (r + "ppo_runs/", r + "ppo_seeds_ppo_shielded.json"),
+                lambda: P.ppo_attempts_table(_runs(*P.ATTEMPTS), load(RESULTS / "ppo_seeds_ppo_shielded.json"))),
         Snippet("ppo_runs_nominal.md", (r + "ppo_runs/",), lambda: P.ppo_runs_table(_runs(*NOMINAL_RUNS))),
         Snippet("ppo_runs_randomized.md", (r + "ppo_runs/",), lambda: P.ppo_runs_table(_runs(*RANDOMIZED_RUNS))),
         Snippet("robustness.md", (r + "sweep_robustness/summary.json", "configs/sweeps/robustness.yaml"),

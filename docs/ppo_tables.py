@@ -150,3 +150,62 @@ def ppo_seeds_table(data: dict[str, Any], shield: bool = True) -> str:
             "them). "
             "Worlds: `own` is the run's training world, `nominal` the same with its randomization off.")
     return _join(lead, *parts, machine_line(data))
+
+
+#: Issue 17's attempts before the shipped config, in order: what each changed (the page cannot read that from
+#: a run folder; every number of the table comes from the folder's files).
+ATTEMPTS = {
+    "attempt4_direct_clearance_correction_seed7": "direct action, plus the clearance probes and the shield's "
+    "last correction in the observation",
+    "attempt5_residual_pilot_seed7": "residual, scale 0.5, a tracker that stopped while its targets were behind",
+    "attempt6_residual_scale05_seed0": "the same at seed 0",
+    "attempt7_path_targets_seed0": "residual, scale 0.3, a tracker that never stops, its targets on the path",
+}
+
+
+def _halls(path: Path) -> str:
+    """An evaluation JSON's random halls (``{"result": {...}}`` or the result itself): success, breaks,
+    collisions, time-outs; empty without the file."""
+    if not path.is_file():
+        return ""
+    data = load(path)
+    r = data.get("result", data)["random halls"]
+    return (f"{pct(r['success_rate'])} of {r['episodes']} ({plural(r['breaks'], 'break')}, "
+            f"{plural(r['collisions'], 'collision')}, {plural(r['timeouts'], 'time-out')})")
+
+
+def ppo_attempts_table(folders: Sequence[Path], shipped: dict[str, Any]) -> str:
+    """Issue 17's attempts (:data:`ATTEMPTS`), each from its run folder: its worker seed, budget, held-out
+    success at every training-time evaluation, the last evaluation's failures and, where evaluated, the 100
+    held-out halls with the tracker alone on them; then the shipped config's five seeds (``shipped``: its
+    ``bench_ppo_seeds.py`` JSON)."""
+    rows = []
+    for folder in folders:
+        history = _history(folder)
+        first, last = history[0], history[-1]
+        minutes, steps = _training_time(folder)
+        workers = load(folder / "worker_seeds.json") if (folder / "worker_seeds.json").is_file() else []
+        failures = (f"{pct(last['collision_rate'])} collisions, {pct(last['timeout_rate'])} time-outs, "
+                    f"{pct(last['break_rate'])} breaks")
+        halls = _halls(folder / "heldout_own.json")
+        tracker = _halls(folder / "tracker_alone_own.json")
+        rows.append([
+            folder.name, ATTEMPTS[folder.name], f"{workers[0]}..{workers[-1]}" if workers else "-",
+            (f"{kilo(steps)}, {num(minutes, 1)} min" if steps and minutes is not None
+             else f"stopped after {kilo(int(last['timesteps']))}"),
+            f"{kilo(int(first['timesteps']))}..{kilo(int(last['timesteps']))}: "
+            + ", ".join(pct(h["success_rate"])[:-1] for h in history) + "%",
+            failures,
+            (halls + (f"; the tracker alone {tracker}" if tracker else "")) or "-",
+        ])
+    runs = shipped["worlds"]["own"]["seeds"]
+    per_seed = ", ".join(pct(r["random halls"]["success_rate"])[:-1] for r in runs) + "%"
+    breaks = sum(r[s]["breaks"] for r in runs for s in ("built-ins", "random halls"))
+    rows.append([
+        "shipped config (`five_seeds/`)", "residual, scale 0.3, the tangent targets",
+        "seeds " + ", ".join(Path(r["run"]).name.rsplit("seed", 1)[-1] for r in runs), "the seeds' table", "-", "-",
+        f"seeds' random halls (from {shipped['seed']:,}): {per_seed}; {plural(breaks, 'break')}",
+    ])
+    header = ["run", "what changed", "worker seeds", "steps, wall time", "held-out success at each evaluation (30 halls)",
+              "at the last evaluation", "100 held-out halls (seeds 1,000,000..)"]
+    return table(header, rows)

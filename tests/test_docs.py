@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import re
 import subprocess
@@ -95,6 +96,34 @@ def test_a_table_from_runs_on_two_machines_names_each_with_its_rows() -> None:
     assert gen.T.machines_line(runs) == "Machines of these runs (from the JSON): A, 2 cores (row 2); B, 2 cores (rows 1, 3)."
     assert gen.T.machines_line(runs[:1]) == "Machine of this run (from the JSON): B, 2 cores."
     assert gen.T.machines_line([{}]) == ""
+
+
+def test_the_attempts_table_reads_each_run_folder(tmp_path: Path) -> None:
+    """Every number of issue 17's attempts table comes from the run's files: its evaluations, budget,
+    worker seeds and held-out halls, the tracker alone beside them; then the shipped config's seeds."""
+    gen = generator()
+    run = tmp_path / "attempt7_path_targets_seed0"
+    run.mkdir()
+    (run / "eval_history.csv").write_text(
+        "timesteps,episodes,success_rate,break_rate,collision_rate,timeout_rate\n"
+        "50000,30,0.5,0.0,0.1,0.4\n100000,30,0.9,0.0333,0.0667,0.0\n"
+    )
+    (run / "training_time.txt").write_text("7.25 min for 102400 steps\n")
+    (run / "worker_seeds.json").write_text("[40, 41, 42, 43]")
+    halls = {"episodes": 100, "success_rate": 0.91, "breaks": 1, "collisions": 8, "timeouts": 0}
+    (run / "heldout_own.json").write_text(json.dumps({"result": {"random halls": halls}}))
+    (run / "tracker_alone_own.json").write_text(json.dumps({"random halls": {**halls, "success_rate": 0.88}}))
+    seed_row = {"built-ins": {"breaks": 0}, "random halls": {"success_rate": 1.0, "breaks": 0}}
+    shipped = {"seed": 3000000, "worlds": {"own": {"seeds": [
+        {**seed_row, "run": "x/ppo_shielded_seed0"}, {"built-ins": {"breaks": 2}, "random halls": {
+            "success_rate": 0.97, "breaks": 0}, "run": "x/ppo_shielded_seed1"}]}}}
+    rows = [line for line in gen.P.ppo_attempts_table([run], shipped).splitlines() if line.startswith("| ")][1:]
+    assert rows[0].startswith("| attempt7_path_targets_seed0 | residual, scale 0.3")
+    for cell in ("| 40..43 |", "| 102k, 7.2 min |", "| 50k..100k: 50, 90% |",
+                 "| 7% collisions, 0% time-outs, 3% breaks |",
+                 "91% of 100 (1 break, 8 collisions, 0 time-outs); the tracker alone 88% of 100"):
+        assert cell in rows[0], (cell, rows[0])
+    assert "seeds 0, 1" in rows[1] and "(from 3,000,000): 100, 97%; 2 breaks" in rows[1]
 
 
 def test_api_reference_covers_every_module() -> None:
