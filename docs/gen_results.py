@@ -89,6 +89,8 @@ def snippets() -> list[Snippet]:
         *[Snippet(f"ppo_seeds_{cfg}.md", (f"{r}ppo_seeds_{cfg}.json",),
                   lambda cfg=cfg: P.ppo_seeds_table(load(RESULTS / f"ppo_seeds_{cfg}.json"), SEED_CONFIGS[cfg]))
           for cfg in SEED_CONFIGS],
+        Snippet("pretrained.md", ("agents/pretrained/",),
+                lambda: P.pretrained_table([ROOT / "agents" / "pretrained" / n for n in P.PRETRAINED])),
         Snippet("ppo_attempts.md", (r + "ppo_runs/", r + "ppo_seeds_ppo_shielded.json"),
                 lambda: P.ppo_attempts_table(_runs(*P.ATTEMPTS), load(RESULTS / "ppo_seeds_ppo_shielded.json"))),
         Snippet("ppo_runs_nominal.md", (r + "ppo_runs/",), lambda: P.ppo_runs_table(_runs(*NOMINAL_RUNS))),

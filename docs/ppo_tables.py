@@ -209,3 +209,31 @@ def ppo_attempts_table(folders: Sequence[Path], shipped: dict[str, Any]) -> str:
     header = ["run", "what changed", "worker seeds", "steps, wall time", "held-out success at each evaluation (30 halls)",
               "at the last evaluation", "100 held-out halls (seeds 1,000,000..)"]
     return table(header, rows)
+
+
+#: The shipped runs under ``agents/pretrained/`` and where to use each (not a measurement).
+PRETRAINED = {
+    "ppo_shielded": "in the simulation",
+    "ppo_shielded_randomized": "where the world is imperfect, and on the robots",
+    "ppo_unshielded": "for comparison",
+}
+
+
+def pretrained_table(folders: Sequence[Path]) -> str:
+    """The shipped runs: the command's config and seed (``command.txt``), the budget and wall time
+    (``training_time.txt``), the held-out success at the run's last training-time evaluation."""
+    rows = []
+    for folder in folders:
+        command = (folder / "command.txt").read_text()
+        config, seed = re.search(r"--config (\S+)", command), re.search(r"--seed (\d+)", command)
+        minutes, steps = _training_time(folder)
+        last = _history(folder)[-1]
+        rows.append([
+            f"`agents/pretrained/{folder.name}`",
+            f"`{config.group(1) if config else '?'}`, seed {seed.group(1) if seed else '?'}",
+            f"{num(steps, 0, comma=True)} steps in {num(minutes, 1)} min" if steps and minutes is not None else "-",
+            f"{pct(last['success_rate'])} at {kilo(int(last['timesteps']))}",
+            PRETRAINED.get(folder.name, "-"),
+        ])
+    header = ["run", "trained", "budget, wall time", "held-out success at its last evaluation (30 halls)", "use it"]
+    return table(header, rows)

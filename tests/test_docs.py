@@ -126,6 +126,18 @@ def test_the_attempts_table_reads_each_run_folder(tmp_path: Path) -> None:
     assert "seeds 0, 1" in rows[1] and "(from 3,000,000): 100, 97%; 2 breaks" in rows[1]
 
 
+def test_the_pretrained_table_reads_each_shipped_run(tmp_path: Path) -> None:
+    gen = generator()
+    run = tmp_path / "ppo_unshielded"
+    run.mkdir()
+    (run / "command.txt").write_text("python -m agents.train_ppo --config configs/ppo.yaml --seed 3 --out runs/x\n")
+    (run / "training_time.txt").write_text("8.65 min for 100352 steps\n")
+    (run / "eval_history.csv").write_text("timesteps,success_rate\n25000,0.5\n100000,0.9667\n")
+    (row,) = [line for line in gen.P.pretrained_table([run]).splitlines() if line.startswith("| `agents")]
+    assert row == ("| `agents/pretrained/ppo_unshielded` | `configs/ppo.yaml`, seed 3 | 100,352 steps in 8.7 min "
+                   "| 97% at 100k | for comparison |")
+
+
 def test_api_reference_covers_every_module() -> None:
     """Each module of the three packages is on an API page: named by a ``:::`` line, or under a package shown
     with ``show_submodules: true``; and every ``:::`` line names a module that exists (mkdocs would fail)."""
