@@ -29,9 +29,11 @@ from trolley_env.real.config import POSE_TYPE, LinkConfig
 
 
 def _publisher(
-    session: zenoh.Session, link: LinkConfig, tokens: graph.GraphTokens, topic: str, msgtype: str, qos: graph.Qos
+    session: zenoh.Session, link: LinkConfig, tokens: graph.GraphTokens, topic: str, msgtype: str
 ) -> wire.TopicPublisher:
-    """A publisher on ``topic`` announced in rmw_zenoh's graph with ``qos`` (what a recorded bag says it offers)."""
+    """A publisher on ``topic`` announced in rmw_zenoh's graph with the QoS a recorded bag says it offers
+    (:func:`~trolley_env.real.bag.offered_qos`), so a live view and a replayed bag agree."""
+    qos = bag.offered_qos(link, bag.full_topic(link, topic))
     return wire.TopicPublisher(session, link, topic, msgtype, tokens.publisher(topic, msgtype, qos))
 
 
@@ -46,8 +48,8 @@ class PlanPublisher:
 
     def __init__(self, session: zenoh.Session, link: LinkConfig, tokens: graph.GraphTokens) -> None:
         self._store = bag.bag_typestore(link.ros_distro)
-        self._path = _publisher(session, link, tokens, bag.PATH_TOPIC, bag.PATH_TYPE, bag.PLAN_QOS)
-        self._goal = _publisher(session, link, tokens, bag.GOAL_TOPIC, POSE_TYPE, bag.PLAN_QOS)
+        self._path = _publisher(session, link, tokens, bag.PATH_TOPIC, bag.PATH_TYPE)
+        self._goal = _publisher(session, link, tokens, bag.GOAL_TOPIC, POSE_TYPE)
 
     def publish(self, path_poses: NDArray[np.float64], goal: tuple[float, ...], stamp_ns: int | None = None) -> None:
         """Publish ``path_poses`` ``(K, 3)`` and ``goal`` ``(x, y, yaw)`` (m, m, rad), stamped ``stamp_ns``
@@ -77,7 +79,7 @@ class QueuePublisher:
     ) -> None:
         self._store = bag.bag_typestore(link.ros_distro)
         self._trolley_length = float(trolley_length)
-        self._queue = _publisher(session, link, tokens, bag.QUEUE_ESTIMATE_TOPIC, bag.QUEUE_TYPE, bag.DEFAULT_QOS)
+        self._queue = _publisher(session, link, tokens, bag.QUEUE_ESTIMATE_TOPIC, bag.QUEUE_TYPE)
 
     def publish(self, state: NDArray[np.float64], trolleys: int, stamp_ns: int) -> None:
         """Publish the ``trolleys`` trolleys where the measured travel-frame ``state`` ``(6,)`` (m, rad) places
