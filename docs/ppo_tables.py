@@ -69,6 +69,12 @@ def _history(folder: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
 
 
+def _evaluations(history: Sequence[dict[str, float]]) -> str:
+    """The held-out success at every evaluation of a run's history: ``"100k..300k: 97, 93, 97%"``."""
+    success = ", ".join(pct(h["success_rate"])[:-1] for h in history) + "%"
+    return f"{kilo(int(history[0]['timesteps']))}..{kilo(int(history[-1]['timesteps']))}: {success}"
+
+
 #: What the page cannot read from a run folder: which of the earlier (direct-action) runs shipped, until
 #: seed 0 of the residual configs replaced them on 2026-12-18.
 SHIPPED = {
@@ -83,7 +89,6 @@ def ppo_runs_table(folders: Sequence[Path]) -> str:
     for folder in folders:
         history = _history(folder)
         minutes, steps = _training_time(folder)
-        success = ", ".join(pct(h["success_rate"])[:-1] for h in history) + "%"
         breaks = [f"{pct(h['break_rate'])} at {kilo(int(h['timesteps']))}" for h in history if h["break_rate"] > 0]
         halls = "-"
         eval_file = folder / "eval_randomized_100_halls.json"
@@ -101,7 +106,7 @@ def ppo_runs_table(folders: Sequence[Path]) -> str:
             name,
             num(steps, 0, comma=True) if steps else f"stopped after {kilo(last)}",
             "-" if minutes is None else f"{num(minutes, 1)} min",
-            f"{kilo(int(history[0]['timesteps']))}..{kilo(last)}: {success}" if history else "-",
+            _evaluations(history) if history else "-",
             ", ".join(breaks) or "none",
             halls,
         ])
@@ -182,7 +187,7 @@ def ppo_attempts_table(folders: Sequence[Path], shipped: dict[str, Any]) -> str:
     rows = []
     for folder in folders:
         history = _history(folder)
-        first, last = history[0], history[-1]
+        last = history[-1]
         minutes, steps = _training_time(folder)
         workers = load(folder / "worker_seeds.json") if (folder / "worker_seeds.json").is_file() else []
         failures = (f"{pct(last['collision_rate'])} collisions, {pct(last['timeout_rate'])} time-outs, "
@@ -193,8 +198,7 @@ def ppo_attempts_table(folders: Sequence[Path], shipped: dict[str, Any]) -> str:
             folder.name, ATTEMPTS[folder.name], f"{workers[0]}..{workers[-1]}" if workers else "-",
             (f"{kilo(steps)}, {num(minutes, 1)} min" if steps and minutes is not None
              else f"stopped after {kilo(int(last['timesteps']))}"),
-            f"{kilo(int(first['timesteps']))}..{kilo(int(last['timesteps']))}: "
-            + ", ".join(pct(h["success_rate"])[:-1] for h in history) + "%",
+            _evaluations(history),
             failures,
             (halls + (f"; the tracker alone {tracker}" if tracker else "")) or "-",
         ])
