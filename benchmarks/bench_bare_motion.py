@@ -18,12 +18,11 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
 import gymnasium as gym
 from bench_env_episodes import bare_physics
-from common import bootstrap_median, fmt_ci, run_stamp
+from common import bootstrap_median, fmt_ci, rows_result
 
 import trolley_env  # noqa: F401  (registers the env)
 
@@ -84,11 +83,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         parser.error(f"--speeds must be > 0 m/s (rest is always measured), got {args.speeds}")
     rows = [measure(s, args.speeds, args.rounds, args.steps, args.seed) for s in args.scenarios]
     print_table(rows, args.speeds)
-    out = {**run_stamp(), "settings": vars(args) | {"json": None}, "rows": rows}
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
-    return out
+    return rows_result(args, rows)
 
 
 if __name__ == "__main__":

@@ -140,6 +140,8 @@ def unit_stats(old: dict[str, Any], new: dict[str, Any]) -> dict[str, float]:
         out[f"{tag}_certify_us"] = 1e6 * r["certify_s"] / r["shield_steps"]
         out[f"{tag}_shield_steps_per_s"] = r["shield_steps"] / r["shield_s"]
         out[f"{tag}_reset_ms"] = 1e3 * float(np.median(r["reset_s"]))
+    # the old tree's world at rest (PyBullet's default broadphase, dbvt) over the new env's physics rate
+    out["new_bare_old_world_over_env"] = (old["bare_steps"] / old["bare_s"]) / (out["new_steps_per_s"] * new["substeps"])
     if new.get("physics_s") and new["episode_steps"] == old["episode_steps"]:  # the same episodes' PyBullet time (new tree)
         for tag, r in (("old", old), ("new", new)):
             out[f"{tag}_env_over_physics"] = r["step_s"] / new["physics_s"]
@@ -213,6 +215,7 @@ def summarize(units: list[dict[str, Any]], scenarios: list[str]) -> list[dict[st
                 "bare_over_env", "bare_over_env_cpu", "glide_over_env", "env_over_physics", "shield_over_env"
             )
         ),
+        "new_bare_old_world_over_env",
         "new_bare_over_loop",
         "new_env_over_loop",
     )

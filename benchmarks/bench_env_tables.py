@@ -37,9 +37,10 @@ def print_env_table(rows: list[dict[str, Any]]) -> None:
         "\nbare/env: bare stepSimulation rate (world at rest) over the env's physics rate (env steps/s x substeps);"
         "\nglide/env: the same with the world's base joint gliding (bench_env.GLIDE m/s);"
         "\nenv/PyBullet: env.step time over the stepSimulation time inside it (the same episodes' physics);"
+        "\nbare(old)/env new: the old tree's world at rest (PyBullet's default broadphase) over the new env's rate;"
         "\nbare/loop: bare/env's floor, the at-rest rate over the rate of the compiled physics loop alone",
         f"{'scenario':<19}{'old st/s':>9}{'new st/s':>9}  {'new/old wall':<20}{'new/old CPU':<20}"
-        f"{'bare/env old':>12}  {'bare/env new':<20}{'glide/env old':>13}  {'glide/env new':<20}"
+        f"{'bare/env old':>12}  {'bare/env new':<20}{'bare(old)/env new':<20}{'glide/env old':>13}  {'glide/env new':<20}"
         f"{'env/PyB old':>11}  {'env/PyB new':<20}{'bare/loop new':<20}{'reset ms o/n':>12}",
     )
     for r in rows:
@@ -47,6 +48,7 @@ def print_env_table(rows: list[dict[str, Any]]) -> None:
         line += f"{fmt_ci(r['ratio']):<20}{fmt_ci(r['ratio_cpu']):<20}"
         if r["scenario"] != "all":
             line += f"{r['old_bare_over_env'][0]:>12.2f}  {fmt_ci(r['new_bare_over_env']):<20}"
+            line += f"{fmt_ci(r['new_bare_old_world_over_env']) if 'new_bare_old_world_over_env' in r else '-':<20}"
             line += f"{r['old_glide_over_env'][0]:>13.2f}  {fmt_ci(r['new_glide_over_env']):<20}"
             if "new_env_over_physics" in r:
                 line += f"{r['old_env_over_physics'][0]:>11.2f}  {fmt_ci(r['new_env_over_physics']):<20}"

@@ -252,6 +252,15 @@ def run_stamp() -> dict[str, object]:
     return {"machine": machine_info(), "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
 
 
+def rows_result(args: argparse.Namespace, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """A run's result: :func:`run_stamp`, its settings (the parsed arguments) and its ``rows``, also written to
+    ``args.json`` when given."""
+    out = {**run_stamp(), "settings": vars(args) | {"json": None}, "rows": rows}
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+    return out
+
+
 class Clock:
     """Accumulated seconds of the calls made through :meth:`wrap`."""
 

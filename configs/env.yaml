@@ -28,6 +28,7 @@ physics:
   rate_hz: 120
   solver_iterations: 10
   gravity: 9.81
+  broadphase: auto      # simple for worlds of few static bodies, else dbvt: the same results
 termination:
   distance_tolerance: 0.05
   angle_limit_deg: 60.0

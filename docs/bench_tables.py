@@ -213,16 +213,18 @@ def env_speed_table(data: dict[str, Any]) -> str:
 
     rows = [[p["scenario"], num(p["old_steps_per_s"], 0, comma=True), num(p["new_steps_per_s"], 0, comma=True),
              _ci(p["ratio"]), _ci(p["ratio_cpu"]), maybe(p, "old_bare_over_env", lambda v: num(v[0], 1)),
-             maybe(p, "new_bare_over_env", lambda v: _ci(v, 1)), maybe(p, "old_glide_over_env", lambda v: num(v[0], 1)),
+             maybe(p, "new_bare_over_env", lambda v: _ci(v, 1)),
+             maybe(p, "new_bare_old_world_over_env", lambda v: _ci(v, 1)), maybe(p, "old_glide_over_env", lambda v: num(v[0], 1)),
              maybe(p, "new_glide_over_env", lambda v: _ci(v, 1)), maybe(p, "old_env_over_physics", lambda v: num(v[0], 1)),
              maybe(p, "new_env_over_physics", lambda v: _ci(v, 1)), maybe(p, "shield_ratio", _ci)] for p in data["paired"]]
     header = ["scenario", "old env steps/s", "new env steps/s", "new/old (wall) [95%]", "new/old (CPU s) [95%]",
-              "bare/env old", "bare/env new [95%]", "glide/env old", "glide/env new [95%]", "env/PyBullet old",
+              "bare/env old", "bare/env new [95%]", "bare (old world)/env new [95%]", "glide/env old", "glide/env new [95%]", "env/PyBullet old",
               "env/PyBullet new [95%]", "shielded new/old [95%]"]
     old = data["trees"]["old"]
     lead = (f"Against `{old['rev']}` ({old['commit'][:10]}), {data['settings']['rounds']} paired rounds, measured "
             f"{data['date'][:10]}; medians of the per-round ratios with bootstrap 95% intervals. bare/env: bare "
-            "`stepSimulation` of the same world at rest over the env's physics rate; glide/env: the same with the "
+            "`stepSimulation` of the same world at rest over the env's physics rate; bare (old world)/env new: the old "
+            "tree's world at rest (PyBullet's default broadphase) over the new env's physics rate; glide/env: the same with the "
             "world's base joint gliding at 1 mm/s; env/PyBullet: the env step's time over the `stepSimulation` time "
             "inside it, on the same episodes (the target, within 2x of bare physics, and the three measures: below "
             "the table).")
@@ -253,6 +255,24 @@ def bare_motion_table(data: dict[str, Any]) -> str:
     lead = (f"{data['settings']['rounds']} rounds of {data['settings']['steps']:,} bare calls per world and speed, "
             f"measured {data['date'][:10]}; medians over rounds, each speed's paired ratio to rest with its "
             "bootstrap 95% interval.")
+    return _join(lead, table(header, rows), machine_line(data))
+
+
+def broadphase_table(data: dict[str, Any]) -> str:
+    """``bench_broadphase.py``: the env step and bare ``stepSimulation`` with Bullet's simple broadphase over its
+    tree (dbvt), per world."""
+    measures = (("env_step", "env step"), ("bare_rest", "bare, at rest"), ("bare_glide", "bare, gliding"))
+    rows = []
+    for r in data["rows"]:
+        low, high = r["static_bodies"]
+        rows.append([r["world"], str(low) if low == high else f"{low}-{high}"]
+                    + [f"{num(r[m]['dbvt'][0], 1)} / {num(r[m]['simple'][0], 1)} ({_ci(r[m]['simple_over_dbvt'])})"
+                       for m, _ in measures])
+    header = ["world", "static bodies", *(f"{label}: dbvt / simple us (simple/dbvt [95%])" for _, label in measures)]
+    s = data["settings"]
+    lead = (f"{s['rounds']} paired rounds per world (an open-loop episode of up to {s['steps']} env steps, then "
+            f"{s['bare_steps']:,} bare calls at rest and gliding at 1 mm/s), measured {data['date'][:10]}; medians "
+            "over rounds, simple's paired ratio to dbvt with its bootstrap 95% interval.")
     return _join(lead, table(header, rows), machine_line(data))
 
 

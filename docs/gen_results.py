@@ -116,6 +116,8 @@ def snippets() -> list[Snippet]:
         Snippet("env.md", (r + "env.json",), lambda: B.env_table(load(RESULTS / "env.json"))),
         Snippet("env_speed.md", (r + "env_speed.json",), lambda: B.env_speed_table(load(RESULTS / "env_speed.json"))),
         Snippet("env_floor.md", (r + "env_floor.json",), lambda: B.env_floor_table(load(RESULTS / "env_floor.json"))),
+        Snippet("broadphase.md", (r + "broadphase.json",),
+                lambda: B.broadphase_table(load(RESULTS / "broadphase.json"))),
         Snippet("bare_motion.md", (r + "bare_motion.json",),
                 lambda: B.bare_motion_table(load(RESULTS / "bare_motion.json"))),
         Snippet("train_speed.md", tuple(r + n for n in TRAIN_SPEED),

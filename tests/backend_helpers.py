@@ -1,5 +1,6 @@
 """Helpers of the PyBullet backend's tests: an open-floor scenario, its aligned start state, a held command,
-random joint states over every regime of the force model, and floats as their bits."""
+random joint states over every regime of the force model, floats as their bits, and whole traces of random
+commands (into obstacles too) compared bit for bit."""
 
 from __future__ import annotations
 
@@ -12,7 +13,14 @@ import numpy as np
 from trolley_env import model
 from trolley_env.backends.base import Measurement
 from trolley_env.backends.pybullet_sim import PyBulletBackend
-from trolley_env.scenarios import Scenario
+from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario
+
+#: A box, a pillar and walls, each in the way of a queue that starts at the origin heading along +x.
+OBSTACLE_MAPS = [
+    MapSpec(obstacles=(BoxObstacle((3.2, 0.0), (0.6, 2.0), 0.3),)),
+    MapSpec(obstacles=(CylinderObstacle((3.2, 0.3), 0.3),)),
+    MapSpec(bounds=(-3.0, -2.0, 3.5, 2.0)),
+]
 
 
 def open_floor(n: int = 5, start: tuple[float, float, float] = (0.0, 0.0, 0.0), **kwargs: object) -> Scenario:
@@ -47,3 +55,30 @@ def random_state(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
                         rng.normal(size=n - 1) * play, rng.uniform(-1.2, 1.2, 1)])
     qd = rng.normal(size=n + 4) * rate
     return q, qd
+
+
+def drive_trace(backend: PyBulletBackend, scenario: Scenario, commands: np.ndarray, phi: tuple[float, float]) -> list:
+    m = backend.reset(scenario, model.state_from_pose(scenario.start, model.reference_distance(scenario.trolleys), phi))
+    trace = [(m.state, m.velocity, m.collision, backend.diagnostics())]
+    for u in commands:
+        m = backend.step(u)
+        trace.append((m.state, m.velocity, m.collision, backend.diagnostics()))
+    return trace
+
+
+def assert_same_traces(a: list, b: list) -> None:
+    assert len(a) == len(b)
+    for k, ((sa, va, ca, da), (sb, vb, cb, db)) in enumerate(zip(a, b)):
+        assert ca == cb, f"collision differs at step {k}"
+        np.testing.assert_array_equal(bits(sa), bits(sb), err_msg=f"state at step {k}")
+        np.testing.assert_array_equal(bits(va), bits(vb), err_msg=f"velocity at step {k}")
+        for key in da:
+            np.testing.assert_array_equal(da[key], db[key], err_msg=f"{key} at step {k}")
+
+
+def random_commands(rng: np.random.Generator, steps: int, ahead: bool = False) -> np.ndarray:
+    """A noisy command sequence (m/s, rad/s); ``ahead``: mostly forward, toward what lies ahead."""
+    low, high = ([0.3, -0.3, 0.3, -0.3], [0.6, 0.3, 0.6, 0.3]) if ahead else ([-0.3, -1.0, -0.3, -1.0], [0.6, 1.0] * 2)
+    base = rng.uniform(low, high)
+    noise = rng.normal(size=(steps, 4)) * [0.1, 0.3, 0.1, 0.3]
+    return np.clip(base + noise, [-0.6, -1.0, -0.6, -1.0], [0.6, 1.0, 0.6, 1.0])

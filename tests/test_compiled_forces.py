@@ -37,15 +37,10 @@ from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.backends.queue_dynamics import ChainGeometry, QueueDynamics
 from trolley_env.backends.quiet import BulletClient, silenced
 from trolley_env.config import EnvConfig
-from tests.backend_helpers import bits, random_state
-from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario, load_scenario
+from tests.backend_helpers import OBSTACLE_MAPS, assert_same_traces, bits, drive_trace, random_commands, random_state
+from trolley_env.scenarios import MapSpec, Scenario, load_scenario
 
 BUILTINS = ["straight", "right_angle", "u_turn", "straight_mirror", "right_angle_mirror", "u_turn_mirror"]
-OBSTACLE_MAPS = [
-    MapSpec(obstacles=(BoxObstacle((3.2, 0.0), (0.6, 2.0), 0.3),)),
-    MapSpec(obstacles=(CylinderObstacle((3.2, 0.3), 0.3),)),
-    MapSpec(bounds=(-3.0, -2.0, 3.5, 2.0)),
-]
 
 
 # ------------------------------------------------------------------------------------------- forces
@@ -218,25 +213,6 @@ def test_clearance_never_exceeds_pybullets_distance() -> None:
         backend.close()
 
 
-def drive_trace(backend: PyBulletBackend, scenario: Scenario, commands: np.ndarray, phi: tuple[float, float]) -> list:
-    m = backend.reset(scenario, model.state_from_pose(scenario.start, model.reference_distance(scenario.trolleys), phi))
-    trace = [(m.state, m.velocity, m.collision, backend.diagnostics())]
-    for u in commands:
-        m = backend.step(u)
-        trace.append((m.state, m.velocity, m.collision, backend.diagnostics()))
-    return trace
-
-
-def assert_same_traces(a: list, b: list) -> None:
-    assert len(a) == len(b)
-    for k, ((sa, va, ca, da), (sb, vb, cb, db)) in enumerate(zip(a, b)):
-        assert ca == cb, f"collision differs at step {k}"
-        np.testing.assert_array_equal(bits(sa), bits(sb), err_msg=f"state at step {k}")
-        np.testing.assert_array_equal(bits(va), bits(vb), err_msg=f"velocity at step {k}")
-        for key in da:
-            np.testing.assert_array_equal(da[key], db[key], err_msg=f"{key} at step {k}")
-
-
 @pytest.fixture(scope="module")
 def backends() -> Iterator[dict[str, PyBulletBackend]]:
     made = {"reference": PyBulletBackend(EnvConfig(), compiled=False), "gated": PyBulletBackend(EnvConfig()),
@@ -245,14 +221,6 @@ def backends() -> Iterator[dict[str, PyBulletBackend]]:
     yield made
     for backend in made.values():
         backend.close()
-
-
-def random_commands(rng: np.random.Generator, steps: int, ahead: bool = False) -> np.ndarray:
-    """A noisy command sequence (m/s, rad/s); ``ahead``: mostly forward, toward what lies ahead."""
-    low, high = ([0.3, -0.3, 0.3, -0.3], [0.6, 0.3, 0.6, 0.3]) if ahead else ([-0.3, -1.0, -0.3, -1.0], [0.6, 1.0] * 2)
-    base = rng.uniform(low, high)
-    noise = rng.normal(size=(steps, 4)) * [0.1, 0.3, 0.1, 0.3]
-    return np.clip(base + noise, [-0.6, -1.0, -0.6, -1.0], [0.6, 1.0, 0.6, 1.0])
 
 
 @pytest.mark.parametrize("where", BUILTINS + ["box", "cylinder", "walls"])

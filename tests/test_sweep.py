@@ -157,6 +157,8 @@ def test_cell_fingerprints_follow_the_definition_not_the_seeds(tmp_path: Path) -
     world = tmp_path / "world.yaml"
     world.write_text("{}\n")  # the defaults, from a file
     assert cell_fingerprints(grid(2, env_config=world)) == hashes
+    world.write_text("physics: {broadphase: dbvt}\n")  # speed only (SPEED_ONLY_FIELDS): the same episodes
+    assert cell_fingerprints(grid(2, env_config=world)) == hashes
     world.write_text("trolley: {mass: 20.0}\n")
     assert set(cell_fingerprints(grid(2, env_config=world)).values()).isdisjoint(hashes.values())
     scenario = tmp_path / "line.yaml"

@@ -31,9 +31,9 @@ from trolley_env.strict import (
 )
 
 __all__ = [  # the loading names are re-exported: modules and users import them from here
-    "ConfigError", "EnvConfig", "check_field", "check_non_negative", "check_positive", "config_to_dict",
-    "default_config_file", "from_dict", "layered_data", "load_config", "load_layered", "load_yaml_config",
-    "merge", "read_yaml",
+    "ConfigError", "EnvConfig", "SPEED_ONLY_FIELDS", "check_field", "check_non_negative", "check_positive",
+    "config_to_dict", "default_config_file", "from_dict", "layered_data", "load_config", "load_layered",
+    "load_yaml_config", "merge", "read_yaml",
 ]
 
 
@@ -109,9 +109,22 @@ class PhysicsConfig:
     rate_hz: int = 120  #: physics rate (Hz); an integer multiple of the control rate
     solver_iterations: int = 10  #: PyBullet numSolverIterations
     gravity: float = 9.81  #: used for normal forces (rolling resistance, grip) (m/s^2)
+    #: Bullet's broadphase: ``dbvt`` (its tree, PyBullet's default), ``simple`` (every pair of bounding boxes
+    #: tested), or ``auto``: ``simple`` for worlds of at most ``SIMPLE_BROADPHASE_MAX_STATIC`` static bodies
+    #: (:mod:`trolley_env.backends.pybullet_scene`), else ``dbvt``. The same contacts and the same results bit
+    #: for bit either way (``tests/test_broadphase.py``); only the speed differs.
+    broadphase: str = "auto"
 
     def __post_init__(self) -> None:
         check_positive(self, "rate_hz", "solver_iterations", "gravity")
+        kinds = ("auto", "dbvt", "simple")
+        check_field(self.broadphase in kinds, "broadphase", f"must be one of {kinds}, got {self.broadphase!r}")
+
+
+#: ``EnvConfig`` fields (section, name) that choose how the simulation is computed, not what it computes: the
+#: same episodes bit for bit whatever their value (each tested so). A sweep's cell fingerprint leaves them out, so
+#: rows run before such a field existed, or with another value of it, still belong to their cell.
+SPEED_ONLY_FIELDS: tuple[tuple[str, str], ...] = (("physics", "broadphase"),)  # tests/test_broadphase.py
 
 
 @dataclass(frozen=True)

@@ -161,6 +161,27 @@ def _static_box(client: Any, center: tuple[float, float], half: tuple[float, flo
     )
 
 
+#: With ``physics.broadphase: auto``, worlds of at most this many static bodies (obstacles and walls) get Bullet's
+#: simple broadphase, which tests every pair of bounding boxes at every physics step; larger ones its tree (dbvt,
+#: PyBullet's default). In the env's moving worlds the tree's upkeep costs more than the few pair tests: with the
+#: simple broadphase the env step takes 0.78-0.89x the time with 4-14 static bodies (the built-ins have 4-5,
+#: random halls 7-13), about the same with 24 and ~1.14x with 44 (``benchmarks/bench_broadphase.py``). The same
+#: contacts and results either way (``tests/test_broadphase.py``).
+SIMPLE_BROADPHASE_MAX_STATIC = 16
+
+
+def broadphase(kind: str, spec: MapSpec) -> str:
+    """The broadphase (``"simple"`` or ``"dbvt"``) that ``physics.broadphase = kind`` gives a world of ``spec``."""
+    if kind == "auto":
+        return "simple" if len(static_shapes(spec)) <= SIMPLE_BROADPHASE_MAX_STATIC else "dbvt"
+    return kind
+
+
+def reset_flags(broadphase_kind: str) -> int:
+    """``resetSimulation``'s flags for a world with broadphase ``"simple"`` or ``"dbvt"``."""
+    return pybullet.RESET_USE_SIMPLE_BROADPHASE if broadphase_kind == "simple" else 0
+
+
 #: Kinds of the rows of :func:`footprints`.
 BOX_SHAPE, CYLINDER_SHAPE = 0.0, 1.0
 

@@ -171,6 +171,8 @@ class PyBulletBackend:
             PoseVelocityEstimator(obs.velocity_filter_tau_s) if obs.velocity_source == "pose_estimate" else None
         )
         self.world_builds = 0  #: how many times the world was (re)built, for tests and benchmarks
+        #: the current world's broadphase, ``"simple"`` or ``"dbvt"`` (``physics.broadphase``; None before a build)
+        self.broadphase: str | None = None
 
     # ------------------------------------------------------------------ life cycle
     @property
@@ -210,7 +212,8 @@ class PyBulletBackend:
         p = self._require_client()
         geometry = ChainGeometry.build(scenario.trolleys, self.config.trolley.length)  # raises before any change
         self._world, self._dynamics = None, None  # a failed build leaves no stale world behind
-        p.resetSimulation()
+        self.broadphase = scene.broadphase(self.config.physics.broadphase, scenario.map)
+        p.resetSimulation(scene.reset_flags(self.broadphase))
         p.setGravity(0.0, 0.0, 0.0)
         physics = self.config.physics
         p.setPhysicsEngineParameter(

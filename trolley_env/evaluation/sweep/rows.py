@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from trolley_env.config import ConfigError, config_to_dict
+from trolley_env.config import SPEED_ONLY_FIELDS, ConfigError, config_to_dict
 from trolley_env.evaluation.policy import definition_files
 from trolley_env.evaluation.sweep.grid import CELL, COLUMNS, ConditionSpec, PolicySpec, SweepConfig, scenario_spec
 
@@ -55,7 +55,8 @@ def cell_fingerprints(config: SweepConfig) -> dict[Cell, str]:
     keyword arguments, with the content of every file they name (a file's bytes; a folder's files that define
     the policy, :func:`~trolley_env.evaluation.policy.definition_files`: a PPO run folder's model, normalisation
     and configs, not the evaluations written beside them); the scenario as loaded (a YAML file's content); the
-    condition's env config as loaded (its content with the defaults filled in, not its file name). Seeds, episode count, timeout and sweep name are
+    condition's env config as loaded (its content with the defaults filled in, not its file name; without
+    :data:`~trolley_env.config.SPEED_ONLY_FIELDS`, which cannot change an episode). Seeds, episode count, timeout and sweep name are
     not in it, nor the code and its packaged defaults.
     """
     policies = {p.name: _policy_definition(p) for p in config.policies}
@@ -92,7 +93,11 @@ def _scenario_definition(scenario: str) -> dict[str, Any]:
 
 
 def _condition_definition(condition: ConditionSpec) -> dict[str, Any]:
-    return {"name": condition.name, "env_config": config_to_dict(condition.load())}
+    """The condition's env config as loaded, without the fields that cannot change an episode (speed only)."""
+    env_config = config_to_dict(condition.load())
+    for section, name in SPEED_ONLY_FIELDS:
+        del env_config[section][name]
+    return {"name": condition.name, "env_config": env_config}
 
 
 def _digest(definition: dict[str, Any]) -> str:
