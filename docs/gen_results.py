@@ -115,7 +115,7 @@ def snippets() -> list[Snippet]:
         Snippet("certify_stages.md", (r + "safety.json",), lambda: B.certify_stages_table(load(RESULTS / "safety.json"))),
         Snippet("env.md", (r + "env.json",), lambda: B.env_table(load(RESULTS / "env.json"))),
         Snippet("env_speed.md", (r + "env_speed.json",), lambda: B.env_speed_table(load(RESULTS / "env_speed.json"))),
-        Snippet("env_floor.md", (r + "env_floor.json",), lambda: B.env_floor_table(load(RESULTS / "env_floor.json"))),
+        Snippet("env_floor.md", (r + "env_speed.json",), lambda: B.env_floor_table(load(RESULTS / "env_speed.json"))),
         Snippet("broadphase.md", (r + "broadphase.json",),
                 lambda: B.broadphase_table(load(RESULTS / "broadphase.json"))),
         Snippet("bare_motion.md", (r + "bare_motion.json",),

@@ -164,9 +164,9 @@ def _static_box(client: Any, center: tuple[float, float], half: tuple[float, flo
 #: With ``physics.broadphase: auto``, worlds of at most this many static bodies (obstacles and walls) get Bullet's
 #: simple broadphase, which tests every pair of bounding boxes at every physics step; larger ones its tree (dbvt,
 #: PyBullet's default). In the env's moving worlds the tree's upkeep costs more than the few pair tests: with the
-#: simple broadphase the env step takes 0.78-0.89x the time with 4-14 static bodies (the built-ins have 4-5,
-#: random halls 7-13), about the same with 24 and ~1.14x with 44 (``benchmarks/bench_broadphase.py``). The same
-#: contacts and results either way (``tests/test_broadphase.py``).
+#: simple broadphase the env step takes 0.85-0.91x the time with 4-14 static bodies (the built-ins have 4-5,
+#: random halls 7-13), 0.97x with 24, 1.06x with 44 and 1.38x with 84 (``benchmarks/bench_broadphase.py``). The
+#: same contacts and results either way (``tests/test_broadphase.py``).
 SIMPLE_BROADPHASE_MAX_STATIC = 16
 
 
