@@ -40,7 +40,10 @@ code through PyBullet's C API (:mod:`trolley_env.backends.bullet_capi`; where it
 calls through pybullet's Python functions, with the same results); a contact query only on physics steps where
 the system may be within ``CONTACT_SLACK`` (0.1 m) of a static body, until a contact is found; then the
 measurement, ``getLinkStates``' own request and its conversion to the travel frame, in one compiled call
-(:mod:`trolley_env.backends.link_states`). A world is rebuilt only when the map or the trolley count changes.
+(:mod:`trolley_env.backends.link_states`). A world is rebuilt only when the map or the trolley count changes,
+with Bullet's simple broadphase when it has at most
+:data:`~trolley_env.backends.pybullet_scene.SIMPLE_BROADPHASE_MAX_STATIC` static bodies and its tree above
+(``physics.broadphase``; the same results, faster in these small moving worlds).
 ``PyBulletBackend(config, compiled=False)`` runs the reference (Python forces, a contact query every
 physics step), for comparisons; both give the same results. Frames come
 from a near-orthographic top camera and TinyRenderer (~10 ms for 480 x 360): leader red, follower
