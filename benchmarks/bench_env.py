@@ -141,7 +141,8 @@ def unit_stats(old: dict[str, Any], new: dict[str, Any]) -> dict[str, float]:
         out[f"{tag}_shield_steps_per_s"] = r["shield_steps"] / r["shield_s"]
         out[f"{tag}_reset_ms"] = 1e3 * float(np.median(r["reset_s"]))
     # the old tree's world at rest (PyBullet's default broadphase, dbvt) over the new env's physics rate
-    out["new_bare_old_world_over_env"] = (old["bare_steps"] / old["bare_s"]) / (out["new_steps_per_s"] * new["substeps"])
+    old_bare = old["bare_steps"] / old["bare_s"]
+    out["new_bare_old_world_over_env"] = old_bare / (out["new_steps_per_s"] * new["substeps"])
     if new.get("physics_s") and new["episode_steps"] == old["episode_steps"]:  # the same episodes' PyBullet time (new tree)
         for tag, r in (("old", old), ("new", new)):
             out[f"{tag}_env_over_physics"] = r["step_s"] / new["physics_s"]

@@ -40,7 +40,8 @@ def print_env_table(rows: list[dict[str, Any]]) -> None:
         "\nbare(old)/env new: the old tree's world at rest (PyBullet's default broadphase) over the new env's rate;"
         "\nbare/loop: bare/env's floor, the at-rest rate over the rate of the compiled physics loop alone",
         f"{'scenario':<19}{'old st/s':>9}{'new st/s':>9}  {'new/old wall':<20}{'new/old CPU':<20}"
-        f"{'bare/env old':>12}  {'bare/env new':<20}{'bare(old)/env new':<20}{'glide/env old':>13}  {'glide/env new':<20}"
+        f"{'bare/env old':>12}  {'bare/env new':<20}{'bare(old)/env new':<20}"
+        f"{'glide/env old':>13}  {'glide/env new':<20}"
         f"{'env/PyB old':>11}  {'env/PyB new':<20}{'bare/loop new':<20}{'reset ms o/n':>12}",
     )
     for r in rows:

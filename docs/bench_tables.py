@@ -214,20 +214,21 @@ def env_speed_table(data: dict[str, Any]) -> str:
     rows = [[p["scenario"], num(p["old_steps_per_s"], 0, comma=True), num(p["new_steps_per_s"], 0, comma=True),
              _ci(p["ratio"]), _ci(p["ratio_cpu"]), maybe(p, "old_bare_over_env", lambda v: num(v[0], 1)),
              maybe(p, "new_bare_over_env", lambda v: _ci(v, 1)),
-             maybe(p, "new_bare_old_world_over_env", lambda v: _ci(v, 1)), maybe(p, "old_glide_over_env", lambda v: num(v[0], 1)),
+             maybe(p, "new_bare_old_world_over_env", lambda v: _ci(v, 1)),
+             maybe(p, "old_glide_over_env", lambda v: num(v[0], 1)),
              maybe(p, "new_glide_over_env", lambda v: _ci(v, 1)), maybe(p, "old_env_over_physics", lambda v: num(v[0], 1)),
              maybe(p, "new_env_over_physics", lambda v: _ci(v, 1)), maybe(p, "shield_ratio", _ci)] for p in data["paired"]]
     header = ["scenario", "old env steps/s", "new env steps/s", "new/old (wall) [95%]", "new/old (CPU s) [95%]",
-              "bare/env old", "bare/env new [95%]", "bare (old world)/env new [95%]", "glide/env old", "glide/env new [95%]", "env/PyBullet old",
-              "env/PyBullet new [95%]", "shielded new/old [95%]"]
+              "bare/env old", "bare/env new [95%]", "bare (old world)/env new [95%]", "glide/env old",
+              "glide/env new [95%]", "env/PyBullet old", "env/PyBullet new [95%]", "shielded new/old [95%]"]
     old = data["trees"]["old"]
     lead = (f"Against `{old['rev']}` ({old['commit'][:10]}), {data['settings']['rounds']} paired rounds, measured "
             f"{data['date'][:10]}; medians of the per-round ratios with bootstrap 95% intervals. bare/env: bare "
-            "`stepSimulation` of the same world at rest over the env's physics rate; bare (old world)/env new: the old "
-            "tree's world at rest (PyBullet's default broadphase) over the new env's physics rate; glide/env: the same with the "
-            "world's base joint gliding at 1 mm/s; env/PyBullet: the env step's time over the `stepSimulation` time "
-            "inside it, on the same episodes (the target, within 2x of bare physics, and the three measures: below "
-            "the table).")
+            "`stepSimulation` of the same world at rest over the env's physics rate; bare (old world)/env new: the "
+            "old tree's world at rest (PyBullet's default broadphase) over the new env's physics rate; glide/env: the "
+            "same with the world's base joint gliding at 1 mm/s; env/PyBullet: the env step's time over the "
+            "`stepSimulation` time inside it, on the same episodes (the target, within 2x of bare physics, and the "
+            "three measures: below the table).")
     return _join(lead, table(header, rows), machine_line(data))
 
 

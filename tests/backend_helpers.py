@@ -13,7 +13,7 @@ import numpy as np
 from trolley_env import model
 from trolley_env.backends.base import Measurement
 from trolley_env.backends.pybullet_sim import PyBulletBackend
-from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario
+from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario, load_scenario
 
 #: A box, a pillar and walls, each in the way of a queue that starts at the origin heading along +x.
 OBSTACLE_MAPS = [
@@ -21,6 +21,15 @@ OBSTACLE_MAPS = [
     MapSpec(obstacles=(CylinderObstacle((3.2, 0.3), 0.3),)),
     MapSpec(bounds=(-3.0, -2.0, 3.5, 2.0)),
 ]
+OBSTACLES = ("box", "cylinder", "walls")  #: the names of :data:`OBSTACLE_MAPS`, in order
+
+
+def scenario_named(where: str) -> Scenario:
+    """One of :data:`OBSTACLES` (5 trolleys from the origin toward (9, 0) m, the obstacle in the way), or a
+    built-in by name."""
+    if where in OBSTACLES:
+        return Scenario(where, 5, (0.0, 0.0, 0.0), (9.0, 0.0, 0.0), map=OBSTACLE_MAPS[OBSTACLES.index(where)])
+    return load_scenario(where)
 
 
 def open_floor(n: int = 5, start: tuple[float, float, float] = (0.0, 0.0, 0.0), **kwargs: object) -> Scenario:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
-from tests.backend_helpers import OBSTACLE_MAPS, assert_same_traces, bits, drive_trace, random_commands
+from tests.backend_helpers import OBSTACLES, assert_same_traces, bits, drive_trace, random_commands, scenario_named
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import ConfigError, EnvConfig, load_config
@@ -65,33 +65,29 @@ def backends() -> Iterator[dict[str, PyBulletBackend]]:
         backend.close()
 
 
-@pytest.mark.parametrize("where", ["u_turn", "right_angle", "box", "cylinder", "walls"])
+@pytest.mark.parametrize("where", ["u_turn", "right_angle", *OBSTACLES])
 def test_both_broadphases_give_the_same_trace_into_obstacles(backends: dict[str, PyBulletBackend], where: str) -> None:
     """Every state, velocity, internal force and collision flag, at every step, bit for bit, and on into the
     obstacle after the first contact (the contact solver's steps too)."""
-    if where in ("box", "cylinder", "walls"):
-        spec = OBSTACLE_MAPS[["box", "cylinder", "walls"].index(where)]
-        scenario = Scenario(where, 5, (0.0, 0.0, 0.0), (9.0, 0.0, 0.0), map=spec)
-    else:
-        scenario = load_scenario(where)
+    scenario = scenario_named(where)
     rng = np.random.default_rng(sum(map(ord, where)) + 7)
     contact_steps = 0
     for _ in range(3):
-        commands, phi = random_commands(rng, 120, where in ("box", "cylinder", "walls")), tuple(rng.uniform(-0.3, 0.3, 2))
+        commands, phi = random_commands(rng, 120, where in OBSTACLES), tuple(rng.uniform(-0.3, 0.3, 2))
         for suffix in ("", "_every_step"):
             dbvt = drive_trace(backends["dbvt" + suffix], scenario, commands, phi)
             simple = drive_trace(backends["simple" + suffix], scenario, commands, phi)
             assert_same_traces(dbvt, simple)
         contact_steps += sum(step[2] for step in simple)
     assert {b.broadphase for b in backends.values()} == {"dbvt", "simple"}
-    if where in ("box", "cylinder", "walls"):
+    if where in OBSTACLES:
         assert contact_steps > 10, "these commands drive into the obstacle and on against it"
 
 
 def test_both_broadphases_report_the_same_contact_points(backends: dict[str, PyBulletBackend]) -> None:
     """Pressed against the wall, PyBullet's contact points themselves (bodies, links, positions, normals,
     distances, forces) agree bit for bit, in the same order."""
-    scenario = Scenario("walls", 5, (0.0, 0.0, 0.0), (9.0, 0.0, 0.0), map=OBSTACLE_MAPS[2])
+    scenario = scenario_named("walls")
     commands = np.tile([0.5, 0.0, 0.5, 0.0], (60, 1))
     points = {}
     for kind in ("dbvt", "simple"):

@@ -37,7 +37,9 @@ from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.backends.queue_dynamics import ChainGeometry, QueueDynamics
 from trolley_env.backends.quiet import BulletClient, silenced
 from trolley_env.config import EnvConfig
-from tests.backend_helpers import OBSTACLE_MAPS, assert_same_traces, bits, drive_trace, random_commands, random_state
+from tests.backend_helpers import (
+    OBSTACLE_MAPS, OBSTACLES, assert_same_traces, bits, drive_trace, random_commands, random_state, scenario_named,
+)
 from trolley_env.scenarios import MapSpec, Scenario, load_scenario
 
 BUILTINS = ["straight", "right_angle", "u_turn", "straight_mirror", "right_angle_mirror", "u_turn_mirror"]
@@ -223,14 +225,10 @@ def backends() -> Iterator[dict[str, PyBulletBackend]]:
         backend.close()
 
 
-@pytest.mark.parametrize("where", BUILTINS + ["box", "cylinder", "walls"])
+@pytest.mark.parametrize("where", BUILTINS + list(OBSTACLES))
 def test_fixed_commands_give_the_reference_episode(backends: dict[str, PyBulletBackend], where: str) -> None:
     """Every state, velocity, internal force and collision flag, at every step, bit for bit."""
-    if where in BUILTINS:
-        scenario = load_scenario(where)
-    else:
-        spec = OBSTACLE_MAPS[["box", "cylinder", "walls"].index(where)]
-        scenario = Scenario(where, 5, (0.0, 0.0, 0.0), (9.0, 0.0, 0.0), map=spec)
+    scenario = scenario_named(where)
     rng = np.random.default_rng(sum(map(ord, where)))
     collided = 0
     for _ in range(3):
@@ -246,7 +244,7 @@ def test_fixed_commands_give_the_reference_episode(backends: dict[str, PyBulletB
         collided += any(step[2] for step in gated)
         assert queries[0] <= queries[1]
         assert queries[0] == queries[2]  # the C API loop queries where the Python calls' loop does
-    if where in ("box", "cylinder", "walls"):
+    if where in OBSTACLES:
         assert collided, "these commands drive into the obstacle"
 
 

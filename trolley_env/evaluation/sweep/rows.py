@@ -56,8 +56,8 @@ def cell_fingerprints(config: SweepConfig) -> dict[Cell, str]:
     the policy, :func:`~trolley_env.evaluation.policy.definition_files`: a PPO run folder's model, normalisation
     and configs, not the evaluations written beside them); the scenario as loaded (a YAML file's content); the
     condition's env config as loaded (its content with the defaults filled in, not its file name; without
-    :data:`~trolley_env.config.SPEED_ONLY_FIELDS`, which cannot change an episode). Seeds, episode count, timeout and sweep name are
-    not in it, nor the code and its packaged defaults.
+    :data:`~trolley_env.config.SPEED_ONLY_FIELDS`, which cannot change an episode). Seeds, episode count,
+    timeout and sweep name are not in it, nor the code and its packaged defaults.
     """
     policies = {p.name: _policy_definition(p) for p in config.policies}
     scenarios = {s: _scenario_definition(s) for s in config.scenarios}
