@@ -14,6 +14,7 @@ from trolley_env.backends.base import BackendError
 from trolley_env.config import EnvConfig
 from trolley_env.real.backend import RealBackend
 from trolley_env.scenarios import load_scenario
+from trolley_env.residual import TrackerResidual
 from trolley_env.wrappers import SafetyShield
 from tests.real_helpers import (
     L_REF,
@@ -234,15 +235,18 @@ def test_rejected_poses_end_the_episode_as_rejected_pose() -> None:
 
 
 # ---------------------------------------------------------------------------- a bad action stops the robots
-@pytest.mark.parametrize("shielded", [False, True])
-def test_a_nan_action_stops_the_robots_before_it_raises(shielded: bool) -> None:
+@pytest.mark.parametrize("stack", ["bare", "shielded", "residual"])
+def test_a_nan_action_stops_the_robots_before_it_raises(stack: str) -> None:
     """A policy that emits NaN gets ValueError, and the robots get zeros at once, not their last twist
-    until the controllers' cmd_vel timeout; a valid action afterwards moves them again."""
+    until the controllers' cmd_vel timeout; a valid action afterwards moves them again (the bare env, the
+    shield, and the residual action in the shield, as the shipped PPO runs are stacked)."""
     fake = FakeRobots(link_for(free_endpoint()))
     try:
         env = real_env(fake)
-        if shielded:
+        if stack != "bare":
             env = SafetyShield(env)
+        if stack == "residual":
+            env = TrackerResidual(env, scale=0.3)
         env.reset(seed=0)
         env.step(step_action(1))
         assert wait_for(lambda: all(moving_speeds(fake.twists, r) for r in (0, 1)))

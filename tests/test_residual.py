@@ -44,6 +44,20 @@ def test_tracker_residual_sends_the_tracker_plus_the_scaled_action() -> None:
         TrackerResidual(gym.make("TrolleyQueue-v0"), speed=2.0)
 
 
+
+def test_tracker_residual_flags_an_action_out_of_range() -> None:
+    """An action outside [-1, 1] is clipped before it is scaled and flagged, as the bare env and the shield flag
+    theirs (the shield below sees only the in-range sum, so the flag must come from here)."""
+    env = TrackerResidual(SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight")), scale=0.3)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.5, 0.0, 0.5, 0.0], np.float32))
+    assert info["action_clipped"] is False
+    _, _, _, _, info = env.step(np.array([5.0, 0.0, 0.0, 0.0], np.float32))
+    assert info["action_clipped"] is True
+    u_tracker = info["tracker"]["u_tracker"] / np.array([0.6, 1.0, 0.6, 1.0])
+    np.testing.assert_allclose(info["tracker"]["action"][0], min(u_tracker[0] + 0.3, 1.0), atol=1e-6)
+    env.close()
+
 def _straight_path(length: float = 10.0) -> RefPath:
     xs = np.linspace(0.0, length, 101)
     return RefPath.from_poses(np.column_stack([xs, np.zeros_like(xs), np.zeros_like(xs)]))

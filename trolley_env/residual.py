@@ -9,7 +9,8 @@ state (``info["state"]``, never the plant's) and the episode's path, and sends t
 as a rule) ``clip(u_tracker / limits + scale * action, -1, 1)``: an action of zeros drives the tracker's
 command, and the policy learns what to change. The tracker's normalised command is appended to the
 observation (4 entries), so the policy sees what it corrects. ``info["tracker"]`` has ``u_tracker``
-(m/s, rad/s) and ``action`` (the normalised action sent on).
+(m/s, rad/s) and ``action`` (the normalised action sent on). As in the env, an action outside [-1, 1] is
+clipped and flagged (``info["action_clipped"]``), and a non-finite one stops the robots before it raises.
 
 Put it *outside* the shield: the shield then certifies the sum, the command that reaches the robots.
 """
@@ -70,10 +71,16 @@ class TrackerResidual(
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         if self._path is None:
             raise RuntimeError("call reset() before step()")
-        a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
+        try:
+            a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
+        except ValueError:
+            self.env.unwrapped.halt()  # type: ignore[attr-defined]  # a bad action stops the robots
+            raise
         sent = np.clip(self._u / self._limits + self.scale * np.clip(a, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
         u_tracker = self._u.copy()
         obs, reward, terminated, truncated, info = self.env.step(sent)
+        # the policy's action was clipped to [-1, 1] here; the env and the shield below only see the sum
+        info["action_clipped"] = bool(info.get("action_clipped", False) or np.any(np.abs(a) > 1.0))
         info["tracker"] = {"u_tracker": u_tracker, "action": sent}
         return self._observe(obs, info), reward, terminated, truncated, info
 
