@@ -13,7 +13,7 @@ setup(
     long_description=README.read_text() if README.exists() else "",
     long_description_content_type="text/markdown",
     license="MIT",
-    python_requires=">=3.10",
+    python_requires=">=3.11",  # what the tests run on; constraints.txt's numpy and scipy need it
     packages=[
         "trolley_env",
         "trolley_env.planning",

@@ -37,6 +37,7 @@ def test_ci_runs_the_readmes_two_set_up_commands() -> None:
     assert setup is not None
     commands = [line for line in setup.group(1).splitlines() if line.strip()]
     assert len(commands) == 2
+    assert "-c constraints.txt" in commands[0]  # the versions the committed results were checked with
     ci = [line for line in (README.parent / ".ci" / "run").read_text().splitlines() if line and line[0] != "#"]
     assert commands[0] in ci and ci.index(commands[0]) < ci.index(commands[1] + " -ra")
     kernels = (
