@@ -16,6 +16,8 @@ from tests.conftest import KinematicBackend
 from trolley_env import model
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import RANDOMIZATION_BOUNDS, ConfigError, EnvConfig, config_to_dict, load_config
+from trolley_env.evaluation.episode import run_episode
+from trolley_env.evaluation.metrics import episode_metrics
 from trolley_env.randomization import PHYSICS_FACTORS, physical_config
 from trolley_env.tracking import PathProgress
 
@@ -260,3 +262,35 @@ def test_progress_is_the_plants_and_progress_measured_the_sensors() -> None:
         assert not (terminated or truncated)
     env.close()
     assert differ > 50  # 5 cm of pose noise moves the measured projection off the true one
+
+
+class _StandStill:
+    """A policy (the evaluation layer's ``reset(info, env)`` / ``act(obs, info)``) that commands zeros."""
+
+    def reset(self, info: dict[str, Any], env: gym.Env) -> None:  # type: ignore[type-arg]
+        pass
+
+    def act(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
+        return np.zeros(4, dtype=np.float32)
+
+
+def test_episode_metrics_are_the_plants_and_the_sensors_are_reported_beside() -> None:
+    """The evaluation layer's log and metrics (what the evaluation JSON and every sweep row hold) are the true
+    state's; the measured maxima sit beside them under their own ``*_measured`` names."""
+    env = gym.make("TrolleyQueue-v0", scenario="straight", config=randomized(pose_noise=[0.03, 0.03]),
+                   max_episode_steps=40)
+    infos: list[dict[str, Any]] = []
+    log = run_episode(env, _StandStill(), seed=0, recorder=None)
+    env.reset(seed=0)  # the same episode again, read step by step
+    for _ in range(40):
+        infos.append(env.step(np.zeros(4, dtype=np.float32))[4])
+    l_ref = env.unwrapped.reference_distance
+    env.close()
+    true_err = [abs(float(np.hypot(*(i["true_state"][:2] - i["true_state"][3:5]))) - l_ref) for i in infos]
+    measured_err = [abs(float(np.hypot(*(i["state"][:2] - i["state"][3:5]))) - l_ref) for i in infos]
+    np.testing.assert_array_equal(log.states[1:], [i["true_state"] for i in infos])  # exact: same process
+    metrics = episode_metrics(log)
+    assert metrics["termination"] == "time_limit" and metrics["steps"] == 40
+    assert metrics["distance_error_cm_max"] == pytest.approx(100 * max(true_err), abs=1e-9)
+    assert metrics["distance_error_cm_max_measured"] == pytest.approx(100 * max(measured_err), abs=1e-9)
+    assert metrics["distance_error_cm_max"] < 0.5 < metrics["distance_error_cm_max_measured"]  # the plant stands
