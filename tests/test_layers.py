@@ -51,8 +51,16 @@ def imports(path: Path) -> list[tuple[int, str]]:
     return imports_of(path.read_text(), name if path.name == "__init__.py" else name.rpartition(".")[0])
 
 
+#: Calls that import the module their first argument names (a string literal is read; a computed name, as
+#: in an entry point resolved from a config, is by design not a dependency of the caller).
+DYNAMIC_IMPORTS = ("import_module", "__import__")
+
+
 def imports_of(code: str, package: str) -> list[tuple[int, str]]:
-    """(line, imported module) of every import statement in ``code`` of a module in ``package``."""
+    """(line, imported module) of every import in ``code`` of a module in ``package``: ``import X``, ``from X
+    import Y`` as ``X.Y`` (Y may be a submodule: ``from trolley_env import env`` imports ``trolley_env.env``;
+    :func:`layer` takes the longest prefix, so a name defined in ``X`` counts as ``X``), and
+    ``importlib.import_module("X")`` / ``__import__("X")`` with a literal name."""
     found = []
     for node in ast.walk(ast.parse(code)):
         if isinstance(node, ast.Import):
@@ -62,7 +70,12 @@ def imports_of(code: str, package: str) -> list[tuple[int, str]]:
             if node.level:  # relative: resolve against the package
                 anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
                 base = ".".join([*anchor, base] if base else anchor)
-            found.append((node.lineno, base))
+            found += [(node.lineno, base if a.name == "*" else f"{base}.{a.name}".lstrip(".")) for a in node.names]
+        elif isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):
+            func = node.func
+            name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", None)
+            if name in DYNAMIC_IMPORTS and isinstance(node.args[0].value, str):
+                found.append((node.lineno, node.args[0].value))
     return found
 
 
@@ -108,10 +121,23 @@ def test_no_import_runs_upward(path: Path) -> None:
 def test_the_rule_catches_upward_imports_in_function_bodies_and_across_the_policies() -> None:
     lazy = "def f():\n    from agents.policy import load\n    return load\n"
     assert violations("trolley_env.evaluation.probe", imports_of(lazy, "trolley_env.evaluation")) == [
-        "line 2: agents.policy (layer 8) from layer 7"
+        "line 2: agents.policy.load (layer 8) from layer 7"
     ]
     relative = "from ..evaluation import summarize\n"  # trolley_env.safety -> trolley_env.evaluation
     assert violations("trolley_env.safety.probe", imports_of(relative, "trolley_env.safety")) != []
+    parent = "from trolley_env import env\n"  # a higher submodule through its parent package
+    assert violations("trolley_env.safety.probe", imports_of(parent, "trolley_env.safety")) == [
+        "line 1: trolley_env.env (layer 5) from layer 2"
+    ]
+    assert violations("trolley_env.safety.probe", imports_of("from .. import evaluation\n", "trolley_env.safety"))
+    below = "from trolley_env import model\n"
+    assert violations("trolley_env.safety.probe", imports_of(below, "trolley_env.safety")) == []
+    dynamic = "import importlib\n\ndef f():\n    return importlib.import_module('agents.policy')\n"
+    assert violations("trolley_env.evaluation.probe", imports_of(dynamic, "trolley_env.evaluation")) == [
+        "line 4: agents.policy (layer 8) from layer 7"
+    ]
+    computed = "import importlib\n\ndef f(name):\n    return importlib.import_module(name)\n"  # an entry point
+    assert violations("trolley_env.evaluation.probe", imports_of(computed, "trolley_env.evaluation")) == []
     across = "import baselines.policy\n"
     assert violations("agents.probe", imports_of(across, "agents")) == [
         "line 1: baselines.policy: the two policy packages do not import each other"
