@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -30,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bench_ppo import metrics, scenario_sets
-from common import machine_info
+from common import REPO, machine_info
 
 from agents.evaluate import DEFAULT_SEED, load_policy
 from agents.policy import LoadedPolicy
@@ -51,9 +52,14 @@ def _row(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     return {**m, "break_rate": m["breaks"] / n, "collision_rate": m["collisions"] / n, "timeout_rate": m["timeouts"] / n}
 
 
-def cached(path: Path, sets: dict[str, list[tuple[str, int]]], seed: int, compute: Callable[[], Any]) -> Any:
-    """``compute()``, kept in ``path`` and read back from there when it was made on the same episodes."""
-    key = {"sets": {label: [list(item) for item in items] for label, items in sets.items()}, "seed": seed}
+def cached(
+    path: Path, sets: dict[str, list[tuple[str, int]]], seed: int, compute: Callable[[], Any], model: Path | None = None
+) -> Any:
+    """``compute()``, kept in ``path`` and read back from there when it was made on the same episodes (and, with
+    ``model``, of the same model file: a run retrained in place is evaluated again)."""
+    key: dict[str, Any] = {"sets": {label: [list(item) for item in items] for label, items in sets.items()}, "seed": seed}
+    if model is not None:
+        key["model_sha256"] = hashlib.sha256(model.read_bytes()).hexdigest()
     if path.is_file():
         stored = json.loads(path.read_text())
         if stored.get("episodes") == key:
@@ -74,11 +80,18 @@ def evaluate_run(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], 
     A run evaluated before on the same episodes (scenario sets and seed) is read back, not rerun, so each seed
     can be evaluated as soon as it finishes training and the table assembled at the end.
     """
-    return cached(cache_file(run, "heldout", world, seed), sets, seed, lambda: _evaluate_run(run, world, sets, seed))
+    return cached(cache_file(run, "heldout", world, seed), sets, seed, lambda: _evaluate_run(run, world, sets, seed),
+                  model=run / "model.zip" if (run / "model.zip").is_file() else None)
 
 
 def _evaluate_run(run: Path, world: str, sets: dict[str, list[tuple[str, int]]], seed: int) -> dict[str, Any]:
-    return {"run": str(run), "world": world, **_policy_rows(load_policy(run), world, sets, seed)}
+    return {"run": shown_path(run), "world": world, **_policy_rows(load_policy(run), world, sets, seed)}
+
+
+def shown_path(run: Path) -> str:
+    """``run`` as rows name it: relative to the repository when inside it (the same on every clone)."""
+    resolved = run.resolve()
+    return str(resolved.relative_to(REPO)) if resolved.is_relative_to(REPO) else str(resolved)
 
 
 def world_config(policy: LoadedPolicy, world: str) -> EnvConfig:

@@ -3,12 +3,14 @@
 For each config and seed it runs ``python -m agents.train_ppo --config configs/CONFIG.yaml --seed K --out
 OUT/CONFIG_seedK`` and then ``bench_ppo_seeds.py RUN --runs-only`` on the held-out episodes (``--eval-seed``;
 ``--nominal`` too for configs whose world is randomized), ``--parallel`` jobs at once. A run whose
-``model.zip`` exists is not trained again and an evaluation already made is read back, so the study resumes
-where a stop left it. Every job's output goes to ``OUT/CONFIG_seedK/study.log``; one line per finished job
+``model.zip`` exists is not trained again and an evaluation already made of the same model on the same
+episodes is read back, so the study resumes where a stop left it (a model retrained in place is evaluated
+again). Every job's output goes to ``OUT/CONFIG_seedK/study.log``; one line per finished job
 to stdout. The table is made afterwards by ``bench_ppo_seeds.py RUN ... --label CONFIG --json FILE``.
 
     python benchmarks/run_seed_study.py --configs ppo_shielded ppo_shielded_randomized ppo \\
         --seeds 0 1 2 3 4 --out benchmarks/results/ppo_runs/five_seeds [--eval-seed 3000000] [--parallel 2]
+        [--halls 100] [--builtin-episodes 10] [--timesteps N]
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ def _randomized(config: str) -> bool:
     return load_config(env_file).randomization.enabled
 
 
-def _job(config: str, seed: int, out: Path, eval_seed: int, halls: int) -> str:
+def _job(config: str, seed: int, out: Path, args: argparse.Namespace) -> str:
+    """Train one seed of ``config`` into ``out`` (unless its model exists) and evaluate it; a line of what it did."""
     run = out / f"{config}_seed{seed}"
     run.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
@@ -43,25 +46,29 @@ def _job(config: str, seed: int, out: Path, eval_seed: int, halls: int) -> str:
         if not (run / "model.zip").is_file():
             train = [sys.executable, "-m", "agents.train_ppo", "--config", f"configs/{config}.yaml",
                      "--seed", str(seed), "--out", str(run)]
+            train += [] if args.timesteps is None else ["--timesteps", str(args.timesteps)]
             subprocess.run(train, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=True)
         evaluate = [sys.executable, str(HERE / "bench_ppo_seeds.py"), str(run), "--label", config, "--runs-only",
-                    "--seed", str(eval_seed), "--halls", str(halls)] + (["--nominal"] if _randomized(config) else [])
+                    "--seed", str(args.eval_seed), "--halls", str(args.halls),
+                    "--builtin-episodes", str(args.builtin_episodes)] + (["--nominal"] if _randomized(config) else [])
         subprocess.run(evaluate, cwd=HERE, stdout=log, stderr=subprocess.STDOUT, check=True)
     return f"{run.name}: trained and evaluated in {(time.monotonic() - started) / 60:.1f} min"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", nargs="+", required=True, help="config names under configs/")
     parser.add_argument("--seeds", nargs="+", type=int, required=True)
     parser.add_argument("--out", type=Path, required=True, help="folder of the run folders")
     parser.add_argument("--eval-seed", type=int, default=3_000_000, help="first reset seed of the held-out halls")
     parser.add_argument("--halls", type=int, default=100)
+    parser.add_argument("--builtin-episodes", type=int, default=10, help="episodes per built-in and mirror")
+    parser.add_argument("--timesteps", type=int, help="training steps per run (default: the config's budget)")
     parser.add_argument("--parallel", type=int, default=2, help="jobs at once")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     jobs = [(config, seed) for seed in args.seeds for config in args.configs]  # every config's seed 0 first
     with ThreadPoolExecutor(args.parallel) as pool:
-        futures = [pool.submit(_job, c, s, args.out.resolve(), args.eval_seed, args.halls) for c, s in jobs]
+        futures = [pool.submit(_job, c, s, args.out.resolve(), args) for c, s in jobs]
         for future in futures:
             print(future.result(), flush=True)
 

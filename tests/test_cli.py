@@ -53,3 +53,33 @@ def test_both_evaluation_clis_write_the_same_metrics(tmp_path: Path) -> None:
     assert [set(e) for e in a["per_episode"]] == [set(e) for e in b["per_episode"]]
     for done in (reference, ppo):  # the summary table at the end, on stderr
         assert "| policy | episodes | success |" in done.stderr
+
+
+@pytest.mark.slow
+def test_the_seed_study_trains_evaluates_and_tabulates(tmp_path: Path) -> None:
+    """The README's five-seed commands at a smoke budget: run_seed_study.py trains a seed and evaluates it, then
+    bench_ppo_seeds.py makes the table with the reference stack and the tracker alone; a second call reads the
+    evaluations back, and a model retrained in place is evaluated again (its cache is keyed on the model)."""
+    bench = ROOT / "benchmarks"
+    study = run(str(bench / "run_seed_study.py"), "--configs", "ppo_shielded", "--seeds", "3", "--out", str(tmp_path),
+                "--timesteps", "2048", "--halls", "1", "--builtin-episodes", "1", "--parallel", "1", timeout=900)
+    assert study.returncode == 0, study.stderr + (tmp_path / "ppo_shielded_seed3" / "study.log").read_text()
+    assert "ppo_shielded_seed3: trained and evaluated" in study.stdout
+    run_dir = tmp_path / "ppo_shielded_seed3"
+    assert json.loads((run_dir / "worker_seeds.json").read_text()) == [3000, 3001, 3002, 3003]
+    cache = run_dir / "heldout_own_seed3000000.json"
+    first = cache.read_text()
+    table = [str(bench / "bench_ppo_seeds.py"), str(run_dir), "--label", "smoke", "--halls", "1",
+             "--builtin-episodes", "1", "--seed", "3000000", "--json", str(tmp_path / "table.json")]
+    done = subprocess.run([sys.executable, *table], capture_output=True, text=True, timeout=900, cwd=bench)
+    assert done.returncode == 0, done.stderr
+    world = json.loads((tmp_path / "table.json").read_text())["worlds"]["own"]
+    assert [row["run"] for row in world["seeds"]] == [str(run_dir.resolve())]  # outside the repository: absolute
+    assert world["seeds"][0]["built-ins"]["episodes"] == 6 and world["seeds"][0]["random halls"]["episodes"] == 1
+    assert {"reference", "tracker", "iqm"} <= set(world)
+    assert cache.read_text() == first  # read back, not rerun
+    (run_dir / "model.zip").write_bytes((run_dir / "model.zip").read_bytes() + b"\0")  # "retrained"
+    again = subprocess.run([sys.executable, *table, "--runs-only"], capture_output=True, text=True, timeout=900,
+                           cwd=bench)
+    assert again.returncode == 0, again.stderr
+    assert json.loads(cache.read_text())["episodes"]["model_sha256"] != json.loads(first)["episodes"]["model_sha256"]
