@@ -1,8 +1,9 @@
 """The PPO training configuration (``configs/ppo.yaml``, ``configs/ppo_shielded.yaml``): frozen, strict.
 
-Every field has a default and a unit where it has one; :func:`load_train_config` reads a YAML file
-strictly (an unknown key, a wrong type or a bad value is a :class:`~trolley_env.config.ConfigError`
-naming the field). ``ppo`` holds flat stable-baselines3 ``PPO`` keyword arguments, as in
+Every field has a default and a unit where it has one; :func:`load_train_config` lays a YAML file or a
+mapping over the shipped ``configs/ppo_shielded.yaml`` strictly (an unknown key, a wrong type or a bad value
+is a :class:`~trolley_env.config.ConfigError` naming the field); :func:`load_run_config` reads a run
+folder's resolved record as it is. ``ppo`` holds flat stable-baselines3 ``PPO`` keyword arguments, as in
 rl-baselines3-zoo, checked against ``PPO.__init__``'s signature.
 """
 
@@ -13,7 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from trolley_env.config import ConfigError, check_field, load_yaml_config, read_yaml
+from trolley_env.config import (
+    ConfigError, check_field, default_config_file, load_layered, load_yaml_config, read_yaml,
+)
 
 #: PPO arguments the training script sets itself.
 RESERVED_PPO_KEYS = ("policy", "env", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model")
@@ -228,8 +231,22 @@ def ppo_kwargs(config: TrainConfig) -> dict[str, Any]:
     return kwargs
 
 
+#: The shipped training config a file or a mapping overrides (the one a user starts from).
+DEFAULT_TRAIN_FILE = "ppo_shielded.yaml"
+
+
 def load_train_config(source: str | Path | dict[str, Any] | TrainConfig) -> TrainConfig:
-    """A :class:`TrainConfig` from a YAML path, a mapping or a config (strict; errors name the field)."""
-    if isinstance(source, (str, Path)):
-        read_yaml(source)  # a missing file or bad YAML names the file
-    return load_yaml_config(TrainConfig, source)
+    """A :class:`TrainConfig` by the one defaults rule: the packaged ``configs/ppo_shielded.yaml`` is the
+    default, and a YAML path or a mapping overrides its keys (nested sections key by key); a config is used as
+    it is. Strict: errors name the field and the file."""
+    return load_layered(TrainConfig, source, default_config_file(DEFAULT_TRAIN_FILE), "training config")
+
+
+def load_run_config(path: str | Path) -> TrainConfig:
+    """A run folder's ``config.yaml``: the resolved record of what it trained with, read strictly as it is.
+
+    Keys a record lacks (fields added since: ``action`` before the residual, ``vec_env``, ``torch_threads``)
+    take the dataclass defaults, which were what those runs trained with; no shipped file is laid beneath.
+    """
+    read_yaml(path)  # a missing file or bad YAML names the file
+    return load_yaml_config(TrainConfig, path)

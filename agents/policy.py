@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from agents.config import TrainConfig, load_train_config
+from agents.config import TrainConfig, load_run_config
 from agents.envs import make_env, with_action
 from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
 from trolley_env.config import ConfigError, EnvConfig, load_config
@@ -98,7 +98,7 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     if not zip_path.is_file():
         raise OSError(f"--model {path}: no {MODEL_FILE} there" if path.is_dir() else f"--model {path}: no such file")
     config_path = folder / CONFIG_FILE
-    config = load_train_config(config_path) if config_path.is_file() else TrainConfig()
+    config = load_run_config(config_path) if config_path.is_file() else TrainConfig()
     config, env_config = _run_env_config(config, folder)
     model = PPO.load(zip_path, device="cpu")
     normalizer = None

@@ -7,6 +7,7 @@ env_config: null               # env YAML; null: the defaults (configs/env.yaml)
 shield:
   enabled: false
   penalty: 0.0
+  observe_correction: false   # no shield, no correction to observe
   config: {}                   # SafetyConfig overrides of configs/shield.yaml
 action:                        # the policy corrects a pure-pursuit tracker's command (trolley_env/residual.py)
   mode: residual               # direct (the action is the command) learned on 1 of 3 independent seeds

@@ -3,6 +3,7 @@ seed curves (the seeds: ``tests/test_training_seeds.py``; the shipped runs: ``te
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 from pathlib import Path
@@ -17,7 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import evaluate as agents_evaluate
 from agents import train_ppo
-from agents.config import TrainConfig, load_train_config, ppo_kwargs
+from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs
 from agents.envs import make_env
 from agents.plots import plot_seed_curves, read_history
 from trolley_env.config import ConfigError
@@ -225,6 +226,24 @@ def test_action_settings_load_strictly() -> None:
     with pytest.raises(ConfigError, match=r"unknown key\(s\) action.gain"):
         load_train_config({"action": {"gain": 1.0}})
 
+
+
+def test_a_training_file_overrides_the_shipped_config_and_a_run_record_is_read_as_it_is(tmp_path: Path) -> None:
+    """The one defaults rule: a partial training file or mapping lays its keys over configs/ppo_shielded.yaml
+    (nested sections key by key); a run folder's config.yaml is a record, read as written, so a run of the
+    direct action (before ``action`` existed) still loads as one."""
+    shipped = load_train_config(ROOT / "configs" / "ppo_shielded.yaml")
+    (tmp_path / "mine.yaml").write_text("seed: 3\neval: {episodes: 10}\n")
+    mine = load_train_config(tmp_path / "mine.yaml")
+    assert mine == dataclasses.replace(shipped, seed=3, eval=dataclasses.replace(shipped.eval, episodes=10))
+    assert load_train_config({"seed": 3}) == dataclasses.replace(shipped, seed=3)
+    for name in ("ppo.yaml", "ppo_shielded.yaml", "ppo_shielded_randomized.yaml"):  # whole files: nothing inherited
+        assert load_train_config(ROOT / "configs" / name) == load_run_config(ROOT / "configs" / name), name
+    old = ROOT / "benchmarks" / "results" / "ppo_runs" / "ppo_shielded_seed0" / "config.yaml"
+    assert "action" not in yaml.safe_load(old.read_text()) and load_run_config(old).action.mode == "direct"
+    with pytest.raises(ConfigError, match="mine.yaml: .*unknown key"):
+        (tmp_path / "mine.yaml").write_text("sed: 3\n")
+        load_train_config(tmp_path / "mine.yaml")
 
 def test_seed_curves_draw_each_seed_and_the_intervention_rate_when_logged(tmp_path: Path) -> None:
     header = "timesteps,episodes,success_rate,break_rate,collision_rate,timeout_rate,intervention_rate\n"
