@@ -147,3 +147,22 @@ def test_compiled_code_has_no_fused_multiply_adds_or_fast_math(fresh_runs: dict[
         code = run["code"]
         assert code["multiplies"] > 50, (target, code)  # the inspection saw the kernel
         assert code["fused"] == code["fast_flags"] == code["fma_intrinsics"] == 0, (target, code)
+
+
+def test_without_a_cache_location_the_kernels_compile_and_say_so_once() -> None:
+    """Where numba finds no cache location (here: functions without a source file, as when every cache
+    directory is read-only) the kernels still compile and run, and one RuntimeWarning (stderr, never stdout)
+    says that each process will compile again and how to give it a cache."""
+    import warnings
+
+    from trolley_env import compiled
+
+    namespace: dict[str, Any] = {}
+    exec("def f(x):\n    return x + 1.0\n\ndef g(x):\n    return x * 2.0\n", namespace)
+    compiled._warn_uncached.cache_clear()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        f, g = compiled.jit(namespace["f"]), compiled.jit(namespace["g"])
+    assert (f(1.0), g(2.0)) == (2.0, 4.0)
+    messages = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    assert len(messages) == 1 and "NUMBA_CACHE_DIR" in messages[0], messages

@@ -37,13 +37,21 @@ def jit(function: Callable[..., Any]) -> Any:
     try:
         dispatcher._cache = _DependencyCache(function)  # what numba's enable_caching sets, with a wider stamp
     except RuntimeError:  # numba found no writable cache location: compile in each process
-        pass
+        _warn_uncached()
     except (AttributeError, TypeError) as error:  # a numba whose cache internals moved: its own stamp only
         warnings.warn(f"numba {numba.__version__}: cannot widen the compile cache's stamp ({error}); a cached "
                       f"kernel is then stale when a module it imports changes (clear __pycache__/*.nbi, *.nbc)",
                       RuntimeWarning, stacklevel=2)
         dispatcher.enable_caching()
     return dispatcher
+
+
+@functools.lru_cache(maxsize=1)
+def _warn_uncached() -> None:
+    """Once per process (on stderr, as warnings go): without a cache every new process compiles again."""
+    warnings.warn("numba found no writable cache directory (the package's __pycache__, then ~/.cache/numba): "
+                  "every process compiles trolley_env's kernels again (~15-20 s); set NUMBA_CACHE_DIR to a "
+                  "writable directory to compile once", RuntimeWarning, stacklevel=3)
 
 
 class _DependencyCache(FunctionCache):
