@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import pybullet
-from common import machine_info
+from common import machine_info, run_stamp
 
 from trolley_env import model
 from trolley_env.backends.pybullet_sim import PyBulletBackend
@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> dict:
         )
     rss = rss_mb()
     print(f"RSS: {rss:.0f} MB")
-    result = {"machine": machine, "physics": physics, "rss_mb": rss, "rows": [asdict(r) for r in rows]}
+    result = {**run_stamp(), "physics": physics, "rss_mb": rss, "rows": [asdict(r) for r in rows]}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)

@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+from common import run_stamp
 
 from trolley_env import model
 from trolley_env.safety import SafetyConfig, certify, decentralized_split
@@ -155,7 +156,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
 
-    results: dict[str, object] = {"certify": {}, "solvers": {}}
+    results: dict[str, object] = {**run_stamp(), "certify": {}, "solvers": {}}
     print(f"certify(), {args.samples} calls per row; times in ms (median / p99)")
     header = f"{'mode':14s} {'workload':9s} {'CLF':>15s} {'CBF':>15s} {'certify':>15s} {'wall':>15s}  CLF act  CBF act  infeas  undone"
     print(header)

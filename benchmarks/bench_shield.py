@@ -25,7 +25,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from common import machine_info
+from common import run_stamp
 from tqdm import tqdm
 
 import trolley_env  # noqa: F401  (registers the envs)
@@ -144,7 +144,7 @@ def main() -> None:
             )
         print(f"{'':<19} {'':<40} {json.dumps(r['terminations'])}{extra}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"machine": machine_info(), "rows": rows}, indent=2) + "\n")
+        Path(args.json).write_text(json.dumps({**run_stamp(), "rows": rows}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -66,7 +66,8 @@ def machine_line(data: dict[str, Any]) -> str:
         return ""
     parts = [str(machine.get("cpu", "")), f"{machine['cores']} cores" if "cores" in machine else "",
              f"Python {machine['python']}" if "python" in machine else "", str(machine.get("platform", ""))]
-    return "Machine of this run (from the JSON): " + ", ".join(p for p in parts if p) + "."
+    date = f", measured {data['date'][:10]}" if isinstance(data.get("date"), str) else ""
+    return "Machine of this run (from the JSON): " + ", ".join(p for p in parts if p) + date + "."
 
 
 def machines_line(reports: Sequence[dict[str, Any]]) -> str:
