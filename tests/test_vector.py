@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import functools
 import warnings
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
+from gymnasium.utils.env_checker import check_env, data_equivalence
+from gymnasium.utils.passive_env_checker import check_obs
 from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space, iterate
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import trolley_env  # noqa: F401  (registers the envs)
@@ -16,6 +20,12 @@ from trolley_env.wrappers import SafetyShield
 
 SHORT = {"termination": {"time_limit_s": 1.0}}  # 10 steps: several episode ends in a short test
 FORWARD = np.array([1.0, 0.0, 1.0, 0.0], dtype=np.float32)
+REVERSE = np.array([-1.0, 0.0, -1.0, 0.0], dtype=np.float32)
+#: 35 steps: straight's env 0, reversing, hits the wall behind its start at step 30 (terminated, ``collision``);
+#: env 1, driving ahead, times out at step 35 (truncated). 40 steps see one end of each kind, and what follows.
+ENDS = {"termination": {"time_limit_s": 3.5}}
+ENDING_ACTIONS = np.stack([REVERSE, FORWARD])
+ENDING_STEPS = 40
 
 
 @pytest.mark.parametrize("mode", ["sync", "async"])
@@ -66,18 +76,135 @@ def test_sb3_vector_envs_reset_ended_episodes_in_the_same_step(vec_cls: type) ->
         venv.close()
 
 
-def test_make_vec_sub_envs_pass_gymnasiums_checker() -> None:
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec_sub_envs_pass_gymnasiums_checker(mode: str) -> None:
     """Each sub-env ``make_vec`` builds (the shield around the checked env) passes ``check_env``: spaces, seeding
-    and determinism of reset and step, the observation's dtype and bounds. The async mode builds its
-    sub-envs with the same constructor in worker processes."""
-    venv = gym.make_vec("TrolleyQueue-v0", num_envs=2, vectorization_mode="sync", wrappers=[SafetyShield],
+    and determinism of reset and step, the observation's dtype and bounds. Gymnasium 1.x has no checker for a
+    vector env (``check_env`` refuses one: a ``VectorEnv`` is no ``gym.Env``), so the sub-envs are checked: the
+    sync env's own, and for async the ones its ``env_fns`` build, the constructors its worker processes call."""
+    venv = gym.make_vec("TrolleyQueue-v0", num_envs=2, vectorization_mode=mode, wrappers=[SafetyShield],
                         scenario="straight", config=SHORT)
     try:
-        for env in venv.envs:
+        envs = venv.envs if mode == "sync" else [env_fn() for env_fn in venv.env_fns]
+        for env in envs:
             assert isinstance(env, SafetyShield) and "PassiveEnvChecker" in str(env)
             with warnings.catch_warnings():
                 warnings.simplefilter("error")  # any complaint of the checker fails the test, but
                 warnings.filterwarnings("ignore", message=".*different from the unwrapped version")  # a wrapper
-                check_env(env, skip_render_check=True)
+                check_env(env, skip_render_check=True)  # closes the env at the end
     finally:
         venv.close()
+
+
+@functools.cache
+def single_resets(n: int = 2) -> tuple[gym.spaces.Space, list[tuple[np.ndarray, np.ndarray]]]:
+    """The shielded single env's observation space, and for each seed ``i < n`` its first and second reset
+    observation (``reset(seed=i)``, then ``reset()``): what a vector env seeded 0 gives its sub-env ``i`` at
+    the start and at its first autoreset (an episode draws nothing from the env's random generator)."""
+    env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight", config=ENDS))
+    try:
+        resets = [(env.reset(seed=i)[0], env.reset()[0]) for i in range(n)]
+        return env.observation_space, resets
+    finally:
+        env.close()
+
+
+@functools.cache
+def vector_trace(mode: str, autoreset: AutoresetMode) -> list[tuple[Any, ...]]:
+    """``reset(seed=0)`` and :data:`ENDING_STEPS` steps of :data:`ENDING_ACTIONS` through ``make_vec`` with the
+    shield: ``[(obs, info), (obs, reward, terminated, truncated, info), ...]``."""
+    venv = gym.make_vec("TrolleyQueue-v0", num_envs=2, vectorization_mode=mode, wrappers=[SafetyShield],
+                        vector_kwargs={"autoreset_mode": autoreset}, scenario="straight", config=ENDS)
+    try:
+        assert venv.metadata["autoreset_mode"] == autoreset
+        trace: list[tuple[Any, ...]] = [venv.reset(seed=0)]
+        trace += [venv.step(ENDING_ACTIONS) for _ in range(ENDING_STEPS)]
+        return trace
+    finally:
+        venv.close()
+
+
+def assert_valid_observations(batch: np.ndarray, space: gym.spaces.Space, method: str) -> None:
+    """Gymnasium's passive checks of an observation (type, dtype, inside the space) on each sub-env's part."""
+    assert batch_space(space, 2).contains(batch)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # check_obs warns; a warning fails
+        for obs in iterate(batch_space(space, 2), batch):
+            check_obs(obs, space, method)
+
+
+def check_same_step(step: tuple[Any, ...], space: gym.spaces.Space, second_resets: list[np.ndarray]) -> None:
+    """SAME_STEP: an ended env's final observation and info are in the info, exactly for the envs that ended;
+    the final observation is a valid one, not the reset observation returned in its place (that one is the
+    single env's second reset); the final info has the episode's termination (none on a time-out)."""
+    obs, _, terminated, truncated, info = step
+    ended = terminated | truncated
+    if not ended.any():
+        assert "final_obs" not in info and "final_info" not in info and "_path" not in info
+        return
+    assert np.array_equal(info["_final_obs"], ended) and np.array_equal(info["_final_info"], ended)
+    assert np.array_equal(info["_path"], ended)  # the reset info of the ended envs, in the same step
+    final = info["final_info"]
+    assert np.array_equal(final.get("_termination", np.zeros(2, bool)), terminated)
+    for i in range(2):
+        if not ended[i]:
+            assert info["final_obs"][i] is None
+            continue
+        final_obs = info["final_obs"][i]
+        assert space.contains(final_obs) and not np.array_equal(final_obs, obs[i])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_obs(final_obs, space, "step")
+        assert data_equivalence(obs[i], second_resets[i], exact=True)
+        assert final["_shield"][i] and final["_state"][i]  # the shield ran on the final step
+        if terminated[i]:
+            assert final["termination"][i] == "collision"
+
+
+def check_next_step(step: tuple[Any, ...], after_end: np.ndarray, second_resets: list[np.ndarray]) -> None:
+    """NEXT_STEP: the step after an env's end is its reset step (reward 0, neither terminated nor truncated,
+    the reset info, the observation the single env's second reset gives); nothing is in a final_* key."""
+    obs, reward, terminated, truncated, info = step
+    assert "final_obs" not in info and "final_info" not in info
+    assert np.array_equal(info.get("_path", np.zeros(2, bool)), after_end)  # reset info at reset steps only
+    for i in np.flatnonzero(after_end):
+        assert reward[i] == 0.0 and not terminated[i] and not truncated[i]
+        assert data_equivalence(obs[i], second_resets[i], exact=True)
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+@pytest.mark.parametrize("autoreset", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_make_vec_autoreset_conventions_with_the_shield(mode: str, autoreset: AutoresetMode) -> None:
+    """Both of Gymnasium's conventions in both modes, one termination (a collision) and one time-out: every
+    observation passes Gymnasium's passive checks, the shield runs at every step, and the envs that ended
+    follow the convention (:func:`check_same_step`, :func:`check_next_step`)."""
+    space, resets = single_resets()
+    trace = vector_trace(mode, autoreset)
+    first_obs, _ = trace[0]
+    assert_valid_observations(first_obs, space, "reset")
+    assert all(data_equivalence(first_obs[i], resets[i][0], exact=True) for i in range(2))
+    assert not any(np.array_equal(first, second) for first, second in resets)  # a reset is told from the next
+    after_end, ends = np.zeros(2, bool), []
+    for k, step in enumerate(trace[1:], start=1):
+        obs, reward, terminated, truncated, info = step
+        assert_valid_observations(obs, space, "step")
+        assert np.all(np.isfinite(reward)) and np.all(info["_shield"])
+        if autoreset is AutoresetMode.SAME_STEP:
+            check_same_step(step, space, [second for _, second in resets])
+        else:
+            check_next_step(step, after_end, [second for _, second in resets])
+        after_end = terminated | truncated
+        ends += [(k, i, bool(terminated[i])) for i in np.flatnonzero(after_end)]
+    assert [(i, hit) for _, i, hit in ends] == [(0, True), (1, False)], ends  # env 0 hit the wall, env 1 timed out
+    assert ends[1][0] == 35 and 20 <= ends[0][0] < 35, ends
+
+
+@pytest.mark.parametrize("autoreset", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_async_steps_what_sync_steps(autoreset: AutoresetMode) -> None:
+    """The worker processes give, under the same seed, the sync env's observations, rewards, ends, states and
+    final observations, bit for bit."""
+    for sync_step, async_step in zip(vector_trace("sync", autoreset), vector_trace("async", autoreset), strict=True):
+        assert data_equivalence(sync_step[:-1], async_step[:-1], exact=True)
+        sync_info, async_info = sync_step[-1], async_step[-1]
+        for key in ("state", "_state", "final_obs", "_final_obs"):
+            assert data_equivalence(sync_info.get(key), async_info.get(key), exact=True), key
