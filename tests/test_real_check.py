@@ -160,6 +160,8 @@ def _stats(rate_hz: float, latency_s: float, age_s: float, n: int = 50) -> PoseS
         (_stats(100.0, 0.002, 0.5), "the last pose is 0.50 s old (stale after 0.30 s)"),
         (_stats(100.0, 0.4, 0.01), "poses arrive 400 ms after their stamps"),
         (_stats(100.0, -0.05, 0.01), "poses are stamped up to 50 ms in this machine's future"),
+        (_stats(100.0, -0.008, 0.01), "poses are stamped up to 8 ms in this machine's future"),  # a tick ahead
+        (_stats(100.0, -0.004, 0.01), None),  # within CLOCK_TOLERANCE_S (5 ms): what chrony leaves
         (PoseStats("vrpn_mocap/robot0/pose"), "no pose on 'vrpn_mocap/robot0/pose'"),
     ],
 )
@@ -168,13 +170,21 @@ def test_pose_findings_name_each_problem(stats: PoseStats, problem: str | None) 
     findings = pose_findings(probe, EnvConfig(), now=100.0)  # type: ignore[arg-type]
     if problem is None:
         assert [f.status for f in findings] == ["ok"] and "100.0 Hz" in findings[0].detail
-        assert "this clock is at most 2.0 ms ahead of the mocap's" in findings[0].detail
+        clocks = {0.002: "this clock is at most 2.0 ms ahead of the mocap's",
+                  -0.004: "the mocap's clock is at least 4.0 ms ahead of this one"}
+        assert clocks[stats.latencies[0]] in findings[0].detail
     else:
         assert [f.status for f in findings] == ["PROBLEM"] and problem in findings[0].detail
         assert findings[0].fix
 
 
 # ---------------------------------------------------------------------------- against the emulator
+#: how far a pose may seem to arrive before its stamp on one shared clock (s): the arrival's ``time.time()`` and
+#: the decoded stamp are float64 seconds, each rounded to ~0.24 us at today's epoch; a stamp a physics tick
+#: (8.3 ms) or even 0.1 ms ahead of the clock is far beyond it
+CLOCK_GRANULARITY_S = 1e-5
+
+
 def run_check(
     tmp_path: Path, endpoint: str, mode: str, capsys: pytest.CaptureFixture[str], sample_s: float = 1.5, **link: object
 ) -> tuple[int, str, dict]:
@@ -210,6 +220,9 @@ def test_the_check_is_ready_against_the_emulator_and_sends_only_zeros(
         for robot in (0, 1):
             assert items[f"pose robot{robot}"]["status"] == "ok"
             assert report["poses"][robot]["rate_hz"] > 20  # 100 Hz, less what a loaded machine loses
+            # one clock: the emulator never stamps a pose ahead of it, so none arrives before its stamp
+            assert report["poses"][robot]["latency_min_s"] >= -CLOCK_GRANULARITY_S, report["poses"][robot]
+            assert "this clock is at most " in items[f"pose robot{robot}"]["detail"]
             matching = items[f"cmd_vel robot{robot}"]
             assert matching["status"] == "ok" and matching["detail"].startswith("matched by a subscriber: "), matching
             assert report["matching"][robot]["matched"] and report["matching"][robot]["losses"] == 0
@@ -252,6 +265,19 @@ def test_the_check_is_ready_against_the_emulator_and_sends_only_zeros(
     # the robots' side took both checks' zero twists: delivered, as the matching said
     accepted = re.search(r"cmd_vel accepted \[(\d+), (\d+)\], dropped \[0, 0\]", "".join(emu.lines))
     assert accepted is not None and all(int(n) >= 2 for n in accepted.groups()), emu.lines
+
+
+def test_the_check_measures_the_emulators_latency_fault(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--latency-ms 30`` holds each pose back 30 ms after it is stamped: on one clock the check measures at
+    least that (and, the fault being no clock offset, still says this clock is not behind the mocap's)."""
+    with EmulatorProcess("--scenario", "straight", "--latency-ms", "30") as emu:
+        status, out, report = run_check(tmp_path, emu.endpoint, "bridge", capsys, sample_s=1.0)
+    assert status == 0, out
+    for robot, poses in enumerate(report["poses"]):
+        assert poses["latency_min_s"] >= 0.03 - CLOCK_GRANULARITY_S, poses
+        assert poses["latency_s"] < 0.03 + 0.1, poses  # the fault, plus what a loaded machine adds
+        detail = {f["item"]: f["detail"] for f in report["findings"]}[f"pose robot{robot}"]
+        assert "this clock is at most " in detail
 
 
 @pytest.mark.parametrize("mode", ["bridge", "rmw_zenoh"])

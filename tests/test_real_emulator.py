@@ -268,7 +268,9 @@ def test_latency_noise_and_dropouts_still_drive() -> None:
             ages.append(info["pose_latency_s"])
             assert not terminated
         assert truncated
-        assert 0.02 < np.median(ages) < 0.08  # the 30 ms latency (less up to a physics tick) shows in the stamps
+        # the 30 ms latency shows in the stamps, never less (the emulator stamps no pose ahead of its clock; 10 us:
+        # the float64 seconds of the stamp and of time.time())
+        assert min(ages) >= 0.03 - 1e-5 and np.median(ages) < 0.08, ages
         assert abs(info["L_error"]) < 0.03  # 2 mm noise is no break
         env.close()
 

@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
+import zenoh
 
 from trolley_env.backends.base import BackendError
 from trolley_env.config import EnvConfig
-from trolley_env.real import graph, wire
+from trolley_env.real import check, graph, wire
 from trolley_env.real.backend import RealBackend
 from trolley_env.real.config import POSE_TYPE, LinkConfig
+from trolley_env.scenarios import load_scenario
 from tests.real_helpers import FakeRobots, free_endpoint, wait_for
 
 ZID = "67a16db87b224567e44f443bb178b8a9"
@@ -132,11 +135,13 @@ def test_keys_rmw_zenoh_would_refuse_are_skipped(key: str) -> None:
 
 
 # ---------------------------------------------------------------------------- the cmd_vel check
-def _subscription(distro: str, msgtype: str = TWIST, zid: str = "b" * 32) -> graph.Entity:
-    """A controller's cmd_vel subscription on ``distro`` as its token says it (parsed back)."""
+def _subscription(
+    distro: str, msgtype: str = TWIST, zid: str = "b" * 32, node: str = "diff_drive_controller"
+) -> graph.Entity:
+    """A controller's (or ``node``'s) cmd_vel subscription on ``distro`` as its token says it (parsed back)."""
     link = LinkConfig(mode="rmw_zenoh", ros_distro=distro)
     qos = graph.RMW_ZENOH_DEFAULT
-    key = graph.token_key(link, zid, "diff_drive_controller", 2, graph.SUBSCRIPTION, "robot0/cmd_vel", msgtype, qos)
+    key = graph.token_key(link, zid, node, 2, graph.SUBSCRIPTION, "robot0/cmd_vel", msgtype, qos)
     entity = graph.parse_token(key)
     assert entity is not None
     return entity
@@ -176,9 +181,40 @@ def test_another_message_type_and_no_subscriber_are_named() -> None:
     assert ok.matching and ok.problem(link, 0.1) is None
 
 
-def _declare_robot_side(fake: FakeRobots, distro: str) -> graph.GraphTokens:
-    """The robots' cmd_vel subscriptions in the graph, as a controller of ``distro`` declares them."""
-    tokens = graph.GraphTokens(fake.session, LinkConfig(mode="rmw_zenoh", ros_distro=distro), "diff_drive_controller")
+#: the node ``ros2 topic echo`` runs as (ros2cli names its node ``_ros2cli_<pid>``)
+ECHO_NODE = "_ros2cli_4242"
+
+
+@pytest.mark.parametrize(("controller", "echo"), [("jazzy", "humble"), ("humble", "jazzy")])
+def test_a_mismatching_subscription_beside_a_matching_one_is_named(controller: str, echo: str) -> None:
+    """A ``ros2 topic echo`` of one distribution beside a controller of another: a problem whichever of the two
+    matches the env (jazzy), naming the node that does not, both hashes and their distributions."""
+    link = LinkConfig(mode="rmw_zenoh", ros_distro="jazzy")
+    subs = [_subscription(controller), _subscription(echo, zid="c" * 32, node=ECHO_NODE)]
+    route = graph.cmd_vel_routes(subs, link, own_zid=ZID)[0]
+    nodes = {controller: "/diff_drive_controller", echo: "/" + ECHO_NODE}
+    theirs, ours = nodes["humble"], nodes["jazzy"]  # the node that misses the env's commands, the one that gets them
+    assert [s.node for s in route.matching] == [ours] and [s.node for s in route.mismatching] == [theirs]
+    problem = route.problem(link, 0.1)
+    assert problem is not None
+    assert problem.startswith(
+        f"type hash mismatch on /robot0/cmd_vel: {theirs} subscribes with {TWIST}, type hash TypeHashNotSupported "
+        f"(humble); the env (ros_distro: jazzy) publishes {TWIST}, type hash {TWIST_HASH} (jazzy, kilted, lyrical, "
+        "rolling)"
+    ), problem
+    assert problem.endswith(f": only {ours} would receive its commands, not {theirs}")
+    fix = route.fix(link)
+    assert fix.startswith(f"find which node on /robot0/cmd_vel is the robot's controller; if it is one of {theirs}, "
+                          "set ros_distro to the robots' distribution (humble) in the link file; then stop the others")
+
+
+def _declare_robot_side(
+    fake: FakeRobots, distro: str, node: str = "diff_drive_controller", session: zenoh.Session | None = None
+) -> graph.GraphTokens:
+    """The robots' cmd_vel subscriptions in the graph, as a controller (or ``node``) of ``distro`` declares them
+    (on ``session``, default the fake's)."""
+    link = LinkConfig(mode="rmw_zenoh", ros_distro=distro)
+    tokens = graph.GraphTokens(session or fake.session, link, node)
     for topic in fake.link.cmd_vel_topics:
         tokens.subscription(topic, fake.link.cmd_vel_type, graph.RMW_ZENOH_DEFAULT)
     return tokens
@@ -213,6 +249,38 @@ def test_require_cmd_vel_subscribers_reads_the_robots_tokens(distro: str | None,
         if tokens is not None:
             tokens.undeclare()
         fake.close()
+
+
+def test_a_mismatching_echo_beside_the_controller_fails_reset_and_the_check() -> None:
+    """A jazzy env, jazzy controllers and a humble ``ros2 topic echo`` of both cmd_vel topics (its own session):
+    reset fails at once with ``type_hash_mismatch`` and the preflight check is not ready, each naming the echo,
+    both hashes and their distributions, though a subscriber matches the env's key."""
+    link = LinkConfig(endpoint=free_endpoint(), mode="rmw_zenoh", ros_distro="jazzy", connect_timeout_s=1.0)
+    fake = FakeRobots(link)
+    echo_session = wire.open_session(link.endpoint, listen=False, timeout_s=5.0)
+    tokens = [_declare_robot_side(fake, "jazzy"), _declare_robot_side(fake, "humble", ECHO_NODE, echo_session)]
+    backend = RealBackend(EnvConfig(), link)
+    try:
+        with pytest.raises(BackendError) as err:
+            backend.reset(load_scenario("straight"), np.zeros(6))
+        backend.close()
+        report = check.run_check(link, load_scenario("straight"), EnvConfig(), sample_s=0.5)
+    finally:
+        backend.close()
+        for t in tokens:
+            t.undeclare()
+        echo_session.close()
+        fake.close()
+    assert err.value.reason == "type_hash_mismatch", str(err.value)
+    assert [p["item"] for p in report["problems"]] == ["subscribers robot0", "subscribers robot1"], report
+    for robot, topic in enumerate(("/robot0/cmd_vel", "/robot1/cmd_vel")):
+        named = (
+            f"type hash mismatch on {topic}: /{ECHO_NODE} subscribes with {TWIST}, type hash TypeHashNotSupported "
+            f"(humble); the env (ros_distro: jazzy) publishes {TWIST}, type hash {TWIST_HASH} (jazzy, kilted, "
+            f"lyrical, rolling): only /diff_drive_controller would receive its commands, not /{ECHO_NODE}"
+        )
+        assert named in str(err.value) and report["problems"][robot]["detail"] == named
+        assert report["problems"][robot]["fix"].startswith(f"find which node on {topic} is the robot's controller")
 
 
 # ---------------------------------------------------------------------------- the env's own tokens and GIDs

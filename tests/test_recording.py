@@ -124,8 +124,9 @@ def test_a_run_against_the_emulator_is_recorded_on_both_sides(tmp_path: Path, sh
         # the mocap's own messages at its rate (100 Hz), not re-encoded at the control rate
         out = {m.raw for m in received if m.topic == pose}
         mine = [m for m in sent if m.topic == pose]
-        # each read after its stamp (which the emulator puts up to one 8.3 ms physics tick ahead)
-        assert all(m.raw in out and stamp_ns(m.data) - 0.01e9 < m.log_ns for m in mine)
+        # each read no earlier than its stamp: both are this machine's wall clock in ns, and the emulator never
+        # stamps a pose ahead of its clock (trolley_env/real/emulator.py, mocap_stamp_ns)
+        assert all(m.raw in out and stamp_ns(m.data) <= m.log_ns for m in mine)
         period = mocap_period_ns(received, pose)  # 100 Hz from the 120 Hz physics ticks: 8.3 ms apart mostly
         assert len(mine) > 5 * steps and abs(mocap_period_ns(sent, pose) - period) < 1e5 and period < 0.02e9
         # every twist the robots accepted was sent, in order, sent before accepted; the last ones are zeros

@@ -24,8 +24,10 @@ It listens on the link's endpoint in Zenoh router mode, as ``zenoh-bridge-ros2dd
   node, and the QoS of ``diff_drive_controller`` and ``vrpn_mocap``): with another distribution
   than the env's, no command arrives and the env's reset names both hashes;
 * it publishes ``PoseStamped`` chassis poses (world frame, m; the leader's chassis faces backward)
-  at ``--pose-rate`` Hz, stamped with the physics time on the wall clock, with the faults of
-  :class:`FaultConfig` (SI, the units and names of the simulated imperfections,
+  at ``--pose-rate`` Hz, each sampled once the physics time of the state it shows has come and stamped
+  with that time on the wall clock, never after the clock's now (:func:`mocap_stamp_ns`: ``vrpn_mocap``
+  stamps a pose with ``now()`` as it receives it; on a shared clock no pose arrives before its stamp),
+  with the faults of :class:`FaultConfig` (SI, the units and names of the simulated imperfections,
   ``EnvConfig.randomization``): Gaussian noise (``--pose-noise`` m on x and y, ``--yaw-noise-deg`` on
   yaw), a fixed latency (``--latency-s``) and random dropouts (probability ``--drop`` per pose message);
   ``--freeze-after S`` stops the poses after S s (a motion-capture fault, for rehearsals and tests).
@@ -48,7 +50,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from functools import partial
 from typing import Any
 
@@ -76,6 +78,17 @@ ECHO_TYPE = "geometry_msgs/msg/TwistStamped"
 CONTROLLER_RATE_HZ = 50.0
 #: the controller's name: its node is ``/<namespace>/diff_drive_controller``
 CONTROLLER = "diff_drive_controller"
+
+
+def mocap_stamp_ns(wall0_ns: int, sim_time: float, now_ns: int) -> int:
+    """The stamp (wall clock, ns) of a pose of the state at ``sim_time`` (s after ``wall0_ns``) sampled at ``now_ns``.
+
+    The state's time on the wall clock, but never after ``now_ns`` (the emulator's clock as the pose is
+    sampled, before any ``--latency-s`` holds it back): ``vrpn_mocap`` stamps each pose with ``now()`` as
+    it receives it, so a pose's stamp never lies in the future of a clock shared with the receiver, and
+    the latency fault shows as stamps that much older than the arrival.
+    """
+    return min(wall0_ns + round(sim_time * 1e9), now_ns)
 
 
 def cmd_vel_out_topic(cmd_vel_topic: str) -> str:
@@ -235,11 +248,25 @@ class Emulator:
         """
         self._stopping = True
 
+    def _sample(
+        self, stamp_ns: int, release: float, outbox: list[tuple[float, int, int, bytes]], order: Iterator[int]
+    ) -> None:
+        """The mocap's sample of the current state, stamped ``stamp_ns`` (wall clock, ns): its messages (after
+        noise and dropouts) into ``outbox`` to go out at ``release`` (monotonic s), the queue to the recorder."""
+        if self.recorder is not None:
+            self.recorder.queue(trolley_poses(self._sim, self.scenario.trolleys), stamp_ns)
+        for robot, payload in self._pose_messages(stamp_ns):
+            heapq.heappush(outbox, (release, next(order), robot, payload))
+
     def run(self, duration_s: float | None = None) -> None:
-        """Run in real time until :meth:`stop` (or for ``duration_s`` s)."""
+        """Run in real time until :meth:`stop` (or for ``duration_s`` s).
+
+        The state after ``k`` physics ticks is the one of ``start + k * tick`` (monotonic s): the mocap
+        samples it only once that time has come, never while it is still ahead of the clock.
+        """
         tick = self.config.dt
-        start, wall0_ns = time.monotonic(), time.time_ns()
-        sim_time, next_pose, ticks = 0.0, 0.0, 0
+        wall0_ns, start = time.time_ns(), time.monotonic()  # wall0_ns: the wall clock no later than at start
+        next_pose, ticks = 0.0, 0
         next_echo, echo_period = start, 1.0 / CONTROLLER_RATE_HZ
         outbox: list[tuple[float, int, int, bytes]] = []  # (release time, order, robot, payload)
         order = itertools.count()
@@ -249,18 +276,15 @@ class Emulator:
             now = time.monotonic()
             if duration_s is not None and now - start >= duration_s:
                 break
-            while start + ticks * tick <= now:  # catch up in real time
-                self._state = self._sim.step(self._command(now)).state
-                ticks += 1
+            while start + ticks * tick <= now:  # catch up in real time: the state of tick `ticks` is due
                 sim_time = ticks * tick
                 if sim_time + 1e-9 >= next_pose:
                     next_pose += self.pose_period
                     if freeze is None or sim_time < freeze:
-                        stamp = wall0_ns + int(round(sim_time * 1e9))
-                        if self.recorder is not None:
-                            self.recorder.queue(trolley_poses(self._sim, self.scenario.trolleys), stamp)
-                        for robot, payload in self._pose_messages(stamp):
-                            heapq.heappush(outbox, (now + latency, next(order), robot, payload))
+                        stamp = mocap_stamp_ns(wall0_ns, sim_time, time.time_ns())
+                        self._sample(stamp, now + latency, outbox, order)
+                self._state = self._sim.step(self._command(now)).state
+                ticks += 1
             if self._echoes and now >= next_echo:  # the controllers' update cycle, command or not
                 self._echo(now)
                 next_echo = max(next_echo + echo_period, now)

@@ -18,9 +18,9 @@ which is also the ``publisher_gid`` in its messages' attachments.
 With the tokens, ``ros2 topic list`` and ``ros2 topic info -v`` on the robots show the env's
 ``cmd_vel`` publishers and ``pose`` subscriptions; reading the robots' tokens (:func:`read_graph`)
 tells whether a robot subscribes to each ``cmd_vel`` topic with the type and type hash the env
-publishes (:func:`require_cmd_vel_subscribers`): with another hash (another ROS distribution) the keys
-never match and no command arrives, silently. Under the bridge (``zenoh-bridge-ros2dds``) there is no
-such graph: :class:`GraphTokens` declares nothing.
+publishes, and whether any node subscribes with another one (:func:`require_cmd_vel_subscribers`): with
+another hash (another ROS distribution) the keys never match and no command arrives, silently. Under the
+bridge (``zenoh-bridge-ros2dds``) there is no such graph: :class:`GraphTokens` declares nothing.
 """
 
 from __future__ import annotations
@@ -282,22 +282,39 @@ class CmdVelRoute:
         dds = dds_type_name(self.msgtype)
         return tuple(s for s in self.subscriptions if s.dds_type == dds and s.type_hash == self.type_hash)
 
+    @property
+    def mismatching(self) -> tuple[Entity, ...]:
+        """The subscriptions with another type or type hash: the env's commands never reach them."""
+        return tuple(s for s in self.subscriptions if s not in self.matching)
+
     def problem(self, link: LinkConfig, waited_s: float) -> str | None:
-        """What is wrong with this route after waiting ``waited_s`` (s); None when a robot receives the commands."""
-        if self.matching:
-            return None
+        """What is wrong with this route after waiting ``waited_s`` (s); None when every subscription to the
+        topic receives the env's commands (and there is one).
+
+        A subscription with another type hash is a problem even beside one that matches: the graph cannot tell
+        which node is the robot's controller (a ``ros2 topic echo`` of one distribution beside a controller of
+        another one looks the same as the reverse), so the distributions disagree on the topic either way.
+        """
         if not self.subscriptions:
             return (
                 f"no robot subscribes to {self.topic} ({self.msgtype}) after {waited_s:.1f} s: nothing would "
                 "receive the env's commands"
             )
+        if not self.mismatching:
+            return None
         theirs = "; ".join(
             f"{s.node} subscribes with {s.msgtype}, type hash {describe_hash(s.msgtype or '', s.type_hash or '')}"
-            for s in self.subscriptions
+            for s in self.mismatching
+        )
+        reached = ", ".join(s.node for s in self.matching)
+        outcome = (
+            f"only {reached} would receive its commands, not {', '.join(s.node for s in self.mismatching)}"
+            if reached
+            else "no command would reach the robot"
         )
         return (
             f"type hash mismatch on {self.topic}: {theirs}; the env (ros_distro: {link.ros_distro}) publishes "
-            f"{self.msgtype}, type hash {describe_hash(self.msgtype, self.type_hash)}: no command would reach the robot"
+            f"{self.msgtype}, type hash {describe_hash(self.msgtype, self.type_hash)}: {outcome}"
         )
 
     def fix(self, link: LinkConfig) -> str:
@@ -307,12 +324,24 @@ class CmdVelRoute:
                 f"start the robot's controller on rmw_zenoh, ROS_DOMAIN_ID {link.domain_id}, with its cmd_vel "
                 f"remapped to {self.topic} (or set cmd_vel_topics), and its router connected to this one"
             )
-        types = sorted({s.msgtype for s in self.subscriptions if s.msgtype} - {self.msgtype})
+        types = sorted({s.msgtype for s in self.mismatching if s.msgtype} - {self.msgtype})
         if types:
-            return f"set cmd_vel_type: {types[0]} in the link file (or make the robot subscribe to {self.msgtype})"
-        hashes = {s.type_hash or "" for s in self.subscriptions}
+            fix = f"set cmd_vel_type: {types[0]} in the link file (or make the robot subscribe to {self.msgtype})"
+        else:
+            fix = f"set ros_distro to the robots' distribution ({self._distros(self.mismatching)}) in the link file"
+        if self.matching:  # which of them is the robot's controller, only the lab knows
+            fix = (
+                f"find which node on {self.topic} is the robot's controller; if it is one of "
+                f"{', '.join(s.node for s in self.mismatching)}, {fix}; then stop the others (e.g. a ros2 topic "
+                "echo of another distribution) or run them on the controller's distribution"
+            )
+        return fix
+
+    def _distros(self, subscriptions: tuple[Entity, ...]) -> str:
+        """The rmw_zenoh distributions whose ``msgtype`` has the type hash of any of ``subscriptions``."""
+        hashes = {s.type_hash or "" for s in subscriptions}
         distros = sorted({d for h in hashes for d in distros_with_hash(self.msgtype, h, RMW_ZENOH_DISTROS)})
-        return f"set ros_distro to the robots' distribution ({' or '.join(distros) or 'unknown'}) in the link file"
+        return " or ".join(distros) or "unknown"
 
 
 def cmd_vel_routes(entities: list[Entity], link: LinkConfig, own_zid: str) -> list[CmdVelRoute]:
@@ -340,13 +369,14 @@ def require_cmd_vel_subscribers(session: zenoh.Session, link: LinkConfig, timeou
     """The ``cmd_vel`` routes, each with a robot that receives the env's commands (rmw_zenoh only).
 
     Raises:
-        BackendError: ``type_hash_mismatch`` (a robot subscribes with another type or type hash: both
-            named, with their distributions) or ``no_subscriber`` (none within ``timeout_s``).
+        BackendError: ``type_hash_mismatch`` (a node subscribes with another type or type hash, even beside
+            one that matches: the node, both hashes and their distributions named) or ``no_subscriber`` (none
+            within ``timeout_s``).
     """
     began = time.monotonic()
     routes = wait_for_cmd_vel_subscribers(session, link, timeout_s)
     problems = [f"{p}; {r.fix(link)}" for r in routes if (p := r.problem(link, time.monotonic() - began))]
     if problems:
-        reason = "type_hash_mismatch" if any(r.subscriptions and not r.matching for r in routes) else "no_subscriber"
+        reason = "type_hash_mismatch" if any(r.mismatching for r in routes) else "no_subscriber"
         raise BackendError("; ".join(problems), reason)
     return routes

@@ -34,9 +34,11 @@ from trolley_env.velocity import state_from_chassis_poses
 
 #: the check's ROS node name in rmw_zenoh's graph (the env's is ``trolley_env``)
 NODE_NAME = "trolley_env_check"
-#: poses stamped further than this in this machine's future mean the clocks are apart (s); chrony on a
-#: LAN keeps clocks within a few ms, and the emulator stamps a pose up to one physics tick (8.3 ms) ahead
-CLOCK_TOLERANCE_S = 0.02
+#: poses stamped further than this in this machine's future mean the clocks are apart (s): a pose never
+#: arrives before its stamp on one clock (``vrpn_mocap`` stamps it with ``now()`` on receipt, the emulator
+#: never after its clock's now), so this is only what clock synchronization leaves, which chrony on a LAN
+#: keeps within about a millisecond
+CLOCK_TOLERANCE_S = 0.005
 _POLL_S = 0.005
 #: the key of every ``cmd_vel_out`` under rmw_zenoh, after the domain id: ``<topic>/<dds type>/<type hash>``
 _CMD_VEL_OUT = "**/cmd_vel_out/*/*"
