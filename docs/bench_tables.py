@@ -172,8 +172,10 @@ def physics_table(data: dict[str, Any]) -> str:
     header = ["scenario", "trolleys", "control steps/s", "ms per control step", "physics steps/s",
               "raw PyBullet steps/s", "raw / backend physics rate", "reset us", "collisions"]
     p = data.get("physics", {})
+    ratios = [r["overhead_ratio"] for r in data["rows"]]
     lead = (f"{p.get('physics_hz')} Hz physics, {p.get('control_hz')} Hz control, {p.get('solver_iterations')} "
-            f"solver iterations; RSS {num(data.get('rss_mb'), 0)} MB.") if p else ""
+            f"solver iterations; RSS {num(data.get('rss_mb'), 0)} MB; raw / backend physics rate "
+            f"{num(min(ratios), 2)}-{num(max(ratios), 2)}.") if p else ""
     return _join(lead, table(header, rows), machine_line(data))
 
 
