@@ -254,6 +254,31 @@ def reproducibility_table(reports: Sequence[dict[str, Any]]) -> str:
     return _join(table(header, rows), "\n\n".join(machines))
 
 
+
+#: the metrics of the perturbation table, with the tolerance ``tests/test_reproduce.py`` holds them to
+PERTURBED_METRICS = (("distance_error_cm_mean", "cm"), ("distance_error_cm_max", "cm"), ("phi_max_deg", "deg"),
+                     ("intervention_rate", ""))
+
+
+def perturbation_table(data: dict[str, Any]) -> str:
+    """``bench_perturbation.py``: per policy and world, what 1-4 float32 ulps on the PPO action moved."""
+    rows = []
+    for cell in data["cells"]:
+        eps = cell["episodes"]
+        held = [e for e in eps if e["termination_equal"] and e["success_equal"]]
+        worst = [max((e["abs_diff"][m] for e in held), default=0.0) for m, _ in PERTURBED_METRICS]
+        rows.append([cell["policy"], cell["world"], str(len(eps)), str(sum(e["changed"] for e in eps)),
+                     str(len(eps) - len(held)), str(max(abs(e["step_diff"]) for e in eps)),
+                     *[f"{w:.1e}" for w in worst], str(sum(bool(e["outside_tolerance"]) for e in eps))])
+    header = ["policy", "world", "episodes", "moved", "outcomes changed", "largest step difference",
+              *[f"largest change of {m} ({u})" if u else f"largest change of {m}" for m, u in PERTURBED_METRICS],
+              "rows outside the test's tolerances"]
+    s = data["settings"]
+    lead = (f"Each PPO action entry times 1 + e, |e| uniform in {num(s['ulps'][0], 0)}-{num(s['ulps'][1], 0)} "
+            f"float32 ulps (random sign), against the same episode as shipped; {s['episodes']} random halls per "
+            f"row from the robustness sweep's seeds.")
+    return _join(lead, table(header, rows), machine_line(data))
+
 def layers_table(source: str) -> str:
     """The dependency layers of ``tests/test_layers.py`` (its ``LAYERS`` and ``PEERS``), bottom up."""
     tree = ast.parse(source)

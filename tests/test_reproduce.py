@@ -15,10 +15,14 @@ with AVX2) over the robustness sweep's 1000 + 1000 nominal PPO episodes, the sam
 rerunning the Intel-era revision on the AMD machine: the same steps and termination as today's code there).
 Across those CPUs two PPO episodes of 2000 changed their termination (a goal and a time-out swapped, both
 at the CBF's boundary); a row of this test could flip likewise (~0.4% of runs on a new CPU). Those spreads are
-the direct-action PPO runs' (shipped until 2026-12-18); the residual runs shipped since were checked on the AMD
-EPYC only, under the kernel settings below, so their cross-CPU spread is assumed no larger, not measured (the
-reason to expect it: a residual policy's command is mostly the tracker's, float64 numpy that torch does not
-touch, plus 0.3 of the network's output). ``.ci/run`` runs
+the direct-action PPO runs' (shipped until 2026-12-18). The residual runs shipped since have not met a second
+processor; a stand-in was measured (``benchmarks/bench_perturbation.py``, ``benchmarks/results/perturbation.json``,
+docs/reproducibility.md): every entry of their PPO action times 1 + e, 1-4 float32 ulps, random sign, on 250
+robustness-sweep halls per policy and world. No outcome changed in 1000 episodes, one ended a step earlier,
+and the largest changes were 0.0032 cm of distance error, 0.0062 deg of steering angle and 0.036 of the
+intervention rate: under 1% of the distance and angle tolerances below and 24% of the intervention rate's (a
+residual policy's command is mostly the tracker's, float64 numpy that torch does not touch, plus 0.3 of the
+network's output). It perturbs the network's output only, not numpy's or PyBullet's kernels. ``.ci/run`` runs
 these tests a second time with ``ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2
 OPENBLAS_CORETYPE=Prescott``, the kernels another processor would pick (with the whole suite), and a third
 time with ``ATEN_CPU_CAPABILITY=avx2`` (on the AMD machine these settings moved no episode:
