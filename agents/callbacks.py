@@ -195,8 +195,14 @@ class ProgressCallback(BaseCallback):
         self.bar: tqdm[Any] | None = None
 
     def _on_training_start(self) -> None:
-        self.bar = tqdm(total=self.total, unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=5.0)
+        self.bar = tqdm(total=self.steps_to_run(), unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=5.0)
         self.bar.update(self.num_timesteps)
+
+    def steps_to_run(self) -> int:
+        """The steps training will really take: SB3 collects whole rollouts (``n_steps`` x ``num_envs`` each),
+        so it rounds ``total`` up to a multiple of one (25,000 steps of 4 x 512 train 26,624)."""
+        rollout = int(getattr(self.model, "n_steps", 1)) * self.training_env.num_envs
+        return -(-self.total // rollout) * rollout
 
     def _on_step(self) -> bool:
         assert self.bar is not None

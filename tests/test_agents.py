@@ -302,3 +302,16 @@ def test_vec_env_names_what_it_takes() -> None:
     with pytest.raises(ConfigError, match=r"vec_env.*dummy, subproc.*'threads'"):
         load_train_config({"vec_env": "threads"})
     assert TrainConfig().vec_env == "dummy"
+
+
+def test_the_progress_bar_counts_the_steps_training_really_takes() -> None:
+    """SB3 collects whole rollouts, so 25,000 steps of 4 envs x 512 train 26,624: the bar's total says so."""
+    from types import SimpleNamespace
+
+    from agents.callbacks import ProgressCallback
+
+    model = SimpleNamespace(n_steps=512, get_env=lambda: SimpleNamespace(num_envs=4), logger=None)
+    for asked, runs in ((25_000, 26_624), (2048, 2048), (2049, 4096)):
+        callback = ProgressCallback(asked)
+        callback.init_callback(model)  # type: ignore[arg-type]
+        assert callback.steps_to_run() == runs
