@@ -63,7 +63,7 @@ RANDOMIZED_RUNS = ("ppo_shielded_randomized_seed0", "ppo_shielded_randomized_see
 
 
 #: ``run_wall_time.py``'s JSONs of 1M-step runs, a row each, newest first.
-TRAIN_WALL = ("train_wall_1M_9522802.json", "train_wall_1M_in_process.json", "train_wall_1M.json",
+TRAIN_WALL = ("train_wall_1M_4dbd77d.json", "train_wall_1M_9522802.json", "train_wall_1M_in_process.json", "train_wall_1M.json",
               "train_wall_1M_before.json")
 #: ``bench_train.py``'s JSONs, a row each: each tree's own config (three times: 0eb707a with the simple
 #: broadphase, e5a7c75, then 9522802 with the compiled observation), the baseline's in both trees, then one
