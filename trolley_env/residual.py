@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from trolley_env import model
 from trolley_env.planning import Path
 from trolley_env.tracking import PursuitTracker
-from trolley_env.wrappers import appended_space
+from trolley_env.wrappers import appended_space, flag_clipped
 
 
 class TrackerResidual(
@@ -79,8 +79,7 @@ class TrackerResidual(
         sent = np.clip(self._u / self._limits + self.scale * np.clip(a, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
         u_tracker = self._u.copy()
         obs, reward, terminated, truncated, info = self.env.step(sent)
-        # the policy's action was clipped to [-1, 1] here; the env and the shield below only see the sum
-        info["action_clipped"] = bool(info.get("action_clipped", False) or np.any(np.abs(a) > 1.0))
+        flag_clipped(info, a)  # clipped to [-1, 1] here; the env and the shield below only see the sum
         info["tracker"] = {"u_tracker": u_tracker, "action": sent}
         return self._observe(obs, info), reward, terminated, truncated, info
 

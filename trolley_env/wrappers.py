@@ -95,6 +95,12 @@ def appended_space(box: gym.spaces.Box, bound: float) -> gym.spaces.Box:
     )
 
 
+def flag_clipped(info: dict[str, Any], action: Any) -> None:
+    """Set ``info["action_clipped"]`` when ``action`` (the policy's, finite) lies outside [-1, 1], keeping a flag
+    the env below raised: a wrapper that clips the action itself hands the env an in-range one."""
+    info["action_clipped"] = bool(info.get("action_clipped", False) or np.any(np.abs(np.asarray(action, float)) > 1.0))
+
+
 def correction_space(box: gym.spaces.Box) -> gym.spaces.Box:
     """``box`` with the 4 entries of :class:`SafetyShield`'s ``observe_correction`` appended: the last
     step's ``(u_safe - u_nominal) / limits``, each in [-2, 2]."""
@@ -204,8 +210,7 @@ class SafetyShield(
             self.env.unwrapped.halt()  # type: ignore[attr-defined]  # a bad action stops the robots
             raise
         obs, reward, terminated, truncated, info = self.env.step(Command(u_safe))
-        # the policy's action was clipped to [-1, 1] here, before the filter (the env only sees u_safe)
-        info["action_clipped"] = bool(info.get("action_clipped", False) or np.any(np.abs(np.asarray(action, dtype=float)) > 1.0))
+        flag_clipped(info, action)  # clipped to [-1, 1] here, before the filter (the env only sees u_safe)
         self._pipeline.push(info.get("command", u_safe))  # what the env applied (clamped to its limits)
         self._take_state(info)
         self.last_report = report
