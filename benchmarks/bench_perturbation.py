@@ -31,7 +31,7 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-from common import run_stamp
+from common import REPO, run_stamp
 
 from trolley_env.evaluation.episode import run_episode
 from trolley_env.evaluation.metrics import METRICS, episode_metrics
@@ -40,16 +40,15 @@ from trolley_env.evaluation.runner import make_eval_env
 from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config
 from trolley_env.evaluation.sweep.rows import EPISODES_FILE, cell_key, read_rows
 
-ROOT = Path(__file__).resolve().parents[1]
-SWEEP = ROOT / "configs" / "sweeps" / "robustness.yaml"
-COMMITTED = ROOT / "benchmarks" / "results" / "sweep_robustness" / EPISODES_FILE
+SWEEP = REPO / "configs" / "sweeps" / "robustness.yaml"
+COMMITTED = REPO / "benchmarks" / "results" / "sweep_robustness" / EPISODES_FILE
 POLICIES = ("ppo_shielded", "ppo_shielded_randomized")
 ULP = 2.0**-23  #: float32's machine epsilon: one ulp relative, at the bottom of a binade
 
 
 def reproduce_module() -> ModuleType:
     """``tests/test_reproduce.py`` (``TOLERANCE``, ``STEP_SLACK``, ``same_within``), loaded from its file."""
-    spec = importlib.util.spec_from_file_location("test_reproduce", ROOT / "tests" / "test_reproduce.py")
+    spec = importlib.util.spec_from_file_location("test_reproduce", REPO / "tests" / "test_reproduce.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -180,7 +179,7 @@ def main() -> None:
     parser.add_argument("--json", help="write the results (every episode's pair) as JSON")
     args = parser.parse_args()
     out_path = Path(args.json).resolve() if args.json else None
-    os.chdir(ROOT)  # the sweep file's paths (env configs, run folders) are relative to the repository
+    os.chdir(REPO)  # the sweep file's paths (env configs, run folders) are relative to the repository
     config, reproduce = load_sweep_config(SWEEP), reproduce_module()
     committed = {cell_key(r): r for r in read_rows(COMMITTED)}
     seeds = range(config.seed_start, config.seed_start + args.episodes)
@@ -192,7 +191,7 @@ def main() -> None:
     wall = time.perf_counter() - start
     print(f"{sum(len(c['episodes']) for c in cells)} pairs in {wall / 60:.1f} min")
     if out_path is not None:
-        out = {**run_stamp(), "settings": vars(args) | {"json": None}, "sweep": str(SWEEP.relative_to(ROOT)),
+        out = {**run_stamp(), "settings": vars(args) | {"json": None}, "sweep": str(SWEEP.relative_to(REPO)),
                "seeds": [seeds.start, seeds.stop - 1], "imports": origins(), "wall_s": wall, "cells": cells}
         out_path.write_text(json.dumps(out, indent=1) + "\n")
 

@@ -264,12 +264,11 @@ def perturbation_table(data: dict[str, Any]) -> str:
     """``bench_perturbation.py``: per policy and world, what 1-4 float32 ulps on the PPO action moved."""
     rows = []
     for cell in data["cells"]:
-        eps = cell["episodes"]
-        held = [e for e in eps if e["termination_equal"] and e["success_equal"]]
-        worst = [max((e["abs_diff"][m] for e in held), default=0.0) for m, _ in PERTURBED_METRICS]
-        rows.append([cell["policy"], cell["world"], str(len(eps)), str(sum(e["changed"] for e in eps)),
-                     str(len(eps) - len(held)), str(max(abs(e["step_diff"]) for e in eps)),
-                     *[f"{w:.1e}" for w in worst], str(sum(bool(e["outside_tolerance"]) for e in eps))])
+        summary = cell["summary"]  # the script's own summary of the cell's episodes
+        worst = [summary["max_abs_diff"][m][0] for m, _ in PERTURBED_METRICS]  # [difference, seed]
+        rows.append([cell["policy"], cell["world"], str(summary["episodes"]), str(summary["changed"]),
+                     str(summary["outcome_flips"]), str(summary["max_abs_step_diff"]),
+                     *[f"{w:.1e}" for w in worst], str(summary["outside_tolerance"])])
     header = ["policy", "world", "episodes", "moved", "outcomes changed", "largest step difference",
               *[f"largest change of {m} ({u})" if u else f"largest change of {m}" for m, u in PERTURBED_METRICS],
               "rows outside the test's tolerances"]
