@@ -63,8 +63,8 @@ RANDOMIZED_RUNS = ("ppo_shielded_randomized_seed0", "ppo_shielded_randomized_see
 
 
 #: ``run_wall_time.py``'s JSONs of 1M-step runs, a row each, newest first.
-TRAIN_WALL = ("train_wall_1M_4dbd77d.json", "train_wall_1M_9522802.json", "train_wall_1M_in_process.json", "train_wall_1M.json",
-              "train_wall_1M_before.json")
+TRAIN_WALL = ("train_wall_1M_4dbd77d.json", "train_wall_1M_9522802.json", "train_wall_1M_in_process.json",
+              "train_wall_1M.json", "train_wall_1M_before.json")
 #: ``bench_train.py``'s JSONs, a row each: each tree's own config (three times: 0eb707a with the simple
 #: broadphase, e5a7c75, then 9522802 with the compiled observation), the baseline's in both trees, then one
 #: revision's envs in worker processes against in the training process.
@@ -129,7 +129,8 @@ def snippets() -> list[Snippet]:
         Snippet("physics.md", (r + "physics.json",), lambda: B.physics_table(load(RESULTS / "physics.json"))),
         Snippet("planner.md", (r + "planner.json",), lambda: B.planner_table(load(RESULTS / "planner.json"))),
         Snippet("shield.md", (r + "shield.json",), lambda: B.shield_table(load(RESULTS / "shield.json"))),
-        Snippet("perturbation.md", (r + "perturbation.json",), lambda: T.perturbation_table(load(RESULTS / "perturbation.json"))),
+        Snippet("perturbation.md", (r + "perturbation.json",),
+                lambda: T.perturbation_table(load(RESULTS / "perturbation.json"))),
         Snippet("reproducibility.md", (r + "reproducibility_kernels.json", r + "reproducibility_cpus.json"),
                 lambda: T.reproducibility_table([load(RESULTS / "reproducibility_kernels.json"),
                                                load(RESULTS / "reproducibility_cpus.json")])),
