@@ -78,11 +78,12 @@ SEED_CONFIGS = {"ppo_shielded": True, "ppo_shielded_randomized": True, "ppo": Fa
 
 def snippets() -> list[Snippet]:
     """Every generated file, with the JSON it comes from."""
+    return [*_ppo_snippets(), *_benchmark_snippets()]
+
+
+def _ppo_snippets() -> list[Snippet]:
+    """The policies' pages: PPO runs, seed studies, shipped policies, the sweeps and the emulator rows."""
     r = "benchmarks/results/"
-
-    def closed() -> Any:
-        return load(RESULTS / "closed_loop.json")["rows"]
-
     return [
         Snippet("ppo_table.md", tuple(str(p.relative_to(ROOT)) for p in P.ppo_table_files()),
                 lambda: P.ppo_table([load(p) for p in P.ppo_table_files()])),
@@ -105,6 +106,17 @@ def snippets() -> list[Snippet]:
                 lambda: T.real_table(load(RESULTS / "real_ppo_shielded.json"))),
         Snippet("real_ppo_shielded_randomized.md", (r + "real_ppo_shielded_randomized.json",),
                 lambda: T.real_table(load(RESULTS / "real_ppo_shielded_randomized.json"))),
+    ]
+
+
+def _benchmark_snippets() -> list[Snippet]:
+    """The benchmark pages: the reference stack, the modules, the env's and training's speed, reproducibility."""
+    r = "benchmarks/results/"
+
+    def closed() -> Any:
+        return load(RESULTS / "closed_loop.json")["rows"]
+
+    return [
         Snippet("closed_loop.md", (r + "closed_loop.json",), lambda: B.closed_loop_table(closed())),
         Snippet("closed_loop_all.md", (r + "closed_loop.json",), lambda: B.closed_loop_all_table(closed())),
         Snippet("ablations.md", (r + "closed_loop.json",), lambda: B.ablation_table(closed())),
