@@ -306,6 +306,24 @@ def test_an_ended_episode_is_latched_until_reset(end: str) -> None:
     env.close()
 
 
+def test_a_failed_reset_is_latched_until_a_reset_succeeds() -> None:
+    """A reset that raises mid-episode (here: no path at 30 deg of steering) leaves no episode to step; the
+    old episode's next command is never applied, and the next reset that succeeds unlatches."""
+    from trolley_env.planning import PlanningError
+
+    env = gym.make("TrolleyQueue-v0", scenario="straight", config={"planner": {"steer_deg": 30.0}})
+    env.reset(seed=0)
+    env.step(np.zeros(4, dtype=np.float32))
+    with pytest.raises(PlanningError, match="no path"):
+        env.reset(seed=1, options={"scenario": "u_turn"})
+    with pytest.raises(RuntimeError, match=r"episode has ended \(the last reset\(\) failed\)"):
+        env.step(np.zeros(4, dtype=np.float32))
+    env.reset(seed=2, options={"scenario": "straight"})
+    _, _, terminated, truncated, _ = env.step(np.zeros(4, dtype=np.float32))
+    assert not (terminated or truncated)
+    env.close()
+
+
 def test_a_frame_shows_the_planned_path_and_the_goal() -> None:
     """rgb_array frames draw the plan on the floor: path-coloured pixels lie along the planned path."""
     from trolley_env.backends import pybullet_scene as scene

@@ -82,6 +82,37 @@ def test_poses_stale_before_a_step_send_only_zeros_and_latch(fault: str) -> None
         fake.close()
 
 
+def test_a_failed_reset_latches_with_zeros() -> None:
+    """A reset that raises mid-episode (the queue split while the user resets) leaves no episode to step: the
+    next step raises and sends only zeros, not the stale episode's next command."""
+    fake = FakeRobots(link_for(free_endpoint()))
+    try:
+        env = real_env(fake)
+        env.reset(seed=0)
+        for k in (1, 2):
+            env.step(step_action(k))
+        fake.state = model.state_from_pose([0.0, 0.0, 0.0], L_REF + 0.2)  # 20 cm too far apart
+        time.sleep(0.05)
+        with pytest.raises(BackendError, match="formation is broken at reset"):
+            env.reset(seed=1)
+        with pytest.raises(RuntimeError, match=r"the episode has ended \(the last reset\(\) failed\)"):
+            env.step(step_action(3))
+        for robot in range(2):
+            assert wait_for(lambda robot=robot: zeros_after_last_move(fake.twists, robot) >= 1), twists_of(
+                fake.twists, robot
+            )
+        time.sleep(0.1)  # anything else in flight arrives
+        for robot in range(2):
+            assert moving_speeds(fake.twists, robot) == expected_speeds(2)
+        fake.state = model.state_from_pose([0.0, 0.0, 0.0], L_REF)  # the queue clamped again: a reset succeeds
+        time.sleep(0.05)
+        env.reset(seed=2)
+        env.step(step_action(4))
+        env.close()
+    finally:
+        fake.close()
+
+
 @pytest.mark.parametrize("end", ["distance_break", "time_limit"])
 def test_a_normal_episode_end_latches_with_zeros(end: str) -> None:
     fake = FakeRobots(link_for(free_endpoint()))

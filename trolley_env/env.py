@@ -208,6 +208,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
         if "scenario" in options:
             self._scenario = scenario_spec(options["scenario"])  # a bad one raises, leaving the env as it was
+        # from here a reset that raises (no plan, a broken formation, a dead link) leaves no episode to step:
+        # latched, as after a termination, until a reset succeeds
+        self._ended = "the last reset() failed"
         start = time.perf_counter()
         can_place = getattr(self._backend, "can_place", True)
         if can_place or not isinstance(self._scenario, Scenario):
