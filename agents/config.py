@@ -38,7 +38,8 @@ class ShieldSettings:
 
     enabled: bool = True  #: wrap every training and evaluation env in the shield
     penalty: float = 0.0  #: reward -= penalty * correction^2 (normalised units) (-)
-    #: the policy sees the shield's last correction (u_safe - u_nominal over the limits, 4 entries)
+    #: the policy sees the shield's last correction (u_safe - u_nominal over the limits, 4 entries); only
+    #: when ``enabled`` (:attr:`correction_observed`)
     observe_correction: bool = False
     #: SafetyConfig fields overriding the packaged ``configs/shield.yaml`` (a mapping; empty: that file as it
     #: is); ``dt`` and the limits always follow the env (:func:`trolley_env.wrappers.shield_config`)
@@ -46,6 +47,12 @@ class ShieldSettings:
 
     def __post_init__(self) -> None:
         check_field(self.penalty >= 0, "penalty", f"must be >= 0, got {self.penalty!r}")
+
+    @property
+    def correction_observed(self) -> bool:
+        """The policy's observation ends with the shield's correction: ``observe_correction`` in a run that
+        trains in the shield (without it there is no correction to observe, whatever a layered file says)."""
+        return self.enabled and self.observe_correction
 
 
 #: ``action.mode`` choices: the policy's action is the command, or a correction on the pursuit tracker's

@@ -54,7 +54,7 @@ def make_env(
             env,
             config=config.shield.config,
             penalty=config.shield.penalty,
-            observe_correction=config.shield.observe_correction,
+            observe_correction=config.shield.correction_observed,
         )
     env = with_action(env, config)
     return Monitor(env, info_keywords=MONITOR_KEYS)

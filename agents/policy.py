@@ -68,9 +68,9 @@ class LoadedPolicy:
                 env,
                 config=self.config.shield.config,
                 penalty=self.config.shield.penalty,
-                observe_correction=self.config.shield.observe_correction,
+                observe_correction=self.config.shield.correction_observed,
             )
-        elif self.config.shield.observe_correction:
+        elif self.config.shield.correction_observed:
             zeros = np.zeros(4, np.float32)
             env = gym.wrappers.TransformObservation(
                 env, lambda obs: np.concatenate([obs, zeros]), correction_space(env.observation_space)

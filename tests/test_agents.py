@@ -20,8 +20,10 @@ from agents import evaluate as agents_evaluate
 from agents import train_ppo
 from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs
 from agents.envs import make_env
+from agents.policy import LoadedPolicy
 from agents.plots import plot_seed_curves, read_history
-from trolley_env.config import ConfigError
+from trolley_env.config import ConfigError, load_config
+from trolley_env.factory import make_env as make_any_env
 from trolley_env.wrappers import SafetyShield, ScenarioMix
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,6 +95,26 @@ def test_env_stack_order_and_scenario_mix() -> None:
     mix.set_scenarios(["right_angle"])
     assert env.reset()[1]["scenario"].name == "right_angle"
     env.close()
+
+
+def test_a_run_without_the_shield_observes_no_correction_whatever_it_inherits() -> None:
+    """``shield: {enabled: false}`` over configs/ppo_shielded.yaml inherits ``observe_correction: true``; the
+    run trains without a correction to observe, and evaluating it, with or without the shield, gives the
+    policy the observation it trained on (not 4 entries more)."""
+    config = load_train_config({"shield": {"enabled": False}})
+    assert config.shield.observe_correction and not config.shield.correction_observed
+    trained = make_env(config, ("straight",), shield=config.shield.enabled)
+    shape = trained.observation_space.shape
+    assert trained.reset(seed=0)[0].shape == shape
+    for shield in (False, True):
+        policy = LoadedPolicy(None, None, config, ROOT, load_config(None), shield=shield)  # type: ignore[arg-type]
+        driven = policy.wrap_env(make_any_env("TrolleyQueue-v0", "straight", load_config(None)))
+        assert driven.observation_space.shape == shape and driven.reset(seed=0)[0].shape == shape, shield
+        driven.close()
+    shielded = load_train_config({})
+    assert shielded.shield.correction_observed  # as shipped: in the shield, the correction is observed
+    assert make_env(shielded, ("straight",), shield=True).observation_space.shape[0] == shape[0] + 4
+    trained.close()
 
 
 def _tiny_config(tmp_path: Path, shield: bool) -> Path:
