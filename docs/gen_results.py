@@ -169,6 +169,12 @@ def readme_block() -> str:
         "shield and is not in the sweep). The paper's three "
         "scenarios, ablations and timings: [benchmarks](docs/benchmarks.md).",
         T.readme_headline(summary, T.sweep_policy_order(), seeds),
+        "PPO's action is a correction on a pure-pursuit tracker's command (`action.mode: residual` in each "
+        "config), and the tracker alone (a zero action) already reaches every held-out hall: the success above "
+        "is mostly the tracker's and the shield's. What PPO adds, on the "
+        "same 100 held-out halls in each config's training world "
+        "([training PPO](docs/training-ppo.md#five-independent-seeds-of-each-config)):",
+        P.ppo_vs_tracker_table(seeds),
         T.machine_line(seeds[0]))
 
 

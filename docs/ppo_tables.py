@@ -241,3 +241,26 @@ def pretrained_table(folders: Sequence[Path]) -> str:
         ])
     header = ["run", "trained", "budget, wall time", "held-out success at its last evaluation (30 halls)", "use it"]
     return table(header, rows)
+
+
+def ppo_vs_tracker_table(reports: Sequence[dict[str, Any]]) -> str:
+    """What PPO adds to its base: per config (``bench_ppo_seeds.py`` JSON, its training world), the pursuit
+    tracker alone (the residual env with a zero action) and the range over the seeds, on the same held-out halls."""
+
+    def span(values: Sequence[float], digits: int) -> str:
+        low, high = num(min(values), digits), num(max(values), digits)
+        return low if low == high else f"{low}-{high}"
+
+    rows = []
+    for data in reports:
+        world = data["worlds"]["own"]
+        if "tracker" not in world:
+            continue
+        seeds = [s["random halls"] for s in world["seeds"]]
+        base = world["tracker"]["random halls"]
+        for run, r in (("tracker alone", [base]), (f"PPO, {len(seeds)} seeds", seeds)):
+            rows.append([data["label"], run, span([x["success_rate"] * 100 for x in r], 0) + "%",
+                         span([x["breaks"] for x in r], 0),
+                         span([x["distance_error_cm"]["mean"] for x in r], 3),
+                         span([x["time_to_goal_s"] for x in r], 1)])
+    return table(["config", "policy", "success", "breaks", "mean abs(L - L_ref) (cm)", "time to goal (s)"], rows)
