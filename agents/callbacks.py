@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from tqdm import tqdm
 
 from agents.config import TrainConfig
-from trolley_env.evaluation.metrics import BREAKS
+from trolley_env.evaluation.metrics import pooled_share, termination_rates
 #: Columns of ``eval_history.csv``.
 HISTORY_COLUMNS = (
     "timesteps",
@@ -89,6 +89,7 @@ class TrolleyEvalCallback(EvalCallback):
                 {
                     "termination": info.get("termination", "time_limit"),
                     "intervention_rate": shield.get("episode_intervention_rate", float("nan")),
+                    "steps": int(info["episode"]["l"]),  # Monitor's episode length
                 }
             )
 
@@ -109,17 +110,12 @@ class TrolleyEvalCallback(EvalCallback):
 
     def _record(self) -> None:
         ends = self._ends
-        n = max(len(ends), 1)
-        reasons = [e["termination"] for e in ends]
-        rates = [e["intervention_rate"] for e in ends]
         row = {
             "timesteps": self.num_timesteps,
             "episodes": len(ends),
-            "success_rate": reasons.count("goal_reached") / n,
-            "break_rate": sum(r in BREAKS for r in reasons) / n,
-            "collision_rate": reasons.count("collision") / n,
-            "timeout_rate": reasons.count("time_limit") / n,
-            "intervention_rate": float(np.nanmean(rates)) if np.isfinite(rates).any() else float("nan"),
+            **termination_rates([e["termination"] for e in ends]),
+            # pooled over the steps, as summarize() reports it (histories before 2026-12-24: the episodes' mean)
+            "intervention_rate": pooled_share([e["intervention_rate"] for e in ends], [e["steps"] for e in ends]),
             "mean_return": float(np.mean(self.evaluations_results[-1])) if self.evaluations_results else float("nan"),
             "mean_length": float(np.mean(self.evaluations_length[-1])) if self.evaluations_length else float("nan"),
         }

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import pickle
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -211,9 +212,11 @@ def test_short_run_trains_saves_reloads_and_evaluates(tmp_path: Path, capsys: py
     capsys.readouterr()
 
     results = {}
+    eval_seed = load_train_config(out / "config.yaml").eval.seed
     for flag in ("--shield", "--no-shield"):
         json_path = tmp_path / f"{flag}.json"
-        argv = ["--model", str(out), flag, "--episodes", "2", "--json", str(json_path), "--plot", str(tmp_path / flag)]
+        argv = ["--model", str(out), flag, "--episodes", "2", "--seed", str(eval_seed), "--json", str(json_path),
+                "--plot", str(tmp_path / flag)]
         assert agents_evaluate.main(argv) == 0
         printed = json.loads(capsys.readouterr().out)
         results[flag] = json.loads(json_path.read_text())
@@ -223,6 +226,23 @@ def test_short_run_trains_saves_reloads_and_evaluates(tmp_path: Path, capsys: py
         assert (tmp_path / flag / "episode_000" / "overview.png").is_file()
     assert results["--shield"]["shield"] and 0 <= results["--shield"]["shield_intervention_rate"] <= 1
     assert results["--no-shield"]["shield_intervention_rate"] is None
+    # the last training-time evaluation drove the 1024-step checkpoint (taken at the same step, before the last
+    # update) on the episodes agents.evaluate --seed eval.seed drives: each rate has one definition
+    at_last = tmp_path / "at_last_evaluation"
+    at_last.mkdir()
+    for name in ("config.yaml", "env_config.yaml"):
+        shutil.copy(out / name, at_last / name)
+    shutil.copy(out / "checkpoints" / "ppo_1024_steps.zip", at_last / "model.zip")
+    shutil.copy(out / "checkpoints" / "ppo_vecnormalize_1024_steps.pkl", at_last / "vecnormalize.pkl")
+    json_path = tmp_path / "at_last.json"
+    argv = ["--model", str(at_last), "--episodes", "2", "--seed", str(eval_seed), "--json", str(json_path)]
+    assert agents_evaluate.main(argv) == 0
+    capsys.readouterr()
+    summary, last = json.loads(json_path.read_text()), {k: float(v[-1]) for k, v in history.items()}
+    for key in ("success_rate", "break_rate", "collision_rate"):
+        assert last[key] == summary[key], key
+    # pooled over the steps in both; the same flags, summed in another order: 1e-12 absorbs the rounding
+    assert last["intervention_rate"] == pytest.approx(summary["shield_intervention_rate"], rel=1e-12)
 
     # the same policy from its .zip; the run folder's normalisation is found beside it
     policy = agents_evaluate.load_policy(out / "model.zip")

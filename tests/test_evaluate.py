@@ -16,7 +16,11 @@ import baselines.evaluate
 import trolley_env.evaluation.runner
 from baselines.evaluate import evaluate, main, summarize
 from baselines.policy import ControllerConfig, load_controller_config
+from trolley_env.evaluation.metrics import episode_metrics, pooled_share, termination_rates
+from trolley_env.evaluation.runner import evaluate as run_policy
 from trolley_env.evaluation.video import Recording
+from trolley_env.residual import TrackerResidual
+from trolley_env.wrappers import SafetyShield
 from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.model import reference_distance
 from trolley_env.scenarios import MAX_QUEUE
@@ -175,6 +179,34 @@ def test_summary_statistics_are_those_of_the_absolute_distance_error() -> None:
     np.testing.assert_allclose(result["phi_max_deg"], np.degrees(np.max(np.abs(log.phi[1:]), axis=0)))
     np.testing.assert_allclose(log.commands, log.records["u_safe"], atol=1e-6)  # the env applied u_safe
     assert result["within_safe_band"] and result["fallbacks"]["mpc_fallback"] == 0
+
+
+def test_the_training_callbacks_rates_are_the_summarys() -> None:
+    """termination_rates and pooled_share, what agents' evaluation callback computes from episode ends, give
+    summarize()'s rates on episodes of different lengths; the intervention rate is pooled over the steps, not
+    the mean of the episodes' rates."""
+    class Tracker:  # the pursuit tracker inside the shield (a zero residual): it intervenes on most steps, not all
+        def wrap_env(self, env: Any) -> Any:
+            return TrackerResidual(SafetyShield(env), scale=0.3)
+
+        def reset(self, info: Any, env: Any) -> None:
+            pass
+
+        def act(self, obs: Any, info: Any) -> np.ndarray:
+            return np.zeros(4, dtype=np.float32)
+
+    logs = [log for name in ("straight", "u_turn") for log in run_policy(Tracker(), [name], EnvConfig(), progress=False)]
+    result, rows = summarize(logs), [episode_metrics(log) for log in logs]
+    assert rows[0]["steps"] != rows[1]["steps"]
+    rates = termination_rates([row["termination"] for row in rows])
+    assert {k: result[k] for k in ("success_rate", "break_rate", "collision_rate")} == {
+        k: rates[k] for k in ("success_rate", "break_rate", "collision_rate")}
+    pooled = pooled_share([row["intervention_rate"] for row in rows], [row["steps"] for row in rows])
+    assert pooled == pytest.approx(result["shield_intervention_rate"], rel=1e-12)  # the same flags, other sums
+    assert pooled != pytest.approx(np.mean([row["intervention_rate"] for row in rows]), rel=1e-6)
+    assert np.isnan(pooled_share([float("nan")], [10]))  # no shield: no rate
+    with pytest.raises(ValueError, match="no episodes"):
+        termination_rates([])
 
 
 def test_video_records_the_episode_as_a_gif(tmp_path: FilePath, short_scenario: FilePath) -> None:

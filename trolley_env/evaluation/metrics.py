@@ -3,6 +3,8 @@
 * :data:`BREAKS`: the terminations that are a formation break;
 * :func:`episode_metrics`: one episode's row (:data:`METRICS`): what a sweep writes per episode and what
   every CLI lists per episode;
+* :func:`termination_rates` and :func:`pooled_share`: the rates over episodes, as :func:`summarize` and the
+  training's evaluation callback (``agents.callbacks``, from each episode's end info alone) compute them;
 * :func:`summarize`: several episodes pooled, the JSON object of ``baselines.evaluate`` and
   ``agents.evaluate`` (DESIGN.md 5): rates, terminations, the pooled distance error, the largest steering
   angles, time to goal, return, the shield's intervention rate, and what the policy recorded about itself
@@ -98,6 +100,33 @@ def distance_phi_stats(logs: Sequence[EpisodeLog]) -> tuple[dict[str, float], li
     return distance, (np.max(phi_deg, axis=0).tolist() if phi_deg.size else [0.0, 0.0])
 
 
+def termination_rates(reasons: Sequence[str]) -> dict[str, float]:
+    """``success_rate``, ``break_rate`` (:data:`BREAKS`), ``collision_rate`` and ``timeout_rate`` of episodes
+    that ended for ``reasons`` (terminations, ``time_limit`` for a truncation).
+
+    Raises:
+        ValueError: no episodes.
+    """
+    if not reasons:
+        raise ValueError("no episodes to rate")
+    n = len(reasons)
+    return {
+        "success_rate": reasons.count("goal_reached") / n,
+        "break_rate": sum(r in BREAKS for r in reasons) / n,
+        "collision_rate": reasons.count("collision") / n,
+        "timeout_rate": reasons.count("time_limit") / n,
+    }
+
+
+def pooled_share(shares: Sequence[float], steps: Sequence[int]) -> float:
+    """The share of all steps of several episodes, from each episode's own share and step count: the pooled
+    rate :func:`summarize` reports (``shield_intervention_rate``), not the mean of the episodes' rates.
+    Episodes whose share is None or NaN (no shield) are left out; NaN when none is left."""
+    pairs = [(share, n) for share, n in zip(shares, steps, strict=True) if share is not None and np.isfinite(share)]
+    total = sum(n for _, n in pairs)
+    return float(sum(share * n for share, n in pairs) / total) if total else float("nan")
+
+
 def summarize(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
     """The JSON object of one episode or several pooled (module docstring; DESIGN.md 5's keys).
 
@@ -118,9 +147,7 @@ def summarize(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
         "episodes": n,
         "success": not failures,
         "termination": failures[0] if failures else "goal_reached",
-        "success_rate": reasons.count("goal_reached") / n,
-        "break_rate": sum(r in BREAKS for r in reasons) / n,
-        "collision_rate": reasons.count("collision") / n,
+        **{k: v for k, v in termination_rates(reasons).items() if k != "timeout_rate"},
         "terminations": dict(Counter(reasons)),
         "steps": int(sum(log.steps for log in logs)),
         "sim_time_s": round(float(sum(log.times[-1] for log in logs)), 6),
