@@ -21,6 +21,7 @@ import pytest
 
 import agents.evaluate
 import baselines.evaluate
+import baselines.policy
 from tests.bag_helpers import (
     CMD,
     EPISODE_TOPICS,
@@ -244,6 +245,40 @@ def test_an_exception_inside_an_episode_ends_it_with_an_aborted_event(tmp_path: 
         assert [e.kind for e in events] == [EVENT_START, EVENT_ABORTED]
         assert events[1].steps == 3 and events[1].detail == "RuntimeError: the policy broke"
         assert events[1].reason == "RuntimeError" and Counter(m.topic for m in messages)["/robot0/cmd_vel"] == 3
+
+
+def test_an_aborted_episode_of_a_policy_with_its_own_filter_keeps_its_filter_reports(
+    tmp_path: Path, short_scenario: Path
+) -> None:
+    """The reference stack filters its own commands (no SafetyShield): an episode cut short, before any log
+    exists, still has its filter's report of every step it drove, as a finished one has."""
+    stack = baselines.policy.load()
+
+    class Breaking:  # the reference stack, whose act() raises at the 4th step
+        safety_config = stack.safety_config
+        episode_records, episode_counts = stack.episode_records, stack.episode_counts
+
+        def __init__(self) -> None:
+            self.steps = 0
+
+        def reset(self, info: Any, env: Any) -> None:
+            stack.reset(info, env)
+
+        def act(self, obs: Any, info: Any) -> np.ndarray:
+            self.steps += 1
+            if self.steps == 4:
+                raise RuntimeError("the policy broke")
+            return stack.act(obs, info)
+
+    with pytest.raises(RuntimeError, match="the policy broke"):
+        evaluate(Breaking(), [str(short_scenario)], EnvConfig(), record=tmp_path / "bag", progress=False)
+    for messages in read_bag(tmp_path / "bag"):
+        assert [e.data.kind for e in events_of(messages)] == [EVENT_START, EVENT_ABORTED]
+        reports = [m.data for m in messages if m.topic == "/trolley_env/shield"]
+        twists = [m.data for m in messages if m.topic == "/robot1/cmd_vel"]
+        assert [r.step for r in reports] == [0, 1, 2] and {r.source for r in reports} == {"policy"}
+        assert len(twists) == 3
+        np.testing.assert_allclose([r.u_safe for r in reports], stack.episode_records()["u_safe"], atol=1e-12)
 
 
 def test_agents_evaluate_records_the_shielded_ppo_policy(

@@ -95,8 +95,9 @@ class EpisodeLog:
 class EpisodeRecorder(Protocol):
     """What :func:`run_episode` reports to a recorder (e.g. :class:`~trolley_env.evaluation.recording.BagRecorder`)."""
 
-    def begin(self, env: gym.Env[Any, Any], info: Mapping[str, Any], seed: int) -> None:
-        """After ``env.reset(seed=seed)`` (before the policy's reset), with the reset info."""
+    def begin(self, env: gym.Env[Any, Any], info: Mapping[str, Any], seed: int, policy: Any = None) -> None:
+        """After ``env.reset(seed=seed)`` (before the policy's reset), with the reset info and the policy (whose
+        own records a recorder may read when the episode is cut short, before there is a log)."""
 
     def step(self, env: gym.Env[Any, Any], info: Mapping[str, Any]) -> None:
         """After every ``env.step``, with its info."""
@@ -164,7 +165,7 @@ def run_episode(
     """
     def on_reset(info: dict[str, Any]) -> None:
         if recorder is not None:  # first: the reset's time is now
-            recorder.begin(env, info, seed)
+            recorder.begin(env, info, seed, policy)
         policy.reset(info, env)
 
     on_step = None if recorder is None else (lambda info: recorder.step(env, info))

@@ -52,6 +52,7 @@ from trolley_env import model
 from trolley_env.evaluation.episode import EpisodeLog
 from trolley_env.real import bag, wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig, load_link_config
+from trolley_env.safety import SafetyConfig
 
 #: time (s) between one episode's last message and the next episode's reset in a simulated run, at least
 EPISODE_GAP_S = 1.0
@@ -73,7 +74,10 @@ class _Episode:
     steps: int = 0
     shielded: bool = False  #: info["shield"] reports were recorded
     command_ns: list[int] = field(default_factory=list)
+    commands: list[Any] = field(default_factory=list)  #: the commands the env applied ((4,) arrays)
     last_info: Mapping[str, Any] = field(default_factory=dict)
+    policy: Any = None  #: the policy driving it (its own filter's records, when the episode is cut short)
+    scale: Any = None  #: the env's command scale ``(4,)``
 
 
 class BagRecorder:
@@ -124,10 +128,10 @@ class BagRecorder:
             self._taps.append(taps)
         return True
 
-    def begin(self, env: Any, info: Mapping[str, Any], seed: int) -> None:
+    def begin(self, env: Any, info: Mapping[str, Any], seed: int, policy: Any = None) -> None:
         """After ``env.reset``: the START event, the plan, the goal, the first poses."""
         if self._episode is not None:
-            self._finish(bag.EVENT_ABORTED, "", "the next episode began before this one ended")
+            self._abort("", "the next episode began before this one ended")
         tapped = self.attach(env)  # a no-op when the runner attached before the reset
         now_s = float(info["time"])
         start = max(time.time_ns(), self._next_ns)
@@ -136,7 +140,8 @@ class BagRecorder:
         base = start - round(now_s * _NS)
         ep = _Episode(self._episodes, int(seed), scenario, l_ref, base, start, tapped, now_s)
         self._episode, self._episodes = ep, self._episodes + 1
-        ep.last_info = info
+        ep.last_info, ep.policy = info, policy
+        ep.scale = np.asarray(env.unwrapped.config.limits.command_scale, dtype=float)
         self._event(bag.EVENT_START, ep.last_ns)
         self._add_message(bag.PATH_TOPIC, bag.PATH_TYPE, bag.path_message(self.store, info["path"].poses, ep.last_ns))
         self._add_message(bag.GOAL_TOPIC, bag.GOAL_TYPE, bag.pose_stamped(self.store, scenario.goal, ep.last_ns))
@@ -152,6 +157,7 @@ class BagRecorder:
             ep.shielded = True
             self._shield_report(issued, ep.steps, "shield", info["shield"])
         ep.command_ns.append(issued)
+        ep.commands.append(np.asarray(info["command"], dtype=float))
         ep.steps += 1
         ep.last_time_s = float(info["time"])
         measured = time.time_ns() if self.wall_clock else ep.base_ns + round(ep.last_time_s * _NS)
@@ -163,8 +169,18 @@ class BagRecorder:
         """With the episode's log: the policy's filter reports (without a shield), the TERMINATION event."""
         ep = self._require_episode()
         if not ep.shielded:
-            self._policy_reports(log)
+            self._policy_reports(log.records, log.nominal, log.safety)
         self._finish(bag.EVENT_TERMINATION, log.termination, str(ep.last_info.get("fault", "")), log.success)
+
+    def _abort(self, reason: str, detail: str) -> None:
+        """End the open episode with an ABORTED event, after the filter reports of its steps so far (a policy
+        with its own filter keeps them in its records; without a log, read from the policy itself)."""
+        ep = self._require_episode()
+        records = getattr(ep.policy, "episode_records", None)
+        if not ep.shielded and records is not None:
+            safety = getattr(ep.policy, "safety_config", None)
+            self._policy_reports(records(), np.asarray(ep.commands).reshape(-1, 4), safety)
+        self._finish(bag.EVENT_ABORTED, reason, detail)
 
     def close(self, error: BaseException | None = None) -> None:
         """Finish the bag (idempotent): an episode still open ends with an ABORTED event naming ``error``; an
@@ -175,11 +191,11 @@ class BagRecorder:
         if error is not None:
             reason, detail = getattr(error, "reason", type(error).__name__), f"{type(error).__name__}: {error}"
             if self._episode is not None:
-                self._finish(bag.EVENT_ABORTED, str(reason), detail)
+                self._abort(str(reason), detail)
             else:
                 self._failed(str(reason), detail)
         elif self._episode is not None:
-            self._finish(bag.EVENT_ABORTED, "", "the recorder was closed inside the episode")
+            self._abort("", "the recorder was closed inside the episode")
         with self._lock:
             self._closed = True
         for taps in self._taps:  # the backend may outlive the recorder
@@ -259,15 +275,16 @@ class BagRecorder:
         )
         self._add_message(bag.SHIELD_TOPIC, bag.SHIELD_REPORT, message)
 
-    def _policy_reports(self, log: EpisodeLog) -> None:
-        """``ShieldReport`` s from the policy's own records (``u_safe`` and, when kept, the stages' flags)."""
-        records, ep = log.records, self._require_episode()
+    def _policy_reports(self, records: Mapping[str, Any], nominal: Any, safety: SafetyConfig | None) -> None:
+        """``ShieldReport`` s from the policy's own records (``u_safe`` and, when kept, the stages' flags);
+        ``nominal``: the commands before its filter when the records have no ``u_nominal``."""
+        ep = self._require_episode()
         if "u_safe" not in records:
             return
         safe = np.asarray(records["u_safe"], dtype=float).reshape(-1, 4)
-        nominal = np.asarray(records.get("u_nominal", log.nominal), dtype=float).reshape(-1, 4)
-        scale = np.asarray(log.env_config.limits.command_scale, dtype=float)
-        stages = (("clf", log.safety.enable_clf), ("cbf", log.safety.enable_cbf))
+        nominal = np.asarray(records.get("u_nominal", nominal), dtype=float).reshape(-1, 4)
+        scale = ep.scale
+        stages = (("clf", safety is not None and safety.enable_clf), ("cbf", safety is not None and safety.enable_cbf))
         for k in range(min(len(safe), len(nominal), len(ep.command_ns))):
             infeasible = [s for s, on in stages if on and not records.get(f"{s}_feasible", np.ones(k + 1, bool))[k]]
             report = {
