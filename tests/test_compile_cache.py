@@ -39,10 +39,13 @@ import json, sys, warnings
 import numpy as np
 import gymnasium as gym
 import trolley_env
+from tests.test_compile_cache import step_kernel_signatures
 env = gym.make("TrolleyQueue-v0", scenario="u_turn")
+made = step_kernel_signatures()
 env.reset(seed=0)
 for _ in range(3):
     env.step(np.full(4, 0.3, np.float32))
+json.dump({"made": made, "stepped": step_kernel_signatures()}, open(sys.argv[1] + ".signatures.json", "w"))
 env.close()
 from tests.test_compile_cache import kernel_outputs, code_report
 np.save(sys.argv[1] + ".npy", kernel_outputs())
@@ -50,6 +53,12 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     json.dump(code_report(), open(sys.argv[1] + ".json", "w"))
 """
+
+
+def step_kernel_signatures() -> dict[str, list[str]]:
+    """The compiled (or cache-loaded) signatures of the kernels every reset and step calls."""
+    kernels = {name: getattr(path_kernels, name) for name in ("track", "lookahead", "pose_at", "project")}
+    return {name: [str(sig) for sig in f.signatures] for name, f in {**kernels, "fill": fill}.items()}
 
 
 def kernel_outputs() -> np.ndarray:
@@ -124,7 +133,8 @@ def fresh_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, 
         stdout, stderr = process.communicate(timeout=600)
         assert process.returncode == 0, stderr.decode()[-3000:]
         runs[target] = {"stdout": stdout, "values": np.load(root / f"{target}.npy"),
-                        "code": json.loads((root / f"{target}.json").read_text())}
+                        "code": json.loads((root / f"{target}.json").read_text()),
+                        "signatures": json.loads((root / f"{target}.signatures.json").read_text())}
     return runs
 
 
@@ -132,6 +142,14 @@ def test_fresh_process_without_a_cache_compiles_silently(fresh_runs: dict[str, d
     """make, reset, step, close in a process whose NUMBA_CACHE_DIR is empty: nothing on stdout."""
     for target, run in fresh_runs.items():
         assert run["stdout"] == b"", (target, run["stdout"][:500])
+
+
+def test_making_the_env_loads_the_kernels_its_episodes_call(fresh_runs: dict[str, dict[str, Any]]) -> None:
+    """gym.make compiles (or loads) the path and observation kernels with the argument types an episode passes,
+    so the first reset and steps load nothing more: on the real robots the first period is not spent there."""
+    for target, run in fresh_runs.items():
+        made, stepped = run["signatures"]["made"], run["signatures"]["stepped"]
+        assert all(len(sigs) == 1 for sigs in made.values()) and stepped == made, (target, made, stepped)
 
 
 def test_generic_cpu_compile_equals_the_host_compile_bit_for_bit(fresh_runs: dict[str, dict[str, Any]]) -> None:

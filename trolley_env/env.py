@@ -180,6 +180,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._scale = np.array(self.config.limits.command_scale)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self._observe = ObservationBuilder(self.config)
+        self._observe.load_kernels()  # here, not inside the first episode's clock
         self.observation_space = self._observe.space
         self._backend = (backend or _default_backend)(self.config, render_mode)
         if self.config.randomization.enabled:  # draws from np_random, so reset(seed=...) repeats them
