@@ -5,6 +5,13 @@ package's own numpy paths, ``Path.pose_at`` of an array with ``tracking.to_frame
 Paths: the planner's, on the built-ins and random halls, and random polylines (sharp turns, yaw wraps,
 repeated poses); poses near the path, far from it and beyond its ends. Measured tolerance: 0 (the kernels
 repeat the same IEEE operations in the same order, without fused multiply-adds).
+
+The one exception is ``sin`` and ``cos``: the kernels call libm's, as numpy's float64 loops do on AVX2 and
+baseline x86-64 (checked here, :func:`numpy_trig_is_libm`); an AVX-512 CPU has numpy loops of its own
+(``numpy.lib.introspect.opt_func_info``: ``X86_V4``) that may round differently in the last bit. Where
+numpy's ``sin``/``cos`` are not libm's on this CPU, the outputs computed from them (the lateral and heading
+errors, the lookahead frames) are compared within :data:`TRIG_TOL` instead: a few ulps of ``sin``
+(2.2e-16 each) times lever arms of at most ~100 m, with a margin.
 """
 
 from __future__ import annotations
@@ -21,6 +28,33 @@ from trolley_env.planning.path import Path
 from trolley_env.planning.planner import plan
 from trolley_env.scenarios import load_scenario, random_hall
 from trolley_env.tracking import PathProgress, to_frame
+
+
+#: m or rad: how far outputs computed from ``sin``/``cos`` may move when numpy's loops are not libm's
+TRIG_TOL = 1e-12
+
+
+def numpy_trig_is_libm() -> bool:
+    """Whether numpy's float64 ``sin`` and ``cos`` give libm's bits here (``math.sin`` calls libm), on the
+    array lengths the numpy reference passes (scalars and 1-16 entries) and angles up to a few turns."""
+    rng = np.random.default_rng(0)
+    for n in range(1, 17):
+        x = rng.uniform(-4.0 * math.pi, 4.0 * math.pi, (200, n))
+        for f, g in ((np.sin, math.sin), (np.cos, math.cos)):
+            if bits(f(x)).tolist() != bits(np.vectorize(g)(x)).tolist() or bits(f(x[0, 0])) != bits(g(x[0, 0])):
+                return False
+    return True
+
+
+EXACT_TRIG = numpy_trig_is_libm()
+
+
+def assert_trig_outputs_equal(got: np.ndarray, expected: np.ndarray) -> None:
+    """Bit for bit where numpy's trig is libm's (the kernels' own), else within :data:`TRIG_TOL`."""
+    if EXACT_TRIG:
+        np.testing.assert_array_equal(bits(got), bits(expected))
+    else:
+        np.testing.assert_allclose(got, expected, rtol=0.0, atol=TRIG_TOL)
 
 
 def reference_project(path: Path, xy: np.ndarray, start: int, window: int | None) -> tuple[int, float]:
@@ -102,10 +136,23 @@ def test_progress_update_and_lookahead_are_the_numpy_errors_and_frames(paths: li
             errors = progress.update(pose)
             assert (errors.index, bits(errors.s)) == (progress.index, bits(progress.s))
             expected = progress.errors(pose)  # Path.pose_at of one s (checked above), np.sin, np.cos, wrap_angle
-            assert bits([errors.lateral, errors.heading]).tolist() == bits([expected.lateral, expected.heading]).tolist()
+            assert_trig_outputs_equal(np.array([errors.lateral, errors.heading]),
+                                      np.array([expected.lateral, expected.heading]))
             count, spacing = int(rng.integers(1, 8)), float(rng.uniform(0.1, 1.0))
             reference = to_frame(pose, path.pose_at(progress.s + spacing * np.arange(1, count + 1)))
-            np.testing.assert_array_equal(bits(progress.lookahead(pose, count, spacing)), bits(reference))
+            assert_trig_outputs_equal(progress.lookahead(pose, count, spacing), reference)
+
+
+def test_numpys_trig_is_libms_on_avx2_and_baseline_cpus() -> None:
+    """What the bit-for-bit comparisons rest on: on a CPU whose numpy float64 sin/cos loop is AVX2 or the
+    baseline (the project's AMD EPYC, and CI's second run with NPY_DISABLE_CPU_FEATURES=X86_V3), numpy's
+    sin and cos are libm's. On AVX-512 numpy has its own loops and the comparisons above use TRIG_TOL."""
+    from numpy.lib.introspect import opt_func_info
+
+    loops = {info["current"] for f in opt_func_info(func_name="^(sin|cos)$", signature="^d").values()
+             for info in f.values()}
+    if all(loop == "X86_V3" or loop.startswith("baseline(X86") for loop in loops):
+        assert EXACT_TRIG, loops
 
 
 def test_the_kernels_keep_numpys_nan() -> None:

@@ -8,7 +8,9 @@ keeps that code as the reference and compares bit for bit on random paths and po
 * :func:`pose_at` is ``np.interp``'s arithmetic (``xp[j] <= x < xp[j + 1]``; at a knot, and at the last, the
   knot's value; else ``slope * (x - xp[j]) + fp[j]``) for x, y and the unwrapped yaw, the yaw then wrapped
   as :func:`trolley_env.model.wrap_angle` does (numpy's float remainder is Python's);
-* ``sin``, ``cos`` are the libm calls numpy's float64 loops make on x86-64 (the test checks it on this CPU).
+* ``sin``, ``cos`` are libm's, whose bits numpy's float64 loops give on AVX2 and baseline x86-64 (the test
+  checks it); an AVX-512 CPU has numpy loops of its own, which may round differently in the last bit, but
+  these kernels call libm there too, so the env's path geometry is the same on every x86-64 CPU.
 
 Array layouts: ``table`` (4, K) rows arc length, x, y, unwrapped yaw of the K path poses; ``segments``
 (3, K - 1) rows the segment vectors' x and y and their squared lengths (floored at 1e-18).
