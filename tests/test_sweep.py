@@ -6,6 +6,7 @@ import dataclasses
 import functools
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -167,6 +168,29 @@ def test_cell_fingerprints_follow_the_definition_not_the_seeds(tmp_path: Path) -
     before = cell_fingerprints(config)
     scenario.write_text("name: line\ntrolleys: 4\nstart: [0.0, 0.0, 0.0]\ngoal: [6.0, 0.0, 0.0]\n")
     assert set(cell_fingerprints(config).values()).isdisjoint(before.values())
+
+
+def test_cell_fingerprints_follow_the_packaged_defaults_policies_are_built_over(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An edit of configs/controller.yaml or configs/shield.yaml changes every policy's episodes, so its old
+    rows must not resume; another packaged file (the training's) leaves them resumable."""
+    from trolley_env.evaluation.sweep import rows as sweep_rows
+    from trolley_env.strict import default_config_file
+
+    packaged = tmp_path / "configs"
+    shutil.copytree(default_config_file("env.yaml").parent, packaged)
+    monkeypatch.setattr(sweep_rows, "default_config_file", lambda name: packaged / name)
+    before = cell_fingerprints(grid(2))
+    (packaged / "ppo.yaml").write_text((packaged / "ppo.yaml").read_text() + "# an edit\n")
+    assert cell_fingerprints(grid(2)) == before
+    for name in sweep_rows.POLICY_DEFAULTS:
+        edited = packaged / name
+        original = edited.read_text()
+        edited.write_text(original.replace("tolerance: 1.0e-9", "tolerance: 1.0e-8") + "# an edit\n")
+        assert set(cell_fingerprints(grid(2)).values()).isdisjoint(before.values()), name
+        edited.write_text(original)
+    assert cell_fingerprints(grid(2)) == before
 
 
 def test_a_run_folders_fingerprint_is_its_model_not_the_evaluations_beside_it(tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from trolley_env.config import SPEED_ONLY_FIELDS, ConfigError, config_to_dict
+from trolley_env.strict import default_config_file
 from trolley_env.evaluation.policy import definition_files
 from trolley_env.evaluation.sweep.grid import CELL, COLUMNS, ConditionSpec, PolicySpec, SweepConfig, scenario_spec
 
@@ -25,6 +26,10 @@ HASH_COLUMN = "cell_hash"  #: the grid cell's fingerprint (:func:`cell_fingerpri
 #: Columns of ``episodes.csv``: :data:`trolley_env.evaluation.sweep.grid.COLUMNS` with :data:`HASH_COLUMN` after the cell.
 ROW_COLUMNS = COLUMNS[: len(CELL)] + (HASH_COLUMN,) + COLUMNS[len(CELL) :]
 Cell = tuple[str, str, str]  #: a grid cell's (policy, scenario, condition) names
+#: The packaged YAML that policies lay their settings over (``configs/``): the reference controller's
+#: ``controller.yaml`` and the shield's ``shield.yaml`` (a PPO run's shield section overrides its keys); the
+#: env's ``env.yaml`` is in each condition's config as loaded
+POLICY_DEFAULTS = ("controller.yaml", "shield.yaml")
 
 
 def cell_key(row: dict[str, Any]) -> tuple[str, str, str, int]:
@@ -56,10 +61,12 @@ def cell_fingerprints(config: SweepConfig) -> dict[Cell, str]:
     the policy, :func:`~trolley_env.evaluation.policy.definition_files`: a PPO run folder's model, normalisation
     and configs, not the evaluations written beside them); the scenario as loaded (a YAML file's content); the
     condition's env config as loaded (its content with the defaults filled in, not its file name; without
-    :data:`~trolley_env.config.SPEED_ONLY_FIELDS`, which cannot change an episode). Seeds, episode count,
-    timeout and sweep name are not in it, nor the code and its packaged defaults.
+    :data:`~trolley_env.config.SPEED_ONLY_FIELDS`, which cannot change an episode); and the content of the
+    packaged defaults a policy is built over (:data:`POLICY_DEFAULTS`), so an edit there refuses old rows too.
+    Seeds, episode count, timeout and sweep name are not in it, nor the code.
     """
-    policies = {p.name: _policy_definition(p) for p in config.policies}
+    defaults = _content_hashes([default_config_file(name) for name in POLICY_DEFAULTS])
+    policies = {p.name: {**_policy_definition(p), "defaults": defaults} for p in config.policies}
     scenarios = {s: _scenario_definition(s) for s in config.scenarios}
     conditions = {c.name: _condition_definition(c) for c in config.conditions}
     return {
