@@ -141,6 +141,8 @@ def _benchmark_snippets() -> list[Snippet]:
         Snippet("physics.md", (r + "physics.json",), lambda: B.physics_table(load(RESULTS / "physics.json"))),
         Snippet("planner.md", (r + "planner.json",), lambda: B.planner_table(load(RESULTS / "planner.json"))),
         Snippet("shield.md", (r + "shield.json",), lambda: B.shield_table(load(RESULTS / "shield.json"))),
+        Snippet("old_timeouts.md", (r + "old_timeouts.json",),
+                lambda: T.old_timeouts_table(load(RESULTS / "old_timeouts.json"))),
         Snippet("perturbation.md", (r + "perturbation.json",),
                 lambda: T.perturbation_table(load(RESULTS / "perturbation.json"))),
         Snippet("reproducibility.md", (r + "reproducibility_kernels.json", r + "reproducibility_cpus.json"),

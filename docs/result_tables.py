@@ -278,6 +278,28 @@ def perturbation_table(data: dict[str, Any]) -> str:
             f"row from the robustness sweep's seeds.")
     return _join(lead, table(header, rows), machine_line(data))
 
+def old_timeouts_table(data: dict[str, Any]) -> str:
+    """``bench_old_timeouts.py``: the direct-action randomized run's nominal-physics time-outs, replayed in
+    their revision, by what the last steps of each show."""
+    s, n = data["summary"], data["summary"]["episodes"]
+    q1, median, q3 = s["phi_end_deg_quartiles"]
+    rows = [
+        ["replayed to the sweep row's step and time-out", f"{s['same_steps']} of {n}"],
+        ["standing still (under 1 cm of progress in the last 100 steps)", f"{s['standing_still']} of {n}"],
+        ["the policy's own speed command, median (of v_max)", pct(s["policy_speed_median"], 1)],
+        ["the certified speed the robots got, median (m/s)", num(s["applied_speed_mps_median"], 3)],
+        ["larger steering angle at the end, quartiles (deg)", f"{num(q1, 1)} / {num(median, 1)} / {num(q3, 1)}"],
+        ["at the CBF's boundary at the end (>= 48 deg)", f"{s['at_the_boundary']} of {n}"],
+        ["CBF active on most of the last 100 steps", f"{s['cbf_active_most_steps']} of {n}"],
+        ["reached 48 deg at some point (the sweep's maximum)", f"{s['phi_max_ever_48']} of {n}"],
+    ]
+    tree = data["tree"]
+    lead = (f"The {n} time-outs at nominal physics of the direct-action randomized PPO run in the robustness sweep "
+            f"of {tree['commit'][:7]}, replayed in that revision's source tree, summarised over the last "
+            f"{data['window_steps']} control steps of each.")
+    return _join(lead, table(["", "time-outs"], rows), machine_line(data))
+
+
 def layers_table(source: str) -> str:
     """The dependency layers of ``tests/test_layers.py`` (its ``LAYERS`` and ``PEERS``), bottom up."""
     tree = ast.parse(source)
