@@ -10,7 +10,7 @@ architecture (aarch64: other SIMD kernels, fused multiply-adds in PyBullet's bui
 * steps within :data:`STEP_SLACK` (a goal reached one or two control steps earlier or later);
 * the float metrics within :data:`TOLERANCE`, in physical units or relative, whichever is wider.
 
-The tolerances are ~3x the largest spread measured between two CPUs (an Intel Xeon with AVX-512, an AMD EPYC
+The tolerances are 3-6x the largest spread measured between two CPUs (an Intel Xeon with AVX-512, an AMD EPYC
 with AVX2) over the robustness sweep's 1000 + 1000 nominal PPO episodes, the same code on both (checked by
 rerunning the Intel-era revision on the AMD machine: the same steps and termination as today's code there).
 Across those CPUs two PPO episodes of 2000 changed their termination (a goal and a time-out swapped, both
@@ -19,12 +19,13 @@ the direct-action PPO runs' (shipped until 2026-12-18). The residual runs shippe
 processor; a stand-in was measured (``benchmarks/bench_perturbation.py``, ``benchmarks/results/perturbation.json``,
 docs/reproducibility.md): every entry of their PPO action times 1 + e, 1-4 float32 ulps, random sign, on 250
 robustness-sweep halls per policy and world. No outcome changed in 1000 episodes, one ended a step earlier,
-and the largest changes were 0.0032 cm of distance error, 0.0062 deg of steering angle and 0.036 of the
-intervention rate: under 1% of the distance and angle tolerances below and 24% of the intervention rate's (a
+and the largest changes were 0.0050 cm of distance error (a measured maximum), 0.0062 deg of steering angle
+and 0.036 of the intervention rate: at most 3.3% of the distance tolerances below, 0.25% of the angle's and 24%
+of the intervention rate's (a
 residual policy's command is mostly the tracker's, float64 numpy that torch does not touch, plus 0.3 of the
 network's output). It perturbs the network's output only, not numpy's or PyBullet's kernels. ``.ci/run`` runs
 these tests a second time with ``ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2
-OPENBLAS_CORETYPE=Prescott``, the kernels another processor would pick (with the whole suite), and a third
+OPENBLAS_CORETYPE=Prescott NPY_DISABLE_CPU_FEATURES=X86_V3``, the kernels another processor would pick (with the whole suite), and a third
 time with ``ATEN_CPU_CAPABILITY=avx2`` (on the AMD machine these settings moved no episode:
 ``benchmarks/results/reproducibility_kernels.json``).
 """
