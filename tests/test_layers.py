@@ -7,6 +7,7 @@ bodies, ``TYPE_CHECKING`` blocks) is read with :mod:`ast` and its target's layer
 from __future__ import annotations
 
 import ast
+import importlib.util
 from pathlib import Path
 
 import pytest
@@ -60,9 +61,10 @@ def imports_of(code: str, package: str) -> list[tuple[int, str]]:
     """(line, imported module) of every import in ``code`` of a module in ``package``: ``import X``, ``from X
     import Y`` as ``X.Y`` (Y may be a submodule: ``from trolley_env import env`` imports ``trolley_env.env``;
     :func:`layer` takes the longest prefix, so a name defined in ``X`` counts as ``X``), and
-    ``importlib.import_module("X")`` / ``__import__("X")`` with a literal name."""
-    found = []
-    for node in ast.walk(ast.parse(code)):
+    ``importlib.import_module("X")`` / ``__import__("X")`` with a literal name (:func:`dynamic_imports`)."""
+    tree = ast.parse(code)
+    found = dynamic_imports(tree, package)
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found += [(node.lineno, alias.name) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -71,11 +73,30 @@ def imports_of(code: str, package: str) -> list[tuple[int, str]]:
                 anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
                 base = ".".join([*anchor, base] if base else anchor)
             found += [(node.lineno, base if a.name == "*" else f"{base}.{a.name}".lstrip(".")) for a in node.names]
-        elif isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):
-            func = node.func
-            name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", None)
-            if name in DYNAMIC_IMPORTS and isinstance(node.args[0].value, str):
-                found.append((node.lineno, node.args[0].value))
+    return sorted(found)
+
+
+def dynamic_imports(tree: ast.AST, package: str) -> list[tuple[int, str]]:
+    """(line, module) of every call of :data:`DYNAMIC_IMPORTS` (also under an alias, ``from importlib import
+    import_module as load``) whose name is a literal, positional or ``name=``; a relative name resolved
+    against its literal ``package`` argument, else against ``package``."""
+    aliases = set(DYNAMIC_IMPORTS)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module == "importlib":
+            aliases |= {a.asname for a in node.names if a.name in DYNAMIC_IMPORTS and a.asname}
+    found = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call):
+            continue
+        func = node.func
+        if (func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", None)) not in aliases:
+            continue
+        arguments = {k.arg: k.value for k in node.keywords if k.arg}
+        name = node.args[0] if node.args else arguments.get("name")
+        anchor = node.args[1] if len(node.args) > 1 else arguments.get("package")
+        if isinstance(name, ast.Constant) and isinstance(name.value, str):
+            base = anchor.value if isinstance(anchor, ast.Constant) and isinstance(anchor.value, str) else package
+            found.append((node.lineno, importlib.util.resolve_name(name.value, base)))
     return found
 
 
@@ -136,6 +157,11 @@ def test_the_rule_catches_upward_imports_in_function_bodies_and_across_the_polic
     assert violations("trolley_env.evaluation.probe", imports_of(dynamic, "trolley_env.evaluation")) == [
         "line 4: agents.policy (layer 8) from layer 7"
     ]
+    for call in ("importlib.import_module('..evaluation', 'trolley_env.safety')",  # relative, its own anchor
+                 "importlib.import_module(name='agents.policy')",  # by keyword
+                 "load('agents.policy')"):  # under an alias
+        probe = f"import importlib\nfrom importlib import import_module as load\n\ndef f():\n    return {call}\n"
+        assert violations("trolley_env.safety.probe", imports_of(probe, "trolley_env.safety")), call
     computed = "import importlib\n\ndef f(name):\n    return importlib.import_module(name)\n"  # an entry point
     assert violations("trolley_env.evaluation.probe", imports_of(computed, "trolley_env.evaluation")) == []
     across = "import baselines.policy\n"
