@@ -135,7 +135,11 @@ def tree_check(root: str | Path) -> dict[str, str]:
             found.setdefault(name, str(Path(module.__file__).resolve()))
     wrong = {name: where for name, where in found.items() if not Path(where).is_relative_to(root)}
     if wrong or not Path(found["trolley_env.configs"]) == root / "configs":
-        raise ImportError(f"worker for {root} imported from elsewhere: {wrong or found['trolley_env.configs']}")
+        hint = ""
+        if set(wrong) <= {"trolley_env.configs"}:  # the editable install maps the packaged configs elsewhere
+            hint = (f" (the editable install's trolley_env.configs is {found['trolley_env.configs']}: run "
+                    f"'pip install --no-deps -e {root}' to benchmark this checkout, or pass a revision, --new HEAD)")
+        raise ImportError(f"worker for {root} imported from elsewhere: {wrong or found['trolley_env.configs']}{hint}")
     return {name: found[name] for name in (*TREE_PACKAGES, "trolley_env.configs")}
 
 
