@@ -261,6 +261,7 @@ def test_nothing_listening_is_a_clear_error() -> None:
     with pytest.raises(BackendError, match=f"cannot connect to the Zenoh endpoint {endpoint}") as err:
         gym.make("TrolleyQueueReal-v0", link={"endpoint": endpoint, "connect_timeout_s": 0.2})
     assert err.value.reason == "link_lost"
+    assert ".rs:" not in str(err.value)  # zenoh's reason, without the line of its Rust source
 
 
 def test_step_info_reports_duration_and_overrun(robots: FakeRobots) -> None:

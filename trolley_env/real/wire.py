@@ -22,6 +22,7 @@ import functools
 import json
 import math
 import os
+import re
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -245,7 +246,8 @@ def open_session(endpoint: str, *, listen: bool, timeout_s: float = 0.0) -> zeno
         except zenoh.ZError as err:
             if listen or time.monotonic() >= deadline:
                 verb = "listen on" if listen else "connect to"
-                raise ConnectionError(f"cannot {verb} the Zenoh endpoint {endpoint}: {err}") from None
+                reason = re.sub(r"\s+at \S+\.rs:\d+\.?$", "", str(err)).strip()  # zenoh's own source line
+                raise ConnectionError(f"cannot {verb} the Zenoh endpoint {endpoint}: {reason}") from None
             time.sleep(0.1)
 
 
