@@ -61,6 +61,23 @@ def eval_model(model: Any, eval_env: VecEnv) -> Any:
     return model if eval_env.num_envs == 1 else RowwisePredictor(model)
 
 
+def history_row(
+    timesteps: int, ends: Sequence[dict[str, Any]], returns: Sequence[float], lengths: Sequence[int]
+) -> dict[str, Any]:
+    """One row of ``eval_history.csv`` (:data:`HISTORY_COLUMNS`) from an evaluation's episode ends (each its
+    ``termination``, the shield's ``intervention_rate`` of the episode, NaN without one, and its ``steps``),
+    returns and lengths: the rates as :func:`~trolley_env.evaluation.metrics.summarize` computes them, the
+    intervention rate pooled over the steps (histories before 2026-12-24: the mean of the episodes' rates)."""
+    return {
+        "timesteps": timesteps,
+        "episodes": len(ends),
+        **termination_rates([e["termination"] for e in ends]),
+        "intervention_rate": pooled_share([e["intervention_rate"] for e in ends], [e["steps"] for e in ends]),
+        "mean_return": float(np.mean(returns)) if len(returns) else float("nan"),
+        "mean_length": float(np.mean(lengths)) if len(lengths) else float("nan"),
+    }
+
+
 class TrolleyEvalCallback(EvalCallback):
     """``EvalCallback`` on fixed held-out seeds that also logs break, collision and intervention rates.
 
@@ -109,16 +126,9 @@ class TrolleyEvalCallback(EvalCallback):
         return keep_going
 
     def _record(self) -> None:
-        ends = self._ends
-        row = {
-            "timesteps": self.num_timesteps,
-            "episodes": len(ends),
-            **termination_rates([e["termination"] for e in ends]),
-            # pooled over the steps, as summarize() reports it (histories before 2026-12-24: the episodes' mean)
-            "intervention_rate": pooled_share([e["intervention_rate"] for e in ends], [e["steps"] for e in ends]),
-            "mean_return": float(np.mean(self.evaluations_results[-1])) if self.evaluations_results else float("nan"),
-            "mean_length": float(np.mean(self.evaluations_length[-1])) if self.evaluations_length else float("nan"),
-        }
+        returns = self.evaluations_results[-1] if self.evaluations_results else []
+        lengths = self.evaluations_length[-1] if self.evaluations_length else []
+        row = history_row(self.num_timesteps, self._ends, returns, lengths)
         for key in ("break_rate", "collision_rate", "intervention_rate"):
             self.logger.record(f"eval/{key}", row[key])
         new = not self.history_path.exists()

@@ -19,6 +19,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import evaluate as agents_evaluate
 from agents import train_ppo
+from agents.callbacks import HISTORY_COLUMNS, history_row
 from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs
 from agents.envs import make_env
 from agents.policy import LoadedPolicy
@@ -116,6 +117,20 @@ def test_a_run_without_the_shield_observes_no_correction_whatever_it_inherits() 
     assert shielded.shield.correction_observed  # as shipped: in the shield, the correction is observed
     assert make_env(shielded, ("straight",), shield=True).observation_space.shape[0] == shape[0] + 4
     trained.close()
+
+
+def test_a_history_row_pools_the_intervention_rate_over_the_steps() -> None:
+    """Two episodes of 2 and 8 steps, intervened on 1 and 8 of them: 9 of 10 steps (the mean of the episodes'
+    rates would be 0.75); a time-out counts as such; an episode without a shield (NaN) adds no steps."""
+    ends = [{"termination": "goal_reached", "intervention_rate": 0.5, "steps": 2},
+            {"termination": "time_limit", "intervention_rate": 1.0, "steps": 8},
+            {"termination": "collision", "intervention_rate": float("nan"), "steps": 5}]
+    row = history_row(100, ends, [1.0, 2.0, 3.0], [2, 8, 5])
+    assert row["intervention_rate"] == pytest.approx(0.9, rel=1e-15)
+    assert (row["success_rate"], row["timeout_rate"], row["collision_rate"], row["break_rate"]) == (1 / 3, 1 / 3,
+                                                                                                    1 / 3, 0.0)
+    assert (row["timesteps"], row["episodes"], row["mean_return"], row["mean_length"]) == (100, 3, 2.0, 5.0)
+    assert list(row) == list(HISTORY_COLUMNS)
 
 
 def _tiny_config(tmp_path: Path, shield: bool) -> Path:

@@ -182,9 +182,9 @@ def test_summary_statistics_are_those_of_the_absolute_distance_error() -> None:
 
 
 def test_the_training_callbacks_rates_are_the_summarys() -> None:
-    """termination_rates and pooled_share, what agents' evaluation callback computes from episode ends, give
-    summarize()'s rates on episodes of different lengths; the intervention rate is pooled over the steps, not
-    the mean of the episodes' rates."""
+    """pooled_share, what agents' evaluation callback computes from each episode's own rate and length, gives
+    summarize()'s intervention rate on episodes of different lengths: pooled over the steps, not the mean of
+    the episodes' rates (summarize's other rates are termination_rates itself)."""
     class Tracker:  # the pursuit tracker inside the shield (a zero residual): it intervenes on most steps, not all
         def wrap_env(self, env: Any) -> Any:
             return TrackerResidual(SafetyShield(env), scale=0.3)
@@ -198,9 +198,6 @@ def test_the_training_callbacks_rates_are_the_summarys() -> None:
     logs = [log for name in ("straight", "u_turn") for log in run_policy(Tracker(), [name], EnvConfig(), progress=False)]
     result, rows = summarize(logs), [episode_metrics(log) for log in logs]
     assert rows[0]["steps"] != rows[1]["steps"]
-    rates = termination_rates([row["termination"] for row in rows])
-    assert {k: result[k] for k in ("success_rate", "break_rate", "collision_rate")} == {
-        k: rates[k] for k in ("success_rate", "break_rate", "collision_rate")}
     pooled = pooled_share([row["intervention_rate"] for row in rows], [row["steps"] for row in rows])
     assert pooled == pytest.approx(result["shield_intervention_rate"], rel=1e-12)  # the same flags, other sums
     assert pooled != pytest.approx(np.mean([row["intervention_rate"] for row in rows]), rel=1e-6)

@@ -203,15 +203,15 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed)
+        # a reset that raises (bad options, no plan, a broken formation, a dead link) leaves no episode to
+        # step: latched, as after a termination, until a reset succeeds
+        self._ended = "the last reset() failed"
         options = options or {}
         unknown = sorted(set(options) - {"scenario"})
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
         if "scenario" in options:
-            self._scenario = scenario_spec(options["scenario"])  # a bad one raises, leaving the env as it was
-        # from here a reset that raises (no plan, a broken formation, a dead link) leaves no episode to step:
-        # latched, as after a termination, until a reset succeeds
-        self._ended = "the last reset() failed"
+            self._scenario = scenario_spec(options["scenario"])  # a bad one raises, keeping the env's scenario
         start = time.perf_counter()
         can_place = getattr(self._backend, "can_place", True)
         if can_place or not isinstance(self._scenario, Scenario):
