@@ -42,6 +42,7 @@ def test_ci_runs_the_readmes_two_set_up_commands() -> None:
     assert commands[0] in ci and ci.index(commands[0]) < ci.index(commands[1] + " -ra")
     kernels = (
         "ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2 OPENBLAS_CORETYPE=Prescott NPY_DISABLE_CPU_FEATURES=X86_V3"
+        " GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA,-FMA4,-AVX"
     )
     assert any(line.startswith(kernels + " " + commands[1]) and "reproduce" not in line for line in ci), ci
     assert any(line.startswith("ATEN_CPU_CAPABILITY=avx2 " + commands[1]) and "reproduce" in line for line in ci), ci

@@ -25,9 +25,11 @@ of the intervention rate's (a
 residual policy's command is mostly the tracker's, float64 numpy that torch does not touch, plus 0.3 of the
 network's output). It perturbs the network's output only, not numpy's or PyBullet's kernels. ``.ci/run`` runs
 these tests a second time with ``ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2
-OPENBLAS_CORETYPE=Prescott NPY_DISABLE_CPU_FEATURES=X86_V3``, the kernels another processor would pick (with the whole suite), and a third
-time with ``ATEN_CPU_CAPABILITY=avx2`` (on the AMD machine these settings moved no episode:
-``benchmarks/results/reproducibility_kernels.json``).
+OPENBLAS_CORETYPE=Prescott NPY_DISABLE_CPU_FEATURES=X86_V3 GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA,-FMA4,-AVX``,
+the kernels another processor would pick (with the whole suite), and a third
+time with ``ATEN_CPU_CAPABILITY=avx2`` (on the AMD machine the torch, MKL, OpenBLAS and numpy settings moved
+no episode: ``benchmarks/results/reproducibility_kernels.json``; the libm setting, added 2026-12-24, was not part
+of that measurement, only of a passing suite).
 """
 
 from __future__ import annotations

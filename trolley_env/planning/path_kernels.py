@@ -9,8 +9,11 @@ keeps that code as the reference and compares bit for bit on random paths and po
   knot's value; else ``slope * (x - xp[j]) + fp[j]``) for x, y and the unwrapped yaw, the yaw then wrapped
   as :func:`trolley_env.model.wrap_angle` does (numpy's float remainder is Python's);
 * ``sin``, ``cos`` are libm's, whose bits numpy's float64 loops give on AVX2 and baseline x86-64 (the test
-  checks it); an AVX-512 CPU has numpy loops of its own, which may round differently in the last bit, but
-  these kernels call libm there too, so the env's path geometry is the same on every x86-64 CPU.
+  checks it); an AVX-512 CPU has numpy loops of its own, which may round differently in the last bit. libm
+  itself is not one function either: glibc picks its variant by CPU (with FMA or without: 156 of 200,000
+  ``sin`` values differ in the last bit here), and the path these kernels read is sampled by numpy
+  (``planning/curves.py``), so the path geometry may differ in its last bits between CPUs, as the rest of
+  the env may (docs/reproducibility.md).
 
 Array layouts: ``table`` (4, K) rows arc length, x, y, unwrapped yaw of the K path poses; ``segments``
 (3, K - 1) rows the segment vectors' x and y and their squared lengths (floored at 1e-18).
