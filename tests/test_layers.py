@@ -88,8 +88,9 @@ def dynamic_imports(tree: ast.AST, package: str) -> list[tuple[int, str]]:
     for node in ast.walk(tree):
         if not isinstance(node, ast.Call):
             continue
-        func = node.func
-        if (func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", None)) not in aliases:
+        func = node.func  # importlib.import_module(...), or a bare name bound to it (an alias only bare)
+        if not (isinstance(func, ast.Attribute) and func.attr in DYNAMIC_IMPORTS
+                or isinstance(func, ast.Name) and func.id in aliases):
             continue
         arguments = {k.arg: k.value for k in node.keywords if k.arg}
         name = node.args[0] if node.args else arguments.get("name")
@@ -162,6 +163,8 @@ def test_the_rule_catches_upward_imports_in_function_bodies_and_across_the_polic
                  "load('agents.policy')"):  # under an alias
         probe = f"import importlib\nfrom importlib import import_module as load\n\ndef f():\n    return {call}\n"
         assert violations("trolley_env.safety.probe", imports_of(probe, "trolley_env.safety")), call
+    alias_elsewhere = "import pickle\nfrom importlib import import_module as load\n\npickle.load('agents.policy')\n"
+    assert violations("trolley_env.safety.probe", imports_of(alias_elsewhere, "trolley_env.safety")) == []
     computed = "import importlib\n\ndef f(name):\n    return importlib.import_module(name)\n"  # an entry point
     assert violations("trolley_env.evaluation.probe", imports_of(computed, "trolley_env.evaluation")) == []
     across = "import baselines.policy\n"
