@@ -6,8 +6,11 @@ at every episode end, and pose-difference velocities in the sim match PyBullet's
 from __future__ import annotations
 
 import gc
+import os
+import subprocess
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -133,6 +136,22 @@ def test_gui_without_display_runs_headless_instead_of_exiting(
         assert sim.render() is None  # human mode: nothing to return
     finally:
         sim.close()
+
+
+@pytest.mark.parametrize("display", [":987", "127.0.0.1:987.0"])
+def test_gui_with_a_stale_display_runs_headless_instead_of_exiting(display: str) -> None:
+    """DISPLAY set but no X server there (a local socket that is not there, a TCP port that refuses, as a
+    dead SSH forwarding leaves it): PyBullet's GUI would exit the process; the env warns and runs headless.
+    In a subprocess, since a failure here ends the process that makes the env."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the display check is for X11")
+    code = ("import gymnasium as gym, numpy as np, trolley_env\n"
+            "env = gym.make('TrolleyQueue-v0', scenario='straight', render_mode='human')\n"
+            "env.reset(seed=0); env.step(np.zeros(4, np.float32)); env.close(); print('survived')\n")
+    env = {**os.environ, "DISPLAY": display, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "survived", (proc.returncode, proc.stdout, proc.stderr[-2000:])
+    assert "no display" in proc.stderr
 
 
 def test_step_before_reset_and_bad_start_raise() -> None:

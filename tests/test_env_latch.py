@@ -92,3 +92,24 @@ def test_a_failed_reset_is_latched_until_a_reset_succeeds() -> None:
     _, _, terminated, truncated, _ = env.step(np.zeros(4, dtype=np.float32))
     assert not (terminated or truncated)
     env.close()
+
+
+def test_a_closed_env_refuses_to_step_and_to_be_copied() -> None:
+    """step() after close() raises (it returned a made-up end-of-episode step before); reset() fails in the
+    closed backend; an env, which owns its simulation, cannot be copied or pickled into a second driver of it."""
+    import copy
+    import pickle
+
+    from trolley_env.backends.base import BackendError
+
+    env = make()
+    env.reset(seed=0)
+    for clone in (copy.copy, copy.deepcopy, pickle.dumps):
+        with pytest.raises(TypeError, match="cannot be copied or pickled"):
+            clone(env.unwrapped)
+    env.close()
+    with pytest.raises(RuntimeError, match="the env is closed"):
+        env.step(np.zeros(4, dtype=np.float32))
+    with pytest.raises(BackendError, match="closed"):
+        env.reset(seed=1)
+    env.close()  # idempotent

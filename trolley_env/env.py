@@ -192,6 +192,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._snapshot: Snapshot | None = None  # what the robots measure
         self._plant: Snapshot | None = None  # the plant's true state (the same object without randomization)
         self._ended: str | None = None  # why the episode ended; step() refuses until reset()
+        self._closed = False  # after close(): step() refuses (reset() and render() fail in the backend)
         self._prev_action = np.zeros(4)
         self._current: Scenario | None = None  # the episode's scenario, set at reset
         self._l_ref = 0.0
@@ -251,6 +252,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def step(
         self, action: NDArray[np.float32] | Command
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        if self._closed:
+            raise RuntimeError("the env is closed: make a new one (gym.make) to step again")
         if self._snapshot is None:
             raise RuntimeError("call reset() before step()")
         if self._ended is not None:  # latched: nothing but zero velocity until reset()
@@ -320,7 +323,15 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         backend = getattr(self, "_backend", None)
         if backend is not None:
             backend.close()
+        self._closed = True
         super().close()
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Refused: the env owns a simulation (or the robots' link); a copy would drive the same one."""
+        raise TypeError(
+            f"{type(self).__name__} cannot be copied or pickled: it owns its backend (a PyBullet simulation or "
+            "the link to the robots), which a copy would share; make another with gym.make(env.spec)"
+        )
 
     # ------------------------------------------------------------------ helpers
     @property

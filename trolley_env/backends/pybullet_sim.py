@@ -62,7 +62,6 @@ import dataclasses
 import logging
 import math
 import os
-import sys
 from typing import Any
 
 import numpy as np
@@ -72,6 +71,7 @@ from trolley_env import model
 from trolley_env.backends import bullet_capi
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.base import BackendError, Measurement
+from trolley_env.backends.display import display_available
 from trolley_env.backends.physics_loop import (
     CONTACT_SLACK,
     CLoop,
@@ -88,11 +88,6 @@ from trolley_env.velocity import PoseVelocityEstimator
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
-
-def _display_available() -> bool:
-    """False on Linux without an X display (PyBullet's GUI needs X11 there)."""
-    return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY"))
-
 
 def _command(value: Any) -> list[float]:
     """:func:`model.finite_vector` of a 4-vector, as a list; a fast path for a finite float64 ``(4,)`` array.
@@ -152,10 +147,12 @@ class PyBulletBackend:
         self._client: Any = None  # set first, so __del__ works even if connecting fails
         self._cid = -1  # the raw client id: pybullet's functions called with it skip BulletClient's partials
         #: True when the GUI window is really open (``gui`` requested and a display available).
-        self.gui_open = gui and _display_available()
+        self.gui_open = gui and display_available()
         if gui and not self.gui_open:
             # PyBullet would print "cannot connect to X server" and exit the whole process.
-            _LOG.warning("no display (DISPLAY is not set): the PyBullet GUI is off, simulating headless")
+            display = os.environ.get("DISPLAY")
+            why = "DISPLAY is not set" if not display else f"no X server answers at DISPLAY={display!r}"
+            _LOG.warning("no display (%s): the PyBullet GUI is off, simulating headless", why)
         with silenced(1):  # PyBullet prints "argv[0]=" on stdout at every connect
             self._client = BulletClient(pybullet.GUI if self.gui_open else pybullet.DIRECT)
         self._cid = self._client._client
