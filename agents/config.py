@@ -17,6 +17,7 @@ from typing import Any
 from trolley_env.config import (
     ConfigError, check_field, default_config_file, load_layered, load_yaml_config, read_yaml,
 )
+from trolley_env.factory import ENV_IDS
 
 #: PPO arguments the training script sets itself.
 RESERVED_PPO_KEYS = ("policy", "env", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model")
@@ -161,6 +162,7 @@ class TrainConfig:
     ppo: dict[str, Any] = field(default_factory=dict)  #: flat stable-baselines3 PPO keyword arguments
 
     def __post_init__(self) -> None:
+        check_field(self.env_id in ENV_IDS, "env_id", f"must be one of {list(ENV_IDS)}, got {self.env_id!r}")
         check_field(len(self.scenarios) > 0, "scenarios", "must name at least one scenario")
         for name in ("timesteps", "n_envs", "checkpoint_every", "torch_threads"):
             value = getattr(self, name)

@@ -54,6 +54,7 @@ from trolley_env.evaluation.outputs import check_record_dir, summary_table, writ
 from trolley_env.evaluation.video import Recording, check_video_path
 from trolley_env.factory import ENV_IDS, REAL_ID, LinkSource
 from trolley_env.planning import PlanningError
+from trolley_env.strict import check_output_paths, non_negative_int
 
 #: Reset seed of the first evaluation episode by default (outside every training seed).
 DEFAULT_SEED = 1_000_000
@@ -94,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     shield.add_argument("--no-shield", dest="shield", action="store_false", help="without the shield")
     parser.add_argument("--scenario", help="built-in name, YAML file, random or random:N (default: the run's)")
     parser.add_argument("--episodes", type=int, default=1, help="number of episodes")
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"seed of episode 0 (default {DEFAULT_SEED})")
+    parser.add_argument("--seed", type=non_negative_int, default=DEFAULT_SEED, help=f"seed of episode 0 (default {DEFAULT_SEED})")
     parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
     parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
     parser.add_argument("--video", metavar="FILE", help="record the first episode as an animated GIF (.gif)")
@@ -114,6 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--robust-cbf: not allowed with --no-shield (it is the shield's CBF)")
     try:
         record = None if args.record is None else check_record_dir(args.record)  # before anything runs
+        check_output_paths(args.json, args.plot)
         policy = load_policy(args.model)
         if args.robust_cbf:
             policy = dataclasses.replace(policy, config=with_shield_cbf(policy.config))

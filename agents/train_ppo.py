@@ -120,6 +120,20 @@ def _write_run_files(config: TrainConfig, out: Path, command: str) -> None:
     (out / WORKER_SEEDS_FILE).unlink(missing_ok=True)  # written once the workers have reset from them
 
 
+def _model(config: TrainConfig, train_env: VecEnv, out: Path) -> PPO:
+    """SB3's PPO on ``train_env`` with the config's settings; settings SB3 refuses are a ConfigError naming them.
+
+    Raises:
+        ConfigError: SB3 or torch rejected a ``ppo`` setting (e.g. ``n_steps: 0``, a learning rate that is
+            not a number, a ``net_arch`` that is not a list of layer sizes).
+    """
+    try:
+        return PPO("MlpPolicy", train_env, seed=config.seed, tensorboard_log=str(out / "tb"), verbose=0,
+                   device="cpu", **ppo_kwargs(config))
+    except (AssertionError, TypeError, ValueError) as err:
+        raise ConfigError(f"ppo: stable-baselines3 refused these settings: {err}") from None
+
+
 def _callbacks(config: TrainConfig, out: Path, eval_env: VecEnv) -> list[BaseCallback]:
     """The script's callbacks: the worker-seed check, held-out evaluation, checkpoints, progress, curriculum."""
     every = max(config.eval.every_steps // config.n_envs, 1)
@@ -154,24 +168,19 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
 
     ``callbacks`` run after the script's own ones.
     """
-    _write_run_files(config, out, command)
+    if (out / MODEL_FILE).exists():
+        raise ConfigError(f"--out {out}: it holds a trained run ({MODEL_FILE}); give another folder or remove it")
     shield = config.shield.enabled
     venv = _vec_env(config, config.n_envs, config.stage_scenarios(0), shield, kind=config.vec_env)
     train_env = _normalized(venv, config, True)
-    eval_env = held_out_env(config)
-    eval_env.seed(config.eval.seed)  # and again before every evaluation (TrolleyEvalCallback)
+    eval_env = None
     threads = torch.get_num_threads()
     torch.set_num_threads(config.torch_threads)  # process-wide: restored below
     try:
-        model = PPO(
-            "MlpPolicy",
-            train_env,
-            seed=config.seed,
-            tensorboard_log=str(out / "tb"),
-            verbose=0,
-            device="cpu",
-            **ppo_kwargs(config),
-        )
+        eval_env = held_out_env(config)
+        eval_env.seed(config.eval.seed)  # and again before every evaluation (TrolleyEvalCallback)
+        model = _model(config, train_env, out)
+        _write_run_files(config, out, command)  # only once everything the config names has been built
         seed_workers(train_env, config.worker_seeds)  # PPO(seed=K) has just set them to K + i
         callback = CallbackList([*_callbacks(config, out, eval_env), *callbacks])
         start = time.perf_counter()
@@ -185,7 +194,8 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
     finally:
         torch.set_num_threads(threads)
         train_env.close()
-        eval_env.close()
+        if eval_env is not None:
+            eval_env.close()
     if (out / HISTORY_FILE).exists():
         from agents.plots import plot_learning_curve
 

@@ -58,6 +58,7 @@ from trolley_env.evaluation.video import Recording, check_video_path
 from trolley_env.factory import ENV_IDS, SIM_ID, LinkSource
 from trolley_env.planning import PlanningError
 from trolley_env.scenarios import MAX_QUEUE
+from trolley_env.strict import check_output_paths, non_negative_int
 
 
 def evaluate(
@@ -116,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--trolleys", type=_trolley_count, help=f"number of trolleys, 1..{MAX_QUEUE} (default: the scenario's)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (episode i: seed + i)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="reset seed of the first episode (episode i: seed + i)")
     parser.add_argument("--episodes", type=int, default=1, help="number of episodes")
     parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
     parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
@@ -145,6 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         video = None if args.video is None else check_video_path(args.video)  # a bad suffix fails before the run
         recording = None if video is None else Recording()
         record = None if args.record is None else check_record_dir(args.record)  # before anything runs
+        check_output_paths(args.json, args.plot)
         if args.link is not None and args.env == SIM_ID:
             raise ConfigError(f"--link: only with --env TrolleyQueueReal-v0, not {SIM_ID}")
         link = args.link if args.env != SIM_ID else None

@@ -145,7 +145,7 @@ def test_unwritable_json_exits_with_a_message(
     for target in (tmp_path, blocker / "result.json"):  # a folder; a path through a file
         assert main(["--scenario", "straight", "--json", str(target)]) == 2
         captured = capsys.readouterr()
-        assert captured.err.startswith(f"error: --json {target}: cannot write") and "Traceback" not in captured.err
+        assert captured.err.startswith(f"error: --json {target}: ") and "Traceback" not in captured.err
         assert captured.out == ""
 
 

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import types
@@ -62,10 +63,12 @@ def _convert(value: Any, hint: Any, name: str) -> Any:
         return value
     if hint is int:
         check_field(isinstance(value, int) and not isinstance(value, bool), name, f"must be an integer, got {value!r}")
+        check_field(abs(value) < 2**63, name, f"must be an integer of at most 63 bits, got one of {value.bit_length()}")
         return value
     if hint is float:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         check_field(ok, name, f"must be a number, got {value!r}")
+        check_field(not isinstance(value, int) or abs(value) < 2**63, name, "must be a number a float can hold")
         return float(value)
     if hint is str:
         check_field(isinstance(value, str), name, f"must be a string, got {value!r}")
@@ -89,7 +92,7 @@ def from_dict(cls: type[T], data: Any, prefix: str = "") -> T:
     check_field(isinstance(data, dict), where, f"must be a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - names)
+    unknown = sorted((str(k) for k in set(data) - names))  # keys may be numbers in YAML
     if unknown:
         dotted = ", ".join(f"{prefix + '.' if prefix else ''}{k}" for k in unknown)
         raise ConfigError(f"unknown key(s) {dotted}; allowed: {', '.join(sorted(names))}")
@@ -109,9 +112,16 @@ def read_yaml(path: str | Path) -> Any:
         where = "" if path.is_absolute() else f" (relative to the working directory {Path.cwd()})"
         raise ConfigError(f"{path}: no such file{where}")
     try:
-        return yaml.safe_load(path.read_text()) or {}
+        data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: invalid YAML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start})") from None
+    if data is None:  # an empty file (or only comments): it sets nothing
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: must be a mapping of keys to values, got a {type(data).__name__}")
+    return data
 
 
 def load_yaml_config(cls: type[T], source: str | Path | dict[str, Any] | T | None = None) -> T:
@@ -199,3 +209,55 @@ def config_to_dict(config: Any) -> dict[str, Any]:
         return value
 
     return plain(config)
+
+
+def non_negative_int(text: str) -> int:
+    """An argparse ``type``: an integer >= 0 (a seed, a count that may be zero), else a clear usage error."""
+    return _bounded_int(text, 0, ">= 0")
+
+
+def positive_int(text: str) -> int:
+    """An argparse ``type``: an integer >= 1 (a count of workers, of episodes)."""
+    return _bounded_int(text, 1, ">= 1")
+
+
+def _bounded_int(text: str, low: int, what: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer {what}, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be an integer {what}, got {value}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """An argparse ``type``: a finite number >= 0 (a duration in s)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def check_output_paths(json_path: str | None, plot_dir: str | None) -> None:
+    """``--json FILE`` and ``--plot DIR`` checked before anything runs, so a run's results are not lost at
+    its end: the file is no directory and its nearest existing parent a directory; the plot folder no file.
+
+    Raises:
+        ConfigError: naming the flag and what is wrong.
+    """
+    for flag, value, want_dir in (("--json", json_path, False), ("--plot", plot_dir, True)):
+        if not value:
+            continue
+        path = Path(value)
+        if path.exists() and path.is_dir() != want_dir:
+            raise ConfigError(f"{flag} {value}: is {'a file' if want_dir else 'a directory'}; give a "
+                              f"{'folder' if want_dir else 'file name'}")
+        parent = path.parent
+        while not parent.exists():
+            parent = parent.parent
+        if not parent.is_dir():
+            raise ConfigError(f"{flag} {value}: {parent} is a file, not a folder")

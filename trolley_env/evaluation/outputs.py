@@ -1,7 +1,8 @@
 """What the evaluation CLIs write: the JSON file, the figure panels, the video, a summary table.
 
 The bag of ``--record DIR`` is written during the run (:mod:`trolley_env.evaluation.recording`); its
-directory is checked here, before anything runs (:func:`check_record_dir`).
+directory is checked here, before anything runs (:func:`check_record_dir`); ``--json`` and ``--plot`` are
+checked by :func:`trolley_env.strict.check_output_paths`.
 """
 
 from __future__ import annotations

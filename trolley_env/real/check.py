@@ -44,6 +44,7 @@ from trolley_env.real import graph
 from trolley_env.real.config import LinkConfig, load_link_config
 from trolley_env.real.preflight import Finding, Probe, cmd_vel_findings, formation_finding, pose_findings
 from trolley_env.scenarios import Scenario, load_scenario
+from trolley_env.strict import check_output_paths
 
 #: how long the check listens to the poses by default (s)
 SAMPLE_S = 2.0
@@ -173,13 +174,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not (math.isfinite(args.sample_s) and args.sample_s > 0):
             raise ConfigError(f"--sample-s: must be a number > 0, got {args.sample_s!r}")
         link, scenario, config = load_link_config(args.link), load_scenario(args.scenario), load_config(args.env_config)
+        check_output_paths(args.json, None)  # before the check runs, so its report is not lost
     except (ConfigError, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     report = run_check(link, scenario, config, args.sample_s)
     print(format_report(report), flush=True)
     if args.json:
-        Path(args.json).write_text(json.dumps(_json_safe(report), indent=2) + "\n")
+        try:
+            Path(args.json).write_text(json.dumps(_json_safe(report), indent=2) + "\n")
+        except OSError as err:
+            print(f"error: --json {args.json}: cannot write: {err.strerror or err}", file=sys.stderr)
+            return 2
     return 0 if report["ready"] else 1
 
 

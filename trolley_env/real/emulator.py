@@ -65,6 +65,7 @@ from trolley_env.real.bag import LinkRecorder, trolley_poses
 from trolley_env.real.config import MODES, POSE_TYPE, ROS_DISTROS, LinkConfig, load_link_config
 from trolley_env.real.graph import RMW_ZENOH_DEFAULT, SENSOR_DATA, GraphTokens
 from trolley_env.scenarios import Scenario, load_scenario
+from trolley_env.strict import non_negative_float, non_negative_int
 
 #: the emulator's ROS node name in rmw_zenoh's graph
 NODE_NAME = "robot_emulator"
@@ -338,8 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
     latency.add_argument("--latency-s", type=float, metavar="S", help="pose latency (s)")
     latency.add_argument("--latency-ms", type=float, metavar="X", help="the same in ms")
     parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability of dropping a pose message")
-    parser.add_argument("--freeze-after", type=float, metavar="S", help="stop publishing poses after S s")
-    parser.add_argument("--seed", type=int, default=0, help="seed of noise and dropouts")
+    parser.add_argument("--freeze-after", type=non_negative_float, metavar="S", help="stop publishing poses after S s")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of noise and dropouts")
     parser.add_argument("--record", metavar="DIR", help="write the link's traffic as a rosbag2 bag (MCAP) to DIR")
     return parser
 

@@ -13,6 +13,7 @@ from trolley_env.evaluation.sweep.grid import load_sweep_config
 from trolley_env.evaluation.sweep.rows import EPISODES_FILE, read_rows
 from trolley_env.evaluation.sweep.run import run_sweep
 from trolley_env.evaluation.sweep.summary import markdown_table
+from trolley_env.strict import positive_int
 
 PROG = "python -m trolley_env.evaluation.sweep"
 
@@ -25,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--address", help="Ray cluster address (auto, ray://host:10001); default: a local Ray")
     parser.add_argument("--out", help="output folder (default: sweeps/<name>)")
     parser.add_argument("--resume", action="store_true", help="keep OUT's rows, run only the missing episodes")
-    parser.add_argument("--workers", type=int, help="local Ray: number of CPUs (default: all)")
+    parser.add_argument("--workers", type=positive_int, help="local Ray: number of CPUs (default: all)")
     parser.add_argument("--no-plots", action="store_true", help="skip OUT/plots")
     return parser
 

@@ -97,6 +97,7 @@ class SweepConfig:
             names = [getattr(item, "name", item) for item in items]
             check_field(len(set(names)) == len(names), what, f"names must be unique, got {names}")
         check_field(self.episodes >= 1, "episodes", f"must be >= 1, got {self.episodes}")
+        check_field(self.seed_start >= 0, "seed_start", f"must be >= 0 (reset seeds), got {self.seed_start}")
         check_field(math.isfinite(self.timeout_s) and self.timeout_s > 0, "timeout_s", "must be > 0")
 
     def cells(self) -> list[dict[str, Any]]:

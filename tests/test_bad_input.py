@@ -1,0 +1,109 @@
+"""Bad input gets a clear error naming what is wrong, before anything runs, and nothing is lost (DESIGN.md 6):
+YAML files that are not mappings or not text, keys and numbers YAML reads oddly, CLI numbers out of range,
+outputs that could not be written at the end of a run, a run folder that already holds a trained run, PPO
+settings SB3 refuses, a shield band past the break."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import yaml
+
+import trolley_env  # noqa: F401  (registers the envs)
+from agents import train_ppo
+from baselines import evaluate as baselines_evaluate
+from trolley_env.config import ConfigError, load_config
+from trolley_env.evaluation.sweep.grid import load_sweep_config
+from trolley_env.strict import check_output_paths, non_negative_float, non_negative_int, positive_int
+from trolley_env.wrappers import SafetyShield
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        (b"[]\n", "must be a mapping of keys to values, got a list"),
+        (b"false\n", "must be a mapping of keys to values, got a bool"),
+        (b"\xff\xfe\x00", "not a UTF-8 text file"),
+        (b"1: 2\nfoo: 3\n", r"unknown key\(s\) 1, foo"),
+        (b"control_hz: " + b"9" * 400 + b"\n", "control_hz: must be an integer of at most 63 bits"),
+        (b"robot: {mass: " + b"9" * 400 + b"}\n", "robot.mass: must be a number a float can hold"),
+    ],
+)
+def test_yaml_files_that_are_no_config_name_the_file_and_the_problem(tmp_path: Path, content: bytes, match: str) -> None:
+    path = tmp_path / "env.yaml"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError, match=match) as err:
+        load_config(path)
+    assert str(path) in str(err.value)
+
+
+def test_an_empty_file_sets_nothing() -> None:
+    assert load_config({}) == load_config(None)
+
+
+def test_cli_numbers_out_of_range_are_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        baselines_evaluate.main(["--scenario", "straight", "--seed", "-1"])
+    assert exit_.value.code == 2 and "--seed: must be an integer >= 0, got -1" in capsys.readouterr().err
+    assert (non_negative_int("0"), positive_int("3"), non_negative_float("0.5")) == (0, 3, 0.5)
+    for parse, text in ((positive_int, "0"), (non_negative_int, "x"), (non_negative_float, "nan"),
+                        (non_negative_float, "-1")):
+        with pytest.raises(Exception, match="must be"):
+            parse(text)
+
+
+def test_a_sweep_refuses_negative_seeds() -> None:
+    data = {"name": "g", "policies": [{"name": "a", "entry_point": "baselines.policy:load"}],
+            "scenarios": ["straight"], "seed_start": -1}
+    with pytest.raises(ConfigError, match="seed_start: must be >= 0"):
+        load_sweep_config(data)
+
+
+def test_outputs_that_cannot_be_written_fail_before_the_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    afile = tmp_path / "a_file"
+    afile.write_text("x")
+    for json_path, plot_dir, match in ((str(tmp_path), None, "--json .*: is a directory"),
+                                       (None, str(afile), "--plot .*: is a file"),
+                                       (str(afile / "r.json"), None, "is a file, not a folder")):
+        with pytest.raises(ConfigError, match=match):
+            check_output_paths(json_path, plot_dir)
+    check_output_paths(str(tmp_path / "new" / "r.json"), str(tmp_path / "figures"))  # to be created: fine
+    # the CLI says so before it drives an episode (a run of straight takes seconds; this returns at once)
+    assert baselines_evaluate.main(["--scenario", "straight", "--json", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+
+
+def test_training_refuses_a_trained_run_and_writes_nothing_on_bad_input(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--out naming a folder with a trained run is refused, untouched; a config naming an unknown scenario,
+    PPO settings SB3 refuses or an unknown env id fail before any run file is written."""
+    previous = tmp_path / "previous"
+    shutil.copytree(ROOT / "agents" / "pretrained" / "ppo_shielded", previous)
+    before = {p.name: p.read_bytes() for p in previous.iterdir() if p.is_file()}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("scenarios: [nosuch]\n")
+    assert train_ppo.main(["--config", str(bad), "--out", str(previous)]) == 2
+    assert "holds a trained run (model.zip)" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in previous.iterdir() if p.is_file()} == before
+    for data, match in (({"scenarios": ["nosuch"]}, "unknown scenario 'nosuch'"),
+                        ({"ppo": {"n_steps": 0}}, "ppo: stable-baselines3 refused these settings"),
+                        ({"env_id": "Nope-v0"}, "env_id: must be one of")):
+        bad.write_text(yaml.safe_dump(data))
+        out = tmp_path / "fresh"
+        assert train_ppo.main(["--config", str(bad), "--out", str(out), "--n-envs", "1"]) == 2
+        assert match in capsys.readouterr().err
+        assert not out.exists() or not any(out.iterdir()), sorted(out.iterdir())
+
+
+def test_a_shield_band_past_the_break_is_refused() -> None:
+    env = gym.make("TrolleyQueue-v0", scenario="straight")
+    with pytest.raises(ConfigError, match=r"phi_max_deg: must be below the env's termination.angle_limit_deg=60"):
+        SafetyShield(env, config={"phi_max_deg": 75.0})
+    SafetyShield(env, config={"phi_max_deg": 75.0, "enable_cbf": False})  # no CBF: no band to certify
+    env.close()
