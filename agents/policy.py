@@ -91,18 +91,25 @@ def load_policy(path: str | Path) -> LoadedPolicy:
 
     Raises:
         OSError: no model at ``path``.
-        ConfigError: the run's ``config.yaml`` is invalid.
+        ConfigError: the run's ``config.yaml`` is missing or invalid, its observation statistics
+            (``vecnormalize.pkl``) are missing though it normalised, or the model's observations are not the
+            ones its config builds.
     """
     path = Path(path)
     folder, zip_path = (path, path / MODEL_FILE) if path.is_dir() else (path.parent, path)
     if not zip_path.is_file():
         raise OSError(f"--model {path}: no {MODEL_FILE} there" if path.is_dir() else f"--model {path}: no such file")
     config_path = folder / CONFIG_FILE
-    config = load_run_config(config_path) if config_path.is_file() else TrainConfig()
-    config, env_config = _run_env_config(config, folder)
+    if not config_path.is_file():
+        raise ConfigError(f"--model {path}: no {CONFIG_FILE} beside {MODEL_FILE} (a run folder of agents.train_ppo "
+                          "holds both): without it the observations and actions the model was trained on are unknown")
+    config, env_config = _run_env_config(load_run_config(config_path), folder)
     model = PPO.load(zip_path, device="cpu")
     normalizer = None
     stats = folder / NORMALIZE_FILE
+    if (config.normalize.observation or config.normalize.reward) and not stats.is_file():
+        raise ConfigError(f"--model {path}: the run normalised its observations, but {NORMALIZE_FILE} (their "
+                          f"statistics) is missing beside {MODEL_FILE}")
     if stats.is_file():
         shield = config.shield.enabled  # the stack's observation space: the shield and the action mode may extend it
         placeholder = DummyVecEnv([lambda: make_env(config, ("straight",), shield=shield, env_config=env_config)])

@@ -5,6 +5,7 @@ settings SB3 refuses, a shield band past the break."""
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -107,3 +108,19 @@ def test_a_shield_band_past_the_break_is_refused() -> None:
         SafetyShield(env, config={"phi_max_deg": 75.0})
     SafetyShield(env, config={"phi_max_deg": 75.0, "enable_cbf": False})  # no CBF: no band to certify
     env.close()
+
+
+@pytest.mark.parametrize(("missing", "match"), [("vecnormalize.pkl", "vecnormalize.pkl \\(their statistics\\) is missing"),
+                                                ("config.yaml", "no config.yaml beside model.zip")])
+def test_a_run_folder_without_its_files_is_refused(
+    tmp_path: Path, missing: str, match: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Without its observation statistics the model would drive on unnormalised observations (silently worse);
+    without its config on the dataclass defaults (another observation and action)."""
+    from agents import evaluate as agents_evaluate
+
+    run = tmp_path / "run"
+    shutil.copytree(ROOT / "agents" / "pretrained" / "ppo_shielded", run)
+    (run / missing).unlink()
+    assert agents_evaluate.main(["--model", str(run), "--scenario", "straight", "--episodes", "1"]) == 2
+    assert re.search(match, capsys.readouterr().err)
