@@ -45,7 +45,7 @@ from baselines.mpc import MpcConfig, MpcResult, MpcTracker
 from trolley_env import model
 from trolley_env.config import ConfigError, EnvConfig, load_layered
 from trolley_env.planning import Path, plan_with_stats
-from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
+from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify, check_band
 
 FloatArray = NDArray[np.float64]
 
@@ -67,6 +67,7 @@ class ControllerConfig:
             self.mpc, dt=env_config.dt, v_max=min(self.mpc.v_max, lim.v_max), w_max=min(self.mpc.w_max, lim.w_max)
         )
         safety = dataclasses.replace(self.safety, dt=env_config.dt, v_max=lim.v_max, w_max=lim.w_max)
+        check_band(safety, env_config.termination.angle_limit_deg, "controller config: safety")
         return ControllerConfig(mpc=mpc, safety=safety)
 
     def with_modules(

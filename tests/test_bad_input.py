@@ -124,3 +124,11 @@ def test_a_run_folder_without_its_files_is_refused(
     (run / missing).unlink()
     assert agents_evaluate.main(["--model", str(run), "--scenario", "straight", "--episodes", "1"]) == 2
     assert re.search(match, capsys.readouterr().err)
+
+
+def test_a_controller_band_past_the_break_is_refused(tmp_path: Path) -> None:
+    from baselines.policy import load_controller_config
+
+    controller = load_controller_config({"safety": {"phi_max_deg": 85.0}})
+    with pytest.raises(ConfigError, match="controller config: safety: phi_max_deg: must be below"):
+        controller.for_env(load_config(None))

@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from trolley_env import model
 from trolley_env.config import ConfigError, from_dict, layered_data
 from trolley_env.env import Command
-from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
+from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify, check_band
 from trolley_env.scenarios import Scenario, scenario_spec
 
 ShieldConfigSource = SafetyConfig | Mapping[str, Any] | str | FilePath | None
@@ -62,24 +62,14 @@ def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyC
     if env_config is None:
         raise TypeError(f"SafetyShield needs a TrolleyQueue env (with .config), got {env.unwrapped!r}")
     if isinstance(source, SafetyConfig):
-        return _within_the_break(_with_env_step(source, env_config), env_config, "the SafetyConfig")
+        return check_band(_with_env_step(source, env_config), env_config.termination.angle_limit_deg, "the SafetyConfig")
     data, where = layered_data(source, default_shield_path(), "shield config", fixed=ENV_STEP_FIELDS)
     env_step = {k: getattr(SafetyConfig.from_env(env_config), k) for k in ENV_STEP_FIELDS}
     try:
         config = from_dict(SafetyConfig, {**data, **env_step})
     except ConfigError as err:
         raise ConfigError(f"{where}: {err}") from None
-    return _within_the_break(config, env_config, where)
-
-
-def _within_the_break(config: SafetyConfig, env_config: Any, where: str) -> SafetyConfig:
-    """``config``, whose CBF band must lie inside the env's break angle: a band at or past it would certify
-    commands that break the queue."""
-    limit = env_config.termination.angle_limit_deg
-    if config.enable_cbf and config.phi_max_deg >= limit:
-        raise ConfigError(f"{where}: phi_max_deg: must be below the env's termination.angle_limit_deg={limit} "
-                          f"(the break), got {config.phi_max_deg}")
-    return config
+    return check_band(config, env_config.termination.angle_limit_deg, where)
 
 
 def _with_env_step(config: SafetyConfig, env_config: Any) -> SafetyConfig:

@@ -38,6 +38,7 @@ from trolley_env.safety.config import (
     MODES,
     SPLIT_FALLBACKS,
     SafetyConfig,
+    check_band,
 )
 from trolley_env.safety.filter import certify
 from trolley_env.safety.pipeline import CommandPipeline, predict_pipeline
@@ -53,6 +54,7 @@ __all__ = [
     "SafetyConfig",
     "SafetyReport",
     "certify",
+    "check_band",
     "clf_quadratic",
     "decentralized_split",
     "predict_pipeline",

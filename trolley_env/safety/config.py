@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
 
-from trolley_env.config import EnvConfig, check_field, check_non_negative, check_positive
+from trolley_env.config import ConfigError, EnvConfig, check_field, check_non_negative, check_positive
 
 MODES = ("decentralized", "centralized")
 SPLIT_FALLBACKS = ("centralized", "least_violating")
@@ -146,3 +146,16 @@ class SafetyConfig:
         }
         values.update(overrides)
         return cls(**values)
+
+
+def check_band(config: SafetyConfig, angle_limit_deg: float, where: str) -> SafetyConfig:
+    """``config``, whose CBF band (``phi_max_deg``) must lie below the env's break angle (deg): a band at or
+    past it would certify commands that break the queue. Without the CBF stage there is no band to check.
+
+    Raises:
+        ConfigError: naming ``where`` and both angles.
+    """
+    if config.enable_cbf and config.phi_max_deg >= angle_limit_deg:
+        raise ConfigError(f"{where}: phi_max_deg: must be below the env's termination.angle_limit_deg="
+                          f"{angle_limit_deg} (the break), got {config.phi_max_deg}")
+    return config
