@@ -13,13 +13,24 @@ from matplotlib.figure import Figure
 from trolley_env.evaluation.stats import iqm_interval
 
 
+#: Columns a learning curve needs from ``eval_history.csv``.
+CURVE_COLUMNS = ("timesteps", "success_rate", "break_rate")
+
+
 def read_history(path: Path) -> dict[str, np.ndarray]:
-    """``eval_history.csv`` as columns of floats."""
+    """``eval_history.csv`` as columns of floats.
+
+    Raises:
+        ValueError: naming the file, when a value is not a number or a row lacks a column.
+    """
     with Path(path).open(newline="") as fh:
         rows = list(csv.DictReader(fh))
     if not rows:
         return {}
-    return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
+    try:
+        return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: not a history of agents.train_ppo ({err})") from None
 
 
 def plot_learning_curve(histories: Mapping[str, Path], out: Path) -> Path:
@@ -94,8 +105,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="PNG to write")
     args = parser.parse_args(argv)
     missing = [str(run) for run in args.runs if not (run / "eval_history.csv").is_file()]
-    if missing:
-        print(f"error: no eval_history.csv in {', '.join(missing)}", file=sys.stderr)
+    problems = [f"no eval_history.csv in {', '.join(missing)}"] if missing else []
+    if args.out.is_dir() or args.out.suffix.lower() != ".png":
+        problems.append(f"--out {args.out}: give a .png file name")
+    for run in (r for r in args.runs if str(r) not in missing):
+        try:
+            data = read_history(run / "eval_history.csv")
+        except ValueError as err:
+            problems.append(str(err))
+            continue
+        lacking = [c for c in CURVE_COLUMNS if c not in data]
+        if lacking:
+            problems.append(f"{run / 'eval_history.csv'}: no rows, or no column(s) {', '.join(lacking)}")
+    if problems:
+        print("error: " + "; ".join(problems), file=sys.stderr)
         return 2
     plot_learning_curve({run.name: run / "eval_history.csv" for run in args.runs}, args.out)
     return 0

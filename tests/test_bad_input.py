@@ -132,3 +132,27 @@ def test_a_controller_band_past_the_break_is_refused(tmp_path: Path) -> None:
     controller = load_controller_config({"safety": {"phi_max_deg": 85.0}})
     with pytest.raises(ConfigError, match="controller config: safety: phi_max_deg: must be below"):
         controller.for_env(load_config(None))
+
+
+def test_yaml_numbers_read_as_text_and_directories_say_why(tmp_path: Path) -> None:
+    path = tmp_path / "env.yaml"
+    path.write_text("robot: {mass: 4e1}\n")  # YAML 1.1: a string
+    with pytest.raises(ConfigError, match=r"robot.mass: must be a number, got '4e1' \(.*write it as 4.0e1"):
+        load_config(path)
+    with pytest.raises(ConfigError, match="is a directory, not a YAML file"):
+        load_config(tmp_path)
+
+
+def test_the_learning_curve_cli_checks_its_inputs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from agents import plots
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "eval_history.csv").write_text("timesteps,success_rate\n1,0.5\n")
+    shipped = str(ROOT / "agents" / "pretrained" / "ppo_shielded")
+    assert plots.main(["--out", str(tmp_path), shipped]) == 2  # a folder, not a PNG
+    assert "give a .png file name" in capsys.readouterr().err
+    assert plots.main(["--out", str(tmp_path / "c.png"), str(run)]) == 2
+    assert "no column(s) break_rate" in capsys.readouterr().err
+    assert not (tmp_path / "c.png").exists()
+    assert plots.main(["--out", str(tmp_path / "c.png"), shipped]) == 0 and (tmp_path / "c.png").stat().st_size > 1000

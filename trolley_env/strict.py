@@ -67,7 +67,7 @@ def _convert(value: Any, hint: Any, name: str) -> Any:
         return value
     if hint is float:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        check_field(ok, name, f"must be a number, got {value!r}")
+        check_field(ok, name, f"must be a number, got {value!r}{_yaml_number_hint(value)}")
         check_field(not isinstance(value, int) or abs(value) < 2**63, name, "must be a number a float can hold")
         return float(value)
     if hint is str:
@@ -105,9 +105,22 @@ def from_dict(cls: type[T], data: Any, prefix: str = "") -> T:
         raise ConfigError(f"{prefix + '.' if prefix else ''}{err}") from None
 
 
+def _yaml_number_hint(value: Any) -> str:
+    """Why a number may have come as a string: YAML 1.1 (PyYAML) reads ``4e1`` as one; ``4.0e1`` is a float."""
+    if isinstance(value, str):
+        try:
+            float(value)
+        except ValueError:
+            return ""
+        return " (YAML reads an exponent without a decimal point as text: write it as 4.0e1, not 4e1)"
+    return ""
+
+
 def read_yaml(path: str | Path) -> Any:
     """Read a YAML file, turning syntax errors into :class:`ConfigError` that name the file."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a directory, not a YAML file")
     if not path.is_file():  # a relative path is the working directory's, as on the command line
         where = "" if path.is_absolute() else f" (relative to the working directory {Path.cwd()})"
         raise ConfigError(f"{path}: no such file{where}")
