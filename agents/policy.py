@@ -91,9 +91,8 @@ def load_policy(path: str | Path) -> LoadedPolicy:
 
     Raises:
         OSError: no model at ``path``.
-        ConfigError: the run's ``config.yaml`` is missing or invalid, its observation statistics
-            (``vecnormalize.pkl``) are missing though it normalised, or the model's observations are not the
-            ones its config builds.
+        ConfigError: the run's ``config.yaml`` is missing or invalid, or its observation statistics
+            (``vecnormalize.pkl``) are missing though it normalised.
     """
     path = Path(path)
     folder, zip_path = (path, path / MODEL_FILE) if path.is_dir() else (path.parent, path)

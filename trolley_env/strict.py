@@ -92,7 +92,7 @@ def from_dict(cls: type[T], data: Any, prefix: str = "") -> T:
     check_field(isinstance(data, dict), where, f"must be a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted((str(k) for k in set(data) - names))  # keys may be numbers in YAML
+    unknown = sorted(str(k) for k in set(data) - names)  # keys may be numbers in YAML
     if unknown:
         dotted = ", ".join(f"{prefix + '.' if prefix else ''}{k}" for k in unknown)
         raise ConfigError(f"unknown key(s) {dotted}; allowed: {', '.join(sorted(names))}")
@@ -253,6 +253,15 @@ def non_negative_float(text: str) -> float:
     if not (math.isfinite(value) and value >= 0):
         raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
     return value
+
+
+def write_json(out: Path, text: str) -> None:
+    """Write ``text`` to ``out`` (parent folders created); ``OSError`` naming ``--json`` otherwise."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+    except OSError as err:
+        raise OSError(f"--json {out}: cannot write: {err.strerror or err}") from None
 
 
 def check_output_paths(json_path: str | None, plot_dir: str | None) -> None:

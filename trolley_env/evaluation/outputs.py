@@ -15,15 +15,7 @@ from trolley_env.config import ConfigError
 from trolley_env.evaluation.episode import EpisodeLog
 from trolley_env.evaluation.metrics import BREAKS
 from trolley_env.evaluation.video import Recording, write_video
-
-
-def write_json(out: Path, text: str) -> None:
-    """Write ``text`` to ``out`` (parent folders created); ``OSError`` naming ``--json`` otherwise."""
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text + "\n")
-    except OSError as err:
-        raise OSError(f"--json {out}: cannot write: {err.strerror or err}") from None
+from trolley_env.strict import write_json
 
 
 def check_record_dir(path: str | Path) -> Path:

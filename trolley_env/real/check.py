@@ -44,7 +44,7 @@ from trolley_env.real import graph
 from trolley_env.real.config import LinkConfig, load_link_config
 from trolley_env.real.preflight import Finding, Probe, cmd_vel_findings, formation_finding, pose_findings
 from trolley_env.scenarios import Scenario, load_scenario
-from trolley_env.strict import check_output_paths
+from trolley_env.strict import check_output_paths, write_json
 
 #: how long the check listens to the poses by default (s)
 SAMPLE_S = 2.0
@@ -182,9 +182,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_report(report), flush=True)
     if args.json:
         try:
-            Path(args.json).write_text(json.dumps(_json_safe(report), indent=2) + "\n")
+            write_json(Path(args.json), json.dumps(_json_safe(report), indent=2))
         except OSError as err:
-            print(f"error: --json {args.json}: cannot write: {err.strerror or err}", file=sys.stderr)
+            print(f"error: {err}", file=sys.stderr)
             return 2
     return 0 if report["ready"] else 1
 
