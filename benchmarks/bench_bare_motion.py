@@ -18,6 +18,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import json
 from typing import Any
 
 import gymnasium as gym
@@ -25,6 +26,7 @@ from bench_env_episodes import bare_physics
 from common import bootstrap_median, fmt_ci, rows_result
 
 import trolley_env  # noqa: F401  (registers the env)
+from trolley_env.strict import non_negative_int, output_file, positive_float, positive_int, write_json
 
 SCENARIOS = ["straight", "right_angle", "u_turn", "random"]
 
@@ -73,17 +75,20 @@ def print_table(rows: list[dict[str, Any]], speeds: list[float]) -> None:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=SCENARIOS)
-    parser.add_argument("--speeds", nargs="+", type=float, default=[1e-6, 1e-4, 1e-3, 0.01], help="m/s")
-    parser.add_argument("--rounds", type=int, default=8)
-    parser.add_argument("--steps", type=int, default=2400, help="bare calls per measurement")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", metavar="FILE")
+    parser.add_argument("--speeds", nargs="+", type=positive_float, default=[1e-6, 1e-4, 1e-3, 0.01], help="m/s")
+    parser.add_argument("--rounds", type=positive_int, default=8)
+    parser.add_argument("--steps", type=positive_int, default=2400, help="bare calls per measurement")
+    parser.add_argument("--seed", type=non_negative_int, default=0)
+    parser.add_argument("--json", type=output_file, metavar="FILE")
     args = parser.parse_args(argv)
     if any(v <= 0 for v in args.speeds):
         parser.error(f"--speeds must be > 0 m/s (rest is always measured), got {args.speeds}")
     rows = [measure(s, args.speeds, args.rounds, args.steps, args.seed) for s in args.scenarios]
     print_table(rows, args.speeds)
-    return rows_result(args, rows)
+    result = rows_result(args, rows)
+    if args.json:
+        write_json(args.json, json.dumps(result, indent=1))
+    return result
 
 
 if __name__ == "__main__":

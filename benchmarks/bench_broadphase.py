@@ -17,6 +17,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from typing import Any
 
@@ -28,6 +29,7 @@ from common import bootstrap_median, fmt_ci, rows_result
 import trolley_env  # noqa: F401  (registers the env)
 from trolley_env.backends.pybullet_scene import static_shapes
 from trolley_env.scenarios import CylinderObstacle, MapSpec, Scenario
+from trolley_env.strict import non_negative_int, output_file, positive_int, write_json
 
 SCENARIOS = ["straight", "right_angle", "u_turn", "random"]
 MEASURES = ("env_step", "bare_rest", "bare_glide")
@@ -93,12 +95,13 @@ def print_table(rows: list[dict[str, Any]]) -> None:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=SCENARIOS)
-    parser.add_argument("--grids", nargs="*", type=int, default=[10, 20, 40, 80], help="pillars per open-floor world")
-    parser.add_argument("--rounds", type=int, default=8)
-    parser.add_argument("--steps", type=int, default=200, help="env steps per episode at most")
-    parser.add_argument("--bare-steps", type=int, default=2400, help="bare calls per measurement")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", metavar="FILE")
+    parser.add_argument("--grids", nargs="*", type=positive_int, default=[10, 20, 40, 80],
+                        help="pillars per open-floor world")
+    parser.add_argument("--rounds", type=positive_int, default=8)
+    parser.add_argument("--steps", type=positive_int, default=200, help="env steps per episode at most")
+    parser.add_argument("--bare-steps", type=positive_int, default=2400, help="bare calls per measurement")
+    parser.add_argument("--seed", type=non_negative_int, default=0)
+    parser.add_argument("--json", type=output_file, metavar="FILE")
     args = parser.parse_args(argv)
     worlds: list[str | Scenario] = [*args.scenarios, *(pillar_grid(n) for n in args.grids)]
     t0, rows = time.perf_counter(), []
@@ -106,7 +109,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         rows.append(measure(world, args.rounds, args.steps, args.bare_steps, args.seed))
         print(f"{rows[-1]['world']}: done ({time.perf_counter() - t0:.0f} s)", flush=True)
     print_table(rows)
-    return rows_result(args, rows)
+    result = rows_result(args, rows)
+    if args.json:
+        write_json(args.json, json.dumps(result, indent=1))
+    return result
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any
 
 from common import run_stamp
@@ -25,6 +24,7 @@ from baselines.policy import ControllerConfig, load_controller_config
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.planning import PlanningError
 from trolley_env.scenarios import builtin_names
+from trolley_env.strict import non_negative_int, output_file, positive_int, write_json
 
 #: Ablation name -> ControllerConfig.with_modules arguments.
 ABLATIONS: dict[str, dict[str, bool]] = {
@@ -105,11 +105,12 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--only", help="run only the cases whose label contains this text")
-    parser.add_argument("--seed", type=int, default=0, help="reset seed of each case's first episode")
-    parser.add_argument("--episodes", type=int, default=1, help="episodes per case")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="reset seed of each case's first episode")
+    parser.add_argument("--episodes", type=positive_int, default=1, help="episodes per case")
     parser.add_argument("--controller", metavar="FILE", help="controller YAML (default: configs/controller.yaml)")
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the env defaults)")
-    parser.add_argument("--json", metavar="FILE", help="also write the rows, machine and date as JSON")
+    parser.add_argument("--json", type=output_file, metavar="FILE",
+                        help="also write the rows, machine and date as JSON")
     args = parser.parse_args(argv)
     controller, env_config = load_controller_config(args.controller), load_config(args.env_config)
     cases = [c for c in all_cases() if args.only is None or args.only in c.label]
@@ -126,7 +127,7 @@ def main(argv: list[str] | None = None) -> None:
     if skipped:
         print(f"unplannable (no row): {', '.join(skipped)}")
     if args.json:  # the rows with the machine and the date they were measured on
-        Path(args.json).write_text(json.dumps({**run_stamp(), "rows": rows}, indent=2) + "\n")
+        write_json(args.json, json.dumps({**run_stamp(), "rows": rows}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -51,7 +51,17 @@ from typing import Any
 import numpy as np
 from bench_env_episodes import bare_physics, loop_seconds, physics_seconds, run_episodes
 from bench_env_tables import print_tables
-from common import Clock, Worker, add_revision_args, bootstrap_median, revision_tree, rss_mb, run_stamp, serve
+from common import (
+    Clock,
+    Worker,
+    add_revision_args,
+    bootstrap_median,
+    check_coordinator_args,
+    revision_tree,
+    rss_mb,
+    run_stamp,
+    serve,
+)
 
 #: The base joint's speed (m/s) in the gliding bare measure: 2.4 cm in 2,400 physics steps, no forces.
 GLIDE = 0.001
@@ -275,7 +285,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="FILE", help="also write everything (per-unit data included) as JSON")
     parser.add_argument("--worker", metavar="ROOT", help=argparse.SUPPRESS)
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if not args.worker:
+        check_coordinator_args(parser, args, ("rounds", "episodes", "max_steps", "bare_steps"), ("warmup", "seed"))
+    return args
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

@@ -35,6 +35,7 @@ from agents import train_ppo
 from agents.callbacks import eval_model
 from agents.config import TrainConfig
 from agents.policy import LoadedPolicy, load_policy
+from trolley_env.strict import output_file, positive_int, write_json
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -63,10 +64,10 @@ def one_evaluation(policy: LoadedPolicy, env: VecEnv, config: TrainConfig) -> tu
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", default=str(REPO / "agents" / "pretrained" / "ppo_shielded"))
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--episodes", type=int, default=30)
-    parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--json", metavar="FILE")
+    parser.add_argument("--workers", type=positive_int, default=2)
+    parser.add_argument("--episodes", type=positive_int, default=30)
+    parser.add_argument("--rounds", type=positive_int, default=5)
+    parser.add_argument("--json", type=output_file, metavar="FILE")
     args = parser.parse_args(argv)
     policy = load_policy(args.run)
     torch.set_num_threads(policy.config.torch_threads)  # as train_ppo runs the evaluations
@@ -100,7 +101,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(f"  {args.workers} eval workers:                {summary['seconds_n'][0]:.1f} s per evaluation")
     print(f"  speed-up {fmt_ci(tuple(summary['ratio']))}; the same episodes bit for bit: {summary['same_episodes']}")
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        write_json(args.json, json.dumps(result, indent=1))
     return result
 
 

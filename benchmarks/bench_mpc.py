@@ -19,6 +19,7 @@ import numpy as np
 from baselines.mpc import MpcConfig, MpcTracker, track_kinematic
 from trolley_env import model
 from trolley_env.planning.path import Path
+from trolley_env.strict import output_file, positive_float, positive_int, write_json
 
 #: name -> changes to the default MpcConfig.
 SETTINGS: dict[str, dict[str, object]] = {
@@ -65,11 +66,11 @@ def bench(name: str, changes: dict[str, object], path: Path, offset: float, repe
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--radius", type=float, default=3.0, help="arc radius (m)")
-    parser.add_argument("--angle-deg", type=float, default=180.0, help="arc angle (deg)")
+    parser.add_argument("--radius", type=positive_float, default=3.0, help="arc radius (m)")
+    parser.add_argument("--angle-deg", type=positive_float, default=180.0, help="arc angle (deg)")
     parser.add_argument("--offset", type=float, default=0.2, help="initial lateral offset (m)")
-    parser.add_argument("--repeats", type=int, default=3, help="closed loops per setting")
-    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    parser.add_argument("--repeats", type=positive_int, default=3, help="closed loops per setting")
+    parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
     path = arc_path(args.radius, np.radians(args.angle_deg))
     rows = [bench(name, changes, path, args.offset, args.repeats) for name, changes in SETTINGS.items()]
@@ -85,8 +86,8 @@ def main(argv: list[str] | None = None) -> None:
             f"{'yes' if r['goal_reached'] else 'no':>6}"
         )
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"path": vars(args), "results": rows}, fh, indent=2)
+        settings = vars(args) | {"json": str(args.json)}
+        write_json(args.json, json.dumps({"path": settings, "results": rows}, indent=2))
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from common import git, machine_info, revision_tree, run_stamp, tree_check
+from common import check_coordinator_args, git, machine_info, revision_tree, run_stamp, tree_check
 
 POLICY, CONDITION = "ppo_shielded_randomized", "nominal"
 SWEEP_CSV = "benchmarks/results/sweep_robustness/episodes.csv"
@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:  # seeds on stdin, results on stdout
         json.dump(replay(args.worker, json.load(sys.stdin)), sys.stdout)
         return 0
+    check_coordinator_args(parser, args, ("limit",) if args.limit is not None else ())
     rows = timeouts(args.rev)[: args.limit]
     root, tree = revision_tree(args.rev)
     env = {**os.environ, "PYTHONPATH": str(root)}

@@ -39,6 +39,7 @@ from trolley_env.evaluation.policy import build_policy
 from trolley_env.evaluation.runner import make_eval_env
 from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config
 from trolley_env.evaluation.sweep.rows import EPISODES_FILE, cell_key, read_rows
+from trolley_env.strict import non_negative_int, output_file, positive_float, positive_int, write_json
 
 SWEEP = REPO / "configs" / "sweeps" / "robustness.yaml"
 COMMITTED = REPO / "benchmarks" / "results" / "sweep_robustness" / EPISODES_FILE
@@ -170,13 +171,14 @@ def table(cell: dict[str, Any], reproduce: ModuleType) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=25, help="random halls per (policy, world), from seed_start")
-    parser.add_argument("--ulps", type=float, nargs=2, default=(1.0, 4.0), metavar=("LOW", "HIGH"),
+    parser.add_argument("--episodes", type=positive_int, default=25,
+                        help="random halls per (policy, world), from seed_start")
+    parser.add_argument("--ulps", type=positive_float, nargs=2, default=(1.0, 4.0), metavar=("LOW", "HIGH"),
                         help="|e| uniform in [LOW, HIGH] * 2**-23 (0 0: no perturbation, a control)")
-    parser.add_argument("--seed", type=int, default=0, help="the perturbation RNG's seed")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="the perturbation RNG's seed")
     parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
     parser.add_argument("--worlds", nargs="+", default=["nominal", "randomized"])
-    parser.add_argument("--json", help="write the results (every episode's pair) as JSON")
+    parser.add_argument("--json", type=output_file, help="write the results (every episode's pair) as JSON")
     args = parser.parse_args()
     out_path = Path(args.json).resolve() if args.json else None
     os.chdir(REPO)  # the sweep file's paths (env configs, run folders) are relative to the repository
@@ -193,7 +195,7 @@ def main() -> None:
     if out_path is not None:
         out = {**run_stamp(), "settings": vars(args) | {"json": None}, "sweep": str(SWEEP.relative_to(REPO)),
                "seeds": [seeds.start, seeds.stop - 1], "imports": origins(), "wall_s": wall, "cells": cells}
-        out_path.write_text(json.dumps(out, indent=1) + "\n")
+        write_json(out_path, json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":

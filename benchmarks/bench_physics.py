@@ -27,6 +27,7 @@ from trolley_env import model
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import EnvConfig
 from trolley_env.scenarios import Scenario, load_scenario
+from trolley_env.strict import output_file, positive_int, write_json
 
 EPISODE_STEPS = 60  # 6 s at 10 Hz: the system stays inside every built-in map
 COMMAND = np.array([0.3, 0.02, 0.3, 0.02])  # m/s, rad/s: a gentle left turn
@@ -114,11 +115,11 @@ def bench_one(config: EnvConfig, scenario: Scenario, steps: int, repeats: int) -
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--trolleys", type=int, nargs="+", default=[3, 5, 8])
+    parser.add_argument("--trolleys", type=positive_int, nargs="+", default=[3, 5, 8])
     parser.add_argument("--scenarios", nargs="+", default=["open", "straight", "u_turn"])
-    parser.add_argument("--steps", type=int, default=2000, help="control steps per timing run")
-    parser.add_argument("--repeats", type=int, default=3, help="timing runs; the best counts")
-    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    parser.add_argument("--steps", type=positive_int, default=2000, help="control steps per timing run")
+    parser.add_argument("--repeats", type=positive_int, default=3, help="timing runs; the best counts")
+    parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
 
     config = EnvConfig()
@@ -152,8 +153,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"RSS: {rss:.0f} MB")
     result = {**run_stamp(), "physics": physics, "rss_mb": rss, "rows": [asdict(r) for r in rows]}
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
+        write_json(args.json, json.dumps(result, indent=2))
     return result
 
 

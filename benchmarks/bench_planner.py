@@ -24,6 +24,7 @@ from common import machine_info
 from trolley_env.config import EnvConfig
 from trolley_env.planning import PlanningError, plan_with_stats
 from trolley_env.scenarios import Scenario, builtin_names, load_scenario, random_hall
+from trolley_env.strict import output_file, positive_int, write_json
 
 
 def run(scenario: Scenario, config: EnvConfig) -> dict[str, object]:
@@ -70,9 +71,9 @@ def print_table(rows: list[dict[str, object]]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=20, help="timed runs per built-in scenario")
-    parser.add_argument("--halls", type=int, default=20, help="random halls (seeds 0 .. N-1)")
-    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    parser.add_argument("--repeats", type=positive_int, default=20, help="timed runs per built-in scenario")
+    parser.add_argument("--halls", type=positive_int, default=20, help="random halls (seeds 0 .. N-1)")
+    parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args()
     config = EnvConfig()
     rows = []
@@ -93,8 +94,7 @@ def main() -> None:
     print_table(rows)
     if args.json:
         out = {"machine": machine, "planner": dataclasses.asdict(config.planner), "results": rows}
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
+        write_json(args.json, json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ from baselines.policy import load_controller_config
 from trolley_env.config import load_config
 from trolley_env.evaluation import BREAKS, EpisodeLog, summarize
 from trolley_env.scenarios import builtin_names
+from trolley_env.strict import non_negative_int, output_file, positive_int, write_json
 
 
 def scenario_sets(builtin_episodes: int, halls: int) -> dict[str, list[tuple[str, int]]]:
@@ -82,11 +83,11 @@ def main() -> None:
     parser.add_argument("--shielded", type=Path, required=True, help="run folder of PPO trained inside the shield")
     parser.add_argument("--unshielded", type=Path, required=True, help="run folder of PPO trained without it")
     parser.add_argument("--randomized", type=Path, help="run folder of PPO trained in the shield under randomization")
-    parser.add_argument("--halls", type=int, default=100)
-    parser.add_argument("--builtin-episodes", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    parser.add_argument("--halls", type=positive_int, default=100)
+    parser.add_argument("--builtin-episodes", type=positive_int, default=10)
+    parser.add_argument("--seed", type=non_negative_int, default=DEFAULT_SEED)
     parser.add_argument("--only", nargs="+", help="run only the rows whose names contain one of these")
-    parser.add_argument("--json", metavar="FILE")
+    parser.add_argument("--json", type=output_file, metavar="FILE")
     args = parser.parse_args()
     runs: dict[str, Any] = {
         "PPO trained without shield, no shield": ("ppo", args.unshielded, False),
@@ -116,7 +117,7 @@ def main() -> None:
     if args.json:
         out = {"machine": machine_info(), "seed": args.seed, "shielded": str(args.shielded),
                "unshielded": str(args.unshielded), "randomized": str(args.randomized), "rows": rows}
-        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+        write_json(args.json, json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

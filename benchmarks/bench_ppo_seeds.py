@@ -42,6 +42,7 @@ from baselines.policy import load_controller_config
 from trolley_env.config import EnvConfig
 from trolley_env.evaluation import EpisodeLog
 from trolley_env.evaluation.stats import iqm_interval
+from trolley_env.strict import non_negative_int, output_file, positive_int, write_json
 
 RATES = ("success_rate", "break_rate", "collision_rate", "timeout_rate")
 
@@ -153,10 +154,10 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path, help="run folders, one per seed")
     parser.add_argument("--label", required=True, help="the config's name in tables")
     parser.add_argument("--nominal", action="store_true", help="also at nominal physics (randomized runs)")
-    parser.add_argument("--halls", type=int, default=100)
-    parser.add_argument("--builtin-episodes", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--halls", type=positive_int, default=100)
+    parser.add_argument("--builtin-episodes", type=positive_int, default=10)
+    parser.add_argument("--seed", type=non_negative_int, default=DEFAULT_SEED)
+    parser.add_argument("--json", type=output_file)
     parser.add_argument("--curves", type=Path, help="also draw the seeds' learning curves to this PNG")
     parser.add_argument("--runs-only", action="store_true",
                         help="evaluate the runs (RUN/heldout_WORLD*.json) without the reference stack or a table")
@@ -181,7 +182,7 @@ def main() -> None:
                               for label in sets)
             print(f"{args.label} [{world}] {row['run']}: {cells}", flush=True)
         if args.json:  # after each world: a stop loses nothing finished
-            args.json.write_text(json.dumps(result, indent=2) + "\n")
+            write_json(args.json, json.dumps(result, indent=2) + "\n")
     if args.curves:
         plot_seed_curves({run.name: run / "eval_history.csv" for run in args.runs}, args.curves, args.label)
 

@@ -31,6 +31,7 @@ from baselines.policy import load_controller_config
 from common import emulator_process, machine_info
 from trolley_env.config import load_config
 from trolley_env.factory import REAL_ID
+from trolley_env.strict import output_file, write_json
 
 EmulatorProcess = emulator_process().EmulatorProcess
 
@@ -114,7 +115,7 @@ def main() -> None:
     parser.add_argument("--modes", nargs="+", default=["bridge", "rmw_zenoh"], choices=["bridge", "rmw_zenoh"])
     parser.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=list(CONDITIONS))
     parser.add_argument("--ppo", type=Path, metavar="RUN", help="a PPO run folder, driven inside its shield")
-    parser.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    parser.add_argument("--json", type=output_file, metavar="FILE", help="write the results as JSON")
     args = parser.parse_args()
     print(HEADER, flush=True)
     out = run(args.scenarios, args.modes, args.conditions, args.ppo)
@@ -125,8 +126,7 @@ def main() -> None:
             f"{e['mean']:>6.2f} {e['max']:>6.2f} {max(sim['phi_max_deg']):>6.1f}"
         )
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+        write_json(args.json, json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ from common import machine_info
 
 from trolley_env.evaluation.metrics import METRICS
 from trolley_env.evaluation.sweep.grid import CELL, load_sweep_config, run_episode
+from trolley_env.strict import output_file, positive_int, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS: dict[str, dict[str, str]] = {
@@ -131,13 +132,13 @@ def _read_csv(path: str, conditions: list[str] | None) -> list[dict[str, Any]]:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=str(ROOT / "configs" / "sweeps" / "robustness.yaml"))
-    parser.add_argument("--seeds", type=int, default=10, help="seeds per cell, from the file's seed_start")
+    parser.add_argument("--seeds", type=positive_int, default=10, help="seeds per cell, from the file's seed_start")
     parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     parser.add_argument("--committed", help="episodes.csv of committed rows to compare with too")
     parser.add_argument("--committed-label", default="committed", help="what produced them (e.g. a CPU)")
     parser.add_argument("--committed-conditions", nargs="+", help="compare only these conditions' rows with them")
     parser.add_argument("--rows", help="compare this episodes.csv with --committed instead of running episodes")
-    parser.add_argument("--json", help="write the results as JSON")
+    parser.add_argument("--json", type=output_file, help="write the results as JSON")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     return parser
 
@@ -155,7 +156,7 @@ def main() -> None:
         for name in ["native", *[s for s in args.settings if s != "native"]]:
             rows[name] = _run_setting(name, args.config, args.seeds)
             if args.json:  # the raw rows first: a failed comparison loses no episodes
-                Path(args.json).with_suffix(".rows.json").write_text(json.dumps(rows))
+                write_json(args.json.with_suffix(".rows.json"), json.dumps(rows))
         native = {_key(r): r for r in rows["native"]}
         for name in list(rows)[1:]:
             results[name] = {"against": "native", "policies": compare(rows[name], native)}
@@ -169,7 +170,7 @@ def main() -> None:
     print(_table(results))
     if args.json:
         report = {"machine": machine_info(), "config": args.config, "seeds": args.seeds, "results": results}
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+        write_json(args.json, json.dumps(report, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from common import run_stamp
 from trolley_env import model
 from trolley_env.safety import SafetyConfig, certify, decentralized_split
 from trolley_env.safety.qp import project_onto_polytope
+from trolley_env.strict import non_negative_int, output_file, positive_int, write_json
 
 L_REF = model.reference_distance(5)
 
@@ -151,9 +152,9 @@ def bench_solvers(samples: int, seed: int) -> dict[str, dict[str, float]]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--samples", type=int, default=5000, help="pairs per workload and mode")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    parser.add_argument("--samples", type=positive_int, default=5000, help="pairs per workload and mode")
+    parser.add_argument("--seed", type=non_negative_int, default=0)
+    parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
 
     results: dict[str, object] = {**run_stamp(), "certify": {}, "solvers": {}}
@@ -181,8 +182,7 @@ def main(argv: list[str] | None = None) -> None:
     for label, row in solvers.items():
         print(f"  {label:12s} {row['median']:.4f} / {row['p99']:.4f}")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(results, fh, indent=2)
+        write_json(args.json, json.dumps(results, indent=2))
 
 
 if __name__ == "__main__":

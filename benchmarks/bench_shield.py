@@ -20,7 +20,6 @@ import json
 import sys
 import time
 from collections import Counter
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -33,6 +32,7 @@ from trolley_env.evaluation.metrics import BREAKS
 from trolley_env.safety import SafetyConfig, clf_quadratic
 from trolley_env.scenarios import RandomHalls
 from trolley_env.wrappers import SafetyShield
+from trolley_env.strict import output_file, positive_int, write_json
 
 PAPER = {"mode": "decentralized", "gamma": 5.0, "r_cbf": [1.0, 1.0, 1.0, 1.0]}
 #: name -> shield config (None: no shield; {}: configs/shield.yaml)
@@ -117,9 +117,9 @@ def run_case(name: str, scenario: Any, shield: dict[str, Any] | None, episodes: 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--only", choices=("random", "stress"))
-    parser.add_argument("--episodes", type=int, default=100, help="episodes of the random-action case")
-    parser.add_argument("--stress-episodes", type=int, default=30)
-    parser.add_argument("--json", metavar="FILE")
+    parser.add_argument("--episodes", type=positive_int, default=100, help="episodes of the random-action case")
+    parser.add_argument("--stress-episodes", type=positive_int, default=30)
+    parser.add_argument("--json", type=output_file, metavar="FILE")
     args = parser.parse_args()
     rows = []
     if args.only in (None, "random"):
@@ -144,7 +144,7 @@ def main() -> None:
             )
         print(f"{'':<19} {'':<40} {json.dumps(r['terminations'])}{extra}")
     if args.json:
-        Path(args.json).write_text(json.dumps({**run_stamp(), "rows": rows}, indent=2) + "\n")
+        write_json(args.json, json.dumps({**run_stamp(), "rows": rows}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

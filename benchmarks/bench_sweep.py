@@ -46,6 +46,7 @@ from trolley_env.evaluation.sweep.rows import EPISODES_FILE, read_rows
 from trolley_env.evaluation.sweep.run import run_sweep
 from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config, run_episode
 from trolley_env.evaluation.sweep.pool import EpisodePool
+from trolley_env.strict import output_file, positive_int, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -119,9 +120,9 @@ def bench_workers(config: SweepConfig, workers: int, rounds: int, block: int) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=str(ROOT / "configs" / "sweeps" / "smoke.yaml"))
-    parser.add_argument("--rounds", type=int, default=30, help="paired rounds per worker count")
-    parser.add_argument("--block", type=int, default=5, help="seeds per grid cell in a round")
-    parser.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "sweep.json"))
+    parser.add_argument("--rounds", type=positive_int, default=30, help="paired rounds per worker count")
+    parser.add_argument("--block", type=positive_int, default=5, help="seeds per grid cell in a round")
+    parser.add_argument("--json", type=output_file, default=str(ROOT / "benchmarks" / "results" / "sweep.json"))
     args = parser.parse_args()
     config = load_sweep_config(Path(args.config))
     results = [bench_workers(config, w, args.rounds, args.block) for w in (1, 2)]
@@ -140,7 +141,7 @@ def main() -> None:
         "block": args.block,
         "results": results,
     }
-    Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+    write_json(args.json, json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

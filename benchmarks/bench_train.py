@@ -41,7 +41,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common import Worker, add_revision_args, bootstrap_median, fmt_ci, revision_tree, run_stamp, serve, tree_check
+from common import (
+    Worker,
+    add_revision_args,
+    bootstrap_median,
+    check_coordinator_args,
+    fmt_ci,
+    revision_tree,
+    run_stamp,
+    serve,
+    tree_check,
+)
 
 CONFIG = "configs/ppo_shielded.yaml"
 
@@ -326,7 +336,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--mode", choices=("worker", "cli"), default="worker")
     parser.add_argument("--json", metavar="FILE", help="also write everything as JSON")
     parser.add_argument("--worker", metavar="ROOT", help=argparse.SUPPRESS)
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if not args.worker:
+        check_coordinator_args(parser, args, ("n_envs", "rounds", "chunk", "warmup_steps"), ("seed",))
+    return args
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

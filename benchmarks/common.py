@@ -93,6 +93,33 @@ def add_revision_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def check_coordinator_args(
+    parser: argparse.ArgumentParser,
+    args: argparse.Namespace,
+    positive: Sequence[str] = (),
+    non_negative: Sequence[str] = (),
+) -> None:
+    """The arguments of a script whose workers run old trees, checked in the coordinator alone: the counts
+    named in ``positive`` (>= 1) and ``non_negative`` (>= 0), and ``--json``, as
+    :mod:`trolley_env.strict`'s argparse types check every other script's; ``parser.error`` naming the flag
+    otherwise. The script declares them ``type=int`` because its workers parse the same arguments with the
+    old tree's ``trolley_env`` first on their path (which may not have those types): ``trolley_env.strict``
+    is imported here, in the coordinator, from this checkout."""
+    import trolley_env.strict as strict
+
+    checks = [(name, strict.positive_int) for name in positive] + [(n, strict.non_negative_int) for n in non_negative]
+    for name, check in checks:
+        try:
+            check(str(getattr(args, name)))
+        except argparse.ArgumentTypeError as err:
+            parser.error(f"argument --{name.replace('_', '-')}: {err}")
+    if getattr(args, "json", None):
+        try:
+            strict.output_file(str(args.json))
+        except argparse.ArgumentTypeError as err:
+            parser.error(f"argument --json: {err}")
+
+
 def revision_tree(rev: str, repo: Path = REPO) -> tuple[Path, dict[str, object]]:
     """A source tree for ``rev`` and what it is: ``"WORKTREE"`` is ``repo`` itself (uncommitted edits included),
     anything else is extracted once (``git archive``, cached by commit) under ``/tmp/trolley_bench/``."""
@@ -257,12 +284,9 @@ def run_stamp() -> dict[str, object]:
 
 
 def rows_result(args: argparse.Namespace, rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """A run's result: :func:`run_stamp`, its settings (the parsed arguments) and its ``rows``, also written to
-    ``args.json`` when given."""
-    out = {**run_stamp(), "settings": vars(args) | {"json": None}, "rows": rows}
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
-    return out
+    """A run's result: :func:`run_stamp`, its settings (the parsed arguments, ``--json`` left out) and its
+    ``rows``."""
+    return {**run_stamp(), "settings": vars(args) | {"json": None}, "rows": rows}
 
 
 class Clock:

@@ -23,6 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from trolley_env.config import load_config
+from trolley_env.strict import non_negative_int, positive_int
 
 from agents.config import load_train_config
 
@@ -58,13 +59,14 @@ def _job(config: str, seed: int, out: Path, args: argparse.Namespace) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", nargs="+", required=True, help="config names under configs/")
-    parser.add_argument("--seeds", nargs="+", type=int, required=True)
+    parser.add_argument("--seeds", nargs="+", type=non_negative_int, required=True)
     parser.add_argument("--out", type=Path, required=True, help="folder of the run folders")
-    parser.add_argument("--eval-seed", type=int, default=3_000_000, help="first reset seed of the held-out halls")
-    parser.add_argument("--halls", type=int, default=100)
-    parser.add_argument("--builtin-episodes", type=int, default=10, help="episodes per built-in and mirror")
-    parser.add_argument("--timesteps", type=int, help="training steps per run (default: the config's budget)")
-    parser.add_argument("--parallel", type=int, default=2, help="jobs at once")
+    parser.add_argument("--eval-seed", type=non_negative_int, default=3_000_000,
+                        help="first reset seed of the held-out halls")
+    parser.add_argument("--halls", type=positive_int, default=100)
+    parser.add_argument("--builtin-episodes", type=positive_int, default=10, help="episodes per built-in and mirror")
+    parser.add_argument("--timesteps", type=positive_int, help="training steps per run (default: the config's budget)")
+    parser.add_argument("--parallel", type=positive_int, default=2, help="jobs at once")
     args = parser.parse_args(argv)
     jobs = [(config, seed) for seed in args.seeds for config in args.configs]  # every config's seed 0 first
     with ThreadPoolExecutor(args.parallel) as pool:

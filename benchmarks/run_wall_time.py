@@ -24,6 +24,7 @@ import numpy as np
 import yaml
 from common import run_stamp
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from trolley_env.strict import output_file, write_json
 
 
 def latest_log(run: Path) -> Path:
@@ -82,7 +83,7 @@ def wall_time(run: Path) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
-    parser.add_argument("--json", metavar="FILE")
+    parser.add_argument("--json", type=output_file, metavar="FILE")
     parser.add_argument("--commit", metavar="REV", help="the code revision the run trained with (recorded as is)")
     args = parser.parse_args(argv)
     result = {**run_stamp(), **wall_time(args.run), "commit": args.commit}
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "{:.0f} / {:.0f} / {:.0f} steps/s (10/50/90th percentile)".format(*result["rollout_steps_per_s_quantiles"])
     )
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        write_json(args.json, json.dumps(result, indent=1))
     return result
 
 

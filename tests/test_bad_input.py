@@ -5,8 +5,11 @@ settings SB3 refuses, a shield band past the break."""
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -18,7 +21,14 @@ from agents import train_ppo
 from baselines import evaluate as baselines_evaluate
 from trolley_env.config import ConfigError, load_config
 from trolley_env.evaluation.sweep.grid import load_sweep_config
-from trolley_env.strict import check_output_paths, non_negative_float, non_negative_int, positive_int
+from trolley_env.strict import (
+    check_output_paths,
+    non_negative_float,
+    non_negative_int,
+    positive_float,
+    positive_int,
+    write_json,
+)
 from trolley_env.wrappers import SafetyShield
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,6 +66,48 @@ def test_cli_numbers_out_of_range_are_usage_errors(capsys: pytest.CaptureFixture
                         (non_negative_float, "-1")):
         with pytest.raises(Exception, match="must be"):
             parse(text)
+
+
+def test_positive_floats_refuse_zero_and_what_is_no_number() -> None:
+    assert positive_float("2.5") == 2.5
+    for text in ("0", "-1", "inf", "x"):
+        with pytest.raises(Exception, match="> 0"):
+            positive_float(text)
+
+
+@pytest.mark.parametrize(
+    ("script", "args", "match"),
+    [
+        ("bench_planner.py", ["--repeats", "0"], "argument --repeats: must be an integer >= 1, got 0"),
+        ("bench_mpc.py", ["--radius", "-1"], "argument --radius: must be a finite number > 0"),
+        ("bench_ppo_seeds.py", ["run", "--json", "."], "argument --json: is a directory"),
+        # the scripts whose workers run old trees check in the coordinator alone
+        ("bench_env.py", ["--rounds", "0"], "argument --rounds: must be an integer >= 1, got 0"),
+        ("bench_train.py", ["--seed", "-3"], "argument --seed: must be an integer >= 0, got -3"),
+        ("bench_old_timeouts.py", ["--json", "."], "argument --json: is a directory"),
+    ],
+)
+def test_benchmark_scripts_refuse_bad_arguments_before_they_run(script: str, args: list[str], match: str) -> None:
+    """A zero count or an unwritable --json is a usage error at once (exit 2), not a crash at a run's end."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], capture_output=True,
+                          text=True, timeout=120, cwd=ROOT / "benchmarks", env=env)
+    assert done.returncode == 2 and match in done.stderr, done.stderr
+
+
+def test_a_failed_json_write_keeps_the_old_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """write_json replaces the file whole: an error half-way leaves the previous results and no temporary."""
+    out = tmp_path / "r.json"
+    write_json(out, '{"old": 1}')
+    assert out.read_text() == '{"old": 1}\n'
+
+    def fail(src: object, dst: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(OSError, match="--json .*r.json: cannot write: No space left on device"):
+        write_json(out, '{"new": 2}')
+    assert out.read_text() == '{"old": 1}\n' and [p.name for p in tmp_path.iterdir()] == ["r.json"]
 
 
 def test_a_sweep_refuses_negative_seeds() -> None:

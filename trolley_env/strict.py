@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import types
 import typing
 from collections.abc import Mapping
@@ -246,21 +247,49 @@ def _bounded_int(text: str, low: int, what: str) -> int:
 
 def non_negative_float(text: str) -> float:
     """An argparse ``type``: a finite number >= 0 (a duration in s)."""
+    return _bounded_float(text, lambda v: v >= 0, ">= 0")
+
+
+def positive_float(text: str) -> float:
+    """An argparse ``type``: a finite number > 0 (a radius in m, a speed in m/s)."""
+    return _bounded_float(text, lambda v: v > 0, "> 0")
+
+
+def _bounded_float(text: str, ok: typing.Callable[[float], bool], what: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be a number {what}, got {text!r}") from None
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number {what}, got {text!r}")
     return value
 
 
+def output_file(text: str) -> Path:
+    """An argparse ``type`` for ``--json FILE``: checked when the arguments are parsed, before anything runs,
+    so a run's results are not lost at its end (see :func:`check_output_paths`)."""
+    try:
+        check_output_paths(text, None)
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(str(err).removeprefix(f"--json {text}: ")) from None
+    return Path(text)
+
+
 def write_json(out: Path, text: str) -> None:
-    """Write ``text`` to ``out`` (parent folders created); ``OSError`` naming ``--json`` otherwise."""
+    """Write ``text`` to ``out`` (parent folders created) all at once: into a temporary file beside it, then
+    renamed over it, so an interrupted write leaves the old file or the new one, never half of one.
+
+    Raises:
+        OSError: naming ``--json`` and the file.
+    """
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text + "\n")
+        tmp.write_text(text if text.endswith("\n") else text + "\n")
+        os.replace(tmp, out)
     except OSError as err:
+        tmp.unlink(missing_ok=True)
         raise OSError(f"--json {out}: cannot write: {err.strerror or err}") from None
 
 
