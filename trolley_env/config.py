@@ -364,16 +364,12 @@ class EnvConfig:
             "robot.lateral_gain",
             f"must be below physics.rate_hz={self.physics.rate_hz} for a stable tyre model, got {self.robot.lateral_gain}",
         )
-        check_field(
-            self.cost.safe_angle_deg <= self.termination.angle_limit_deg,
-            "cost.safe_angle_deg",
-            f"must not exceed termination.angle_limit_deg={self.termination.angle_limit_deg}",
-        )
-        check_field(
-            self.cost.safe_distance <= self.termination.distance_tolerance,
-            "cost.safe_distance",
-            f"must not exceed termination.distance_tolerance={self.termination.distance_tolerance}",
-        )
+        limits = self.termination
+        for name, value, limit_name, limit in (
+            ("cost.safe_angle_deg", self.cost.safe_angle_deg, "angle_limit_deg", limits.angle_limit_deg),
+            ("cost.safe_distance", self.cost.safe_distance, "distance_tolerance", limits.distance_tolerance),
+        ):
+            check_field(value <= limit, name, f"must not exceed termination.{limit_name}={limit}")
         check_field(
             self.planner.steer_deg < self.termination.angle_limit_deg,
             "planner.steer_deg",

@@ -3,9 +3,12 @@ it cannot reach an X server)."""
 
 from __future__ import annotations
 
+import logging
 import os
 import socket
 import sys
+
+_LOG = logging.getLogger(__name__)
 
 
 def display_available() -> bool:
@@ -25,3 +28,14 @@ def display_available() -> bool:
             return True
     except OSError:
         return False
+
+
+def gui_can_open(requested: bool) -> bool:
+    """Whether a requested GUI window can open (:func:`display_available`); when it cannot, a warning says why
+    (the backend then simulates headless)."""
+    if not requested or display_available():
+        return requested
+    display = os.environ.get("DISPLAY")
+    why = "DISPLAY is not set" if not display else f"no X server answers at DISPLAY={display!r}"
+    _LOG.warning("no display (%s): the PyBullet GUI is off, simulating headless", why)
+    return False

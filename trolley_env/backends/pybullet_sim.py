@@ -9,19 +9,17 @@ The whole system is ONE planar multibody chain with a fixed dummy base (layout i
          -> revolute hinge 0 (trolley 1) -> prismatic couplings (trolleys 2..N)
          -> revolute hinge 1 (robot 1 chassis)
 
-PyBullet's Featherstone solver integrates the exact rigid-body dynamics of this chain (masses and
-yaw inertias of the boxes); gravity is zero in PyBullet and there is no floor contact. Every other
-force is modelled in :mod:`trolley_env.backends.queue_dynamics` (the scalar reference), computed by its
-compiled twin :mod:`trolley_env.backends.compiled_forces` (the same results, bit for bit) from the joint
-state, and applied as generalized forces with one ``TORQUE_CONTROL`` call per physics step (the default
-velocity motors are released at build time):
+PyBullet's Featherstone solver integrates the exact rigid-body dynamics of this chain (masses and yaw inertias
+of the boxes); gravity is zero in PyBullet and there is no floor contact. Every other force is modelled in
+:mod:`trolley_env.backends.queue_dynamics` (the scalar reference), computed by its compiled twin
+:mod:`trolley_env.backends.compiled_forces` (the same results, bit for bit) from the joint state, and applied
+as generalized forces with one ``TORQUE_CONTROL`` call per physics step (velocity motors released at build):
 
-* robots: a box chassis (``robot.length x width``, ``robot.mass``) driven by two force-limited
-  PI wheel-speed loops (``drive_force_max``, ``track_width``, ``speed_gain``,
-  ``speed_integral_gain``) and tyres with a friction circle of ``lateral_grip * m * g`` (a stiff,
-  damped bristle spring below it, ``lateral_gain``, so a robot pushed sideways holds; past it the
-  tyre slides), so heavy loads slow the robots and sharp manoeuvres skid. The leader faces
-  backward: commands and measurements convert through :func:`model.travel_to_chassis`;
+* robots: a box chassis (``robot.length x width``, ``robot.mass``) driven by two force-limited PI wheel-speed
+  loops (``drive_force_max``, ``track_width``, ``speed_gain``, ``speed_integral_gain``) and tyres with a
+  friction circle of ``lateral_grip * m * g`` (a stiff, damped bristle spring below it, ``lateral_gain``, so a
+  robot pushed sideways holds; past it the tyre slides), so heavy loads slow the robots and sharp manoeuvres
+  skid. The leader faces backward: commands and measurements convert through :func:`model.travel_to_chassis`;
 * trolleys: boxes (``trolley.length x width``, ``trolley.mass``) with rolling resistance
   ``rolling_resistance * m * g`` opposing their velocity, faded out below ``rolling_speed_eps``;
 * nested couplings: free play, a stiff spring and damper, and an elasto-plastic fastener that
@@ -35,24 +33,21 @@ world poses and velocities read back from PyBullet, converted to the travel fram
 map's walls are static bodies; any contact point between the system and them sets ``collision``.
 
 What a control step costs (:mod:`trolley_env.backends.physics_loop`): per physics step PyBullet's three
-calls (read joint states, write torques, step) and the compiled forces and contact gate, all made from compiled
-code through PyBullet's C API (:mod:`trolley_env.backends.bullet_capi`; where it cannot be reached, the same
-calls through pybullet's Python functions, with the same results); a contact query only on physics steps where
-the system may be within ``CONTACT_SLACK`` (0.1 m) of a static body, until a contact is found; then the
-measurement, ``getLinkStates``' own request and its conversion to the travel frame, in one compiled call
+calls (read joint states, write torques, step) and the compiled forces and contact gate, made from compiled code
+through PyBullet's C API (:mod:`trolley_env.backends.bullet_capi`; where it cannot be reached, through pybullet's
+Python functions, with the same results); a contact query only on physics steps where the system may be within
+``CONTACT_SLACK`` (0.1 m) of a static body, until a contact is found; then the measurement in one compiled call
 (:mod:`trolley_env.backends.link_states`). A world is rebuilt only when the map or the trolley count changes,
-with Bullet's simple broadphase when it has at most
-:data:`~trolley_env.backends.pybullet_scene.SIMPLE_BROADPHASE_MAX_STATIC` static bodies and its tree above
-(``physics.broadphase``; the same results, faster in these small moving worlds).
-``PyBulletBackend(config, compiled=False)`` runs the reference (Python forces, a contact query every
-physics step), for comparisons; both give the same results. Frames come
-from a near-orthographic top camera and TinyRenderer (~10 ms for 480 x 360): leader red, follower
+with Bullet's simple broadphase up to :data:`~trolley_env.backends.pybullet_scene.SIMPLE_BROADPHASE_MAX_STATIC`
+static bodies, its tree above (``physics.broadphase``; the same results). ``PyBulletBackend(config,
+compiled=False)`` runs the reference (Python forces, a contact query every physics step), for comparisons.
+Frames come from a near-orthographic top camera and TinyRenderer (~10 ms for 480 x 360): leader red, follower
 blue (yellow bar: chassis front), trolleys grey, obstacles dark, floor white, and the planned path (green)
 and the goal circle (magenta) drawn on the floor (:meth:`PyBulletBackend.show_plan`; debug lines in the GUI).
 
-Stability: the couplings, the tyres and the wheel loops are explicit forces, stable with margin
-at 120 Hz, and at 240 Hz; ``robot.lateral_gain`` must stay below ``physics.rate_hz`` (checked at load),
-so 60 Hz physics needs a softer tyre, e.g. ``lateral_gain: 30``.
+Stability: the couplings, the tyres and the wheel loops are explicit forces, stable with margin at 120 Hz and
+240 Hz; ``robot.lateral_gain`` must stay below ``physics.rate_hz`` (checked at load), so 60 Hz physics needs a
+softer tyre, e.g. ``lateral_gain: 30``.
 """
 
 from __future__ import annotations
@@ -61,7 +56,6 @@ import contextlib
 import dataclasses
 import logging
 import math
-import os
 from typing import Any
 
 import numpy as np
@@ -71,7 +65,7 @@ from trolley_env import model
 from trolley_env.backends import bullet_capi
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.base import BackendError, Measurement
-from trolley_env.backends.display import display_available
+from trolley_env.backends.display import gui_can_open
 from trolley_env.backends.physics_loop import (
     CONTACT_SLACK,
     CLoop,
@@ -88,6 +82,7 @@ from trolley_env.velocity import PoseVelocityEstimator
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
+
 
 def _command(value: Any) -> list[float]:
     """:func:`model.finite_vector` of a 4-vector, as a list; a fast path for a finite float64 ``(4,)`` array.
@@ -147,12 +142,7 @@ class PyBulletBackend:
         self._client: Any = None  # set first, so __del__ works even if connecting fails
         self._cid = -1  # the raw client id: pybullet's functions called with it skip BulletClient's partials
         #: True when the GUI window is really open (``gui`` requested and a display available).
-        self.gui_open = gui and display_available()
-        if gui and not self.gui_open:
-            # PyBullet would print "cannot connect to X server" and exit the whole process.
-            display = os.environ.get("DISPLAY")
-            why = "DISPLAY is not set" if not display else f"no X server answers at DISPLAY={display!r}"
-            _LOG.warning("no display (%s): the PyBullet GUI is off, simulating headless", why)
+        self.gui_open = gui_can_open(gui)  # else PyBullet would exit the process ("cannot connect to X server")
         with silenced(1):  # PyBullet prints "argv[0]=" on stdout at every connect
             self._client = BulletClient(pybullet.GUI if self.gui_open else pybullet.DIRECT)
         self._cid = self._client._client
