@@ -15,6 +15,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
+from common import run_stamp
 
 from baselines.mpc import MpcConfig, MpcTracker, track_kinematic
 from trolley_env import model
@@ -87,7 +88,7 @@ def main(argv: list[str] | None = None) -> None:
         )
     if args.json:
         settings = vars(args) | {"json": str(args.json)}
-        write_json(args.json, json.dumps({"path": settings, "results": rows}, indent=2))
+        write_json(args.json, json.dumps({**run_stamp(), "path": settings, "results": rows}, indent=2))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import json
 import time
 
 import numpy as np
-from common import machine_info
+from common import machine_info, run_stamp
 
 from trolley_env.config import EnvConfig
 from trolley_env.planning import PlanningError, plan_with_stats
@@ -93,7 +93,7 @@ def main() -> None:
     print(f"Hybrid A* planning time ({machine['cpu']}, {machine['cores']} cores, Python {machine['python']})")
     print_table(rows)
     if args.json:
-        out = {"machine": machine, "planner": dataclasses.asdict(config.planner), "results": rows}
+        out = {**run_stamp(), "planner": dataclasses.asdict(config.planner), "results": rows}
         write_json(args.json, json.dumps(out, indent=2))
 
 

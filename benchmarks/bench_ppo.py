@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from common import machine_info
+from common import run_stamp
 
 from agents.evaluate import DEFAULT_SEED, load_policy
 from agents.evaluate import evaluate as evaluate_ppo
@@ -115,7 +115,7 @@ def main() -> None:
                 f"{m['timeouts']:>4} {interv:>7} {cbf:>5} {d['mean']:>7.2f} / {d['max']:<6.2f} {m['phi_max_deg']:>7.1f} {t_goal:>8}"
             )
     if args.json:
-        out = {"machine": machine_info(), "seed": args.seed, "shielded": str(args.shielded),
+        out = {**run_stamp(), "seed": args.seed, "shielded": str(args.shielded),
                "unshielded": str(args.unshielded), "randomized": str(args.randomized), "rows": rows}
         write_json(args.json, json.dumps(out, indent=2) + "\n")
 

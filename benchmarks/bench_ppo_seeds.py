@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bench_ppo import metrics, scenario_sets
-from common import REPO, machine_info
+from common import REPO, run_stamp
 
 from agents.evaluate import DEFAULT_SEED, load_policy
 from agents.policy import LoadedPolicy
@@ -164,7 +164,7 @@ def main() -> None:
     args = parser.parse_args()
     sets = scenario_sets(args.builtin_episodes, args.halls)
     worlds = ["own", "nominal"] if args.nominal else ["own"]
-    result: dict[str, Any] = {"machine": machine_info(), "label": args.label, "seed": args.seed, "worlds": {}}
+    result: dict[str, Any] = {**run_stamp(), "label": args.label, "seed": args.seed, "worlds": {}}
     for world in worlds:
         rows = [evaluate_run(run, world, sets, args.seed) for run in args.runs]
         if args.runs_only:

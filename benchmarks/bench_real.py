@@ -28,7 +28,7 @@ from trolley_env.evaluation.episode import EpisodeLog
 from trolley_env.evaluation.metrics import distance_phi_stats
 from baselines.evaluate import evaluate
 from baselines.policy import load_controller_config
-from common import emulator_process, machine_info
+from common import emulator_process, run_stamp
 from trolley_env.config import load_config
 from trolley_env.factory import REAL_ID
 from trolley_env.strict import output_file, write_json
@@ -69,7 +69,7 @@ def run(scenarios: list[str], modes: list[str], conditions: list[str], ppo: Path
         from agents.evaluate import load_policy
 
         policy = load_policy(ppo)
-    out: dict[str, Any] = {"machine": machine_info(), "policy": str(ppo or "reference"), "sim": {}, "real": []}
+    out: dict[str, Any] = {**run_stamp(), "policy": str(ppo or "reference"), "sim": {}, "real": []}
     for scenario in scenarios:
         sim = _row(_episode(policy, scenario))
         out["sim"][scenario] = sim

@@ -33,7 +33,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from common import machine_info
+from common import run_stamp
 
 from trolley_env.evaluation.metrics import METRICS
 from trolley_env.evaluation.sweep.grid import CELL, load_sweep_config, run_episode
@@ -169,7 +169,7 @@ def main() -> None:
                                                              "policies": compare(mine, committed)}
     print(_table(results))
     if args.json:
-        report = {"machine": machine_info(), "config": args.config, "seeds": args.seeds, "results": results}
+        report = {**run_stamp(), "config": args.config, "seeds": args.seeds, "results": results}
         write_json(args.json, json.dumps(report, indent=2) + "\n")
 
 
