@@ -19,20 +19,22 @@ Prints one JSON object (also written to ``--json FILE``)::
 
     episodes, success_rate, break_rate, collision_rate, terminations{reason: count},
     shield_intervention_rate, mean_return, distance_error_cm{mean, std, max}, phi_max_deg[2],
-    time_to_goal_s{mean, max}, per_episode[...]
+    time_to_goal_s{mean, max}, per_episode[...] (with --episodes N > 1)
 
 ``break_rate`` counts ``distance_break`` and ``angle_break``; ``shield_intervention_rate`` is the share
 of steps the shield changed (null without the shield); ``time_to_goal_s`` is over the successful
 episodes. ``--plot DIR`` writes the same figure panels as ``baselines.evaluate`` (one folder per
-episode); ``--video FILE.gif`` records the first episode. ``--robust-cbf`` runs the shield with the
-robust CBF of :mod:`trolley_env.safety` (``cbf: robust`` over the run's shield config).
+episode); ``--video FILE.gif`` records the first episode. ``--robust-cbf`` runs the policy inside the
+shield with the robust CBF of :mod:`trolley_env.safety` (``cbf: robust`` over the run's shield config), a run
+trained without the shield too.
 ``--env TrolleyQueueReal-v0`` runs the policy on the real robots (or the emulator,
 ``python -m trolley_env.real.emulator``) over the link of ``--link FILE`` (default
 ``configs/real_robot.yaml``), with the same JSON. ``--record DIR`` writes the run as a rosbag2 bag (MCAP), as
 ``baselines.evaluate`` does (:mod:`trolley_env.evaluation.recording`). The metrics are
 :func:`trolley_env.evaluation.summarize`'s, the same as ``baselines.evaluate``'s (every key of both CLIs is
 in both JSON objects). A progress bar over the episodes and, at the end, a summary table go to stderr;
-stdout carries only the JSON. Bad input (a ``--record DIR`` that exists and is not empty or cannot be
+stdout carries only the JSON. If an episode after the first fails, the episodes before it are still
+written, with ``aborted`` naming it and its error, as ``baselines.evaluate`` does. Bad input (a ``--record DIR`` that exists and is not empty or cannot be
 written: checked before anything runs) prints ``error: ...`` and exits 2.
 """
 
@@ -40,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -48,13 +49,14 @@ from pathlib import Path
 from agents.policy import LoadedPolicy, load_policy, with_shield_cbf
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
-from trolley_env.evaluation import EpisodeLog, summarize
+from trolley_env.evaluation import EpisodeLog
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import check_record_dir, summary_table, write_outputs
+from trolley_env.evaluation.outputs import check_record_dir, report
+from trolley_env.evaluation.runner import EvaluationAborted
 from trolley_env.evaluation.video import Recording, check_video_path
 from trolley_env.factory import ENV_IDS, REAL_ID, LinkSource
 from trolley_env.planning import PlanningError
-from trolley_env.strict import check_output_paths, non_negative_int
+from trolley_env.strict import check_output_paths, non_negative_int, positive_int
 
 #: Reset seed of the first evaluation episode by default (outside every training seed).
 DEFAULT_SEED = 1_000_000
@@ -94,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     shield.add_argument("--shield", dest="shield", action="store_true", default=None, help="inside the SafetyShield")
     shield.add_argument("--no-shield", dest="shield", action="store_false", help="without the shield")
     parser.add_argument("--scenario", help="built-in name, YAML file, random or random:N (default: the run's)")
-    parser.add_argument("--episodes", type=int, default=1, help="number of episodes")
+    parser.add_argument("--episodes", type=positive_int, default=1, help="number of episodes")
     parser.add_argument("--seed", type=non_negative_int, default=DEFAULT_SEED, help=f"seed of episode 0 (default {DEFAULT_SEED})")
     parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
     parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
@@ -102,7 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the run's env config)")
     parser.add_argument("--env", choices=ENV_IDS, help="environment id (default: the run's, TrolleyQueue-v0)")
     parser.add_argument("--link", metavar="FILE", help="robot link YAML for TrolleyQueueReal-v0")
-    parser.add_argument("--robust-cbf", action="store_true", help="the shield's CBF: the robust variant")
+    parser.add_argument(
+        "--robust-cbf", action="store_true", help="inside the shield (a run trained without it too), its CBF robust"
+    )
     parser.add_argument("--record", metavar="DIR", help="write the run as a rosbag2 bag (MCAP) to DIR (new or empty)")
     return parser
 
@@ -129,15 +133,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         recording = None if video is None else Recording()
         if args.link is not None and env_id != REAL_ID:
             raise ConfigError(f"--link: only with --env {REAL_ID}, not {env_id}")
-        logs = evaluate(
-            policy, scenarios, shield, env_config, args.episodes, args.seed, recording, env_id=env_id, link=args.link,
-            record=record,
-        )
-        result = {"model": str(args.model), **summarize(logs)}
-        text = json.dumps(result, indent=2)
-        write_outputs(text, logs, args.json, args.plot, video, recording)
-        print(summary_table(result, f"PPO {'in' if shield else 'without'} shield"), file=sys.stderr)
-    except (ConfigError, PlanningError, BackendError, OSError, ValueError) as err:
+        try:
+            run: list[EpisodeLog] | EvaluationAborted = evaluate(
+                policy, scenarios, shield, env_config, args.episodes, args.seed, recording, env_id=env_id,
+                link=args.link, record=record,
+            )
+        except EvaluationAborted as stopped:  # the episodes before it are reported, then the error
+            run = stopped
+        label = f"PPO {'in' if shield else 'without'} shield{' (robust CBF)' if args.robust_cbf else ''}"
+        text = report({"model": str(args.model)}, run, label, args.json, args.plot, video, recording)
+    except (ConfigError, PlanningError, BackendError, OSError, ValueError, EvaluationAborted) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(text)

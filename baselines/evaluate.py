@@ -17,7 +17,10 @@ that is switched off has ``null`` timings. Extra keys: ``scenario``, ``trolleys`
 not hold: the CBF may undo the CLF's correction), ``within_safe_band`` (``|phi_i| <= phi_max`` throughout).
 With ``--episodes N > 1`` the top-level values pool all episodes (``success``: all succeeded;
 ``termination``: the first failure's, else ``goal_reached``; ``steps``, ``sim_time_s``: totals) and
-``episodes``, ``success_rate``, ``terminations`` and ``per_episode`` are added. ``--plot DIR`` writes the
+``per_episode`` (a row per episode) is added; ``episodes``, ``success_rate`` and ``terminations`` are
+always there. If an episode after the first fails (a reset that finds no plan, a lost link), the episodes
+before it are still summarized and written, with ``aborted`` (``episode``: its 0-based index, ``episodes``,
+``error``), and the CLI then prints the error and exits 2. ``--plot DIR`` writes the
 figure panels as PNG (:mod:`trolley_env.evaluation.plots`). ``--video FILE.gif`` records the episode (the first one only
 with ``--episodes N > 1``) as the env's ``render_mode="rgb_array"`` frames, one after reset and one per
 control step, played at the env's ``render_fps``, and writes it as an animated GIF after the run
@@ -30,7 +33,9 @@ the filter's reports and the episodes' events (:mod:`trolley_env.evaluation.reco
 
 ``--env TrolleyQueueReal-v0`` runs the same policy on the real robots (or the emulator,
 ``python -m trolley_env.real.emulator``) over the link of ``--link FILE`` (default
-``configs/real_robot.yaml``), with the same JSON; there the episode starts where the robots are.
+``configs/real_robot.yaml``), with the same JSON; there each episode starts where the robots are, so an
+episode after the first starts where the one before it ended (a reset with the robots still at the goal is
+refused: drive them back first).
 
 Bad input (an unknown scenario, a bad config, an unplannable scenario, a ``--json FILE`` that cannot be
 written, a ``--video FILE`` that is not ``.gif`` or cannot be written, a ``--record DIR`` that exists and is
@@ -42,7 +47,6 @@ accepts), with the usage line.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -53,13 +57,16 @@ from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog, summarize
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import check_record_dir, summary_table, write_outputs
+from trolley_env.evaluation.outputs import check_record_dir, report
+from trolley_env.evaluation.runner import EvaluationAborted
 from trolley_env.evaluation.video import Recording, check_video_path
 from trolley_env.factory import ENV_IDS, SIM_ID, LinkSource
 from trolley_env.planning import PlanningError
 from trolley_env.scenarios import MAX_QUEUE
-from trolley_env.strict import check_output_paths, non_negative_int
+from trolley_env.strict import check_output_paths, non_negative_int, positive_int
 
+
+__all__ = ["build_parser", "evaluate", "main", "stack_label", "summarize"]  # summarize: the metrics, re-exported
 
 def evaluate(
     scenario: str,
@@ -99,6 +106,13 @@ def _trolley_count(text: str) -> int:
     return n
 
 
+def stack_label(controller: ControllerConfig) -> str:
+    """The summary table's name of the stack: which CBF runs (and whether the DT-CLF does)."""
+    safety = controller.safety
+    cbf = f"{'robust ' if safety.cbf == 'robust' else ''}{safety.mode} CBF" if safety.enable_cbf else "no CBF"
+    return f"reference stack ({cbf}{'' if safety.enable_clf else ', no DT-CLF'})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The CLI's argument parser."""
     parser = argparse.ArgumentParser(
@@ -118,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--trolleys", type=_trolley_count, help=f"number of trolleys, 1..{MAX_QUEUE} (default: the scenario's)"
     )
     parser.add_argument("--seed", type=non_negative_int, default=0, help="reset seed of the first episode (episode i: seed + i)")
-    parser.add_argument("--episodes", type=int, default=1, help="number of episodes")
+    parser.add_argument("--episodes", type=positive_int, default=1, help="number of episodes")
     parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
     parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
     parser.add_argument("--video", metavar="FILE", help="record the (first) episode as an animated GIF (.gif)")
@@ -141,7 +155,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         env_config = load_config(args.env_config)
         controller = load_controller_config(args.controller).with_modules(
-            clf=not args.no_clf, cbf=not args.no_cbf, centralized=args.centralized_cbf, robust=args.robust_cbf or None
+            # a flag given changes its module; none given keeps the controller file's settings
+            clf=False if args.no_clf else None, cbf=False if args.no_cbf else None,
+            centralized=args.centralized_cbf or None, robust=args.robust_cbf or None,
         )
         video = None if args.video is None else check_video_path(args.video)  # a bad suffix fails before the run
         recording = None if video is None else Recording()
@@ -150,15 +166,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.link is not None and args.env == SIM_ID:
             raise ConfigError(f"--link: only with --env TrolleyQueueReal-v0, not {SIM_ID}")
         link = args.link if args.env != SIM_ID else None
-        logs = evaluate(
-            args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes, recording=recording,
-            env_id=args.env, link=link, record=record,
-        )
-        result = summarize(logs)
-        text = json.dumps(result, indent=2)
-        write_outputs(text, logs, args.json, args.plot, video, recording)
-        print(summary_table(result, f"reference stack ({controller.safety.mode} CBF)"), file=sys.stderr)
-    except (ConfigError, PlanningError, BackendError, OSError) as err:
+        try:
+            run: list[EpisodeLog] | EvaluationAborted = evaluate(
+                args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes, recording=recording,
+                env_id=args.env, link=link, record=record,
+            )
+        except EvaluationAborted as stopped:  # the episodes before it are reported, then the error
+            run = stopped
+        text = report({}, run, stack_label(controller), args.json, args.plot, video, recording)
+    except (ConfigError, PlanningError, BackendError, OSError, EvaluationAborted) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(text)

@@ -13,6 +13,7 @@ import pytest
 from PIL import Image, ImageSequence
 
 import baselines.evaluate
+import trolley_env.evaluation.outputs
 import trolley_env.evaluation.runner
 from baselines.evaluate import evaluate, main, summarize
 from baselines.policy import ControllerConfig, load_controller_config
@@ -64,7 +65,7 @@ def test_cli_writes_the_design_json(tmp_path: FilePath) -> None:
     assert_design_schema(result)
     assert result["success"] and result["termination"] == "goal_reached"
     assert result["scenario"] == "straight" and result["seed"] == 3 and result["trolleys"] == 5
-    assert result["modules"] == {"clf": True, "cbf": True, "cbf_mode": "decentralized"}
+    assert result["modules"] == {"clf": True, "cbf": True, "cbf_mode": "decentralized", "cbf_variant": "paper"}
     assert result["sim_time_s"] == pytest.approx(0.1 * result["steps"])
     assert result["distance_error_cm"]["max"] < 2.0 and max(result["phi_max_deg"]) <= 50.0
 
@@ -139,7 +140,7 @@ def test_unwritable_json_exits_with_a_message(
     tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     monkeypatch.setattr(baselines.evaluate, "evaluate", lambda *args, **kwargs: [])
-    monkeypatch.setattr(baselines.evaluate, "summarize", lambda logs: {"success": True})
+    monkeypatch.setattr(trolley_env.evaluation.outputs, "summarize", lambda logs: {"success": True})
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     for target in (tmp_path, blocker / "result.json"):  # a folder; a path through a file
@@ -156,7 +157,7 @@ def test_switches_episodes_and_plots(tmp_path: FilePath, capsys: pytest.CaptureF
     result = json.loads(out.read_text())
     assert_design_schema({**result, "timing_ms": {**result["timing_ms"], "cbf": {"median": 1, "p99": 1}}})
     assert result["timing_ms"]["cbf"] is None  # switched off
-    assert result["modules"] == {"clf": True, "cbf": False, "cbf_mode": "decentralized"}
+    assert result["modules"] == {"clf": True, "cbf": False, "cbf_mode": None, "cbf_variant": None}
     assert result["scenario"] == "right_angle_mirror_n3" and result["trolleys"] == 3
     assert result["episodes"] == 2 and len(result["per_episode"]) == 2
     assert result["steps"] == sum(e["steps"] for e in result["per_episode"])
@@ -249,7 +250,7 @@ def test_bad_video_file_exits_with_a_message(
         return []
 
     monkeypatch.setattr(baselines.evaluate, "evaluate", fake_evaluate)
-    monkeypatch.setattr(baselines.evaluate, "summarize", lambda logs: {"success": True})
+    monkeypatch.setattr(trolley_env.evaluation.outputs, "summarize", lambda logs: {"success": True})
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     cases = {
@@ -272,3 +273,66 @@ def test_random_halls_with_a_fixed_queue_length(tmp_path: FilePath, capsys: pyte
     names = [episode["scenario"] for episode in result["per_episode"]]
     assert len(set(names)) == 2 and all(name.startswith("random_hall") for name in names)
     assert all(episode["trolleys"] == 4 for episode in result["per_episode"])
+
+
+def test_an_episode_that_fails_after_the_first_keeps_those_before_it(
+    tmp_path: FilePath, short_scenario: FilePath, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A failure in episode 2 (here the policy's reset; on the robots a reset that finds no plan or a lost
+    link) raises EvaluationAborted holding episode 1's log; report writes that episode with ``aborted``
+    naming the failure, then raises it. A failure in the first episode raises as it is."""
+    from trolley_env.evaluation.outputs import report
+    from trolley_env.evaluation.runner import EvaluationAborted
+
+    class FailsAtReset:
+        def __init__(self, fail_at: int) -> None:
+            self.resets, self.fail_at = 0, fail_at
+
+        def reset(self, info: Any, env: Any) -> None:
+            self.resets += 1
+            if self.resets == self.fail_at:
+                raise ValueError("the robots went away")
+
+        def act(self, obs: Any, info: Any) -> np.ndarray:
+            return np.array([0.5, 0.0, 0.5, 0.0], np.float32)
+
+    with pytest.raises(ValueError, match="the robots went away"):  # nothing finished: nothing to keep
+        run_policy(FailsAtReset(1), [str(short_scenario)], EnvConfig(), episodes=3, progress=False)
+    with pytest.raises(EvaluationAborted) as stop:
+        run_policy(FailsAtReset(2), [str(short_scenario)], EnvConfig(), episodes=3, progress=False)
+    assert [len(stop.value.logs), stop.value.episode, stop.value.episodes] == [1, 1, 3]
+    assert str(stop.value) == "episode 2 of 3 failed (the 1 episode(s) before it are kept): the robots went away"
+    out = tmp_path / "r.json"
+    with pytest.raises(EvaluationAborted):
+        report({"model": "m"}, stop.value, "policy", str(out))
+    written = json.loads(out.read_text())
+    assert written["model"] == "m" and written["episodes"] == 1
+    assert written["aborted"] == {"episode": 1, "episodes": 3, "error": "the robots went away"}
+    assert written["terminations"] == {stop.value.logs[0].termination: 1}
+    assert "| policy | 1 |" in capsys.readouterr().err
+
+
+def test_the_summary_names_the_stack_and_the_endings_it_has_no_column_for() -> None:
+    """--no-cbf and --robust-cbf are named in the table (not 'decentralized CBF'); a stale pose or a lost link
+    is counted in 'other endings', not hidden behind a 0% success with no failure."""
+    from trolley_env.evaluation.outputs import summary_table
+
+    base = load_controller_config()
+    assert baselines.evaluate.stack_label(base) == "reference stack (decentralized CBF)"
+    assert baselines.evaluate.stack_label(base.with_modules(cbf=False)) == "reference stack (no CBF)"
+    assert baselines.evaluate.stack_label(base.with_modules(robust=True, clf=False)) == (
+        "reference stack (robust decentralized CBF, no DT-CLF)"
+    )
+    summary = {"episodes": 2, "terminations": {"stale_pose": 1, "link_lost": 1}, "success_rate": 0.0,
+               "distance_error_cm": {"mean": 0.1, "max": 0.2}, "time_to_goal_s": {"mean": None},
+               "phi_max_deg": [1.0, 2.0]}
+    row = summary_table(summary, "x").splitlines()[2]
+    assert row.endswith("| 1 link_lost, 1 stale_pose |") and "| 0% | 0 | 0 | 0 |" in row
+
+
+def test_flags_not_given_keep_the_controller_files_modules(tmp_path: FilePath) -> None:
+    """A controller YAML's centralized mode, CBF or DT-CLF switch is not reset by the flags one did not give."""
+    controller = tmp_path / "controller.yaml"
+    controller.write_text("safety: {mode: centralized, enable_clf: false}\n")
+    result = json.loads(run_cli("--scenario", "straight", "--controller", str(controller)).stdout)
+    assert result["modules"] == {"clf": False, "cbf": True, "cbf_mode": "centralized", "cbf_variant": "paper"}

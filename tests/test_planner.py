@@ -339,3 +339,23 @@ def test_pose_at_of_one_arc_length_equals_the_interpolated_array_bit_for_bit() -
         assert np.array_equal(np.array([path.pose_at(float(a)) for a in arcs]), batched)
         assert np.array_equal(np.array([path.pose_at(a) for a in arcs]), batched)  # numpy float64 scalars
     assert np.all(np.isnan(path.pose_at(float("nan"))))  # not finite: numpy's own path
+
+
+def test_robots_that_cannot_be_placed_plan_from_where_they_stand_or_say_where() -> None:
+    """plan_from (the real robots' reset): the plan starts at the pose given; a pose inside the goal's
+    radius (the robots left at the goal by the episode before) and a pose no path leads from are refused,
+    each naming where the robots stand."""
+    from trolley_env.planning.starts import plan_from
+
+    config, straight = EnvConfig(), load_scenario("straight")
+    start = (straight.start[0] + 0.1, straight.start[1], straight.start[2])
+    scenario, path = plan_from(straight, start, config)
+    assert scenario.start == start and np.allclose(path.poses[0], start)
+    at_goal = (straight.goal[0] - 0.05, straight.goal[1], straight.goal[2])
+    with pytest.raises(PlanningError, match=r"the robots stand at \(.*\), 0.05 m from straight's goal, inside its "
+                                            r"goal_radius 0.3 m: an episode there would end at once"):
+        plan_from(straight, at_goal, config)
+    outside = (straight.start[0] - 100.0, straight.start[1], straight.start[2])
+    with pytest.raises(PlanningError, match=r"the robots stand at \(.*\), 108.00 m from straight.s goal \(each episode "
+                                            r"starts where they stand\): start .* is outside the map bounds"):
+        plan_from(straight, outside, config)

@@ -348,3 +348,24 @@ def test_the_emulators_faults_are_si_and_the_mm_flags_convert() -> None:
     assert si == mm and si.pose_noise == pytest.approx(0.002) and si.latency_s == pytest.approx(0.03)
     with pytest.raises(ConfigError, match=r"faults: drop: must be a probability in \[0, 1\), got 1.5"):
         fault_config(build_parser().parse_args(["--drop", "1.5"]))
+
+
+@pytest.mark.slow
+def test_a_second_episode_from_the_goal_is_refused_and_the_first_kept(tmp_path: Any) -> None:
+    """The emulator's robots, as real ones, stay where an episode left them: the reference stack's second
+    episode of straight would start inside the goal's radius. Its reset refuses, naming where the robots
+    stand; the CLI writes the first episode with ``aborted`` and exits 2 (not a one-step 'goal_reached')."""
+    import json
+
+    from baselines.evaluate import main
+
+    with EmulatorProcess("--scenario", "straight") as emu:
+        link = tmp_path / "link.yaml"
+        link.write_text(f"mode: bridge\nendpoint: {emu.endpoint}\n")
+        out = tmp_path / "run.json"
+        code = main(["--scenario", "straight", "--env", "TrolleyQueueReal-v0", "--link", str(link),
+                     "--episodes", "2", "--json", str(out)])
+    result = json.loads(out.read_text())
+    assert code == 2 and result["episodes"] == 1 and result["terminations"] == {"goal_reached": 1}
+    assert result["aborted"]["episode"] == 1 and result["aborted"]["episodes"] == 2
+    assert "inside its goal_radius 0.3 m: an episode there would end at once" in result["aborted"]["error"]

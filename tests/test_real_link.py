@@ -11,6 +11,7 @@ import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
 import trolley_env.env
+import trolley_env.planning.starts
 from trolley_env import model
 from trolley_env.backends.base import BackendError
 from trolley_env.config import EnvConfig
@@ -204,7 +205,8 @@ def test_reset_plans_from_the_measured_pose(robots: FakeRobots, monkeypatch: pyt
     robots.state = model.state_from_pose([0.3, -0.2, math.radians(5.0)], L_REF)
     starts: list[tuple[float, float, float]] = []
     real_plan = trolley_env.env.plan
-    monkeypatch.setattr(trolley_env.env, "plan", lambda sc, cfg: starts.append(sc.start) or real_plan(sc, cfg))
+    for module in (trolley_env.env, trolley_env.planning.starts):  # any plan the reset makes, either way
+        monkeypatch.setattr(module, "plan", lambda sc, cfg: starts.append(sc.start) or real_plan(sc, cfg))
     env = real_env(robots)
     _, info = env.reset(seed=0)
     assert starts == [pytest.approx((0.3, -0.2, math.radians(5.0)), abs=1e-6)]  # once, from the measured pose

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -21,13 +20,11 @@ from trolley_env.backends.base import Backend, BackendError, Measurement
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.observation import ObservationBuilder, Snapshot
-from trolley_env.planning import Path, PlanningError, build_map, plan
+from trolley_env.planning import Path, build_map, plan
+from trolley_env.planning.starts import plan_from, plannable_random_hall
 from trolley_env.planning.occupancy import Footprint
-from trolley_env.scenarios import RandomHalls, Scenario, random_hall, scenario_spec
+from trolley_env.scenarios import RandomHalls, Scenario, scenario_spec
 from trolley_env.tracking import PathProgress
-
-#: How many random halls ``scenario="random"`` draws before giving up on a plannable one.
-RANDOM_ATTEMPTS = 20
 
 BackendFactory = Callable[[EnvConfig, "str | None"], Backend]
 
@@ -224,9 +221,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._measurement = self._backend.reset(scenario, self._start_state(scenario))
         if not can_place:  # the robots are where they are: plan from there
             start = time.perf_counter()
-            measured = model.system_pose(self._measurement.state)
-            scenario = dataclasses.replace(scenario, start=(float(measured[0]), float(measured[1]), float(measured[2])))
-            path = plan(scenario, self.config)
+            pose = model.system_pose(self._measurement.state)
+            scenario, path = plan_from(scenario, (float(pose[0]), float(pose[1]), float(pose[2])), self.config)
             planner_ms = (time.perf_counter() - start) * 1e3
         self._current = scenario
         self._path = path
@@ -358,14 +354,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 self._cached_plan = (spec, plan(spec, self.config))
             assert self._cached_plan is not None
             return (*self._cached_plan, planned)
-        errors = []
-        for _ in range(RANDOM_ATTEMPTS):
-            scenario = random_hall(self.np_random, spec.trolleys)
-            try:
-                return scenario, plan(scenario, self.config), True
-            except PlanningError as err:
-                errors.append(str(err))
-        raise PlanningError(f"no plannable random hall in {RANDOM_ATTEMPTS} draws; last: {errors[-1]}")
+        return (*plannable_random_hall(self.np_random, spec.trolleys, self.config), True)
 
     def _start_state(self, scenario: Scenario) -> NDArray[np.float64]:
         noise = self.config.start

@@ -166,7 +166,12 @@ def summarize(logs: Sequence[EpisodeLog]) -> dict[str, Any]:
         "scenario": names[0] if len(names) == 1 else names,
         "trolleys": first.scenario.trolleys,
         "l_ref_m": first.l_ref,
-        "modules": {"clf": safety.enable_clf, "cbf": safety.enable_cbf, "cbf_mode": safety.mode},
+        "modules": {  # the CBF's mode and variant: null with the CBF off
+            "clf": safety.enable_clf,
+            "cbf": safety.enable_cbf,
+            "cbf_mode": safety.mode if safety.enable_cbf else None,
+            "cbf_variant": safety.cbf if safety.enable_cbf else None,
+        },
         "seed": first.seed,
     }
     if n > 1:

@@ -7,15 +7,22 @@ checked by :func:`trolley_env.strict.check_output_paths`.
 
 from __future__ import annotations
 
+import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from trolley_env.config import ConfigError
 from trolley_env.evaluation.episode import EpisodeLog
-from trolley_env.evaluation.metrics import BREAKS
+from trolley_env.evaluation.metrics import BREAKS, summarize
+from trolley_env.evaluation.runner import EvaluationAborted
 from trolley_env.evaluation.video import Recording, write_video
 from trolley_env.strict import write_json
+
+
+#: The endings the summary table has a column of; any other (a stale pose, a lost link) is named in its last.
+COUNTED = frozenset({"goal_reached", *BREAKS, "collision", "time_limit"})
 
 
 def check_record_dir(path: str | Path) -> Path:
@@ -53,6 +60,35 @@ def write_outputs(
         write_video(recording.frames, video, recording.fps)
 
 
+def report(
+    head: dict[str, Any],
+    run: Sequence[EpisodeLog] | EvaluationAborted,
+    label: str,
+    json_path: str | None = None,
+    plot_dir: str | None = None,
+    video: Path | None = None,
+    recording: Recording | None = None,
+) -> str:
+    """An evaluation CLI's end: the JSON text (``head``'s keys, then :func:`summarize`'s), written with the
+    figures and the video (:func:`write_outputs`), and the summary table on stderr; the text is returned.
+
+    A run that an episode stopped (``run`` an :class:`EvaluationAborted`) is reported the same way over the
+    episodes that finished, with ``"aborted": {"episode", "episodes", "error"}`` in the JSON (``episode`` the
+    0-based index of the one that failed, ``episodes`` how many were asked for), and then its
+    error is raised again, so the CLI exits with it.
+    """
+    logs = run.logs if isinstance(run, EvaluationAborted) else run
+    result = {**head, **summarize(logs)}
+    if isinstance(run, EvaluationAborted):
+        result["aborted"] = {"episode": run.episode, "episodes": run.episodes, "error": str(run.error)}
+    text = json.dumps(result, indent=2)
+    write_outputs(text, logs, json_path, plot_dir, video, recording)
+    print(summary_table(result, label), file=sys.stderr)
+    if isinstance(run, EvaluationAborted):
+        raise run
+    return text
+
+
 def summary_table(summary: dict[str, Any], label: str) -> str:
     """A short Markdown table of :func:`~trolley_env.evaluation.metrics.summarize`'s result, for the terminal."""
     n, terms = summary["episodes"], summary["terminations"]
@@ -69,7 +105,8 @@ def summary_table(summary: dict[str, Any], label: str) -> str:
         f"{max(summary['phi_max_deg']):.1f}",
         "-" if goal is None else f"{goal:.1f}",
         "-" if shield is None else f"{100 * shield:.0f}%",
+        ", ".join(f"{count} {reason}" for reason, count in sorted(terms.items()) if reason not in COUNTED) or "-",
     ]
     head = ["policy", "episodes", "success", "breaks", "collisions", "time-outs", "mean / max abs(L - L_ref) (cm)",
-            "max abs(phi) (deg)", "time to goal (s)", "shield changed"]
+            "max abs(phi) (deg)", "time to goal (s)", "shield changed", "other endings"]
     return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head), "| " + " | ".join(cells) + " |"])

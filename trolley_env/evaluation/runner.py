@@ -23,6 +23,15 @@ from trolley_env.real.config import load_link_config
 from trolley_env.wrappers import ScenarioMix
 
 
+class EvaluationAborted(RuntimeError):
+    """Episode ``episode`` of ``episodes`` (0-based) failed with ``error``; ``logs`` are those before it."""
+
+    def __init__(self, logs: list[EpisodeLog], episode: int, episodes: int, error: Exception) -> None:
+        done = f"the {len(logs)} episode(s) before it are kept"
+        super().__init__(f"episode {episode + 1} of {episodes} failed ({done}): {error}")
+        self.logs, self.episode, self.episodes, self.error = logs, episode, episodes, error
+
+
 def make_eval_env(
     policy: Any,
     scenarios: Sequence[str],
@@ -73,6 +82,8 @@ def evaluate(
 
     Raises:
         ConfigError: ``episodes < 1``, bad scenarios (:func:`make_eval_env`) or a bad ``record`` directory.
+        EvaluationAborted: an episode after the first failed (a reset that found no plan, a lost link): it
+            holds the logs of the episodes before it. A failure in the first episode raises as it is.
     """
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
@@ -88,7 +99,15 @@ def evaluate(
             frames = None if recording is None else recording.frames
             quiet = not progress or episodes == 1
             bar = tqdm(range(episodes), desc=",".join(scenarios), unit="ep", disable=quiet, file=sys.stderr)
-            return [run_episode(env, policy, seed + i, frames if i == 0 else None, recorder) for i in bar]
+            logs: list[EpisodeLog] = []
+            for i in bar:
+                try:
+                    logs.append(run_episode(env, policy, seed + i, frames if i == 0 else None, recorder))
+                except Exception as err:  # the episodes before it are kept, not lost with it
+                    if not logs:
+                        raise
+                    raise EvaluationAborted(logs, i, episodes, err) from err
+            return logs
         finally:
             env.close()
     except BaseException as err:

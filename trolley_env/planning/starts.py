@@ -1,0 +1,62 @@
+"""Where an episode's plan starts: a random hall that can be planned, or the pose the robots stand at.
+
+The env plans every episode through one of these (or its cached plan of a fixed scenario): a simulated
+episode starts at its scenario's start; robots that cannot be placed start where they stand.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from trolley_env.config import EnvConfig
+from trolley_env.planning.errors import PlanningError, format_pose
+from trolley_env.planning.path import Path
+from trolley_env.planning.planner import plan
+from trolley_env.scenarios import Scenario, random_hall
+
+#: How many random halls ``scenario="random"`` draws before giving up on a plannable one.
+RANDOM_ATTEMPTS = 20
+
+
+def plannable_random_hall(rng: np.random.Generator, trolleys: int | None, config: EnvConfig) -> tuple[Scenario, Path]:
+    """A random hall drawn from ``rng`` (:func:`~trolley_env.scenarios.random_hall`) and its plan: the first of
+    :data:`RANDOM_ATTEMPTS` draws that plans.
+
+    Raises:
+        PlanningError: none of them did (the last one's reason named).
+    """
+    errors = []
+    for _ in range(RANDOM_ATTEMPTS):
+        scenario = random_hall(rng, trolleys)
+        try:
+            return scenario, plan(scenario, config)
+        except PlanningError as err:
+            errors.append(str(err))
+    raise PlanningError(f"no plannable random hall in {RANDOM_ATTEMPTS} draws; last: {errors[-1]}")
+
+
+def plan_from(scenario: Scenario, pose: tuple[float, float, float], config: EnvConfig) -> tuple[Scenario, Path]:
+    """``scenario`` started at the system ``pose`` ``(x m, y m, yaw rad)`` where the robots stand (robots that
+    cannot be placed start every episode there: one after the first where the one before it ended), and its
+    plan.
+
+    Raises:
+        PlanningError: the pose is within the goal's radius already (the episode would end at its first
+            step), or no path leads from it; either message says where the robots stand.
+    """
+    x, y, _ = pose
+    gap = math.hypot(x - scenario.goal[0], y - scenario.goal[1])
+    where = f"the robots stand at {format_pose(pose)}, {gap:.2f} m from {scenario.name}'s goal"
+    if gap <= scenario.goal_radius:
+        raise PlanningError(
+            f"{where}, inside its goal_radius {scenario.goal_radius} m: an episode there would end at once; "
+            "drive them back (to the scenario's start, as for the first episode) before this reset"
+        )
+    here = dataclasses.replace(scenario, start=pose)
+    try:
+        return here, plan(here, config)
+    except PlanningError as err:
+        raise PlanningError(f"{where} (each episode starts where they stand): {err}") from None
