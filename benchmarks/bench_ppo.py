@@ -100,7 +100,10 @@ def main() -> None:
         runs["PPO trained in shield, randomized, in shield"] = ("ppo", args.randomized, True)
         runs["PPO trained in shield, randomized, no shield"] = ("ppo", args.randomized, False)
     sets = scenario_sets(args.builtin_episodes, args.halls)
-    rows = [run_row(name, run, sets, args.seed) for name, run in runs.items() if not args.only or any(o in name for o in args.only)]
+    chosen = [name for name in runs if not args.only or any(o in name for o in args.only)]
+    if not chosen:
+        parser.error(f"--only {' '.join(args.only)}: no row's name contains any of these; the rows: {', '.join(runs)}")
+    rows = [run_row(name, runs[name], sets, args.seed) for name in chosen]
     print(f"{'policy':<48} {'set':<13} {'success':>8} {'breaks':>6} {'coll.':>5} {'t/o':>4} {'interv.':>7} "
           f"{'CBF':>5} {'|dL| cm mean/max':>16} {'max phi':>7} {'t goal s':>8}")
     for row in rows:

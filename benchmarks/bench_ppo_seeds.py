@@ -162,6 +162,11 @@ def main() -> None:
     parser.add_argument("--runs-only", action="store_true",
                         help="evaluate the runs (RUN/heldout_WORLD*.json) without the reference stack or a table")
     args = parser.parse_args()
+    missing = [str(run) for run in args.runs if args.curves and not (run / "eval_history.csv").exists()]
+    if missing:  # before the evaluations, not after them
+        parser.error(f"--curves: no eval_history.csv in {', '.join(missing)} (a run's training-time evaluations)")
+    if args.curves and args.curves.suffix != ".png":
+        parser.error(f"--curves {args.curves}: must be a .png file")
     sets = scenario_sets(args.builtin_episodes, args.halls)
     worlds = ["own", "nominal"] if args.nominal else ["own"]
     result: dict[str, Any] = {**run_stamp(), "label": args.label, "seed": args.seed, "worlds": {}}

@@ -213,6 +213,8 @@ def test_the_check_is_ready_against_the_emulator_and_sends_only_zeros(
         status, out, report = run_check(tmp_path, emu.endpoint, mode, capsys)
         assert status == 0, out
         assert report["ready"] and report["problems"] == [] and "READY" in out
+        graph_checked = ("the ROS graph, cmd_vel matched by a subscriber, " in out) == (mode == "rmw_zenoh")
+        assert graph_checked, out  # the bridge shows no graph: its READY line does not claim one
         items = {f["item"]: f for f in report["findings"]}
         assert items["link"]["detail"].startswith(f"{mode} via {emu.endpoint}, router ")
         assert items["formation"]["status"] == "ok" and "L = 1.980 m, L_ref(5 trolleys) = 1.980 m" in out

@@ -303,6 +303,19 @@ def test_config_sources(tmp_path: Any) -> None:
     env.close()
 
 
+def test_a_shield_mapping_may_not_set_what_follows_the_env_and_is_told_why() -> None:
+    """dt and the limits come from the env: a mapping setting one is refused saying so, and an unknown key's
+    message does not offer them."""
+    env = gym.make("TrolleyQueue-v0", scenario="straight")
+    with pytest.raises(ConfigError, match=r"dt cannot be set here \(they follow the env: its control period"):
+        SafetyShield(env, {"dt": 0.2})
+    with pytest.raises(ConfigError, match="unknown key\\(s\\) gama; allowed: ") as err:
+        SafetyShield(env, {"gama": 3.0})
+    allowed = str(err.value).split("allowed: ")[1].split(", ")
+    assert "gamma" in allowed and not {"dt", "v_max", "w_max"} & set(allowed)
+    env.close()
+
+
 def test_a_safety_config_with_other_limits_takes_the_envs() -> None:
     """A SafetyConfig with wider limits or another period would certify commands the env then clips."""
     env = gym.make("TrolleyQueue-v0", scenario="straight")

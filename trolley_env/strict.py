@@ -87,8 +87,9 @@ def _convert(value: Any, hint: Any, name: str) -> Any:
     raise TypeError(f"{name}: unsupported annotation {hint!r}")  # a bug in this module, not in input
 
 
-def from_dict(cls: type[T], data: Any, prefix: str = "") -> T:
-    """Build dataclass ``cls`` from a mapping, strictly: unknown keys and bad values name the field."""
+def from_dict(cls: type[T], data: Any, prefix: str = "", unlisted: tuple[str, ...] = ()) -> T:
+    """Build dataclass ``cls`` from a mapping, strictly: unknown keys and bad values name the field.
+    ``unlisted``: fields an unknown key's message does not offer (a caller sets them, not the source)."""
     where = prefix or cls.__name__
     check_field(isinstance(data, dict), where, f"must be a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
@@ -96,7 +97,7 @@ def from_dict(cls: type[T], data: Any, prefix: str = "") -> T:
     unknown = sorted(str(k) for k in set(data) - names)  # keys may be numbers in YAML
     if unknown:
         dotted = ", ".join(f"{prefix + '.' if prefix else ''}{k}" for k in unknown)
-        raise ConfigError(f"unknown key(s) {dotted}; allowed: {', '.join(sorted(names))}")
+        raise ConfigError(f"unknown key(s) {dotted}; allowed: {', '.join(sorted(names - set(unlisted)))}")
     kwargs = {}
     for key, value in data.items():
         kwargs[key] = _convert(value, hints[key], f"{prefix + '.' if prefix else ''}{key}")
@@ -168,11 +169,16 @@ def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
 
 
 def layered_data(
-    source: str | Path | Mapping[str, Any] | None, default_file: Path, what: str, fixed: tuple[str, ...] = ()
+    source: str | Path | Mapping[str, Any] | None,
+    default_file: Path,
+    what: str,
+    fixed: tuple[str, ...] = (),
+    fixed_why: str = "",
 ) -> tuple[dict[str, Any], str]:
     """The one defaults rule: the shipped YAML ``default_file`` is the default; a mapping or a YAML file
     overrides its keys (nested sections key by key). Returns the merged mapping and where it came from
-    (for error messages: the file, or ``what`` for a mapping). ``fixed``: keys the source may not set.
+    (for error messages: the file, or ``what`` for a mapping). ``fixed``: keys the source may not set
+    (``fixed_why`` says why, in the error).
 
     Raises:
         ConfigError: the source is neither a mapping nor a path, its file is missing, bad YAML or no
@@ -191,7 +197,7 @@ def layered_data(
         raise ConfigError(f"{what}: must be a YAML path or a mapping, got {type(source).__name__}")
     banned = sorted(set(fixed) & set(data))
     if banned:
-        raise ConfigError(f"{where}: {', '.join(banned)} cannot be set here")
+        raise ConfigError(f"{where}: {', '.join(banned)} cannot be set here{f' ({fixed_why})' if fixed_why else ''}")
     return merge(base, data), where
 
 

@@ -63,10 +63,11 @@ def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyC
         raise TypeError(f"SafetyShield needs a TrolleyQueue env (with .config), got {env.unwrapped!r}")
     if isinstance(source, SafetyConfig):
         return check_band(_with_env_step(source, env_config), env_config.termination.angle_limit_deg, "the SafetyConfig")
-    data, where = layered_data(source, default_shield_path(), "shield config", fixed=ENV_STEP_FIELDS)
+    data, where = layered_data(source, default_shield_path(), "shield config", ENV_STEP_FIELDS,
+                               "they follow the env: its control period and command limits")
     env_step = {k: getattr(SafetyConfig.from_env(env_config), k) for k in ENV_STEP_FIELDS}
     try:
-        config = from_dict(SafetyConfig, {**data, **env_step})
+        config = from_dict(SafetyConfig, {**data, **env_step}, unlisted=ENV_STEP_FIELDS)
     except ConfigError as err:
         raise ConfigError(f"{where}: {err}") from None
     return check_band(config, env_config.termination.angle_limit_deg, where)

@@ -137,7 +137,8 @@ def format_report(report: dict[str, Any]) -> str:
     lines += [f"{f['item']:<{width}}  {f['status']:<7}  {f['detail']}" for f in report["findings"]]
     problems = report["problems"]
     if not problems:
-        lines.append("READY: the link, the ROS graph, cmd_vel matched by a subscriber, the poses and the formation")
+        checked = "the ROS graph, cmd_vel matched by a subscriber, " if report["mode"] == "rmw_zenoh" else ""
+        lines.append(f"READY: the link, {checked}the poses and the formation")
     else:
         lines.append(f"NOT READY: {len(problems)} problem(s)")
         for n, p in enumerate(problems, 1):
