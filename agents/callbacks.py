@@ -126,6 +126,30 @@ class TrolleyEvalCallback(EvalCallback):
         self._record()
         return keep_going
 
+    def continue_from(self, step: int) -> None:
+        """A run resumed at ``step``: the evaluations up to it are kept (``evaluations.npz`` and
+        ``eval_history.csv`` cut after it, the best mean return among them kept for ``best_model.zip``); the
+        later ones, of the training that was lost, are dropped and done again."""
+        npz = Path(f"{self.log_path}.npz")
+        if self.log_path is not None and npz.exists():
+            with np.load(npz) as data:
+                keep = data["timesteps"] <= step
+                kept = {key: data[key][keep].tolist() for key in data.files}
+            self.evaluations_timesteps = kept["timesteps"]
+            self.evaluations_results, self.evaluations_length = kept["results"], kept["ep_lengths"]
+            self.evaluations_successes = kept.get("successes", [])
+            np.savez(npz, **kept)
+            if self.evaluations_results:
+                self.best_mean_reward = max(float(np.mean(r)) for r in self.evaluations_results)
+        if self.history_path.exists():
+            with self.history_path.open(newline="") as fh:
+                reader = csv.DictReader(fh)
+                rows, columns = [r for r in reader if float(r["timesteps"]) <= step], reader.fieldnames or []
+            with self.history_path.open("w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=columns)
+                writer.writeheader()
+                writer.writerows(rows)
+
     def _on_training_end(self) -> None:
         """A run shorter than ``eval.every_steps`` is evaluated once at its end, so its folder holds what every
         run's does (``eval_history.csv``, ``evaluations.npz``, ``best_model.zip``, the learning curve)."""
@@ -178,17 +202,19 @@ class WorkerSeedsCallback(BaseCallback):
     """Checks that each training worker reset from its seed, then writes the seeds to ``path`` (JSON).
 
     At training start (after SB3's first reset of the training envs) worker ``i`` must have reset with
-    ``seeds[i]`` and with no other seed; ``path`` then gets ``seeds`` as a JSON list of ints. The workers
+    ``seeds[i]`` and with no other seed; ``path`` then gets ``seeds`` as a JSON list of ints (with
+    ``resumed_at``, a resume's step: ``{"step", "worker_seeds"}`` appended to the JSON list in ``path``). The workers
     report their seeded resets through ``ScenarioMix.seeded_resets`` (:mod:`trolley_env.wrappers`).
 
     Raises:
         RuntimeError: a worker reset with another seed, or more than once with one (something reseeded it).
     """
 
-    def __init__(self, seeds: Sequence[int], path: Path) -> None:
+    def __init__(self, seeds: Sequence[int], path: Path, resumed_at: int | None = None) -> None:
         super().__init__()
         self.seeds = [int(s) for s in seeds]
         self.path = path
+        self.resumed_at = resumed_at
 
     def _on_training_start(self) -> None:
         records = self.training_env.get_attr("seeded_resets")
@@ -198,7 +224,12 @@ class WorkerSeedsCallback(BaseCallback):
                 f"the training workers' seeded resets were {received}; expected one each, with {self.seeds}: "
                 "something else seeded the training envs"
             )
-        self.path.write_text(json.dumps(self.seeds) + "\n")
+        if self.resumed_at is None:
+            self.path.write_text(json.dumps(self.seeds) + "\n")
+        else:  # a resume: appended to the run's list of resumes
+            resumes = json.loads(self.path.read_text()) if self.path.exists() else []
+            resumes.append({"step": self.resumed_at, "worker_seeds": self.seeds})
+            self.path.write_text(json.dumps(resumes) + "\n")
 
     def _on_step(self) -> bool:
         return True

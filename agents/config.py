@@ -194,7 +194,20 @@ class TrainConfig:
     @property
     def worker_seeds(self) -> tuple[int, ...]:
         """The first reset seed of each training worker: ``seed * SEED_STRIDE + i`` for worker ``i``."""
-        return tuple(self.seed * SEED_STRIDE + i for i in range(self.n_envs))
+        return self.resumed_worker_seeds(0)
+
+    def resumed_worker_seeds(self, resumes: int) -> tuple[int, ...]:
+        """The workers' seeds after the run's ``resumes``-th resume (0: its start, :attr:`worker_seeds`): the
+        next ``n_envs`` seeds of the run's block, ``seed * SEED_STRIDE + resumes * n_envs + i``, so a resumed
+        run neither repeats its own seeds nor takes another run's.
+
+        Raises:
+            ConfigError: the run's block of ``SEED_STRIDE`` seeds is used up.
+        """
+        first = resumes * self.n_envs
+        if first + self.n_envs > SEED_STRIDE:
+            raise ConfigError(f"resume {resumes}: the run's {SEED_STRIDE} worker seeds are used up")
+        return tuple(self.seed * SEED_STRIDE + first + i for i in range(self.n_envs))
 
     def stage_scenarios(self, step: int) -> tuple[str, ...]:
         """The scenarios to train on at environment step ``step``."""

@@ -2,6 +2,7 @@
 
     python -m agents.train_ppo --config configs/ppo_shielded.yaml [--timesteps N] [--out DIR]
         [--seed K] [--n-envs N]
+    python -m agents.train_ppo --resume DIR      # a stopped run, from its latest checkpoint
 
 One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everything evaluation needs:
 
@@ -12,7 +13,8 @@ One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everyth
   once SB3 has reset them), so runs of different ``--seed`` share no worker seed;
 * ``eval_history.csv`` (success, break, collision and intervention rates on held-out seeds) and
   ``evaluations.npz`` (SB3's), ``best_model.zip``, ``learning_curve.png``;
-* ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard).
+* ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard);
+* ``resumes.json`` after a ``--resume`` (:func:`resume`): each resume's step and worker seeds.
 
 The ``n_envs`` training envs, each ``Monitor(SafetyShield(ScenarioMix(env)))`` (:mod:`agents.envs`), run as
 ``vec_env`` says: in the training process (``dummy``, the default) or a process each (``subproc``), the
@@ -30,10 +32,13 @@ reset. The eval env is never passed to PPO; :class:`~agents.callbacks.TrolleyEva
 from __future__ import annotations
 
 import argparse
+import json
+import re
 import shlex
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -47,6 +52,7 @@ from agents.config import TrainConfig, load_train_config, ppo_kwargs
 from agents.envs import env_factory, vec_env
 from trolley_env.config import ConfigError, config_to_dict, load_config
 from trolley_env.planning import PlanningError
+from trolley_env.strict import non_negative_int, positive_int
 
 MODEL_FILE = "model.zip"
 NORMALIZE_FILE = "vecnormalize.pkl"
@@ -54,6 +60,8 @@ CONFIG_FILE = "config.yaml"
 ENV_CONFIG_FILE = "env_config.yaml"
 HISTORY_FILE = "eval_history.csv"
 WORKER_SEEDS_FILE = "worker_seeds.json"
+RESUMES_FILE = "resumes.json"
+CHECKPOINTS = "checkpoints"
 
 
 def _vec_env(
@@ -87,7 +95,7 @@ def seed_workers(venv: VecEnv, seeds: Sequence[int]) -> None:
 
 def _normalized(venv: VecEnv, config: TrainConfig, training: bool) -> VecEnv:
     norm = config.normalize
-    if not (norm.observation or norm.reward):
+    if not _normalizes(config):
         return venv
     return VecNormalize(
         venv,
@@ -118,6 +126,7 @@ def _write_run_files(config: TrainConfig, out: Path, command: str) -> None:
         (out / "command.txt").write_text(command + "\n")
     (out / HISTORY_FILE).unlink(missing_ok=True)
     (out / WORKER_SEEDS_FILE).unlink(missing_ok=True)  # written once the workers have reset from them
+    (out / RESUMES_FILE).unlink(missing_ok=True)
 
 
 def _model(config: TrainConfig, train_env: VecEnv, out: Path) -> PPO:
@@ -134,33 +143,47 @@ def _model(config: TrainConfig, train_env: VecEnv, out: Path) -> PPO:
         raise ConfigError(f"ppo: stable-baselines3 refused these settings: {err}") from None
 
 
-def _callbacks(config: TrainConfig, out: Path, eval_env: VecEnv) -> list[BaseCallback]:
-    """The script's callbacks: the worker-seed check, held-out evaluation, checkpoints, progress, curriculum."""
+def _callbacks(config: TrainConfig, out: Path, eval_env: VecEnv, start: Start) -> list[BaseCallback]:
+    """The script's callbacks: the worker-seed check, held-out evaluation, checkpoints, progress, curriculum.
+    A resumed run's evaluations and checkpoints fall on the steps an uninterrupted run's would."""
     every = max(config.eval.every_steps // config.n_envs, 1)
-    callbacks: list[BaseCallback] = [
-        WorkerSeedsCallback(config.worker_seeds, out / WORKER_SEEDS_FILE),
-        TrolleyEvalCallback(
-            eval_env,
-            n_eval_episodes=config.eval.episodes,
-            eval_freq=every,
-            log_path=str(out),
-            best_model_save_path=str(out),
-            deterministic=True,
-            eval_seed=config.eval.seed,
-            history_path=out / HISTORY_FILE,
-            verbose=0,
-        ),
-        CheckpointCallback(
-            max(config.checkpoint_every // config.n_envs, 1),
-            str(out / "checkpoints"),
-            name_prefix="ppo",
-            save_vecnormalize=True,
-        ),
-        ProgressCallback(config.timesteps),
-    ]
+    if start.step:
+        seeds = WorkerSeedsCallback(start.seeds, out / RESUMES_FILE, resumed_at=start.step)
+    else:
+        seeds = WorkerSeedsCallback(start.seeds, out / WORKER_SEEDS_FILE)
+    evaluation = TrolleyEvalCallback(
+        eval_env,
+        n_eval_episodes=config.eval.episodes,
+        eval_freq=every,
+        log_path=str(out),
+        best_model_save_path=str(out),
+        deterministic=True,
+        eval_seed=config.eval.seed,
+        history_path=out / HISTORY_FILE,
+        verbose=0,
+    )
+    checkpoints = CheckpointCallback(
+        max(config.checkpoint_every // config.n_envs, 1), str(out / CHECKPOINTS), name_prefix="ppo",
+        save_vecnormalize=True,
+    )
+    if start.step:
+        evaluation.continue_from(start.step)
+        evaluation.n_calls = checkpoints.n_calls = start.step // config.n_envs  # both count calls, one per vec step
+    callbacks: list[BaseCallback] = [seeds, evaluation, checkpoints, ProgressCallback(config.timesteps)]
     if config.curriculum:
         callbacks.append(CurriculumCallback(config))
     return callbacks
+
+
+@dataclass(frozen=True)
+class Start:
+    """Where a training starts: ``step`` 0 and the run's worker seeds, or a resume at a checkpoint's step with
+    its ``model`` and ``normalization`` files and the next worker seeds (:meth:`TrainConfig.resumed_worker_seeds`)."""
+
+    step: int
+    seeds: tuple[int, ...]
+    model: Path | None = None
+    normalization: Path | None = None
 
 
 def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence[BaseCallback] = ()) -> PPO:
@@ -170,27 +193,68 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
     """
     if (out / MODEL_FILE).exists():
         raise ConfigError(f"--out {out}: it holds a trained run ({MODEL_FILE}); give another folder or remove it")
-    shield = config.shield.enabled
-    venv = _vec_env(config, config.n_envs, config.stage_scenarios(0), shield, kind=config.vec_env)
-    train_env = _normalized(venv, config, True)
+    return _learn(config, out, Start(0, config.worker_seeds), command, callbacks)
+
+
+def resume(out: Path, callbacks: Sequence[BaseCallback] = ()) -> PPO:
+    """Continue the stopped run in ``out`` from its latest checkpoint to its config's ``timesteps``.
+
+    The model (weights, optimizer state, step count) and the observation statistics come from the
+    checkpoint; the workers reset from the next seeds of the run's block (``resumes.json`` records each
+    resume's step and seeds); the evaluations after the checkpoint are dropped and done again at the same
+    steps. Not the same training to the last bit as an uninterrupted run: the workers' episodes and the
+    random generators start afresh at the checkpoint.
+
+    Raises:
+        ConfigError: ``out`` holds no run config, a finished run (``model.zip``), or no checkpoint.
+    """
+    if not (out / CONFIG_FILE).exists():
+        raise ConfigError(f"--resume {out}: no {CONFIG_FILE}: not a run folder of agents.train_ppo")
+    if (out / MODEL_FILE).exists():
+        raise ConfigError(f"--resume {out}: the run has finished ({MODEL_FILE}); nothing to resume")
+    config = load_train_config(out / CONFIG_FILE)
+    checkpoints = sorted(
+        ((int(m.group(1)), p) for p in (out / CHECKPOINTS).glob("ppo_*_steps.zip")
+         if (m := re.fullmatch(r"ppo_(\d+)_steps\.zip", p.name))),
+    )
+    if not checkpoints:
+        raise ConfigError(f"--resume {out}: no checkpoint in {out / CHECKPOINTS} (one is saved every "
+                          f"{config.checkpoint_every:,} steps): train the run again")
+    step, model = checkpoints[-1]
+    normalization = out / CHECKPOINTS / f"ppo_vecnormalize_{step}_steps.pkl"
+    if _normalizes(config) and not normalization.exists():
+        raise ConfigError(f"--resume {out}: {normalization.name} (the checkpoint's statistics) is missing")
+    resumes = json.loads((out / RESUMES_FILE).read_text()) if (out / RESUMES_FILE).exists() else []
+    start = Start(step, config.resumed_worker_seeds(len(resumes) + 1), model, normalization)
+    print(f"resuming {out} at step {step:,} of {config.timesteps:,}", file=sys.stderr)
+    return _learn(config, out, start, "", callbacks)
+
+
+def _learn(config: TrainConfig, out: Path, start: Start, command: str, callbacks: Sequence[BaseCallback]) -> PPO:
+    """The training of :func:`train` and :func:`resume` from ``start``; the run files written at the end."""
+    venv = _vec_env(config, config.n_envs, config.stage_scenarios(start.step), config.shield.enabled,
+                    kind=config.vec_env)
+    if start.model is None:
+        train_env = _normalized(venv, config, True)
+    else:
+        train_env = VecNormalize.load(str(start.normalization), venv) if _normalizes(config) else venv
     eval_env = None
     threads = torch.get_num_threads()
     torch.set_num_threads(config.torch_threads)  # process-wide: restored below
     try:
         eval_env = held_out_env(config)
         eval_env.seed(config.eval.seed)  # and again before every evaluation (TrolleyEvalCallback)
-        model = _model(config, train_env, out)
-        _write_run_files(config, out, command)  # only once everything the config names has been built
-        seed_workers(train_env, config.worker_seeds)  # PPO(seed=K) has just set them to K + i
-        callback = CallbackList([*_callbacks(config, out, eval_env), *callbacks])
-        start = time.perf_counter()
-        model.learn(config.timesteps, callback=callback, tb_log_name="ppo")
-        minutes = (time.perf_counter() - start) / 60.0
-        model.save(out / MODEL_FILE)
-        if isinstance(train_env, VecNormalize):
-            train_env.save(str(out / NORMALIZE_FILE))
-        (out / "training_time.txt").write_text(f"{minutes:.2f} min for {model.num_timesteps} steps\n")
-        print(f"trained {model.num_timesteps:,} steps in {minutes:.1f} min -> {out}", file=sys.stderr)
+        if start.model is None:
+            model = _model(config, train_env, out)
+            _write_run_files(config, out, command)  # only once everything the config names has been built
+        else:
+            model = PPO.load(start.model, env=train_env, device="cpu", tensorboard_log=str(out / "tb"))
+        seed_workers(train_env, start.seeds)  # PPO(seed=K) and PPO.load have just set them to K + i
+        callback = CallbackList([*_callbacks(config, out, eval_env, start), *callbacks])
+        began = time.perf_counter()
+        model.learn(config.timesteps - start.step, callback=callback, tb_log_name="ppo",
+                    reset_num_timesteps=start.model is None)
+        _save(model, train_env, out, (time.perf_counter() - began) / 60.0, start)
     finally:
         torch.set_num_threads(threads)
         train_env.close()
@@ -203,23 +267,51 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
     return model
 
 
+def _normalizes(config: TrainConfig) -> bool:
+    return config.normalize.observation or config.normalize.reward
+
+
+def _save(model: PPO, train_env: VecEnv, out: Path, minutes: float, start: Start) -> None:
+    """The trained model, its observation statistics and its training time (a resume's is appended)."""
+    model.save(out / MODEL_FILE)
+    if isinstance(train_env, VecNormalize):
+        train_env.save(str(out / NORMALIZE_FILE))
+    line = f"{minutes:.2f} min for {model.num_timesteps - start.step} steps"
+    timing = out / "training_time.txt"
+    if start.step:
+        line = (timing.read_text() if timing.exists() else "") + f"resumed at {start.step}: {line}"
+    timing.write_text(line + "\n")
+    print(f"trained {model.num_timesteps:,} steps in {minutes:.1f} min -> {out}", file=sys.stderr)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m agents.train_ppo",
         description="Train stable-baselines3 PPO on TrolleyQueue-v0, inside the safety shield or not, into a run folder.",
     )
-    parser.add_argument("--config", required=True, help="training YAML (configs/ppo.yaml, configs/ppo_shielded.yaml)")
-    parser.add_argument("--timesteps", type=int, help="total environment steps (overrides the config)")
+    start = parser.add_mutually_exclusive_group(required=True)
+    start.add_argument("--config", help="training YAML (configs/ppo.yaml, configs/ppo_shielded.yaml)")
+    start.add_argument("--resume", metavar="RUN", help="continue the stopped run RUN from its latest checkpoint")
+    parser.add_argument("--timesteps", type=positive_int, help="total environment steps (overrides the config)")
     parser.add_argument("--out", help="run folder (default: runs/<config name>_seed<K>)")
-    parser.add_argument("--seed", type=int, help="PPO and env seed (overrides the config)")
-    parser.add_argument("--n-envs", type=int, help="parallel training envs (overrides the config)")
+    parser.add_argument("--seed", type=non_negative_int, help="PPO and env seed (overrides the config)")
+    parser.add_argument("--n-envs", type=positive_int, help="parallel training envs (overrides the config)")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The CLI; returns the exit status (0 ok, 2 bad input)."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.resume:
+        given = [flag for flag, value in (("--timesteps", args.timesteps), ("--out", args.out), ("--seed", args.seed),
+                                          ("--n-envs", args.n_envs)) if value is not None]
+        if given:
+            parser.error(f"--resume: continues the run's own config.yaml; {', '.join(given)} cannot change it")
     try:
+        if args.resume:
+            resume(Path(args.resume))
+            return 0
         config = load_train_config(args.config)
         overrides = {
             k: v

@@ -15,6 +15,7 @@ import pytest
 import torch
 import yaml
 from matplotlib.image import imread
+from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import evaluate as agents_evaluate
@@ -376,3 +377,41 @@ def test_the_progress_bar_counts_the_steps_training_really_takes() -> None:
         callback = ProgressCallback(asked)
         callback.init_callback(model)  # type: ignore[arg-type]
         assert callback.steps_to_run() == runs
+
+
+def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--resume continues a run stopped after its 512-step checkpoint: the checkpoint's step count and
+    statistics, the next worker seeds of the run's block (recorded in resumes.json), the evaluations after
+    the checkpoint dropped and redone at the same steps, the run folder complete at the end. A finished run,
+    a folder without a checkpoint and flags that would change the run's config are refused."""
+    finished = tmp_path / "finished"
+    assert train_ppo.main(["--config", str(_tiny_config(tmp_path, True)), "--out", str(finished), "--seed", "3"]) == 0
+    stopped = tmp_path / "stopped"  # as a stop between the 512- and the 1024-step checkpoints leaves it
+    shutil.copytree(finished, stopped)
+    for name in ("model.zip", "vecnormalize.pkl", "checkpoints/ppo_1024_steps.zip",
+                 "checkpoints/ppo_vecnormalize_1024_steps.pkl"):
+        (stopped / name).unlink()
+    before = (stopped / "eval_history.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in before[1:]] == ["512", "1024"]
+    capsys.readouterr()
+    assert train_ppo.main(["--resume", str(stopped)]) == 0
+    assert "resuming" in capsys.readouterr().err
+    assert json.loads((stopped / "resumes.json").read_text()) == [{"step": 512, "worker_seeds": [3002, 3003]}]
+    after = (stopped / "eval_history.csv").read_text().splitlines()
+    assert after[:2] == before[:2] and [line.split(",")[0] for line in after[1:]] == ["512", "1024"]
+    with np.load(stopped / "evaluations.npz") as npz:
+        assert npz["timesteps"].tolist() == [512, 1024]
+    assert all((stopped / name).exists() for name in ("model.zip", "vecnormalize.pkl", "checkpoints/ppo_1024_steps.zip"))
+    assert "resumed at 512: " in (stopped / "training_time.txt").read_text()
+    model = PPO.load(stopped / "model.zip", device="cpu")
+    assert model.num_timesteps == 1024
+    # refused: a finished run, no checkpoint, flags that would change the run
+    assert train_ppo.main(["--resume", str(finished)]) == 2
+    assert "the run has finished (model.zip)" in capsys.readouterr().err
+    (stopped / "model.zip").unlink()
+    shutil.rmtree(stopped / "checkpoints")
+    assert train_ppo.main(["--resume", str(stopped)]) == 2
+    assert "no checkpoint in" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--resume", str(stopped), "--seed", "4"])
+    assert "--seed cannot change it" in capsys.readouterr().err
