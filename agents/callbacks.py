@@ -88,8 +88,7 @@ class TrolleyEvalCallback(EvalCallback):
     episodes, and the policy acts on each env's observation alone (:class:`RowwisePredictor`), so they
     are the same to the last bit. Each evaluation appends a row to ``history_path`` (CSV, :data:`HISTORY_COLUMNS`) and
     records ``eval/success_rate``, ``eval/break_rate``, ``eval/collision_rate``,
-    ``eval/intervention_rate`` in the logger (TensorBoard). A run that ends before its first evaluation is
-    evaluated once at its end.
+    ``eval/intervention_rate`` in the logger (TensorBoard).
     """
 
     def __init__(self, *args: Any, eval_seed: int, history_path: Path, **kwargs: Any) -> None:
@@ -149,17 +148,6 @@ class TrolleyEvalCallback(EvalCallback):
                 writer = csv.DictWriter(fh, fieldnames=columns)
                 writer.writeheader()
                 writer.writerows(rows)
-
-    def _on_training_end(self) -> None:
-        """A run shorter than ``eval.every_steps`` is evaluated once at its end, so its folder holds what every
-        run's does (``eval_history.csv``, ``evaluations.npz``, ``best_model.zip``, the learning curve)."""
-        if not self.evaluations_timesteps:
-            every, self.eval_freq = self.eval_freq, 1  # makes this call an evaluation step (EvalCallback's test)
-            try:
-                self._on_step()
-            finally:
-                self.eval_freq = every
-        super()._on_training_end()
 
     def _record(self) -> None:
         returns = self.evaluations_results[-1] if self.evaluations_results else []

@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI; returns the exit status (0 ok, 2 bad input)."""
+    """The CLI; returns the exit status (0 ok, 2 bad input, or an episode after the first failed)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.robust_cbf and args.shield is False:
@@ -142,10 +142,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             run = stopped
         label = f"PPO {'in' if shield else 'without'} shield{' (robust CBF)' if args.robust_cbf else ''}"
         text = report({"model": str(args.model)}, run, label, args.json, args.plot, video, recording)
-    except (ConfigError, PlanningError, BackendError, OSError, ValueError, EvaluationAborted) as err:
+    except (ConfigError, PlanningError, BackendError, OSError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(text)
+    if isinstance(run, EvaluationAborted):  # its episodes are in the JSON above
+        print(f"error: {run}", file=sys.stderr)
+        return 2
     return 0
 
 

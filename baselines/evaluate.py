@@ -147,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI; returns the exit status (0 ok, 2 bad input)."""
+    """The CLI; returns the exit status (0 ok, 2 bad input, or an episode after the first failed)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.robust_cbf and args.no_cbf:
@@ -156,7 +156,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         env_config = load_config(args.env_config)
         controller = load_controller_config(args.controller).with_modules(
             # a flag given changes its module; none given keeps the controller file's settings
-            clf=False if args.no_clf else None, cbf=False if args.no_cbf else None,
+            # (--centralized-cbf and --robust-cbf name a CBF: they switch it on)
+            clf=False if args.no_clf else None,
+            cbf=False if args.no_cbf else (True if args.centralized_cbf or args.robust_cbf else None),
             centralized=args.centralized_cbf or None, robust=args.robust_cbf or None,
         )
         video = None if args.video is None else check_video_path(args.video)  # a bad suffix fails before the run
@@ -174,10 +176,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         except EvaluationAborted as stopped:  # the episodes before it are reported, then the error
             run = stopped
         text = report({}, run, stack_label(controller), args.json, args.plot, video, recording)
-    except (ConfigError, PlanningError, BackendError, OSError, EvaluationAborted) as err:
+    except (ConfigError, PlanningError, BackendError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(text)
+    if isinstance(run, EvaluationAborted):  # its episodes are in the JSON above
+        print(f"error: {run}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -95,7 +95,7 @@ def print_table(rows: list[dict[str, Any]]) -> None:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=SCENARIOS)
-    parser.add_argument("--grids", nargs="*", type=positive_int, default=[10, 20, 40, 80],
+    parser.add_argument("--grids", nargs="*", type=non_negative_int, default=[10, 20, 40, 80],
                         help="pillars per open-floor world")
     parser.add_argument("--rounds", type=positive_int, default=8)
     parser.add_argument("--steps", type=positive_int, default=200, help="env steps per episode at most")

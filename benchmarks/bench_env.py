@@ -325,6 +325,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "units": units,
     }
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)  # checked by check_coordinator_args
         Path(args.json).write_text(json.dumps(result, indent=1))
     return result
 

@@ -120,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     for key, value in result["summary"].items():
         print(f"| {key} | {value} |")
     if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)  # checked by check_coordinator_args
         args.json.write_text(json.dumps(result, indent=1) + "\n")
     return 0
 

@@ -39,7 +39,7 @@ from trolley_env.evaluation.policy import build_policy
 from trolley_env.evaluation.runner import make_eval_env
 from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config
 from trolley_env.evaluation.sweep.rows import EPISODES_FILE, cell_key, read_rows
-from trolley_env.strict import non_negative_int, output_file, positive_float, positive_int, write_json
+from trolley_env.strict import non_negative_float, non_negative_int, output_file, positive_int, write_json
 
 SWEEP = REPO / "configs" / "sweeps" / "robustness.yaml"
 COMMITTED = REPO / "benchmarks" / "results" / "sweep_robustness" / EPISODES_FILE
@@ -173,7 +173,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=positive_int, default=25,
                         help="random halls per (policy, world), from seed_start")
-    parser.add_argument("--ulps", type=positive_float, nargs=2, default=(1.0, 4.0), metavar=("LOW", "HIGH"),
+    parser.add_argument("--ulps", type=non_negative_float, nargs=2, default=(1.0, 4.0), metavar=("LOW", "HIGH"),
                         help="|e| uniform in [LOW, HIGH] * 2**-23 (0 0: no perturbation, a control)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="the perturbation RNG's seed")
     parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)

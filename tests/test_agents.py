@@ -210,10 +210,6 @@ def test_training_runs_torch_on_the_configs_threads_and_restores_them(tmp_path: 
     train_ppo.train(load_train_config(data), tmp_path / "run", callbacks=[spy])
     assert spy.seen == {threads}
     assert torch.get_num_threads() == before
-    # shorter than eval.every_steps: evaluated once at its end, so the folder is complete
-    run = tmp_path / "run"
-    assert (run / "eval_history.csv").read_text().splitlines()[1].startswith("64,1,")
-    assert all((run / name).exists() for name in ("evaluations.npz", "best_model.zip", "learning_curve.png"))
 
 
 @pytest.mark.slow

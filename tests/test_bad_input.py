@@ -80,6 +80,8 @@ def test_positive_floats_refuse_zero_and_what_is_no_number() -> None:
     [
         ("bench_planner.py", ["--repeats", "0"], "argument --repeats: must be an integer >= 1, got 0"),
         ("bench_mpc.py", ["--radius", "-1"], "argument --radius: must be a finite number > 0"),
+        # --ulps 0 0 (no perturbation, the control) parses; the zero episodes after it do not
+        ("bench_perturbation.py", ["--ulps", "0", "0", "--episodes", "0"], "argument --episodes: must be an integer"),
         ("bench_ppo_seeds.py", ["run", "--json", "."], "argument --json: is a directory"),
         # the scripts whose workers run old trees check in the coordinator alone
         ("bench_env.py", ["--rounds", "0"], "argument --rounds: must be an integer >= 1, got 0"),
@@ -104,10 +106,18 @@ def test_a_failed_json_write_keeps_the_old_file(tmp_path: Path, monkeypatch: pyt
     def fail(src: object, dst: object) -> None:
         raise OSError(28, "No space left on device")
 
+    (tmp_path / "a_file").write_text("")
+    with pytest.raises(OSError, match="--json .*r.json: cannot write: a file is in its folder's place"):
+        write_json(tmp_path / "a_file" / "r.json", "{}")
+    link = tmp_path / "link.json"
+    link.symlink_to(out)
+    write_json(link, '{"via": "link"}')  # the target replaced, the link kept
+    assert link.is_symlink() and out.read_text() == '{"via": "link"}\n'
     monkeypatch.setattr(os, "replace", fail)
     with pytest.raises(OSError, match="--json .*r.json: cannot write: No space left on device"):
         write_json(out, '{"new": 2}')
-    assert out.read_text() == '{"old": 1}\n' and [p.name for p in tmp_path.iterdir()] == ["r.json"]
+    assert out.read_text() == '{"via": "link"}\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "link.json", "r.json"]  # no temporary left
 
 
 def test_a_sweep_refuses_negative_seeds() -> None:

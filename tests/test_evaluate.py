@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 import subprocess
 import sys
 from pathlib import Path as FilePath
@@ -276,11 +277,11 @@ def test_random_halls_with_a_fixed_queue_length(tmp_path: FilePath, capsys: pyte
 
 
 def test_an_episode_that_fails_after_the_first_keeps_those_before_it(
-    tmp_path: FilePath, short_scenario: FilePath, capsys: pytest.CaptureFixture[str]
+    tmp_path: FilePath, short_scenario: FilePath, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A failure in episode 2 (here the policy's reset; on the robots a reset that finds no plan or a lost
     link) raises EvaluationAborted holding episode 1's log; report writes that episode with ``aborted``
-    naming the failure, then raises it. A failure in the first episode raises as it is."""
+    naming the failure. A failure in the first episode, or a bug's TypeError, raises as it is."""
     from trolley_env.evaluation.outputs import report
     from trolley_env.evaluation.runner import EvaluationAborted
 
@@ -292,24 +293,37 @@ def test_an_episode_that_fails_after_the_first_keeps_those_before_it(
             self.resets += 1
             if self.resets == self.fail_at:
                 raise ValueError("the robots went away")
+            if self.resets == -self.fail_at:
+                raise TypeError("a bug")
 
         def act(self, obs: Any, info: Any) -> np.ndarray:
             return np.array([0.5, 0.0, 0.5, 0.0], np.float32)
 
     with pytest.raises(ValueError, match="the robots went away"):  # nothing finished: nothing to keep
         run_policy(FailsAtReset(1), [str(short_scenario)], EnvConfig(), episodes=3, progress=False)
+    with pytest.raises(TypeError, match="a bug"):  # not bad input: a traceback, whichever episode
+        run_policy(FailsAtReset(-2), [str(short_scenario)], EnvConfig(), episodes=3, progress=False)
     with pytest.raises(EvaluationAborted) as stop:
         run_policy(FailsAtReset(2), [str(short_scenario)], EnvConfig(), episodes=3, progress=False)
     assert [len(stop.value.logs), stop.value.episode, stop.value.episodes] == [1, 1, 3]
-    assert str(stop.value) == "episode 2 of 3 failed (the 1 episode(s) before it are kept): the robots went away"
+    assert str(stop.value) == "episode 2 of 3 failed (the 1 episode(s) before it are reported): the robots went away"
+    copy = pickle.loads(pickle.dumps(stop.value))  # crosses a process boundary whole
+    assert (str(copy), copy.episode, len(copy.logs)) == (str(stop.value), 1, 1)
     out = tmp_path / "r.json"
-    with pytest.raises(EvaluationAborted):
-        report({"model": "m"}, stop.value, "policy", str(out))
+    text = report({"model": "m"}, stop.value, "policy", str(out))
     written = json.loads(out.read_text())
-    assert written["model"] == "m" and written["episodes"] == 1
+    assert json.loads(text) == written and written["model"] == "m" and written["episodes"] == 1
     assert written["aborted"] == {"episode": 1, "episodes": 3, "error": "the robots went away"}
     assert written["terminations"] == {stop.value.logs[0].termination: 1}
-    assert "| policy | 1 |" in capsys.readouterr().err
+    assert "| policy (stopped: episode 2 of 3 failed) | 1 |" in capsys.readouterr().err
+
+    def stops_after_one(*args: Any, **kwargs: Any) -> list[Any]:
+        raise stop.value
+
+    monkeypatch.setattr(baselines.evaluate, "evaluate", stops_after_one)  # the CLI: JSON on stdout, then exit 2
+    assert main(["--scenario", "straight"]) == 2
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["aborted"]["episode"] == 1 and "error: episode 2 of 3 failed" in captured.err
 
 
 def test_the_summary_names_the_stack_and_the_endings_it_has_no_column_for() -> None:
@@ -336,3 +350,6 @@ def test_flags_not_given_keep_the_controller_files_modules(tmp_path: FilePath) -
     controller.write_text("safety: {mode: centralized, enable_clf: false}\n")
     result = json.loads(run_cli("--scenario", "straight", "--controller", str(controller)).stdout)
     assert result["modules"] == {"clf": False, "cbf": True, "cbf_mode": "centralized", "cbf_variant": "paper"}
+    controller.write_text("safety: {enable_cbf: false}\n")  # a flag naming a CBF switches it on
+    result = json.loads(run_cli("--scenario", "straight", "--controller", str(controller), "--robust-cbf").stdout)
+    assert result["modules"] == {"clf": True, "cbf": True, "cbf_mode": "decentralized", "cbf_variant": "robust"}

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import math
 import os
@@ -289,19 +290,23 @@ def write_json(out: Path, text: str) -> None:
         OSError: naming ``--json`` and the file.
     """
     out = Path(out)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    target = Path(os.path.realpath(out))  # a symlinked --json: its target is replaced, the link kept
+    tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
+        target.parent.mkdir(parents=True, exist_ok=True)
         tmp.write_text(text if text.endswith("\n") else text + "\n")
-        os.replace(tmp, out)
+        os.replace(tmp, target)
     except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise OSError(f"--json {out}: cannot write: {err.strerror or err}") from None
+        with contextlib.suppress(OSError):  # the temporary may not exist, or its folder not be one
+            tmp.unlink()
+        why = "a file is in its folder's place" if isinstance(err, (FileExistsError, NotADirectoryError)) else None
+        raise OSError(f"--json {out}: cannot write: {why or err.strerror or err}") from None
 
 
 def check_output_paths(json_path: str | None, plot_dir: str | None) -> None:
     """``--json FILE`` and ``--plot DIR`` checked before anything runs, so a run's results are not lost at
-    its end: the file is no directory and its nearest existing parent a directory; the plot folder no file.
+    its end: the file is no directory and its nearest existing parent a directory this process may write in;
+    the plot folder no file. (What the file system refuses only when written, a full disk, fails then.)
 
     Raises:
         ConfigError: naming the flag and what is wrong.
@@ -318,3 +323,5 @@ def check_output_paths(json_path: str | None, plot_dir: str | None) -> None:
             parent = parent.parent
         if not parent.is_dir():
             raise ConfigError(f"{flag} {value}: {parent} is a file, not a folder")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise ConfigError(f"{flag} {value}: the folder {parent} cannot be written")

@@ -70,22 +70,22 @@ def report(
     recording: Recording | None = None,
 ) -> str:
     """An evaluation CLI's end: the JSON text (``head``'s keys, then :func:`summarize`'s), written with the
-    figures and the video (:func:`write_outputs`), and the summary table on stderr; the text is returned.
+    figures and the video (:func:`write_outputs`), and the summary table on stderr; the text is returned
+    (the CLI prints it on stdout).
 
     A run that an episode stopped (``run`` an :class:`EvaluationAborted`) is reported the same way over the
     episodes that finished, with ``"aborted": {"episode", "episodes", "error"}`` in the JSON (``episode`` the
-    0-based index of the one that failed, ``episodes`` how many were asked for), and then its
-    error is raised again, so the CLI exits with it.
+    0-based index of the one that failed, ``episodes`` how many were asked for) and the table's label
+    saying where it stopped; the CLI then prints the error and exits 2.
     """
     logs = run.logs if isinstance(run, EvaluationAborted) else run
     result = {**head, **summarize(logs)}
     if isinstance(run, EvaluationAborted):
         result["aborted"] = {"episode": run.episode, "episodes": run.episodes, "error": str(run.error)}
+        label = f"{label} (stopped: episode {run.episode + 1} of {run.episodes} failed)"
     text = json.dumps(result, indent=2)
     write_outputs(text, logs, json_path, plot_dir, video, recording)
     print(summary_table(result, label), file=sys.stderr)
-    if isinstance(run, EvaluationAborted):
-        raise run
     return text
 
 

@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 from tqdm import tqdm
 
+from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.evaluation.episode import EpisodeLog, run_episode
 from trolley_env.evaluation.policy import wrap_env
@@ -27,9 +28,12 @@ class EvaluationAborted(RuntimeError):
     """Episode ``episode`` of ``episodes`` (0-based) failed with ``error``; ``logs`` are those before it."""
 
     def __init__(self, logs: list[EpisodeLog], episode: int, episodes: int, error: Exception) -> None:
-        done = f"the {len(logs)} episode(s) before it are kept"
+        done = f"the {len(logs)} episode(s) before it are reported"
         super().__init__(f"episode {episode + 1} of {episodes} failed ({done}): {error}")
         self.logs, self.episode, self.episodes, self.error = logs, episode, episodes, error
+
+    def __reduce__(self) -> tuple[Any, ...]:  # pickled with its fields (a process or Ray boundary)
+        return (type(self), (self.logs, self.episode, self.episodes, self.error))
 
 
 def make_eval_env(
@@ -82,8 +86,10 @@ def evaluate(
 
     Raises:
         ConfigError: ``episodes < 1``, bad scenarios (:func:`make_eval_env`) or a bad ``record`` directory.
-        EvaluationAborted: an episode after the first failed (a reset that found no plan, a lost link): it
-            holds the logs of the episodes before it. A failure in the first episode raises as it is.
+        EvaluationAborted: an episode after the first failed with what bad input or the robots raise (a
+            ``ValueError``, ``ConfigError`` and ``PlanningError`` among them, an ``OSError``, a
+            ``BackendError``: a reset that found no plan, a lost link): it holds the logs of the episodes
+            before it. A failure in the first episode, or any other exception, raises as it is.
     """
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
@@ -103,10 +109,10 @@ def evaluate(
             for i in bar:
                 try:
                     logs.append(run_episode(env, policy, seed + i, frames if i == 0 else None, recorder))
-                except Exception as err:  # the episodes before it are kept, not lost with it
+                except (ValueError, OSError, BackendError) as err:  # a bug's TypeError still raises as it is
                     if not logs:
                         raise
-                    raise EvaluationAborted(logs, i, episodes, err) from err
+                    raise EvaluationAborted(logs, i, episodes, err) from err  # keeps the episodes before it
             return logs
         finally:
             env.close()
