@@ -39,6 +39,7 @@ from trolley_env.evaluation.sweep.rows import (
     SUMMARY_FILE,
     TABLE_FILE,
     read_rows,
+    sweep_lock,
 )
 from trolley_env.evaluation.sweep.run import run_sweep
 from trolley_env.evaluation.sweep.summary import summarize_cell
@@ -107,6 +108,33 @@ def test_resume_runs_only_what_is_missing(local_ray: None, tmp_path: Path) -> No
     assert summary["episodes"] == 6
     run_sweep(grid(3), tmp_path, resume=True, episode_fn=fake_episode, progress=False)  # nothing left to run
     assert len(read_rows(tmp_path / EPISODES_FILE)) == 6
+
+
+def test_resume_survives_a_torn_row_and_refuses_what_two_writers_leave(
+    local_ray: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A stop inside a row's write (a crash, a full disk) leaves its line without a newline: --resume cuts it
+    and runs that episode again, instead of gluing the next row onto it. A damaged line elsewhere, a cell and
+    seed twice (two sweeps into one folder) and a sweep while another holds the folder are refused, named."""
+    run_sweep(grid(2), tmp_path, episode_fn=fake_episode, progress=False)
+    path = tmp_path / EPISODES_FILE
+    whole = path.read_bytes()
+    path.write_bytes(whole[: whole.rfind(b",", 0, len(whole) - 1)])  # the last row cut in its metrics
+    summary = run_sweep(grid(2), tmp_path, resume=True, episode_fn=fake_episode, progress=False)
+    assert "its last row was cut off" in capsys.readouterr().err and summary["episodes"] == 4
+    assert path.read_bytes().count(b"\n") == whole.count(b"\n") and len(read_rows(path)) == 4
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join([*lines, lines[1]]))  # a row twice
+    with pytest.raises(ConfigError, match="same cell and seed more than once"):
+        run_sweep(grid(2), tmp_path, resume=True, episode_fn=fake_episode, progress=False)
+    path.write_text("".join([lines[0], lines[1][:20] + "\n", *lines[2:]]))  # a damaged line in the middle
+    with pytest.raises(ConfigError, match="line\\(s\\) 2 have not the .* fields of its header: the file is damaged"):
+        run_sweep(grid(2), tmp_path, resume=True, episode_fn=fake_episode, progress=False)
+    path.write_text("".join(lines))
+    with sweep_lock(tmp_path):  # another sweep writing into the folder
+        with pytest.raises(ConfigError, match=rf"another sweep \(pid {os.getpid()}\) is writing into it"):
+            run_sweep(grid(3), tmp_path, resume=True, episode_fn=fake_episode, progress=False)
+    assert path.read_text() == "".join(lines)  # untouched
 
 
 def test_resume_refuses_a_condition_whose_env_config_changed_under_its_name(local_ray: None, tmp_path: Path) -> None:

@@ -27,7 +27,8 @@ from trolley_env.evaluation.sweep.run import run_sweep
 
 
 def test_resume_refuses_rows_that_predate_fingerprints(tmp_path: Path) -> None:
-    old = ",".join(COLUMNS) + "\n" + "a,straight,world,10,ok,,1\n"  # a row as written before cell_hash
+    values = ["a", "straight", "world", "10", "ok", "", "1"]  # a row as written before cell_hash, every column
+    old = ",".join(COLUMNS) + "\n" + ",".join(values + [""] * (len(COLUMNS) - len(values))) + "\n"
     (tmp_path / EPISODES_FILE).write_text(old)
     with pytest.raises(ConfigError, match=r"1 of the 1 rows .* no cell_hash \(policy 'a', scenario 'straight', "
                                           r"condition 'world' \(1 rows\)\): they predate cell fingerprints"):

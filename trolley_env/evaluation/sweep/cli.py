@@ -32,8 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI; returns the exit status (0 ok, 2 bad input)."""
+    """The CLI; returns the exit status (0 ok, 2 bad input, 130 stopped by Ctrl-C)."""
     args = build_parser().parse_args(argv)
+    out = Path(args.out or "sweeps")
     try:
         config = load_sweep_config(args.config)
         out = Path(args.out or Path("sweeps") / config.name)
@@ -45,6 +46,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # the rows that finished are in the file, whole
+        print(f"\nstopped: the finished episodes are in {out / EPISODES_FILE}; --resume runs the rest", file=sys.stderr)
+        return 130
     print(markdown_table(summary["cells"]))
     print(json.dumps({"out": str(out), "episodes": summary["episodes"]}))
     return 0

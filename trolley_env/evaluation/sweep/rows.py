@@ -9,8 +9,12 @@ other columns (an older version's).
 from __future__ import annotations
 
 import csv
+import fcntl
 import hashlib
 import json
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +26,7 @@ from trolley_env.evaluation.sweep.grid import CELL, COLUMNS, ConditionSpec, Poli
 EPISODES_FILE = "episodes.csv"
 SUMMARY_FILE = "summary.json"
 TABLE_FILE = "summary.md"  #: the summary as a Markdown table (the README's robustness table)
+LOCK_FILE = ".sweep.lock"  #: held while a sweep writes into its folder (:func:`sweep_lock`)
 HASH_COLUMN = "cell_hash"  #: the grid cell's fingerprint (:func:`cell_fingerprints`)
 #: Columns of ``episodes.csv``: :data:`trolley_env.evaluation.sweep.grid.COLUMNS` with :data:`HASH_COLUMN` after the cell.
 ROW_COLUMNS = COLUMNS[: len(CELL)] + (HASH_COLUMN,) + COLUMNS[len(CELL) :]
@@ -38,11 +43,36 @@ def cell_key(row: dict[str, Any]) -> tuple[str, str, str, int]:
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
-    """The rows of an episodes CSV (strings, empty cells as None); [] when there is none."""
+    """The rows of an episodes CSV (strings, empty cells as None); [] when there is none.
+
+    Raises:
+        ConfigError: a row has another number of fields than the header (a damaged file), its lines named.
+    """
     if not path.is_file():
         return []
     with path.open(newline="") as f:
-        return [{k: (v if v != "" else None) for k, v in row.items()} for row in csv.DictReader(f)]
+        lines = list(csv.reader(f))
+    if not lines:
+        return []
+    header, body = lines[0], lines[1:]
+    damaged = [str(i + 2) for i, line in enumerate(body) if len(line) != len(header)]
+    if damaged:
+        raise ConfigError(f"{path}: line(s) {', '.join(damaged[:10])} have not the {len(header)} fields of its "
+                          "header: the file is damaged; delete those lines to run their episodes again")
+    return [{k: (v if v != "" else None) for k, v in zip(header, line)} for line in body]
+
+
+def drop_torn_row(path: Path) -> bool:
+    """Cut a last row that was not written whole (the sweep stopped inside it: every row ends with a newline,
+    written at once) off ``path``, so ``--resume`` runs its episode again; whether there was one."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return False
+    data = path.read_bytes()
+    if data.endswith(b"\n"):
+        return False
+    with path.open("r+b") as f:
+        f.truncate(data.rfind(b"\n") + 1)
+    return True
 
 
 def read_header(path: Path) -> list[str]:
@@ -119,7 +149,8 @@ def check_resumable(out: Path, header: list[str], rows: list[dict[str, Any]], ha
     cells no longer in the grid are kept, unchecked (the summary lists them after the grid's).
 
     Raises:
-        ConfigError: rows without a fingerprint, other columns, or a cell whose definition changed, named.
+        ConfigError: rows without a fingerprint, other columns, a cell and seed twice, or a cell whose
+            definition changed, named.
     """
     path = out / EPISODES_FILE
     unmarked = [r for r in rows if not r.get(HASH_COLUMN)]
@@ -136,6 +167,13 @@ def check_resumable(out: Path, header: list[str], rows: list[dict[str, Any]], ha
             f"--resume {out}: the columns of {EPISODES_FILE} are not this version's (missing {missing}, "
             f"unknown {extra}, or another order), so new rows would not line up with them. Run the sweep "
             f"into another --out, or delete {path} to rerun it"
+        )
+    seen: set[tuple[str, str, str, int]] = set()
+    twice = [r for r in rows if cell_key(r) in seen or seen.add(cell_key(r))]  # type: ignore[func-returns-value]
+    if twice:
+        raise ConfigError(
+            f"--resume {out}: {EPISODES_FILE} has rows of the same cell and seed more than once "
+            f"({_cells_text(twice)}; two sweeps wrote into it?). Delete the repeated rows from {path}"
         )
     changed = [r for r in rows if hashes.get(_cell(r), r[HASH_COLUMN]) != r[HASH_COLUMN]]
     if changed:
@@ -156,6 +194,31 @@ def _cells_text(rows: list[dict[str, Any]]) -> str:
     for row in rows:
         counts[_cell(row)] = counts.get(_cell(row), 0) + 1
     return "; ".join(f"policy {p!r}, scenario {s!r}, condition {c!r} ({n} rows)" for (p, s, c), n in counts.items())
+
+
+@contextmanager
+def sweep_lock(out: Path) -> Iterator[None]:
+    """Hold ``out/.sweep.lock`` while a sweep writes into ``out``: a second sweep into the same folder (one
+    thought stopped) would interleave its rows with the first's.
+
+    Raises:
+        ConfigError: another sweep holds it (its pid named).
+    """
+    with (out / LOCK_FILE).open("a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            raise ConfigError(f"--out {out}: another sweep (pid {lock.read().strip() or '?'}) is writing into it; "
+                              "wait for it, stop it, or pick another --out") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(f"{os.getpid()}\n")
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 class RowWriter:

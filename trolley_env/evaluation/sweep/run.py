@@ -51,8 +51,10 @@ from trolley_env.evaluation.sweep.rows import (
     cell_fingerprints,
     cell_key,
     check_resumable,
+    drop_torn_row,
     read_header,
     read_rows,
+    sweep_lock,
 )
 from trolley_env.evaluation.sweep.summary import markdown_table, summarize_rows
 
@@ -97,7 +99,26 @@ def run_sweep(
             (:func:`~.grid.check_policies`, before any episode); or Ray is not installed.
     """
     out.mkdir(parents=True, exist_ok=True)
+    with sweep_lock(out):
+        _run_rows(config, out, resume, address, workers, episode_fn, progress, pool)
+    return _write_summary(config, out)
+
+
+def _run_rows(
+    config: SweepConfig,
+    out: Path,
+    resume: bool,
+    address: str | None,
+    workers: int | None,
+    episode_fn: Callable[..., dict[str, Any]],
+    progress: bool,
+    pool: EpisodePool | None,
+) -> None:
+    """:func:`run_sweep`'s episodes: those ``out/episodes.csv`` lacks, each row appended as it lands."""
     path = out / EPISODES_FILE
+    if resume and drop_torn_row(path):
+        print(f"{path}: its last row was cut off as it was written (the sweep stopped in it): dropped, "
+              "its episode runs again", file=sys.stderr)
     done = read_rows(path)
     if done and not resume:
         raise ConfigError(f"--out {out}: {EPISODES_FILE} exists; pass --resume to continue it or pick another --out")
@@ -118,6 +139,11 @@ def run_sweep(
                     _dispatch(own, config, todo, hashes, writer, progress)
     finally:
         writer.close()
+
+
+def _write_summary(config: SweepConfig, out: Path) -> dict[str, Any]:
+    """``summary.json`` and ``summary.md`` of every row in ``out/episodes.csv``, in the grid's order; the summary."""
+    path = out / EPISODES_FILE
     order = {cell_key(c): i for i, c in enumerate(config.cells())}  # the summary in the grid's order
     rows = sorted(read_rows(path), key=lambda r: order.get(cell_key(r), len(order)))
     summary = {"sweep": config.name, "episodes": len(rows), "cells": summarize_rows(rows)}
