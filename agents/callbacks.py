@@ -128,18 +128,24 @@ class TrolleyEvalCallback(EvalCallback):
     def continue_from(self, step: int) -> None:
         """A run resumed at ``step``: the evaluations up to it are kept (``evaluations.npz`` and
         ``eval_history.csv`` cut after it, the best mean return among them kept for ``best_model.zip``); the
-        later ones, of the training that was lost, are dropped and done again."""
+        later ones, of the training that was lost, are dropped and done again. If a dropped one had saved
+        ``best_model.zip``, the file is removed, and the first evaluation after the resume saves it again."""
         npz = Path(f"{self.log_path}.npz")
         if self.log_path is not None and npz.exists():
             with np.load(npz) as data:
                 keep = data["timesteps"] <= step
                 kept = {key: data[key][keep].tolist() for key in data.files}
+                data_results = data["results"].tolist()
             self.evaluations_timesteps = kept["timesteps"]
             self.evaluations_results, self.evaluations_length = kept["results"], kept["ep_lengths"]
             self.evaluations_successes = kept.get("successes", [])
             np.savez(npz, **kept)
-            if self.evaluations_results:
-                self.best_mean_reward = max(float(np.mean(r)) for r in self.evaluations_results)
+            best_kept = max((float(np.mean(r)) for r in self.evaluations_results), default=-np.inf)
+            best_all = max((float(np.mean(r)) for r in data_results), default=-np.inf)
+            if best_all > best_kept and self.best_model_save_path is not None:  # best_model.zip: a dropped one's
+                Path(self.best_model_save_path, "best_model.zip").unlink(missing_ok=True)
+                best_kept = -np.inf  # the next evaluation writes it again
+            self.best_mean_reward = best_kept
         if self.history_path.exists():
             with self.history_path.open(newline="") as fh:
                 reader = csv.DictReader(fh)
@@ -218,6 +224,36 @@ class WorkerSeedsCallback(BaseCallback):
             resumes = json.loads(self.path.read_text()) if self.path.exists() else []
             resumes.append({"step": self.resumed_at, "worker_seeds": self.seeds})
             self.path.write_text(json.dumps(resumes) + "\n")
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class RolloutCheckpoint(BaseCallback):
+    """Saves the model and its observation statistics every ``every`` steps, at the start of a rollout: after
+    PPO has trained on every step collected so far, so a run resumed from it loses no rollout (SB3's
+    ``CheckpointCallback`` saves inside a rollout, before its update). ``checkpoints/ppo_<steps>_steps.zip``
+    and ``ppo_vecnormalize_<steps>_steps.pkl``, each written whole (a temporary file, then renamed: a stop
+    in the middle leaves no truncated checkpoint), the statistics first."""
+
+    def __init__(self, every: int, path: Path, start: int = 0) -> None:
+        super().__init__()
+        self.every, self.path = every, path
+        self._next = (start // every + 1) * every
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps < self._next:
+            return
+        self._next = (self.num_timesteps // self.every + 1) * self.every
+        self.path.mkdir(parents=True, exist_ok=True)
+        normalization = self.model.get_vec_normalize_env()
+        if normalization is not None:
+            pkl = self.path / f"ppo_vecnormalize_{self.num_timesteps}_steps.pkl"
+            normalization.save(str(pkl.with_name(pkl.name + ".tmp")))
+            pkl.with_name(pkl.name + ".tmp").replace(pkl)
+        model = self.path / f"ppo_{self.num_timesteps}_steps.zip"
+        self.model.save(model.with_name(model.stem + ".tmp.zip"))
+        model.with_name(model.stem + ".tmp.zip").replace(model)
 
     def _on_step(self) -> bool:
         return True

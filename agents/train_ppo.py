@@ -32,11 +32,14 @@ reset. The eval env is never passed to PPO; :class:`~agents.callbacks.TrolleyEva
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import pickle
 import re
 import shlex
 import sys
 import time
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,11 +47,17 @@ from pathlib import Path
 import torch
 import yaml
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from agents.callbacks import CurriculumCallback, ProgressCallback, TrolleyEvalCallback, WorkerSeedsCallback
-from agents.config import TrainConfig, load_train_config, ppo_kwargs
+from agents.callbacks import (
+    CurriculumCallback,
+    ProgressCallback,
+    RolloutCheckpoint,
+    TrolleyEvalCallback,
+    WorkerSeedsCallback,
+)
+from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs
 from agents.envs import env_factory, vec_env
 from trolley_env.config import ConfigError, config_to_dict, load_config
 from trolley_env.planning import PlanningError
@@ -162,13 +171,10 @@ def _callbacks(config: TrainConfig, out: Path, eval_env: VecEnv, start: Start) -
         history_path=out / HISTORY_FILE,
         verbose=0,
     )
-    checkpoints = CheckpointCallback(
-        max(config.checkpoint_every // config.n_envs, 1), str(out / CHECKPOINTS), name_prefix="ppo",
-        save_vecnormalize=True,
-    )
+    checkpoints = RolloutCheckpoint(config.checkpoint_every, out / CHECKPOINTS, start.step)
     if start.step:
         evaluation.continue_from(start.step)
-        evaluation.n_calls = checkpoints.n_calls = start.step // config.n_envs  # both count calls, one per vec step
+        evaluation.n_calls = start.step // config.n_envs  # it counts calls, one per vec step
     callbacks: list[BaseCallback] = [seeds, evaluation, checkpoints, ProgressCallback(config.timesteps)]
     if config.curriculum:
         callbacks.append(CurriculumCallback(config))
@@ -193,6 +199,9 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
     """
     if (out / MODEL_FILE).exists():
         raise ConfigError(f"--out {out}: it holds a trained run ({MODEL_FILE}); give another folder or remove it")
+    if any((out / CHECKPOINTS).glob("ppo_*_steps.zip")):
+        raise ConfigError(f"--out {out}: it holds a stopped run's checkpoints ({CHECKPOINTS}/): --resume {out} "
+                          f"continues it; or give another folder, or remove {out / CHECKPOINTS}")
     return _learn(config, out, Start(0, config.worker_seeds), command, callbacks)
 
 
@@ -212,22 +221,40 @@ def resume(out: Path, callbacks: Sequence[BaseCallback] = ()) -> PPO:
         raise ConfigError(f"--resume {out}: no {CONFIG_FILE}: not a run folder of agents.train_ppo")
     if (out / MODEL_FILE).exists():
         raise ConfigError(f"--resume {out}: the run has finished ({MODEL_FILE}); nothing to resume")
-    config = load_train_config(out / CONFIG_FILE)
-    checkpoints = sorted(
-        ((int(m.group(1)), p) for p in (out / CHECKPOINTS).glob("ppo_*_steps.zip")
-         if (m := re.fullmatch(r"ppo_(\d+)_steps\.zip", p.name))),
-    )
-    if not checkpoints:
-        raise ConfigError(f"--resume {out}: no checkpoint in {out / CHECKPOINTS} (one is saved every "
-                          f"{config.checkpoint_every:,} steps): train the run again")
-    step, model = checkpoints[-1]
-    normalization = out / CHECKPOINTS / f"ppo_vecnormalize_{step}_steps.pkl"
-    if _normalizes(config) and not normalization.exists():
-        raise ConfigError(f"--resume {out}: {normalization.name} (the checkpoint's statistics) is missing")
+    # the run's own record, its env config the one it wrote (what agents.evaluate uses), not the file it named
+    config = dataclasses.replace(load_run_config(out / CONFIG_FILE), env_config=str(out / ENV_CONFIG_FILE))
+    step, model, normalization = _latest_checkpoint(out, config)
     resumes = json.loads((out / RESUMES_FILE).read_text()) if (out / RESUMES_FILE).exists() else []
     start = Start(step, config.resumed_worker_seeds(len(resumes) + 1), model, normalization)
     print(f"resuming {out} at step {step:,} of {config.timesteps:,}", file=sys.stderr)
     return _learn(config, out, start, "", callbacks)
+
+
+def _latest_checkpoint(out: Path, config: TrainConfig) -> tuple[int, Path, Path]:
+    """The newest checkpoint of ``out`` that loads: its step, model and statistics files (older ones are tried
+    when a newer one is damaged or half there, each skipped with a note).
+
+    Raises:
+        ConfigError: no checkpoint that loads.
+    """
+    found = sorted(
+        ((int(m.group(1)), p) for p in (out / CHECKPOINTS).glob("ppo_*_steps.zip")
+         if (m := re.fullmatch(r"ppo_(\d+)_steps\.zip", p.name))),
+        reverse=True,
+    )
+    for step, model in found:
+        normalization = out / CHECKPOINTS / f"ppo_vecnormalize_{step}_steps.pkl"
+        try:
+            with zipfile.ZipFile(model) as archive:
+                archive.testzip()
+            if _normalizes(config):
+                with normalization.open("rb") as fh:
+                    pickle.load(fh)
+            return step, model, normalization
+        except (OSError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as err:
+            print(f"--resume: skipped the checkpoint at step {step:,} ({err})", file=sys.stderr)
+    raise ConfigError(f"--resume {out}: no checkpoint that loads in {out / CHECKPOINTS} (one is saved every "
+                      f"{config.checkpoint_every:,} steps): train the run again into a new folder")
 
 
 def _learn(config: TrainConfig, out: Path, start: Start, command: str, callbacks: Sequence[BaseCallback]) -> PPO:
@@ -303,13 +330,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """The CLI; returns the exit status (0 ok, 2 bad input)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.resume:
+    if args.resume is not None:
         given = [flag for flag, value in (("--timesteps", args.timesteps), ("--out", args.out), ("--seed", args.seed),
                                           ("--n-envs", args.n_envs)) if value is not None]
         if given:
             parser.error(f"--resume: continues the run's own config.yaml; {', '.join(given)} cannot change it")
     try:
-        if args.resume:
+        if args.resume is not None:
             resume(Path(args.resume))
             return 0
         config = load_train_config(args.config)
@@ -326,6 +353,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, PlanningError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        folder = args.resume if args.resume is not None else (args.out or "the run folder")
+        print(f"\nstopped: --resume {folder} continues from its latest checkpoint", file=sys.stderr)
+        return 130
     return 0
 
 

@@ -212,10 +212,26 @@ def test_training_runs_torch_on_the_configs_threads_and_restores_them(tmp_path: 
     assert torch.get_num_threads() == before
 
 
+class _SaveAt(BaseCallback):
+    """Saves the model and its statistics at step ``step`` into ``folder`` (after the evaluation there)."""
+
+    def __init__(self, step: int, folder: Path) -> None:
+        super().__init__()
+        self.step, self.folder = step, folder
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps == self.step:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            self.model.save(self.folder / "model.zip")
+            self.model.get_vec_normalize_env().save(str(self.folder / "vecnormalize.pkl"))
+        return True
+
+
 @pytest.mark.slow
 def test_short_run_trains_saves_reloads_and_evaluates(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "run"
-    assert train_ppo.main(["--config", str(_tiny_config(tmp_path, True)), "--out", str(out), "--seed", "3"]) == 0
+    out, at_last = tmp_path / "run", tmp_path / "at_last_evaluation"
+    config = load_train_config({**yaml.safe_load(_tiny_config(tmp_path, True).read_text()), "seed": 3})
+    train_ppo.train(config, out, "python -m agents.train_ppo ...", callbacks=[_SaveAt(1024, at_last)])
     for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "env_config.yaml", "command.txt", "eval_history.csv"):
         assert (out / name).is_file(), name
     assert (out / "learning_curve.png").stat().st_size > 1000
@@ -242,14 +258,10 @@ def test_short_run_trains_saves_reloads_and_evaluates(tmp_path: Path, capsys: py
         assert (tmp_path / flag / "episode_000" / "overview.png").is_file()
     assert results["--shield"]["shield"] and 0 <= results["--shield"]["shield_intervention_rate"] <= 1
     assert results["--no-shield"]["shield_intervention_rate"] is None
-    # the last training-time evaluation drove the 1024-step checkpoint (taken at the same step, before the last
-    # update) on the episodes agents.evaluate --seed eval.seed drives: each rate has one definition
-    at_last = tmp_path / "at_last_evaluation"
-    at_last.mkdir()
+    # the last training-time evaluation drove the model and statistics of its step (saved right after it,
+    # before the last update) on the episodes agents.evaluate --seed eval.seed drives: each rate has one definition
     for name in ("config.yaml", "env_config.yaml"):
         shutil.copy(out / name, at_last / name)
-    shutil.copy(out / "checkpoints" / "ppo_1024_steps.zip", at_last / "model.zip")
-    shutil.copy(out / "checkpoints" / "ppo_vecnormalize_1024_steps.pkl", at_last / "vecnormalize.pkl")
     json_path = tmp_path / "at_last.json"
     argv = ["--model", str(at_last), "--episodes", "2", "--seed", str(eval_seed), "--json", str(json_path)]
     assert agents_evaluate.main(argv) == 0
@@ -382,10 +394,11 @@ def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys
     a folder without a checkpoint and flags that would change the run's config are refused."""
     finished = tmp_path / "finished"
     assert train_ppo.main(["--config", str(_tiny_config(tmp_path, True)), "--out", str(finished), "--seed", "3"]) == 0
-    stopped = tmp_path / "stopped"  # as a stop between the 512- and the 1024-step checkpoints leaves it
+    stopped = tmp_path / "stopped"  # as a stop after the 512-step checkpoint (the second rollout's start) leaves it
     shutil.copytree(finished, stopped)
-    for name in ("model.zip", "vecnormalize.pkl", "checkpoints/ppo_1024_steps.zip",
-                 "checkpoints/ppo_vecnormalize_1024_steps.pkl"):
+    assert sorted(p.name for p in (stopped / "checkpoints").iterdir()) == [
+        "ppo_512_steps.zip", "ppo_vecnormalize_512_steps.pkl"]  # saved whole, after the first update
+    for name in ("model.zip", "vecnormalize.pkl"):
         (stopped / name).unlink()
     before = (stopped / "eval_history.csv").read_text().splitlines()
     assert [line.split(",")[0] for line in before[1:]] == ["512", "1024"]
@@ -397,17 +410,25 @@ def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys
     assert after[:2] == before[:2] and [line.split(",")[0] for line in after[1:]] == ["512", "1024"]
     with np.load(stopped / "evaluations.npz") as npz:
         assert npz["timesteps"].tolist() == [512, 1024]
-    assert all((stopped / name).exists() for name in ("model.zip", "vecnormalize.pkl", "checkpoints/ppo_1024_steps.zip"))
+    assert all((stopped / name).exists() for name in ("model.zip", "vecnormalize.pkl", "learning_curve.png"))
     assert "resumed at 512: " in (stopped / "training_time.txt").read_text()
-    model = PPO.load(stopped / "model.zip", device="cpu")
-    assert model.num_timesteps == 1024
-    # refused: a finished run, no checkpoint, flags that would change the run
+    model, whole = (PPO.load(run / "model.zip", device="cpu") for run in (stopped, finished))
+    assert (model.num_timesteps, model._n_updates) == (whole.num_timesteps, whole._n_updates) == (1024, 4)  # no rollout lost
+    # refused: a finished run, a fresh run over a stopped one's checkpoints, a damaged checkpoint, none at all,
+    # flags that would change the run
     assert train_ppo.main(["--resume", str(finished)]) == 2
     assert "the run has finished (model.zip)" in capsys.readouterr().err
     (stopped / "model.zip").unlink()
+    assert train_ppo.main(["--config", str(_tiny_config(tmp_path, True)), "--out", str(stopped)]) == 2
+    assert "holds a stopped run's checkpoints (checkpoints/): --resume" in capsys.readouterr().err
+    (stopped / "checkpoints" / "ppo_vecnormalize_512_steps.pkl").write_bytes(b"")  # a stop inside the write
+    assert train_ppo.main(["--resume", str(stopped)]) == 2
+    err = capsys.readouterr().err
+    assert "skipped the checkpoint at step 512" in err and "no checkpoint that loads in" in err
     shutil.rmtree(stopped / "checkpoints")
     assert train_ppo.main(["--resume", str(stopped)]) == 2
-    assert "no checkpoint in" in capsys.readouterr().err
+    assert "no checkpoint that loads in" in capsys.readouterr().err
+    assert train_ppo.main(["--resume", ""]) == 2 and "not a run folder" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         train_ppo.main(["--resume", str(stopped), "--seed", "4"])
     assert "--seed cannot change it" in capsys.readouterr().err
