@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from agents.config import TrainConfig
 from trolley_env.evaluation.metrics import pooled_share, termination_rates
+from trolley_env.strict import write_whole
 #: Columns of ``eval_history.csv``.
 HISTORY_COLUMNS = (
     "timesteps",
@@ -249,11 +250,8 @@ class RolloutCheckpoint(BaseCallback):
         normalization = self.model.get_vec_normalize_env()
         if normalization is not None:
             pkl = self.path / f"ppo_vecnormalize_{self.num_timesteps}_steps.pkl"
-            normalization.save(str(pkl.with_name(pkl.name + ".tmp")))
-            pkl.with_name(pkl.name + ".tmp").replace(pkl)
-        model = self.path / f"ppo_{self.num_timesteps}_steps.zip"
-        self.model.save(model.with_name(model.stem + ".tmp.zip"))
-        model.with_name(model.stem + ".tmp.zip").replace(model)
+            write_whole(pkl, lambda tmp: normalization.save(str(tmp)))
+        write_whole(self.path / f"ppo_{self.num_timesteps}_steps.zip", self.model.save)
 
     def _on_step(self) -> bool:
         return True

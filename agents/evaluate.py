@@ -51,8 +51,7 @@ from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import check_record_dir, report
-from trolley_env.evaluation.runner import EvaluationAborted
+from trolley_env.evaluation.outputs import check_record_dir, collect, finish, report
 from trolley_env.evaluation.video import Recording, check_video_path
 from trolley_env.factory import ENV_IDS, REAL_ID, LinkSource
 from trolley_env.planning import PlanningError
@@ -133,23 +132,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         recording = None if video is None else Recording()
         if args.link is not None and env_id != REAL_ID:
             raise ConfigError(f"--link: only with --env {REAL_ID}, not {env_id}")
-        try:
-            run: list[EpisodeLog] | EvaluationAborted = evaluate(
-                policy, scenarios, shield, env_config, args.episodes, args.seed, recording, env_id=env_id,
-                link=args.link, record=record,
-            )
-        except EvaluationAborted as stopped:  # the episodes before it are reported, then the error
-            run = stopped
+        run = collect(lambda: evaluate(
+            policy, scenarios, shield, env_config, args.episodes, args.seed, recording, env_id=env_id,
+            link=args.link, record=record,
+        ))
         label = f"PPO {'in' if shield else 'without'} shield{' (robust CBF)' if args.robust_cbf else ''}"
         text = report({"model": str(args.model)}, run, label, args.json, args.plot, video, recording)
     except (ConfigError, PlanningError, BackendError, OSError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(text)
-    if isinstance(run, EvaluationAborted):  # its episodes are in the JSON above
-        print(f"error: {run}", file=sys.stderr)
-        return 2
-    return 0
+    return finish(text, run)
 
 
 if __name__ == "__main__":

@@ -57,8 +57,7 @@ from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog, summarize
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import check_record_dir, report
-from trolley_env.evaluation.runner import EvaluationAborted
+from trolley_env.evaluation.outputs import check_record_dir, collect, finish, report
 from trolley_env.evaluation.video import Recording, check_video_path
 from trolley_env.factory import ENV_IDS, SIM_ID, LinkSource
 from trolley_env.planning import PlanningError
@@ -168,22 +167,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.link is not None and args.env == SIM_ID:
             raise ConfigError(f"--link: only with --env TrolleyQueueReal-v0, not {SIM_ID}")
         link = args.link if args.env != SIM_ID else None
-        try:
-            run: list[EpisodeLog] | EvaluationAborted = evaluate(
-                args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes, recording=recording,
-                env_id=args.env, link=link, record=record,
-            )
-        except EvaluationAborted as stopped:  # the episodes before it are reported, then the error
-            run = stopped
+        run = collect(lambda: evaluate(
+            args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes, recording=recording,
+            env_id=args.env, link=link, record=record,
+        ))
         text = report({}, run, stack_label(controller), args.json, args.plot, video, recording)
     except (ConfigError, PlanningError, BackendError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(text)
-    if isinstance(run, EvaluationAborted):  # its episodes are in the JSON above
-        print(f"error: {run}", file=sys.stderr)
-        return 2
-    return 0
+    return finish(text, run)
 
 
 if __name__ == "__main__":

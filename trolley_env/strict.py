@@ -17,7 +17,7 @@ import math
 import os
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
@@ -282,23 +282,33 @@ def output_file(text: str) -> Path:
     return Path(text)
 
 
+def write_whole(path: Path, write: Callable[[Path], object]) -> None:
+    """``write(tmp)`` into a temporary file beside ``path`` (a hidden name with the same suffix), then renamed
+    over it, so an interrupted write leaves the old file or the new one, never half of one; a symlinked
+    ``path`` keeps its link, its target replaced. The temporary is removed when anything fails, and the error
+    raised again."""
+    target = Path(os.path.realpath(path))
+    tmp = target.with_name(f".{target.stem}.tmp{os.getpid()}{target.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):  # the temporary may not exist, or its folder not be one
+            tmp.unlink()
+        raise
+
+
 def write_json(out: Path, text: str) -> None:
-    """Write ``text`` to ``out`` (parent folders created) all at once: into a temporary file beside it, then
-    renamed over it, so an interrupted write leaves the old file or the new one, never half of one.
+    """Write ``text`` to ``out`` (parent folders created) all at once (:func:`write_whole`).
 
     Raises:
         OSError: naming ``--json`` and the file.
     """
     out = Path(out)
-    target = Path(os.path.realpath(out))  # a symlinked --json: its target is replaced, the link kept
-    tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
     try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(text if text.endswith("\n") else text + "\n")
-        os.replace(tmp, target)
+        Path(os.path.realpath(out)).parent.mkdir(parents=True, exist_ok=True)
+        write_whole(out, lambda tmp: tmp.write_text(text if text.endswith("\n") else text + "\n"))
     except OSError as err:
-        with contextlib.suppress(OSError):  # the temporary may not exist, or its folder not be one
-            tmp.unlink()
         why = "a file is in its folder's place" if isinstance(err, (FileExistsError, NotADirectoryError)) else None
         raise OSError(f"--json {out}: cannot write: {why or err.strerror or err}") from None
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -87,6 +87,25 @@ def report(
     write_outputs(text, logs, json_path, plot_dir, video, recording)
     print(summary_table(result, label), file=sys.stderr)
     return text
+
+
+def collect(run_episodes: Callable[[], list[EpisodeLog]]) -> list[EpisodeLog] | EvaluationAborted:
+    """The episodes ``run_episodes()`` returns, or the :class:`EvaluationAborted` an episode after the first
+    raised (it keeps the episodes before it, which :func:`report` then reports)."""
+    try:
+        return run_episodes()
+    except EvaluationAborted as stopped:
+        return stopped
+
+
+def finish(text: str, run: Sequence[EpisodeLog] | EvaluationAborted) -> int:
+    """An evaluation CLI's last lines: :func:`report`'s JSON text on stdout, then, for a run an episode
+    stopped, its error on stderr. Returns the exit code (0, or 2 for a stopped run)."""
+    print(text)
+    if isinstance(run, EvaluationAborted):  # its episodes are in the JSON above
+        print(f"error: {run}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def summary_table(summary: dict[str, Any], label: str) -> str:
