@@ -49,8 +49,9 @@ setup(
     extras_require={
         # PPO: install torch==2.13.0 (the CPU build) first, see README.
         "rl": ["stable-baselines3>=2.3", "torch>=2.3", "tensorboard>=2.10"],
-        # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped
-        "real": ["eclipse-zenoh>=1.0", "rosbags>=0.11.3", "xxhash>=3.0"],
+        # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped;
+        # zenoh 1.5 is the first with Publisher.matching_status (the preflight's and reset's subscriber check)
+        "real": ["eclipse-zenoh>=1.5", "rosbags>=0.11.3", "xxhash>=3.0"],
         # evaluation sweeps on Ray (trolley_env.evaluation.sweep); in "test" too
         "scale": ["ray[default]>=2.9"],
         # the documentation site (mkdocs build --strict; docs/gen_results.py writes its result tables)
@@ -63,7 +64,7 @@ setup(
             "stable-baselines3>=2.3",
             "tensorboard>=2.10",
             "ray[default]>=2.9",
-            "eclipse-zenoh>=1.0",
+            "eclipse-zenoh>=1.5",
             "rosbags>=0.11.3",
             "xxhash>=3.0",  # rmw_zenoh's GIDs (trolley_env.real.wire.entity_gid)
             # reading the --record bags back without ROS (tests/test_recording.py)

@@ -218,3 +218,15 @@ def test_the_learning_curve_cli_checks_its_inputs(tmp_path: Path, capsys: pytest
     assert "no column(s) break_rate" in capsys.readouterr().err
     assert not (tmp_path / "c.png").exists()
     assert plots.main(["--out", str(tmp_path / "c.png"), shipped]) == 0 and (tmp_path / "c.png").stat().st_size > 1000
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux's /proc")
+def test_an_output_folder_no_file_can_be_made_in_is_refused_before_anything_runs(tmp_path: Path) -> None:
+    """The check makes a probe file (os.access says yes to root on /proc, where nothing can be made) and
+    leaves nothing behind where it could."""
+    with pytest.raises(ConfigError, match=r"--json /proc/x/r.json: the folder /proc cannot be written"):
+        check_output_paths("/proc/x/r.json", None)
+    with pytest.raises(ConfigError, match=r"--plot /proc/1/figs: the folder /proc/1 cannot be written"):
+        check_output_paths(None, "/proc/1/figs")
+    check_output_paths(str(tmp_path / "new" / "r.json"), str(tmp_path / "figs"))
+    assert list(tmp_path.iterdir()) == []

@@ -100,3 +100,23 @@ def test_one_defaults_rule_for_every_shipped_config(tmp_path: Path) -> None:
         assert from_mapping == from_file != default, name
         assert other(from_mapping) == other(default) == shipped, name  # the shipped file beneath
     env.close()
+
+
+@pytest.mark.parametrize(
+    "endpoint", ["tcp/127.0.0.1", "tcp/:7447", "http/10.0.0.1:80", "tcp/10.0.0.1:port", "127.0.0.1:7447", ""]
+)
+def test_a_link_endpoint_without_a_locator_and_port_is_refused_when_loaded(endpoint: str) -> None:
+    from trolley_env.real.config import load_link_config
+
+    with pytest.raises(ConfigError, match=r"endpoint: must be a Zenoh endpoint like 'tcp/127.0.0.1:7447'"):
+        load_link_config({"endpoint": endpoint})
+
+
+@pytest.mark.parametrize(
+    "endpoint", ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/robot0.local:7447", "udp/10.0.0.1:7447#iface=eth0",
+                 "unixsock-stream//tmp/zenoh.sock"]
+)
+def test_zenoh_locators_with_a_port_or_a_socket_path_load(endpoint: str) -> None:
+    from trolley_env.real.config import load_link_config
+
+    assert load_link_config({"endpoint": endpoint}).endpoint == endpoint

@@ -169,7 +169,8 @@ def test_a_jazzy_robot_under_a_humble_env_names_its_distributions() -> None:
 def test_another_message_type_and_no_subscriber_are_named() -> None:
     link = LinkConfig(mode="rmw_zenoh")
     twist = graph.cmd_vel_routes([_subscription("jazzy", "geometry_msgs/msg/Twist")], link, ZID)[0]
-    assert "subscribes with geometry_msgs/msg/Twist" in (twist.problem(link, 0.1) or "")
+    assert (twist.problem(link, 0.1) or "").startswith(  # another type, not only another hash
+        "type mismatch on /robot0/cmd_vel: /diff_drive_controller subscribes with geometry_msgs/msg/Twist,")
     assert twist.fix(link).startswith("set cmd_vel_type: geometry_msgs/msg/Twist")
     routes = graph.cmd_vel_routes([_subscription("jazzy", zid=ZID)], link, own_zid=ZID)  # only our own: none
     assert routes[0].problem(link, 5.0) == (

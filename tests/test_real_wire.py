@@ -266,3 +266,12 @@ def test_estimator_filters_and_holds_on_repeated_stamps() -> None:
     np.testing.assert_array_equal(held, first)
     with pytest.raises(ValueError):
         PoseVelocityEstimator(-1.0)
+
+
+def test_a_negated_zero_twist_goes_out_as_plus_zero() -> None:
+    """The leader faces backward, so its travel-frame stop is a chassis speed of -0.0: on the wire it is 0.0
+    (``ros2 topic echo`` would show ``x: -0.0``), bit for bit the follower's stop."""
+    for msgtype in ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped"):
+        assert wire.encode_twist(-0.0, -0.0, msgtype, "jazzy") == wire.encode_twist(0.0, 0.0, msgtype, "jazzy")
+        linear, angular = wire.decode_twist(wire.encode_twist(-0.0, -0.0, msgtype, "jazzy"), msgtype, "jazzy")
+        assert math.copysign(1.0, linear) == math.copysign(1.0, angular) == 1.0

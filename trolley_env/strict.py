@@ -15,6 +15,7 @@ import contextlib
 import dataclasses
 import math
 import os
+import tempfile
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -272,6 +273,19 @@ def _bounded_float(text: str, ok: typing.Callable[[float], bool], what: str) -> 
     return value
 
 
+def _can_write_in(folder: Path) -> bool:
+    """Whether a file can be made in ``folder``: tried with a probe file, made and removed (``os.access``
+    says yes to root on a folder no one can write, as in ``/proc``, or on a read-only mount)."""
+    try:
+        handle, name = tempfile.mkstemp(prefix=".write_test", dir=folder)
+    except OSError:
+        return False
+    os.close(handle)
+    with contextlib.suppress(OSError):
+        os.unlink(name)
+    return True
+
+
 def output_file(text: str) -> Path:
     """An argparse ``type`` for ``--json FILE``: checked when the arguments are parsed, before anything runs,
     so a run's results are not lost at its end (see :func:`check_output_paths`)."""
@@ -333,5 +347,5 @@ def check_output_paths(json_path: str | None, plot_dir: str | None) -> None:
             parent = parent.parent
         if not parent.is_dir():
             raise ConfigError(f"{flag} {value}: {parent} is a file, not a folder")
-        if not os.access(parent, os.W_OK | os.X_OK):
+        if not _can_write_in(parent):
             raise ConfigError(f"{flag} {value}: the folder {parent} cannot be written")

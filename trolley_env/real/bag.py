@@ -20,6 +20,7 @@ other in one viewer.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import re
@@ -128,7 +129,9 @@ def bag_typestore(ros_distro: str) -> Typestore:
 def check_record_dir(path: str | Path) -> Path:
     """``path`` as a :class:`~pathlib.Path`, checked as a bag directory to be: absent or empty, and writable.
 
-    Creates the directory (and its parents) to prove it can be written; :class:`BagWriter` takes it over.
+    Proves it can be written by creating it (and its missing parents) and a probe file, then removes what it
+    created, so a run that stops on another bad input before it starts leaves nothing behind;
+    :class:`BagWriter` creates the bag there when it opens.
 
     Raises:
         ConfigError: naming ``--record``: ``path`` is a file, a directory that is not empty, or cannot be
@@ -139,6 +142,7 @@ def check_record_dir(path: str | Path) -> Path:
         raise ConfigError(f"--record {out}: exists and is not a directory")
     if out.is_dir() and any(out.iterdir()):
         raise ConfigError(f"--record {out}: exists and is not empty (a bag is never overwritten)")
+    made = [d for d in (out, *out.parents) if not d.exists()]  # deepest first
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write_test"
@@ -146,6 +150,10 @@ def check_record_dir(path: str | Path) -> Path:
         probe.unlink()
     except OSError as err:
         raise ConfigError(f"--record {out}: cannot write: {err.strerror or err}") from None
+    finally:
+        for folder in made:
+            with contextlib.suppress(OSError):
+                folder.rmdir()
     return out
 
 
@@ -217,11 +225,6 @@ class BagWriter:
         self._closed = False
         self.counts: dict[str, int] = {}  #: messages written per topic
 
-    @property
-    def mcap_path(self) -> Path:
-        """The bag's MCAP file."""
-        return self.path / f"{self.path.name}.mcap"
-
     def write(self, topic: str, msgtype: str, message: Any, stamp_ns: int | None = None) -> None:
         """Serialize ``message`` (a type-store object of ``msgtype``) and write it at ``stamp_ns`` (ns; None: now)."""
         self.write_cdr(topic, msgtype, bytes(self.store.serialize_cdr(message, msgtype)), stamp_ns)
@@ -244,7 +247,8 @@ class BagWriter:
 
     def _open(self) -> DistroWriter:
         if self._writer is None:
-            self.path.rmdir()  # empty (checked): rosbags creates the directory itself
+            if self.path.exists():
+                self.path.rmdir()  # empty (checked): rosbags creates the directory itself
             writer = DistroWriter(self.path, self.version, self.link.ros_distro)
             for key, value in self.custom_data.items():
                 writer.set_custom_data(key, value)

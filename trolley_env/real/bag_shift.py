@@ -25,7 +25,8 @@ def shift_bag(src: str | Path, dst: str | Path, offset_ns: int, namespace: str =
     """
     out, source = check_record_dir(dst), Path(src)
     meta = yaml.safe_load((source / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    out.rmdir()  # rosbags creates it
+    if out.exists():
+        out.rmdir()  # empty (checked): rosbags creates it
     writer = DistroWriter(out, int(meta["version"]), str(meta.get("ros_distro", "rosbags")))
     for key, value in {**(meta.get("custom_data") or {}), "trolley_env.shift_ns": str(int(offset_ns))}.items():
         writer.set_custom_data(key, str(value))

@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from trolley_env.config import (
     check_field,
+    default_config_file,
     check_non_negative,
     check_positive,
     load_layered,
+)
+
+#: a Zenoh locator the env can connect to: ``tcp/HOST:PORT`` (HOST a name, an IPv4 or ``[IPv6]``) and the
+#: same for udp, tls, quic and ws, or ``unixsock-stream/PATH``; Zenoh's ``?metadata`` and ``#config`` may follow
+ENDPOINT = re.compile(
+    r"(?:(?:tcp|udp|tls|quic|ws)/(?:\[[0-9A-Fa-f:.]+\]|[^/\s:\[\]?#]+):\d{1,5}|unixsock-stream/\S+)(?:[?#]\S*)?"
 )
 
 #: the two robot-side setups (DESIGN.md 5)
@@ -81,10 +88,10 @@ class LinkConfig:
             f"must be an integer in [0, 232], got {self.domain_id!r}",
         )
         check_field(
-            "/" in self.endpoint
-            and self.endpoint.split("/", 1)[0] in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream"),
+            isinstance(self.endpoint, str) and ENDPOINT.fullmatch(self.endpoint) is not None,
             "endpoint",
-            f"must be a Zenoh endpoint like 'tcp/127.0.0.1:7447', got {self.endpoint!r}",
+            f"must be a Zenoh endpoint like 'tcp/127.0.0.1:7447' (tcp, udp, tls, quic or ws with host:port, or "
+            f"unixsock-stream/PATH), got {self.endpoint!r}",
         )
         for name in ("cmd_vel_topics", "pose_topics"):
             topics = getattr(self, name)
@@ -114,7 +121,7 @@ def _valid_topic(name: str) -> bool:
 
 def default_link_file() -> Path:
     """The shipped ``configs/real_robot.yaml`` (``trolley_env.configs``)."""
-    return Path(str(resources.files("trolley_env.configs").joinpath("real_robot.yaml")))
+    return default_config_file("real_robot.yaml")
 
 
 def load_link_config(source: str | Path | dict[str, Any] | LinkConfig | None = None) -> LinkConfig:

@@ -132,6 +132,7 @@ class Emulator:
         pose_rate_hz: how often poses are published (Hz).
         faults: motion-capture noise, latency, dropouts and freezing.
         seed: seed of the noise and dropouts.
+        start_offset: the robots start ``L_ref + start_offset`` apart (m; to rehearse a broken formation).
     """
 
     recorder: LinkRecorder | None = None  #: the ``--record`` bag, if any

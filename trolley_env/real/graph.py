@@ -312,8 +312,9 @@ class CmdVelRoute:
             if reached
             else "no command would reach the robot"
         )
+        kind = "type" if any(s.msgtype != self.msgtype for s in self.mismatching) else "type hash"
         return (
-            f"type hash mismatch on {self.topic}: {theirs}; the env (ros_distro: {link.ros_distro}) publishes "
+            f"{kind} mismatch on {self.topic}: {theirs}; the env (ros_distro: {link.ros_distro}) publishes "
             f"{self.msgtype}, type hash {describe_hash(self.msgtype, self.type_hash)}: {outcome}"
         )
 

@@ -125,8 +125,8 @@ def encode_twist(
     store = typestore(ros_distro)
     t = store.types
     vector = t["geometry_msgs/msg/Vector3"]
-    twist = t["geometry_msgs/msg/Twist"](
-        linear=vector(x=float(linear_x), y=0.0, z=0.0), angular=vector(x=0.0, y=0.0, z=float(angular_z))
+    twist = t["geometry_msgs/msg/Twist"](  # + 0.0: a negated zero (the leader's, facing backward) goes out as 0.0
+        linear=vector(x=float(linear_x) + 0.0, y=0.0, z=0.0), angular=vector(x=0.0, y=0.0, z=float(angular_z) + 0.0)
     )
     message: object = twist
     if msgtype == "geometry_msgs/msg/TwistStamped":
