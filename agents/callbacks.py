@@ -18,6 +18,8 @@ from tqdm import tqdm
 from agents.config import TrainConfig
 from trolley_env.evaluation.metrics import pooled_share, termination_rates
 from trolley_env.strict import write_whole
+
+
 #: Columns of ``eval_history.csv``.
 HISTORY_COLUMNS = (
     "timesteps",

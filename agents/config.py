@@ -88,6 +88,11 @@ class NormalizeSettings:
     def __post_init__(self) -> None:
         check_field(self.clip_obs > 0, "clip_obs", f"must be > 0, got {self.clip_obs!r}")
 
+    @property
+    def enabled(self) -> bool:
+        """Whether the run keeps ``VecNormalize`` statistics at all (observations or rewards normalised)."""
+        return self.observation or self.reward
+
 
 @dataclass(frozen=True)
 class EvalSettings:
@@ -130,7 +135,12 @@ class CurriculumStage:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything ``python -m agents.train_ppo`` needs; see ``configs/ppo_shielded.yaml``."""
+    """Everything ``python -m agents.train_ppo`` needs; see ``configs/ppo_shielded.yaml``.
+
+    The defaults a config starts from are that file's (:func:`load_train_config`). The field defaults here
+    are what a run folder's record means by a key it lacks (:func:`load_run_config`): what runs trained with
+    before the key existed (``action.mode: direct``, ...), so they differ from the shipped file on purpose.
+    """
 
     env_id: str = "TrolleyQueue-v0"  #: the Gymnasium id
     #: built-in names, YAML paths, or "random" (a new airport hall with 3-8 trolleys every reset); each

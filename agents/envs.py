@@ -1,8 +1,10 @@
 """Building the env stacks PPO trains and is evaluated on: scenario mixes, the shield, ``Monitor``.
 
-One training env is ``Monitor(SafetyShield(ScenarioMix(gym.make(env_id))))``: ``Monitor`` outside the
-shield (it logs the penalized reward and sees ``info["shield"]``), the shield directly around the env
-(``ScenarioMix`` only switches the scenario at reset and passes actions through).
+One training env is ``Monitor(TrackerResidual(SafetyShield(ScenarioMix(gym.make(env_id)))))``: ``Monitor``
+outermost (it logs the penalized reward and sees ``info["shield"]``), the residual action (``action.mode:
+residual``, every shipped config; absent with ``direct``) outside the shield, so the shield certifies the
+command that reaches the robots, and the shield directly around the env (``ScenarioMix`` only switches the
+scenario at reset and passes actions through).
 """
 
 from __future__ import annotations
@@ -50,14 +52,19 @@ def make_env(
     )
     env = ScenarioMix(env, scenarios, seed_step)
     if shield:
-        env = SafetyShield(
-            env,
-            config=config.shield.config,
-            penalty=config.shield.penalty,
-            observe_correction=config.shield.correction_observed,
-        )
+        env = shielded(env, config)
     env = with_action(env, config)
     return Monitor(env, info_keywords=MONITOR_KEYS)
+
+
+def shielded(env: gym.Env[Any, Any], config: TrainConfig) -> SafetyShield:
+    """``env`` inside the run's shield: its filter config, reward penalty and observed correction."""
+    return SafetyShield(
+        env,
+        config=config.shield.config,
+        penalty=config.shield.penalty,
+        observe_correction=config.shield.correction_observed,
+    )
 
 
 def with_action(env: gym.Env[Any, Any], config: TrainConfig) -> gym.Env[Any, Any]:

@@ -34,8 +34,9 @@ trained without the shield too.
 :func:`trolley_env.evaluation.summarize`'s, the same as ``baselines.evaluate``'s (every key of both CLIs is
 in both JSON objects). A progress bar over the episodes and, at the end, a summary table go to stderr;
 stdout carries only the JSON. If an episode after the first fails, the episodes before it are still
-written, with ``aborted`` naming it and its error, as ``baselines.evaluate`` does. Bad input (a ``--record DIR`` that exists and is not empty or cannot be
-written: checked before anything runs) prints ``error: ...`` and exits 2.
+written, with ``aborted`` naming it and its error, as ``baselines.evaluate`` does. Bad input (an unknown
+model, a ``--record DIR`` that exists and is not empty or cannot be written, ...: all checked before anything
+runs) prints ``error: ...`` and exits 2.
 """
 
 from __future__ import annotations
@@ -46,19 +47,28 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from agents.config import HELD_OUT_SEED
 from agents.policy import LoadedPolicy, load_policy, with_shield_cbf
 from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import check_record_dir, collect, finish, report
-from trolley_env.evaluation.video import Recording, check_video_path
+from trolley_env.evaluation.outputs import (
+    Outputs,
+    add_output_args,
+    checked_outputs,
+    collect,
+    finish,
+    interrupted,
+    report,
+)
+from trolley_env.evaluation.video import Recording
 from trolley_env.factory import ENV_IDS, REAL_ID, LinkSource
 from trolley_env.planning import PlanningError
-from trolley_env.strict import check_output_paths, non_negative_int, positive_int
+from trolley_env.strict import non_negative_int, positive_int
 
 #: Reset seed of the first evaluation episode by default (outside every training seed).
-DEFAULT_SEED = 1_000_000
+DEFAULT_SEED = HELD_OUT_SEED
 
 __all__ = ["DEFAULT_SEED", "LoadedPolicy", "evaluate", "load_policy", "main", "with_shield_cbf"]
 
@@ -68,7 +78,7 @@ def evaluate(
     scenarios: Sequence[str],
     shield: bool,
     env_config: EnvConfig,
-    episodes: int = 100,
+    episodes: int = 1,
     seed: int = DEFAULT_SEED,
     recording: Recording | None = None,
     progress: bool = True,
@@ -89,6 +99,7 @@ def evaluate(
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The CLI's argument parser."""
     parser = argparse.ArgumentParser(prog="python -m agents.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("--model", required=True, help="run folder or .zip")
     shield = parser.add_mutually_exclusive_group()
@@ -96,17 +107,16 @@ def build_parser() -> argparse.ArgumentParser:
     shield.add_argument("--no-shield", dest="shield", action="store_false", help="without the shield")
     parser.add_argument("--scenario", help="built-in name, YAML file, random or random:N (default: the run's)")
     parser.add_argument("--episodes", type=positive_int, default=1, help="number of episodes")
-    parser.add_argument("--seed", type=non_negative_int, default=DEFAULT_SEED, help=f"seed of episode 0 (default {DEFAULT_SEED})")
-    parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
-    parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
-    parser.add_argument("--video", metavar="FILE", help="record the first episode as an animated GIF (.gif)")
+    parser.add_argument(
+        "--seed", type=non_negative_int, default=DEFAULT_SEED, help=f"seed of episode 0 (default {DEFAULT_SEED})"
+    )
+    add_output_args(parser)
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the run's env config)")
     parser.add_argument("--env", choices=ENV_IDS, help="environment id (default: the run's, TrolleyQueue-v0)")
     parser.add_argument("--link", metavar="FILE", help="robot link YAML for TrolleyQueueReal-v0")
     parser.add_argument(
         "--robust-cbf", action="store_true", help="inside the shield (a run trained without it too), its CBF robust"
     )
-    parser.add_argument("--record", metavar="DIR", help="write the run as a rosbag2 bag (MCAP) to DIR (new or empty)")
     return parser
 
 
@@ -116,9 +126,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.robust_cbf and args.shield is False:
         parser.error("--robust-cbf: not allowed with --no-shield (it is the shield's CBF)")
+    outputs: Outputs | None = None
     try:
-        record = None if args.record is None else check_record_dir(args.record)  # before anything runs
-        check_output_paths(args.json, args.plot)
+        outputs = checked_outputs(args)  # before anything runs, the model's loading too
         policy = load_policy(args.model)
         if args.robust_cbf:
             policy = dataclasses.replace(policy, config=with_shield_cbf(policy.config))
@@ -128,19 +138,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             env_config = env_config.nominal()
         shield = policy.config.shield.enabled or args.robust_cbf if args.shield is None else args.shield
         scenarios = [args.scenario] if args.scenario else list(policy.config.all_scenarios)
-        video = None if args.video is None else check_video_path(args.video)
-        recording = None if video is None else Recording()
         if args.link is not None and env_id != REAL_ID:
             raise ConfigError(f"--link: only with --env {REAL_ID}, not {env_id}")
         run = collect(lambda: evaluate(
-            policy, scenarios, shield, env_config, args.episodes, args.seed, recording, env_id=env_id,
-            link=args.link, record=record,
+            policy, scenarios, shield, env_config, args.episodes, args.seed, outputs.recording,
+            env_id=env_id, link=args.link, record=outputs.record,
         ))
         label = f"PPO {'in' if shield else 'without'} shield{' (robust CBF)' if args.robust_cbf else ''}"
-        text = report({"model": str(args.model)}, run, label, args.json, args.plot, video, recording)
+        text = report({"model": str(args.model)}, run, label, outputs)
     except (ConfigError, PlanningError, BackendError, OSError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return interrupted(outputs.record if outputs is not None else None)
     return finish(text, run)
 
 

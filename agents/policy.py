@@ -21,13 +21,14 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from agents.config import TrainConfig, load_run_config
-from agents.envs import make_env, with_action
+from agents.envs import make_env, shielded, with_action
 from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
 from trolley_env.config import ConfigError, EnvConfig, load_config
-from trolley_env.wrappers import SafetyShield, correction_space
+from trolley_env.safety import CBF_VARIANTS
+from trolley_env.wrappers import correction_space
 
 #: ``cbf`` choices of :func:`load`: the shield's CBF whatever the run trained with.
-CBF_CHOICES = ("paper", "robust")
+CBF_CHOICES = CBF_VARIANTS
 
 
 @dataclass
@@ -64,12 +65,7 @@ class LoadedPolicy:
         Without the shield, a run that observed the shield's correction sees a correction of zeros (there
         is no shield to correct its commands), so it can drive without one."""
         if self.shield:
-            env = SafetyShield(
-                env,
-                config=self.config.shield.config,
-                penalty=self.config.shield.penalty,
-                observe_correction=self.config.shield.correction_observed,
-            )
+            env = shielded(env, self.config)
         elif self.config.shield.correction_observed:
             zeros = np.zeros(4, np.float32)
             env = gym.wrappers.TransformObservation(
@@ -106,7 +102,7 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     model = PPO.load(zip_path, device="cpu")
     normalizer = None
     stats = folder / NORMALIZE_FILE
-    if (config.normalize.observation or config.normalize.reward) and not stats.is_file():
+    if config.normalize.enabled and not stats.is_file():
         raise ConfigError(f"--model {path}: the run normalised its observations, but {NORMALIZE_FILE} (their "
                           f"statistics) is missing beside {MODEL_FILE}")
     if stats.is_file():

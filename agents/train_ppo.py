@@ -12,13 +12,14 @@ One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everyth
   worker ``i``, :attr:`~agents.config.TrainConfig.worker_seeds`; checked against what the workers report
   once SB3 has reset them), so runs of different ``--seed`` share no worker seed;
 * ``eval_history.csv`` (success, break, collision and intervention rates on held-out seeds) and
-  ``evaluations.npz`` (SB3's), ``best_model.zip``, ``learning_curve.png``;
+  ``evaluations.npz`` (SB3's), ``best_model.zip``; ``learning_curve.png`` of that history, drawn by the CLI
+  (:func:`train` and :func:`resume` return the model and write data only);
 * ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard);
 * ``resumes.json`` after a ``--resume`` (:func:`resume`): each resume's step and worker seeds.
 
-The ``n_envs`` training envs, each ``Monitor(SafetyShield(ScenarioMix(env)))`` (:mod:`agents.envs`), run as
-``vec_env`` says: in the training process (``dummy``, the default) or a process each (``subproc``), the
-same training bit for bit; the training process runs torch on
+The ``n_envs`` training envs, each ``Monitor(TrackerResidual(SafetyShield(ScenarioMix(env))))``
+(:mod:`agents.envs`), run as ``vec_env`` says: in the training process (``dummy``, the default) or a process
+each (``subproc``), the same training bit for bit; the training process runs torch on
 ``torch_threads`` threads (default 1, restored afterwards). A bad config prints ``error: ...`` and
 exits 2.
 
@@ -104,7 +105,7 @@ def seed_workers(venv: VecEnv, seeds: Sequence[int]) -> None:
 
 def _normalized(venv: VecEnv, config: TrainConfig, training: bool) -> VecEnv:
     norm = config.normalize
-    if not _normalizes(config):
+    if not config.normalize.enabled:
         return venv
     return VecNormalize(
         venv,
@@ -247,7 +248,7 @@ def _latest_checkpoint(out: Path, config: TrainConfig) -> tuple[int, Path, Path]
         try:
             with zipfile.ZipFile(model) as archive:
                 archive.testzip()
-            if _normalizes(config):
+            if config.normalize.enabled:
                 with normalization.open("rb") as fh:
                     pickle.load(fh)
             return step, model, normalization
@@ -264,7 +265,7 @@ def _learn(config: TrainConfig, out: Path, start: Start, command: str, callbacks
     if start.model is None:
         train_env = _normalized(venv, config, True)
     else:
-        train_env = VecNormalize.load(str(start.normalization), venv) if _normalizes(config) else venv
+        train_env = VecNormalize.load(str(start.normalization), venv) if config.normalize.enabled else venv
     eval_env = None
     threads = torch.get_num_threads()
     torch.set_num_threads(config.torch_threads)  # process-wide: restored below
@@ -287,15 +288,15 @@ def _learn(config: TrainConfig, out: Path, start: Start, command: str, callbacks
         train_env.close()
         if eval_env is not None:
             eval_env.close()
-    if (out / HISTORY_FILE).exists():
-        from agents.plots import plot_learning_curve
-
-        plot_learning_curve({out.name: out / HISTORY_FILE}, out / "learning_curve.png")
     return model
 
 
-def _normalizes(config: TrainConfig) -> bool:
-    return config.normalize.observation or config.normalize.reward
+def _plot_history(out: Path) -> None:
+    """The CLI's ``learning_curve.png`` of the run's ``eval_history.csv`` (none before the first evaluation)."""
+    if (out / HISTORY_FILE).exists():
+        from agents.plots import plot_learning_curve  # matplotlib only when plotting
+
+        plot_learning_curve({out.name: out / HISTORY_FILE}, out / "learning_curve.png")
 
 
 def _save(model: PPO, train_env: VecEnv, out: Path, minutes: float, start: Start) -> None:
@@ -338,6 +339,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.resume is not None:
             resume(Path(args.resume))
+            _plot_history(Path(args.resume))
             return 0
         config = load_train_config(args.config)
         overrides = {
@@ -350,6 +352,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = Path(args.out or f"runs/{Path(args.config).stem}_seed{config.seed}")
         command = "python -m agents.train_ppo " + shlex.join(sys.argv[1:] if argv is None else list(argv))
         train(config, out, command)
+        _plot_history(out)
     except (ConfigError, PlanningError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

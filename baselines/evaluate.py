@@ -57,15 +57,24 @@ from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog, summarize
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import check_record_dir, collect, finish, report
-from trolley_env.evaluation.video import Recording, check_video_path
+from trolley_env.evaluation.outputs import (
+    Outputs,
+    add_output_args,
+    checked_outputs,
+    collect,
+    finish,
+    interrupted,
+    report,
+)
+from trolley_env.evaluation.video import Recording
 from trolley_env.factory import ENV_IDS, SIM_ID, LinkSource
 from trolley_env.planning import PlanningError
 from trolley_env.scenarios import MAX_QUEUE
-from trolley_env.strict import check_output_paths, non_negative_int, positive_int
+from trolley_env.strict import non_negative_int, positive_int
 
 
 __all__ = ["build_parser", "evaluate", "main", "stack_label", "summarize"]  # summarize: the metrics, re-exported
+
 
 def evaluate(
     scenario: str,
@@ -130,18 +139,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--trolleys", type=_trolley_count, help=f"number of trolleys, 1..{MAX_QUEUE} (default: the scenario's)"
     )
-    parser.add_argument("--seed", type=non_negative_int, default=0, help="reset seed of the first episode (episode i: seed + i)")
+    parser.add_argument(
+        "--seed", type=non_negative_int, default=0, help="reset seed of the first episode (episode i: seed + i)"
+    )
     parser.add_argument("--episodes", type=positive_int, default=1, help="number of episodes")
-    parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
-    parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
-    parser.add_argument("--video", metavar="FILE", help="record the (first) episode as an animated GIF (.gif)")
+    add_output_args(parser)
     parser.add_argument("--controller", metavar="FILE", help="controller YAML (default: configs/controller.yaml)")
     parser.add_argument("--env-config", metavar="FILE", help="environment YAML (default: the env defaults)")
     parser.add_argument("--env", default=SIM_ID, choices=ENV_IDS, help=f"environment id (default: {SIM_ID})")
     parser.add_argument(
         "--link", metavar="FILE", help="robot link YAML for TrolleyQueueReal-v0 (default: configs/real_robot.yaml)"
     )
-    parser.add_argument("--record", metavar="DIR", help="write the run as a rosbag2 bag (MCAP) to DIR (new or empty)")
     return parser
 
 
@@ -151,6 +159,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.robust_cbf and args.no_cbf:
         parser.error("--robust-cbf: not allowed with --no-cbf (the robust CBF is a CBF)")
+    outputs: Outputs | None = None
     try:
         env_config = load_config(args.env_config)
         controller = load_controller_config(args.controller).with_modules(
@@ -160,21 +169,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             cbf=False if args.no_cbf else (True if args.centralized_cbf or args.robust_cbf else None),
             centralized=args.centralized_cbf or None, robust=args.robust_cbf or None,
         )
-        video = None if args.video is None else check_video_path(args.video)  # a bad suffix fails before the run
-        recording = None if video is None else Recording()
-        record = None if args.record is None else check_record_dir(args.record)  # before anything runs
-        check_output_paths(args.json, args.plot)
         if args.link is not None and args.env == SIM_ID:
             raise ConfigError(f"--link: only with --env TrolleyQueueReal-v0, not {SIM_ID}")
+        outputs = checked_outputs(args)  # before anything runs, after every other input (it makes --record's folder)
         link = args.link if args.env != SIM_ID else None
         run = collect(lambda: evaluate(
-            args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes, recording=recording,
-            env_id=args.env, link=link, record=record,
+            args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes,
+            recording=outputs.recording, env_id=args.env, link=link, record=outputs.record,
         ))
-        text = report({}, run, stack_label(controller), args.json, args.plot, video, recording)
+        text = report({}, run, stack_label(controller), outputs)
     except (ConfigError, PlanningError, BackendError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return interrupted(outputs.record if outputs is not None else None)
     return finish(text, run)
 
 

@@ -132,7 +132,8 @@ class MpcResult:
         success: True when an NLP solver converged; False means a plan fallback was applied.
         status: return status of the last solver tried.
         solver: the solver whose solution is used ("sqpmethod", "ipopt"), or "" for a plan fallback.
-        fallback: "" when a solver succeeded, else "shifted" (previous plan shifted) or "stop".
+        fallback: "" when a solver succeeded, else "shifted" (previous plan shifted) or "stop"; the reference
+            policy's stand-in for a tracker that raised has "error".
         iterations: iterations of the last solver tried.
     """
 

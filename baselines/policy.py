@@ -33,7 +33,6 @@ import time
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path as FilePath
 from typing import Any
 
@@ -43,7 +42,7 @@ from numpy.typing import NDArray
 
 from baselines.mpc import MpcConfig, MpcResult, MpcTracker
 from trolley_env import model
-from trolley_env.config import ConfigError, EnvConfig, load_layered
+from trolley_env.config import ConfigError, EnvConfig, default_config_file, load_layered
 from trolley_env.planning import Path, plan_with_stats
 from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify, check_band
 
@@ -93,7 +92,7 @@ class ControllerConfig:
 
 def default_controller_path() -> FilePath:
     """The packaged ``configs/controller.yaml``."""
-    return FilePath(str(resources.files("trolley_env.configs") / "controller.yaml"))
+    return FilePath(default_config_file("controller.yaml"))
 
 
 def load_controller_config(

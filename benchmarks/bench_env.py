@@ -43,9 +43,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -61,6 +59,7 @@ from common import (
     rss_mb,
     run_stamp,
     serve,
+    write_coordinator_json,
 )
 
 #: The base joint's speed (m/s) in the gliding bare measure: 2.4 cm in 2,400 physics steps, no forces.
@@ -325,8 +324,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "units": units,
     }
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)  # checked by check_coordinator_args
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        write_coordinator_json(args.json, result)  # checked by check_coordinator_args
     return result
 
 

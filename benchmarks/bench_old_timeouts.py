@@ -31,7 +31,15 @@ from typing import Any
 
 import numpy as np
 
-from common import check_coordinator_args, git, machine_info, revision_tree, run_stamp, tree_check
+from common import (
+    check_coordinator_args,
+    git,
+    machine_info,
+    revision_tree,
+    run_stamp,
+    tree_check,
+    write_coordinator_json,
+)
 
 POLICY, CONDITION = "ppo_shielded_randomized", "nominal"
 SWEEP_CSV = "benchmarks/results/sweep_robustness/episodes.csv"
@@ -120,8 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     for key, value in result["summary"].items():
         print(f"| {key} | {value} |")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)  # checked by check_coordinator_args
-        args.json.write_text(json.dumps(result, indent=1) + "\n")
+        write_coordinator_json(args.json, result)  # checked by check_coordinator_args
     return 0
 
 

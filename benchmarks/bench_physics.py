@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import pybullet
-from common import machine_info, run_stamp
+from common import machine_info, rss_mb, run_stamp
 
 from trolley_env import model
 from trolley_env.backends.pybullet_sim import PyBulletBackend
@@ -47,16 +46,6 @@ class Row:
     step_ms: float
     reset_us: float
     collisions: int
-
-
-def rss_mb() -> float:
-    """Current resident set size (MB), or the peak where psutil is missing."""
-    try:
-        import psutil
-
-        return psutil.Process().memory_info().rss / 2**20
-    except ImportError:
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def scenario_for(name: str, trolleys: int) -> Scenario:

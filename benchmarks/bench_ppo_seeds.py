@@ -66,7 +66,7 @@ def cached(
         if stored.get("episodes") == key:
             return stored["result"]
     result = compute()
-    path.write_text(json.dumps({"episodes": key, "result": result}, indent=2) + "\n")
+    write_json(path, json.dumps({"episodes": key, "result": result}, indent=2))
     return result
 
 

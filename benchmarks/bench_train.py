@@ -4,7 +4,8 @@
 both trees train the same settings and action mode), 4 envs run as the tree's config says (``vec_env``:
 a ``DummyVecEnv`` in the worker process or a ``SubprocVecEnv`` (forkserver) of a process each; a tree
 without the field: ``SubprocVecEnv``, as it trained; ``--vec-env-old/--vec-env-new`` override it) of
-``agents.envs.env_factory`` envs (``Monitor(SafetyShield(ScenarioMix(env)))``) under ``VecNormalize``,
+``agents.envs.env_factory`` envs (``Monitor(SafetyShield(ScenarioMix(env)))``, a ``TrackerResidual`` around
+the shield where the tree's config has a residual action) under ``VecNormalize``,
 ``PPO("MlpPolicy", ..., **ppo_kwargs(config))`` on the CPU: what ``agents/train_ppo.py`` builds, from each
 revision's own functions (``load_train_config``, ``ppo_kwargs``, ``env_factory``, ``train_ppo._normalized``,
 all present in both) and, where the tree's config has it, its ``torch_threads`` as ``train_ppo`` sets
@@ -32,7 +33,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -51,6 +51,7 @@ from common import (
     run_stamp,
     serve,
     tree_check,
+    write_coordinator_json,
 )
 
 CONFIG = "configs/ppo_shielded.yaml"
@@ -363,8 +364,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "rounds": rounds,
     }
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)  # checked by check_coordinator_args
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        write_coordinator_json(args.json, result)  # checked by check_coordinator_args
     return result
 
 

@@ -93,6 +93,15 @@ def add_revision_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def write_coordinator_json(path: str | Path, result: dict[str, Any]) -> None:
+    """``--json``'s file of a script whose workers run old trees, written whole by this checkout's
+    :func:`trolley_env.strict.write_json` (imported here, in the coordinator, as in
+    :func:`check_coordinator_args`)."""
+    from trolley_env.strict import write_json
+
+    write_json(Path(path), json.dumps(result, indent=1))
+
+
 def check_coordinator_args(
     parser: argparse.ArgumentParser,
     args: argparse.Namespace,

@@ -33,7 +33,7 @@ termination:
   distance_tolerance: 0.05
   angle_limit_deg: 60.0
   time_limit_s: null
-reward:                 # why each weight is what it is: README, "Reward"
+reward:                 # why each weight is what it is: docs/environment.md, "Reward"
   progress: 1.0         # 1 per step at full speed along the path
   tracking: 0.05        # 1/m^2: 1 m off the path costs 5% of full-speed progress
   heading: 0.05         # 1/rad^2
@@ -76,3 +76,5 @@ render:
   height: 360
   margin: 0.5
   follow_span: 8.0
+randomization:          # an imperfect world: configs/randomized.yaml turns it on, with its ranges
+  enabled: false

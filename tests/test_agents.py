@@ -234,7 +234,7 @@ def test_short_run_trains_saves_reloads_and_evaluates(tmp_path: Path, capsys: py
     train_ppo.train(config, out, "python -m agents.train_ppo ...", callbacks=[_SaveAt(1024, at_last)])
     for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "env_config.yaml", "command.txt", "eval_history.csv"):
         assert (out / name).is_file(), name
-    assert (out / "learning_curve.png").stat().st_size > 1000
+    assert not (out / "learning_curve.png").exists()  # training returns data; the CLI draws it
     assert list((out / "checkpoints").glob("*.zip")) and list((out / "tb").rglob("events.*"))
     history = read_history(out / "eval_history.csv")
     assert list(history["timesteps"]) == [512.0, 1024.0] and np.all(history["episodes"] == 2)
@@ -394,6 +394,7 @@ def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys
     a folder without a checkpoint and flags that would change the run's config are refused."""
     finished = tmp_path / "finished"
     assert train_ppo.main(["--config", str(_tiny_config(tmp_path, True)), "--out", str(finished), "--seed", "3"]) == 0
+    assert (finished / "learning_curve.png").stat().st_size > 1000
     stopped = tmp_path / "stopped"  # as a stop after the 512-step checkpoint (the second rollout's start) leaves it
     shutil.copytree(finished, stopped)
     assert sorted(p.name for p in (stopped / "checkpoints").iterdir()) == [

@@ -282,7 +282,7 @@ def test_an_episode_that_fails_after_the_first_keeps_those_before_it(
     """A failure in episode 2 (here the policy's reset; on the robots a reset that finds no plan or a lost
     link) raises EvaluationAborted holding episode 1's log; report writes that episode with ``aborted``
     naming the failure. A failure in the first episode, or a bug's TypeError, raises as it is."""
-    from trolley_env.evaluation.outputs import report
+    from trolley_env.evaluation.outputs import Outputs, report
     from trolley_env.evaluation.runner import EvaluationAborted
 
     class FailsAtReset:
@@ -310,7 +310,7 @@ def test_an_episode_that_fails_after_the_first_keeps_those_before_it(
     copy = pickle.loads(pickle.dumps(stop.value))  # crosses a process boundary whole
     assert (str(copy), copy.episode, len(copy.logs)) == (str(stop.value), 1, 1)
     out = tmp_path / "r.json"
-    text = report({"model": "m"}, stop.value, "policy", str(out))
+    text = report({"model": "m"}, stop.value, "policy", Outputs(json=str(out)))
     written = json.loads(out.read_text())
     assert json.loads(text) == written and written["model"] == "m" and written["episodes"] == 1
     assert written["aborted"] == {"episode": 1, "episodes": 3, "error": "the robots went away"}
@@ -353,3 +353,24 @@ def test_flags_not_given_keep_the_controller_files_modules(tmp_path: FilePath) -
     controller.write_text("safety: {enable_cbf: false}\n")  # a flag naming a CBF switches it on
     result = json.loads(run_cli("--scenario", "straight", "--controller", str(controller), "--robust-cbf").stdout)
     assert result["modules"] == {"clf": True, "cbf": True, "cbf_mode": "decentralized", "cbf_variant": "robust"}
+
+
+def test_ctrl_c_stops_either_cli_with_exit_130_and_no_traceback(
+    tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Ctrl-C during the episodes (the usual way to stop a run on the robots): exit 130, one line saying
+    what was kept, nothing on stdout; the JSON is not written."""
+    import agents.evaluate
+
+    def ctrl_c(*args: Any, **kwargs: Any) -> Any:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(baselines.evaluate, "evaluate", ctrl_c)
+    monkeypatch.setattr(agents.evaluate, "evaluate", ctrl_c)
+    out = tmp_path / "r.json"
+    model = FilePath(__file__).resolve().parents[1] / "agents" / "pretrained" / "ppo_shielded"
+    assert baselines.evaluate.main(["--scenario", "straight", "--json", str(out)]) == 130
+    assert agents.evaluate.main(["--model", str(model), "--json", str(out)]) == 130
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.count("stopped (Ctrl-C): no results written\n") == 2
+    assert not out.exists()

@@ -40,6 +40,7 @@ from tests.real_helpers import FakeRobots, link_for, subscribe_in_graph, twists_
 from trolley_env.backends.base import BackendError
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.evaluation import evaluate, make_eval_env, run_episode
+from trolley_env.evaluation.outputs import check_record_dir
 from trolley_env.evaluation.recording import BagRecorder
 from trolley_env.real import emulator
 from trolley_env.real.bag import EVENT_ABORTED, EVENT_FAILED, EVENT_START, EVENT_TERMINATION, BagWriter
@@ -360,4 +361,4 @@ def test_bad_record_dirs_exit_2_before_anything_runs(
     assert (tmp_path / "full" / "old.txt").read_text() == "keep me"
     empty = tmp_path / "empty"  # an empty directory is fine: the bag goes there
     empty.mkdir()
-    assert baselines.evaluate.check_record_dir(empty) == empty
+    assert check_record_dir(empty) == empty

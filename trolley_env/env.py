@@ -136,7 +136,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``state`` (6,) the *measured* state; ``L_error`` (m) and ``phi`` (2,) rad of the *plant*, and
     ``L_error_measured``, ``phi_measured`` the same from the measured state (equal to them without
     randomization); ``termination`` (when terminated),
-    ``is_success``, ``cost`` (1.0 outside the soft safe set of ``config.cost``, else 0.0; the plant's),
+    ``is_success``, ``cost`` (1.0 outside the soft safe set of ``config.cost`` and on a step that terminates
+    other than at the goal: a break, a collision, a fault; else 0.0; the plant's),
     ``reward_terms``, ``action_clipped``, ``command`` (the applied ``[v0, w0, v1, w1]``),
     ``progress`` (m; the plant's arc length along the path) and ``progress_measured`` (m; the measured
     pose's, what the observation uses), ``time`` (s), plus the backend's per-step ``Measurement.info`` (on hardware

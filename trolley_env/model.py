@@ -10,8 +10,10 @@ Conventions (see ``DESIGN.md`` section 1):
 * inter-robot distance ``L`` and steering angles ``phi_i = wrap(th_i - psi)``;
 * steering barrier ``h_i = (phi_max^2 - phi_i^2) / 2`` (paper eq. 16).
 
-Every function accepts a single state of shape ``(6,)`` or a batch of shape ``(B, 6)`` (and controls
-``(4,)`` / ``(B, 4)``) and returns arrays of the matching leading shape.
+The functions of a state accept a single state of shape ``(6,)`` or a batch of shape ``(B, 6)`` (and
+controls ``(4,)`` / ``(B, 4)``) and return arrays of the matching leading shape, except
+:func:`pose_angles_distance` and :func:`nominal_trolley_poses`, which take one state ``(6,)``, and
+:func:`state_from_pose`, which builds one state from a system pose ``(3,)``.
 """
 
 from __future__ import annotations

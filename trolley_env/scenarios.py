@@ -23,14 +23,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from collections.abc import Callable
 from typing import Any, Union
 
 import numpy as np
 
-from trolley_env.config import ConfigError, read_yaml
+from trolley_env.config import ConfigError, default_config_file, read_yaml
 from trolley_env.model import reference_distance
 
 MIN_TROLLEYS = 3
@@ -222,7 +221,7 @@ def scenario_from_dict(data: Any) -> Scenario:
 
 
 def _builtin_dir() -> Path:
-    return Path(str(resources.files("trolley_env.configs") / "scenarios"))
+    return default_config_file("scenarios")
 
 
 def builtin_names() -> list[str]:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from importlib import resources
 from pathlib import Path as FilePath
 from typing import Any, SupportsFloat
 
@@ -31,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env import model
-from trolley_env.config import ConfigError, from_dict, layered_data
+from trolley_env.config import ConfigError, default_config_file, from_dict, layered_data
 from trolley_env.env import Command
 from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify, check_band
 from trolley_env.scenarios import Scenario, scenario_spec
@@ -43,7 +42,7 @@ ENV_STEP_FIELDS = ("dt", "v_max", "w_max")
 
 def default_shield_path() -> FilePath:
     """The packaged ``configs/shield.yaml``."""
-    return FilePath(str(resources.files("trolley_env.configs") / "shield.yaml"))
+    return FilePath(default_config_file("shield.yaml"))
 
 
 def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyConfig:

@@ -26,7 +26,8 @@ class Measurement:
         collision: True if any part of the system touches an obstacle or wall (on hardware: the
             measured footprint overlaps the scenario's map, as the planner checks it).
         info: extra per-step facts the env merges into its ``info`` (e.g. the real backend's
-            ``step_duration_s`` and ``overrun_s``, s); empty for the simulation.
+            ``step_duration_s`` and ``overrun_s``, s); empty for :class:`PyBulletBackend`
+            (:class:`ImperfectBackend` adds ``true_state`` and ``physics``).
     """
 
     state: NDArray[np.float64]
@@ -41,8 +42,9 @@ class BackendError(RuntimeError):
 
     Attributes:
         reason: a short machine-readable cause; inside ``step`` the env ends the episode with it
-            as ``info["termination"]`` (``stale_pose``, ``rejected_pose``, ``link_lost``, ``no_pose``,
-            ``formation_break``, ``backend_exception``, ...).
+            as ``info["termination"]`` (``stale_pose``, ``rejected_pose``, ``link_lost``,
+            ``backend_exception``, ...); at ``reset`` it is the error's (the real backend's ``no_pose``,
+            ``formation_break``, ``no_subscriber``, ...), and no episode starts.
     """
 
     def __init__(self, message: str, reason: str = "backend_error") -> None:

@@ -96,11 +96,6 @@ def _command(value: Any) -> list[float]:
     return model.finite_vector(value, 4, "command").tolist()
 
 
-def _wrap(angle: float) -> float:
-    """:func:`model.wrap_angle` of one float, bit for bit (Python's ``%`` is numpy's remainder), without numpy."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _yaw(quaternion: tuple[float, float, float, float]) -> float:
     """Yaw (rad) of an ``(x, y, z, w)`` quaternion."""
     x, y, z, w = quaternion
@@ -342,16 +337,16 @@ class PyBulletBackend:
     def _measure(self, collision: bool) -> Measurement:
         """The robots' travel-frame state and velocity read from PyBullet's link states.
 
-        :func:`model.chassis_to_travel` written out with :func:`_wrap`: the leader faces backward.
+        :func:`model.chassis_to_travel` written out with :func:`model.wrap_angle`: the leader faces backward.
         """
         assert self._geometry is not None
         leader, follower = pybullet.getLinkStates(self._body, [JOINT_YAW0, self._geometry.hinge1], 1, 1, self._cid)
         (x0, y0, _), (vx, vy, _), (_, _, w0) = leader[4], leader[6], leader[7]
         yaw = _yaw(leader[5])
-        th0, v0 = _wrap(yaw + math.pi), -(vx * math.cos(yaw) + vy * math.sin(yaw))
+        th0, v0 = model.wrap_angle(yaw + math.pi), -(vx * math.cos(yaw) + vy * math.sin(yaw))
         (x1, y1, _), (vx, vy, _), (_, _, w1) = follower[4], follower[6], follower[7]
         yaw = _yaw(follower[5])
-        th1, v1 = _wrap(yaw), vx * math.cos(yaw) + vy * math.sin(yaw)
+        th1, v1 = model.wrap_angle(yaw), vx * math.cos(yaw) + vy * math.sin(yaw)
         state, velocity = np.array([x0, y0, th0, x1, y1, th1]), np.array([v0, w0, v1, w1])
         return Measurement(state, velocity, self._time, bool(collision))
 

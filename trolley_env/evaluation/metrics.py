@@ -28,7 +28,8 @@ from trolley_env.evaluation.episode import EpisodeLog
 
 #: Terminations that count as a formation break.
 BREAKS = ("distance_break", "angle_break")
-#: The steering band (deg) whose share of steps :func:`episode_metrics` reports (the CBF's ``phi_max``).
+#: The steering band (deg) whose share of steps :func:`episode_metrics` reports: the paper's CBF bound
+#: ``phi_max``, fixed (a column name of the sweeps' CSV), whatever a run's shield or ``cost`` config sets.
 BAND_DEG = 50.0
 #: Keys of :func:`episode_metrics`, in the order of a sweep's CSV columns.
 METRICS = (

@@ -1,15 +1,18 @@
 """What the evaluation CLIs write: the JSON file, the figure panels, the video, a summary table.
 
-The bag of ``--record DIR`` is written during the run (:mod:`trolley_env.evaluation.recording`); its
-directory is checked here, before anything runs (:func:`check_record_dir`); ``--json`` and ``--plot`` are
-checked by :func:`trolley_env.strict.check_output_paths`.
+Both CLIs take the same output options (:func:`add_output_args`), checked before anything runs
+(:func:`checked_outputs`). The bag of ``--record DIR`` is written during the run
+(:mod:`trolley_env.evaluation.recording`); its directory is checked here (:func:`check_record_dir`);
+``--json`` and ``--plot`` by :func:`trolley_env.strict.check_output_paths`.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,16 +20,50 @@ from trolley_env.config import ConfigError
 from trolley_env.evaluation.episode import EpisodeLog
 from trolley_env.evaluation.metrics import BREAKS, summarize
 from trolley_env.evaluation.runner import EvaluationAborted
-from trolley_env.evaluation.video import Recording, write_video
-from trolley_env.strict import write_json
+from trolley_env.evaluation.video import Recording, check_video_path, write_video
+from trolley_env.strict import check_output_paths, write_json
 
 
 #: The endings the summary table has a column of; any other (a stale pose, a lost link) is named in its last.
 COUNTED = frozenset({"goal_reached", *BREAKS, "collision", "time_limit"})
 
 
+@dataclass(frozen=True)
+class Outputs:
+    """What an evaluation CLI was asked to write, checked (:func:`checked_outputs`); ``None``: not asked."""
+
+    json: str | None = None  #: ``--json FILE``
+    plot: str | None = None  #: ``--plot DIR``
+    video: Path | None = None  #: ``--video FILE`` (.gif)
+    record: Path | None = None  #: ``--record DIR``, created empty
+    recording: Recording | None = None  #: the video's frames, collected during the run (with ``video``)
+
+
+def add_output_args(parser: argparse.ArgumentParser) -> None:
+    """The evaluation CLIs' output options: ``--json``, ``--plot``, ``--video`` and ``--record``."""
+    parser.add_argument("--json", metavar="FILE", help="also write the JSON object to FILE")
+    parser.add_argument("--plot", metavar="DIR", help="write the figure panels as PNG to DIR")
+    parser.add_argument("--video", metavar="FILE", help="record the (first) episode as an animated GIF (.gif)")
+    parser.add_argument("--record", metavar="DIR", help="write the run as a rosbag2 bag (MCAP) to DIR (new or empty)")
+
+
+def checked_outputs(args: argparse.Namespace) -> Outputs:
+    """:func:`add_output_args`'s options checked before anything runs, so a run's results are not lost at its
+    end: the video's suffix, the JSON file and plot folder (:func:`~trolley_env.strict.check_output_paths`),
+    then the bag's folder (:func:`check_record_dir`).
+
+    Raises:
+        ConfigError, OSError: naming the option and what is wrong.
+    """
+    video = None if args.video is None else check_video_path(args.video)
+    check_output_paths(args.json, args.plot)
+    record = None if args.record is None else check_record_dir(args.record)
+    return Outputs(args.json, args.plot, video, record, None if video is None else Recording())
+
+
 def check_record_dir(path: str | Path) -> Path:
-    """``--record DIR`` checked before anything runs: absent or empty, and writable (then created, empty).
+    """``--record DIR`` checked before anything runs: absent or empty, and writable (proved by creating it,
+    then removing what was created: the bag is made when the run starts).
 
     Raises:
         ConfigError: naming ``--record``: a file, a directory that is not empty, one that cannot be written,
@@ -64,14 +101,11 @@ def report(
     head: dict[str, Any],
     run: Sequence[EpisodeLog] | EvaluationAborted,
     label: str,
-    json_path: str | None = None,
-    plot_dir: str | None = None,
-    video: Path | None = None,
-    recording: Recording | None = None,
+    outputs: Outputs = Outputs(),
 ) -> str:
     """An evaluation CLI's end: the JSON text (``head``'s keys, then :func:`summarize`'s), written with the
-    figures and the video (:func:`write_outputs`), and the summary table on stderr; the text is returned
-    (the CLI prints it on stdout).
+    figures and the video ``outputs`` asks for (:func:`write_outputs`), and the summary table on stderr; the
+    text is returned (the CLI prints it on stdout).
 
     A run that an episode stopped (``run`` an :class:`EvaluationAborted`) is reported the same way over the
     episodes that finished, with ``"aborted": {"episode", "episodes", "error"}`` in the JSON (``episode`` the
@@ -84,7 +118,7 @@ def report(
         result["aborted"] = {"episode": run.episode, "episodes": run.episodes, "error": str(run.error)}
         label = f"{label} (stopped: episode {run.episode + 1} of {run.episodes} failed)"
     text = json.dumps(result, indent=2)
-    write_outputs(text, logs, json_path, plot_dir, video, recording)
+    write_outputs(text, logs, outputs.json, outputs.plot, outputs.video, outputs.recording)
     print(summary_table(result, label), file=sys.stderr)
     return text
 
@@ -106,6 +140,14 @@ def finish(text: str, run: Sequence[EpisodeLog] | EvaluationAborted) -> int:
         print(f"error: {run}", file=sys.stderr)
         return 2
     return 0
+
+
+def interrupted(record: Path | None) -> int:
+    """An evaluation CLI stopped by Ctrl-C (the env's ``close`` has stopped the robots): says what was kept,
+    no traceback; returns the exit code 130 (128 + SIGINT, as shells report it)."""
+    kept = f"; the bag in {record} holds the run up to the stop" if record is not None else ""
+    print(f"\nstopped (Ctrl-C): no results written{kept}", file=sys.stderr)
+    return 130
 
 
 def summary_table(summary: dict[str, Any], label: str) -> str:

@@ -93,7 +93,8 @@ def definition_files(path: str, folder: Path) -> list[Path]:
 
 
 def check_kwargs(path: str, kwargs: Mapping[str, Any]) -> None:
-    """Raise :class:`ConfigError` if the entry point ``path`` takes none of ``kwargs``' keys (strict)."""
+    """Raise :class:`ConfigError` if the entry point ``path`` does not take one of ``kwargs``' keys (strict;
+    an entry point with ``**kwargs`` takes any), or if ``kwargs`` sets ``env_config`` (the sweep's condition)."""
     params = inspect.signature(load_entry_point(path)).parameters
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
         return

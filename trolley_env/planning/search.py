@@ -278,7 +278,7 @@ class _Search:
         cfg, tree, goal = self.cfg, self.tree, self.goal
         x, y, yaw = tree.poses[node]
         dist = math.hypot(goal[0] - x, goal[1] - y)
-        heading_error = abs((goal[2] - yaw + math.pi) % (2.0 * math.pi) - math.pi)
+        heading_error = abs(wrap_angle(float(goal[2] - yaw)))
         if node > 0 and dist <= self.goal_radius and heading_error <= self.yaw_cell:
             entry = (node, [])
         elif tree.g[node] + tree.h_nh[node] < self.best_goal and (

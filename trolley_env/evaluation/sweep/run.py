@@ -57,6 +57,7 @@ from trolley_env.evaluation.sweep.rows import (
     sweep_lock,
 )
 from trolley_env.evaluation.sweep.summary import markdown_table, summarize_rows
+from trolley_env.strict import write_whole
 
 
 @contextmanager
@@ -147,8 +148,8 @@ def _write_summary(config: SweepConfig, out: Path) -> dict[str, Any]:
     order = {cell_key(c): i for i, c in enumerate(config.cells())}  # the summary in the grid's order
     rows = sorted(read_rows(path), key=lambda r: order.get(cell_key(r), len(order)))
     summary = {"sweep": config.name, "episodes": len(rows), "cells": summarize_rows(rows)}
-    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
-    (out / TABLE_FILE).write_text(markdown_table(summary["cells"]) + "\n")
+    for name, text in ((SUMMARY_FILE, json.dumps(summary, indent=2)), (TABLE_FILE, markdown_table(summary["cells"]))):
+        write_whole(out / name, lambda tmp, text=text: tmp.write_text(text + "\n"))  # whole, or the old file
     return summary
 
 
