@@ -145,13 +145,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             env_id=env_id, link=args.link, record=outputs.record,
         ))
         label = f"PPO {'in' if shield else 'without'} shield{' (robust CBF)' if args.robust_cbf else ''}"
-        text = report({"model": str(args.model)}, run, label, outputs)
+        text, failed = report({"model": str(args.model)}, run, label, outputs)
     except (ConfigError, PlanningError, BackendError, OSError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return interrupted(outputs.record if outputs is not None else None)
-    return finish(text, run)
+    return finish(text, run, failed)
 
 
 if __name__ == "__main__":

@@ -71,7 +71,20 @@ class LoadedPolicy:
             env = gym.wrappers.TransformObservation(
                 env, lambda obs: np.concatenate([obs, zeros]), correction_space(env.observation_space)
             )
-        return with_action(env, self.config)
+        env = with_action(env, self.config)
+        self._check_observations(env)
+        return env
+
+    def _check_observations(self, env: gym.Env[Any, Any]) -> None:
+        """Refuse an env whose observations are not the ones the model was trained on (another
+        ``observation`` section in the env config), before a step feeds it vectors of another size."""
+        trained = getattr(self.model, "observation_space", None)  # None: a policy without a model (tests)
+        want, got = (None if trained is None else trained.shape), env.observation_space.shape
+        if want is not None and want != got:
+            raise ConfigError(
+                f"--model {self.source}: the run observes {want} values, this env gives {got}: evaluate it with "
+                "the env config it trained on (its env_config.yaml), or one with the same observation section"
+            )
 
 
 def with_shield_cbf(config: TrainConfig, variant: str = "robust") -> TrainConfig:
@@ -108,7 +121,12 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     if stats.is_file():
         shield = config.shield.enabled  # the stack's observation space: the shield and the action mode may extend it
         placeholder = DummyVecEnv([lambda: make_env(config, ("straight",), shield=shield, env_config=env_config)])
-        normalizer = VecNormalize.load(str(stats), placeholder)
+        try:
+            normalizer = VecNormalize.load(str(stats), placeholder)
+        except Exception as err:  # pickle raises what the bytes make it raise (a damaged or foreign file)
+            placeholder.close()
+            raise ConfigError(f"--model {path}: {NORMALIZE_FILE} cannot be read ({type(err).__name__}: {err}): "
+                              "the run folder is damaged; copy the file again from where the run was trained") from None
         normalizer.training = False
         normalizer.norm_reward = False
         placeholder.close()

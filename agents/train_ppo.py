@@ -62,7 +62,7 @@ from agents.config import TrainConfig, load_run_config, load_train_config, ppo_k
 from agents.envs import env_factory, vec_env
 from trolley_env.config import ConfigError, config_to_dict, load_config
 from trolley_env.planning import PlanningError
-from trolley_env.strict import non_negative_int, positive_int
+from trolley_env.strict import make_folder, non_negative_int, positive_int
 
 MODEL_FILE = "model.zip"
 NORMALIZE_FILE = "vecnormalize.pkl"
@@ -128,7 +128,7 @@ def held_out_env(config: TrainConfig) -> VecEnv:
 
 def _write_run_files(config: TrainConfig, out: Path, command: str) -> None:
     """The run folder's config files; a previous run's history and worker seeds removed."""
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out, "--out")
     env_config = load_config(config.env_config)
     (out / CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
     (out / ENV_CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(env_config), sort_keys=False))
@@ -198,6 +198,8 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
 
     ``callbacks`` run after the script's own ones.
     """
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a folder")
     if (out / MODEL_FILE).exists():
         raise ConfigError(f"--out {out}: it holds a trained run ({MODEL_FILE}); give another folder or remove it")
     if any((out / CHECKPOINTS).glob("ppo_*_steps.zip")):
@@ -336,10 +338,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                           ("--n-envs", args.n_envs)) if value is not None]
         if given:
             parser.error(f"--resume: continues the run's own config.yaml; {', '.join(given)} cannot change it")
+    folder = None if args.resume is None else Path(args.resume)
     try:
-        if args.resume is not None:
-            resume(Path(args.resume))
-            _plot_history(Path(args.resume))
+        if folder is not None:
+            resume(folder)
+            _plot_history(folder)
             return 0
         config = load_train_config(args.config)
         overrides = {
@@ -349,18 +352,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
         if overrides:
             config = load_train_config({**config_to_dict(config), **overrides})
-        out = Path(args.out or f"runs/{Path(args.config).stem}_seed{config.seed}")
+        folder = Path(args.out or f"runs/{Path(args.config).stem}_seed{config.seed}")
         command = "python -m agents.train_ppo " + shlex.join(sys.argv[1:] if argv is None else list(argv))
-        train(config, out, command)
-        _plot_history(out)
+        train(config, folder, command)
+        _plot_history(folder)
     except (ConfigError, PlanningError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        folder = args.resume if args.resume is not None else (args.out or "the run folder")
-        print(f"\nstopped: --resume {folder} continues from its latest checkpoint", file=sys.stderr)
+        print(f"\nstopped: {_what_next(folder)}", file=sys.stderr)
         return 130
     return 0
+
+
+def _what_next(folder: Path | None) -> str:
+    """What a run stopped by Ctrl-C can do: ``--resume`` once ``folder`` holds a checkpoint, else start again."""
+    if folder is None:
+        return "nothing was trained"
+    if any((folder / CHECKPOINTS).glob("ppo_*_steps.zip")):
+        return f"--resume {folder} continues from its latest checkpoint"
+    return (f"no checkpoint in {folder} yet (the first comes at checkpoint_every steps): the same command starts "
+            "the run over there")
 
 
 if __name__ == "__main__":

@@ -177,13 +177,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes,
             recording=outputs.recording, env_id=args.env, link=link, record=outputs.record,
         ))
-        text = report({}, run, stack_label(controller), outputs)
+        text, failed = report({}, run, stack_label(controller), outputs)
     except (ConfigError, PlanningError, BackendError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return interrupted(outputs.record if outputs is not None else None)
-    return finish(text, run)
+    return finish(text, run, failed)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path as FilePath
 from typing import Any
 
@@ -40,71 +40,17 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.mpc import MpcConfig, MpcResult, MpcTracker
+from baselines.config import ControllerConfig, load_controller_config
+from baselines.mpc import MpcResult, MpcTracker
 from trolley_env import model
-from trolley_env.config import ConfigError, EnvConfig, default_config_file, load_layered
+from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.planning import Path, plan_with_stats
-from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify, check_band
+from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
 
 FloatArray = NDArray[np.float64]
 
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Settings of the whole stack: the MPC tracker and the safety filter (``configs/controller.yaml``).
-
-    ``dt`` and the command limits of both parts come from the environment (:meth:`for_env`).
-    """
-
-    mpc: MpcConfig = field(default_factory=MpcConfig)
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
-
-    def for_env(self, env_config: EnvConfig) -> ControllerConfig:
-        """This config fitted to an env: its ``dt``; the MPC's limits capped, the filter's set to the env's."""
-        lim = env_config.limits
-        mpc = dataclasses.replace(
-            self.mpc, dt=env_config.dt, v_max=min(self.mpc.v_max, lim.v_max), w_max=min(self.mpc.w_max, lim.w_max)
-        )
-        safety = dataclasses.replace(self.safety, dt=env_config.dt, v_max=lim.v_max, w_max=lim.w_max)
-        check_band(safety, env_config.termination.angle_limit_deg, "controller config: safety")
-        return ControllerConfig(mpc=mpc, safety=safety)
-
-    def with_modules(
-        self,
-        clf: bool | None = None,
-        cbf: bool | None = None,
-        centralized: bool | None = None,
-        robust: bool | None = None,
-    ) -> ControllerConfig:
-        """A copy with the DT-CLF / CBF stages switched on or off, or the CBF mode or variant changed
-        (``robust``: the robust CBF of :mod:`trolley_env.safety`, False: the paper's; None: keep)."""
-        changes: dict[str, Any] = {}
-        if robust is not None:
-            changes["cbf"] = "robust" if robust else "paper"
-        if clf is not None:
-            changes["enable_clf"] = bool(clf)
-        if cbf is not None:
-            changes["enable_cbf"] = bool(cbf)
-        if centralized is not None:
-            changes["mode"] = "centralized" if centralized else "decentralized"
-        return dataclasses.replace(self, safety=dataclasses.replace(self.safety, **changes))
-
-
-def default_controller_path() -> FilePath:
-    """The packaged ``configs/controller.yaml``."""
-    return FilePath(default_config_file("controller.yaml"))
-
-
-def load_controller_config(
-    source: str | FilePath | Mapping[str, Any] | ControllerConfig | None = None,
-) -> ControllerConfig:
-    """A :class:`ControllerConfig`: ``configs/controller.yaml`` (the defaults) with a mapping's or a YAML
-    file's keys over it (nested sections key by key), or a config as it is.
-
-    Raises:
-        ConfigError: unknown key, wrong type or invalid value, named by its dotted path.
-    """
-    return load_layered(ControllerConfig, source, default_controller_path(), "controller config")
+#: ``ControllerConfig`` and ``load_controller_config`` live in :mod:`baselines.config`, importable here too.
+__all__ = ["CBF_CHOICES", "ControllerConfig", "ReferencePolicy", "StepRecord", "load", "load_controller_config"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,8 +186,11 @@ class ReferencePolicy:
 
         Raises:
             ValueError: neither ``info`` nor ``env`` says what the scenario or the path is.
+            ConfigError: ``env`` has another control period or other command limits than the env config the
+                policy was fitted to (its certified commands would be applied clipped, at another rate).
             trolley_env.planning.PlanningError: ``plan=True`` and the scenario cannot be planned.
         """
+        self._check_env(env)
         scenario = info.get("scenario")
         l_ref = getattr(env.unwrapped, "reference_distance", None) if env is not None else None
         if l_ref is None:
@@ -264,6 +213,17 @@ class ReferencePolicy:
         self.counts = Counter()
         self._hint = None
         self._pipeline = CommandPipeline(self.config.safety)  # the commands sent: the robust filter's prediction
+
+    def _check_env(self, env: gym.Env[Any, Any] | None) -> None:
+        """Refuse an env whose control period or limits are not the ones this policy was fitted to."""
+        theirs = getattr(env.unwrapped, "config", None) if env is not None else None
+        ours = self.env_config
+        if isinstance(theirs, EnvConfig) and (theirs.dt, theirs.limits) != (ours.dt, ours.limits):
+            raise ConfigError(
+                f"ReferencePolicy: fitted to dt {ours.dt} s, v_max {ours.limits.v_max} m/s, w_max "
+                f"{ours.limits.w_max} rad/s; this env has dt {theirs.dt} s, v_max {theirs.limits.v_max} m/s, "
+                f"w_max {theirs.limits.w_max} rad/s: make it with ReferencePolicy.for_env(env)"
+            )
 
     def act(self, obs: Any, info: Mapping[str, Any]) -> NDArray[np.float32]:
         """The normalised action ``(4,)`` float32 in ``[-1, 1]`` for the measured ``info["state"]``.

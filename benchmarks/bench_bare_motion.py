@@ -23,7 +23,7 @@ from typing import Any
 
 import gymnasium as gym
 from bench_env_episodes import bare_physics
-from common import bootstrap_median, fmt_ci, rows_result
+from common import bootstrap_median, fmt_ci, rows_result, run_cli
 
 import trolley_env  # noqa: F401  (registers the env)
 from trolley_env.strict import non_negative_int, output_file, positive_float, positive_int, write_json
@@ -92,4 +92,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

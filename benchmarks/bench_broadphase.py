@@ -24,7 +24,7 @@ from typing import Any
 import gymnasium as gym
 from bench_env import GLIDE
 from bench_env_episodes import bare_physics, run_episodes
-from common import bootstrap_median, fmt_ci, rows_result
+from common import bootstrap_median, fmt_ci, rows_result, run_cli
 
 import trolley_env  # noqa: F401  (registers the env)
 from trolley_env.backends.pybullet_scene import static_shapes
@@ -116,4 +116,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -17,7 +17,7 @@ import json
 from dataclasses import dataclass, replace
 from typing import Any
 
-from common import run_stamp
+from common import run_cli, run_stamp
 
 from baselines.evaluate import evaluate, summarize
 from baselines.policy import ControllerConfig, load_controller_config
@@ -114,6 +114,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     controller, env_config = load_controller_config(args.controller), load_config(args.env_config)
     cases = [c for c in all_cases() if args.only is None or args.only in c.label]
+    if not cases:
+        parser.error(f"argument --only: no case's label contains {args.only!r}")
     rows, skipped = [], []
     for case in cases:
         row = run_case(case, controller, env_config, args.seed, args.episodes)
@@ -131,4 +133,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -57,6 +57,7 @@ from common import (
     check_coordinator_args,
     revision_tree,
     rss_mb,
+    run_cli,
     run_stamp,
     serve,
     write_coordinator_json,
@@ -329,4 +330,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -15,7 +15,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from common import run_stamp
+from common import run_cli, run_stamp
 
 from baselines.mpc import MpcConfig, MpcTracker, track_kinematic
 from trolley_env import model
@@ -92,4 +92,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -36,6 +36,7 @@ from common import (
     git,
     machine_info,
     revision_tree,
+    run_cli,
     run_stamp,
     tree_check,
     write_coordinator_json,
@@ -133,4 +134,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_cli(main)

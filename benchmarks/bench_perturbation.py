@@ -31,7 +31,7 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-from common import REPO, run_stamp
+from common import REPO, run_cli, run_stamp
 
 from trolley_env.evaluation.episode import run_episode
 from trolley_env.evaluation.metrics import METRICS, episode_metrics
@@ -199,4 +199,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

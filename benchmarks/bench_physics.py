@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import pybullet
-from common import machine_info, rss_mb, run_stamp
+from common import machine_info, rss_mb, run_cli, run_stamp
 
 from trolley_env import model
 from trolley_env.backends.pybullet_sim import PyBulletBackend
@@ -147,4 +147,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

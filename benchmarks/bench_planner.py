@@ -19,7 +19,7 @@ import json
 import time
 
 import numpy as np
-from common import machine_info, run_stamp
+from common import machine_info, run_cli, run_stamp
 
 from trolley_env.config import EnvConfig
 from trolley_env.planning import PlanningError, plan_with_stats
@@ -98,4 +98,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

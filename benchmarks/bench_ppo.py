@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from common import run_stamp
+from common import run_cli, run_stamp
 
 from agents.evaluate import DEFAULT_SEED, load_policy
 from agents.evaluate import evaluate as evaluate_ppo
@@ -124,4 +124,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bench_ppo import metrics, scenario_sets
-from common import REPO, run_stamp
+from common import REPO, run_cli, run_stamp
 
 from agents.evaluate import DEFAULT_SEED, load_policy
 from agents.policy import LoadedPolicy
@@ -193,4 +193,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -28,7 +28,7 @@ from trolley_env.evaluation.episode import EpisodeLog
 from trolley_env.evaluation.metrics import distance_phi_stats
 from baselines.evaluate import evaluate
 from baselines.policy import load_controller_config
-from common import emulator_process, run_stamp
+from common import emulator_process, run_cli, run_stamp
 from trolley_env.config import load_config
 from trolley_env.factory import REAL_ID
 from trolley_env.strict import output_file, write_json
@@ -130,4 +130,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

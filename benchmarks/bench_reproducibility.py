@@ -33,7 +33,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from common import run_stamp
+from common import run_cli, run_stamp
 
 from trolley_env.evaluation.metrics import METRICS
 from trolley_env.evaluation.sweep.grid import CELL, load_sweep_config, run_episode
@@ -174,4 +174,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from common import run_stamp
+from common import run_cli, run_stamp
 
 from trolley_env import model
 from trolley_env.safety import SafetyConfig, certify, decentralized_split
@@ -186,4 +186,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -24,7 +24,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from common import run_stamp
+from common import run_cli, run_stamp
 from tqdm import tqdm
 
 import trolley_env  # noqa: F401  (registers the envs)
@@ -148,4 +148,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 import ray
-from common import machine_info
+from common import machine_info, run_cli
 
 from trolley_env.evaluation.sweep.rows import EPISODES_FILE, read_rows
 from trolley_env.evaluation.sweep.run import run_sweep
@@ -145,4 +145,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -48,6 +48,7 @@ from common import (
     check_coordinator_args,
     fmt_ci,
     revision_tree,
+    run_cli,
     run_stamp,
     serve,
     tree_check,
@@ -369,4 +370,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

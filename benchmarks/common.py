@@ -93,6 +93,37 @@ def add_revision_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def run_cli(main: Callable[[], object]) -> None:
+    """A benchmark script's entry point: ``main()``, with bad input (a config or scenario error, a missing
+    file or run folder, a failed subprocess, a lost robot link) printed as ``error: ...`` and exit status 2
+    instead of a traceback, and Ctrl-C as exit status 130; a bug keeps its traceback."""
+    try:
+        status = main()
+    except KeyboardInterrupt:
+        print("\nstopped", file=sys.stderr)
+        raise SystemExit(130) from None
+    except (OSError, subprocess.CalledProcessError, ValueError, RuntimeError) as err:
+        if not _bad_input(err):
+            raise
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    raise SystemExit(status if isinstance(status, int) else 0)
+
+
+def _bad_input(err: BaseException) -> bool:
+    """Whether ``err`` is what bad input raises (the project's errors are imported from the ``trolley_env``
+    on the path, only now: a worker of an old tree has its own, or none of them)."""
+    if isinstance(err, (OSError, subprocess.CalledProcessError)):
+        return True
+    try:
+        from trolley_env.backends.base import BackendError
+        from trolley_env.config import ConfigError
+        from trolley_env.planning import PlanningError
+    except ImportError:
+        return False
+    return isinstance(err, (ConfigError, PlanningError, BackendError))
+
+
 def write_coordinator_json(path: str | Path, result: dict[str, Any]) -> None:
     """``--json``'s file of a script whose workers run old trees, written whole by this checkout's
     :func:`trolley_env.strict.write_json` (imported here, in the coordinator, as in

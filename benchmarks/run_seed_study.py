@@ -22,6 +22,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from common import run_cli
 from trolley_env.config import load_config
 from trolley_env.strict import non_negative_int, positive_int
 
@@ -68,12 +69,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--timesteps", type=positive_int, help="training steps per run (default: the config's budget)")
     parser.add_argument("--parallel", type=positive_int, default=2, help="jobs at once")
     args = parser.parse_args(argv)
+    missing = [c for c in args.configs if not (ROOT / "configs" / f"{c}.yaml").is_file()]
+    if missing:
+        parser.error(f"argument --configs: no configs/{missing[0]}.yaml (give names of configs/*.yaml, no suffix)")
     jobs = [(config, seed) for seed in args.seeds for config in args.configs]  # every config's seed 0 first
     with ThreadPoolExecutor(args.parallel) as pool:
         futures = [pool.submit(_job, c, s, args.out.resolve(), args) for c, s in jobs]
-        for future in futures:
-            print(future.result(), flush=True)
+        for (config, seed), future in zip(jobs, futures):
+            try:
+                print(future.result(), flush=True)
+            except subprocess.CalledProcessError:  # its error is in the run's log; the other jobs go on
+                print(f"{config}_seed{seed}: failed, see {args.out / f'{config}_seed{seed}' / 'study.log'}", flush=True)
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import yaml
-from common import run_stamp
+from common import run_cli, run_stamp
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from trolley_env.strict import output_file, write_json
 
@@ -100,4 +100,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

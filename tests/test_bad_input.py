@@ -230,3 +230,49 @@ def test_an_output_folder_no_file_can_be_made_in_is_refused_before_anything_runs
         check_output_paths(None, "/proc/1/figs")
     check_output_paths(str(tmp_path / "new" / "r.json"), str(tmp_path / "figs"))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_map_too_large_for_the_clearance_grid_is_refused_before_it_is_allocated() -> None:
+    """A goal 10 km away would ask for a grid of GB, a thousand km away for tens of GB (a MemoryError traceback):
+    refused, named."""
+    from trolley_env.planning.occupancy import OccupancyMap
+    from trolley_env.scenarios import load_scenario
+
+    far = load_scenario({"name": "far", "trolleys": 5, "start": [0.0, 0.0, 0.0], "goal": [10_000.0, 0.0, 0.0]})
+    with pytest.raises(ConfigError, match=r"scenario far: its map spans 10016 m x 16 m, 64M cells of 0.05 m; at most"):
+        OccupancyMap.from_scenario(far)
+    near = load_scenario({"name": "near", "trolleys": 5, "start": [0.0, 0.0, 0.0], "goal": [100.0, 0.0, 0.0]})
+    assert OccupancyMap.from_scenario(near).shape == (320, 2320)  # 16 m x 116 m
+
+
+def test_ctrl_c_before_the_first_checkpoint_says_to_start_over_and_after_it_to_resume(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Ctrl-C before the first checkpoint leaves nothing to resume: the hint says so (not --resume, which
+    would refuse); the same command starts over (the old history is removed). With a checkpoint: --resume."""
+    out = tmp_path / "run"
+    out.mkdir()
+
+    def ctrl_c(*args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_ppo, "train", ctrl_c)
+    assert train_ppo.main(["--config", str(ROOT / "configs" / "ppo_shielded.yaml"), "--out", str(out)]) == 130
+    assert f"stopped: no checkpoint in {out} yet" in capsys.readouterr().err
+    (out / "checkpoints").mkdir()
+    (out / "checkpoints" / "ppo_50000_steps.zip").write_bytes(b"")
+    assert train_ppo.main(["--config", str(ROOT / "configs" / "ppo_shielded.yaml"), "--out", str(out)]) == 130
+    assert f"stopped: --resume {out} continues from its latest checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("ppo", "match"), [
+    ({"gamma": 1.5}, r"ppo.gamma: must be a discount in \[0, 1\], got 1.5"),
+    ({"gae_lambda": -0.1}, r"ppo.gae_lambda: must be in \[0, 1\]"),
+    ({"learning_rate": float("nan")}, r"ppo.learning_rate: must be a rate in \[0, 1\], got nan"),
+    ({"policy_kwargs": {"net_arch": [-1]}}, r"ppo.policy_kwargs.net_arch: must be a list of layer sizes > 0"),
+    ({"policy_kwargs": {"net_arch": {"pi": [64], "vf": [0]}}}, r"net_arch: must be a list of layer sizes > 0"),
+])
+def test_ppo_numbers_out_of_range_are_refused_when_the_config_loads(ppo: dict[str, object], match: str) -> None:
+    """SB3 takes them and fails mid-training (a NaN in the action distribution, a negative tensor size)."""
+    with pytest.raises(ConfigError, match=match):
+        train_ppo.load_train_config({"ppo": ppo})

@@ -18,6 +18,7 @@ from trolley_env.config import ConfigError
 from trolley_env.planning import Path as RefPath
 from trolley_env.model import reference_distance
 from trolley_env.scenarios import RandomHalls, builtin_names, load_scenario
+from trolley_env.wrappers import SafetyShield
 
 SCENARIOS = builtin_names() + ["random"]
 
@@ -148,13 +149,18 @@ def test_time_limit_truncates() -> None:
     assert truncated and not terminated and steps == 10
 
 
-@pytest.mark.parametrize("bad", [np.array([np.nan, 0, 0, 0]), np.array([0, np.inf, 0, 0]), [0.0, 0.0, 0.0]])
-def test_bad_actions_raise(bad) -> None:  # type: ignore[no-untyped-def]
-    env = make("straight")
-    env.reset(seed=0)
-    with pytest.raises(ValueError, match="action"):
-        env.step(bad)
-    env.close()
+@pytest.mark.parametrize("bad", [
+    np.array([np.nan, 0, 0, 0]), np.array([0, np.inf, 0, 0]), [0.0, 0.0, 0.0],
+    ["0.1", "0", "0", "0"], np.array([0.1 + 1j, 0, 0, 0]), np.array([True, False, True, False]),  # not real numbers
+])
+def test_bad_actions_raise(bad: object) -> None:
+    """Bare and under the shield: a ValueError naming the action, and nothing moves (the next good step runs)."""
+    for env in (make("straight"), SafetyShield(make("straight"))):
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="action"):
+            env.step(bad)
+        env.step(np.zeros(4, np.float32))
+        env.close()
 
 
 def test_out_of_range_action_is_clipped_and_flagged() -> None:

@@ -252,17 +252,19 @@ def test_bad_video_file_exits_with_a_message(
 
     monkeypatch.setattr(baselines.evaluate, "evaluate", fake_evaluate)
     monkeypatch.setattr(trolley_env.evaluation.outputs, "summarize", lambda logs: {"success": True})
+    monkeypatch.setattr(trolley_env.evaluation.outputs, "summary_table", lambda summary, label: "table")
     blocker = tmp_path / "a_file"
     blocker.write_text("")
-    cases = {
-        tmp_path / "out.mp4": "unsupported format '.mp4'",
-        blocker / "out.gif": "cannot write",  # a path through a file
+    cases = {  # refused before the run: nothing on stdout; failing when written: the results still printed
+        tmp_path / "out.mp4": ("unsupported format '.mp4'", ""),
+        blocker / "out.gif": (f"{blocker} is a file, not a folder", ""),  # a path through a file
+        tmp_path: ("unsupported format", ""),  # a folder
     }
-    for target, message in cases.items():
+    for target, (message, out) in cases.items():
         assert main(["--scenario", "straight", "--video", str(target)]) == 2
         captured = capsys.readouterr()
-        assert captured.err.startswith(f"error: --video {target}: {message}"), captured.err
-        assert "Traceback" not in captured.err and captured.out == ""
+        assert f"error: --video {target}: {message}" in captured.err, captured.err
+        assert "Traceback" not in captured.err and captured.out == out
 
 
 def test_random_halls_with_a_fixed_queue_length(tmp_path: FilePath, capsys: pytest.CaptureFixture[str]) -> None:
@@ -310,7 +312,8 @@ def test_an_episode_that_fails_after_the_first_keeps_those_before_it(
     copy = pickle.loads(pickle.dumps(stop.value))  # crosses a process boundary whole
     assert (str(copy), copy.episode, len(copy.logs)) == (str(stop.value), 1, 1)
     out = tmp_path / "r.json"
-    text = report({"model": "m"}, stop.value, "policy", Outputs(json=str(out)))
+    text, failed = report({"model": "m"}, stop.value, "policy", Outputs(json=str(out)))
+    assert failed == []
     written = json.loads(out.read_text())
     assert json.loads(text) == written and written["model"] == "m" and written["episodes"] == 1
     assert written["aborted"] == {"episode": 1, "episodes": 3, "error": "the robots went away"}
@@ -374,3 +377,24 @@ def test_ctrl_c_stops_either_cli_with_exit_130_and_no_traceback(
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.count("stopped (Ctrl-C): no results written\n") == 2
     assert not out.exists()
+
+
+def test_an_output_that_fails_at_the_end_keeps_the_results_and_names_its_flag(
+    tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The figures fail only when written (a full disk, a folder made read-only during the run): the JSON
+    still goes to stdout and its file, the error names --plot, and the exit code is 2."""
+    import trolley_env.evaluation.plots
+
+    def full_disk(*args: Any, **kwargs: Any) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(trolley_env.evaluation.plots, "plot_episode", full_disk)
+    out, figs = tmp_path / "r.json", tmp_path / "figs"
+    assert main(["--scenario", "straight", "--json", str(out), "--plot", str(figs)]) == 2
+    captured = capsys.readouterr()
+    assert json.loads(captured.out) == json.loads(out.read_text())
+    assert f"error: --plot {figs}: cannot write: No space left on device" in captured.err
+    same = tmp_path / "same.gif"
+    assert main(["--scenario", "straight", "--json", str(same), "--video", str(same)]) == 2
+    assert f"--json {same} and --video {same}: the same file" in capsys.readouterr().err and not same.exists()

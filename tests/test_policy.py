@@ -12,13 +12,9 @@ import numpy as np
 import pytest
 
 import trolley_env  # noqa: F401  (registers TrolleyQueue-v0)
+from baselines.config import ControllerConfig, default_controller_path, load_controller_config
 from baselines.mpc import MpcConfig
-from baselines.policy import (
-    ControllerConfig,
-    ReferencePolicy,
-    default_controller_path,
-    load_controller_config,
-)
+from baselines.policy import ReferencePolicy
 from trolley_env import model
 from trolley_env.config import ConfigError, EnvConfig, LimitsConfig
 from trolley_env.planning import Path, plan
@@ -254,3 +250,20 @@ def test_the_cbf_keeps_the_u_turn_in_the_safe_band(name: str, steer_deg: float |
     assert without["phi_max_deg"][0] > with_cbf["phi_max_deg"][0] + 1.0, without  # the CBF holds the leader back
     if steer_deg is not None:
         assert without["phi_max_deg"][0] > 50.0, without
+
+
+def test_the_envs_period_and_limits_are_the_stacks_and_a_mismatched_env_is_refused() -> None:
+    """A controller file may not set them (for_env takes the env's); a policy fitted to one env config and
+    reset on an env with another period or other limits is refused: its certified commands would be clipped."""
+    for key in ("mpc", "safety"):
+        with pytest.raises(ConfigError, match=rf"{key}.dt cannot be set here \(the env's control period"):
+            load_controller_config({key: {"dt": 0.2}})
+    with pytest.raises(ConfigError, match=r"safety.v_max cannot be set here"):
+        load_controller_config({"safety": {"v_max": 2.0}})
+    assert load_controller_config({"mpc": {"v_max": 0.4}}).mpc.v_max == 0.4  # a lower cap is a tuning choice
+    env = gym.make("TrolleyQueue-v0", scenario="straight", config={"control_hz": 20, "limits": {"v_max": 0.3}})
+    _, info = env.reset(seed=0)
+    with pytest.raises(ConfigError, match=r"fitted to dt 0.1 s, v_max 0.6 m/s.*this env has dt 0.05 s, v_max 0.3"):
+        ReferencePolicy().reset(info, env)
+    ReferencePolicy.for_env(env).reset(info, env)
+    env.close()

@@ -112,3 +112,16 @@ def test_run_folder_without_env_config_names_the_missing_file(
     assert agents_evaluate.main(["--model", str(run), "--episodes", "1"]) == 2
     err = capsys.readouterr().err
     assert "no env_config.yaml" in err and "configs/randomized.yaml" in err
+
+
+def test_an_env_config_with_other_observations_is_refused_naming_both_sizes() -> None:
+    """Another ``observation`` section changes the vector's size: refused when the env is wrapped, not at the
+    first step inside VecNormalize (a broadcasting error)."""
+    from trolley_env.config import ConfigError
+    from trolley_env.evaluation import make_eval_env
+
+    policy = agents_evaluate.load_policy(PRETRAINED)
+    other = dataclasses.replace(policy.env_config, observation=dataclasses.replace(
+        policy.env_config.observation, lookahead_points=3))
+    with pytest.raises(ConfigError, match=r"the run observes \(44,\) values, this env gives \(36,\)"):
+        make_eval_env(policy, ["straight"], other)

@@ -50,12 +50,16 @@ def finite_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     """``value`` as a float array of shape ``(size,)``; ``ValueError`` naming ``name`` otherwise.
 
     The one check that guards every entry point that moves robots (env actions, backend
-    commands, safety-filter inputs) against NaN, infinities and wrong shapes.
+    commands, safety-filter inputs) against NaN, infinities, wrong shapes and what is not a real number
+    (strings, booleans, complex numbers: numpy would convert the first and drop the imaginary part).
     """
     try:
-        arr = np.asarray(value, dtype=float)
+        raw = np.asarray(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be {size} real numbers, got {value!r} (dtype {raw.dtype})")
+    arr = raw.astype(float, copy=False)
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
     if not all(map(math.isfinite, arr.tolist())):  # np.isfinite(arr).all(), cheaper on a few entries

@@ -179,8 +179,8 @@ def layered_data(
 ) -> tuple[dict[str, Any], str]:
     """The one defaults rule: the shipped YAML ``default_file`` is the default; a mapping or a YAML file
     overrides its keys (nested sections key by key). Returns the merged mapping and where it came from
-    (for error messages: the file, or ``what`` for a mapping). ``fixed``: keys the source may not set
-    (``fixed_why`` says why, in the error).
+    (for error messages: the file, or ``what`` for a mapping). ``fixed``: keys the source may not set, dotted
+    for a section's (``safety.dt``); ``fixed_why`` says why, in the error.
 
     Raises:
         ConfigError: the source is neither a mapping nor a path, its file is missing, bad YAML or no
@@ -197,18 +197,35 @@ def layered_data(
             raise ConfigError(f"{source}: must be a mapping of {what} keys, got {type(data).__name__}")
     else:
         raise ConfigError(f"{what}: must be a YAML path or a mapping, got {type(source).__name__}")
-    banned = sorted(set(fixed) & set(data))
+    banned = sorted(key for key in fixed if _sets(data, key))
     if banned:
         raise ConfigError(f"{where}: {', '.join(banned)} cannot be set here{f' ({fixed_why})' if fixed_why else ''}")
     return merge(base, data), where
 
 
-def load_layered(cls: type[T], source: str | Path | Mapping[str, Any] | T | None, default_file: Path, what: str) -> T:
-    """A ``cls`` config by :func:`layered_data` (a ``cls`` instance is used as it is); strict, errors name
-    the field and where it came from."""
+def _sets(data: Mapping[str, Any], dotted: str) -> bool:
+    """Whether ``data`` sets the key ``dotted`` (``a.b``: key ``b`` of the mapping under ``a``)."""
+    node: Any = data
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return False
+        node = node[part]
+    return True
+
+
+def load_layered(
+    cls: type[T],
+    source: str | Path | Mapping[str, Any] | T | None,
+    default_file: Path,
+    what: str,
+    fixed: tuple[str, ...] = (),
+    fixed_why: str = "",
+) -> T:
+    """A ``cls`` config by :func:`layered_data` (a ``cls`` instance is used as it is; ``fixed`` and
+    ``fixed_why`` as there); strict, errors name the field and where it came from."""
     if isinstance(source, cls):
         return source
-    data, where = layered_data(source, default_file, what)  # type: ignore[arg-type]
+    data, where = layered_data(source, default_file, what, fixed, fixed_why)  # type: ignore[arg-type]
     try:
         return from_dict(cls, data)
     except ConfigError as err:
@@ -327,21 +344,39 @@ def write_json(out: Path, text: str) -> None:
         raise OSError(f"--json {out}: cannot write: {why or err.strerror or err}") from None
 
 
-def check_output_paths(json_path: str | None, plot_dir: str | None) -> None:
-    """``--json FILE`` and ``--plot DIR`` checked before anything runs, so a run's results are not lost at
-    its end: the file is no directory and its nearest existing parent a directory this process may write in;
-    the plot folder no file. (What the file system refuses only when written, a full disk, fails then.)
+def make_folder(path: Path, flag: str) -> Path:
+    """``path`` created as a folder (with its parents) for the option ``flag`` (``--out``), or a
+    :class:`ConfigError` naming the flag: a file in its place, or a folder that cannot be made."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{flag} {path}: is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        why = "a file is in its folder's place" if isinstance(err, (FileExistsError, NotADirectoryError)) else None
+        raise ConfigError(f"{flag} {path}: cannot make the folder: {why or err.strerror or err}") from None
+    return path
+
+
+def check_output_paths(json_path: str | None, plot_dir: str | None, video_path: str | None = None) -> None:
+    """``--json FILE``, ``--plot DIR`` and ``--video FILE`` checked before anything runs, so a run's results
+    are not lost at its end: a file is no directory and its nearest existing parent a directory this process
+    may write in; the plot folder no file, and one that exists writable. (What the file system refuses only
+    when written, a full disk, fails then.)
 
     Raises:
         ConfigError: naming the flag and what is wrong.
     """
-    for flag, value, want_dir in (("--json", json_path, False), ("--plot", plot_dir, True)):
+    outputs = (("--json", json_path, False), ("--plot", plot_dir, True), ("--video", video_path, False))
+    for flag, value, want_dir in outputs:
         if not value:
             continue
         path = Path(value)
         if path.exists() and path.is_dir() != want_dir:
             raise ConfigError(f"{flag} {value}: is {'a file' if want_dir else 'a directory'}; give a "
                               f"{'folder' if want_dir else 'file name'}")
+        if path.is_dir() and not _can_write_in(path):
+            raise ConfigError(f"{flag} {value}: the folder cannot be written")
         parent = path.parent
         while not parent.exists():
             parent = parent.parent

@@ -49,14 +49,17 @@ def add_output_args(parser: argparse.ArgumentParser) -> None:
 
 def checked_outputs(args: argparse.Namespace) -> Outputs:
     """:func:`add_output_args`'s options checked before anything runs, so a run's results are not lost at its
-    end: the video's suffix, the JSON file and plot folder (:func:`~trolley_env.strict.check_output_paths`),
-    then the bag's folder (:func:`check_record_dir`).
+    end: the video's suffix (and that it is not the JSON's file), the JSON file, the plot folder and the
+    video's folder (:func:`~trolley_env.strict.check_output_paths`), then the bag's folder
+    (:func:`check_record_dir`).
 
     Raises:
         ConfigError, OSError: naming the option and what is wrong.
     """
     video = None if args.video is None else check_video_path(args.video)
-    check_output_paths(args.json, args.plot)
+    if video is not None and args.json and Path(args.json).resolve() == video.resolve():
+        raise ConfigError(f"--json {args.json} and --video {args.video}: the same file; give each its own")
+    check_output_paths(args.json, args.plot, args.video)
     record = None if args.record is None else check_record_dir(args.record)
     return Outputs(args.json, args.plot, video, record, None if video is None else Recording())
 
@@ -83,18 +86,30 @@ def write_outputs(
     plot_dir: str | None = None,
     video: Path | None = None,
     recording: Recording | None = None,
-) -> None:
+) -> list[str]:
     """``--json FILE`` (``text``), ``--plot DIR`` (one folder per episode when there are several) and
-    ``--video FILE`` (the ``recording``'s frames), each only when asked for."""
+    ``--video FILE`` (the ``recording``'s frames), each only when asked for, each tried whatever another
+    did. Returns what failed, one message per output naming its flag (empty: all written)."""
+    failed = []
     if json_path:
-        write_json(Path(json_path), text)
+        try:
+            write_json(Path(json_path), text)
+        except OSError as err:
+            failed.append(str(err))  # names --json
     if plot_dir:
         from trolley_env.evaluation.plots import plot_episode  # matplotlib only when plotting
 
-        for i, log in enumerate(logs):
-            plot_episode(log, Path(plot_dir) / (f"episode_{i:03d}" if len(logs) > 1 else ""))
+        try:
+            for i, log in enumerate(logs):
+                plot_episode(log, Path(plot_dir) / (f"episode_{i:03d}" if len(logs) > 1 else ""))
+        except OSError as err:
+            failed.append(f"--plot {plot_dir}: cannot write: {err.strerror or err}")
     if video is not None and recording is not None:  # both or neither
-        write_video(recording.frames, video, recording.fps)
+        try:
+            write_video(recording.frames, video, recording.fps)
+        except OSError as err:
+            failed.append(str(err))  # names --video
+    return failed
 
 
 def report(
@@ -102,10 +117,11 @@ def report(
     run: Sequence[EpisodeLog] | EvaluationAborted,
     label: str,
     outputs: Outputs = Outputs(),
-) -> str:
+) -> tuple[str, list[str]]:
     """An evaluation CLI's end: the JSON text (``head``'s keys, then :func:`summarize`'s), written with the
-    figures and the video ``outputs`` asks for (:func:`write_outputs`), and the summary table on stderr; the
-    text is returned (the CLI prints it on stdout).
+    figures and the video ``outputs`` asks for (:func:`write_outputs`), and the summary table on stderr.
+    Returns the text (the CLI prints it on stdout, so the results outlive a failed output) and what could
+    not be written (:func:`write_outputs`).
 
     A run that an episode stopped (``run`` an :class:`EvaluationAborted`) is reported the same way over the
     episodes that finished, with ``"aborted": {"episode", "episodes", "error"}`` in the JSON (``episode`` the
@@ -118,9 +134,9 @@ def report(
         result["aborted"] = {"episode": run.episode, "episodes": run.episodes, "error": str(run.error)}
         label = f"{label} (stopped: episode {run.episode + 1} of {run.episodes} failed)"
     text = json.dumps(result, indent=2)
-    write_outputs(text, logs, outputs.json, outputs.plot, outputs.video, outputs.recording)
+    failed = write_outputs(text, logs, outputs.json, outputs.plot, outputs.video, outputs.recording)
     print(summary_table(result, label), file=sys.stderr)
-    return text
+    return text, failed
 
 
 def collect(run_episodes: Callable[[], list[EpisodeLog]]) -> list[EpisodeLog] | EvaluationAborted:
@@ -132,14 +148,16 @@ def collect(run_episodes: Callable[[], list[EpisodeLog]]) -> list[EpisodeLog] | 
         return stopped
 
 
-def finish(text: str, run: Sequence[EpisodeLog] | EvaluationAborted) -> int:
-    """An evaluation CLI's last lines: :func:`report`'s JSON text on stdout, then, for a run an episode
-    stopped, its error on stderr. Returns the exit code (0, or 2 for a stopped run)."""
+def finish(text: str, run: Sequence[EpisodeLog] | EvaluationAborted, failed: Sequence[str] = ()) -> int:
+    """An evaluation CLI's last lines: :func:`report`'s JSON text on stdout, then, on stderr, each output
+    that could not be written (``failed``) and the error of a run an episode stopped. Returns the exit
+    code: 0, or 2 when an output failed or the run was stopped."""
     print(text)
+    for message in failed:
+        print(f"error: {message}", file=sys.stderr)
     if isinstance(run, EvaluationAborted):  # its episodes are in the JSON above
         print(f"error: {run}", file=sys.stderr)
-        return 2
-    return 0
+    return 2 if failed or isinstance(run, EvaluationAborted) else 0
 
 
 def interrupted(record: Path | None) -> int:

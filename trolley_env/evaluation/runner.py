@@ -50,7 +50,7 @@ def make_eval_env(
     ``trolleys`` overrides the queue length of a single scenario; ``link`` is for ``TrolleyQueueReal-v0``.
 
     Raises:
-        ConfigError: no scenario, or ``trolleys`` with several.
+        ConfigError: no scenario, ``trolleys`` with several, or the policy's ``wrap_env`` refuses the env.
     """
     if not scenarios:
         raise ConfigError("--scenario: name at least one scenario")
@@ -59,7 +59,11 @@ def make_eval_env(
     env = make_env(env_id, scenarios[0], env_config, link=link, render_mode=render_mode, trolleys=trolleys)
     if len(scenarios) > 1:
         env = ScenarioMix(env, scenarios)
-    return wrap_env(policy, env)
+    try:
+        return wrap_env(policy, env)
+    except BaseException:  # a policy that refuses the env (its observations): nothing left open
+        env.close()
+        raise
 
 
 def evaluate(

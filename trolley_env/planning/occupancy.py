@@ -23,7 +23,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trolley_env.config import EnvConfig
+from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.model import reference_distance
 from trolley_env.scenarios import BoxObstacle, CylinderObstacle, Obstacle, Scenario
 
@@ -31,6 +31,9 @@ FloatArray = NDArray[np.float64]
 
 #: How far (m) the covering circles may stick out past the long sides of the footprint rectangle.
 CIRCLE_BULGE = 0.03
+#: The most cells a clearance grid may have: 20M float64 (160 MB, a hall of ~224 m square at 5 cm), far
+#: beyond any airport hall; a goal a kilometre away would otherwise ask for tens of GB.
+MAX_CELLS = 20_000_000
 
 
 @dataclass(frozen=True)
@@ -175,6 +178,14 @@ class OccupancyMap:
         else:
             lo, hi = np.array(bounds[:2], dtype=float), np.array(bounds[2:], dtype=float)
         shape_xy = np.maximum(1, np.ceil((hi - lo) / resolution - 1e-9).astype(int))
+        if float(shape_xy[0]) * float(shape_xy[1]) > MAX_CELLS:
+            width, height = hi - lo
+            raise ConfigError(
+                f"scenario {scenario.name}: its map spans {width:.0f} m x {height:.0f} m, "
+                f"{float(shape_xy[0]) * shape_xy[1] / 1e6:.0f}M cells of {resolution} m; at most "
+                f"{MAX_CELLS / 1e6:.0f}M fit the clearance grid (a hall of ~{math.sqrt(MAX_CELLS) * resolution:.0f} m "
+                "square): bring the goal and the obstacles closer (or map.bounds, if it is given)"
+            )
         xs = lo[0] + (np.arange(shape_xy[0]) + 0.5) * resolution
         ys = lo[1] + (np.arange(shape_xy[1]) + 0.5) * resolution
         grid = np.full((shape_xy[1], shape_xy[0]), max_clearance)

@@ -38,6 +38,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = load_sweep_config(args.config)
         out = Path(args.out or Path("sweeps") / config.name)
+        if not args.no_plots and (out / "plots").exists() and not (out / "plots").is_dir():
+            raise ConfigError(f"--out {out}: {out / 'plots'} is a file, where the plots go (or give --no-plots)")
         summary = run_sweep(config, out, args.resume, args.address, args.workers)
         if not args.no_plots:
             from trolley_env.evaluation.sweep.plots import plot_sweep  # matplotlib only when plotting

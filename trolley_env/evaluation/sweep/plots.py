@@ -13,11 +13,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from trolley_env.evaluation.sweep.grid import PHYSICS  # noqa: E402
+from trolley_env.strict import make_folder  # noqa: E402
 
 
 def plot_sweep(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Path) -> list[Path]:
     """Write ``rates.png`` and one ``factor_<name>.png`` per randomized factor to ``out``; their paths."""
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out, "--out")
     written = [_rates(summary["cells"], out / "rates.png")]
     ok = [r for r in rows if r.get("status") == "ok"]
     for column in PHYSICS:

@@ -57,7 +57,7 @@ from trolley_env.evaluation.sweep.rows import (
     sweep_lock,
 )
 from trolley_env.evaluation.sweep.summary import markdown_table, summarize_rows
-from trolley_env.strict import write_whole
+from trolley_env.strict import make_folder, write_whole
 
 
 @contextmanager
@@ -99,7 +99,7 @@ def run_sweep(
             this grid's (:func:`check_resumable`); a policy whose entry point rejects its arguments
             (:func:`~.grid.check_policies`, before any episode); or Ray is not installed.
     """
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out, "--out")
     with sweep_lock(out):
         _run_rows(config, out, resume, address, workers, episode_fn, progress, pool)
     return _write_summary(config, out)
