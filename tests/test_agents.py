@@ -15,7 +15,6 @@ import pytest
 import torch
 import yaml
 from matplotlib.image import imread
-from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import evaluate as agents_evaluate
@@ -28,6 +27,8 @@ from agents.plots import plot_seed_curves, read_history
 from trolley_env.config import ConfigError, load_config
 from trolley_env.factory import make_env as make_any_env
 from trolley_env.wrappers import SafetyShield, ScenarioMix
+
+from tests.agents_helpers import tiny_config
 
 ROOT = Path(__file__).resolve().parents[1]
 EVAL_KEYS = {
@@ -134,20 +135,6 @@ def test_a_history_row_pools_the_intervention_rate_over_the_steps() -> None:
     assert list(row) == list(HISTORY_COLUMNS)
 
 
-def _tiny_config(tmp_path: Path, shield: bool) -> Path:
-    """``configs/ppo_shielded.yaml`` as it ships (its residual action, the shield's correction observed), on a
-    budget of a few thousand steps on ``straight``."""
-    data = yaml.safe_load((ROOT / "configs" / "ppo_shielded.yaml").read_text())
-    data.update(scenarios=["straight"], timesteps=1024, n_envs=2, checkpoint_every=512)
-    data["shield"]["enabled"] = shield
-    data["eval"].update(every_steps=512, episodes=2)
-    data["ppo"].update(n_steps=256, batch_size=128, n_epochs=2)
-    data["ppo"]["policy_kwargs"]["net_arch"] = [16, 16]
-    path = tmp_path / f"tiny_{shield}.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
 @pytest.mark.slow
 def test_evaluation_in_two_workers_drives_the_same_episodes_to_the_last_bit(tmp_path: Path) -> None:
     """eval.workers 2 against 1: the same held-out halls, each episode's return and length bit for bit."""
@@ -230,7 +217,7 @@ class _SaveAt(BaseCallback):
 @pytest.mark.slow
 def test_short_run_trains_saves_reloads_and_evaluates(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out, at_last = tmp_path / "run", tmp_path / "at_last_evaluation"
-    config = load_train_config({**yaml.safe_load(_tiny_config(tmp_path, True).read_text()), "seed": 3})
+    config = load_train_config({**yaml.safe_load(tiny_config(tmp_path, True).read_text()), "seed": 3})
     train_ppo.train(config, out, "python -m agents.train_ppo ...", callbacks=[_SaveAt(1024, at_last)])
     for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "env_config.yaml", "command.txt", "eval_history.csv"):
         assert (out / name).is_file(), name
@@ -385,51 +372,3 @@ def test_the_progress_bar_counts_the_steps_training_really_takes() -> None:
         callback = ProgressCallback(asked)
         callback.init_callback(model)  # type: ignore[arg-type]
         assert callback.steps_to_run() == runs
-
-
-def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """--resume continues a run stopped after its 512-step checkpoint: the checkpoint's step count and
-    statistics, the next worker seeds of the run's block (recorded in resumes.json), the evaluations after
-    the checkpoint dropped and redone at the same steps, the run folder complete at the end. A finished run,
-    a folder without a checkpoint and flags that would change the run's config are refused."""
-    finished = tmp_path / "finished"
-    assert train_ppo.main(["--config", str(_tiny_config(tmp_path, True)), "--out", str(finished), "--seed", "3"]) == 0
-    assert (finished / "learning_curve.png").stat().st_size > 1000
-    stopped = tmp_path / "stopped"  # as a stop after the 512-step checkpoint (the second rollout's start) leaves it
-    shutil.copytree(finished, stopped)
-    assert sorted(p.name for p in (stopped / "checkpoints").iterdir()) == [
-        "ppo_512_steps.zip", "ppo_vecnormalize_512_steps.pkl"]  # saved whole, after the first update
-    for name in ("model.zip", "vecnormalize.pkl"):
-        (stopped / name).unlink()
-    before = (stopped / "eval_history.csv").read_text().splitlines()
-    assert [line.split(",")[0] for line in before[1:]] == ["512", "1024"]
-    capsys.readouterr()
-    assert train_ppo.main(["--resume", str(stopped)]) == 0
-    assert "resuming" in capsys.readouterr().err
-    assert json.loads((stopped / "resumes.json").read_text()) == [{"step": 512, "worker_seeds": [3002, 3003]}]
-    after = (stopped / "eval_history.csv").read_text().splitlines()
-    assert after[:2] == before[:2] and [line.split(",")[0] for line in after[1:]] == ["512", "1024"]
-    with np.load(stopped / "evaluations.npz") as npz:
-        assert npz["timesteps"].tolist() == [512, 1024]
-    assert all((stopped / name).exists() for name in ("model.zip", "vecnormalize.pkl", "learning_curve.png"))
-    assert "resumed at 512: " in (stopped / "training_time.txt").read_text()
-    model, whole = (PPO.load(run / "model.zip", device="cpu") for run in (stopped, finished))
-    assert (model.num_timesteps, model._n_updates) == (whole.num_timesteps, whole._n_updates) == (1024, 4)  # no rollout lost
-    # refused: a finished run, a fresh run over a stopped one's checkpoints, a damaged checkpoint, none at all,
-    # flags that would change the run
-    assert train_ppo.main(["--resume", str(finished)]) == 2
-    assert "the run has finished (model.zip)" in capsys.readouterr().err
-    (stopped / "model.zip").unlink()
-    assert train_ppo.main(["--config", str(_tiny_config(tmp_path, True)), "--out", str(stopped)]) == 2
-    assert "holds a stopped run's checkpoints (checkpoints/): --resume" in capsys.readouterr().err
-    (stopped / "checkpoints" / "ppo_vecnormalize_512_steps.pkl").write_bytes(b"")  # a stop inside the write
-    assert train_ppo.main(["--resume", str(stopped)]) == 2
-    err = capsys.readouterr().err
-    assert "skipped the checkpoint at step 512" in err and "no checkpoint that loads in" in err
-    shutil.rmtree(stopped / "checkpoints")
-    assert train_ppo.main(["--resume", str(stopped)]) == 2
-    assert "no checkpoint that loads in" in capsys.readouterr().err
-    assert train_ppo.main(["--resume", ""]) == 2 and "not a run folder" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        train_ppo.main(["--resume", str(stopped), "--seed", "4"])
-    assert "--seed cannot change it" in capsys.readouterr().err

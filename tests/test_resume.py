@@ -1,0 +1,64 @@
+"""agents.train_ppo --resume: a stopped run continues from its latest checkpoint; what cannot be resumed is
+refused, named."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+
+from agents import train_ppo
+
+from tests.agents_helpers import tiny_config
+
+
+def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--resume continues a run stopped after its 512-step checkpoint: the checkpoint's step count and
+    statistics, the next worker seeds of the run's block (recorded in resumes.json), the evaluations after
+    the checkpoint dropped and redone at the same steps, the run folder complete at the end. A finished run,
+    a folder without a checkpoint and flags that would change the run's config are refused."""
+    finished = tmp_path / "finished"
+    assert train_ppo.main(["--config", str(tiny_config(tmp_path, True)), "--out", str(finished), "--seed", "3"]) == 0
+    assert (finished / "learning_curve.png").stat().st_size > 1000
+    stopped = tmp_path / "stopped"  # as a stop after the 512-step checkpoint (the second rollout's start) leaves it
+    shutil.copytree(finished, stopped)
+    assert sorted(p.name for p in (stopped / "checkpoints").iterdir()) == [
+        "ppo_512_steps.zip", "ppo_vecnormalize_512_steps.pkl"]  # saved whole, after the first update
+    for name in ("model.zip", "vecnormalize.pkl"):
+        (stopped / name).unlink()
+    before = (stopped / "eval_history.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in before[1:]] == ["512", "1024"]
+    capsys.readouterr()
+    assert train_ppo.main(["--resume", str(stopped)]) == 0
+    assert "resuming" in capsys.readouterr().err
+    assert json.loads((stopped / "resumes.json").read_text()) == [{"step": 512, "worker_seeds": [3002, 3003]}]
+    after = (stopped / "eval_history.csv").read_text().splitlines()
+    assert after[:2] == before[:2] and [line.split(",")[0] for line in after[1:]] == ["512", "1024"]
+    with np.load(stopped / "evaluations.npz") as npz:
+        assert npz["timesteps"].tolist() == [512, 1024]
+    assert all((stopped / name).exists() for name in ("model.zip", "vecnormalize.pkl", "learning_curve.png"))
+    assert "resumed at 512: " in (stopped / "training_time.txt").read_text()
+    model, whole = (PPO.load(run / "model.zip", device="cpu") for run in (stopped, finished))
+    assert (model.num_timesteps, model._n_updates) == (whole.num_timesteps, whole._n_updates) == (1024, 4)  # no rollout lost
+    # refused: a finished run, a fresh run over a stopped one's checkpoints, a damaged checkpoint, none at all,
+    # flags that would change the run
+    assert train_ppo.main(["--resume", str(finished)]) == 2
+    assert "the run has finished (model.zip)" in capsys.readouterr().err
+    (stopped / "model.zip").unlink()
+    assert train_ppo.main(["--config", str(tiny_config(tmp_path, True)), "--out", str(stopped)]) == 2
+    assert "holds a stopped run's checkpoints (checkpoints/): --resume" in capsys.readouterr().err
+    (stopped / "checkpoints" / "ppo_vecnormalize_512_steps.pkl").write_bytes(b"")  # a stop inside the write
+    assert train_ppo.main(["--resume", str(stopped)]) == 2
+    err = capsys.readouterr().err
+    assert "skipped the checkpoint at step 512" in err and "no checkpoint that loads in" in err
+    shutil.rmtree(stopped / "checkpoints")
+    assert train_ppo.main(["--resume", str(stopped)]) == 2
+    assert "no checkpoint that loads in" in capsys.readouterr().err
+    assert train_ppo.main(["--resume", ""]) == 2 and "not a run folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--resume", str(stopped), "--seed", "4"])
+    assert "--seed cannot change it" in capsys.readouterr().err
