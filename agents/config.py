@@ -235,16 +235,17 @@ class TrainConfig:
         return tuple(dict.fromkeys(s for stage in self.curriculum for s in stage.scenarios))
 
 
-#: ``ppo`` numbers with a range (low, high, in words), checked when the config loads (SB3 takes any of them
-#: and fails in the middle of training, a NaN in the policy's distribution); a type SB3 checks itself
+#: ``ppo`` numbers with a range (low, high, whether low itself is allowed, in words), checked when the config
+#: loads (SB3 takes any of them and fails in the middle of training, a NaN in the policy's distribution, or
+#: trains nothing); a type SB3 checks itself
 PPO_RANGES = {
-    "gamma": (0.0, 1.0, "a discount in [0, 1]"),
-    "gae_lambda": (0.0, 1.0, "in [0, 1]"),
-    "learning_rate": (0.0, 1.0, "a rate in [0, 1]"),
-    "clip_range": (0.0, math.inf, ">= 0"),
-    "ent_coef": (0.0, math.inf, ">= 0"),
-    "vf_coef": (0.0, math.inf, ">= 0"),
-    "max_grad_norm": (0.0, math.inf, ">= 0"),
+    "gamma": (0.0, 1.0, True, "a discount in [0, 1]"),
+    "gae_lambda": (0.0, 1.0, True, "in [0, 1]"),
+    "learning_rate": (0.0, 1.0, False, "a rate in (0, 1]"),
+    "clip_range": (0.0, math.inf, False, "> 0"),
+    "ent_coef": (0.0, math.inf, True, ">= 0"),
+    "vf_coef": (0.0, math.inf, True, ">= 0"),
+    "max_grad_norm": (0.0, math.inf, False, "> 0"),
 }
 
 
@@ -257,23 +258,29 @@ def check_ppo_kwargs(ppo: dict[str, Any]) -> None:
     unknown = sorted(set(ppo) - allowed)
     if unknown:
         raise ConfigError(f"ppo: unknown or reserved key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
-    for key, (low, high, why) in PPO_RANGES.items():
+    for key, (low, high, low_ok, why) in PPO_RANGES.items():
         value = ppo.get(key)
         if value is not None and not isinstance(value, bool) and isinstance(value, (int, float)):
-            check_field(low <= value <= high and math.isfinite(value), f"ppo.{key}", f"must be {why}, got {value!r}")
+            inside = (low <= value if low_ok else low < value) and value <= high and math.isfinite(value)
+            check_field(inside, f"ppo.{key}", f"must be {why}, got {value!r}")
     kwargs = ppo.get("policy_kwargs", {})
     check_field(isinstance(kwargs, dict), "ppo.policy_kwargs", f"must be a mapping, got {kwargs!r}")
     act = kwargs.get("activation_fn")
     if act is not None:
         check_field(act in ACTIVATIONS, "ppo.policy_kwargs.activation_fn", f"must be one of {ACTIVATIONS}, got {act!r}")
     arch = kwargs.get("net_arch")
-    layers = [*arch.get("pi", []), *arch.get("vf", [])] if isinstance(arch, dict) else arch
     if arch is not None:
+        lists = [arch.get("pi", []), arch.get("vf", [])] if isinstance(arch, dict) else [arch]
         check_field(
-            isinstance(layers, list) and all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in layers),
+            all(isinstance(layers, list) and all(_layer_size(n) for n in layers) for layers in lists),
             "ppo.policy_kwargs.net_arch",
             f"must be a list of layer sizes > 0 (or pi/vf lists of them), got {arch!r}",
         )
+
+
+def _layer_size(n: Any) -> bool:
+    """Whether ``n`` is a layer size: an integer > 0 (not a bool)."""
+    return isinstance(n, int) and not isinstance(n, bool) and n > 0
 
 
 def ppo_kwargs(config: TrainConfig) -> dict[str, Any]:

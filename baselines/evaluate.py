@@ -171,7 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         if args.link is not None and args.env == SIM_ID:
             raise ConfigError(f"--link: only with --env TrolleyQueueReal-v0, not {SIM_ID}")
-        outputs = checked_outputs(args)  # before anything runs, after every other input (it makes --record's folder)
+        outputs = checked_outputs(args)  # before anything runs
         link = args.link if args.env != SIM_ID else None
         run = collect(lambda: evaluate(
             args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes,

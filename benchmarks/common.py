@@ -349,7 +349,11 @@ class Clock:
 
 
 def rss_mb() -> float:
-    """This process's resident set size (MB)."""
-    import psutil
+    """This process's resident set size (MB); its peak where psutil (the ``test`` extra) is missing."""
+    try:
+        import psutil
+    except ImportError:
+        import resource
 
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return psutil.Process().memory_info().rss / 2**20

@@ -57,7 +57,7 @@ def _job(config: str, seed: int, out: Path, args: argparse.Namespace) -> str:
     return f"{run.name}: trained and evaluated in {(time.monotonic() - started) / 60:.1f} min"
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", nargs="+", required=True, help="config names under configs/")
     parser.add_argument("--seeds", nargs="+", type=non_negative_int, required=True)
@@ -75,11 +75,14 @@ def main(argv: list[str] | None = None) -> None:
     jobs = [(config, seed) for seed in args.seeds for config in args.configs]  # every config's seed 0 first
     with ThreadPoolExecutor(args.parallel) as pool:
         futures = [pool.submit(_job, c, s, args.out.resolve(), args) for c, s in jobs]
+        failed = 0
         for (config, seed), future in zip(jobs, futures):
             try:
                 print(future.result(), flush=True)
             except subprocess.CalledProcessError:  # its error is in the run's log; the other jobs go on
+                failed += 1
                 print(f"{config}_seed{seed}: failed, see {args.out / f'{config}_seed{seed}' / 'study.log'}", flush=True)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -71,3 +71,8 @@ class SlowToStart:
 
     def __call__(self, policy: Any, scenario: str, condition: Any, seed: int) -> dict[str, Any]:
         return self.episode(policy, scenario, condition, seed)
+
+
+def any_policy(**kwargs: Any) -> Any:
+    """An entry point that takes any keyword (``**kwargs``), for the check of what a sweep file may set."""
+    return kwargs

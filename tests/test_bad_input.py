@@ -268,7 +268,9 @@ def test_ctrl_c_before_the_first_checkpoint_says_to_start_over_and_after_it_to_r
 @pytest.mark.parametrize(("ppo", "match"), [
     ({"gamma": 1.5}, r"ppo.gamma: must be a discount in \[0, 1\], got 1.5"),
     ({"gae_lambda": -0.1}, r"ppo.gae_lambda: must be in \[0, 1\]"),
-    ({"learning_rate": float("nan")}, r"ppo.learning_rate: must be a rate in \[0, 1\], got nan"),
+    ({"learning_rate": float("nan")}, r"ppo.learning_rate: must be a rate in \(0, 1\], got nan"),
+    ({"learning_rate": 0.0}, r"ppo.learning_rate: must be a rate in \(0, 1\], got 0.0"),  # trains nothing
+    ({"policy_kwargs": {"net_arch": {"pi": 64, "vf": [64]}}}, r"net_arch: must be a list of layer sizes > 0"),
     ({"policy_kwargs": {"net_arch": [-1]}}, r"ppo.policy_kwargs.net_arch: must be a list of layer sizes > 0"),
     ({"policy_kwargs": {"net_arch": {"pi": [64], "vf": [0]}}}, r"net_arch: must be a list of layer sizes > 0"),
 ])
@@ -276,3 +278,23 @@ def test_ppo_numbers_out_of_range_are_refused_when_the_config_loads(ppo: dict[st
     """SB3 takes them and fails mid-training (a NaN in the action distribution, a negative tensor size)."""
     with pytest.raises(ConfigError, match=match):
         train_ppo.load_train_config({"ppo": ppo})
+
+
+def test_a_sweep_policy_may_not_set_the_worlds_env_config_even_through_kwargs() -> None:
+    """The world is the sweep's condition: refused for an entry point that takes ``**kwargs`` too (it would
+    get ``env_config`` twice, a TypeError in the middle of the sweep)."""
+    from trolley_env.evaluation.policy import check_kwargs
+
+    for entry_point in ("baselines.policy:load", "tests.sweep_helpers:any_policy"):
+        with pytest.raises(ConfigError, match=r"kwargs: env_config is the world's \(the sweep's condition\)"):
+            check_kwargs(entry_point, {"env_config": "configs/randomized.yaml"})
+
+
+def test_ctrl_c_before_the_run_starts_claims_no_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from trolley_env.evaluation.outputs import interrupted
+
+    bag = tmp_path / "bag"
+    assert interrupted(bag) == 130 and "bag" not in capsys.readouterr().err  # not made: the run never began
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("")
+    assert interrupted(bag) == 130 and f"the bag in {bag} holds the run up to the stop" in capsys.readouterr().err

@@ -103,7 +103,8 @@ def test_one_defaults_rule_for_every_shipped_config(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    "endpoint", ["tcp/127.0.0.1", "tcp/:7447", "http/10.0.0.1:80", "tcp/10.0.0.1:port", "127.0.0.1:7447", ""]
+    "endpoint", ["tcp/127.0.0.1", "tcp/:7447", "http/10.0.0.1:80", "tcp/10.0.0.1:port", "127.0.0.1:7447", "",
+                 "tcp/10.0.0.1:99999"]
 )
 def test_a_link_endpoint_without_a_locator_and_port_is_refused_when_loaded(endpoint: str) -> None:
     from trolley_env.real.config import load_link_config
@@ -114,7 +115,8 @@ def test_a_link_endpoint_without_a_locator_and_port_is_refused_when_loaded(endpo
 
 @pytest.mark.parametrize(
     "endpoint", ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/robot0.local:7447", "udp/10.0.0.1:7447#iface=eth0",
-                 "unixsock-stream//tmp/zenoh.sock"]
+                 "unixsock-stream//tmp/zenoh.sock", "tcp/localhost:7447", "tcp/robot-0.lab:7447",
+                 "tcp/[fe80::1%eth0]:7447", "tcp/[fe80::1%2]:7447"]
 )
 def test_zenoh_locators_with_a_port_or_a_socket_path_load(endpoint: str) -> None:
     from trolley_env.real.config import load_link_config

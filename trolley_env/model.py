@@ -51,7 +51,8 @@ def finite_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
 
     The one check that guards every entry point that moves robots (env actions, backend
     commands, safety-filter inputs) against NaN, infinities, wrong shapes and what is not a real number
-    (strings, booleans, complex numbers: numpy would convert the first and drop the imaginary part).
+    (strings, complex numbers, arrays of booleans: numpy would convert the strings, drop the imaginary part
+    and read True as 1; a bool inside a list of numbers is numpy's int, and passes).
     """
     try:
         raw = np.asarray(value)

@@ -340,8 +340,14 @@ def write_json(out: Path, text: str) -> None:
         Path(os.path.realpath(out)).parent.mkdir(parents=True, exist_ok=True)
         write_whole(out, lambda tmp: tmp.write_text(text if text.endswith("\n") else text + "\n"))
     except OSError as err:
-        why = "a file is in its folder's place" if isinstance(err, (FileExistsError, NotADirectoryError)) else None
-        raise OSError(f"--json {out}: cannot write: {why or err.strerror or err}") from None
+        raise OSError(f"--json {out}: cannot write: {_why(err)}") from None
+
+
+def _why(err: OSError) -> str:
+    """What an ``OSError`` of making or writing a path says, in words."""
+    if isinstance(err, (FileExistsError, NotADirectoryError)):
+        return "a file is in its folder's place"
+    return str(err.strerror or err)
 
 
 def make_folder(path: Path, flag: str) -> Path:
@@ -353,8 +359,7 @@ def make_folder(path: Path, flag: str) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        why = "a file is in its folder's place" if isinstance(err, (FileExistsError, NotADirectoryError)) else None
-        raise ConfigError(f"{flag} {path}: cannot make the folder: {why or err.strerror or err}") from None
+        raise ConfigError(f"{flag} {path}: cannot make the folder: {_why(err)}") from None
     return path
 
 
@@ -375,8 +380,10 @@ def check_output_paths(json_path: str | None, plot_dir: str | None, video_path: 
         if path.exists() and path.is_dir() != want_dir:
             raise ConfigError(f"{flag} {value}: is {'a file' if want_dir else 'a directory'}; give a "
                               f"{'folder' if want_dir else 'file name'}")
-        if path.is_dir() and not _can_write_in(path):
-            raise ConfigError(f"{flag} {value}: the folder cannot be written")
+        if path.is_dir():  # an existing folder: written in, whatever its parent allows
+            if not _can_write_in(path):
+                raise ConfigError(f"{flag} {value}: the folder cannot be written")
+            continue
         parent = path.parent
         while not parent.exists():
             parent = parent.parent

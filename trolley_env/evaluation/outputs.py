@@ -35,7 +35,7 @@ class Outputs:
     json: str | None = None  #: ``--json FILE``
     plot: str | None = None  #: ``--plot DIR``
     video: Path | None = None  #: ``--video FILE`` (.gif)
-    record: Path | None = None  #: ``--record DIR``, created empty
+    record: Path | None = None  #: ``--record DIR``, checked (the bag is made there when the run starts)
     recording: Recording | None = None  #: the video's frames, collected during the run (with ``video``)
 
 
@@ -163,7 +163,8 @@ def finish(text: str, run: Sequence[EpisodeLog] | EvaluationAborted, failed: Seq
 def interrupted(record: Path | None) -> int:
     """An evaluation CLI stopped by Ctrl-C (the env's ``close`` has stopped the robots): says what was kept,
     no traceback; returns the exit code 130 (128 + SIGINT, as shells report it)."""
-    kept = f"; the bag in {record} holds the run up to the stop" if record is not None else ""
+    started = record is not None and record.is_dir() and any(record.iterdir())  # the bag opens with the run
+    kept = f"; the bag in {record} holds the run up to the stop" if started else ""
     print(f"\nstopped (Ctrl-C): no results written{kept}", file=sys.stderr)
     return 130
 

@@ -95,15 +95,15 @@ def definition_files(path: str, folder: Path) -> list[Path]:
 def check_kwargs(path: str, kwargs: Mapping[str, Any]) -> None:
     """Raise :class:`ConfigError` if the entry point ``path`` does not take one of ``kwargs``' keys (strict;
     an entry point with ``**kwargs`` takes any), or if ``kwargs`` sets ``env_config`` (the sweep's condition)."""
+    if "env_config" in kwargs:
+        raise ConfigError("kwargs: env_config is the world's (the sweep's condition) and cannot be set here")
     params = inspect.signature(load_entry_point(path)).parameters
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
         return
-    unknown = sorted(set(kwargs) - set(params) - {"env_config"})
+    unknown = sorted(set(kwargs) - set(params))
     if unknown:
         allowed = sorted(set(params) - {"env_config"})
         raise ConfigError(f"kwargs: {path} takes no {', '.join(unknown)} (it takes {', '.join(allowed) or 'nothing'})")
-    if "env_config" in kwargs:
-        raise ConfigError("kwargs: env_config is the world's (the sweep's condition) and cannot be set here")
 
 
 def build_policy(path: str, kwargs: Mapping[str, Any], env_config: EnvConfig | None = None) -> Any:

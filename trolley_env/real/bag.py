@@ -157,6 +157,12 @@ def check_record_dir(path: str | Path) -> Path:
     return out
 
 
+def clear_for_rosbags(path: Path) -> None:
+    """Remove the checked, empty bag folder ``path`` if it is there: rosbags' writer creates it itself."""
+    if path.exists():
+        path.rmdir()
+
+
 def offered_qos(link: LinkConfig, topic: str) -> graph.Qos:
     """The QoS the publisher of ``topic`` (a bag's full name) offers on ``link``: the env's ``cmd_vel``
     publishers (:data:`~trolley_env.real.graph.CMD_VEL_PUBLISHER`), ``vrpn_mocap``'s ``SensorDataQoS``
@@ -247,8 +253,7 @@ class BagWriter:
 
     def _open(self) -> DistroWriter:
         if self._writer is None:
-            if self.path.exists():
-                self.path.rmdir()  # empty (checked): rosbags creates the directory itself
+            clear_for_rosbags(self.path)
             writer = DistroWriter(self.path, self.version, self.link.ros_distro)
             for key, value in self.custom_data.items():
                 writer.set_custom_data(key, value)

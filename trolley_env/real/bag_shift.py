@@ -11,7 +11,7 @@ from typing import Any
 import yaml
 from rosbags.highlevel import AnyReader
 
-from trolley_env.real.bag import DistroWriter, check_record_dir
+from trolley_env.real.bag import DistroWriter, check_record_dir, clear_for_rosbags
 
 
 def shift_bag(src: str | Path, dst: str | Path, offset_ns: int, namespace: str = "") -> Path:
@@ -25,8 +25,7 @@ def shift_bag(src: str | Path, dst: str | Path, offset_ns: int, namespace: str =
     """
     out, source = check_record_dir(dst), Path(src)
     meta = yaml.safe_load((source / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    if out.exists():
-        out.rmdir()  # empty (checked): rosbags creates it
+    clear_for_rosbags(out)
     writer = DistroWriter(out, int(meta["version"]), str(meta.get("ros_distro", "rosbags")))
     for key, value in {**(meta.get("custom_data") or {}), "trolley_env.shift_ns": str(int(offset_ns))}.items():
         writer.set_custom_data(key, str(value))

@@ -15,11 +15,20 @@ from trolley_env.config import (
     load_layered,
 )
 
-#: a Zenoh locator the env can connect to: ``tcp/HOST:PORT`` (HOST a name, an IPv4 or ``[IPv6]``) and the
-#: same for udp, tls, quic and ws, or ``unixsock-stream/PATH``; Zenoh's ``?metadata`` and ``#config`` may follow
+#: a Zenoh locator the env can connect to: ``tcp/HOST:PORT`` (HOST a name, an IPv4 or ``[IPv6]``, with a
+#: ``%zone`` for a link-local one; PORT up to 65535) and the same for udp, tls, quic and ws, or
+#: ``unixsock-stream/PATH``; Zenoh's ``?metadata`` and ``#config`` may follow
 ENDPOINT = re.compile(
-    r"(?:(?:tcp|udp|tls|quic|ws)/(?:\[[0-9A-Fa-f:.]+\]|[^/\s:\[\]?#]+):\d{1,5}|unixsock-stream/\S+)(?:[?#]\S*)?"
+    r"(?:(?:tcp|udp|tls|quic|ws)/(?:\[[0-9A-Fa-f:.]+(?:%[0-9A-Za-z_.-]+)?\]|[^/\s:\[\]?#]+)"
+    r":(?P<port>\d{1,5})|unixsock-stream/\S+)(?:[?#]\S*)?"
 )
+
+
+def _locator(endpoint: str) -> bool:
+    """Whether ``endpoint`` is a locator of :data:`ENDPOINT` with a port that exists."""
+    match = ENDPOINT.fullmatch(endpoint)
+    return match is not None and (match["port"] is None or int(match["port"]) <= 65535)
+
 
 #: the two robot-side setups (DESIGN.md 5)
 MODES = ("bridge", "rmw_zenoh")
@@ -88,7 +97,7 @@ class LinkConfig:
             f"must be an integer in [0, 232], got {self.domain_id!r}",
         )
         check_field(
-            isinstance(self.endpoint, str) and ENDPOINT.fullmatch(self.endpoint) is not None,
+            isinstance(self.endpoint, str) and _locator(self.endpoint),
             "endpoint",
             f"must be a Zenoh endpoint like 'tcp/127.0.0.1:7447' (tcp, udp, tls, quic or ws with host:port, or "
             f"unixsock-stream/PATH), got {self.endpoint!r}",
