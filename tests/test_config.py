@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from trolley_env.config import ConfigError, EnvConfig, config_to_dict, from_dict, load_config
+from trolley_env.config import ConfigError, EnvConfig, config_to_dict, from_dict, load_config, read_yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -122,3 +122,15 @@ def test_zenoh_locators_with_a_port_or_a_socket_path_load(endpoint: str) -> None
     from trolley_env.real.config import load_link_config
 
     assert load_link_config({"endpoint": endpoint}).endpoint == endpoint
+
+
+def test_a_key_written_twice_in_a_yaml_file_is_refused_naming_both_lines(tmp_path: Path) -> None:
+    """PyYAML keeps the last of two equal keys silently, so an edit lower in a file would undo one above it;
+    a YAML merge (``<<``) still lets a key override the merged ones."""
+    twice = tmp_path / "twice.yaml"
+    twice.write_text("robot:\n  mass: 40.0\n  mass: 80.0\n")
+    with pytest.raises(ConfigError, match=r"(?s)twice.yaml: invalid YAML: .*line 2.*found the key 'mass' twice.*line 3"):
+        load_config(twice)
+    merged = tmp_path / "merged.yaml"
+    merged.write_text("base: &b {mass: 40.0}\nrobot:\n  <<: *b\n  mass: 45.0\n")
+    assert read_yaml(merged)["robot"] == {"mass": 45.0}

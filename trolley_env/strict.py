@@ -18,7 +18,7 @@ import os
 import tempfile
 import types
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Hashable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
@@ -120,8 +120,29 @@ def _yaml_number_hint(value: Any) -> str:
     return ""
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a key written twice in one mapping (PyYAML keeps the last one silently,
+    so an edit lower in a file would undo one above it unseen); ``<<`` merges still override as YAML says."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=True)
+            if not isinstance(key, Hashable):
+                continue  # the mapping's own construction says what is wrong with it
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    "while reading a mapping", node.start_mark, f"found the key {key!r} twice", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
 def read_yaml(path: str | Path) -> Any:
-    """Read a YAML file, turning syntax errors into :class:`ConfigError` that name the file."""
+    """Read a YAML file, turning syntax errors and a key written twice into :class:`ConfigError` that name
+    the file."""
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{path}: is a directory, not a YAML file")
@@ -129,7 +150,7 @@ def read_yaml(path: str | Path) -> Any:
         where = "" if path.is_absolute() else f" (relative to the working directory {Path.cwd()})"
         raise ConfigError(f"{path}: no such file{where}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: invalid YAML: {err}") from None
     except UnicodeDecodeError as err:
