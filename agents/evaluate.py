@@ -49,22 +49,12 @@ from pathlib import Path
 
 from agents.config import HELD_OUT_SEED
 from agents.policy import LoadedPolicy, load_policy, with_shield_cbf
-from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import (
-    Outputs,
-    add_output_args,
-    checked_outputs,
-    collect,
-    finish,
-    interrupted,
-    report,
-)
+from trolley_env.evaluation.outputs import BAD_INPUT, Plan, add_output_args, run_cli
 from trolley_env.evaluation.video import Recording
 from trolley_env.factory import ENV_IDS, REAL_ID, LinkSource
-from trolley_env.planning import PlanningError
 from trolley_env.strict import non_negative_int, positive_int
 
 #: Reset seed of the first evaluation episode by default (outside every training seed).
@@ -126,32 +116,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.robust_cbf and args.shield is False:
         parser.error("--robust-cbf: not allowed with --no-shield (it is the shield's CBF)")
-    outputs: Outputs | None = None
-    try:
-        outputs = checked_outputs(args)  # before anything runs, the model's loading too
-        policy = load_policy(args.model)
-        if args.robust_cbf:
-            policy = dataclasses.replace(policy, config=with_shield_cbf(policy.config))
-        env_id = args.env or policy.config.env_id
-        env_config = load_config(args.env_config) if args.env_config else policy.env_config
-        if env_id == REAL_ID and not args.env_config:  # the robots are the imperfect world: no simulated one on top
-            env_config = env_config.nominal()
-        shield = policy.config.shield.enabled or args.robust_cbf if args.shield is None else args.shield
-        scenarios = [args.scenario] if args.scenario else list(policy.config.all_scenarios)
-        if args.link is not None and env_id != REAL_ID:
-            raise ConfigError(f"--link: only with --env {REAL_ID}, not {env_id}")
-        run = collect(lambda: evaluate(
+    return run_cli(args, lambda: _plan(args), (*BAD_INPUT, ValueError))
+
+
+def _plan(args: argparse.Namespace) -> Plan:
+    """The run the arguments ask for: the model loaded, its env config and shield, the scenarios."""
+    policy = load_policy(args.model)
+    if args.robust_cbf:
+        policy = dataclasses.replace(policy, config=with_shield_cbf(policy.config))
+    env_id = args.env or policy.config.env_id
+    env_config = load_config(args.env_config) if args.env_config else policy.env_config
+    if env_id == REAL_ID and not args.env_config:  # the robots are the imperfect world: no simulated one on top
+        env_config = env_config.nominal()
+    shield = policy.config.shield.enabled or args.robust_cbf if args.shield is None else args.shield
+    scenarios = [args.scenario] if args.scenario else list(policy.config.all_scenarios)
+    if args.link is not None and env_id != REAL_ID:
+        raise ConfigError(f"--link: only with --env {REAL_ID}, not {env_id}")
+    label = f"PPO {'in' if shield else 'without'} shield{' (robust CBF)' if args.robust_cbf else ''}"
+    return Plan(
+        lambda outputs: evaluate(
             policy, scenarios, shield, env_config, args.episodes, args.seed, outputs.recording,
             env_id=env_id, link=args.link, record=outputs.record,
-        ))
-        label = f"PPO {'in' if shield else 'without'} shield{' (robust CBF)' if args.robust_cbf else ''}"
-        text, failed = report({"model": str(args.model)}, run, label, outputs)
-    except (ConfigError, PlanningError, BackendError, OSError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return interrupted(outputs.record if outputs is not None else None)
-    return finish(text, run, failed)
+        ),
+        label,
+        {"model": str(args.model)},
+    )
 
 
 if __name__ == "__main__":

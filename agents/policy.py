@@ -79,10 +79,10 @@ class LoadedPolicy:
         """Refuse an env whose observations are not the ones the model was trained on (another
         ``observation`` section in the env config), before a step feeds it vectors of another size."""
         trained = getattr(self.model, "observation_space", None)  # None: a policy without a model (tests)
-        want, got = (None if trained is None else trained.shape), env.observation_space.shape
-        if want is not None and want != got:
+        if trained is not None and trained.shape != env.observation_space.shape:
             raise ConfigError(
-                f"--model {self.source}: the run observes {want} values, this env gives {got}: evaluate it with "
+                f"--model {self.source}: the run observes {trained.shape} values, this env gives "
+                f"{env.observation_space.shape}: evaluate it with "
                 "the env config it trained on (its env_config.yaml), or one with the same observation section"
             )
 

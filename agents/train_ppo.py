@@ -62,7 +62,7 @@ from agents.config import TrainConfig, load_run_config, load_train_config, ppo_k
 from agents.envs import env_factory, vec_env
 from trolley_env.config import ConfigError, config_to_dict, load_config
 from trolley_env.planning import PlanningError
-from trolley_env.strict import make_folder, non_negative_int, positive_int
+from trolley_env.strict import check_folder, make_folder, non_negative_int, positive_int
 
 MODEL_FILE = "model.zip"
 NORMALIZE_FILE = "vecnormalize.pkl"
@@ -198,8 +198,7 @@ def train(config: TrainConfig, out: Path, command: str = "", callbacks: Sequence
 
     ``callbacks`` run after the script's own ones.
     """
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: is a file, not a folder")
+    check_folder(out, "--out")  # before anything is built (the folder is made once it is)
     if (out / MODEL_FILE).exists():
         raise ConfigError(f"--out {out}: it holds a trained run ({MODEL_FILE}); give another folder or remove it")
     if any((out / CHECKPOINTS).glob("ppo_*_steps.zip")):

@@ -53,22 +53,12 @@ from pathlib import Path
 
 import trolley_env  # noqa: F401  (registers TrolleyQueue-v0)
 from baselines.policy import ControllerConfig, ReferencePolicy, load_controller_config
-from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog, summarize
 from trolley_env.evaluation import evaluate as evaluate_policy
-from trolley_env.evaluation.outputs import (
-    Outputs,
-    add_output_args,
-    checked_outputs,
-    collect,
-    finish,
-    interrupted,
-    report,
-)
+from trolley_env.evaluation.outputs import Plan, add_output_args, run_cli
 from trolley_env.evaluation.video import Recording
 from trolley_env.factory import ENV_IDS, SIM_ID, LinkSource
-from trolley_env.planning import PlanningError
 from trolley_env.scenarios import MAX_QUEUE
 from trolley_env.strict import non_negative_int, positive_int
 
@@ -159,31 +149,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.robust_cbf and args.no_cbf:
         parser.error("--robust-cbf: not allowed with --no-cbf (the robust CBF is a CBF)")
-    outputs: Outputs | None = None
-    try:
-        env_config = load_config(args.env_config)
-        controller = load_controller_config(args.controller).with_modules(
-            # a flag given changes its module; none given keeps the controller file's settings
-            # (--centralized-cbf and --robust-cbf name a CBF: they switch it on)
-            clf=False if args.no_clf else None,
-            cbf=False if args.no_cbf else (True if args.centralized_cbf or args.robust_cbf else None),
-            centralized=args.centralized_cbf or None, robust=args.robust_cbf or None,
-        )
-        if args.link is not None and args.env == SIM_ID:
-            raise ConfigError(f"--link: only with --env TrolleyQueueReal-v0, not {SIM_ID}")
-        outputs = checked_outputs(args)  # before anything runs
-        link = args.link if args.env != SIM_ID else None
-        run = collect(lambda: evaluate(
+    return run_cli(args, lambda: _plan(args))
+
+
+def _plan(args: argparse.Namespace) -> Plan:
+    """The run the arguments ask for: the env config, the controller with its modules, the link."""
+    env_config = load_config(args.env_config)
+    controller = load_controller_config(args.controller).with_modules(
+        # a flag given changes its module; none given keeps the controller file's settings
+        # (--centralized-cbf and --robust-cbf name a CBF: they switch it on)
+        clf=False if args.no_clf else None,
+        cbf=False if args.no_cbf else (True if args.centralized_cbf or args.robust_cbf else None),
+        centralized=args.centralized_cbf or None, robust=args.robust_cbf or None,
+    )
+    if args.link is not None and args.env == SIM_ID:
+        raise ConfigError(f"--link: only with --env TrolleyQueueReal-v0, not {SIM_ID}")
+    link = args.link if args.env != SIM_ID else None
+    return Plan(
+        lambda outputs: evaluate(
             args.scenario, controller, env_config, args.trolleys, args.seed, args.episodes,
             recording=outputs.recording, env_id=args.env, link=link, record=outputs.record,
-        ))
-        text, failed = report({}, run, stack_label(controller), outputs)
-    except (ConfigError, PlanningError, BackendError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return interrupted(outputs.record if outputs is not None else None)
-    return finish(text, run, failed)
+        ),
+        stack_label(controller),
+    )
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ from baselines.policy import load_controller_config
 from trolley_env.config import EnvConfig
 from trolley_env.evaluation import EpisodeLog
 from trolley_env.evaluation.stats import iqm_interval
-from trolley_env.strict import non_negative_int, output_file, positive_int, write_json, write_whole
+from trolley_env.strict import non_negative_int, output_file, positive_int, write_json, write_text_whole
 
 RATES = ("success_rate", "break_rate", "collision_rate", "timeout_rate")
 
@@ -66,8 +66,7 @@ def cached(
         if stored.get("episodes") == key:
             return stored["result"]
     result = compute()
-    text = json.dumps({"episodes": key, "result": result}, indent=2) + "\n"
-    write_whole(path, lambda tmp: tmp.write_text(text))  # the cache, whole or not at all
+    write_text_whole(path, json.dumps({"episodes": key, "result": result}, indent=2))  # the cache, whole or not at all
     return result
 
 

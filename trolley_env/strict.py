@@ -311,17 +311,18 @@ def _bounded_float(text: str, ok: typing.Callable[[float], bool], what: str) -> 
     return value
 
 
-def _can_write_in(folder: Path) -> bool:
-    """Whether a file can be made in ``folder``: tried with a probe file, made and removed (``os.access``
-    says yes to root on a folder no one can write, as in ``/proc``, or on a read-only mount)."""
+def cannot_write_in(folder: Path) -> str | None:
+    """Why no file can be made in ``folder`` (the OS's reason, in words), or None when one can: tried with a
+    probe file, made and removed (``os.access`` says yes to root on a folder no one can write, as in
+    ``/proc``, or on a read-only mount)."""
     try:
         handle, name = tempfile.mkstemp(prefix=".write_test", dir=folder)
-    except OSError:
-        return False
+    except OSError as err:
+        return str(err.strerror or err)
     os.close(handle)
     with contextlib.suppress(OSError):
         os.unlink(name)
-    return True
+    return None
 
 
 def output_file(text: str) -> Path:
@@ -350,8 +351,14 @@ def write_whole(path: Path, write: Callable[[Path], object]) -> None:
         raise
 
 
+def write_text_whole(path: Path, text: str) -> None:
+    """``text`` (ending in a newline, one added if it lacks it) as the file ``path``, all at once
+    (:func:`write_whole`)."""
+    write_whole(path, lambda tmp: tmp.write_text(text if text.endswith("\n") else text + "\n"))
+
+
 def write_json(out: Path, text: str) -> None:
-    """Write ``text`` to ``out`` (parent folders created) all at once (:func:`write_whole`).
+    """Write ``text`` to ``out`` (parent folders created) all at once (:func:`write_text_whole`).
 
     Raises:
         OSError: naming ``--json`` and the file.
@@ -359,7 +366,7 @@ def write_json(out: Path, text: str) -> None:
     out = Path(out)
     try:
         Path(os.path.realpath(out)).parent.mkdir(parents=True, exist_ok=True)
-        write_whole(out, lambda tmp: tmp.write_text(text if text.endswith("\n") else text + "\n"))
+        write_text_whole(out, text)
     except OSError as err:
         raise OSError(f"--json {out}: cannot write: {_why(err)}") from None
 
@@ -371,12 +378,20 @@ def _why(err: OSError) -> str:
     return str(err.strerror or err)
 
 
-def make_folder(path: Path, flag: str) -> Path:
-    """``path`` created as a folder (with its parents) for the option ``flag`` (``--out``), or a
-    :class:`ConfigError` naming the flag: a file in its place, or a folder that cannot be made."""
+def check_folder(path: Path, flag: str) -> Path:
+    """``path`` for the option ``flag`` (``--out``), refused with a :class:`ConfigError` naming the flag when
+    a file is in its place; nothing is made (:func:`make_folder` makes it)."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"{flag} {path}: is a file, not a folder")
+    return path
+
+
+def make_folder(path: Path, flag: str) -> Path:
+    """``path`` created as a folder (with its parents) for the option ``flag`` (``--out``), or a
+    :class:`ConfigError` naming the flag: a file in its place (:func:`check_folder`), or a folder that cannot
+    be made."""
+    path = check_folder(path, flag)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -402,7 +417,7 @@ def check_output_paths(json_path: str | None, plot_dir: str | None, video_path: 
             raise ConfigError(f"{flag} {value}: is {'a file' if want_dir else 'a directory'}; give a "
                               f"{'folder' if want_dir else 'file name'}")
         if path.is_dir():  # an existing folder: written in, whatever its parent allows
-            if not _can_write_in(path):
+            if cannot_write_in(path) is not None:
                 raise ConfigError(f"{flag} {value}: the folder cannot be written")
             continue
         parent = path.parent
@@ -410,5 +425,5 @@ def check_output_paths(json_path: str | None, plot_dir: str | None, video_path: 
             parent = parent.parent
         if not parent.is_dir():
             raise ConfigError(f"{flag} {value}: {parent} is a file, not a folder")
-        if not _can_write_in(parent):
+        if cannot_write_in(parent) is not None:
             raise ConfigError(f"{flag} {value}: the folder {parent} cannot be written")

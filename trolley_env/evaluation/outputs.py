@@ -1,7 +1,7 @@
 """What the evaluation CLIs write: the JSON file, the figure panels, the video, a summary table.
 
 Both CLIs take the same output options (:func:`add_output_args`), checked before anything runs
-(:func:`checked_outputs`). The bag of ``--record DIR`` is written during the run
+(:func:`checked_outputs`), and end the same way (:func:`run_cli`: the report, the exit code, Ctrl-C). The bag of ``--record DIR`` is written during the run
 (:mod:`trolley_env.evaluation.recording`); its directory is checked here (:func:`check_record_dir`);
 ``--json`` and ``--plot`` by :func:`trolley_env.strict.check_output_paths`.
 """
@@ -12,20 +12,24 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError
 from trolley_env.evaluation.episode import EpisodeLog
 from trolley_env.evaluation.metrics import BREAKS, summarize
 from trolley_env.evaluation.runner import EvaluationAborted
 from trolley_env.evaluation.video import Recording, check_video_path, write_video
+from trolley_env.planning import PlanningError
 from trolley_env.strict import check_output_paths, write_json
 
 
 #: The endings the summary table has a column of; any other (a stale pose, a lost link) is named in its last.
 COUNTED = frozenset({"goal_reached", *BREAKS, "collision", "time_limit"})
+#: What bad input raises in an evaluation CLI: ``error: ...`` and exit status 2 (:func:`run_cli`).
+BAD_INPUT: tuple[type[Exception], ...] = (ConfigError, PlanningError, BackendError, OSError)
 
 
 @dataclass(frozen=True)
@@ -137,6 +141,37 @@ def report(
     failed = write_outputs(text, logs, outputs.json, outputs.plot, outputs.video, outputs.recording)
     print(summary_table(result, label), file=sys.stderr)
     return text, failed
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What an evaluation CLI runs once its inputs are read: ``episodes(outputs)`` (recording into the checked
+    ``outputs``), reported under ``label`` with ``head``'s keys first in the JSON (:func:`report`)."""
+
+    episodes: Callable[[Outputs], list[EpisodeLog]]
+    label: str
+    head: dict[str, Any] = field(default_factory=dict)
+
+
+def run_cli(
+    args: argparse.Namespace, prepare: Callable[[], Plan], errors: tuple[type[Exception], ...] = BAD_INPUT
+) -> int:
+    """An evaluation CLI after its arguments are parsed: the outputs checked (:func:`checked_outputs`), then
+    ``prepare()`` (its configs, policy and checks), the episodes, the report (:func:`report`, :func:`finish`).
+    ``errors`` print ``error: ...`` and give exit status 2; Ctrl-C gives 130 (:func:`interrupted`).
+    Returns the exit status."""
+    outputs: Outputs | None = None
+    try:
+        outputs = checked = checked_outputs(args)  # before anything runs
+        plan = prepare()
+        run = collect(lambda: plan.episodes(checked))
+        text, failed = report(plan.head, run, plan.label, checked)
+    except errors as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return interrupted(None if outputs is None else outputs.record)
+    return finish(text, run, failed)
 
 
 def collect(run_episodes: Callable[[], list[EpisodeLog]]) -> list[EpisodeLog] | EvaluationAborted:

@@ -178,11 +178,12 @@ class OccupancyMap:
         else:
             lo, hi = np.array(bounds[:2], dtype=float), np.array(bounds[2:], dtype=float)
         shape_xy = np.maximum(1, np.ceil((hi - lo) / resolution - 1e-9).astype(int))
-        if float(shape_xy[0]) * float(shape_xy[1]) > MAX_CELLS:
+        cells = float(shape_xy[0]) * float(shape_xy[1])  # as floats: a far goal overflows no integer
+        if cells > MAX_CELLS:
             width, height = hi - lo
             raise ConfigError(
                 f"scenario {scenario.name}: its map spans {width:.0f} m x {height:.0f} m, "
-                f"{float(shape_xy[0]) * shape_xy[1] / 1e6:.0f}M cells of {resolution} m; at most "
+                f"{cells / 1e6:.0f}M cells of {resolution} m; at most "
                 f"{MAX_CELLS / 1e6:.0f}M fit the clearance grid (a hall of ~{math.sqrt(MAX_CELLS) * resolution:.0f} m "
                 "square): bring the goal and the obstacles closer (or map.bounds, if it is given)"
             )

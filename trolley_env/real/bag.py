@@ -42,6 +42,7 @@ from trolley_env.backends.queue_dynamics import JOINT_HINGE0
 from trolley_env.config import ConfigError
 from trolley_env.real import graph, wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
+from trolley_env.strict import cannot_write_in
 
 FloatArray = NDArray[np.float64]
 
@@ -145,15 +146,15 @@ def check_record_dir(path: str | Path) -> Path:
     made = [d for d in (out, *out.parents) if not d.exists()]  # deepest first
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_test"
-        probe.write_bytes(b"")
-        probe.unlink()
+        why = cannot_write_in(out)
     except OSError as err:
-        raise ConfigError(f"--record {out}: cannot write: {err.strerror or err}") from None
+        why = str(err.strerror or err)
     finally:
         for folder in made:
             with contextlib.suppress(OSError):
                 folder.rmdir()
+    if why is not None:
+        raise ConfigError(f"--record {out}: cannot write: {why}")
     return out
 
 

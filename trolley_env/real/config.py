@@ -9,9 +9,9 @@ from typing import Any
 
 from trolley_env.config import (
     check_field,
-    default_config_file,
     check_non_negative,
     check_positive,
+    default_config_file,
     load_layered,
 )
 

@@ -239,8 +239,8 @@ def pose_findings(probe: Probe, config: EnvConfig, now: float) -> list[Finding]:
             if probe.link.mode == "bridge":
                 fix += ", and that the bridge config's allow.publishers has the topic"
             other = "rmw_zenoh" if probe.link.mode == "bridge" else "bridge"
-            fix += f"; and that the robots' side runs mode {probe.link.mode} (under {other} its keys differ: none "
-            fix += "matches)"
+            fix += (f"; and that the robots' side runs mode {probe.link.mode} (under {other} its keys differ: "
+                    "none matches)")
             out.append(Finding(item, "PROBLEM", f"no pose on '{stats.key}'{rejected}", fix))
             continue
         offset = 1e3 * s["clock_offset_max_s"]

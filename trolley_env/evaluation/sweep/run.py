@@ -57,7 +57,7 @@ from trolley_env.evaluation.sweep.rows import (
     sweep_lock,
 )
 from trolley_env.evaluation.sweep.summary import markdown_table, summarize_rows
-from trolley_env.strict import make_folder, write_whole
+from trolley_env.strict import make_folder, write_text_whole
 
 
 @contextmanager
@@ -148,8 +148,8 @@ def _write_summary(config: SweepConfig, out: Path) -> dict[str, Any]:
     order = {cell_key(c): i for i, c in enumerate(config.cells())}  # the summary in the grid's order
     rows = sorted(read_rows(path), key=lambda r: order.get(cell_key(r), len(order)))
     summary = {"sweep": config.name, "episodes": len(rows), "cells": summarize_rows(rows)}
-    for name, text in ((SUMMARY_FILE, json.dumps(summary, indent=2)), (TABLE_FILE, markdown_table(summary["cells"]))):
-        write_whole(out / name, lambda tmp, text=text: tmp.write_text(text + "\n"))  # whole, or the old file
+    write_text_whole(out / SUMMARY_FILE, json.dumps(summary, indent=2))  # whole, or the old file
+    write_text_whole(out / TABLE_FILE, markdown_table(summary["cells"]))
     return summary
 
 
