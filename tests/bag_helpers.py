@@ -54,16 +54,25 @@ def read_rosbags(bag: Path) -> list[Message]:
 
 
 def read_mcap(bag: Path) -> list[Message]:
-    """The MCAP file's messages in log-time order, decoded by mcap_ros2 from the schemas in the file."""
+    """The MCAP file's messages in log-time order, decoded by mcap_ros2 from the schemas in the file; each
+    channel's metadata as rosbag2's MCAP plugin writes it (``offered_qos_profiles``; ``topic_type_hash``, the
+    ``type_description_hash`` of metadata.yaml, but on Humble, whose rosbag2 has no type hashes)."""
     (path,) = bag.glob("*.mcap")
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    hashes = {t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+              for t in meta["topics_with_message_count"]}
     with path.open("rb") as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for channel in reader.get_summary().channels.values():
+            keys = ["offered_qos_profiles"] + (["topic_type_hash"] if meta["ros_distro"] != "humble" else [])
+            assert sorted(channel.metadata) == keys, channel.metadata
+            assert channel.metadata.get("topic_type_hash", hashes[channel.topic]) == hashes[channel.topic]
+            assert hashes[channel.topic].startswith("RIHS01_"), hashes
         out = []
         for schema, channel, message, decoded in reader.iter_decoded_messages():
             assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
             out.append(Message(channel.topic, schema.name, message.log_time, decoded, bytes(message.data)))
         (record,) = reader.iter_metadata()  # rosbag2's record, naming the distribution as metadata.yaml does
-        meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         inner = yaml.safe_load(record.metadata["serialized_metadata"])
         assert record.name == "rosbag2" and inner["ros_distro"] == meta["ros_distro"] != "rosbags"
         return out

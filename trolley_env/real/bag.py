@@ -7,7 +7,8 @@ message definition embedded (the project's :data:`MESSAGES` too), so ``ros2 bag`
 ``mcap`` and ``rosbags`` readers open it without a ROS install; complete even when it got no message.
 It is rosbag2 version 8 for Humble and Iron links (the newest their ``ros2 bag`` reads) and 9 (what rosbag2
 writes there) for Jazzy and later; ``metadata.yaml`` and the MCAP's ``rosbag2`` record name the link's
-``ros_distro``, and each topic's ``offered_qos_profiles`` is what its publisher offers (:func:`offered_qos`).
+``ros_distro``, each topic's ``offered_qos_profiles`` is what its publisher offers (:func:`offered_qos`), and
+each MCAP channel carries its type's ``topic_type_hash`` (RIHS01) as rosbag2 writes it since Iron.
 
 Topics (the link's ``namespace`` in front): ``/robot{0,1}/cmd_vel`` (``link.cmd_vel_type``, chassis frame),
 ``/vrpn_mocap/robot{0,1}/pose`` (``PoseStamped``, ``world``) with the link's own bytes, and the project's
@@ -26,6 +27,7 @@ import math
 import re
 import threading
 import time
+from io import BytesIO
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string
 from rosbags.typesys import get_types_from_msg
 from rosbags.typesys.store import Typestore
 
@@ -108,6 +111,8 @@ string[] infeasible          # why not: clf, cbf, cbf_split, cbf_constraint
 #: distributions whose bags are version 8: their rosbag2 writes 5 and 7 (rosbags cannot) and reads 8 (a string
 #: ``offered_qos_profiles``), not 9; Jazzy and later write and read 9
 _VERSION_8 = ("humble", "iron")
+#: distributions whose rosbag2 has no type hashes (Humble's), so its MCAP channels carry no ``topic_type_hash``
+_NO_TYPE_HASH = ("humble",)
 #: the plan's live publishers (:mod:`trolley_env.real.live`): reliable, volatile, the last plan only
 PLAN_QOS = graph.Qos(graph.RELIABLE, graph.VOLATILE, graph.KEEP_LAST, 1)
 #: the project's other topics (queue, shield, events; the estimated queue's live publisher): rclcpp's default ``QoS(10)``
@@ -183,13 +188,35 @@ def rosbags_qos(qos: graph.Qos) -> Qos:
     )
 
 
+class TypeHashMcapWriter(McapWriter):
+    """rosbags' MCAP storage whose channels carry the type's RIHS01 hash as ``topic_type_hash`` beside their
+    ``offered_qos_profiles``, as rosbag2's MCAP plugin writes them since Iron (``MCAPStorage::create_topic``
+    puts the topic's ``type_description_hash`` there), for readers that match a channel to a live topic by hash;
+    rosbags writes the QoS only."""
+
+    def add_connection(self, connection: Any, offered_qos_profiles: str) -> None:
+        metadata = BytesIO()
+        for key, value in (("offered_qos_profiles", offered_qos_profiles), ("topic_type_hash", connection.digest)):
+            write_string(metadata, key)
+            write_string(metadata, value)
+        self.channels.append(
+            Channel(connection.id, connection.msgtype, connection.topic, connection.ext.serialization_format,
+                    metadata.getvalue())
+        )
+        self.channel_stats[connection.id] = 0
+        write_channel(self.chunk.bio, self.channels[-1], self.schemas)
+
+
 class DistroWriter(Writer):
     """rosbags' MCAP writer that names ``ros_distro`` (rosbags writes ``rosbags``) in ``metadata.yaml`` and
-    in the MCAP file's ``rosbag2`` metadata record (``serialized_metadata``), where rosbag2 keeps it."""
+    in the MCAP file's ``rosbag2`` metadata record (``serialized_metadata``), where rosbag2 keeps it, and, but
+    for Humble's bags, each channel's ``topic_type_hash`` (:class:`TypeHashMcapWriter`)."""
 
     def __init__(self, path: Path, version: int, ros_distro: str) -> None:
         super().__init__(path, version=8 if version == 8 else 9, storage_plugin=StoragePlugin.MCAP)
         self.ros_distro = ros_distro
+        if ros_distro not in _NO_TYPE_HASH:
+            self.STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: TypeHashMcapWriter}
 
     def close(self) -> None:
         storage = self.storage
