@@ -273,6 +273,20 @@ def test_the_cli_runs_on_an_existing_cluster(tmp_path: Path) -> None:
     assert len(rows) == 8 and all(r["status"] == "ok" and r["attempts"] == "1" for r in rows)
 
 
+@pytest.mark.parametrize("scheme", ["", "ray://"])
+def test_an_address_where_no_cluster_answers_fails_at_once(
+    tmp_path: Path, scheme: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Ray would retry an unreachable GCS for minutes; the CLI names the address before it writes anything."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]  # nothing listens there once the socket is closed
+    address = f"{scheme}127.0.0.1:{port}"
+    assert main(["--config", str(SMOKE), "--address", address, "--out", str(tmp_path / "out"), "--no-plots"]) == 2
+    assert f"error: --address {address}: no Ray cluster answers there (Connection refused)" in capsys.readouterr().err
+    assert not (tmp_path / "out" / EPISODES_FILE).exists()
+
+
 @pytest.mark.parametrize(
     ("data", "match"),
     [

@@ -30,6 +30,8 @@ A tqdm bar on stderr shows episodes done, failures and the ETA. Bad input prints
 from __future__ import annotations
 
 import json
+import re
+import socket
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -58,6 +60,40 @@ from trolley_env.evaluation.sweep.rows import (
 )
 from trolley_env.evaluation.sweep.summary import markdown_table, summarize_rows
 from trolley_env.strict import make_folder, write_text_whole
+
+
+#: ``HOST:PORT`` (a cluster's GCS) or ``ray://HOST:PORT`` (its Ray Client server); IPv6 hosts in brackets
+_TCP_ADDRESS = re.compile(r"(?:ray://)?\[?(?P<host>[^\[\]/]+?)\]?:(?P<port>\d{1,5})")
+#: s to wait for a cluster's port to accept a connection
+CONNECT_TIMEOUT_S = 5.0
+
+
+def check_cluster_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Refuse an ``--address`` of the form ``HOST:PORT`` or ``ray://HOST:PORT`` where nothing accepts a TCP
+    connection within ``timeout_s`` (s): Ray itself retries an unreachable GCS for minutes without a word.
+    Other forms (``auto``, ``local``, a client builder's scheme) are left to Ray.
+
+    Raises:
+        ConfigError: the address's port does not answer, naming the address and why.
+    """
+    match = _TCP_ADDRESS.fullmatch(address.strip())
+    if match is None:
+        return
+    try:
+        with socket.create_connection((match["host"], int(match["port"])), timeout=timeout_s):
+            pass
+    except OSError as err:
+        why = err.strerror or type(err).__name__
+        raise ConfigError(
+            f"--address {address}: no Ray cluster answers there ({why}); start one with `ray start --head` "
+            "(its GCS listens on port 6379, its Ray Client on ray://HOST:10001), or leave --address out for a local Ray"
+        ) from None
+
+
+def ray_initialized() -> bool:
+    """Whether this process already runs a Ray session (then ``--address`` is not used), without importing Ray."""
+    ray = sys.modules.get("ray")
+    return bool(ray is not None and ray.is_initialized())
 
 
 @contextmanager
@@ -130,6 +166,8 @@ def _run_rows(
     todo = [c for c in config.cells() if cell_key(c) not in finished]
     if todo and episode_fn is run_episode and pool is None:
         check_policies(config)  # a bad argument fails here, named, not in every episode
+    if todo and pool is None and address and not ray_initialized():
+        check_cluster_reachable(address)  # before the file is touched
     writer = RowWriter(path, fresh=not done)  # a file without rows has nothing to keep, maybe an old header
     try:
         if todo and pool is not None:
