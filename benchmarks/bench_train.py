@@ -99,6 +99,7 @@ class TrainWorker:
         import dataclasses
 
         from stable_baselines3 import PPO
+        from stable_baselines3.common.logger import Logger
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
         from agents.config import load_train_config, ppo_kwargs
@@ -120,6 +121,7 @@ class TrainWorker:
         venv = SubprocVecEnv(thunks, start_method="forkserver") if in_workers else DummyVecEnv(thunks)
         self.env = _normalized(venv, config, True)
         self.model = PPO("MlpPolicy", self.env, seed=config.seed, verbose=0, device="cpu", **ppo_kwargs(config))
+        self.model.set_logger(Logger(None, []))  # no log output (SB3's default would make an empty /tmp/SB3-* each run)
         self.env.seed(config.seed * 1000)  # worker i first resets with seed * 1000 + i (both trees alike)
         trees = venv.get_attr("bench_tree")
         return {
