@@ -24,6 +24,11 @@ def fake_episode(policy: Any, scenario: str, condition: Any, seed: int) -> dict[
     }
 
 
+def mended_episode(policy: Any, scenario: str, condition: Any, seed: int) -> dict[str, Any]:
+    """:func:`fake_episode` once its seed 13 is fixed: the same rows, and a success for 13 too."""
+    return fake_episode(policy, scenario, condition, 12 if seed == 13 else seed)
+
+
 def slow_episode(policy: Any, scenario: str, condition: Any, seed: int) -> dict[str, Any]:
     """An episode that takes 30 s (for the timeout)."""
     time.sleep(30.0)

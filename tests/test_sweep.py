@@ -22,6 +22,7 @@ from tests.sweep_helpers import (
     SlowToStart,
     crashing_episode,
     fake_episode,
+    mended_episode,
     pid_episode,
     sleepy_episode,
     slow_episode,
@@ -163,6 +164,28 @@ def test_a_failing_episode_is_retried_once_then_recorded(local_ray: None, tmp_pa
         assert "RuntimeError: episode 13 broke" in r["error"] and r["attempts"] == "2"
     cell = summary["cells"][0]
     assert cell["episodes"] == 3 and cell["failed"] == 1 and cell["success"]["rate"] == 1.0
+
+
+def test_retry_failed_reruns_only_the_failed_rows(
+    local_ray: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--resume counts a failed row as done; --resume --retry-failed drops it and runs its episode again."""
+    run_sweep(grid(4), tmp_path, episode_fn=fake_episode, progress=False)
+    path = tmp_path / EPISODES_FILE
+    ok = [r for r in read_rows(path) if r["status"] == "ok"]
+    run_sweep(grid(4), tmp_path, resume=True, episode_fn=mended_episode, progress=False)
+    assert [r["status"] for r in read_rows(path)].count("failed") == 2  # recorded: not run again
+    before = path.read_bytes()
+    with pytest.raises(ConfigError, match="--retry-failed reruns the failed rows of a sweep that --resume"):
+        run_sweep(grid(4), tmp_path, episode_fn=mended_episode, progress=False, retry_failed=True)
+    assert path.read_bytes() == before
+    summary = run_sweep(grid(4), tmp_path, resume=True, retry_failed=True, episode_fn=mended_episode, progress=False)
+    assert "2 failed row(s) dropped; their episodes run again" in capsys.readouterr().err
+    rows = read_rows(path)
+    assert rows[:6] == ok  # the finished rows kept, in their order
+    assert sorted((r["policy"], r["seed"], r["status"], r["attempts"]) for r in rows[6:]) == [
+        ("a", "13", "ok", "1"), ("b", "13", "ok", "1")]
+    assert summary["episodes"] == 8 and all(c["failed"] == 0 for c in summary["cells"])
 
 
 def test_a_real_unplannable_scenario_is_recorded_as_failed(local_ray: None, tmp_path: Path) -> None:

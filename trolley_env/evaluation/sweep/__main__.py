@@ -1,4 +1,4 @@
-"""``python -m trolley_env.evaluation.sweep --config FILE [--address ADDR] [--out DIR] [--resume]``."""
+"""``python -m trolley_env.evaluation.sweep --config FILE [--address ADDR] [--out DIR] [--resume [--retry-failed]]``."""
 
 import sys
 

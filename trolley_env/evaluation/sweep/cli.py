@@ -26,6 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--address", help="Ray cluster address (auto, ray://host:10001); default: a local Ray")
     parser.add_argument("--out", help="output folder (default: sweeps/<name>)")
     parser.add_argument("--resume", action="store_true", help="keep OUT's rows, run only the missing episodes")
+    parser.add_argument("--retry-failed", action="store_true",
+                        help="with --resume: drop OUT's failed rows and run their episodes again")
     parser.add_argument("--workers", type=positive_int, help="local Ray: number of CPUs (default: all)")
     parser.add_argument("--no-plots", action="store_true", help="skip OUT/plots")
     return parser
@@ -40,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = Path(args.out or Path("sweeps") / config.name)
         if not args.no_plots and (out / "plots").exists() and not (out / "plots").is_dir():
             raise ConfigError(f"--out {out}: {out / 'plots'} is a file, where the plots go (or give --no-plots)")
-        summary = run_sweep(config, out, args.resume, args.address, args.workers)
+        summary = run_sweep(config, out, args.resume, args.address, args.workers, retry_failed=args.retry_failed)
         if not args.no_plots:
             from trolley_env.evaluation.sweep.plots import plot_sweep  # matplotlib only when plotting
 

@@ -1,6 +1,7 @@
 """A sweep's rows on disk: ``episodes.csv`` read and written row by row, and the fingerprints of its cells.
 
-``--resume`` keeps the rows there and runs only the missing episodes, and refuses
+``--resume`` keeps the rows there and runs only the missing episodes (``--retry-failed``: the failed ones
+too, :func:`drop_failed_rows`), and refuses
 (:func:`check_resumable`) rows run with another definition of a cell of the same name
 (:func:`cell_fingerprints`), rows without a fingerprint (written before there were any) and a file with
 other columns (an older version's).
@@ -11,6 +12,7 @@ from __future__ import annotations
 import csv
 import fcntl
 import hashlib
+import io
 import json
 import os
 from collections.abc import Iterator
@@ -19,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from trolley_env.config import SPEED_ONLY_FIELDS, ConfigError, config_to_dict
-from trolley_env.strict import default_config_file
+from trolley_env.strict import default_config_file, write_text_whole
 from trolley_env.evaluation.policy import definition_files
 from trolley_env.evaluation.sweep.grid import CELL, COLUMNS, ConditionSpec, PolicySpec, SweepConfig, scenario_spec
 
@@ -73,6 +75,23 @@ def drop_torn_row(path: Path) -> bool:
     with path.open("r+b") as f:
         f.truncate(data.rfind(b"\n") + 1)
     return True
+
+
+def drop_failed_rows(path: Path) -> int:
+    """Rewrite ``path`` whole without its rows whose ``status`` is not ``ok`` (``--retry-failed``: their
+    episodes run again); how many it dropped (0: the file is untouched)."""
+    with path.open(newline="") as f:
+        lines = list(csv.reader(f))
+    if not lines or "status" not in lines[0]:
+        return 0
+    column = lines[0].index("status")
+    keep = [line for line in lines[1:] if line[column] == "ok"]
+    if len(keep) == len(lines) - 1:
+        return 0
+    text = io.StringIO()
+    csv.writer(text).writerows([lines[0], *keep])
+    write_text_whole(path, text.getvalue())
+    return len(lines) - 1 - len(keep)
 
 
 def read_header(path: Path) -> list[str]:

@@ -1,7 +1,7 @@
 """Evaluation sweeps on Ray: policies x scenarios x conditions x seeds, one Ray actor task per episode.
 
-    python -m trolley_env.evaluation.sweep --config configs/sweeps/smoke.yaml [--address ADDR] [--out DIR] [--resume]
-        [--workers N] [--no-plots]
+    python -m trolley_env.evaluation.sweep --config configs/sweeps/smoke.yaml [--address ADDR] [--out DIR]
+        [--resume [--retry-failed]] [--workers N] [--no-plots]
 
 The grid is a sweep file (:mod:`.grid`). Episodes run as Ray tasks on one actor per CPU
 (:mod:`.pool`): a local Ray on all cores by default (``--workers N`` caps it), an existing
@@ -12,8 +12,8 @@ cluster with ``--address`` (``auto`` or ``ray://host:10001``). Ray is the option
   flushed the moment it finishes (columns :data:`ROW_COLUMNS`: the grid cell, the seed, the cell's
   fingerprint ``cell_hash``, ``status`` ``ok`` or ``failed`` with its ``error``, the metrics, the physics
   draws ``physics.*``), so a crash loses nothing finished. ``--resume`` keeps the rows there and runs only
-  the missing episodes (failed ones included: they were recorded, they are not re-run); without it an
-  existing file is an error. ``--resume`` refuses (:func:`check_resumable`) rows run with another
+  the missing episodes (failed ones count as done: they were recorded; ``--retry-failed`` drops them from
+  the file and runs them again); without it an existing file is an error. ``--resume`` refuses (:func:`check_resumable`) rows run with another
   definition of a cell of the same name (:func:`cell_fingerprints`: the policy spec, the scenario, the
   condition's env config, as read from their files now), rows without a fingerprint (written before there
   were any) and a file with other columns (an older version's).
@@ -53,6 +53,7 @@ from trolley_env.evaluation.sweep.rows import (
     cell_fingerprints,
     cell_key,
     check_resumable,
+    drop_failed_rows,
     drop_torn_row,
     read_header,
     read_rows,
@@ -123,21 +124,25 @@ def run_sweep(
     episode_fn: Callable[..., dict[str, Any]] = run_episode,
     progress: bool = True,
     pool: EpisodePool | None = None,
+    retry_failed: bool = False,
 ) -> dict[str, Any]:
     """Run the missing episodes of ``config`` on Ray, writing rows to ``out/episodes.csv``; the summary.
 
     ``episode_fn(policy_spec, scenario, condition_spec, seed) -> row`` runs one episode (tests swap it).
     ``pool``: run on these warm actors instead (Ray already up; ``address``, ``workers`` and ``episode_fn``
-    are then the pool's).
+    are then the pool's). ``retry_failed`` (with ``resume``): the failed rows' episodes run again.
 
     Raises:
-        ConfigError: ``out`` already has rows and ``resume`` is False; ``resume`` and rows that may not be
+        ConfigError: ``out`` already has rows and ``resume`` is False; ``retry_failed`` without ``resume``;
+            ``resume`` and rows that may not be
             this grid's (:func:`check_resumable`); a policy whose entry point rejects its arguments
             (:func:`~.grid.check_policies`, before any episode); or Ray is not installed.
     """
+    if retry_failed and not resume:
+        raise ConfigError("--retry-failed reruns the failed rows of a sweep that --resume continues: pass both")
     make_folder(out, "--out")
     with sweep_lock(out):
-        _run_rows(config, out, resume, address, workers, episode_fn, progress, pool)
+        _run_rows(config, out, resume, retry_failed, address, workers, episode_fn, progress, pool)
     return _write_summary(config, out)
 
 
@@ -145,13 +150,15 @@ def _run_rows(
     config: SweepConfig,
     out: Path,
     resume: bool,
+    retry_failed: bool,
     address: str | None,
     workers: int | None,
     episode_fn: Callable[..., dict[str, Any]],
     progress: bool,
     pool: EpisodePool | None,
 ) -> None:
-    """:func:`run_sweep`'s episodes: those ``out/episodes.csv`` lacks, each row appended as it lands."""
+    """:func:`run_sweep`'s episodes: those ``out/episodes.csv`` lacks (and its failed ones with
+    ``retry_failed``), each row appended as it lands."""
     path = out / EPISODES_FILE
     if resume and drop_torn_row(path):
         print(f"{path}: its last row was cut off as it was written (the sweep stopped in it): dropped, "
@@ -162,6 +169,9 @@ def _run_rows(
     hashes = cell_fingerprints(config)
     if done:
         check_resumable(out, read_header(path), done, hashes)
+    if done and retry_failed and (dropped := drop_failed_rows(path)):
+        print(f"{path}: {dropped} failed row(s) dropped; their episodes run again", file=sys.stderr)
+        done = read_rows(path)
     finished = {cell_key(r) for r in done}
     todo = [c for c in config.cells() if cell_key(c) not in finished]
     if todo and episode_fn is run_episode and pool is None:
