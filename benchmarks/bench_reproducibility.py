@@ -12,7 +12,7 @@ variables make this machine pick the kernels another CPU would:
   float64 ``sin``, ``cos``, ``exp``, ...) cannot be had on a machine without AVX-512.
 
 Each setting runs the first ``--seeds`` seeds of every cell of a sweep file in its own process (a plain loop of
-:func:`trolley_env.evaluation.sweep.grid.run_episode`, no Ray); rows are compared with the ``native`` setting's and, with
+:func:`trolley_env.evaluation.sweep.grid.episode_row`, no Ray); rows are compared with the ``native`` setting's and, with
 ``--committed CSV``, with committed rows (e.g. ones produced on another processor). Per setting: how many rows
 changed termination, success or step count (exact things), and per metric the largest relative difference.
 
@@ -36,7 +36,7 @@ from typing import Any
 from common import run_cli, run_stamp
 
 from trolley_env.evaluation.metrics import METRICS
-from trolley_env.evaluation.sweep.grid import CELL, load_sweep_config, run_episode
+from trolley_env.evaluation.sweep.grid import CELL, load_sweep_config, episode_row
 from trolley_env.strict import output_file, positive_int, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,7 +57,7 @@ def _worker(config_path: str, seeds: int, out: str) -> None:
     config = dataclasses.replace(load_sweep_config(config_path), episodes=seeds)
     rows = []
     for cell in config.cells():
-        row = run_episode(config.policy(cell["policy"]), cell["scenario"], config.condition(cell["condition"]),
+        row = episode_row(config.policy(cell["policy"]), cell["scenario"], config.condition(cell["condition"]),
                           cell["seed"])
         rows.append({**cell, **{k: row[k] for k in METRICS}})
     Path(out).write_text(json.dumps(rows))

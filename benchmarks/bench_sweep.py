@@ -2,7 +2,7 @@
 
 The same episodes (a sweep file's grid, ``configs/sweeps/smoke.yaml`` by default) run two ways:
 
-* ``plain``: :func:`trolley_env.evaluation.sweep.grid.run_episode` in a loop in this process (no Ray, no CSV);
+* ``plain``: :func:`trolley_env.evaluation.sweep.grid.episode_row` in a loop in this process (no Ray, no CSV);
 * ``ray_W``: :func:`trolley_env.evaluation.sweep.run.run_sweep` on a local Ray with W CPUs and a pool of W warm actors,
   rows to a temporary folder (CSV, summary JSON and table included).
 
@@ -44,7 +44,7 @@ from common import machine_info, run_cli
 
 from trolley_env.evaluation.sweep.rows import EPISODES_FILE, read_rows
 from trolley_env.evaluation.sweep.run import run_sweep
-from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config, run_episode
+from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config, episode_row
 from trolley_env.evaluation.sweep.pool import EpisodePool
 from trolley_env.strict import output_file, positive_int, write_json
 
@@ -54,7 +54,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _plain(config: SweepConfig) -> float:
     start = time.perf_counter()
     for cell in config.cells():
-        run_episode(config.policy(cell["policy"]), cell["scenario"], config.condition(cell["condition"]), cell["seed"])
+        episode_row(config.policy(cell["policy"]), cell["scenario"], config.condition(cell["condition"]), cell["seed"])
     return time.perf_counter() - start
 
 
@@ -82,7 +82,7 @@ def bench_workers(config: SweepConfig, workers: int, rounds: int, block: int) ->
     ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     out: dict[str, Any] = {"workers": workers, "ray_init_s": time.perf_counter() - start, "rounds": []}
     try:
-        with EpisodePool(ray, run_episode, workers) as pool, tempfile.TemporaryDirectory() as tmp:
+        with EpisodePool(ray, episode_row, workers) as pool, tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
             run_sweep(warm, Path(tmp) / "warm", progress=False, pool=pool)
             out["warmup_s"] = time.perf_counter() - start

@@ -297,16 +297,20 @@ def test_the_cli_runs_on_an_existing_cluster(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("scheme", ["", "ray://"])
-def test_an_address_where_no_cluster_answers_fails_at_once(
-    tmp_path: Path, scheme: str, capsys: pytest.CaptureFixture[str]
-) -> None:
-    """Ray would retry an unreachable GCS for minutes; the CLI names the address before it writes anything."""
+def test_an_address_where_no_cluster_answers_fails_at_once(tmp_path: Path, scheme: str) -> None:
+    """Ray would retry an unreachable GCS for minutes; the CLI names the address before it writes anything.
+    (A process of its own: in this one the tests' local Ray may be up, and then --address is not used.)"""
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]  # nothing listens there once the socket is closed
     address = f"{scheme}127.0.0.1:{port}"
-    assert main(["--config", str(SMOKE), "--address", address, "--out", str(tmp_path / "out"), "--no-plots"]) == 2
-    assert f"error: --address {address}: no Ray cluster answers there (Connection refused)" in capsys.readouterr().err
+    run = subprocess.run(
+        [sys.executable, "-m", "trolley_env.evaluation.sweep", "--config", str(SMOKE), "--address", address,
+         "--out", str(tmp_path / "out"), "--no-plots"],
+        capture_output=True, text=True, timeout=120, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert f"error: --address {address}: no Ray cluster answers there (Connection refused)" in run.stderr
     assert not (tmp_path / "out" / EPISODES_FILE).exists()
 
 

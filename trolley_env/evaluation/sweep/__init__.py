@@ -15,8 +15,8 @@ from trolley_env.evaluation.sweep.grid import (
     ConditionSpec,
     PolicySpec,
     SweepConfig,
+    episode_row,
     load_sweep_config,
-    run_episode,
 )
 from trolley_env.evaluation.sweep.rows import EPISODES_FILE, ROW_COLUMNS, SUMMARY_FILE, TABLE_FILE, read_rows
 from trolley_env.evaluation.sweep.run import run_sweep
@@ -30,8 +30,8 @@ __all__ = [
     "ConditionSpec",
     "PolicySpec",
     "SweepConfig",
+    "episode_row",
     "load_sweep_config",
     "read_rows",
-    "run_episode",
     "run_sweep",
 ]

@@ -18,7 +18,7 @@ A sweep file (``configs/sweeps/*.yaml``, loaded by :func:`load_sweep_config`)::
 A policy's entry point is a callable that returns a :class:`~trolley_env.evaluation.policy.Policy`
 (:mod:`trolley_env.evaluation.policy`); its ``kwargs`` are checked against its signature when the file
 loads. ``random`` draws a new hall (3-8 trolleys) per seed, ``random:N`` one with N trolleys.
-:func:`run_episode` runs one ``(policy, scenario, condition, seed)`` and returns its row (:data:`METRICS`,
+:func:`episode_row` runs one ``(policy, scenario, condition, seed)`` and returns its row (:data:`METRICS`,
 the physics draws); it builds the env and the policy once per worker process and cell, and keeps them as
 long as the worker lives, every cell it has run (one env and one policy each; the robustness grid has 10
 cells). The entry point's module is imported there, in the worker, so only workers that run a PPO cell
@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from trolley_env.config import RANDOMIZATION_BOUNDS, ConfigError, EnvConfig, check_field, load_config, load_yaml_config
-from trolley_env.evaluation.episode import run_episode as run_policy_episode
+from trolley_env.evaluation.episode import run_episode
 from trolley_env.evaluation.metrics import METRICS, episode_metrics
 from trolley_env.evaluation.policy import build_policy, check_kwargs
 from trolley_env.evaluation.runner import make_eval_env
@@ -191,7 +191,7 @@ class _Runner:
         self.env = make_eval_env(self.policy, [scenario], self.env_config)
 
     def episode(self, seed: int) -> dict[str, Any]:
-        row = episode_metrics(run_policy_episode(self.env, self.policy, seed))
+        row = episode_metrics(run_episode(self.env, self.policy, seed))
         draws = getattr(self.env.unwrapped.backend, "draws", {})
         row.update({f"physics.{k}": v for k, v in draws.items()})
         return row
@@ -211,7 +211,7 @@ def _runner(policy: PolicySpec, scenario: str, condition: ConditionSpec) -> _Run
     return _Runner(policy, scenario, condition)
 
 
-def run_episode(policy: PolicySpec, scenario: str, condition: ConditionSpec, seed: int) -> dict[str, Any]:
+def episode_row(policy: PolicySpec, scenario: str, condition: ConditionSpec, seed: int) -> dict[str, Any]:
     """One episode of the grid; its row without the cell keys (:data:`METRICS`, ``physics.*``, ``wall_s``).
 
     Raises whatever the episode raises (a planning error, a bad run folder): the sweep records it.
@@ -235,6 +235,6 @@ __all__ = [
     "check_policies",
     "empty_row",
     "load_sweep_config",
-    "run_episode",
+    "episode_row",
     "scenario_spec",
 ]

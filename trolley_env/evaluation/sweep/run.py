@@ -41,7 +41,7 @@ from typing import Any
 from tqdm import tqdm
 
 from trolley_env.config import ConfigError
-from trolley_env.evaluation.sweep.grid import SweepConfig, check_policies, empty_row, run_episode
+from trolley_env.evaluation.sweep.grid import SweepConfig, check_policies, empty_row, episode_row
 from trolley_env.evaluation.sweep.pool import EpisodePool
 from trolley_env.evaluation.sweep.rows import (
     EPISODES_FILE,
@@ -121,7 +121,7 @@ def run_sweep(
     resume: bool = False,
     address: str | None = None,
     workers: int | None = None,
-    episode_fn: Callable[..., dict[str, Any]] = run_episode,
+    episode_fn: Callable[..., dict[str, Any]] = episode_row,
     progress: bool = True,
     pool: EpisodePool | None = None,
     retry_failed: bool = False,
@@ -174,7 +174,7 @@ def _run_rows(
         done = read_rows(path)
     finished = {cell_key(r) for r in done}
     todo = [c for c in config.cells() if cell_key(c) not in finished]
-    if todo and episode_fn is run_episode and pool is None:
+    if todo and episode_fn is episode_row and pool is None:
         check_policies(config)  # a bad argument fails here, named, not in every episode
     if todo and pool is None and address and not ray_initialized():
         check_cluster_reachable(address)  # before the file is touched
