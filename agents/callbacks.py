@@ -17,7 +17,7 @@ from tqdm import tqdm
 
 from agents.config import TrainConfig
 from trolley_env.evaluation.metrics import pooled_share, termination_rates
-from trolley_env.strict import write_whole
+from trolley_env.files import write_whole
 
 
 #: Columns of ``eval_history.csv``.

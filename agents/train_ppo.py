@@ -61,8 +61,9 @@ from agents.callbacks import (
 from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs
 from agents.envs import env_factory, vec_env
 from trolley_env.config import ConfigError, config_to_dict, load_config
+from trolley_env.files import check_folder, make_folder
 from trolley_env.planning import PlanningError
-from trolley_env.strict import check_folder, make_folder, non_negative_int, positive_int
+from trolley_env.strict import non_negative_int, positive_int
 
 MODEL_FILE = "model.zip"
 NORMALIZE_FILE = "vecnormalize.pkl"

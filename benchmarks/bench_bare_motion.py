@@ -26,7 +26,8 @@ from bench_env_episodes import bare_physics
 from common import bootstrap_median, fmt_ci, rows_result, run_cli
 
 import trolley_env  # noqa: F401  (registers the env)
-from trolley_env.strict import non_negative_int, output_file, positive_float, positive_int, write_json
+from trolley_env.files import output_file, write_json
+from trolley_env.strict import non_negative_int, positive_float, positive_int
 
 SCENARIOS = ["straight", "right_angle", "u_turn", "random"]
 

@@ -28,8 +28,9 @@ from common import bootstrap_median, fmt_ci, rows_result, run_cli
 
 import trolley_env  # noqa: F401  (registers the env)
 from trolley_env.backends.pybullet_scene import static_shapes
+from trolley_env.files import output_file, write_json
 from trolley_env.scenarios import CylinderObstacle, MapSpec, Scenario
-from trolley_env.strict import non_negative_int, output_file, positive_int, write_json
+from trolley_env.strict import non_negative_int, positive_int
 
 SCENARIOS = ["straight", "right_angle", "u_turn", "random"]
 MEASURES = ("env_step", "bare_rest", "bare_glide")

@@ -22,9 +22,10 @@ from common import run_cli, run_stamp
 from baselines.evaluate import evaluate, summarize
 from baselines.policy import ControllerConfig, load_controller_config
 from trolley_env.config import EnvConfig, load_config
+from trolley_env.files import output_file, write_json
 from trolley_env.planning import PlanningError
 from trolley_env.scenarios import builtin_names
-from trolley_env.strict import non_negative_int, output_file, positive_int, write_json
+from trolley_env.strict import non_negative_int, positive_int
 
 #: Ablation name -> ControllerConfig.with_modules arguments.
 ABLATIONS: dict[str, dict[str, bool]] = {

@@ -35,7 +35,8 @@ from agents import train_ppo
 from agents.callbacks import eval_model
 from agents.config import TrainConfig
 from agents.policy import LoadedPolicy, load_policy
-from trolley_env.strict import output_file, positive_int, write_json
+from trolley_env.files import output_file, write_json
+from trolley_env.strict import positive_int
 
 REPO = Path(__file__).resolve().parents[1]
 

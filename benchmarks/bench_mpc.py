@@ -19,8 +19,9 @@ from common import run_cli, run_stamp
 
 from baselines.mpc import MpcConfig, MpcTracker, track_kinematic
 from trolley_env import model
+from trolley_env.files import output_file, write_json
 from trolley_env.planning.path import Path
-from trolley_env.strict import output_file, positive_float, positive_int, write_json
+from trolley_env.strict import positive_float, positive_int
 
 #: name -> changes to the default MpcConfig.
 SETTINGS: dict[str, dict[str, object]] = {

@@ -39,7 +39,8 @@ from trolley_env.evaluation.policy import build_policy
 from trolley_env.evaluation.runner import make_eval_env
 from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config
 from trolley_env.evaluation.sweep.rows import EPISODES_FILE, cell_key, read_rows
-from trolley_env.strict import non_negative_float, non_negative_int, output_file, positive_int, write_json
+from trolley_env.files import output_file, write_json
+from trolley_env.strict import non_negative_float, non_negative_int, positive_int
 
 SWEEP = REPO / "configs" / "sweeps" / "robustness.yaml"
 COMMITTED = REPO / "benchmarks" / "results" / "sweep_robustness" / EPISODES_FILE

@@ -25,8 +25,9 @@ from common import machine_info, rss_mb, run_cli, run_stamp
 from trolley_env import model
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import EnvConfig
+from trolley_env.files import output_file, write_json
 from trolley_env.scenarios import Scenario, load_scenario
-from trolley_env.strict import output_file, positive_int, write_json
+from trolley_env.strict import positive_int
 
 EPISODE_STEPS = 60  # 6 s at 10 Hz: the system stays inside every built-in map
 COMMAND = np.array([0.3, 0.02, 0.3, 0.02])  # m/s, rad/s: a gentle left turn

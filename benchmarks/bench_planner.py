@@ -22,9 +22,10 @@ import numpy as np
 from common import machine_info, run_cli, run_stamp
 
 from trolley_env.config import EnvConfig
+from trolley_env.files import output_file, write_json
 from trolley_env.planning import PlanningError, plan_with_stats
 from trolley_env.scenarios import Scenario, builtin_names, load_scenario, random_hall
-from trolley_env.strict import output_file, positive_int, write_json
+from trolley_env.strict import positive_int
 
 
 def run(scenario: Scenario, config: EnvConfig) -> dict[str, object]:

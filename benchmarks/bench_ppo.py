@@ -33,8 +33,9 @@ from baselines.evaluate import evaluate as evaluate_reference
 from baselines.policy import load_controller_config
 from trolley_env.config import load_config
 from trolley_env.evaluation import BREAKS, EpisodeLog, summarize
+from trolley_env.files import output_file, write_json
 from trolley_env.scenarios import builtin_names
-from trolley_env.strict import non_negative_int, output_file, positive_int, write_json
+from trolley_env.strict import non_negative_int, positive_int
 
 
 def scenario_sets(builtin_episodes: int, halls: int) -> dict[str, list[tuple[str, int]]]:

@@ -42,7 +42,8 @@ from baselines.policy import load_controller_config
 from trolley_env.config import EnvConfig
 from trolley_env.evaluation import EpisodeLog
 from trolley_env.evaluation.stats import iqm_interval
-from trolley_env.strict import non_negative_int, output_file, positive_int, write_json, write_text_whole
+from trolley_env.files import output_file, write_json, write_text_whole
+from trolley_env.strict import non_negative_int, positive_int
 
 RATES = ("success_rate", "break_rate", "collision_rate", "timeout_rate")
 

@@ -31,7 +31,7 @@ from baselines.policy import load_controller_config
 from common import emulator_process, run_cli, run_stamp
 from trolley_env.config import load_config
 from trolley_env.factory import REAL_ID
-from trolley_env.strict import output_file, write_json
+from trolley_env.files import output_file, write_json
 
 EmulatorProcess = emulator_process().EmulatorProcess
 

@@ -37,7 +37,8 @@ from common import run_cli, run_stamp
 
 from trolley_env.evaluation.metrics import METRICS
 from trolley_env.evaluation.sweep.grid import CELL, load_sweep_config, episode_row
-from trolley_env.strict import output_file, positive_int, write_json
+from trolley_env.files import output_file, write_json
+from trolley_env.strict import positive_int
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS: dict[str, dict[str, str]] = {

@@ -23,9 +23,10 @@ import numpy as np
 from common import run_cli, run_stamp
 
 from trolley_env import model
+from trolley_env.files import output_file, write_json
 from trolley_env.safety import SafetyConfig, certify, decentralized_split
 from trolley_env.safety.qp import project_onto_polytope
-from trolley_env.strict import non_negative_int, output_file, positive_int, write_json
+from trolley_env.strict import non_negative_int, positive_int
 
 L_REF = model.reference_distance(5)
 

@@ -29,10 +29,11 @@ from tqdm import tqdm
 
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.evaluation.metrics import BREAKS
+from trolley_env.files import output_file, write_json
 from trolley_env.safety import SafetyConfig, clf_quadratic
 from trolley_env.scenarios import RandomHalls
+from trolley_env.strict import positive_int
 from trolley_env.wrappers import SafetyShield
-from trolley_env.strict import output_file, positive_int, write_json
 
 PAPER = {"mode": "decentralized", "gamma": 5.0, "r_cbf": [1.0, 1.0, 1.0, 1.0]}
 #: name -> shield config (None: no shield; {}: configs/shield.yaml)

@@ -42,11 +42,12 @@ import numpy as np
 import ray
 from common import machine_info, run_cli
 
-from trolley_env.evaluation.sweep.rows import EPISODES_FILE, read_rows
-from trolley_env.evaluation.sweep.run import run_sweep
 from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config, episode_row
 from trolley_env.evaluation.sweep.pool import EpisodePool
-from trolley_env.strict import output_file, positive_int, write_json
+from trolley_env.evaluation.sweep.rows import EPISODES_FILE, read_rows
+from trolley_env.evaluation.sweep.run import run_sweep
+from trolley_env.files import output_file, write_json
+from trolley_env.strict import positive_int
 
 ROOT = Path(__file__).resolve().parents[1]
 

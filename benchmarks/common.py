@@ -126,9 +126,9 @@ def _bad_input(err: BaseException) -> bool:
 
 def write_coordinator_json(path: str | Path, result: dict[str, Any]) -> None:
     """``--json``'s file of a script whose workers run old trees, written whole by this checkout's
-    :func:`trolley_env.strict.write_json` (imported here, in the coordinator, as in
+    :func:`trolley_env.files.write_json` (imported here, in the coordinator, as in
     :func:`check_coordinator_args`)."""
-    from trolley_env.strict import write_json
+    from trolley_env.files import write_json
 
     write_json(Path(path), json.dumps(result, indent=1))
 
@@ -141,10 +141,11 @@ def check_coordinator_args(
 ) -> None:
     """The arguments of a script whose workers run old trees, checked in the coordinator alone: the counts
     named in ``positive`` (>= 1) and ``non_negative`` (>= 0), and ``--json``, as
-    :mod:`trolley_env.strict`'s argparse types check every other script's; ``parser.error`` naming the flag
+    :mod:`trolley_env.strict`'s and :mod:`trolley_env.files`' argparse types check every other script's; ``parser.error`` naming the flag
     otherwise. The script declares them ``type=int`` because its workers parse the same arguments with the
-    old tree's ``trolley_env`` first on their path (which may not have those types): ``trolley_env.strict``
-    is imported here, in the coordinator, from this checkout."""
+    old tree's ``trolley_env`` first on their path (which may not have those types): both modules
+    are imported here, in the coordinator, from this checkout."""
+    import trolley_env.files as files
     import trolley_env.strict as strict
 
     checks = [(name, strict.positive_int) for name in positive] + [(n, strict.non_negative_int) for n in non_negative]
@@ -155,7 +156,7 @@ def check_coordinator_args(
             parser.error(f"argument --{name.replace('_', '-')}: {err}")
     if getattr(args, "json", None):
         try:
-            strict.output_file(str(args.json))
+            files.output_file(str(args.json))
         except argparse.ArgumentTypeError as err:
             parser.error(f"argument --json: {err}")
 

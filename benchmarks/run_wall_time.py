@@ -24,7 +24,7 @@ import numpy as np
 import yaml
 from common import run_cli, run_stamp
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-from trolley_env.strict import output_file, write_json
+from trolley_env.files import output_file, write_json
 
 
 def latest_log(run: Path) -> Path:

@@ -21,14 +21,8 @@ from agents import train_ppo
 from baselines import evaluate as baselines_evaluate
 from trolley_env.config import ConfigError, load_config
 from trolley_env.evaluation.sweep.grid import load_sweep_config
-from trolley_env.strict import (
-    check_output_paths,
-    non_negative_float,
-    non_negative_int,
-    positive_float,
-    positive_int,
-    write_json,
-)
+from trolley_env.files import check_output_paths, write_json
+from trolley_env.strict import non_negative_float, non_negative_int, positive_float, positive_int
 from trolley_env.wrappers import SafetyShield
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -3,7 +3,7 @@
 Both CLIs take the same output options (:func:`add_output_args`), checked before anything runs
 (:func:`checked_outputs`), and end the same way (:func:`run_cli`: the report, the exit code, Ctrl-C). The bag of ``--record DIR`` is written during the run
 (:mod:`trolley_env.evaluation.recording`); its directory is checked here (:func:`check_record_dir`);
-``--json`` and ``--plot`` by :func:`trolley_env.strict.check_output_paths`.
+``--json`` and ``--plot`` by :func:`trolley_env.files.check_output_paths`.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from trolley_env.evaluation.episode import EpisodeLog
 from trolley_env.evaluation.metrics import BREAKS, summarize
 from trolley_env.evaluation.runner import EvaluationAborted
 from trolley_env.evaluation.video import Recording, check_video_path, write_video
+from trolley_env.files import check_output_paths, write_json
 from trolley_env.planning import PlanningError
-from trolley_env.strict import check_output_paths, write_json
 
 
 #: The endings the summary table has a column of; any other (a stale pose, a lost link) is named in its last.
@@ -54,7 +54,7 @@ def add_output_args(parser: argparse.ArgumentParser) -> None:
 def checked_outputs(args: argparse.Namespace) -> Outputs:
     """:func:`add_output_args`'s options checked before anything runs, so a run's results are not lost at its
     end: the video's suffix (and that it is not the JSON's file), the JSON file, the plot folder and the
-    video's folder (:func:`~trolley_env.strict.check_output_paths`), then the bag's folder
+    video's folder (:func:`~trolley_env.files.check_output_paths`), then the bag's folder
     (:func:`check_record_dir`).
 
     Raises:

@@ -43,9 +43,9 @@ from rosbags.typesys.store import Typestore
 from trolley_env.backends.base import BackendError
 from trolley_env.backends.queue_dynamics import JOINT_HINGE0
 from trolley_env.config import ConfigError
+from trolley_env.files import cannot_write_in
 from trolley_env.real import graph, wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
-from trolley_env.strict import cannot_write_in
 
 FloatArray = NDArray[np.float64]
 

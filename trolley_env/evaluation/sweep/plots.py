@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from trolley_env.evaluation.sweep.grid import PHYSICS  # noqa: E402
-from trolley_env.strict import make_folder  # noqa: E402
+from trolley_env.files import make_folder  # noqa: E402
 
 
 def plot_sweep(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Path) -> list[Path]:

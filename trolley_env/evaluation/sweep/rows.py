@@ -21,9 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from trolley_env.config import SPEED_ONLY_FIELDS, ConfigError, config_to_dict
-from trolley_env.strict import default_config_file, write_text_whole
 from trolley_env.evaluation.policy import definition_files
 from trolley_env.evaluation.sweep.grid import CELL, COLUMNS, ConditionSpec, PolicySpec, SweepConfig, scenario_spec
+from trolley_env.files import write_text_whole
+from trolley_env.strict import default_config_file
 
 EPISODES_FILE = "episodes.csv"
 SUMMARY_FILE = "summary.json"

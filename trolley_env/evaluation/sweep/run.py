@@ -60,7 +60,7 @@ from trolley_env.evaluation.sweep.rows import (
     sweep_lock,
 )
 from trolley_env.evaluation.sweep.summary import markdown_table, summarize_rows
-from trolley_env.strict import make_folder, write_text_whole
+from trolley_env.files import make_folder, write_text_whole
 
 
 #: ``HOST:PORT`` (a cluster's GCS) or ``ray://HOST:PORT`` (its Ray Client server); IPv6 hosts in brackets
