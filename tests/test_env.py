@@ -16,6 +16,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.config import ConfigError
 from trolley_env.planning import Path as RefPath
+from trolley_env.planning import PlanningError
 from trolley_env.model import reference_distance
 from trolley_env.scenarios import RandomHalls, builtin_names, load_scenario
 from trolley_env.wrappers import SafetyShield
@@ -195,6 +196,35 @@ def test_scenario_file_and_options(tmp_path: Path) -> None:
     assert info["scenario"].name == "short" and info["scenario"].trolleys == 3
     _, info = env.reset(seed=0, options={"scenario": "u_turn"})
     assert info["scenario"].name == "u_turn"
+    env.close()
+
+
+def test_a_reset_that_fails_keeps_the_envs_scenario(tmp_path: Path) -> None:
+    """An option's scenario replaces the env's only once its reset succeeds: one that cannot be planned, or
+    whose start is already at its goal, raises and leaves the next plain reset on the env's own scenario."""
+    walled = load_scenario("straight").to_dict()
+    walled.update(name="walled", map={**walled["map"], "obstacles": [{"type": "box", "center": [4.0, 0.0],
+                                                                      "size": [0.4, 40.0]}]})
+    at_goal = {**load_scenario("straight").to_dict(), "name": "at_goal", "goal": [0.1, 0.0, 0.0]}
+    at_goal["start"] = [0.0, 0.0, 0.0]
+    env = make("u_turn")
+    env.reset(seed=0)
+    for spec, match in ((walled, "goal unreachable"), (at_goal, r"at_goal: its start .* is 0.10 m from its goal, inside its "
+                                                       r"goal_radius 0.3 m: an episode there would end at once")):
+        path = tmp_path / f"{spec['name']}.yaml"
+        path.write_text(yaml.safe_dump(spec))
+        with pytest.raises(PlanningError, match=match):
+            env.reset(options={"scenario": str(path)})
+        with pytest.raises(RuntimeError, match="the last reset\\(\\) failed"):
+            env.step(np.zeros(4, np.float32))
+        _, info = env.reset(seed=0)
+        assert info["scenario"].name == "u_turn"
+    _, info = env.reset(seed=0, options={"scenario": "straight"})
+    _, info = env.reset(seed=0)  # a reset that succeeded: its scenario stays
+    assert info["scenario"].name == "straight"
+    for bad in (["scenario"], "u_turn"):
+        with pytest.raises(ValueError, match="options must be a mapping such as"):
+            env.reset(options=bad)  # type: ignore[arg-type]
     env.close()
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -277,6 +278,15 @@ def test_step_info_reports_duration_and_overrun(robots: FakeRobots) -> None:
     _, _, _, _, info = env.step(np.zeros(4, np.float32))
     assert info["overrun_s"] > 0.04 and info["pose_age_s"] < 0.05
     env.close()
+
+
+def test_randomized_physics_is_refused_before_connecting() -> None:
+    """Real robots cannot change their mass: the config fails at make, before the link is tried (nothing
+    listens at the endpoint, so a connection attempt would be a BackendError instead)."""
+    with pytest.raises(trolley_env.config.ConfigError,
+                       match="randomization.trolley_mass: the RealBackend backend cannot change its physics"):
+        gym.make("TrolleyQueueReal-v0", config=Path(__file__).resolve().parents[1] / "configs" / "randomized.yaml",
+                 link={"endpoint": free_endpoint(), "connect_timeout_s": 0.2})
 
 
 @pytest.mark.filterwarnings("ignore:.*render_mode")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 from typing import Any, SupportsFloat
@@ -21,7 +21,7 @@ from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.observation import ObservationBuilder, Snapshot
 from trolley_env.planning import Path, build_map, plan
-from trolley_env.planning.starts import plan_from, plannable_random_hall
+from trolley_env.planning.starts import check_start, plan_from, plannable_random_hall
 from trolley_env.planning.occupancy import Footprint
 from trolley_env.scenarios import RandomHalls, Scenario, scenario_spec
 from trolley_env.tracking import PathProgress
@@ -105,7 +105,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``progress`` (arc length gained per step over ``v_max dt``), ``tracking`` (minus squared
     lateral error), ``heading`` (minus squared heading error), ``formation`` (minus squared
     normalised distance error and steering angles over the break limit), ``effort`` (minus mean
-    squared action), ``success`` (once, at the goal), ``failure`` (once, at a break or collision).
+    squared action), ``success`` (once, at the goal), ``failure`` (once, at a break, a collision or a fault:
+    ``stale_pose``, ``link_lost``, ``backend_error``).
 
     ## Starting State
     The system pose at the scenario's start, perturbed uniformly by ``config.start`` (position
@@ -153,7 +154,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     * ``scenario``: a built-in name (``straight``, ``right_angle``, ``u_turn``, each also with
       ``_mirror``), a YAML path, a :class:`Scenario`, ``"random"`` for a new seeded airport hall
       at every reset, or ``"random:N"`` (``RandomHalls(trolleys=N)``) for halls of N trolleys.
-      ``reset(options={"scenario": ...})`` switches scenario.
+      ``reset(options={"scenario": ...})`` switches scenario, for the later resets too, once that reset
+      succeeds (one that raises keeps the env's scenario). A scenario whose start lies within its goal's
+      radius is refused at reset (``PlanningError``).
     * ``render_mode``: ``None``, ``"rgb_array"`` (H x W x 3 uint8 frames) or ``"human"`` (PyBullet GUI).
     * ``config``: an :class:`~trolley_env.config.EnvConfig`, a mapping, or a YAML path.
     * ``backend``: a factory ``(config, render_mode) -> Backend``; PyBullet by default.
@@ -182,7 +185,11 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.observation_space = self._observe.space
         self._backend = (backend or _default_backend)(self.config, render_mode)
         if self.config.randomization.enabled:  # draws from np_random, so reset(seed=...) repeats them
-            self._backend = ImperfectBackend(self._backend, self.config, lambda: self.np_random)
+            try:
+                self._backend = ImperfectBackend(self._backend, self.config, lambda: self.np_random)
+            except BaseException:  # a config this backend cannot run: its connection or world closed, not left
+                self._backend.close()
+                raise
         self._path: Path | None = None
         self._progress: PathProgress | None = None  # the measured pose's projection (the observation)
         self._plant_progress: PathProgress | None = None  # the true pose's (reward, goal), when they differ
@@ -205,18 +212,13 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         # a reset that raises (bad options, no plan, a broken formation, a dead link) leaves no episode to
         # step: latched, as after a termination, until a reset succeeds
         self._ended = "the last reset() failed"
-        options = options or {}
-        unknown = sorted(set(options) - {"scenario"})
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
-        if "scenario" in options:
-            self._scenario = scenario_spec(options["scenario"])  # a bad one raises, keeping the env's scenario
+        spec = self._asked_scenario(options)  # the env's own until this reset succeeds
         start = time.perf_counter()
         can_place = getattr(self._backend, "can_place", True)
-        if can_place or not isinstance(self._scenario, Scenario):
-            scenario, path, planned = self._scenario_and_path()
+        if can_place or not isinstance(spec, Scenario):
+            scenario, path, planned = self._scenario_and_path(spec)
         else:  # planned below, from where the robots are
-            scenario, planned = self._scenario, False
+            scenario, planned = spec, False
         planner_ms = (time.perf_counter() - start) * 1e3 if planned else None
         self._l_ref = model.reference_distance(scenario.trolleys)
         self._measurement = self._backend.reset(scenario, self._start_state(scenario))
@@ -238,6 +240,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._prev_action = np.zeros(4)
         self._steps = 0
         self._ended = None
+        self._scenario = spec  # an option's scenario stays for the next resets
         limit = self.config.termination.time_limit_s
         if limit is None:
             limit = 3.0 * path.length / self.config.limits.v_max + 20.0
@@ -346,10 +349,30 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """``L_ref`` (m) of the current episode's queue."""
         return self._l_ref
 
-    def _scenario_and_path(self) -> tuple[Scenario, Path, bool]:
-        """The episode's scenario, its path, and whether this call planned it (False: the cached plan)."""
-        spec = self._scenario
+    def _asked_scenario(self, options: Any) -> Scenario | RandomHalls:
+        """The scenario ``reset``'s ``options`` ask for (``{"scenario": ...}``), else the env's.
+
+        Raises:
+            ValueError: ``options`` is not a mapping, or has another key.
+            ConfigError: the scenario is not one (``scenario_spec``).
+        """
+        if options is None:
+            return self._scenario
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options must be a mapping such as {{'scenario': 'u_turn'}}, or None; got {options!r}")
+        unknown = sorted(map(str, set(options) - {"scenario"}))
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
+        return scenario_spec(options["scenario"]) if "scenario" in options else self._scenario
+
+    def _scenario_and_path(self, spec: Scenario | RandomHalls) -> tuple[Scenario, Path, bool]:
+        """The episode's scenario, its path, and whether this call planned it (False: the cached plan).
+
+        Raises:
+            PlanningError: no path, or a start within the goal's radius (:func:`~.starts.check_start`).
+        """
         if isinstance(spec, Scenario):
+            check_start(spec)
             planned = self._cached_plan is None or self._cached_plan[0] != spec
             if planned:
                 self._cached_plan = (spec, plan(spec, self.config))

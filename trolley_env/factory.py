@@ -11,8 +11,9 @@ from typing import Any
 
 import gymnasium as gym
 
-from trolley_env.config import EnvConfig
+from trolley_env.config import EnvConfig, load_config
 from trolley_env.env import TrolleyQueueEnv
+from trolley_env.randomization import refuse_physics
 from trolley_env.real.config import LinkConfig, load_link_config
 from trolley_env.scenarios import RandomHalls, Scenario, scenario_spec
 
@@ -37,13 +38,15 @@ def make_real_env(
     if render_mode is not None:
         raise ValueError(f"{REAL_ID} does not render (render_mode must be None, got {render_mode!r})")
     link_config = load_link_config(link)  # a bad link config fails before connecting
+    env_config = load_config(config)  # and so does an env config the robots cannot run
+    refuse_physics(env_config, "RealBackend")
 
     def backend(env_config: EnvConfig, _render_mode: str | None) -> Any:
         from trolley_env.real.backend import RealBackend
 
         return RealBackend(env_config, link_config)
 
-    env = TrolleyQueueEnv(scenario=scenario, config=config, backend=backend)
+    env = TrolleyQueueEnv(scenario=scenario, config=env_config, backend=backend)
     env.metadata = {**env.metadata, "render_modes": []}
     return env
 

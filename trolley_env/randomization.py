@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from trolley_env.config import RANDOMIZATION_BOUNDS, EnvConfig
+from trolley_env.config import RANDOMIZATION_BOUNDS, ConfigError, EnvConfig
 
 #: Factors applied per reset to the physics (the others are per-step sensing and actuation levels).
 PHYSICS_FACTORS = (
@@ -87,3 +87,18 @@ def randomizes_physics(config: EnvConfig) -> bool:
     """True if the randomization is on and draws any physical factor."""
     r = config.randomization
     return r.enabled and any(name in r.factors for name in PHYSICS_FACTORS)
+
+
+def refuse_physics(config: EnvConfig, backend: str) -> None:
+    """Refuse ``config`` if it randomizes a physical factor, for the backend named ``backend``, which cannot
+    change its physics (real robots).
+
+    Raises:
+        ConfigError: naming the first physical factor drawn.
+    """
+    if randomizes_physics(config):
+        physical = [k for k in config.randomization.factors if k in PHYSICS_FACTORS]
+        raise ConfigError(
+            f"randomization.{physical[0]}: the {backend} backend cannot change its physics "
+            f"(no set_physics); randomize only sensing and actuation factors with it"
+        )

@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 
 from trolley_env import model, randomization
 from trolley_env.backends.base import Backend, Measurement, PhysicsConfigurable
-from trolley_env.config import ConfigError, EnvConfig
+from trolley_env.config import EnvConfig
 from trolley_env.scenarios import Scenario
 from trolley_env.velocity import PoseVelocityEstimator
 
@@ -67,12 +67,8 @@ class ImperfectBackend:
     """
 
     def __init__(self, inner: Backend, config: EnvConfig, rng: Callable[[], np.random.Generator]) -> None:
-        if randomization.randomizes_physics(config) and not isinstance(inner, PhysicsConfigurable):
-            physical = [k for k in config.randomization.factors if k in randomization.PHYSICS_FACTORS]
-            raise ConfigError(
-                f"randomization.{physical[0]}: the {type(inner).__name__} backend cannot change its physics "
-                f"(no set_physics); randomize only sensing and actuation factors with it"
-            )
+        if not isinstance(inner, PhysicsConfigurable):
+            randomization.refuse_physics(config, type(inner).__name__)
         self.inner = inner
         self.config = config
         self._rng = rng

@@ -38,6 +38,27 @@ def plannable_random_hall(rng: np.random.Generator, trolleys: int | None, config
     raise PlanningError(f"no plannable random hall in {RANDOM_ATTEMPTS} draws; last: {errors[-1]}")
 
 
+def goal_gap(scenario: Scenario, pose: tuple[float, float, float]) -> float:
+    """How far (m) the system ``pose``'s midpoint is from ``scenario``'s goal: within ``goal_radius`` an
+    episode ends at its first step."""
+    return math.hypot(pose[0] - scenario.goal[0], pose[1] - scenario.goal[1])
+
+
+def check_start(scenario: Scenario) -> None:
+    """Refuse a ``scenario`` whose start lies within its goal's radius (its episodes would end at their first
+    step, rewarded as reached, whatever the policy does).
+
+    Raises:
+        PlanningError: naming the scenario, the distance and the radius.
+    """
+    gap = goal_gap(scenario, scenario.start)
+    if gap <= scenario.goal_radius:
+        raise PlanningError(
+            f"{scenario.name}: its start {format_pose(scenario.start)} is {gap:.2f} m from its goal, inside its "
+            f"goal_radius {scenario.goal_radius} m: an episode there would end at once; move the start or the goal"
+        )
+
+
 def plan_from(scenario: Scenario, pose: tuple[float, float, float], config: EnvConfig) -> tuple[Scenario, Path]:
     """``scenario`` started at the system ``pose`` ``(x m, y m, yaw rad)`` where the robots stand (robots that
     cannot be placed start every episode there: one after the first where the one before it ended), and its
@@ -47,8 +68,7 @@ def plan_from(scenario: Scenario, pose: tuple[float, float, float], config: EnvC
         PlanningError: the pose is within the goal's radius already (the episode would end at its first
             step), or no path leads from it; either message says where the robots stand.
     """
-    x, y, _ = pose
-    gap = math.hypot(x - scenario.goal[0], y - scenario.goal[1])
+    gap = goal_gap(scenario, pose)
     where = f"the robots stand at {format_pose(pose)}, {gap:.2f} m from {scenario.name}'s goal"
     if gap <= scenario.goal_radius:
         raise PlanningError(
