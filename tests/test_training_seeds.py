@@ -136,3 +136,18 @@ def test_two_eval_envs_drive_the_held_out_episodes_by_turns() -> None:
     alone.close()
     with pytest.raises(ValueError, match="seed_step"):
         ScenarioMix(gym.make("TrolleyQueue-v0"), ["straight"], seed_step=-1)
+
+
+def test_wrapped_envs_are_remade_from_their_spec() -> None:
+    """``gym.make(env.spec)`` (what the env's copy error tells users) rebuilds the wrappers with their arguments."""
+    from trolley_env.wrappers import SafetyShield
+
+    env = SafetyShield(ScenarioMix(gym.make("TrolleyQueue-v0"), ["u_turn", "straight"], seed_step=2), penalty=0.5)
+    again = gym.make(env.spec)
+    assert isinstance(again, SafetyShield) and again.penalty == 0.5
+    assert isinstance(again.env, ScenarioMix) and again.env.seed_step == 2
+    assert [s.name for s in again.env._specs] == ["u_turn", "straight"]
+    first = env.reset(seed=3)[1]["scenario"], again.reset(seed=3)[1]["scenario"]
+    assert first[0] == first[1]
+    env.close()
+    again.close()

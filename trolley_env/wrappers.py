@@ -259,7 +259,7 @@ class SafetyShield(
         self._state = np.asarray(info["state"], dtype=float)
 
 
-class ScenarioMix(gym.Wrapper[Any, Any, Any, Any]):
+class ScenarioMix(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
     """Draws one of ``scenarios`` uniformly at every reset, from its own RNG (seeded by ``reset(seed=...)``).
 
     ``set_scenarios`` switches the set (a curriculum stage); a single scenario is set once and kept.
@@ -275,7 +275,8 @@ class ScenarioMix(gym.Wrapper[Any, Any, Any, Any]):
     """
 
     def __init__(self, env: gym.Env[Any, Any], scenarios: Sequence[str], seed_step: int = 0) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, scenarios=list(scenarios), seed_step=seed_step)
+        gym.Wrapper.__init__(self, env)
         if seed_step < 0:
             raise ValueError(f"ScenarioMix seed_step must be >= 0, got {seed_step}")
         self._rng = np.random.default_rng()
