@@ -23,7 +23,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from agents.config import TrainConfig, load_run_config
 from agents.envs import make_env, shielded, with_action
 from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
-from trolley_env.config import ConfigError, EnvConfig, load_config
+from trolley_env.config import ConfigError, EnvConfig, check_field, load_config
 from trolley_env.safety import CBF_VARIANTS
 from trolley_env.wrappers import correction_space
 
@@ -167,15 +167,17 @@ def load(run: str, shield: bool | None = None, cbf: str | None = None) -> Loaded
 
     Raises:
         OSError: no model at ``run``.
-        ConfigError: a bad run config or an unknown ``cbf``, named.
+        ConfigError: a bad run config, an unknown ``cbf`` or a ``shield`` that is not true, false or absent,
+            named.
     """
     if cbf is not None and cbf not in CBF_CHOICES:
         raise ConfigError(f"cbf: must be one of {', '.join(CBF_CHOICES)} or absent, got {cbf!r}")
+    check_field(shield is None or isinstance(shield, bool), "shield", f"must be true, false or absent, got {shield!r}")
     policy = load_policy(run)
     if cbf is not None:
         policy = dataclasses.replace(policy, config=with_shield_cbf(policy.config, cbf))
     if shield is not None:
-        policy = dataclasses.replace(policy, shield=bool(shield))
+        policy = dataclasses.replace(policy, shield=shield)
     return policy
 
 

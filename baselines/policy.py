@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from baselines.config import ControllerConfig, load_controller_config
 from baselines.mpc import MpcResult, MpcTracker
 from trolley_env import model
-from trolley_env.config import ConfigError, EnvConfig
+from trolley_env.config import ConfigError, EnvConfig, check_field
 from trolley_env.planning import Path, plan_with_stats
 from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
 
@@ -121,10 +121,13 @@ def load(
         controller: a controller YAML (None: ``configs/controller.yaml``).
 
     Raises:
-        ConfigError: an unknown ``cbf`` or a bad controller file, named.
+        ConfigError: an unknown ``cbf``, a ``clf`` or ``centralized`` that is not true or false (a sweep
+            file's ``clf: none`` would otherwise read as true), or a bad controller file, named.
     """
     if cbf not in CBF_CHOICES:
         raise ConfigError(f"cbf: must be one of {', '.join(CBF_CHOICES)}, got {cbf!r}")
+    for name, value in (("clf", clf), ("centralized", centralized)):
+        check_field(isinstance(value, bool), name, f"must be true or false, got {value!r}")
     config = load_controller_config(controller).with_modules(
         clf=clf, cbf=cbf != "none", centralized=centralized, robust=cbf == "robust"
     )

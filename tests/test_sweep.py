@@ -298,7 +298,7 @@ def test_the_cli_runs_on_an_existing_cluster(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("scheme", ["", "ray://"])
 def test_an_address_where_no_cluster_answers_fails_at_once(tmp_path: Path, scheme: str) -> None:
-    """Ray would retry an unreachable GCS for minutes; the CLI names the address before it writes anything.
+    """Ray would retry an unreachable GCS for minutes; the CLI names the address before it makes anything.
     (A process of its own: in this one the tests' local Ray may be up, and then --address is not used.)"""
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -311,7 +311,7 @@ def test_an_address_where_no_cluster_answers_fails_at_once(tmp_path: Path, schem
     )
     assert run.returncode == 2, run.stderr[-2000:]
     assert f"error: --address {address}: no Ray cluster answers there (Connection refused)" in run.stderr
-    assert not (tmp_path / "out" / EPISODES_FILE).exists()
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize(
@@ -356,11 +356,23 @@ def test_shipped_sweep_files_load() -> None:
         assert run is None or (ROOT / str(run) / "model.zip").is_file(), run
 
 
-def test_a_bad_policy_argument_fails_before_any_episode(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("entry_point", "kwargs", "match"),
+    [
+        (REFERENCE, {"cbf": "fancy"}, r"cbf: must be one of paper, robust, none, got 'fancy'"),
+        (REFERENCE, {"clf": "none"}, r"clf: must be true or false, got 'none'"),  # a string is not False
+        (REFERENCE, {"centralized": 1}, r"centralized: must be true or false, got 1"),
+        ("agents.policy:load", {"run": "agents/pretrained/ppo_shielded", "shield": "no"},
+         r"shield: must be true, false or absent, got 'no'"),
+    ],
+)
+def test_a_bad_policy_argument_fails_before_any_episode(
+    tmp_path: Path, entry_point: str, kwargs: dict[str, Any], match: str
+) -> None:
     """Values are the entry point's to check: the sweep builds each policy once before it dispatches."""
-    config = load_sweep_config({"name": "bad", "policies": [{"name": "a", "entry_point": REFERENCE,
-                                                             "kwargs": {"cbf": "fancy"}}], "scenarios": ["straight"]})
-    with pytest.raises(ConfigError, match=r"policy 'a': cbf: must be one of paper, robust, none, got 'fancy'"):
+    config = load_sweep_config({"name": "bad", "policies": [{"name": "a", "entry_point": entry_point,
+                                                             "kwargs": kwargs}], "scenarios": ["straight"]})
+    with pytest.raises(ConfigError, match=r"policy 'a': " + match):
         run_sweep(config, tmp_path, progress=False)
     assert not (tmp_path / EPISODES_FILE).exists()
 

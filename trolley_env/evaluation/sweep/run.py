@@ -133,13 +133,16 @@ def run_sweep(
     are then the pool's). ``retry_failed`` (with ``resume``): the failed rows' episodes run again.
 
     Raises:
-        ConfigError: ``out`` already has rows and ``resume`` is False; ``retry_failed`` without ``resume``;
+        ConfigError: ``address`` does not answer (:func:`check_cluster_reachable`); ``out`` already has rows
+            and ``resume`` is False; ``retry_failed`` without ``resume``;
             ``resume`` and rows that may not be
             this grid's (:func:`check_resumable`); a policy whose entry point rejects its arguments
             (:func:`~.grid.check_policies`, before any episode); or Ray is not installed.
     """
     if retry_failed and not resume:
         raise ConfigError("--retry-failed reruns the failed rows of a sweep that --resume continues: pass both")
+    if address and pool is None and not ray_initialized():
+        check_cluster_reachable(address)  # before anything is made or written
     make_folder(out, "--out")
     with sweep_lock(out):
         _run_rows(config, out, resume, retry_failed, address, workers, episode_fn, progress, pool)
@@ -176,8 +179,6 @@ def _run_rows(
     todo = [c for c in config.cells() if cell_key(c) not in finished]
     if todo and episode_fn is episode_row and pool is None:
         check_policies(config)  # a bad argument fails here, named, not in every episode
-    if todo and pool is None and address and not ray_initialized():
-        check_cluster_reachable(address)  # before the file is touched
     writer = RowWriter(path, fresh=not done)  # a file without rows has nothing to keep, maybe an old header
     try:
         if todo and pool is not None:
