@@ -75,6 +75,11 @@ def test_with_trolleys() -> None:
         ({"map": {"obstacles": [{"type": "box", "center": [0, 0], "size": [1, 0]}]}}, r"obstacles\[0\]\.size"),
         ({"map": {"obstacles": [{"type": "cylinder", "center": [0, 0]}]}}, r"obstacles\[0\].*radius"),
         ({"map": {"walls": []}}, "walls"),
+        ({"map": {"bounds": [-3, -2.5, 11, 2.5], "obstacles": [{"type": "box", "center": [4, 4], "size": [1, 1]}]}},
+         r"map\.obstacles\[0\]: centred at \(4, 4\) m, it lies wholly outside map\.bounds"),
+        ({"map": {"bounds": [-3, -2.5, 11, 2.5], "obstacles": [{"type": "cylinder", "center": [0, 0], "radius": 0.2},
+                                                                {"type": "cylinder", "center": [11.6, 0], "radius": 0.5}]}},
+         r"map\.obstacles\[1\]: centred at \(11.6, 0\) m"),
     ],
 )
 def test_bad_scenarios_name_the_field(patch: dict, field: str) -> None:
@@ -82,6 +87,15 @@ def test_bad_scenarios_name_the_field(patch: dict, field: str) -> None:
     data.update(patch)
     with pytest.raises(ConfigError, match=field):
         scenario_from_dict(data)
+
+
+def test_an_obstacle_reaching_into_the_bounds_is_kept() -> None:
+    """Only what lies wholly outside is refused: a wall segment centred outside but turned into the hall stays."""
+    data = load_scenario("straight").to_dict()
+    data["map"] = {"bounds": [-3, -2.5, 11, 2.5], "obstacles": [
+        {"type": "box", "center": [4, 3.0], "size": [4, 0.5], "yaw": 90.0},  # spans y 1..5 once turned
+        {"type": "cylinder", "center": [4, -2.9], "radius": 0.5}]}
+    assert len(scenario_from_dict(data).map.obstacles) == 2
 
 
 def test_missing_start_is_an_error() -> None:

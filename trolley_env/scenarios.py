@@ -58,6 +58,15 @@ class CylinderObstacle:
 Obstacle = Union[BoxObstacle, CylinderObstacle]
 
 
+def _half_extents(obstacle: Obstacle) -> tuple[float, float]:
+    """Half the width and the height (m) of the axis-aligned box around ``obstacle``."""
+    if isinstance(obstacle, CylinderObstacle):
+        return obstacle.radius, obstacle.radius
+    c, s = abs(math.cos(obstacle.yaw)), abs(math.sin(obstacle.yaw))
+    w, h = obstacle.size[0] / 2, obstacle.size[1] / 2
+    return c * w + s * h, s * w + c * h
+
+
 @dataclass(frozen=True)
 class MapSpec:
     """The floor: ``bounds = (xmin, ymin, xmax, ymax)`` (m, walls) or None for open floor."""
@@ -88,6 +97,11 @@ class Scenario:
         b = self.map.bounds
         if b is not None and not (b[0] < b[2] and b[1] < b[3]):
             raise ConfigError(f"map.bounds: need xmin < xmax and ymin < ymax, got {list(b)}")
+        for i, obstacle in enumerate(self.map.obstacles if b is not None else ()):
+            (cx, cy), (ex, ey) = obstacle.center, _half_extents(obstacle)
+            if cx + ex < b[0] or cx - ex > b[2] or cy + ey < b[1] or cy - ey > b[3]:
+                raise ConfigError(f"map.obstacles[{i}]: centred at ({cx:g}, {cy:g}) m, it lies wholly outside "
+                                  f"map.bounds {list(b)}: move it inside or drop it")
 
     def with_trolleys(self, n: int) -> Scenario:
         """The same task with ``n`` trolleys."""
