@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 import ray
-from common import machine_info, run_cli
+from common import run_cli, run_stamp
 
 from trolley_env.evaluation.sweep.grid import SweepConfig, load_sweep_config, episode_row
 from trolley_env.evaluation.sweep.pool import EpisodePool
@@ -123,7 +123,7 @@ def main() -> None:
     parser.add_argument("--config", default=str(ROOT / "configs" / "sweeps" / "smoke.yaml"))
     parser.add_argument("--rounds", type=positive_int, default=30, help="paired rounds per worker count")
     parser.add_argument("--block", type=positive_int, default=5, help="seeds per grid cell in a round")
-    parser.add_argument("--json", type=output_file, default=str(ROOT / "benchmarks" / "results" / "sweep.json"))
+    parser.add_argument("--json", type=output_file, help="also write the results here (e.g. benchmarks/results/sweep.json)")
     args = parser.parse_args()
     config = load_sweep_config(Path(args.config))
     results = [bench_workers(config, w, args.rounds, args.block) for w in (1, 2)]
@@ -136,13 +136,14 @@ def main() -> None:
               f" {r['speedup']:>8.2f} {interval:>24} {r['overhead_pooled']:>+7.1%} {r['dispatch']:>+8.1%}"
               f" {r['worker']:>+7.1%}")
     out = {
-        "machine": machine_info(),
+        **run_stamp(),
         "config": str(Path(args.config).resolve().relative_to(ROOT)),
         "rounds": args.rounds,
         "block": args.block,
         "results": results,
     }
-    write_json(args.json, json.dumps(out, indent=2) + "\n")
+    if args.json:
+        write_json(args.json, json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 # The robustness table of the README (issue 8): the reference stack with the paper's CBF, the robust CBF
 # and no CBF, the shielded PPO run trained at nominal physics (paper-form CBF in its shield) and the one
 # trained under configs/randomized.yaml (robust CBF in its shield), at nominal and randomized physics, on
-# random halls. 5 policies x 1 scenario x 2 conditions x 1000 seeds = 10000 episodes (~50 min on the
-# 2-core VM with 2 local workers; on a cluster: --address auto). Rerun:
+# random halls. 5 policies x 1 scenario x 2 conditions x 1000 seeds = 10000 episodes (about 2 h on the
+# 2-core VM with 2 local workers, docs/robustness.md; on a cluster: --address auto). Rerun:
 #   python -m trolley_env.evaluation.sweep --config configs/sweeps/robustness.yaml --out sweeps/robustness [--resume]
 name: robustness
 policies:
