@@ -1,5 +1,5 @@
 """Training callbacks: held-out evaluation with formation-break and shield statistics, curriculum, progress,
-and the check that the training workers reset from their seeds."""
+and the check that the training workers reset from their seeds; the TensorBoard logger of a resumed run."""
 
 from __future__ import annotations
 
@@ -12,12 +12,37 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+from stable_baselines3.common.utils import get_latest_run_id
 from stable_baselines3.common.vec_env import VecEnv
 from tqdm import tqdm
 
 from agents.config import TrainConfig
 from trolley_env.evaluation.metrics import pooled_share, termination_rates
 from trolley_env.files import write_whole
+
+
+#: SB3's ``tb_log_name`` of the runs: their TensorBoard events go to ``OUT/tb/ppo_1``
+TB_NAME = "ppo"
+
+
+class _PurgingTensorBoard(TensorBoardOutputFormat):
+    """SB3's TensorBoard output, its writer opened with ``purge_step``: TensorBoard then drops the events
+    logged in that folder before at or after ``purge_step``."""
+
+    def __init__(self, folder: str, purge_step: int) -> None:  # not SB3's, which opens a writer without it
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(log_dir=folder, purge_step=purge_step)
+        self._is_closed = False
+
+
+def resumed_logger(tb: Path, step: int) -> Logger:
+    """The logger of a run resumed at ``step``: TensorBoard, in the run's folder (``tb/ppo_N``, as SB3's
+    ``learn(reset_num_timesteps=False)`` continues it), whose events after ``step`` (what the stopped run
+    logged after its checkpoint, logged again now) TensorBoard drops, so each step has one value."""
+    folder = str(tb / f"{TB_NAME}_{max(get_latest_run_id(str(tb), TB_NAME), 1)}")
+    return Logger(folder, [_PurgingTensorBoard(folder, step + 1)])
 
 
 #: Columns of ``eval_history.csv``.

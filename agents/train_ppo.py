@@ -52,11 +52,13 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from agents.callbacks import (
+    TB_NAME,
     CurriculumCallback,
     ProgressCallback,
     RolloutCheckpoint,
     TrolleyEvalCallback,
     WorkerSeedsCallback,
+    resumed_logger,
 )
 from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs
 from agents.envs import env_factory, vec_env
@@ -279,10 +281,11 @@ def _learn(config: TrainConfig, out: Path, start: Start, command: str, callbacks
             _write_run_files(config, out, command)  # only once everything the config names has been built
         else:
             model = PPO.load(start.model, env=train_env, device="cpu", tensorboard_log=str(out / "tb"))
+            model.set_logger(resumed_logger(out / "tb", start.step))
         seed_workers(train_env, start.seeds)  # PPO(seed=K) and PPO.load have just set them to K + i
         callback = CallbackList([*_callbacks(config, out, eval_env, start), *callbacks])
         began = time.perf_counter()
-        model.learn(config.timesteps - start.step, callback=callback, tb_log_name="ppo",
+        model.learn(config.timesteps - start.step, callback=callback, tb_log_name=TB_NAME,
                     reset_num_timesteps=start.model is None)
         _save(model, train_env, out, (time.perf_counter() - began) / 60.0, start)
     finally:

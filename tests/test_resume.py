@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from agents import train_ppo
 
@@ -42,6 +43,12 @@ def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys
         assert npz["timesteps"].tolist() == [512, 1024]
     assert all((stopped / name).exists() for name in ("model.zip", "vecnormalize.pkl", "learning_curve.png"))
     assert "resumed at 512: " in (stopped / "training_time.txt").read_text()
+    # TensorBoard: one value per step in the run's folder, the stopped run's after the checkpoint purged
+    # (without the purge: [512, 1024, 1024])
+    events = EventAccumulator(str(stopped / "tb" / "ppo_1"))
+    events.Reload()
+    assert [e.step for e in events.Scalars("eval/success_rate")] == [512, 1024]
+    assert len(list((stopped / "tb" / "ppo_1").iterdir())) == 2  # the stopped run's file and the resumed run's
     model, whole = (PPO.load(run / "model.zip", device="cpu") for run in (stopped, finished))
     assert (model.num_timesteps, model._n_updates) == (whole.num_timesteps, whole._n_updates) == (1024, 4)  # no rollout lost
     # refused: a finished run, a fresh run over a stopped one's checkpoints, a damaged checkpoint, none at all,
