@@ -53,6 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from trolley_env import model
 from trolley_env.config import check_field, check_non_negative, check_positive
 from trolley_env.planning.path import Path
+from trolley_env.planning.path import load_kernels as load_path_kernels
 
 FloatArray = NDArray[np.float64]
 
@@ -266,6 +267,7 @@ class MpcTracker:
         self.solve_count = 0  #: calls of :meth:`solve`
         self.solver_fallback_count = 0  #: solves rescued by the fallback solver
         self.fallback_count = 0  #: solves where no solver succeeded (shifted plan or stop applied)
+        load_path_kernels()  # here, not inside the first solve (~0.4 s in a fresh process without an env)
         self.reset()
 
     def reset(self) -> None:

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path as FilePath
 
 import casadi as ca
 import numpy as np
@@ -263,3 +267,18 @@ def test_qp_solvers_and_ipopt_agree_on_random_problems() -> None:
         assert [r.solver for r in results] == ["sqpmethod", "sqpmethod", "ipopt"]
         for r in results[:2]:
             np.testing.assert_allclose(r.controls, results[2].controls, atol=1e-4)
+
+
+def test_the_tracker_loads_the_path_kernels_its_solves_call() -> None:
+    """Built, the tracker has loaded the compiled path geometry its solves call (from numba's cache or compiled):
+    its first solve does not (~0.4 s in a fresh process, an overrun of the first control period on the robots)."""
+    root = FilePath(__file__).resolve().parents[1]
+    code = ("from trolley_env.planning import path_kernels as k\n"
+            "from baselines.mpc import MpcTracker\n"
+            "counts = lambda: [len(k.pose_at.signatures), len(k.project.signatures)]\n"
+            "before = counts()\nMpcTracker()\nprint(before, counts())\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=root,
+                         env={**os.environ, "PYTHONPATH": str(root)})
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip() == "[0, 0] [1, 1]"
+

@@ -19,6 +19,7 @@ from trolley_env.compiled import jit
 from trolley_env.config import EnvConfig
 from trolley_env.planning.occupancy import OccupancyMap
 from trolley_env.planning.path import Path
+from trolley_env.planning.path import load_kernels as load_path_kernels
 from trolley_env.planning.path_kernels import lookahead
 from trolley_env.tracking import PathErrors, PathProgress
 
@@ -121,11 +122,10 @@ class ObservationBuilder:
         :func:`fill`) now, from numba's cache or by compiling them, with the argument types an episode passes:
         a process's first ``reset`` then spends nothing on it (~0.4 s here), between the robots' measurement
         and their first command. The observation buffer it writes is overwritten by the next observation."""
+        load_path_kernels()
         path = Path.from_poses(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
         progress = PathProgress(path)
         errors = progress.update(np.zeros(3))
-        path.project(np.zeros(2))
-        path.pose_at(0.5)
         extra = np.zeros(self.space.shape[0] - HEAD - 4 * self.config.observation.lookahead_points)
         fill(self._out, self._low, self._high, np.zeros(3), np.zeros(2), np.zeros(4), self._scale, np.zeros(4),
              1.0, 0.0, errors.lateral, errors.heading, 0.0, 0.0, path.table, progress.s,

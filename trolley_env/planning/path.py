@@ -95,3 +95,12 @@ class Path:
         out[..., 1] = np.interp(s_arr, self.s, self.poses[:, 1])
         out[..., 2] = wrap_angle(np.interp(s_arr, self.s, self._unwrapped_yaw))
         return out
+
+
+def load_kernels() -> None:
+    """Load the compiled geometry :class:`Path`'s methods call (:meth:`Path.project`, :meth:`Path.pose_at`)
+    now, from numba's cache or by compiling it (~0.4 s in a fresh process), so that no control step pays for
+    it: the env does at construction, the MPC tracker at its own (a controller used without an env)."""
+    path = Path.from_poses(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
+    path.project(np.zeros(2))
+    path.pose_at(0.5)
