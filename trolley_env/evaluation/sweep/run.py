@@ -13,10 +13,11 @@ cluster with ``--address`` (``auto`` or ``ray://host:10001``). Ray is the option
   fingerprint ``cell_hash``, ``status`` ``ok`` or ``failed`` with its ``error``, the metrics, the physics
   draws ``physics.*``), so a crash loses nothing finished. ``--resume`` keeps the rows there and runs only
   the missing episodes (failed ones count as done: they were recorded; ``--retry-failed`` drops them from
-  the file and runs them again); without it an existing file is an error. ``--resume`` refuses (:func:`check_resumable`) rows run with another
-  definition of a cell of the same name (:func:`cell_fingerprints`: the policy spec, the scenario, the
-  condition's env config, as read from their files now), rows without a fingerprint (written before there
-  were any) and a file with other columns (an older version's).
+  the file and runs them again); without it an existing file is an error. ``--resume`` refuses
+  (:func:`check_resumable`) rows run with another definition of a cell of the same name
+  (:func:`cell_fingerprints`: the policy spec, the scenario, the condition's env config, as read from their
+  files now), rows without a fingerprint (written before there were any) and a file with other columns (an
+  older version's).
 * An episode that raises, kills its worker or runs past ``timeout_s`` (counted from when it starts
   running; its actor is killed and replaced) is tried once more; then it is recorded as ``failed`` with
   its error, never dropped.
@@ -134,9 +135,8 @@ def run_sweep(
 
     Raises:
         ConfigError: ``address`` does not answer (:func:`check_cluster_reachable`); ``out`` already has rows
-            and ``resume`` is False; ``retry_failed`` without ``resume``;
-            ``resume`` and rows that may not be
-            this grid's (:func:`check_resumable`); a policy whose entry point rejects its arguments
+            and ``resume`` is False; ``retry_failed`` without ``resume``; ``resume`` and rows that may not
+            be this grid's (:func:`check_resumable`); a policy whose entry point rejects its arguments
             (:func:`~.grid.check_policies`, before any episode); or Ray is not installed.
     """
     if retry_failed and not resume:
