@@ -21,7 +21,8 @@ from trolley_env.config import EnvConfig
 from trolley_env.real import check, graph
 from trolley_env.real.config import LinkConfig, load_link_config
 from trolley_env.real.emulator import cmd_vel_out_topic
-from trolley_env.real.preflight import PoseStats, cmd_vel_out_of, pose_findings
+from trolley_env.real.preflight import cmd_vel_out_of, pose_findings
+from trolley_env.real.probe import PoseStats
 
 #: rosidl's RIHS01 of geometry_msgs/msg/TwistStamped on Jazzy and later (its source: TWIST_STAMPED_HASH in
 #: tests/test_real_wire.py)
@@ -166,7 +167,8 @@ def _stats(rate_hz: float, latency_s: float, age_s: float, n: int = 50) -> PoseS
     ],
 )
 def test_pose_findings_name_each_problem(stats: PoseStats, problem: str | None) -> None:
-    probe = SimpleNamespace(link=LinkConfig(), poses=[stats])
+    probe = SimpleNamespace(link=LinkConfig(), poses=[stats], other_mode="rmw_zenoh", other_keys=["0/vrpn_mocap/*"],
+                            other_poses=[0])
     findings = pose_findings(probe, EnvConfig(), now=100.0)  # type: ignore[arg-type]
     if problem is None:
         assert [f.status for f in findings] == ["ok"] and "100.0 Hz" in findings[0].detail
@@ -366,6 +368,22 @@ def test_the_check_names_robots_of_another_distribution(tmp_path: Path, capsys: 
     assert "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64 (jazzy, kilted" in problem["detail"]
     assert problem["fix"] == "set ros_distro to the robots' distribution (humble) in the link file"
     assert {f["item"]: f["status"] for f in report["findings"]}["formation"] == "ok"  # the poses still came
+
+
+@pytest.mark.parametrize(("robots", "link"), [("rmw_zenoh", "bridge"), ("bridge", "rmw_zenoh")])
+def test_the_check_names_a_link_file_in_the_other_mode(
+    robots: str, link: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Robots on one mode, the link file on the other: no pose on the link's keys, but on the other mode's, and
+    the fix names the mode to set."""
+    with EmulatorProcess("--mode", robots, "--scenario", "straight") as emu:
+        status, out, report = run_check(tmp_path, emu.endpoint, link, capsys, sample_s=1.0)
+    assert status == 1, out
+    problems = {p["item"]: p for p in report["problems"]}
+    for robot in (0, 1):
+        problem = problems[f"pose robot{robot}"]
+        assert f"', the key of mode {robots}" in problem["detail"] and " but " in problem["detail"], problem
+        assert problem["fix"] == f"the robots' side speaks {robots}: set mode: {robots} in the link file"
 
 
 def test_the_check_names_robots_too_far_apart(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -43,7 +43,8 @@ from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.files import check_output_paths, write_json
 from trolley_env.real import graph
 from trolley_env.real.config import LinkConfig, load_link_config
-from trolley_env.real.preflight import Finding, Probe, cmd_vel_findings, formation_finding, pose_findings
+from trolley_env.real.preflight import Finding, cmd_vel_findings, formation_finding, pose_findings
+from trolley_env.real.probe import Probe
 from trolley_env.scenarios import Scenario, load_scenario
 
 #: how long the check listens to the poses by default (s)

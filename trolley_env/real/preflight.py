@@ -1,11 +1,9 @@
-"""What the preflight check (:mod:`trolley_env.real.check`) measures: the probe on the link and its findings.
-
-:class:`Probe` is the check's side of the link: the env's keys and QoS, its own ROS node under
-rmw_zenoh, and zero twists only. The ``*_findings`` functions turn what it saw into rows of the
-check's table, each :class:`Finding` ``ok``, ``info`` or a ``PROBLEM`` with what to do about it.
+"""What the preflight check (:mod:`trolley_env.real.check`) finds: the ``*_findings`` functions turn what its
+:class:`~trolley_env.real.probe.Probe` saw on the link into rows of the check's table, each :class:`Finding`
+``ok``, ``info`` or a ``PROBLEM`` with what to do about it.
 
 Whether a twist can reach a robot is read from Zenoh's matching status of the env's ``cmd_vel``
-publishers (:class:`MatchWatch`): matched when a subscriber on the Zenoh network declares a key
+publishers (:class:`~trolley_env.real.probe.MatchWatch`): matched when a subscriber on the Zenoh network declares a key
 expression that intersects the publisher's key (under rmw_zenoh the controller's subscription;
 under the bridge the bridge's route, which it declares only while it sees an allowed ROS
 subscriber). Nothing is inferred from a controller's ``~/cmd_vel_out``: ``diff_drive_controller``
@@ -17,31 +15,22 @@ from __future__ import annotations
 
 import math
 import os
-import statistics
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
-
-import zenoh
 
 from trolley_env import model
 from trolley_env.config import EnvConfig
-from trolley_env.real import graph, wire
+from trolley_env.real import graph
 from trolley_env.real.backend import formation_problems
-from trolley_env.real.config import POSE_TYPE, LinkConfig
+from trolley_env.real.probe import Probe
 from trolley_env.scenarios import Scenario
 from trolley_env.velocity import state_from_chassis_poses
 
-#: the check's ROS node name in rmw_zenoh's graph (the env's is ``trolley_env``)
-NODE_NAME = "trolley_env_check"
 #: poses stamped further than this in this machine's future mean the clocks are apart (s): a pose never
 #: arrives before its stamp on one clock (``vrpn_mocap`` stamps it with ``now()`` on receipt, the emulator
 #: never after its clock's now), so this is only what clock synchronization leaves, which chrony on a LAN
 #: keeps within about a millisecond
 CLOCK_TOLERANCE_S = 0.005
-_POLL_S = 0.005
-#: the key of every ``cmd_vel_out`` under rmw_zenoh, after the domain id: ``<topic>/<dds type>/<type hash>``
-_CMD_VEL_OUT = "**/cmd_vel_out/*/*"
 
 
 @dataclass
@@ -52,151 +41,6 @@ class Finding:
     status: str
     detail: str
     fix: str = ""
-
-
-@dataclass
-class PoseStats:
-    """What arrived on one robot's pose topic while the check listened (times in s)."""
-
-    key: str
-    arrivals: list[float] = field(default_factory=list)  #: monotonic arrival times of accepted poses
-    stamps: list[float] = field(default_factory=list)  #: their stamps (mocap clock)
-    latencies: list[float] = field(default_factory=list)  #: wall clock at arrival minus the pose's stamp
-    rejected: dict[str, int] = field(default_factory=dict)  #: refused samples per reason
-    last: wire.PlanarPose | None = None
-
-    def take(self, sample: zenoh.Sample, link: LinkConfig) -> None:
-        """Accept or refuse one pose sample as the env does (attachment, CDR, stamps going forward)."""
-        arrived, wall = time.monotonic(), time.time()
-        try:
-            pose = wire.decode_pose(wire.sample_payload(sample, link), link.ros_distro)
-        except ValueError as err:
-            self._refuse("bad_attachment" if "attachment" in str(err) else "undecodable")
-            return
-        if self.last is not None and pose.stamp <= self.last.stamp:
-            self._refuse("repeated_stamp" if pose.stamp == self.last.stamp else "backwards")
-            return
-        self.arrivals.append(arrived)
-        self.stamps.append(pose.stamp)
-        self.latencies.append(wall - pose.stamp)
-        self.last = pose
-
-    def _refuse(self, reason: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
-
-    def summary(self, now: float) -> dict[str, Any]:
-        """Count, rate (Hz), age of the last pose at monotonic ``now``, latency median/min/max (s).
-
-        The rate is the poses that arrived over the span of their stamps: the mocap's rate less what
-        was lost, whatever the delivery's jitter. ``arrival - stamp`` is the delay plus (this clock -
-        the mocap's clock); the delay is >= 0, so the smallest value bounds how far this clock is
-        ahead (``clock_offset_max_s``; negative: behind).
-        """
-        lat, t = self.latencies, self.arrivals
-        span = self.stamps[-1] - self.stamps[0] if len(t) > 1 else 0.0
-        return {
-            "key": self.key,
-            "poses": len(t),
-            "rejected": dict(self.rejected),
-            "rate_hz": (len(t) - 1) / span if span > 0 else 0.0,
-            "age_s": now - t[-1] if t else math.inf,
-            "latency_s": statistics.median(lat) if lat else math.nan,
-            "latency_min_s": min(lat) if lat else math.nan,
-            "latency_max_s": max(lat) if lat else math.nan,
-            "clock_offset_max_s": min(lat) if lat else math.nan,
-        }
-
-
-@dataclass
-class MatchWatch:
-    """Whether a subscriber on the Zenoh network matches one ``cmd_vel`` publisher's key, as polled (times in s).
-
-    ``matched`` is Zenoh's matching status at the last poll; ``matched_after_s`` how long after the
-    publisher was declared it was first seen matched (None: never); ``losses`` how often it went
-    from matched to unmatched (a controller or a route that went away).
-    """
-
-    key: str
-    declared: float  #: monotonic time the publisher was declared
-    matched: bool = False
-    matched_after_s: float | None = None
-    losses: int = 0
-
-    def update(self, matched: bool, now: float) -> None:
-        """Record the matching status ``matched`` polled at monotonic ``now``."""
-        if matched and self.matched_after_s is None:
-            self.matched_after_s = now - self.declared
-        self.losses += int(self.matched and not matched)
-        self.matched = matched
-
-
-class Probe:
-    """The check's side of the link: a client of ``link.endpoint`` with the env's keys and QoS.
-
-    :meth:`listen` fills ``poses`` (a :class:`PoseStats` per robot), ``matches`` (a :class:`MatchWatch`
-    per ``cmd_vel`` publisher) and, under rmw_zenoh, ``cmd_vel_out`` (arrivals per controller topic).
-
-    Raises:
-        ConnectionError: nothing listens on the endpoint within ``link.connect_timeout_s``.
-    """
-
-    def __init__(self, link: LinkConfig) -> None:
-        self.link = link
-        self.session = wire.open_session(link.endpoint, listen=False, timeout_s=link.connect_timeout_s)
-        self.tokens = graph.GraphTokens(self.session, link, NODE_NAME)
-        topics, msgtype, declared = link.cmd_vel_topics, link.cmd_vel_type, time.monotonic()
-        gids = [self.tokens.publisher(t, msgtype, graph.CMD_VEL_PUBLISHER) for t in topics]
-        self.publishers = [wire.TopicPublisher(self.session, link, t, msgtype, g) for t, g in zip(topics, gids)]
-        self.poses = [PoseStats(wire.topic_key(link, t, POSE_TYPE, any_hash=True)) for t in link.pose_topics]
-        ring = graph.POSE_SUBSCRIPTION.depth
-        self._subs = [self.session.declare_subscriber(p.key, zenoh.handlers.RingChannel(ring)) for p in self.poses]
-        for topic in link.pose_topics:
-            self.tokens.subscription(topic, POSE_TYPE, graph.POSE_SUBSCRIPTION)
-        self.matches = [MatchWatch(p.key, declared) for p in self.publishers]
-        #: arrival times (monotonic s) of ``cmd_vel_out`` messages per ROS topic (rmw_zenoh only)
-        self.cmd_vel_out: dict[str, list[float]] = {}
-        self._out_sub = (
-            self.session.declare_subscriber(f"{link.domain_id}/{_CMD_VEL_OUT}", zenoh.handlers.RingChannel(ring))
-            if link.mode == "rmw_zenoh"
-            else None
-        )
-
-    def router(self) -> str:
-        """The Zenoh id of the router this session reached ("" if none)."""
-        routers = list(self.session.info.routers_zid())
-        return str(routers[0]) if routers else ""
-
-    def listen(self, duration_s: float, until_matched: bool = False) -> None:
-        """Read the pose and ``cmd_vel_out`` subscribers and poll the matching status every 5 ms for
-        ``duration_s`` (s), or until every ``cmd_vel`` publisher is matched when ``until_matched``."""
-        end = time.monotonic() + duration_s
-        while (now := time.monotonic()) < end:
-            for stats, sub in zip(self.poses, self._subs):
-                while (sample := sub.try_recv()) is not None:
-                    stats.take(sample, self.link)
-            while self._out_sub is not None and (sample := self._out_sub.try_recv()) is not None:
-                parts = str(sample.key_expr).split("/")
-                self.cmd_vel_out.setdefault("/" + "/".join(parts[1:-2]), []).append(now)
-            for watch, publisher in zip(self.matches, self.publishers):
-                watch.update(publisher.matched, now)
-            if until_matched and all(w.matched for w in self.matches):
-                return
-            time.sleep(_POLL_S)
-
-    def zero_twist(self, robot: int) -> None:
-        """Publish a zero twist to ``robot``: the only command the check ever sends."""
-        link = self.link
-        payload = wire.encode_twist(0.0, 0.0, link.cmd_vel_type, link.ros_distro, link.cmd_vel_frame_id)
-        self.publishers[robot].put(payload, time.time_ns())
-
-    def close(self) -> None:
-        """Send zero twists, withdraw the node from the graph and close the session (never raises)."""
-        try:
-            for robot in range(len(self.publishers)):
-                self.zero_twist(robot)
-            self.tokens.undeclare()
-        finally:
-            self.session.close()
 
 
 # ---------------------------------------------------------------------------- findings
@@ -227,6 +71,23 @@ def _pose_problems(s: dict[str, Any], control_hz: int, stale_s: float) -> list[t
     return problems
 
 
+def _no_poses(probe: Probe, robot: int, key: str, rejected: str) -> Finding:
+    """The problem of a robot without poses: a link in the other mode when its keys carried them, else where
+    to look."""
+    other, seen = probe.other_mode, probe.other_poses[robot] if probe.other_keys else 0
+    if seen:
+        return Finding(
+            f"pose robot{robot}", "PROBLEM",
+            f"no pose on '{key}'{rejected}, but {seen} on '{probe.other_keys[robot]}', the key of mode {other}",
+            f"the robots' side speaks {other}: set mode: {other} in the link file",
+        )
+    fix = "start the motion capture (vrpn_mocap), check the rigid body's name and pose_topics"
+    if probe.link.mode == "bridge":
+        fix += ", and that the bridge config's allow.publishers has the topic"
+    fix += f"; and that the robots' side runs mode {probe.link.mode} (under {other} its keys differ: none matches)"
+    return Finding(f"pose robot{robot}", "PROBLEM", f"no pose on '{key}'{rejected}", fix)
+
+
 def pose_findings(probe: Probe, config: EnvConfig, now: float) -> list[Finding]:
     """One row per robot's poses, or a problem each for missing, slow, stale or late poses and clocks apart."""
     stale_s = probe.link.stale_timeout_periods * config.dt
@@ -235,13 +96,7 @@ def pose_findings(probe: Probe, config: EnvConfig, now: float) -> list[Finding]:
         s, item = stats.summary(now), f"pose robot{i}"
         rejected = f"; refused: {s['rejected']}" if s["rejected"] else ""
         if not s["poses"]:
-            fix = "start the motion capture (vrpn_mocap), check the rigid body's name and pose_topics"
-            if probe.link.mode == "bridge":
-                fix += ", and that the bridge config's allow.publishers has the topic"
-            other = "rmw_zenoh" if probe.link.mode == "bridge" else "bridge"
-            fix += (f"; and that the robots' side runs mode {probe.link.mode} (under {other} its keys differ: "
-                    "none matches)")
-            out.append(Finding(item, "PROBLEM", f"no pose on '{stats.key}'{rejected}", fix))
+            out.append(_no_poses(probe, i, stats.key, rejected))
             continue
         offset = 1e3 * s["clock_offset_max_s"]
         clocks = (
