@@ -43,7 +43,11 @@ Choices made here, where eq. 7 leaves room or where this code differs from it:
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import casadi as ca
@@ -297,11 +301,16 @@ class MpcTracker:
         solver_name, status, iterations, controls = "", "", 0, None
         for name, solver in self._solvers.items():
             try:
-                out = solver.call(inputs)
+                with _ctrl_c_noted() as interrupted:
+                    out = solver.call(inputs)
                 stats = solver.stats()
             except RuntimeError as err:  # a solver plugin's error is a failed solve, not a crash
+                if interrupted():
+                    raise KeyboardInterrupt from None
                 status, iterations = f"error: {err}".splitlines()[0], 0
                 continue
+            if interrupted():
+                raise KeyboardInterrupt
             status, iterations = str(stats.get("return_status", "")), int(stats.get("iter_count", 0))
             w = np.array(out["x"].nonzeros())
             if stats.get("success", False) and np.all(np.isfinite(w)):
@@ -370,6 +379,30 @@ class MpcTracker:
             return "stop", np.zeros((self.config.horizon, 4))
         shifted = np.vstack([self._plan[1:], np.zeros((1, 4))])
         return ("shifted" if np.any(shifted[0] != 0.0) else "stop"), shifted
+
+
+@contextmanager
+def _ctrl_c_noted() -> Iterator[Callable[[], bool]]:
+    """Note a Ctrl-C that lands inside a solve, to raise it after: CasADi's own signal check catches the
+    ``KeyboardInterrupt`` (sqpmethod turns it into a ``RuntimeError``, IPOPT into a failed solve's
+    ``NonIpopt_Exception_Thrown``), which would otherwise read as a failed solve and let the run go on.
+    Only where Python's default Ctrl-C handler is in place, in the main thread (elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread() or (
+        signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield lambda: False
+        return
+    noted: list[bool] = []
+
+    def note(signum: int, frame: object) -> None:
+        noted.append(True)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, note)
+    try:
+        yield lambda: bool(noted)
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def track_kinematic(
