@@ -63,7 +63,7 @@ from agents.callbacks import (
 from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs
 from agents.envs import env_factory, vec_env
 from trolley_env.config import ConfigError, config_to_dict, load_config
-from trolley_env.files import check_folder, make_folder
+from trolley_env.files import check_folder, make_folder, write_text_whole, write_whole
 from trolley_env.planning import PlanningError
 from trolley_env.strict import non_negative_int, positive_int
 
@@ -305,15 +305,17 @@ def _plot_history(out: Path) -> None:
 
 
 def _save(model: PPO, train_env: VecEnv, out: Path, minutes: float, start: Start) -> None:
-    """The trained model, its observation statistics and its training time (a resume's is appended)."""
-    model.save(out / MODEL_FILE)
+    """The trained model, its observation statistics and its training time (a resume's is appended), each
+    written whole, ``model.zip`` last: it marks the run finished, so a stop before it leaves a run that
+    ``--resume`` continues from its checkpoint, never a finished run with a torn model."""
     if isinstance(train_env, VecNormalize):
-        train_env.save(str(out / NORMALIZE_FILE))
+        write_whole(out / NORMALIZE_FILE, lambda tmp: train_env.save(str(tmp)))
     line = f"{minutes:.2f} min for {model.num_timesteps - start.step} steps"
     timing = out / "training_time.txt"
     if start.step:
         line = (timing.read_text() if timing.exists() else "") + f"resumed at {start.step}: {line}"
-    timing.write_text(line + "\n")
+    write_text_whole(timing, line)
+    write_whole(out / MODEL_FILE, model.save)
     print(f"trained {model.num_timesteps:,} steps in {minutes:.1f} min -> {out}", file=sys.stderr)
 
 
