@@ -80,7 +80,7 @@ def bench_workers(config: SweepConfig, workers: int, rounds: int, block: int) ->
     """``rounds`` paired rounds of the plain loop and the Ray path with ``workers`` CPUs (module docstring)."""
     warm = dataclasses.replace(config, episodes=1, seed_start=config.seed_start + rounds * block)
     start = time.perf_counter()
-    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False)
     out: dict[str, Any] = {"workers": workers, "ray_init_s": time.perf_counter() - start, "rounds": []}
     try:
         with EpisodePool(ray, episode_row, workers) as pool, tempfile.TemporaryDirectory() as tmp:

@@ -52,7 +52,7 @@ SMOKE = ROOT / "configs" / "sweeps" / "smoke.yaml"
 
 @pytest.fixture(scope="module")
 def local_ray() -> Iterator[None]:
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # never a cluster left running
     yield
     ray.shutdown()
 
@@ -186,6 +186,50 @@ def test_retry_failed_reruns_only_the_failed_rows(
     assert sorted((r["policy"], r["seed"], r["status"], r["attempts"]) for r in rows[6:]) == [
         ("a", "13", "ok", "1"), ("b", "13", "ok", "1")]
     assert summary["episodes"] == 8 and all(c["failed"] == 0 for c in summary["cells"])
+
+
+def test_a_refused_retry_keeps_the_failed_rows_and_the_summary_keeps_to_the_grid(
+    local_ray: None, tmp_path: Path
+) -> None:
+    """--resume --retry-failed with an address Ray refuses: an error (exit 2), the failed rows still there (they
+    are dropped only once Ray is up). A resume with a smaller grid: the summary has only its episodes."""
+    out = tmp_path / "out"
+    run_sweep(grid(4), out, episode_fn=fake_episode, progress=False)
+    before = (out / EPISODES_FILE).read_bytes()
+    data = {"name": "fake", "policies": [{"name": "a", "entry_point": REFERENCE},
+                                         {"name": "b", "entry_point": REFERENCE, "kwargs": {"cbf": "robust"}}],
+            "scenarios": ["straight"], "conditions": [{"name": "world", "env_config": None}],
+            "seed_start": 10, "episodes": 4}
+    (tmp_path / "fake.yaml").write_text(json.dumps(data))
+    run = subprocess.run(
+        [sys.executable, "-m", "trolley_env.evaluation.sweep", "--config", str(tmp_path / "fake.yaml"), "--out", str(out),
+         "--resume", "--retry-failed", "--address", "no-such-address", "--no-plots"],
+        capture_output=True, text=True, timeout=300, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert run.returncode == 2 and "error: --address no-such-address: Ray refused it: " in run.stderr, run.stderr[-2000:]
+    assert (out / EPISODES_FILE).read_bytes() == before
+    summary = run_sweep(grid(2), out, resume=True, episode_fn=fake_episode, progress=False)
+    assert summary["episodes"] == 4 and summary["rows_outside_the_grid"] == 4  # seeds 12 and 13 left out
+    assert all(c["episodes"] == 2 and c["failed"] == 0 for c in summary["cells"])
+
+
+def test_a_local_sweep_ignores_a_cluster_ray_start_noted_here(tmp_path: Path) -> None:
+    """Without --address the sweep starts a Ray of its own, even where `ray start` left its note (here: of a
+    head that is gone); ray.init() would join (or fail on) the noted cluster."""
+    note = Path(tempfile.gettempdir()) / "ray" / "ray_current_cluster"
+    kept = note.read_bytes() if note.is_file() else None
+    note.parent.mkdir(parents=True, exist_ok=True)
+    note.write_text("127.0.0.1:1\n")
+    try:
+        run = subprocess.run(
+            [sys.executable, "-m", "trolley_env.evaluation.sweep", "--config", str(SMOKE), "--out", str(tmp_path),
+             "--workers", "1", "--no-plots"],
+            capture_output=True, text=True, timeout=600, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+        )
+    finally:
+        note.unlink() if kept is None else note.write_bytes(kept)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert len(read_rows(tmp_path / EPISODES_FILE)) == 8
 
 
 def test_a_real_unplannable_scenario_is_recorded_as_failed(local_ray: None, tmp_path: Path) -> None:

@@ -35,7 +35,7 @@ import re
 import socket
 import sys
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -106,9 +106,12 @@ def ray_session(address: str | None, workers: int | None) -> Iterator[Any]:
     except ImportError:
         raise ConfigError('sweeps need Ray: pip install -e ".[scale]"') from None
     started = not ray.is_initialized()
-    if started:
-        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
-        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+    if started:  # "local": a Ray of this process's own, never a cluster `ray start` left running here
+        kwargs: dict[str, Any] = {"address": address} if address else {"address": "local", "num_cpus": workers}
+        try:
+            ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+        except ValueError as err:  # e.g. "Invalid address format"
+            raise ConfigError(f"--address {address}: Ray refused it: {err}") from None
     try:
         yield ray
     finally:
@@ -143,6 +146,8 @@ def run_sweep(
         raise ConfigError("--retry-failed reruns the failed rows of a sweep that --resume continues: pass both")
     if address and pool is None and not ray_initialized():
         check_cluster_reachable(address)  # before anything is made or written
+    if episode_fn is episode_row and pool is None:
+        check_policies(config)  # a bad argument fails here, named, not in every episode (and before --out is made)
     make_folder(out, "--out")
     with sweep_lock(out):
         _run_rows(config, out, resume, retry_failed, address, workers, episode_fn, progress, pool)
@@ -172,31 +177,37 @@ def _run_rows(
     hashes = cell_fingerprints(config)
     if done:
         check_resumable(out, read_header(path), done, hashes)
-    if done and retry_failed and (dropped := drop_failed_rows(path)):
-        print(f"{path}: {dropped} failed row(s) dropped; their episodes run again", file=sys.stderr)
-        done = read_rows(path)
-    finished = {cell_key(r) for r in done}
+    retried = {cell_key(r) for r in done if r.get("status") != "ok"} if retry_failed else set()
+    finished = {cell_key(r) for r in done} - retried
     todo = [c for c in config.cells() if cell_key(c) not in finished]
-    if todo and episode_fn is episode_row and pool is None:
-        check_policies(config)  # a bad argument fails here, named, not in every episode
-    writer = RowWriter(path, fresh=not done)  # a file without rows has nothing to keep, maybe an old header
-    try:
-        if todo and pool is not None:
-            _dispatch(pool, config, todo, hashes, writer, progress)
-        elif todo:
-            with ray_session(address, workers) as ray:
+    if not todo:
+        return
+    with ray_session(address, workers) if pool is None else nullcontext(None) as ray:
+        if retried and (dropped := drop_failed_rows(path)):  # only once Ray is up: a refused run keeps them
+            print(f"{path}: {dropped} failed row(s) dropped; their episodes run again", file=sys.stderr)
+        writer = RowWriter(path, fresh=not done)  # a file without rows has nothing to keep, maybe an old header
+        try:
+            if pool is not None:
+                _dispatch(pool, config, todo, hashes, writer, progress)
+            else:
                 with EpisodePool(ray, episode_fn, int(ray.cluster_resources().get("CPU", 1))) as own:
                     _dispatch(own, config, todo, hashes, writer, progress)
-    finally:
-        writer.close()
+        finally:
+            writer.close()
 
 
 def _write_summary(config: SweepConfig, out: Path) -> dict[str, Any]:
-    """``summary.json`` and ``summary.md`` of every row in ``out/episodes.csv``, in the grid's order; the summary."""
+    """``summary.json`` and ``summary.md`` of the rows of ``out/episodes.csv`` that are this grid's episodes,
+    in the grid's order (rows of seeds the file kept from a larger grid are left out, and counted); the summary."""
     path = out / EPISODES_FILE
     order = {cell_key(c): i for i, c in enumerate(config.cells())}  # the summary in the grid's order
-    rows = sorted(read_rows(path), key=lambda r: order.get(cell_key(r), len(order)))
+    every = read_rows(path)
+    rows = sorted((r for r in every if cell_key(r) in order), key=lambda r: order[cell_key(r)])
     summary = {"sweep": config.name, "episodes": len(rows), "cells": summarize_rows(rows)}
+    if len(rows) < len(every):
+        summary["rows_outside_the_grid"] = len(every) - len(rows)
+        print(f"{path}: {len(every) - len(rows)} row(s) of episodes outside this grid (kept in the file, "
+              "left out of the summary)", file=sys.stderr)
     write_text_whole(out / SUMMARY_FILE, json.dumps(summary, indent=2))  # whole, or the old file
     write_text_whole(out / TABLE_FILE, markdown_table(summary["cells"]))
     return summary
