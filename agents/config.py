@@ -246,7 +246,12 @@ PPO_RANGES = {
     "ent_coef": (0.0, math.inf, True, ">= 0"),
     "vf_coef": (0.0, math.inf, True, ">= 0"),
     "max_grad_norm": (0.0, math.inf, False, "> 0"),
+    "target_kl": (0.0, math.inf, False, "> 0 (or absent: no early stop)"),
 }
+#: ``ppo`` keys that must be whole numbers >= 1 (SB3 takes 0 and fails mid-training, or divides by it)
+PPO_COUNTS = ("n_epochs", "n_steps", "batch_size", "stats_window_size")
+#: ``ppo`` keys that must be true or false
+PPO_FLAGS = ("normalize_advantage", "use_sde")
 
 
 def check_ppo_kwargs(ppo: dict[str, Any]) -> None:
@@ -263,6 +268,10 @@ def check_ppo_kwargs(ppo: dict[str, Any]) -> None:
         if value is not None and not isinstance(value, bool) and isinstance(value, (int, float)):
             inside = (low <= value if low_ok else low < value) and value <= high and math.isfinite(value)
             check_field(inside, f"ppo.{key}", f"must be {why}, got {value!r}")
+    for key in (k for k in PPO_COUNTS if k in ppo):
+        check_field(_layer_size(ppo[key]), f"ppo.{key}", f"must be an integer >= 1, got {ppo[key]!r}")
+    for key in (k for k in PPO_FLAGS if k in ppo):
+        check_field(isinstance(ppo[key], bool), f"ppo.{key}", f"must be true or false, got {ppo[key]!r}")
     kwargs = ppo.get("policy_kwargs", {})
     check_field(isinstance(kwargs, dict), "ppo.policy_kwargs", f"must be a mapping, got {kwargs!r}")
     act = kwargs.get("activation_fn")

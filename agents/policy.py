@@ -9,6 +9,7 @@ loaded :class:`LoadedPolicy` acts deterministically and, by default, inside the 
 from __future__ import annotations
 
 import dataclasses
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ from numpy.typing import NDArray
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+from agents.archive import check_sb3_archive
 from agents.config import TrainConfig, load_run_config
 from agents.envs import make_env, shielded, with_action
 from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
@@ -112,7 +114,12 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         raise ConfigError(f"--model {path}: no {CONFIG_FILE} beside {MODEL_FILE} (a run folder of agents.train_ppo "
                           "holds both): without it the observations and actions the model was trained on are unknown")
     config, env_config = _run_env_config(load_run_config(config_path), folder)
-    model = PPO.load(zip_path, device="cpu")
+    try:
+        check_sb3_archive(zip_path)
+        model = PPO.load(zip_path, device="cpu")
+    except (OSError, ValueError, KeyError, AssertionError, EOFError, zipfile.BadZipFile) as err:
+        raise ConfigError(f"--model {path}: {zip_path.name} is not a model agents.train_ppo saved whole "
+                          f"({str(err).removeprefix('Error: ') or type(err).__name__}): train the run again") from None
     normalizer = None
     stats = folder / NORMALIZE_FILE
     if config.normalize.enabled and not stats.is_file():

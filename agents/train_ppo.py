@@ -51,6 +51,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from agents.archive import check_sb3_archive
 from agents.callbacks import (
     TB_NAME,
     CurriculumCallback,
@@ -250,13 +251,12 @@ def _latest_checkpoint(out: Path, config: TrainConfig) -> tuple[int, Path, Path]
     for step, model in found:
         normalization = out / CHECKPOINTS / f"ppo_vecnormalize_{step}_steps.pkl"
         try:
-            with zipfile.ZipFile(model) as archive:
-                archive.testzip()
+            check_sb3_archive(model)
             if config.normalize.enabled:
                 with normalization.open("rb") as fh:
                     pickle.load(fh)
             return step, model, normalization
-        except (OSError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as err:
+        except (OSError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError, ConfigError) as err:
             print(f"--resume: skipped the checkpoint at step {step:,} ({err})", file=sys.stderr)
     raise ConfigError(f"--resume {out}: no checkpoint that loads in {out / CHECKPOINTS} (one is saved every "
                       f"{config.checkpoint_every:,} steps): train the run again into a new folder")

@@ -149,7 +149,11 @@ def test_training_refuses_a_trained_run_and_writes_nothing_on_bad_input(
     assert "holds a trained run (model.zip)" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in previous.iterdir() if p.is_file()} == before
     for data, match in (({"scenarios": ["nosuch"]}, "unknown scenario 'nosuch'"),
-                        ({"ppo": {"n_steps": 0}}, "ppo: stable-baselines3 refused these settings"),
+                        ({"ppo": {"policy_kwargs": {"log_std_init": "x"}}}, "ppo: stable-baselines3 refused these settings"),
+                        ({"ppo": {"n_steps": 0}}, "ppo.n_steps: must be an integer >= 1, got 0"),
+                        ({"ppo": {"n_epochs": 0}}, "ppo.n_epochs: must be an integer >= 1, got 0"),  # SB3 failed mid-run
+                        ({"ppo": {"target_kl": -1}}, "ppo.target_kl: must be > 0 (or absent: no early stop), got -1"),
+                        ({"ppo": {"normalize_advantage": 3}}, "ppo.normalize_advantage: must be true or false, got 3"),
                         ({"env_id": "Nope-v0"}, "env_id: must be one of")):
         bad.write_text(yaml.safe_dump(data))
         out = tmp_path / "fresh"
@@ -180,6 +184,24 @@ def test_a_run_folder_without_its_files_is_refused(
     (run / missing).unlink()
     assert agents_evaluate.main(["--model", str(run), "--scenario", "straight", "--episodes", "1"]) == 2
     assert re.search(match, capsys.readouterr().err)
+
+
+@pytest.mark.parametrize(("size", "match"), [(30000, r"not a whole SB3 model \(no data, policy.pth\)"),
+                                             (0, r"not a whole zip archive")])
+def test_a_damaged_model_is_refused_naming_it(
+    tmp_path: Path, size: int, match: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A model.zip cut short (a copy or a save that stopped) opens, if at all, as the zip its policy.pth is:
+    refused, named (PPO.load met an AssertionError or 'wasn't a zip-file' first)."""
+    from agents import evaluate as agents_evaluate
+
+    run = tmp_path / "run"
+    shutil.copytree(ROOT / "agents" / "pretrained" / "ppo_shielded", run)
+    (run / "model.zip").write_bytes((run / "model.zip").read_bytes()[:size])
+    assert agents_evaluate.main(["--model", str(run), "--scenario", "straight", "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"error: --model {run}: model.zip is not a model agents.train_ppo saved whole" in err
+    assert re.search(match, err), err
 
 
 def test_a_controller_band_past_the_break_is_refused(tmp_path: Path) -> None:

@@ -33,9 +33,15 @@ def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys
         (stopped / name).unlink()
     before = (stopped / "eval_history.csv").read_text().splitlines()
     assert [line.split(",")[0] for line in before[1:]] == ["512", "1024"]
+    checkpoints = stopped / "checkpoints"  # a later checkpoint cut short: it opens as its policy.pth's zip
+    (checkpoints / "ppo_768_steps.zip").write_bytes((checkpoints / "ppo_512_steps.zip").read_bytes()[:50000])
+    shutil.copy(checkpoints / "ppo_vecnormalize_512_steps.pkl", checkpoints / "ppo_vecnormalize_768_steps.pkl")
     capsys.readouterr()
     assert train_ppo.main(["--resume", str(stopped)]) == 0
-    assert "resuming" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "resuming" in err and "skipped the checkpoint at step 768 (" in err and "not a whole SB3 model" in err
+    for name in ("ppo_768_steps.zip", "ppo_vecnormalize_768_steps.pkl"):
+        (checkpoints / name).unlink()
     assert json.loads((stopped / "resumes.json").read_text()) == [{"step": 512, "worker_seeds": [3002, 3003]}]
     after = (stopped / "eval_history.csv").read_text().splitlines()
     assert after[:2] == before[:2] and [line.split(",")[0] for line in after[1:]] == ["512", "1024"]
