@@ -204,6 +204,35 @@ def test_a_damaged_model_is_refused_naming_it(
     assert re.search(match, err), err
 
 
+def test_outputs_that_land_on_each_other_or_on_an_input_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The same path for two outputs, a file inside the bag's folder, an output over a file the run reads:
+    refused before the run (each would be lost, or would destroy the input, at its end); nothing is written."""
+    from agents import evaluate as agents_evaluate
+
+    controller = tmp_path / "controller.yaml"
+    controller.write_text((ROOT / "configs" / "controller.yaml").read_text())
+    run = tmp_path / "run"
+    shutil.copytree(ROOT / "agents" / "pretrained" / "ppo_shielded", run)
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    cases = [
+        (baselines_evaluate.main, ["--json", str(tmp_path / "x"), "--plot", str(tmp_path / "x")], "--json .* and --plot .*: one"),
+        (baselines_evaluate.main, ["--record", str(tmp_path / "bag"), "--video", str(tmp_path / "bag" / "a.gif")],
+         "--video .* and --record .*: one would land on the other"),
+        (baselines_evaluate.main, ["--controller", str(controller), "--json", str(controller)],
+         "--json .*controller.yaml: it is --controller's controller.yaml, which the run reads"),
+        (agents_evaluate.main, ["--model", str(run), "--json", str(run / "model.zip")],
+         "--json .*model.zip: it is --model's model.zip, which the run reads"),
+    ]
+    for main, argv, match in cases:
+        assert main(["--scenario", "straight", *argv]) == 2
+        assert re.search(match, capsys.readouterr().err), argv
+    assert controller.read_text() == (ROOT / "configs" / "controller.yaml").read_text()
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+    assert not (tmp_path / "x").exists() and not (tmp_path / "bag").exists()
+
+
 def test_a_controller_band_past_the_break_is_refused(tmp_path: Path) -> None:
     from baselines.policy import load_controller_config
 

@@ -397,4 +397,5 @@ def test_an_output_that_fails_at_the_end_keeps_the_results_and_names_its_flag(
     assert f"error: --plot {figs}: cannot write: No space left on device" in captured.err
     same = tmp_path / "same.gif"
     assert main(["--scenario", "straight", "--json", str(same), "--video", str(same)]) == 2
-    assert f"--json {same} and --video {same}: the same file" in capsys.readouterr().err and not same.exists()
+    assert f"--json {same} and --video {same}: one would land on the other" in capsys.readouterr().err
+    assert not same.exists()

@@ -53,7 +53,8 @@ def add_output_args(parser: argparse.ArgumentParser) -> None:
 
 def checked_outputs(args: argparse.Namespace) -> Outputs:
     """:func:`add_output_args`'s options checked before anything runs, so a run's results are not lost at its
-    end: the video's suffix (and that it is not the JSON's file), the JSON file, the plot folder and the
+    end: the video's suffix, the outputs apart from each other and from the run's inputs (:func:`check_apart`),
+    the JSON file, the plot folder and the
     video's folder (:func:`~trolley_env.files.check_output_paths`), then the bag's folder
     (:func:`check_record_dir`).
 
@@ -61,11 +62,41 @@ def checked_outputs(args: argparse.Namespace) -> Outputs:
         ConfigError, OSError: naming the option and what is wrong.
     """
     video = None if args.video is None else check_video_path(args.video)
-    if video is not None and args.json and Path(args.json).resolve() == video.resolve():
-        raise ConfigError(f"--json {args.json} and --video {args.video}: the same file; give each its own")
+    check_apart(args)
     check_output_paths(args.json, args.plot, args.video)
     record = None if args.record is None else check_record_dir(args.record)
     return Outputs(args.json, args.plot, video, record, None if video is None else Recording())
+
+
+#: the options that name what a run reads (a file, or ``--model``'s run folder)
+INPUT_OPTIONS = ("model", "controller", "config", "scenario", "link")
+#: the files of a run folder (``--model``) that define its policy, which no output may replace
+RUN_FILES = ("model.zip", "vecnormalize.pkl", "config.yaml", "env_config.yaml")
+
+
+def check_apart(args: argparse.Namespace) -> None:
+    """Refuse outputs that would land on each other (the same path; anything inside the bag's folder, which
+    holds the bag alone) or on a file the run reads (``--controller``, ``--config``, ``--scenario``, ``--link``,
+    ``--model``'s run files): each would be lost or destroyed at the end of the run.
+
+    Raises:
+        ConfigError: naming both options.
+    """
+    outputs = [(f"--{k}", Path(v).resolve()) for k in ("json", "video", "plot", "record") if (v := getattr(args, k, None))]
+    for i, (flag, path) in enumerate(outputs):
+        for other, place in outputs[i + 1:]:
+            inside = (other == "--record" and place in path.parents) or (flag == "--record" and path in place.parents)
+            if path == place or inside:
+                raise ConfigError(f"{flag} {path} and {other} {place}: one would land on the other; give each its own place")
+    inputs = []
+    for key in (k for k in INPUT_OPTIONS if getattr(args, k, None)):
+        given = Path(getattr(args, key))
+        files = [given / name for name in RUN_FILES] if key == "model" and given.is_dir() else [given]
+        inputs += [(f"--{key}", f.resolve()) for f in files if f.is_file()]
+    for flag, path in outputs:
+        for key, source in inputs:
+            if path == source:
+                raise ConfigError(f"{flag} {path}: it is {key}'s {source.name}, which the run reads; write elsewhere")
 
 
 def check_record_dir(path: str | Path) -> Path:
