@@ -362,3 +362,11 @@ def test_bad_record_dirs_exit_2_before_anything_runs(
     empty = tmp_path / "empty"  # an empty directory is fine: the bag goes there
     empty.mkdir()
     assert check_record_dir(empty) == empty
+
+
+def test_a_scenario_refused_before_the_run_leaves_no_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """An unknown scenario is found when the env is made, before the bag: no bag (docs/recording.md)."""
+    for main, argv in ((baselines.evaluate.main, []), (agents.evaluate.main, ["--model", str(PRETRAINED)])):
+        bag = tmp_path / f"bag{len(argv)}"
+        assert main([*argv, "--scenario", "nope", "--record", str(bag)]) == 2
+        assert "nope" in capsys.readouterr().err and not bag.exists()

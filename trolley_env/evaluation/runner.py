@@ -97,27 +97,28 @@ def evaluate(
     """
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
-    recorder = _bag_recorder(record, link, env_id)
     render_mode = None if recording is None else "rgb_array"
-    try:
+    try:  # bad input (a scenario, a config) leaves no bag; robots that cannot be reached leave one saying so
         env = make_eval_env(policy, scenarios, env_config, env_id, link, render_mode, trolleys)
+    except BackendError as err:
+        failed = _bag_recorder(record, link, env_id)
+        if failed is not None:
+            failed.close(err)
+        raise
+    try:
+        recorder = _bag_recorder(record, link, env_id)
+    except BaseException:
+        env.close()
+        raise
+    try:
         try:
             if recorder is not None:
                 recorder.attach(env)  # the real link's traffic from the first reset on
             if recording is not None:
                 recording.fps = float(env.metadata["render_fps"])
-            frames = None if recording is None else recording.frames
-            quiet = not progress or episodes == 1
-            bar = tqdm(range(episodes), desc=",".join(scenarios), unit="ep", disable=quiet, file=sys.stderr)
-            logs: list[EpisodeLog] = []
-            for i in bar:
-                try:
-                    logs.append(run_episode(env, policy, seed + i, frames if i == 0 else None, recorder))
-                except (ValueError, OSError, BackendError) as err:  # a bug's TypeError still raises as it is
-                    if not logs:
-                        raise
-                    raise EvaluationAborted(logs, i, episodes, err) from err  # keeps the episodes before it
-            return logs
+            bar = tqdm(range(episodes), desc=",".join(scenarios), unit="ep", disable=not progress or episodes == 1,
+                       file=sys.stderr)
+            return _episodes(env, policy, seed, bar, None if recording is None else recording.frames, recorder)
         finally:
             env.close()
     except BaseException as err:
@@ -127,6 +128,24 @@ def evaluate(
     finally:
         if recorder is not None:
             recorder.close()
+
+
+def _episodes(env: Any, policy: Any, seed: int, bar: Any, frames: list[Any] | None, recorder: Any) -> list[EpisodeLog]:
+    """The logs of the episodes :func:`evaluate` counts through ``bar``, episode ``i`` of seed ``seed + i`` (the
+    first's frames into ``frames``).
+
+    Raises:
+        EvaluationAborted: an episode after the first failed (:func:`evaluate`).
+    """
+    logs: list[EpisodeLog] = []
+    for i in bar:
+        try:
+            logs.append(run_episode(env, policy, seed + i, frames if i == 0 else None, recorder))
+        except (ValueError, OSError, BackendError) as err:  # a bug's TypeError still raises as it is
+            if not logs:
+                raise
+            raise EvaluationAborted(logs, i, len(bar), err) from err  # keeps the episodes before it
+    return logs
 
 
 def _bag_recorder(record: str | Path | None, link: LinkSource, env_id: str) -> Any:
