@@ -21,7 +21,7 @@ from baselines.mpc import MpcConfig, MpcTracker, track_kinematic
 from trolley_env import model
 from trolley_env.files import output_file, write_json
 from trolley_env.planning.path import Path
-from trolley_env.strict import positive_float, positive_int
+from trolley_env.strict import finite_float, positive_float, positive_int
 
 #: name -> changes to the default MpcConfig.
 SETTINGS: dict[str, dict[str, object]] = {
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--radius", type=positive_float, default=3.0, help="arc radius (m)")
     parser.add_argument("--angle-deg", type=positive_float, default=180.0, help="arc angle (deg)")
-    parser.add_argument("--offset", type=float, default=0.2, help="initial lateral offset (m)")
+    parser.add_argument("--offset", type=finite_float, default=0.2, help="initial lateral offset (m)")
     parser.add_argument("--repeats", type=positive_int, default=3, help="closed loops per setting")
     parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)

@@ -62,6 +62,28 @@ def test_cli_numbers_out_of_range_are_usage_errors(capsys: pytest.CaptureFixture
             parse(text)
 
 
+def test_counts_past_64_bits_are_refused() -> None:
+    """numpy's seeds and tqdm's totals are 64-bit: a larger --episodes failed with an OverflowError inside tqdm."""
+    assert positive_int(str(2**63 - 1)) == 2**63 - 1
+    with pytest.raises(Exception, match=r"must be an integer >= 1 and at most 9223372036854775807, got 9223372036854775808"):
+        positive_int(str(2**63))
+
+
+def test_a_stopped_preflight_check_exits_130(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from trolley_env.real import check
+
+    def ctrl_c(*args: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(check, "run_check", ctrl_c)
+    report = tmp_path / "check.json"
+    report.write_text("{}")
+    assert check.main(["--link", str(ROOT / "configs" / "real_robot.yaml"), "--json", str(report)]) == 130
+    assert "stopped: nothing reported" in capsys.readouterr().err and report.read_text() == "{}"
+
+
 def test_positive_floats_refuse_zero_and_what_is_no_number() -> None:
     assert positive_float("2.5") == 2.5
     for text in ("0", "-1", "inf", "x"):

@@ -270,6 +270,10 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return plain(config)
 
 
+#: the largest count or seed the CLIs take (2**63 - 1)
+MAX_COUNT = 2**63 - 1
+
+
 def non_negative_int(text: str) -> int:
     """An argparse ``type``: an integer >= 0 (a seed, a count that may be zero), else a clear usage error."""
     return _bounded_int(text, 0, ">= 0")
@@ -287,6 +291,8 @@ def _bounded_int(text: str, low: int, what: str) -> int:
         raise argparse.ArgumentTypeError(f"must be an integer {what}, got {text!r}") from None
     if value < low:
         raise argparse.ArgumentTypeError(f"must be an integer {what}, got {value}")
+    if value > MAX_COUNT:  # numpy's seeds and tqdm's totals are 64-bit: a larger one failed deep inside
+        raise argparse.ArgumentTypeError(f"must be an integer {what} and at most {MAX_COUNT}, got {value}")
     return value
 
 
@@ -295,16 +301,22 @@ def non_negative_float(text: str) -> float:
     return _bounded_float(text, lambda v: v >= 0, ">= 0")
 
 
+def finite_float(text: str) -> float:
+    """An argparse ``type``: a finite number of either sign (an offset in m)."""
+    return _bounded_float(text, lambda v: True, "")
+
+
 def positive_float(text: str) -> float:
     """An argparse ``type``: a finite number > 0 (a radius in m, a speed in m/s)."""
     return _bounded_float(text, lambda v: v > 0, "> 0")
 
 
 def _bounded_float(text: str, ok: typing.Callable[[float], bool], what: str) -> float:
+    bound = f" {what}" if what else ""
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number {what}, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be a number{bound}, got {text!r}") from None
     if not (math.isfinite(value) and ok(value)):
-        raise argparse.ArgumentTypeError(f"must be a finite number {what}, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be a finite number{bound}, got {text!r}")
     return value

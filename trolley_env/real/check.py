@@ -170,7 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI; returns 0 when ready, 1 when not, 2 for bad input."""
+    """The CLI; returns 0 when ready, 1 when not, 2 for bad input, 130 when stopped by Ctrl-C (the probe closed:
+    zero twists sent, its node withdrawn; an earlier ``--json`` file kept)."""
     args = build_parser().parse_args(argv)
     try:
         if not (math.isfinite(args.sample_s) and args.sample_s > 0):
@@ -180,7 +181,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    report = run_check(link, scenario, config, args.sample_s)
+    try:
+        report = run_check(link, scenario, config, args.sample_s)
+    except KeyboardInterrupt:
+        print("\nstopped: nothing reported", file=sys.stderr)
+        return 130
     print(format_report(report), flush=True)
     if args.json:
         try:
