@@ -10,7 +10,9 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from trolley_env.config import ConfigError
 from trolley_env.evaluation.stats import iqm_interval
+from trolley_env.files import check_output_paths
 
 
 #: Columns a learning curve needs from ``eval_history.csv``.
@@ -23,8 +25,11 @@ def read_history(path: Path) -> dict[str, np.ndarray]:
     Raises:
         ValueError: naming the file, when a value is not a number or a row lacks a column.
     """
-    with Path(path).open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    try:
+        with Path(path).open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise ValueError(f"{path}: not a history of agents.train_ppo ({err})") from None
     if not rows:
         return {}
     try:
@@ -108,6 +113,11 @@ def main(argv: list[str] | None = None) -> int:
     problems = [f"no eval_history.csv in {', '.join(missing)}"] if missing else []
     if args.out.is_dir() or args.out.suffix.lower() != ".png":
         problems.append(f"--out {args.out}: give a .png file name")
+    else:
+        try:
+            check_output_paths(str(args.out), None)
+        except ConfigError as err:
+            problems.append(str(err).replace("--json", "--out"))
     for run in (r for r in args.runs if str(r) not in missing):
         try:
             data = read_history(run / "eval_history.csv")
@@ -120,8 +130,21 @@ def main(argv: list[str] | None = None) -> int:
     if problems:
         print("error: " + "; ".join(problems), file=sys.stderr)
         return 2
-    plot_learning_curve({run.name: run / "eval_history.csv" for run in args.runs}, args.out)
+    try:
+        plot_learning_curve({label: run / "eval_history.csv" for label, run in run_labels(args.runs).items()}, args.out)
+    except OSError as err:
+        print(f"error: --out {args.out}: cannot write: {err.strerror or err}", file=sys.stderr)
+        return 2
     return 0
+
+
+def run_labels(runs: list[Path]) -> dict[str, Path]:
+    """A legend label per run folder: its name, or as much of its path as tells it from the others."""
+    for depth in range(1, max(len(r.resolve().parts) for r in runs) + 1):
+        labels = ["/".join(r.resolve().parts[-depth:]) for r in runs]
+        if len(set(labels)) == len(labels):
+            return dict(zip(labels, runs))
+    return {f"{i}: {r}": r for i, r in enumerate(runs)}  # the same folder twice
 
 
 if __name__ == "__main__":

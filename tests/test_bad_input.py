@@ -285,6 +285,16 @@ def test_the_learning_curve_cli_checks_its_inputs(tmp_path: Path, capsys: pytest
     assert "no column(s) break_rate" in capsys.readouterr().err
     assert not (tmp_path / "c.png").exists()
     assert plots.main(["--out", str(tmp_path / "c.png"), shipped]) == 0 and (tmp_path / "c.png").stat().st_size > 1000
+    (tmp_path / "f.txt").write_text("")
+    assert plots.main(["--out", str(tmp_path / "f.txt" / "c.png"), shipped]) == 2  # its folder is a file
+    assert f"error: --out {tmp_path / 'f.txt' / 'c.png'}: {tmp_path / 'f.txt'} is a file" in capsys.readouterr().err
+    (run / "eval_history.csv").write_bytes(bytes(range(128, 256)))
+    assert plots.main(["--out", str(tmp_path / "d.png"), str(run)]) == 2
+    assert f"{run / 'eval_history.csv'}: not a history of agents.train_ppo" in capsys.readouterr().err
+    from agents.plots import run_labels  # two folders of one name: told apart, not one line for both
+
+    assert list(run_labels([tmp_path / "a" / "run", tmp_path / "b" / "run"])) == ["a/run", "b/run"]
+    assert list(run_labels([tmp_path / "run"])) == ["run"]
 
 
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux's /proc")
