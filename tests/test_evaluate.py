@@ -377,6 +377,14 @@ def test_ctrl_c_stops_either_cli_with_exit_130_and_no_traceback(
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.count("stopped (Ctrl-C): no results written\n") == 2
     assert not out.exists()
+    monkeypatch.undo()  # now a stop while the figures are drawn, after the JSON is written
+    import trolley_env.evaluation.plots
+
+    monkeypatch.setattr(trolley_env.evaluation.plots, "plot_episode", ctrl_c)
+    assert baselines.evaluate.main(["--scenario", "straight", "--json", str(out), "--plot", str(tmp_path / "f")]) == 130
+    err = capsys.readouterr().err
+    assert "stopped (Ctrl-C): while the outputs were written: those written before the stop are whole" in err
+    assert json.loads(out.read_text())["episodes"] == 1
 
 
 def test_an_output_that_fails_at_the_end_keeps_the_results_and_names_its_flag(

@@ -192,16 +192,18 @@ def run_cli(
     ``errors`` print ``error: ...`` and give exit status 2; Ctrl-C gives 130 (:func:`interrupted`).
     Returns the exit status."""
     outputs: Outputs | None = None
+    writing = False
     try:
         outputs = checked = checked_outputs(args)  # before anything runs
         plan = prepare()
         run = collect(lambda: plan.episodes(checked))
+        writing = True
         text, failed = report(plan.head, run, plan.label, checked)
     except errors as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return interrupted(None if outputs is None else outputs.record)
+        return interrupted(None if outputs is None else outputs.record, writing)
     return finish(text, run, failed)
 
 
@@ -226,12 +228,15 @@ def finish(text: str, run: Sequence[EpisodeLog] | EvaluationAborted, failed: Seq
     return 2 if failed or isinstance(run, EvaluationAborted) else 0
 
 
-def interrupted(record: Path | None) -> int:
+def interrupted(record: Path | None, writing: bool = False) -> int:
     """An evaluation CLI stopped by Ctrl-C (the env's ``close`` has stopped the robots): says what was kept,
-    no traceback; returns the exit code 130 (128 + SIGINT, as shells report it)."""
+    no traceback; returns the exit code 130 (128 + SIGINT, as shells report it). ``writing``: the stop came
+    while the outputs were being written (each is written whole: those before the stop are there)."""
     started = record is not None and record.is_dir() and any(record.iterdir())  # the bag opens with the run
     kept = f"; the bag in {record} holds the run up to the stop" if started else ""
-    print(f"\nstopped (Ctrl-C): no results written{kept}", file=sys.stderr)
+    what = ("while the outputs were written: those written before the stop are whole, the rest missing"
+            if writing else "no results written")
+    print(f"\nstopped (Ctrl-C): {what}{kept}", file=sys.stderr)
     return 130
 
 
