@@ -58,13 +58,15 @@ class CylinderObstacle:
 Obstacle = Union[BoxObstacle, CylinderObstacle]
 
 
-def _half_extents(obstacle: Obstacle) -> tuple[float, float]:
-    """Half the width and the height (m) of the axis-aligned box around ``obstacle``."""
+def obstacle_extent(obstacle: Obstacle) -> tuple[float, float, float, float]:
+    """Axis-aligned bounding box ``(xmin, ymin, xmax, ymax)`` (m) of an obstacle."""
     if isinstance(obstacle, CylinderObstacle):
-        return obstacle.radius, obstacle.radius
-    c, s = abs(math.cos(obstacle.yaw)), abs(math.sin(obstacle.yaw))
-    w, h = obstacle.size[0] / 2, obstacle.size[1] / 2
-    return c * w + s * h, s * w + c * h
+        hx = hy = obstacle.radius
+    else:
+        c, s = abs(math.cos(obstacle.yaw)), abs(math.sin(obstacle.yaw))
+        hx = 0.5 * (c * obstacle.size[0] + s * obstacle.size[1])
+        hy = 0.5 * (s * obstacle.size[0] + c * obstacle.size[1])
+    return (obstacle.center[0] - hx, obstacle.center[1] - hy, obstacle.center[0] + hx, obstacle.center[1] + hy)
 
 
 @dataclass(frozen=True)
@@ -98,8 +100,9 @@ class Scenario:
         if b is not None and not (b[0] < b[2] and b[1] < b[3]):
             raise ConfigError(f"map.bounds: need xmin < xmax and ymin < ymax, got {list(b)}")
         for i, obstacle in enumerate(self.map.obstacles if b is not None else ()):
-            (cx, cy), (ex, ey) = obstacle.center, _half_extents(obstacle)
-            if cx + ex < b[0] or cx - ex > b[2] or cy + ey < b[1] or cy - ey > b[3]:
+            x0, y0, x1, y1 = obstacle_extent(obstacle)
+            if x1 < b[0] or x0 > b[2] or y1 < b[1] or y0 > b[3]:
+                cx, cy = obstacle.center
                 raise ConfigError(f"map.obstacles[{i}]: centred at ({cx:g}, {cy:g}) m, it lies wholly outside "
                                   f"map.bounds {list(b)}: move it inside or drop it")
 

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.model import reference_distance
-from trolley_env.scenarios import BoxObstacle, CylinderObstacle, Obstacle, Scenario
+from trolley_env.scenarios import BoxObstacle, Obstacle, Scenario, obstacle_extent
 
 FloatArray = NDArray[np.float64]
 
@@ -113,17 +113,6 @@ def _wall_distance(x: FloatArray, y: FloatArray, bounds: tuple[float, float, flo
     return np.minimum(np.minimum(x - bounds[0], bounds[2] - x), np.minimum(y - bounds[1], bounds[3] - y))
 
 
-def _obstacle_extent(obstacle: Obstacle) -> tuple[float, float, float, float]:
-    """Axis-aligned bounding box ``(xmin, ymin, xmax, ymax)`` (m) of an obstacle."""
-    if isinstance(obstacle, CylinderObstacle):
-        hx = hy = obstacle.radius
-    else:
-        c, s = abs(math.cos(obstacle.yaw)), abs(math.sin(obstacle.yaw))
-        hx = 0.5 * (c * obstacle.size[0] + s * obstacle.size[1])
-        hy = 0.5 * (s * obstacle.size[0] + c * obstacle.size[1])
-    return (obstacle.center[0] - hx, obstacle.center[1] - hy, obstacle.center[0] + hx, obstacle.center[1] + hy)
-
-
 def _describe(obstacle: Obstacle, index: int) -> str:
     kind = "box" if isinstance(obstacle, BoxObstacle) else "cylinder"
     return f"obstacle {index} ({kind} at ({obstacle.center[0]:.2f}, {obstacle.center[1]:.2f}))"
@@ -170,7 +159,7 @@ class OccupancyMap:
             raise ValueError(f"resolution must be > 0, got {resolution!r}")
         bounds = scenario.map.bounds
         if bounds is None:
-            extents = [_obstacle_extent(o) for o in scenario.map.obstacles]
+            extents = [obstacle_extent(o) for o in scenario.map.obstacles]
             extents += [(p[0], p[1], p[0], p[1]) for p in (scenario.start, scenario.goal)]
             pad = max(padding, max_clearance)
             lo = np.min([e[:2] for e in extents], axis=0) - pad
@@ -195,7 +184,7 @@ class OccupancyMap:
             wall_y = np.minimum(ys - bounds[1], bounds[3] - ys)
             np.minimum(grid, np.minimum.outer(wall_y, wall_x), out=grid)
         for obstacle in scenario.map.obstacles:
-            x0, y0, x1, y1 = _obstacle_extent(obstacle)
+            x0, y0, x1, y1 = obstacle_extent(obstacle)
             j = slice(*np.searchsorted(xs, [x0 - max_clearance, x1 + max_clearance]))
             i = slice(*np.searchsorted(ys, [y0 - max_clearance, y1 + max_clearance]))
             window = _obstacle_distance(xs[None, j], ys[i, None], obstacle)
