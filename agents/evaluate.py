@@ -48,7 +48,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from agents.config import HELD_OUT_SEED
-from agents.policy import LoadedPolicy, load_policy, with_shield_cbf
+from agents.policy import LoadedPolicy, load_policy, run_files, with_shield_cbf
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.evaluation import EpisodeLog
 from trolley_env.evaluation import evaluate as evaluate_policy
@@ -116,7 +116,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.robust_cbf and args.shield is False:
         parser.error("--robust-cbf: not allowed with --no-shield (it is the shield's CBF)")
-    return run_cli(args, lambda: _plan(args), (*BAD_INPUT, ValueError))
+    model = Path(args.model)  # its run files are the run's inputs: no output may land on them
+    reads = {"--model": run_files(model) if model.is_dir() else [model]}
+    return run_cli(args, lambda: _plan(args), (*BAD_INPUT, ValueError), reads)
 
 
 def _plan(args: argparse.Namespace) -> Plan:

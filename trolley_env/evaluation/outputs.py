@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,7 +51,7 @@ def add_output_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", metavar="DIR", help="write the run as a rosbag2 bag (MCAP) to DIR (new or empty)")
 
 
-def checked_outputs(args: argparse.Namespace) -> Outputs:
+def checked_outputs(args: argparse.Namespace, reads: Mapping[str, Sequence[Path]] | None = None) -> Outputs:
     """:func:`add_output_args`'s options checked before anything runs, so a run's results are not lost at its
     end: the video's suffix, the outputs apart from each other and from the run's inputs (:func:`check_apart`),
     the JSON file, the plot folder and the
@@ -62,22 +62,21 @@ def checked_outputs(args: argparse.Namespace) -> Outputs:
         ConfigError, OSError: naming the option and what is wrong.
     """
     video = None if args.video is None else check_video_path(args.video)
-    check_apart(args)
+    check_apart(args, reads)
     check_output_paths(args.json, args.plot, args.video)
     record = None if args.record is None else check_record_dir(args.record)
     return Outputs(args.json, args.plot, video, record, None if video is None else Recording())
 
 
-#: the options that name what a run reads (a file, or ``--model``'s run folder)
+#: the options that may name a file the run reads
 INPUT_OPTIONS = ("model", "controller", "config", "scenario", "link")
-#: the files of a run folder (``--model``) that define its policy, which no output may replace
-RUN_FILES = ("model.zip", "vecnormalize.pkl", "config.yaml", "env_config.yaml")
 
 
-def check_apart(args: argparse.Namespace) -> None:
+def check_apart(args: argparse.Namespace, reads: Mapping[str, Sequence[Path]] | None = None) -> None:
     """Refuse outputs that would land on each other (the same path; anything inside the bag's folder, which
-    holds the bag alone) or on a file the run reads (``--controller``, ``--config``, ``--scenario``, ``--link``,
-    ``--model``'s run files): each would be lost or destroyed at the end of the run.
+    holds the bag alone) or on a file the run reads: one that ``--controller``, ``--config``, ``--scenario``,
+    ``--link`` or ``--model`` names, or one of ``reads`` (an option's files the CLI knows, e.g. ``--model``'s
+    run folder's): each would be lost or destroyed at the end of the run.
 
     Raises:
         ConfigError: naming both options.
@@ -88,11 +87,8 @@ def check_apart(args: argparse.Namespace) -> None:
             inside = (other == "--record" and place in path.parents) or (flag == "--record" and path in place.parents)
             if path == place or inside:
                 raise ConfigError(f"{flag} {path} and {other} {place}: one would land on the other; give each its own place")
-    inputs = []
-    for key in (k for k in INPUT_OPTIONS if getattr(args, k, None)):
-        given = Path(getattr(args, key))
-        files = [given / name for name in RUN_FILES] if key == "model" and given.is_dir() else [given]
-        inputs += [(f"--{key}", f.resolve()) for f in files if f.is_file()]
+    named = {f"--{k}": [Path(getattr(args, k))] for k in INPUT_OPTIONS if getattr(args, k, None)}
+    inputs = [(flag, f.resolve()) for flag, files in {**named, **(reads or {})}.items() for f in files if f.is_file()]
     for flag, path in outputs:
         for key, source in inputs:
             if path == source:
@@ -185,16 +181,19 @@ class Plan:
 
 
 def run_cli(
-    args: argparse.Namespace, prepare: Callable[[], Plan], errors: tuple[type[Exception], ...] = BAD_INPUT
+    args: argparse.Namespace,
+    prepare: Callable[[], Plan],
+    errors: tuple[type[Exception], ...] = BAD_INPUT,
+    reads: Mapping[str, Sequence[Path]] | None = None,
 ) -> int:
-    """An evaluation CLI after its arguments are parsed: the outputs checked (:func:`checked_outputs`), then
-    ``prepare()`` (its configs, policy and checks), the episodes, the report (:func:`report`, :func:`finish`).
-    ``errors`` print ``error: ...`` and give exit status 2; Ctrl-C gives 130 (:func:`interrupted`).
-    Returns the exit status."""
+    """An evaluation CLI after its arguments are parsed: the outputs checked (:func:`checked_outputs`, with the
+    files ``reads`` names as the run's inputs), then ``prepare()`` (its configs, policy and checks), the
+    episodes, the report (:func:`report`, :func:`finish`). ``errors`` print ``error: ...`` and give exit
+    status 2; Ctrl-C gives 130 (:func:`interrupted`). Returns the exit status."""
     outputs: Outputs | None = None
     writing = False
     try:
-        outputs = checked = checked_outputs(args)  # before anything runs
+        outputs = checked = checked_outputs(args, reads)  # before anything runs
         plan = prepare()
         run = collect(lambda: plan.episodes(checked))
         writing = True
