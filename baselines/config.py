@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from baselines.mpc import MpcConfig
+from baselines.mpc_problem import MpcConfig
 from trolley_env.config import EnvConfig, default_config_file, load_layered
 from trolley_env.safety import SafetyConfig, check_band
 

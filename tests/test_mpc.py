@@ -12,7 +12,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from baselines.mpc import MpcConfig, MpcTracker, symbolic_step, track_kinematic
+from baselines.mpc import MpcConfig, MpcTracker, track_kinematic
+from baselines.mpc_problem import symbolic_step
 from trolley_env import model
 from trolley_env.config import ConfigError
 from trolley_env.planning.path import Path
