@@ -320,6 +320,7 @@ def _save(model: PPO, train_env: VecEnv, out: Path, minutes: float, start: Start
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m agents.train_ppo``."""
     parser = argparse.ArgumentParser(
         prog="python -m agents.train_ppo",
         description="Train stable-baselines3 PPO on TrolleyQueue-v0, inside the safety shield or not, into a run folder.",

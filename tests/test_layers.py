@@ -171,3 +171,79 @@ def test_the_rule_catches_upward_imports_in_function_bodies_and_across_the_polic
     assert violations("agents.probe", imports_of(across, "agents")) == [
         "line 1: baselines.policy: the two policy packages do not import each other"
     ]
+
+
+def project_imports(path: Path) -> list[tuple[int, str]]:
+    """(line, project module) of every import of ``path`` that names a module of the three packages: the
+    longest existing module a target starts with (``trolley_env.config.ConfigError``: ``trolley_env.config``)."""
+    modules = {module_name(p) for p in project_modules()}
+    found = []
+    for line, target in imports(path):
+        while target and target not in modules:
+            target = target.rpartition(".")[0]
+        if target:
+            found.append((line, target))
+    return found
+
+
+def test_no_import_cycles_between_modules() -> None:
+    """No two modules import each other, directly or around a loop, counting imports in function bodies too
+    (a lazy import that only dodges a cycle at import time is still a cycle in the design)."""
+    graph = {module_name(p): {t for _, t in project_imports(p)} - {module_name(p)} for p in project_modules()}
+    cycles = []
+    for start in graph:
+        stack, seen = [(start, (start,))], set()
+        while stack:
+            node, trail = stack.pop()
+            for nxt in graph.get(node, ()):
+                if nxt == start:
+                    cycles.append(" -> ".join((*trail, start)))
+                elif nxt not in seen:
+                    seen.add(nxt)
+                    stack.append((nxt, (*trail, nxt)))
+    assert not cycles, "import cycles:\n" + "\n".join(sorted(set(cycles)))
+
+
+def _outside_functions(tree: ast.AST) -> set[int]:
+    """Line numbers of the import statements of ``tree`` that do not stand in a function body."""
+    inside = {
+        id(n) for f in ast.walk(tree) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
+        for n in ast.walk(f) if isinstance(n, (ast.Import, ast.ImportFrom))
+    }
+    return {n.lineno for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom)) and id(n) not in inside}
+
+
+#: What the environment package never imports (DESIGN.md 4: no CasADi, no torch; the policy packages' own).
+CORE_NEVER = ("casadi", "torch", "stable_baselines3", "tensorboard")
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "trolley_env").rglob("*.py")), ids=lambda p: str(p.relative_to(ROOT)))
+def test_the_core_imports_no_casadi_torch_and_ray_only_in_the_sweep_runner(path: Path) -> None:
+    """docs/architecture.md: ``trolley_env`` imports neither CasADi, torch nor Ray at import time (Ray only
+    inside the sweep runner); the layer rule above sees only project modules, so it is checked here."""
+    name, tree = module_name(path), ast.parse(path.read_text())
+    top_level = _outside_functions(tree)
+    bad = []
+    for line, target in imports(path):
+        top = target.split(".")[0]
+        if top in CORE_NEVER:
+            bad.append(f"line {line}: {target}")
+        elif top == "ray" and (line in top_level or not name.startswith("trolley_env.evaluation.sweep")):
+            bad.append(f"line {line}: {target} (Ray only in a function body of trolley_env.evaluation.sweep)")
+    assert not bad, f"{name}:\n" + "\n".join(bad)
+
+
+def _helper_names() -> set[str]:
+    """Top-level names that are test or benchmark code, not installed: the folders and their modules (pytest
+    puts tests/ on sys.path, so a package importing ``real_helpers`` would pass the tests and fail installed)."""
+    names = {"tests", "benchmarks", "docs", "conftest"}
+    for folder in ("tests", "benchmarks", "docs"):
+        names |= {p.stem for p in (ROOT / folder).glob("*.py")}
+    return names
+
+
+@pytest.mark.parametrize("path", project_modules(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_installed_packages_import_no_test_or_benchmark_code(path: Path) -> None:
+    helpers = _helper_names()
+    bad = [f"line {line}: {target}" for line, target in imports(path) if target.split(".")[0] in helpers]
+    assert not bad, f"{module_name(path)} imports test or benchmark code:\n" + "\n".join(bad)

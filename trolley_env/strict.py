@@ -30,17 +30,20 @@ class ConfigError(ValueError):
 
 
 def check_field(condition: bool, name: str, message: str) -> None:
+    """Raise :class:`ConfigError` ``"name: message"`` unless ``condition`` holds."""
     if not condition:
         raise ConfigError(f"{name}: {message}")
 
 
 def check_positive(obj: Any, *names: str) -> None:
+    """Raise :class:`ConfigError` naming the first of ``obj``'s fields ``names`` that is not finite and > 0."""
     for name in names:
         value = getattr(obj, name)
         check_field(math.isfinite(value) and value > 0, name, f"must be a finite number > 0, got {value!r}")
 
 
 def check_non_negative(obj: Any, *names: str) -> None:
+    """Raise :class:`ConfigError` naming the first of ``obj``'s fields ``names`` that is not finite and >= 0."""
     for name in names:
         value = getattr(obj, name)
         check_field(math.isfinite(value) and value >= 0, name, f"must be a finite number >= 0, got {value!r}")

@@ -347,7 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def fault_config(args: argparse.Namespace) -> FaultConfig:
-    """The CLI's faults in SI (``--noise-mm`` and ``--latency-ms`` converted); ConfigError naming the flag."""
+    """The CLI's faults in SI (``--noise-mm`` and ``--latency-ms`` converted); ConfigError naming the field."""
     pose_noise = args.pose_noise if args.noise_mm is None else args.noise_mm / 1000.0
     latency = args.latency_s if args.latency_ms is None else args.latency_ms / 1000.0
     try:

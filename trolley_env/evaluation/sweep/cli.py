@@ -19,6 +19,7 @@ PROG = "python -m trolley_env.evaluation.sweep"
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m trolley_env.evaluation.sweep``."""
     parser = argparse.ArgumentParser(
         prog=PROG, description="Run a sweep file's grid of episodes on Ray (rows as they finish) and print its table."
     )

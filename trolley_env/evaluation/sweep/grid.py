@@ -21,8 +21,9 @@ loads. ``random`` draws a new hall (3-8 trolleys) per seed, ``random:N`` one wit
 :func:`episode_row` runs one ``(policy, scenario, condition, seed)`` and returns its row (:data:`METRICS`,
 the physics draws); it builds the env and the policy once per worker process and cell, and keeps them as
 long as the worker lives, every cell it has run (one env and one policy each; the robustness grid has 10
-cells). The entry point's module is imported there, in the worker, so only workers that run a PPO cell
-import torch.
+cells). The entry point's module is imported there, in the worker, and once in the sweep's own process when
+the file loads (:func:`load_sweep_config` checks the keyword arguments against its signature;
+:func:`check_policies` builds each policy once), so a PPO entry point imports torch there too.
 """
 
 from __future__ import annotations
