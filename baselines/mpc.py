@@ -140,8 +140,16 @@ class MpcTracker:
 
         Raises:
             ValueError: ``state`` is not a finite array of shape ``(6,)``.
+            KeyboardInterrupt: a Ctrl-C landed inside the solve (never read as a failed solve).
         """
         start = time.perf_counter()
+        with _ctrl_c_raised() as interrupted:
+            return self._solve(start, state, path, progress_hint, interrupted)
+
+    def _solve(
+        self, start: float, state: ArrayLike, path: Path, progress_hint: int | None, interrupted: Callable[[], bool]
+    ) -> MpcResult:
+        """:meth:`solve`'s body, under its Ctrl-C guard (``interrupted``: a Ctrl-C came; stop trying solvers)."""
         x0 = model.finite_vector(state, 6, "state")
         if not isinstance(path, Path):
             path = Path.from_poses(np.asarray(path, dtype=float))
@@ -153,8 +161,7 @@ class MpcTracker:
         solver_name, status, iterations, controls = "", "", 0, None
         for name, solver in self._solvers.items():
             try:
-                with _ctrl_c_noted() as interrupted:
-                    out = solver.call(inputs)
+                out = solver.call(inputs)
                 stats = solver.stats()
             except RuntimeError as err:  # a solver plugin's error is a failed solve, not a crash
                 if interrupted():
@@ -234,11 +241,16 @@ class MpcTracker:
 
 
 @contextmanager
-def _ctrl_c_noted() -> Iterator[Callable[[], bool]]:
-    """Note a Ctrl-C that lands inside a solve, to raise it after: CasADi's own signal check catches the
-    ``KeyboardInterrupt`` (sqpmethod turns it into a ``RuntimeError``, IPOPT into a failed solve's
-    ``NonIpopt_Exception_Thrown``), which would otherwise read as a failed solve and let the run go on.
-    Only where Python's default Ctrl-C handler is in place, in the main thread (elsewhere nothing changes)."""
+def _ctrl_c_raised() -> Iterator[Callable[[], bool]]:
+    """Raise a Ctrl-C that lands inside the block as ``KeyboardInterrupt``, whatever CasADi made of it.
+
+    CasADi's own signal check catches the ``KeyboardInterrupt``: sqpmethod turns it into a ``RuntimeError``,
+    IPOPT into a failed solve's ``NonIpopt_Exception_Thrown``, a function call or a conversion into a
+    ``None`` result, which would otherwise read as a failed solve and let the run go on. The block gets a
+    callable that says whether a Ctrl-C came (to stop early); on leaving, a noted Ctrl-C raises, in place of
+    any exception it caused. Only where Python's default Ctrl-C handler is in place, in the main thread
+    (elsewhere nothing changes).
+    """
     if threading.current_thread() is not threading.main_thread() or (
         signal.getsignal(signal.SIGINT) is not signal.default_int_handler
     ):
@@ -253,8 +265,14 @@ def _ctrl_c_noted() -> Iterator[Callable[[], bool]]:
     signal.signal(signal.SIGINT, note)
     try:
         yield lambda: bool(noted)
+    except BaseException:
+        if noted:
+            raise KeyboardInterrupt from None
+        raise
     finally:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    if noted:
+        raise KeyboardInterrupt
 
 
 def track_kinematic(

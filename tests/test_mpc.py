@@ -139,7 +139,9 @@ def test_wrapped_yaw_tracking_across_pi(tracker: MpcTracker) -> None:
         assert goal_distance(path, states[-1]) <= 0.3
         errors.append(lateral_errors(path, states))
     assert len(errors[0]) == len(errors[1])
-    np.testing.assert_allclose(errors[0], errors[1], atol=1e-3)
+    # rotating the arc by 0.8 pi only rounds its poses differently: measured 9.2e-16 m at most over the 112 steps
+    # (1.1e-15 m under CI's other kernels), so 1e-9 m leaves six orders for the closed loop's amplification
+    np.testing.assert_allclose(errors[0], errors[1], rtol=0.0, atol=1e-9)
     # A straight path heading at -pi + 0.01, starting with the queue yaw at +pi - 0.05 (0.06 rad apart).
     tracker.reset()
     path = straight(4.0, yaw=-np.pi + 0.01)
@@ -267,7 +269,10 @@ def test_qp_solvers_and_ipopt_agree_on_random_problems() -> None:
             results.append(trk.solve(state, path, None))
         assert [r.solver for r in results] == ["sqpmethod", "sqpmethod", "ipopt"]
         for r in results[:2]:
-            np.testing.assert_allclose(r.controls, results[2].controls, atol=1e-4)
+            # not rounding but each solver's own stopping point (sqpmethod's tol 1e-8, IPOPT's interior point):
+            # daqp and qrqp agree with each other, and with IPOPT within 8.3e-5 (m/s, rad/s) at most over
+            # these 20 states, the same under CI's other kernels; 2.5e-4 is 3x that
+            np.testing.assert_allclose(r.controls, results[2].controls, rtol=0.0, atol=2.5e-4)
 
 
 def test_the_tracker_loads_the_path_kernels_its_solves_call() -> None:
