@@ -59,6 +59,9 @@ def with_measured(true: float | None, measured: float | None, digits: int) -> st
     return text
 
 
+MACHINE_PREFIX = "Machine of this run (from the JSON): "
+
+
 def machine_line(data: dict[str, Any]) -> str:
     """The JSON's ``machine`` entry as a sentence, or an empty string when it has none."""
     machine = data.get("machine") if isinstance(data, dict) else None
@@ -67,7 +70,7 @@ def machine_line(data: dict[str, Any]) -> str:
     parts = [str(machine.get("cpu", "")), f"{machine['cores']} cores" if "cores" in machine else "",
              f"Python {machine['python']}" if "python" in machine else "", str(machine.get("platform", ""))]
     date = f", measured {data['date'][:10]}" if isinstance(data.get("date"), str) else ""
-    return "Machine of this run (from the JSON): " + ", ".join(p for p in parts if p) + date + "."
+    return MACHINE_PREFIX + ", ".join(p for p in parts if p) + date + "."
 
 
 def machines_line(reports: Sequence[dict[str, Any]]) -> str:
@@ -77,11 +80,10 @@ def machines_line(reports: Sequence[dict[str, Any]]) -> str:
     distinct = sorted(set(lines) - {""})
     if len(distinct) <= 1:
         return distinct[0] if distinct else ""
-    prefix = "Machine of this run (from the JSON): "
     parts = []
     for line in distinct:
         rows = [str(i + 1) for i, x in enumerate(lines) if x == line]
-        parts.append(f"{line[len(prefix):-1]} ({'rows' if len(rows) > 1 else 'row'} {', '.join(rows)})")
+        parts.append(f"{line[len(MACHINE_PREFIX):-1]} ({'rows' if len(rows) > 1 else 'row'} {', '.join(rows)})")
     return "Machines of these runs (from the JSON): " + "; ".join(parts) + "."
 
 
@@ -250,8 +252,11 @@ def reproducibility_table(reports: Sequence[dict[str, Any]]) -> str:
                              str(c["steps"]), "0 (bit for bit)" if worst[1] == 0 else f"{worst[1]:.1e} ({worst[0]})"])
     header = ["comparison", "policy", "episodes", "terminations changed", "successes changed", "step counts changed",
               "largest relative change of a metric (which)"]
-    machines = sorted({machine_line(report) for report in reports})
-    return _join(table(header, rows), "\n\n".join(machines))
+    # each report's machine, naming its comparisons: the reports ran on different days (and VMs)
+    machines = [f"{machine_line(r)[len(MACHINE_PREFIX):-1]} ({', '.join(r['results'])})"
+                for r in reports if machine_line(r)]
+    note = "Machines of these runs (from the JSON): " + "; ".join(machines) + "." if machines else ""
+    return _join(table(header, rows), note)
 
 
 

@@ -123,6 +123,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     (``config.termination.time_limit_s``; by default 3 x path length / v_max + 20 s). At every
     episode end the env calls the backend's ``stop()``. The episode is then latched: ``step()``
     before the next ``reset()`` stops the robots again (zero velocity) and raises ``RuntimeError``.
+    Only the env's own limits end an episode so: ``gym.make(..., max_episode_steps=N)`` adds gymnasium's
+    ``TimeLimit``, whose truncation the env never sees (no stop, no latch); use ``termination.time_limit_s``.
 
     ## The plant and the sensor
     The break checks, the goal check, the reward, ``cost``, ``L_error`` and ``phi`` are the *plant's*:
