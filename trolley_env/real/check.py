@@ -12,6 +12,8 @@ It connects as the env would (a Zenoh client of ``link.endpoint`` with the env's
 * ``pose robotN``: the pose topic's rate, the age of the last pose, its latency (arrival on this
   machine's clock minus the stamp) and the clock offset that implies;
 * ``formation``: ``L`` against ``L_ref`` of the scenario's queue, both steering angles;
+* ``start``: whether a reset could plan from where the robots stand (not within the goal's radius,
+  a path from there), as ``reset`` does;
 * ``subscribers robotN`` (rmw_zenoh): who subscribes to the ``cmd_vel`` topic in the ROS graph,
   with which type and type hash;
 * ``cmd_vel robotN``: whether Zenoh's matching status shows a subscriber for the env's ``cmd_vel``
@@ -43,7 +45,7 @@ from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.files import check_output_paths, write_json
 from trolley_env.real import graph
 from trolley_env.real.config import LinkConfig, load_link_config
-from trolley_env.real.preflight import Finding, cmd_vel_findings, formation_finding, pose_findings
+from trolley_env.real.preflight import Finding, cmd_vel_findings, formation_finding, pose_findings, start_finding
 from trolley_env.real.probe import Probe
 from trolley_env.scenarios import Scenario, load_scenario
 
@@ -90,6 +92,8 @@ def _connected_findings(
     report["poses"] = [p.summary(now) for p in probe.poses]
     formation, report["formation"] = formation_finding(probe, scenario, config)
     findings.append(formation)
+    if (start := start_finding(probe, scenario, config)) is not None:
+        findings.append(start)
     probe.listen(max(0.0, link.connect_timeout_s - (time.monotonic() - began)), until_matched=True)
     report["matching"] = [
         {"key": w.key, "matched": w.matched, "matched_after_s": w.matched_after_s, "losses": w.losses}
@@ -138,8 +142,10 @@ def format_report(report: dict[str, Any]) -> str:
     lines += [f"{f['item']:<{width}}  {f['status']:<7}  {f['detail']}" for f in report["findings"]]
     problems = report["problems"]
     if not problems:
-        checked = "the ROS graph, cmd_vel matched by a subscriber, " if report["mode"] == "rmw_zenoh" else ""
-        lines.append(f"READY: the link, {checked}the poses and the formation")
+        graph_checked = "the ROS graph, " if report["mode"] == "rmw_zenoh" else ""
+        lines.append(
+            f"READY: the link, {graph_checked}cmd_vel matched by a subscriber, the poses, the formation and the start"
+        )
     else:
         lines.append(f"NOT READY: {len(problems)} problem(s)")
         for n, p in enumerate(problems, 1):

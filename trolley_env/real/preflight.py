@@ -20,6 +20,8 @@ from typing import Any
 
 from trolley_env import model
 from trolley_env.config import EnvConfig
+from trolley_env.planning.errors import PlanningError
+from trolley_env.planning.starts import plan_from
 from trolley_env.real import graph
 from trolley_env.real.backend import formation_problems
 from trolley_env.real.probe import Probe
@@ -134,6 +136,22 @@ def formation_finding(probe: Probe, scenario: Scenario, config: EnvConfig) -> tu
         fix = f"place the robots {l_ref:.3f} m apart, queue straight (or check --scenario's trolley count)"
         return Finding("formation", "PROBLEM", "; ".join(problems), fix), numbers
     return Finding("formation", "ok", detail), numbers
+
+
+def start_finding(probe: Probe, scenario: Scenario, config: EnvConfig) -> Finding | None:
+    """Whether a reset could plan from where the robots stand (as ``reset`` does on the robots,
+    :func:`~trolley_env.planning.starts.plan_from`): not within the goal's radius, and a path leads from
+    there. ``None`` when a robot's poses are missing (the formation finding says so)."""
+    last = [p.last for p in probe.poses]
+    if last[0] is None or last[1] is None:
+        return None
+    poses = [(p.x, p.y, p.yaw) for p in (last[0], last[1])]
+    pose = model.system_pose(state_from_chassis_poses(poses, (probe.link.leader_faces_backward, False)))
+    try:
+        plan_from(scenario, (float(pose[0]), float(pose[1]), float(pose[2])), config)
+    except PlanningError as err:
+        return Finding("start", "PROBLEM", str(err), "drive the robots back to the scenario's start")
+    return Finding("start", "ok", f"a path leads from where the robots stand to {scenario.name}'s goal")
 
 
 def cmd_vel_out_of(entities: list[graph.Entity], route: graph.CmdVelRoute) -> graph.Entity | None:
