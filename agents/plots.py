@@ -42,19 +42,25 @@ def plot_learning_curve(histories: Mapping[str, Path], out: Path) -> Path:
     """Success and formation-break rate on the held-out evaluation episodes against timesteps, one line per run.
 
     ``histories`` maps a label to an ``eval_history.csv``; runs whose label shares the text before
-    ``"_seed"`` get one colour.
+    ``"_seed"`` get one colour, and each run of a group its own line style and marker, so seeds stay apart.
     """
     fig = Figure(figsize=(10.0, 4.0), layout="constrained")
     ax_s, ax_b = fig.subplots(1, 2, sharex=True)
     groups: dict[str, int] = {}
+    members: dict[str, int] = {}
+    styles = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ((0, (5, 1, 1, 1)), "v")]
     for label, path in histories.items():
         data = read_history(path)
         if not data:
             continue
-        color = f"C{groups.setdefault(label.split('_seed')[0], len(groups))}"
+        group = label.split("_seed")[0]
+        color = f"C{groups.setdefault(group, len(groups))}"
+        linestyle, marker = styles[members.get(group, 0) % len(styles)]
+        members[group] = members.get(group, 0) + 1
         steps = data["timesteps"] / 1e3
-        ax_s.plot(steps, 100 * data["success_rate"], color=color, marker=".", lw=1.2, label=label)
-        ax_b.plot(steps, 100 * data["break_rate"], color=color, marker=".", lw=1.2, label=label)
+        style = {"color": color, "ls": linestyle, "marker": marker, "ms": 3.5, "lw": 1.2, "label": label}
+        ax_s.plot(steps, 100 * data["success_rate"], **style)
+        ax_b.plot(steps, 100 * data["break_rate"], **style)
     for ax, title in ((ax_s, "success rate (%)"), (ax_b, "formation-break rate (%)")):
         ax.set_xlabel("timesteps (thousands)")
         ax.set_title(title + ", held-out episodes")

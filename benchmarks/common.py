@@ -232,7 +232,12 @@ class Worker:
         self, name: str, script: str | Path, root: Path, args: Sequence[str] = (), log: Path | None = None
     ) -> None:
         self.name, self.root = name, root
-        self.log = log or Path(tempfile.mkstemp(prefix=f"{name}.", suffix=".log")[1])
+        self._own_log = log is None  # a temporary log of ours: removed when the worker exits cleanly
+        if log is None:
+            fd, path = tempfile.mkstemp(prefix=f"{name}.", suffix=".log")
+            os.close(fd)
+            log = Path(path)
+        self.log = log
         env = {**os.environ, "PYTHONPATH": str(root), "PYTHONDONTWRITEBYTECODE": "1"}
         with open(self.log, "w") as err:
             self.process = subprocess.Popen(
@@ -268,7 +273,8 @@ class Worker:
         return "\n".join(self.log.read_text(errors="replace").splitlines()[-lines:])
 
     def close(self) -> None:
-        """Ask the worker to exit; kill it (only this process) if it does not within 60 s."""
+        """Ask the worker to exit; kill it (only this process) if it does not within 60 s. A temporary log
+        of ours is removed once the worker has exited cleanly (kept, to be read, when it did not)."""
         if self.process.poll() is None:
             try:
                 self.request(cmd="exit")
@@ -276,6 +282,8 @@ class Worker:
             except (OSError, RuntimeError, subprocess.TimeoutExpired, ValueError):
                 self.process.kill()
                 self.process.wait()
+        if self._own_log and self.process.returncode == 0:
+            self.log.unlink(missing_ok=True)
 
 
 def serve(root: str, handle: Callable[[dict[str, Any]], dict[str, Any]], hello: Callable[[], dict[str, Any]]) -> None:

@@ -279,6 +279,15 @@ def broadphase_table(data: dict[str, Any]) -> str:
     return _join(lead, table(header, rows), machine_line(data))
 
 
+def _tree_name(tree: dict[str, Any]) -> str:
+    """A measured tree as the table names it: its revision, or a working tree by the commit it stood at (its
+    JSON's ``commit``), with its count of modified files if it had any."""
+    if tree["rev"] != "WORKTREE":
+        return f"`{tree['rev']}`"
+    modified = tree.get("modified_files") or 0
+    return f"`{tree['commit'][:7]}`" + (f" + {modified} modified files" if modified else "")
+
+
 def train_speed_table(runs: Sequence[dict[str, Any]]) -> str:
     """``bench_train.py``: PPO training env steps/s (updates included), a revision against a baseline, one row
     per JSON (``--config-tree own``: each tree its own config; ``old``: both the baseline's), with how each
@@ -289,7 +298,7 @@ def train_speed_table(runs: Sequence[dict[str, Any]]) -> str:
         s, settings, trees = data["summary"], data["settings"], data["trees"]
         tree = settings.get("config_tree", "own")
         kinds = [data["workers"][tag].get("vec_env", "subproc") for tag in ("old", "new")]
-        revs = [f"`{trees[tag]['rev']}`" for tag in ("old", "new")]
+        revs = [_tree_name(trees[tag]) for tag in ("old", "new")]
         same = trees["old"]["commit"] == trees["new"]["commit"] and not trees["new"]["modified_files"]
         code = f"{revs[0]}, both sides" if same else f"{revs[0]} -> {revs[1]}"
         rows.append([f"`{settings['config']}`, {labels[tree]}", code, f"{kinds[0]} -> {kinds[1]}",
