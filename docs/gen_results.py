@@ -177,7 +177,8 @@ def readme_block() -> str:
         "same 100 held-out halls in each config's training world "
         "([training PPO](docs/training-ppo.md#five-independent-seeds-of-each-config)):",
         P.ppo_vs_tracker_table(seeds),
-        T.machine_line(seeds[0]))
+        T.machine_line(seeds[0]).replace(T.MACHINE_PREFIX, "The seed study's machine (from the JSON): ")
+        + " When and how the sweep's rows ran: [robustness](docs/robustness.md#the-robustness-table).")
 
 
 def readme_text(readme: Path = README) -> str:
