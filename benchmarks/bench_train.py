@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from common import (
+    TreeError,
     Worker,
     add_revision_args,
     bootstrap_median,
@@ -258,7 +259,7 @@ def rounds_cli(trees: dict[str, Path], args: argparse.Namespace) -> tuple[list[d
             check=False,
         )
         if not Path(probe.stdout.strip()).resolve().is_relative_to(root.resolve()):
-            raise ImportError(f"{tag}: agents.train_ppo comes from {probe.stdout.strip()!r}, not {root}")
+            raise TreeError(f"{tag}: agents.train_ppo comes from {probe.stdout.strip()!r}, not {root}")
     short = args.warmup_steps
     config = config_file(trees, args)
     rounds = []

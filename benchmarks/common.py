@@ -93,6 +93,11 @@ def add_revision_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
+class TreeError(RuntimeError):
+    """A process imported the project from another tree than the one it was to measure (bad input: an
+    editable install of another checkout, a revision that was not extracted): an ``error: ...``, not a bug."""
+
+
 def run_cli(main: Callable[[], object]) -> None:
     """A benchmark script's entry point: ``main()``, with bad input (a config or scenario error, a missing
     file or run folder, a failed subprocess, a lost robot link) printed as ``error: ...`` and exit status 2
@@ -113,7 +118,7 @@ def run_cli(main: Callable[[], object]) -> None:
 def _bad_input(err: BaseException) -> bool:
     """Whether ``err`` is what bad input raises (the project's errors are imported from the ``trolley_env``
     on the path, only now: a worker of an old tree has its own, or none of them)."""
-    if isinstance(err, (OSError, subprocess.CalledProcessError)):
+    if isinstance(err, (OSError, subprocess.CalledProcessError, TreeError)):
         return True
     try:
         from trolley_env.backends.base import BackendError
@@ -191,7 +196,7 @@ def _extract(sha: str, root: Path, repo: Path) -> None:
 
 
 def tree_check(root: str | Path) -> dict[str, str]:
-    """Where this process imported the project from; raises ``ImportError`` unless every package, every
+    """Where this process imported the project from; raises :class:`TreeError` unless every package, every
     loaded submodule and ``trolley_env.configs`` come from ``root``."""
     from importlib import import_module, resources
 
@@ -207,7 +212,7 @@ def tree_check(root: str | Path) -> dict[str, str]:
         if set(wrong) <= {"trolley_env.configs"}:  # the editable install maps the packaged configs elsewhere
             hint = (f" (the editable install's trolley_env.configs is {found['trolley_env.configs']}: run "
                     f"'pip install --no-deps -e {root}' to benchmark this checkout, or pass a revision, --new HEAD)")
-        raise ImportError(f"worker for {root} imported from elsewhere: {wrong or found['trolley_env.configs']}{hint}")
+        raise TreeError(f"worker for {root} imported from elsewhere: {wrong or found['trolley_env.configs']}{hint}")
     return {name: found[name] for name in (*TREE_PACKAGES, "trolley_env.configs")}
 
 
@@ -258,6 +263,8 @@ class Worker:
         if not line:
             raise RuntimeError(f"worker {self.name} ({self.root}) died:\n{self.log_tail()}")
         reply = json.loads(line)
+        if reply.get("tree_error"):  # bad input, said once: the tree the worker found
+            raise TreeError(f"worker {self.name}: {reply['error']}")
         if "error" in reply:
             raise RuntimeError(f"worker {self.name} ({self.root}) failed:\n{reply['error']}")
         return reply
@@ -297,6 +304,8 @@ def serve(root: str, handle: Callable[[dict[str, Any]], dict[str, Any]], hello: 
     def reply(fn: Callable[[], dict[str, Any]]) -> None:
         try:
             out.write(json.dumps(fn()) + "\n")
+        except TreeError as err:
+            out.write(json.dumps({"error": str(err), "tree_error": True}) + "\n")
         except Exception:  # noqa: BLE001  (the driver raises it)
             out.write(json.dumps({"error": traceback.format_exc()}) + "\n")
 

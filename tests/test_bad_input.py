@@ -113,6 +113,20 @@ def test_benchmark_scripts_refuse_bad_arguments_before_they_run(script: str, arg
     assert done.returncode == 2 and match in done.stderr, done.stderr
 
 
+def test_a_bench_worker_that_imports_another_tree_is_bad_input(tmp_path: Path) -> None:
+    """A benchmark worker asked to measure a tree it does not import (here an empty folder; in use, a clone whose
+    editable install points at another checkout) is an ``error:`` line naming both trees and exit 2, not the
+    worker's traceback."""
+    root, log = str(tmp_path), str(tmp_path / "w.log")
+    code = ("from pathlib import Path; from common import Worker, run_cli; "
+            f"run_cli(lambda: Worker('w', 'bench_env.py', Path({root!r}), log=Path({log!r})))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=ROOT / "benchmarks", env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith(f"error: worker w: worker for {tmp_path} imported from elsewhere: "), done.stderr
+    assert "Traceback" not in done.stderr
+
+
 def test_a_failed_json_write_keeps_the_old_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """write_json replaces the file whole: an error half-way leaves the previous results and no temporary."""
     out = tmp_path / "r.json"
