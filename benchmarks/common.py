@@ -168,7 +168,8 @@ def check_coordinator_args(
 
 def revision_tree(rev: str, repo: Path = REPO) -> tuple[Path, dict[str, object]]:
     """A source tree for ``rev`` and what it is: ``"WORKTREE"`` is ``repo`` itself (uncommitted edits included),
-    anything else is extracted once (``git archive``, cached by commit) under ``/tmp/trolley_bench/``."""
+    anything else is extracted once (``git archive``, cached by commit) under ``$TMPDIR/trolley_bench/`` (``/tmp``
+    without ``TMPDIR``), and kept there for the next run."""
     if rev == "WORKTREE":
         sha, root = git("rev-parse", "HEAD", repo=repo), repo
         modified = len(git("status", "--porcelain", "--untracked-files=no", repo=repo).splitlines())
