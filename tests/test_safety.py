@@ -309,6 +309,14 @@ def test_bad_inputs_raise_value_error_naming_them(state, command, l_ref, message
         certify(state, command, l_ref)
 
 
+def test_huge_finite_nominal_is_clipped_not_an_overflow() -> None:
+    """A finite nominal command far outside the bounds is clipped (the report's correction once overflowed)."""
+    x = np.array([0.0, 0.0, 0.0, -L_REF, 0.0, 0.0])
+    u_safe, report = certify(x, [1e200, -1e300, 0.1, 0.0], L_REF)
+    assert report.clipped and np.all(np.isfinite(u_safe)) and in_bounds(u_safe, SafetyConfig())
+    assert report.correction == pytest.approx(1e300)
+
+
 def test_wrong_config_type_raises() -> None:
     with pytest.raises(TypeError, match="SafetyConfig"):
         certify(np.array([0.0, 0.0, 0.0, -2.0, 0.0, 0.0]), np.zeros(4), L_REF, {"mode": "centralized"})  # type: ignore[arg-type]

@@ -47,7 +47,8 @@ def certify(
 
     Returns:
         ``(u_safe, report)``: ``u_safe`` shape ``(4,)``, always finite and within the bounds; a command that
-        satisfies every enabled constraint comes back unchanged.
+        satisfies every enabled constraint comes back unchanged (``mode='decentralized'``: every robot's share
+        of the CBF rows, eqs. 30-31, stricter than the rows themselves, which ``report.cbf_residuals`` gives).
 
     Raises:
         ValueError: a non-finite or wrong-shaped ``state`` / ``u_nominal``, a non-positive ``l_ref``, or a

@@ -128,7 +128,7 @@ def make_report(
         cbf_fallback=cbf.fallback,
         clf_relaxation=clf.relaxation,
         cbf_relaxation=cbf.relaxation,
-        correction=math.sqrt(sum((a - b) ** 2 for a, b in zip(u_safe, nominal))),
+        correction=math.hypot(*(a - b for a, b in zip(u_safe, nominal))),  # no OverflowError on a huge nominal
         clf_time_ms=(t_cbf - t_clf) * 1e3,
         cbf_time_ms=(t_end - t_cbf) * 1e3,
         total_time_ms=(time.perf_counter() - start) * 1e3,
