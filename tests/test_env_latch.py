@@ -76,6 +76,37 @@ def test_an_ended_episode_is_latched_until_reset(end: str) -> None:
     env.close()
 
 
+@pytest.mark.parametrize("limit", ["gym.make", "env"])
+def test_inside_the_shield_a_wrappers_time_limit_stops_and_latches_too(limit: str) -> None:
+    """gym.make(..., max_episode_steps=5) truncates in gymnasium's TimeLimit, which the env never sees: inside the
+    shield the env is ended for it (the robots stopped once, nothing applied after, step() raises), as its own
+    ends are; an end of the env's own (termination.time_limit_s) keeps its reason and its one stop."""
+    from trolley_env.backends.pybullet_sim import PyBulletBackend
+    from trolley_env.wrappers import SafetyShield
+
+    counters: list[_StopCounter] = []
+
+    def factory(config, render_mode):  # type: ignore[no-untyped-def]
+        counters.append(_StopCounter(PyBulletBackend(config)))
+        return counters[-1]
+
+    kwargs = {"max_episode_steps": 5} if limit == "gym.make" else {"config": {"termination": {"time_limit_s": 0.5}}}
+    env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight", backend=factory, **kwargs))
+    env.reset(seed=0)
+    forward = np.array([0.5, 0.0, 0.5, 0.0], dtype=np.float32)
+    for _ in range(5):
+        _, _, terminated, truncated, _ = env.step(forward)
+    assert truncated and not terminated
+    backend = counters[0]
+    applied = len(backend.commands)
+    assert applied == 5 and backend.stops == 1
+    reason = "ended by a wrapper: truncated" if limit == "gym.make" else "time_limit"
+    with pytest.raises(RuntimeError, match=f"episode has ended \\({reason}\\); call reset"):
+        env.step(forward)
+    assert len(backend.commands) == applied  # the sixth command never reached the robots
+    env.close()
+
+
 def test_a_failed_reset_is_latched_until_a_reset_succeeds() -> None:
     """A reset that raises mid-episode (here: no path at 30 deg of steering) leaves no episode to step; the
     old episode's next command is never applied, and the next reset that succeeds unlatches."""

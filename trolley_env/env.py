@@ -123,8 +123,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     (``config.termination.time_limit_s``; by default 3 x path length / v_max + 20 s). At every
     episode end the env calls the backend's ``stop()``. The episode is then latched: ``step()``
     before the next ``reset()`` stops the robots again (zero velocity) and raises ``RuntimeError``.
-    Only the env's own limits end an episode so: ``gym.make(..., max_episode_steps=N)`` adds gymnasium's
-    ``TimeLimit``, whose truncation the env never sees (no stop, no latch); use ``termination.time_limit_s``.
+    A wrapper's end (gymnasium's ``TimeLimit`` of ``gym.make(..., max_episode_steps=N)``) the env never
+    sees: :meth:`end_episode` ends it so, which :class:`~trolley_env.wrappers.SafetyShield` calls on every
+    end it passes up; without it, use ``termination.time_limit_s``.
 
     ## The plant and the sensor
     The break checks, the goal check, the reward, ``cost``, ``L_error`` and ``phi`` are the *plant's*:
@@ -313,6 +314,13 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """
         with contextlib.suppress(BackendError):
             self._backend.stop()
+
+    def end_episode(self, reason: str) -> None:
+        """End the episode as the env's own ends do, for a wrapper that ended it (``reason``): the robots
+        stopped, ``step()`` latched until ``reset()``. An episode already ended keeps its reason (no new stop)."""
+        if self._ended is None:
+            self._ended = reason
+            self.halt()
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode is None:

@@ -237,7 +237,9 @@ class SafetyShield(
             "clf_satisfied": report.clf_satisfied,
             "cbf_satisfied": report.cbf_satisfied,
         }
-        if terminated or truncated:
+        if terminated or truncated:  # a wrapper's end too (a TimeLimit below): the robots stop, the env latches
+            ending = "truncated" if truncated else "terminated"
+            self.env.unwrapped.end_episode(f"ended by a wrapper: {ending}")  # type: ignore[attr-defined]
             shield["episode_intervention_rate"] = self._interventions / self._steps
             shield["episode_cbf_rate"] = self._cbf_interventions / self._steps
             shield["episode_mean_correction"] = self._correction_sum / self._steps
