@@ -94,6 +94,8 @@ plugins:
         python:
           paths: [.]
           options:
+            extensions:
+              - griffe_sphinx  # the "#:" comments that document config fields and constants
             docstring_style: google
             docstring_options:
               # a few docstrings document two parameters on one line ("v_cmd, w_cmd: ..."); render them as written

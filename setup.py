@@ -55,7 +55,13 @@ setup(
         # evaluation sweeps on Ray (trolley_env.evaluation.sweep); in "test" too
         "scale": ["ray[default]>=2.9"],
         # the documentation site (mkdocs build --strict; docs/gen_results.py writes its result tables)
-        "docs": ["mkdocs>=1.6", "mkdocs-material>=9.5", "mkdocstrings[python]>=1.0", "pymdown-extensions>=10.0"],
+        "docs": [
+            "mkdocs>=1.6",
+            "mkdocs-material>=9.5",
+            "mkdocstrings[python]>=1.0",
+            "griffe-sphinx>=0.3",  # renders the "#:" comments of config fields in the API reference
+            "pymdown-extensions>=10.0",
+        ],
         "test": [
             "pytest>=7",
             "pytest-timeout>=2",

@@ -211,6 +211,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Plan and start an episode (Starting State above); ``options``: ``{"scenario": ...}`` for another
+        scenario from now on. ``(observation, info)``; raises on bad options or no plan, latched until a reset
+        succeeds."""
         super().reset(seed=seed)
         # a reset that raises (bad options, no plan, a broken formation, a dead link) leaves no episode to
         # step: latched, as after a termination, until a reset succeeds
@@ -255,6 +258,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def step(
         self, action: NDArray[np.float32] | Command
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        """Apply ``action`` (normalised, or a physical :class:`Command`) for one control period:
+        ``(observation, reward, terminated, truncated, info)``, as the class docstring describes."""
         if self._closed:
             raise RuntimeError("the env is closed: make a new one (gym.make) to step again")
         if self._snapshot is None:
@@ -323,6 +328,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self.halt()
 
     def render(self) -> NDArray[np.uint8] | None:
+        """The ``rgb_array`` frame ``(height, width, 3)`` uint8, or None (``human`` draws in the GUI)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
             return None
@@ -330,6 +336,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:
+        """Stop the robots and release the backend; idempotent (``step`` raises after it)."""
         backend = getattr(self, "_backend", None)
         if backend is not None:
             backend.close()

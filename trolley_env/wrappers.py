@@ -178,6 +178,7 @@ class SafetyShield(
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Reset the env below and the shield's episode counters; ``info["shield"]`` holds its config."""
         obs, info = self.env.reset(seed=seed, options=options)
         self._take_state(info)
         self._l_ref = float(self.env.unwrapped.reference_distance)
@@ -205,6 +206,7 @@ class SafetyShield(
     def step(
         self, action: NDArray[np.float32]
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        """Certify ``action`` and step the env with the safe command; ``info["shield"]`` says what changed."""
         try:
             u_nominal, u_safe, report = self.certify(action)
         except ValueError:

@@ -72,15 +72,27 @@ class Backend(Protocol):
     #: whether ``reset`` can place (teleport) the robots at ``start_state``
     can_place: bool
 
-    def reset(self, scenario: Scenario, start_state: NDArray[np.float64]) -> Measurement: ...
+    def reset(self, scenario: Scenario, start_state: NDArray[np.float64]) -> Measurement:
+        """Place the system at ``start_state`` ``(6,)`` in ``scenario`` (or, unless ``can_place``, check where
+        it is); the first measurement. Raises :class:`BackendError` when it cannot."""
+        ...
 
-    def step(self, command: NDArray[np.float64]) -> Measurement: ...
+    def step(self, command: NDArray[np.float64]) -> Measurement:
+        """Apply ``command`` ``[v0, w0, v1, w1]`` (m/s, rad/s, travel frame, within the limits) for one control
+        period; the new measurement. Raises :class:`BackendError` (robots stopped) when it cannot go on."""
+        ...
 
-    def render(self) -> NDArray[np.uint8] | None: ...
+    def render(self) -> NDArray[np.uint8] | None:
+        """An ``(H, W, 3)`` uint8 frame of the world, or None when the backend draws nothing."""
+        ...
 
-    def stop(self) -> None: ...
+    def stop(self) -> None:
+        """Command zero velocity at once (the env calls it at every episode end)."""
+        ...
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Stop and release everything (the simulation, the link); idempotent."""
+        ...
 
 
 @runtime_checkable
@@ -93,4 +105,7 @@ class PhysicsConfigurable(Protocol):
     episode's drawn physics (``EnvConfig.randomization``).
     """
 
-    def set_physics(self, config: EnvConfig) -> None: ...
+    def set_physics(self, config: EnvConfig) -> None:
+        """Use ``config``'s physical parameters from the next ``reset`` on (its geometry, rates and limits
+        unchanged)."""
+        ...

@@ -21,7 +21,8 @@ that takes an ``env_config`` argument gets the world's :class:`~trolley_env.conf
 may carry a ``definition_files(folder) -> list[Path]`` attribute: the files of a folder it is given that define
 the policy (a PPO run folder's model, normalisation and configs, not the evaluations written beside them);
 a sweep fingerprints those (:func:`definition_files`). The evaluation layer imports the entry point's module
-only when it builds or fingerprints the policy, so it depends on no policy package.
+by its name, only when it checks a sweep file's arguments against it, builds or fingerprints the policy, so it
+depends on no policy package.
 """
 
 from __future__ import annotations
@@ -41,9 +42,15 @@ from trolley_env.config import ConfigError, EnvConfig
 class Policy(Protocol):
     """Anything the evaluation layer can drive (module docstring)."""
 
-    def reset(self, info: Mapping[str, Any], env: gym.Env[Any, Any]) -> None: ...
+    def reset(self, info: Mapping[str, Any], env: gym.Env[Any, Any]) -> None:
+        """Start an episode: called after every ``env.reset``, with its ``info`` (the path, the scenario) and
+        the env (the stack its ``wrap_env`` made, when the policy has one)."""
+        ...
 
-    def act(self, obs: Any, info: Mapping[str, Any]) -> Any: ...
+    def act(self, obs: Any, info: Mapping[str, Any]) -> Any:
+        """The action for ``obs`` and the last ``info``: a normalised ``(4,)`` array or a
+        :class:`~trolley_env.env.Command`."""
+        ...
 
 
 def policy_name(policy: Any) -> str:

@@ -112,9 +112,11 @@ class SweepConfig:
         ]
 
     def policy(self, name: str) -> PolicySpec:
+        """The policy named ``name``."""
         return next(p for p in self.policies if p.name == name)
 
     def condition(self, name: str) -> ConditionSpec:
+        """The condition named ``name``."""
         return next(c for c in self.conditions if c.name == name)
 
 

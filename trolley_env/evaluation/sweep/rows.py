@@ -252,8 +252,10 @@ class RowWriter:
             self._writer.writeheader()
 
     def write(self, row: dict[str, Any]) -> None:
+        """Append ``row`` (None as an empty cell) and flush it to disk."""
         self._writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
         self._file.flush()
 
     def close(self) -> None:
+        """Close the file."""
         self._file.close()
