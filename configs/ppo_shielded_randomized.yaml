@@ -30,6 +30,7 @@ eval:
 timesteps: 100000             # five seeds of three configs in one session on two cores; the residual starts at the tracker (100 of 100 halls alone)
 n_envs: 4                      # parallel training envs
 vec_env: dummy                 # dummy: in the training process (1.15x as fast on 2 cores); subproc: a process each
+torch_threads: 1               # torch's CPU threads for the policy's passes and updates (2: the same steps/s here)
 seed: 0
 checkpoint_every: 50000
 ppo:                           # flat stable-baselines3 PPO keyword arguments
