@@ -36,8 +36,8 @@ class SafetyConfig:
     r_clf: tuple[float, float] = (1.0, 1.0)
     #: diagonal of R_CBF on (v0, w0, v1, w1) ((s/m)^2, (s/rad)^2); the decentralized QPs use their halves
     r_cbf: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
-    #: split weights eta[i][k] > 0 of robot k in constraint i (eqs. 30-32): robot k gets
-    #: eta[i][k] / (eta[i][0] + eta[i][1]) of gamma h_i; default equal halves
+    #: split weights ``eta[i][k] > 0`` of robot k in constraint i (eqs. 30-32): robot k gets
+    #: ``eta[i][k] / (eta[i][0] + eta[i][1])`` of ``gamma h_i``; default equal halves
     eta: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 1.0), (1.0, 1.0))
     mode: str = "decentralized"  #: 'decentralized' (eq. 33, one QP per robot) or 'centralized' (eq. 27)
     #: what the decentralized CBF does when a robot's share is infeasible although the constraints together
