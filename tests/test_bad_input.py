@@ -5,6 +5,7 @@ settings SB3 refuses, a shield band past the break."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import shutil
@@ -58,14 +59,15 @@ def test_cli_numbers_out_of_range_are_usage_errors(capsys: pytest.CaptureFixture
     assert (non_negative_int("0"), positive_int("3"), non_negative_float("0.5")) == (0, 3, 0.5)
     for parse, text in ((positive_int, "0"), (non_negative_int, "x"), (non_negative_float, "nan"),
                         (non_negative_float, "-1")):
-        with pytest.raises(Exception, match="must be"):
+        with pytest.raises(argparse.ArgumentTypeError, match="must be"):
             parse(text)
 
 
 def test_counts_past_64_bits_are_refused() -> None:
     """numpy's seeds and tqdm's totals are 64-bit: a larger --episodes failed with an OverflowError inside tqdm."""
     assert positive_int(str(2**63 - 1)) == 2**63 - 1
-    with pytest.raises(Exception, match=r"must be an integer >= 1 and at most 9223372036854775807, got 9223372036854775808"):
+    too_big = r"must be an integer >= 1 and at most 9223372036854775807, got 9223372036854775808"
+    with pytest.raises(argparse.ArgumentTypeError, match=too_big):
         positive_int(str(2**63))
 
 
@@ -87,7 +89,7 @@ def test_a_stopped_preflight_check_exits_130(
 def test_positive_floats_refuse_zero_and_what_is_no_number() -> None:
     assert positive_float("2.5") == 2.5
     for text in ("0", "-1", "inf", "x"):
-        with pytest.raises(Exception, match="> 0"):
+        with pytest.raises(argparse.ArgumentTypeError, match="> 0"):
             positive_float(text)
 
 

@@ -31,7 +31,9 @@ def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
 def test_every_cli_answers_help(module: str) -> None:
     done = run("-m", module, "--help")
     assert done.returncode == 0, done.stderr
-    assert "usage:" in done.stdout and f"python -m {module}" in done.stdout.split("\n")[0] or module == "baselines.sweep"
+    # the old sweep command forwards to the new one, whose usage line it prints
+    prog = "trolley_env.evaluation.sweep" if module == "baselines.sweep" else module
+    assert done.stdout.startswith(f"usage: python -m {prog}"), done.stdout[:200]
     assert "``" not in done.stdout and ":mod:" not in done.stdout, done.stdout  # no raw reStructuredText
 
 

@@ -106,7 +106,7 @@ def test_straight_drive_keeps_formation() -> None:
             break
     env.close()
     assert worst < 0.005  # the break is at 0.05 m; a straight drive stays well inside the free play
-    assert info.get("termination") in (None, "goal_reached")
+    assert "termination" not in info and not terminated  # 60 steps at 0.48 m/s: ~2.9 m of straight's 8 m
     assert info["progress"] > 2.0
 
 
@@ -155,13 +155,19 @@ def test_time_limit_truncates() -> None:
     ["0.1", "0", "0", "0"], np.array([0.1 + 1j, 0, 0, 0]), np.array([True, False, True, False]),  # not real numbers
 ])
 def test_bad_actions_raise(bad: object) -> None:
-    """Bare and under the shield: a ValueError naming the action, and nothing moves (the next good step runs)."""
-    for env in (make("straight"), SafetyShield(make("straight"))):
+    """Bare and under the shield: a ValueError naming the action, and nothing moves: the next good step is the
+    episode's first, and lands bit for bit where a twin env that never saw the bad action does."""
+    zeros = np.zeros(4, np.float32)
+    for wrap in (lambda e: e, SafetyShield):
+        env, twin = wrap(make("straight")), wrap(make("straight"))
         env.reset(seed=0)
+        twin.reset(seed=0)
         with pytest.raises(ValueError, match="action"):
             env.step(bad)
-        env.step(np.zeros(4, np.float32))
+        info, twin_info = env.step(zeros)[4], twin.step(zeros)[4]
+        assert info["time"] == twin_info["time"] and np.array_equal(info["state"], twin_info["state"])
         env.close()
+        twin.close()
 
 
 def test_out_of_range_action_is_clipped_and_flagged() -> None:

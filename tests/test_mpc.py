@@ -92,8 +92,7 @@ def test_straight_path_converges_from_lateral_offset(fresh: MpcTracker) -> None:
     lateral = lateral_errors(path, states)
     assert abs(lateral[0]) == pytest.approx(0.4, abs=0.01)
     assert np.abs(lateral[len(lateral) // 2 :]).max() < 0.01
-    assert all(r.success for r in results) and fresh.fallback_count == 0
-    assert np.median([r.solve_time_ms for r in results]) < 5.0
+    assert all(r.success for r in results) and fresh.fallback_count == 0  # solve times: bench_mpc.py, not a test
 
 
 def test_bounds_hold_on_every_step() -> None:

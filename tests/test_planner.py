@@ -69,15 +69,16 @@ def check_path(path: Path, scenario: Scenario, config: EnvConfig = CONFIG) -> No
     if cfg.forward_only:
         assert np.all(path.direction == 1)
     assert set(np.unique(path.direction)) <= {-1, 1}
-    # the heading follows the motion (no sideways jumps), forward or in reverse
-    motion = np.arctan2(*np.diff(poses[:, :2], axis=0).T[::-1])
-    travel = wrap_angle(poses[:-1, 2] + np.where(path.direction[1:] < 0, np.pi, 0.0))
-    assert np.max(np.abs(wrap_angle(motion - travel))) < 0.05
     # turning radius, from the geometry and from the heading
     radius = minimum_turning_radius(scenario.trolleys, config)
     kappa_max = 1.0 / radius * 1.01 + 1e-3
     assert np.max(discrete_curvature(poses[:, :2])) <= kappa_max, "curvature above 1 / R"
     assert np.max(np.abs(wrap_angle(np.diff(poses[:, 2]))) / steps) <= kappa_max, "yaw rate above 1 / R"
+    # the heading follows the motion (no sideways jumps), forward or in reverse: on an arc of radius R a step ds
+    # leaves the tangent by ds / (2 R), at most by ds / (2 R_min) (0.053 rad for 3 trolleys' R_min, 0.95 m)
+    motion = np.arctan2(*np.diff(poses[:, :2], axis=0).T[::-1])
+    travel = wrap_angle(poses[:-1, 2] + np.where(path.direction[1:] < 0, np.pi, 0.0))
+    assert np.all(np.abs(wrap_angle(motion - travel)) <= steps / (2.0 * radius) * 1.01 + 1e-6), "sideways step"
     # collision-free and inside the bounds, densely (2 cm) along the path
     occupancy, footprint = build_map(scenario, config)
     dense = path.pose_at(np.linspace(0.0, path.length, max(2, math.ceil(path.length / 0.02) + 1)))
@@ -119,34 +120,18 @@ def test_u_turn_is_tight() -> None:
         plan(load_scenario("u_turn"), with_planner(steer_deg=30.0))
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_random_halls_plan_or_say_why(seed: int) -> None:
+# Which halls plan is exact (a search over a discrete lattice; every seed below plans here and under CI's
+# other kernels): a hall that stops planning is a change to look at, not noise.
+@pytest.mark.parametrize("seed", [*range(6), *range(100, 110)])
+def test_random_halls_plan(seed: int) -> None:
     scenario = random_hall(np.random.default_rng(seed))
-    try:
-        path = plan(scenario)
-    except PlanningError as err:
-        assert str(err)
-        return
-    check_path(path, scenario)
+    check_path(plan(scenario), scenario)
 
 
-def test_random_halls_mostly_plan() -> None:
-    results = []
-    for seed in range(10):
-        try:
-            results.append(plan(random_hall(np.random.default_rng(100 + seed))) is not None)
-        except PlanningError:
-            results.append(False)
-    assert sum(results) >= 8
-
-
-def test_dense_halls_with_more_trolleys() -> None:
-    for seed in range(3):
-        scenario = random_hall(np.random.default_rng(seed), trolleys=8, n_pillars=(10, 14), n_counters=(4, 6))
-        try:
-            check_path(plan(scenario), scenario)
-        except PlanningError as err:
-            assert "max_expansions" in str(err) or "no path" in str(err) or "unreachable" in str(err)
+@pytest.mark.parametrize("seed", range(3))
+def test_dense_halls_with_more_trolleys(seed: int) -> None:
+    scenario = random_hall(np.random.default_rng(seed), trolleys=8, n_pillars=(10, 14), n_counters=(4, 6))
+    check_path(plan(scenario), scenario)
 
 
 def test_open_floor() -> None:

@@ -213,7 +213,9 @@ def test_reset_plans_from_the_measured_pose(robots: FakeRobots, monkeypatch: pyt
     assert starts == [pytest.approx((0.3, -0.2, math.radians(5.0)), abs=1e-6)]  # once, from the measured pose
     np.testing.assert_allclose(info["path"].poses[0], [0.3, -0.2, math.radians(5.0)], atol=1e-6)
     np.testing.assert_allclose(info["state"], robots.state, atol=1e-9)
-    assert info["scenario"].goal == pytest.approx((12.0, 0.0, 0.0)) or info["scenario"].goal[0] > 1.0
+    straight = load_scenario("straight")  # only the start moves to the measured pose: the goal is the scenario's
+    assert info["scenario"].goal == straight.goal and info["scenario"].goal_radius == straight.goal_radius
+    assert info["scenario"].start == pytest.approx((0.3, -0.2, math.radians(5.0)), abs=1e-6)
     env.close()
 
 

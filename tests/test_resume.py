@@ -4,6 +4,7 @@ refused, named."""
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
 from pathlib import Path
 
@@ -57,6 +58,13 @@ def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys
     assert len(list((stopped / "tb" / "ppo_1").iterdir())) == 2  # the stopped run's file and the resumed run's
     model, whole = (PPO.load(run / "model.zip", device="cpu") for run in (stopped, finished))
     assert (model.num_timesteps, model._n_updates) == (whole.num_timesteps, whole._n_updates) == (1024, 4)  # no rollout lost
+    # the observation statistics went on from the checkpoint's (2 first observations + 512 steps): the samples
+    # of the run that never stopped, plus the 2 first observations of the episodes the resume starts (their
+    # values differ: the resumed workers draw the next seeds of the block)
+    stats = {run: pickle.loads((run / "vecnormalize.pkl").read_bytes()) for run in (stopped, finished)}
+    saved = pickle.loads((checkpoints / "ppo_vecnormalize_512_steps.pkl").read_bytes())
+    counts = [round(s.obs_rms.count) for s in (saved, stats[finished], stats[stopped])]  # RunningMeanStd starts at 1e-4
+    assert counts == [2 + 512, 2 + 1024, 2 + 512 + 2 + 512], counts
     # refused: a finished run, a fresh run over a stopped one's checkpoints, a damaged checkpoint, none at all,
     # flags that would change the run
     assert train_ppo.main(["--resume", str(finished)]) == 2

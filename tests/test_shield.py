@@ -100,6 +100,8 @@ def test_random_actions_rarely_break_inside_the_shield_in_pybullet() -> None:
         ends = [random_episode(env, rng, seed)[-1].get("termination") for seed in range(10)]
         env.close()
         results[name] = sum(t in ("distance_break", "angle_break") for t in ends)
+    # bounds, not counts: a random-action episode at a break's edge may end otherwise on another CPU
+    # (docs/reproducibility.md), and what is claimed is "most" and "(almost) none"
     assert results["raw"] >= 7
     assert results["shield"] <= 1
 
