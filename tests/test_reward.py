@@ -1,4 +1,5 @@
-"""Reward terms (sign and size of each) and the continuous path projection behind progress and the lookahead."""
+"""Reward terms (sign and size of each), the continuous path projection behind progress and the lookahead, and
+the termination thresholds and precedence."""
 
 from __future__ import annotations
 
@@ -12,9 +13,11 @@ import pytest
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env import model
 from trolley_env.config import EnvConfig, RewardConfig
+from trolley_env.observation import Snapshot
+from trolley_env.outcome import termination
 from trolley_env.planning import plan
 from trolley_env.scenarios import load_scenario
-from trolley_env.tracking import PathProgress
+from trolley_env.tracking import PathErrors, PathProgress
 
 NO_NOISE = {"start": {"position_noise": 0.0, "yaw_noise_deg": 0.0}}
 
@@ -140,3 +143,29 @@ def test_full_speed_progress_outweighs_the_shaping_penalties() -> None:
     w = RewardConfig()
     moving = w.progress - w.tracking * 0.5**2 - w.heading * 0.3**2 - w.formation * (0.4**2 + (40 / 60) ** 2) - w.effort
     assert moving > 0.8
+
+
+def _snapshot(l_error: float = 0.0, phi_deg: tuple[float, float] = (0.0, 0.0), xy: tuple[float, float] = (0.0, 0.0)
+              ) -> Snapshot:
+    """A plant snapshot with the given distance error (m), steering angles (deg) and midpoint (m)."""
+    return Snapshot(np.array([*xy, 0.0]), np.radians(phi_deg), l_error, PathErrors(0, 0.0, 0.0, 0.0))
+
+
+def test_termination_thresholds_and_precedence() -> None:
+    """outcome.termination: strict limits (a break past 5 cm or 60 deg, the goal within its radius inclusive),
+    and one reason when several hold at once: collision, then distance, then angle, then the goal."""
+    config, scenario = EnvConfig(), load_scenario("straight")  # goal (8, 0), radius 0.3 m
+    tol, limit = config.termination.distance_tolerance, config.termination.angle_limit_deg
+    at_goal = (scenario.goal[0] - scenario.goal_radius, 0.0)
+    cases = [
+        (_snapshot(l_error=tol), False, None),  # on the limit: not yet broken
+        (_snapshot(l_error=-math.nextafter(tol, 1.0)), False, "distance_break"),
+        (_snapshot(phi_deg=(limit, -limit)), False, None),
+        (_snapshot(phi_deg=(0.0, -(limit + 1e-9))), False, "angle_break"),
+        (_snapshot(xy=at_goal), False, "goal_reached"),  # on the radius: reached
+        (_snapshot(xy=(at_goal[0] - 1e-9, 0.0)), False, None),
+        (_snapshot(l_error=2 * tol, phi_deg=(90.0, 0.0), xy=at_goal), True, "collision"),
+        (_snapshot(l_error=2 * tol, phi_deg=(90.0, 0.0), xy=at_goal), False, "distance_break"),
+        (_snapshot(phi_deg=(90.0, 0.0), xy=at_goal), False, "angle_break"),
+    ]
+    assert [termination(config, snap, collision, scenario) for snap, collision, _ in cases] == [c[2] for c in cases]
