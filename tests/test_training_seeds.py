@@ -55,11 +55,18 @@ class _SeededResetSpy(BaseCallback):
         super().__init__()
         self.at_start: list[list[tuple[int, Any]]] = []
         self.at_end: list[list[tuple[int, Any]]] = []
+        self.stages: list[list[tuple[str, ...]]] = []  # the workers' scenarios, at the start and at each change
+        self.switched_at = -1
 
     def _on_training_start(self) -> None:
         self.at_start = self.training_env.get_attr("seeded_resets")
+        self.stages = [self.training_env.get_attr("scenarios")]
 
     def _on_step(self) -> bool:
+        stage = self.training_env.get_attr("scenarios")
+        if stage != self.stages[-1]:
+            self.stages.append(stage)
+            self.switched_at = self.num_timesteps
         return True
 
     def _on_training_end(self) -> None:
@@ -96,6 +103,9 @@ def test_training_workers_reset_from_their_recorded_seeds(tmp_path: Path) -> Non
         # one seeded reset per worker, from its recorded seed, and no reseeding later (curriculum included)
         assert [[s for s, _ in r] for r in spy.at_start] == [[s] for s in seeds[seed]]
         assert spy.at_end == spy.at_start
+        # the curriculum switched every worker's scenarios once, at its stage bound (the callbacks run in order:
+        # the spy sees the switch in the step the curriculum made it)
+        assert spy.stages == [[("random",)] * 2, [("random", "straight")] * 2] and spy.switched_at == 128
         halls[seed] = [r[0][1] for r in spy.at_start]
         assert halls[seed] == [_hall(s) for s in seeds[seed]]  # the hall each worker first trained on
     assert not set(seeds[0]) & set(seeds[1])

@@ -294,6 +294,7 @@ class ScenarioMix(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorAr
         if not scenarios:
             raise ValueError("ScenarioMix needs at least one scenario")
         self._specs = [scenario_spec(s) for s in scenarios]
+        self.scenarios = tuple(scenarios)  #: the names drawn from, as given (the curriculum's current stage)
         self._switch = True
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
