@@ -81,7 +81,7 @@ def test_prediction_is_the_numpy_rollout_and_keeps_terminal_distance(fresh: MpcT
     for k, u in enumerate(result.controls):
         x = model.step(x, u, fresh.config.dt)
         np.testing.assert_allclose(result.states[k + 1, [0, 1, 3, 4]], x[[0, 1, 3, 4]], atol=1e-9)
-    assert model.distance(result.states[-1]) == pytest.approx(L_REF, abs=1e-4)
+    assert model.distance(result.states[-1]) == pytest.approx(L_REF, abs=1e-4)  # (7d) to the solver's tol, as below
     np.testing.assert_allclose(result.target, [0.6, 0.0, 0.0], atol=1e-9)
 
 
@@ -90,8 +90,8 @@ def test_straight_path_converges_from_lateral_offset(fresh: MpcTracker) -> None:
     states, results = track_kinematic(fresh, path, model.state_from_pose([0.0, 0.4, 0.0], L_REF), 300)
     assert goal_distance(path, states[-1]) <= 0.3
     lateral = lateral_errors(path, states)
-    assert abs(lateral[0]) == pytest.approx(0.4, abs=0.01)
-    assert np.abs(lateral[len(lateral) // 2 :]).max() < 0.01
+    assert abs(lateral[0]) == pytest.approx(0.4, abs=0.01)  # the start: 0.4 m off, measured on the waypoints
+    assert np.abs(lateral[len(lateral) // 2 :]).max() < 0.01  # converged: a bound on the behaviour
     assert all(r.success for r in results) and fresh.fallback_count == 0  # solve times: bench_mpc.py, not a test
 
 
@@ -104,6 +104,7 @@ def test_bounds_hold_on_every_step() -> None:
     assert np.all(controls[..., [0, 2]] >= cfg.v_min) and np.all(controls[..., [0, 2]] <= cfg.v_max)
     assert np.all(np.abs(controls[..., [1, 3]]) <= cfg.w_max)
     terminal = np.array([model.distance(r.states[-1]) for r in results])
+    # (7d) holds to sqpmethod's tol: |L^2 - L_ref^2| <= 1e-4 m^2, i.e. |L - L_ref| <= 2.5e-5 m; 1e-4 m is 4x that
     np.testing.assert_allclose(terminal, L_REF, atol=1e-4)
 
 
@@ -111,6 +112,8 @@ def test_arc_is_tracked_with_small_lateral_error(fresh: MpcTracker) -> None:
     path = arc(4.0, np.pi / 2)
     states, results = track_kinematic(fresh, path, model.state_from_pose(path.poses[0], L_REF), 300)
     assert goal_distance(path, states[-1]) <= 0.3
+    # bounds on the behaviour, not a reproduction (mpc.py: ~3 mm cross-track at 4 m radius): a 2 cm error or
+    # 30 deg of steering would be a tracker that no longer holds the arc, whatever the CPU
     assert np.abs(lateral_errors(path, states)).max() < 0.02
     assert np.degrees(np.abs(model.steering_angles(states)).max()) < 30.0
 
@@ -124,7 +127,7 @@ def test_tightest_planner_turn_is_tracked(fresh: MpcTracker) -> None:
     path = arc(radius, np.pi / 2)
     states, _ = track_kinematic(fresh, path, model.state_from_pose(path.poses[0], L_REF), 300)
     assert goal_distance(path, states[-1]) <= 0.3
-    assert np.abs(lateral_errors(path, states)).max() < 0.15
+    assert np.abs(lateral_errors(path, states)).max() < 0.15  # ~11 cm here (mpc.py); a bound, not a reproduction
     assert np.degrees(np.abs(model.steering_angles(states)).max()) < 60.0  # unfiltered; the CBF holds 50 deg
 
 
