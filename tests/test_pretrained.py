@@ -21,6 +21,10 @@ PRETRAINED_RANDOMIZED = ROOT / "agents" / "pretrained" / "ppo_shielded_randomize
 PRETRAINED_UNSHIELDED = ROOT / "agents" / "pretrained" / "ppo_unshielded"
 SHIPPED = [PRETRAINED, PRETRAINED_RANDOMIZED, PRETRAINED_UNSHIELDED]
 SHIPPED_IDS = ["nominal", "randomized", "unshielded"]
+#: bound on the true max |L - L_ref| (m) in the episodes below: measured 1.2-1.8 cm on 2026-12-24 (the break is at
+#: 5 cm); across CPUs such maxima moved by at most 0.05 cm (docs/reproducibility.md), so 3 cm fails only a policy
+#: that holds the formation worse
+MAX_L_ERROR = 0.03
 
 
 @pytest.mark.slow
@@ -28,7 +32,7 @@ def test_shipped_policy_reaches_the_goal_inside_the_shield() -> None:
     policy = agents_evaluate.load_policy(PRETRAINED)
     logs = agents_evaluate.evaluate(policy, ["right_angle"], True, policy.env_config, episodes=2, progress=False)
     assert all(log.success for log in logs), [log.termination for log in logs]
-    assert max(np.max(np.abs(log.l_error)) for log in logs) < 0.05
+    assert max(np.max(np.abs(log.l_error)) for log in logs) < MAX_L_ERROR
 
 
 @pytest.mark.slow
@@ -38,7 +42,7 @@ def test_shipped_randomized_policy_reaches_the_goal_in_the_randomized_world() ->
     assert policy.config.shield.config == {"cbf": "robust", "clf": "robust", "dead_time_s": 0.07}
     logs = agents_evaluate.evaluate(policy, ["right_angle"], True, policy.env_config, episodes=2, progress=False)
     assert all(log.success for log in logs), [log.termination for log in logs]
-    assert max(np.max(np.abs(log.l_error)) for log in logs) < 0.05
+    assert max(np.max(np.abs(log.l_error)) for log in logs) < MAX_L_ERROR
 
 
 @pytest.mark.slow
@@ -49,7 +53,7 @@ def test_shipped_policies_reach_the_u_turn_goal_in_their_world(run: Path) -> Non
     assert policy.config.shield.enabled == (run != PRETRAINED_UNSHIELDED)
     logs = agents_evaluate.evaluate(policy, ["u_turn"], True, policy.env_config, episodes=2, progress=False)
     assert all(log.success for log in logs), [log.termination for log in logs]
-    assert max(np.max(np.abs(log.l_error)) for log in logs) < 0.05
+    assert max(np.max(np.abs(log.l_error)) for log in logs) < MAX_L_ERROR
 
 
 @pytest.mark.parametrize("run", SHIPPED, ids=SHIPPED_IDS)
