@@ -214,6 +214,8 @@ def test_killed_emulator_ends_the_episode_within_the_timeout() -> None:
         emu.kill()
         t = time.monotonic()
         info, steps = drive(env, 10)
+        # either, by a race on the wall clock: Zenoh noticing the lost peer (link_lost) or the poses going
+        # stale for three periods (stale_pose); both end the episode with the robots stopped
         assert info["termination"] in ("link_lost", "stale_pose")
         assert time.monotonic() - t <= 0.3 + 0.4  # the stale timeout (3 periods), plus slack for a loaded machine
         env.close()

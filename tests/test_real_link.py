@@ -257,6 +257,8 @@ def test_lost_link_ends_the_episode() -> None:
         _, _, terminated, _, info = env.step(np.full(4, 0.3, np.float32))
         if terminated:
             break
+    # either, by a race on the wall clock: Zenoh noticing the lost peer (link_lost) or the poses going
+    # stale for three periods (stale_pose); both end the episode with the robots stopped
     assert info["termination"] in ("link_lost", "stale_pose")
     env.close()
 
