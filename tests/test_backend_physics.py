@@ -94,7 +94,9 @@ def test_steady_turn_settles_on_the_kinematic_steering_angles(backend: PyBulletB
     angles = np.array([model.steering_angles(m.state) for m in trace])
     np.testing.assert_allclose(angles, np.tile([phi, -phi], (len(trace), 1)), atol=math.radians(2.0))
     turned = model.wrap_angle(model.system_pose(trace[-1].state)[2] - scenario.start[2])
-    assert turned == pytest.approx(0.5 / radius * 8.0, abs=0.15)  # omega t, less the actuators' rise
+    # omega t: measured 0.6 mrad short at r = 3 m (and within 4 mrad at 2 and 4 m) on 2026-12-24, the actuators'
+    # rise; 0.02 rad fails a turn rate off by 1.5%, and no CPU moves a closed loop's pose by that much
+    assert turned == pytest.approx(0.5 / radius * 8.0, abs=0.02)
 
 
 def test_velocity_tracks_command_after_a_rise(backend: PyBulletBackend) -> None:
@@ -104,7 +106,7 @@ def test_velocity_tracks_command_after_a_rise(backend: PyBulletBackend) -> None:
     trace = drive(backend, u, 4.0)
     first = trace[0].velocity
     assert np.all(first > 0.05) and np.all(first < 0.8 * u), "the actuators respond, but not instantly"
-    np.testing.assert_allclose(trace[-1].velocity, u, atol=0.03)
+    np.testing.assert_allclose(trace[-1].velocity, u, atol=0.01)  # measured within 2.6e-3 (m/s, rad/s) after 4 s
 
 
 def test_driving_apart_breaks_the_queue(backend: PyBulletBackend) -> None:
@@ -196,7 +198,7 @@ def test_heavier_queue_accelerates_slower() -> None:
         speeds[n] = [m.velocity[0] for m in drive(sim, [0.5, 0.0, 0.5, 0.0], 4.0)]
         sim.close()
     assert speeds[8][2] < speeds[3][2] - 0.05  # after 0.3 s
-    assert abs(speeds[8][-1] - 0.5) < 0.03 and abs(speeds[3][-1] - 0.5) < 0.03
+    assert abs(speeds[8][-1] - 0.5) < 0.01 and abs(speeds[3][-1] - 0.5) < 0.01  # both settle: measured within 1.1e-3
 
 
 def with_grip(grip: float) -> EnvConfig:
