@@ -114,6 +114,7 @@ def test_episode_against_the_emulator(mode: str) -> None:
         assert steps == 20 and "termination" not in info  # truncated at the 2 s limit, formation intact
         travelled = info["state"][[0, 3]] - start[[0, 3]]
         assert np.all(travelled > 0.4) and np.all(travelled < 0.3 * span + 0.05), (travelled, span)  # <= 0.3 m/s
+        # bounds, not reproductions: these runs go by the wall clock, so their numbers move from run to run
         assert abs(info["L_error"]) < 0.02
         assert info["step_duration_s"] == pytest.approx(0.1, abs=0.03)
         assert 0.2 < env.unwrapped._measurement.velocity[0] < 0.35  # estimated from poses, leader flipped
@@ -339,7 +340,7 @@ def test_reference_stack_completes_straight_on_the_emulator(mode: str) -> None:
             link={"mode": mode, "endpoint": emu.endpoint},
         )
         assert logs[0].success and logs[0].termination == "goal_reached"
-        assert np.max(np.abs(logs[0].l_error)) < 0.05
+        assert np.max(np.abs(logs[0].l_error)) < 0.03  # a wall-clock run: a bound (the sim's straight: < 0.01 cm)
 
 
 def test_the_emulators_faults_are_si_and_the_mm_flags_convert() -> None:
