@@ -32,7 +32,8 @@ trained without the shield too.
 ``configs/real_robot.yaml``), with the same JSON. ``--record DIR`` writes the run as a rosbag2 bag (MCAP), as
 ``baselines.evaluate`` does (:mod:`trolley_env.evaluation.recording`). The metrics are
 :func:`trolley_env.evaluation.summarize`'s, the same as ``baselines.evaluate``'s (every key of both CLIs is
-in both JSON objects). A progress bar over the episodes and, at the end, a summary table go to stderr;
+in both JSON objects, but ``model``, the ``--model`` path, which comes first here and only here). A progress
+bar over the episodes (with ``--episodes N > 1``) and, at the end, a summary table go to stderr;
 stdout carries only the JSON. If an episode after the first fails, the episodes before it are still
 written, with ``aborted`` naming it and its error, as ``baselines.evaluate`` does. Bad input (an unknown
 model, a ``--record DIR`` that exists and is not empty or cannot be written, ...: all checked before anything

@@ -12,9 +12,16 @@ Prints one JSON object (also written to ``--json FILE``) with the keys of DESIGN
 ``distance_error_cm`` is over ``|L - L_ref|`` measured after every control step (the paper's mean and
 standard deviation of the absolute error); ``phi_max_deg`` is the largest ``|phi_i|`` per robot. A stage
 that is switched off has ``null`` timings. Extra keys: ``scenario``, ``trolleys``, ``modules``,
-``timing_ms.step`` (the whole control step; every timing also has ``max``), ``fallbacks`` (event counts),
-``filter_residuals`` (the worst CLF/CBF residuals after the filter, and the steps where each condition did
-not hold: the CBF may undo the CLF's correction), ``within_safe_band`` (``|phi_i| <= phi_max`` throughout).
+``timing_ms.step`` (the whole control step; every stage timing also has ``max``; ``timing_ms.planner`` is one
+number, the median over the episodes of the reset's planning time), ``fallbacks`` (event counts; ``counts``:
+every event count the policy and the shield recorded), ``filter_residuals`` (the worst CLF/CBF residuals
+after the filter, and the steps where each condition did not hold: the CBF may undo the CLF's correction),
+``within_safe_band`` (``|phi_i| <= phi_max`` throughout), and the keys ``agents.evaluate`` documents:
+``break_rate``, ``collision_rate``, ``time_to_goal_s{mean, max}`` (s, over the successful episodes),
+``mean_return``, ``shield`` (a shield ran), ``shield_intervention_rate``, ``shield_cbf_rate`` (the share of
+steps whose command the shield's CBF stage changed; both null without a shield). ``trolleys``, ``l_ref_m``
+(m), ``seed`` and ``modules`` are the first episode's; ``scenario`` is the sorted list of the episodes'
+scenario names when there are several.
 With ``--episodes N > 1`` the top-level values pool all episodes (``success``: all succeeded;
 ``termination``: the first failure's, else ``goal_reached``; ``steps``, ``sim_time_s``: totals) and
 ``per_episode`` (a row per episode) is added; ``episodes``, ``success_rate`` and ``terminations`` are
@@ -25,7 +32,7 @@ figure panels as PNG (:mod:`trolley_env.evaluation.plots`). ``--video FILE.gif``
 with ``--episodes N > 1``) as the env's ``render_mode="rgb_array"`` frames, one after reset and one per
 control step, played at the env's ``render_fps``, and writes it as an animated GIF after the run
 (:mod:`trolley_env.evaluation.video`); without it the env does not render. A progress bar over the
-episodes and, at the end, a summary table go to stderr; stdout carries only the JSON.
+episodes (with ``--episodes N > 1``) and, at the end, a summary table go to stderr; stdout carries only the JSON.
 
 ``--record DIR`` writes the run as a rosbag2 bag (``DIR/metadata.yaml`` and one ``.mcap``; every episode,
 in time order): both robots' ``cmd_vel`` and poses on the link's topics, the plan, the goal, the queue,

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from trolley_env.evaluation.sweep.summary import summarize_cell
+
 ROOT = Path(__file__).resolve().parents[1]
 #: ``python -m MODULE``: every CLI the README and the docs name
 COMMANDS = (
@@ -53,6 +55,11 @@ def test_both_evaluation_clis_write_the_same_metrics(tmp_path: Path) -> None:
     a, b = json.loads(reference.stdout), json.loads(ppo.stdout)
     assert set(a) | {"model"} == set(b)
     assert [set(e) for e in a["per_episode"]] == [set(e) for e in b["per_episode"]]
+    for data in (a, b):  # and one definition with the sweep's: its cell statistics of these rows pool the same
+        cell = summarize_cell([{**row, "status": "ok"} for row in data["per_episode"]])
+        assert cell["distance_error_cm_mean"] == pytest.approx(data["distance_error_cm"]["mean"], rel=1e-12)
+        assert cell["distance_error_cm_max"] == pytest.approx(data["distance_error_cm"]["max"], rel=1e-12)
+        assert cell["phi_max_deg"]["max"] == pytest.approx(max(data["phi_max_deg"]), rel=1e-12)
     for done in (reference, ppo):  # the summary table at the end, on stderr
         assert "| policy | episodes | success |" in done.stderr
 

@@ -92,6 +92,8 @@ def test_wilson_interval_and_cell_summary() -> None:
              "phi_above_50_share": "0.5", "time_s": "4"}]
     cell = summarize_cell(rows)
     assert cell["break"]["rate"] == 0.5 and cell["phi_max_deg"]["episodes_above_50"] == 2
+    rows[0]["distance_error_cm_mean"], rows[1]["distance_error_cm_mean"] = "1.0", "3.0"
+    assert summarize_cell(rows)["distance_error_cm_mean"] == (1.0 * 10 + 3.0 * 30) / 40  # pooled over the steps
     assert cell["phi_above_50_share"] == pytest.approx((1 + 15) / 40) and cell["time_to_goal_s"]["mean"] == 3.0
 
 

@@ -26,6 +26,15 @@ def _max(rows: Sequence[dict[str, Any]], key: str) -> float | None:
     return float(np.max(values)) if values.size else None
 
 
+def _pooled(rows: Sequence[dict[str, Any]], key: str) -> float | None:
+    """The per-episode means ``key`` of ``rows`` pooled over their steps (each weighted by its ``steps``): the
+    mean over every step of those episodes, as the evaluation CLIs pool their episodes; None without any."""
+    pairs = [(float(r[key]), float(r["steps"])) for r in rows if r.get(key) not in (None, "") and r.get("steps")]
+    pairs = [(v, n) for v, n in pairs if math.isfinite(v) and n > 0]
+    total = sum(n for _, n in pairs)
+    return sum(v * n for v, n in pairs) / total if total else None
+
+
 def _truth(value: Any) -> bool:
     return value is True or str(value).lower() == "true"
 
@@ -35,18 +44,15 @@ def summarize_cell(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     ok = [r for r in rows if r.get("status") == "ok"]
     n = len(ok)
     terms = [r.get("termination") for r in ok]
-    phi, err = _floats(ok, "phi_max_deg"), _floats(ok, "distance_error_cm_mean")
-    err_max = _floats(ok, "distance_error_cm_max")
+    phi, err_max = _floats(ok, "phi_max_deg"), _floats(ok, "distance_error_cm_max")
     goal = _floats([r for r in ok if _truth(r.get("success"))], "time_s")
-    above = _floats(ok, "phi_above_50_share")
-    steps = _floats(ok, "steps")
     return {
         "episodes": n,
         "failed": len(rows) - n,
         "success": wilson(sum(_truth(r.get("success")) for r in ok), n),
         "break": wilson(sum(t in BREAKS for t in terms), n),
         "collision": wilson(terms.count("collision"), n),
-        "distance_error_cm_mean": float(np.mean(err)) if err.size else None,
+        "distance_error_cm_mean": _pooled(ok, "distance_error_cm_mean"),  # over every step, as the CLIs' mean
         "distance_error_cm_max": float(np.max(err_max)) if err_max.size else None,
         "distance_error_cm_max_measured": _max(ok, "distance_error_cm_max_measured"),
         "phi_max_deg": {
@@ -55,8 +61,7 @@ def summarize_cell(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "episodes_above_50": int(np.sum(phi > 50.0)),
             "max_measured": _max(ok, "phi_max_deg_measured"),
         },
-        # steps above 50 deg over all steps of the cell
-        "phi_above_50_share": float(np.sum(above * steps) / np.sum(steps)) if steps.size and np.sum(steps) else None,
+        "phi_above_50_share": _pooled(ok, "phi_above_50_share"),  # steps above 50 deg over all steps of the cell
         "time_to_goal_s": {
             "mean": float(np.mean(goal)) if goal.size else None,
             "max": float(np.max(goal)) if goal.size else None,
