@@ -156,8 +156,26 @@ def _failing_put(payload: bytes, timestamp_ns: int) -> None:
     raise OSError("simulated publisher failure")
 
 
-@pytest.mark.parametrize("broken", [0, 1])
-def test_stop_zeroes_the_other_robot_when_one_put_raises(broken: int, monkeypatch: pytest.MonkeyPatch) -> None:
+def _interrupt_once(target: object, name: str) -> None:
+    """Make ``target.name`` raise KeyboardInterrupt on its next call only (a Ctrl-C that lands there)."""
+    original = getattr(target, name)
+    state = {"fired": False}
+
+    def interrupted(*args: object, **kwargs: object) -> object:
+        if not state["fired"]:
+            state["fired"] = True
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+
+    setattr(target, name, interrupted)
+
+
+@pytest.mark.parametrize(("broken", "failure"), [(0, "error"), (1, "error"), (0, "ctrl_c")])
+def test_stop_zeroes_the_other_robot_when_one_put_raises(
+    broken: int, failure: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A robot whose put fails does not keep the other from its zero: an error is swallowed (stop never raises
+    on one), a Ctrl-C that lands in one robot's put goes on after the other robot's zero."""
     fake = FakeRobots(link_for(free_endpoint()))
     backend = RealBackend(EnvConfig(), fake.link)
     try:
@@ -165,8 +183,13 @@ def test_stop_zeroes_the_other_robot_when_one_put_raises(broken: int, monkeypatc
         backend.step(np.array([0.3, 0.0, 0.3, 0.0]))
         assert wait_for(lambda: all(twists_of(fake.twists, r) and twists_of(fake.twists, r)[-1].moving for r in (0, 1)))
         healthy = 1 - broken
-        monkeypatch.setattr(backend._publishers[broken], "put", _failing_put)
-        backend.stop()  # must not raise
+        if failure == "error":
+            monkeypatch.setattr(backend._publishers[broken], "put", _failing_put)
+            backend.stop()  # must not raise
+        else:
+            _interrupt_once(backend._publishers[broken], "put")
+            with pytest.raises(KeyboardInterrupt):
+                backend.stop()
         assert wait_for(lambda: not twists_of(fake.twists, healthy)[-1].moving)
         time.sleep(0.1)
         assert twists_of(fake.twists, broken)[-1].moving  # its put failed: it never got the zero ...
@@ -292,4 +315,81 @@ def test_a_nan_action_stops_the_robots_before_it_raises(stack: str) -> None:
         assert wait_for(lambda: twists_of(fake.twists, 1)[-1].moving)
         env.close()
     finally:
+        fake.close()
+
+
+# ---------------------------------------------------------------------------- a Ctrl-C inside a step
+@pytest.mark.parametrize("where", ["between_the_puts", "in_the_wait", "after_the_backend"])
+def test_a_keyboard_interrupt_inside_a_step_stops_both_robots_and_latches(where: str) -> None:
+    """A Ctrl-C between robot 0's and robot 1's twist, while the step waits out its period, or in the env's
+    own bookkeeping after the twists went out: it propagates, both robots get zeros (never one of them on the
+    new command and the other on the old one), and the env is latched until reset()."""
+    fake = FakeRobots(link_for(free_endpoint()))
+    try:
+        env = real_env(fake)
+        env.reset(seed=0)
+        env.step(step_action(1))
+        backend = env.unwrapped.backend
+        if where == "between_the_puts":
+            _interrupt_once(backend._publishers[1], "put")
+        elif where == "in_the_wait":
+            _interrupt_once(backend, "_wait_until")
+        else:
+            _interrupt_once(env.unwrapped, "_digest")
+        with pytest.raises(KeyboardInterrupt):
+            env.step(step_action(2))
+        for robot in range(2):
+            assert wait_for(lambda robot=robot: zeros_after_last_move(fake.twists, robot) >= 1), twists_of(
+                fake.twists, robot
+            )
+        with pytest.raises(RuntimeError, match=r"the episode has ended \(interrupted by KeyboardInterrupt\)"):
+            env.step(step_action(3))
+        time.sleep(0.1)
+        assert moving_speeds(fake.twists, 0) == expected_speeds(2)  # robot 0 got step 2's twist, then zeros
+        assert moving_speeds(fake.twists, 1) == expected_speeds(1 if where == "between_the_puts" else 2)
+        env.reset(seed=1)  # a reset starts the next episode
+        env.step(step_action(4))
+        env.close()
+    finally:
+        fake.close()
+
+
+def test_a_reset_that_raises_mid_episode_stops_the_robots_at_once() -> None:
+    """A reset refused before it reaches the robots (a bad option) must not leave the running episode's last
+    twist in force until the controllers' cmd_vel timeout."""
+    fake = FakeRobots(link_for(free_endpoint()))
+    try:
+        env = real_env(fake)
+        env.reset(seed=0)
+        env.step(step_action(1))
+        with pytest.raises(ValueError, match="unknown reset option"):
+            env.reset(options={"bogus": 1})
+        for robot in range(2):
+            assert wait_for(lambda robot=robot: zeros_after_last_move(fake.twists, robot) >= 1), twists_of(
+                fake.twists, robot
+            )
+        env.close()
+    finally:
+        fake.close()
+
+
+def test_the_backend_does_not_step_after_a_failed_reset() -> None:
+    """The backend itself refuses step() after a reset that raised (not the previous episode's clock and map)."""
+    fake = FakeRobots(link_for(free_endpoint()))
+    backend = RealBackend(EnvConfig(), fake.link)
+    try:
+        backend.reset(load_scenario("straight"), np.zeros(6))
+        backend.step(np.array([0.3, 0.0, 0.3, 0.0]))
+        fake.state = model.state_from_pose([0.0, 0.0, 0.0], L_REF + 0.2)
+        time.sleep(0.05)
+        with pytest.raises(BackendError, match="formation is broken"):
+            backend.reset(load_scenario("straight"), np.zeros(6))
+        count = len(fake.twists)
+        with pytest.raises(BackendError, match="before reset") as err:
+            backend.step(np.array([0.3, 0.0, 0.3, 0.0]))
+        assert err.value.reason == "not_reset"
+        time.sleep(0.1)
+        assert not any(t.moving for t in fake.twists[count:])
+    finally:
+        backend.close()
         fake.close()

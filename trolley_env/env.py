@@ -122,7 +122,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``stale_pose``, ``rejected_pose``, ``link_lost``, ...). Truncated at the time limit
     (``config.termination.time_limit_s``; by default 3 x path length / v_max + 20 s). At every
     episode end the env calls the backend's ``stop()``. The episode is then latched: ``step()``
-    before the next ``reset()`` stops the robots again (zero velocity) and raises ``RuntimeError``.
+    before the next ``reset()`` stops the robots again (zero velocity) and raises ``RuntimeError``. An exception
+    other than ``ValueError`` that escapes ``step`` (a ``KeyboardInterrupt`` among them) stops the robots and
+    latches the same way; a ``reset()`` that raises during an episode stops its robots.
     A wrapper's end (gymnasium's ``TimeLimit`` of ``gym.make(..., max_episode_steps=N)``) the env never
     sees: :meth:`end_episode` ends it so, which :class:`~trolley_env.wrappers.SafetyShield` calls on every
     end it passes up; without it, use ``termination.time_limit_s``.
@@ -215,9 +217,20 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         scenario from now on. ``(observation, info)``; raises on bad options or no plan, latched until a reset
         succeeds."""
         super().reset(seed=seed)
+        running = self._ended is None and self._snapshot is not None  # an episode under way: its robots may move
         # a reset that raises (bad options, no plan, a broken formation, a dead link) leaves no episode to
         # step: latched, as after a termination, until a reset succeeds
         self._ended = "the last reset() failed"
+        try:
+            return self._reset(options)
+        except BaseException:
+            if running:  # the episode's last command must not stay in force: the robots stop
+                with contextlib.suppress(Exception):  # what reset raised is what the caller must see
+                    self.halt()
+            raise
+
+    def _reset(self, options: dict[str, Any] | None) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """:meth:`reset` after the seeding and the latch."""
         spec = self._asked_scenario(options)  # the env's own until this reset succeeds
         start = time.perf_counter()
         can_place = getattr(self._backend, "can_place", True)
@@ -289,6 +302,35 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._measurement = self._backend.step(command)
         except BackendError as err:  # the backend has stopped the robots; the last measurement stands
             fault, fault_message = err.reason, str(err)
+        except ValueError:  # a command the backend refused before sending it: zeros went out, the episode goes on
+            raise
+        except BaseException as err:  # a Ctrl-C inside the step, an unexpected error: stopped and latched
+            self._abort(err)
+            raise
+        try:
+            return self._finish_step(command, clipped, action_clipped, s_before, fault, fault_message)
+        except BaseException as err:  # the command went out and the step cannot report it: stop, latch
+            self._abort(err)
+            raise
+
+    def _abort(self, err: BaseException) -> None:
+        """End the episode on ``err`` raised inside a step (a ``KeyboardInterrupt`` among them): the robots are
+        stopped and ``step()`` is latched until ``reset()``, as at any other episode end."""
+        if self._ended is None:
+            self._ended = f"interrupted by {type(err).__name__}"
+        with contextlib.suppress(Exception):  # err is what the caller must see
+            self.halt()
+
+    def _finish_step(
+        self,
+        command: NDArray[np.float64],
+        clipped: NDArray[np.float64],
+        action_clipped: bool,
+        s_before: float,
+        fault: str | None,
+        fault_message: str | None,
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        """The rest of :meth:`step` once the backend has stepped (or failed with ``fault``)."""
         self._steps += 1
         self._snapshot, self._plant = self._digest(self._measurement)
         assert self._measurement is not None and self._current is not None

@@ -156,16 +156,24 @@ class RealBackend:
         return np.clip(u, -scale, scale)
 
     def stop(self) -> None:
-        """Publish a zero twist to each robot at once, each its own attempt (no-op once closed; never raises).
+        """Publish a zero twist to each robot at once, each its own attempt (no-op once closed; never raises
+        but a ``KeyboardInterrupt`` or ``SystemExit`` that lands in it, after both robots were tried).
 
         A robot whose publisher fails does not keep the other from getting its zero.
         """
         if self._session is None:
             return
         stamp = time.time_ns()
+        interrupt: BaseException | None = None
         for robot in range(len(self._publishers)):
-            with contextlib.suppress(Exception):
+            try:
                 self._publish_robot(robot, 0.0, 0.0, stamp)
+            except Exception:  # a failing publisher: the other robot still gets its zero
+                pass
+            except BaseException as err:  # a Ctrl-C or SystemExit: the other robot's zero first, then it goes on
+                interrupt = interrupt or err
+        if interrupt is not None:
+            raise interrupt
 
     # ------------------------------------------------------------------ recording
     def _tap(self, topic: str, msgtype: str, payload: bytes, log_ns: int | None = None) -> None:
@@ -192,8 +200,9 @@ class RealBackend:
                 pose of a robot within ``link.pose_wait_s``); ``formation_break`` (``|L - L_ref|`` or a
                 ``|phi_i|`` beyond the termination limits).
         """
-        self._check_link()
+        self._deadline = None  # no episode to step until this reset succeeds
         self.stop()
+        self._check_link()
         if self.link.mode == "rmw_zenoh":
             graph.require_cmd_vel_subscribers(self._require_open(), self.link, self.link.connect_timeout_s)
         began = time.monotonic()
@@ -251,6 +260,9 @@ class RealBackend:
         except Exception as err:
             self.stop()
             raise BackendError(f"exception in step: {err!r}", "backend_exception") from err
+        except BaseException:  # a Ctrl-C or SystemExit: between the two robots' twists or in the wait
+            self.stop()
+            raise
 
     def _step(self, command: FloatArray) -> Measurement:
         """:meth:`step` without the stop on errors."""
