@@ -302,8 +302,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._measurement = self._backend.step(command)
         except BackendError as err:  # the backend has stopped the robots; the last measurement stands
             fault, fault_message = err.reason, str(err)
-        except ValueError:  # a command the backend refused before sending it: zeros went out, the episode goes on
-            raise
+        except ValueError:  # a command the backend refused before applying it (its own finite check): nothing
+            raise  # moved, the episode goes on
         except BaseException as err:  # a Ctrl-C inside the step, an unexpected error: stopped and latched
             self._abort(err)
             raise
@@ -314,12 +314,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise
 
     def _abort(self, err: BaseException) -> None:
-        """End the episode on ``err`` raised inside a step (a ``KeyboardInterrupt`` among them): the robots are
-        stopped and ``step()`` is latched until ``reset()``, as at any other episode end."""
-        if self._ended is None:
-            self._ended = f"interrupted by {type(err).__name__}"
+        """:meth:`end_episode` on ``err`` raised inside a step (a ``KeyboardInterrupt`` among them)."""
         with contextlib.suppress(Exception):  # err is what the caller must see
-            self.halt()
+            self.end_episode(f"interrupted by {type(err).__name__}")
 
     def _finish_step(
         self,

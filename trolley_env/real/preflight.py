@@ -18,6 +18,9 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from trolley_env import model
 from trolley_env.config import EnvConfig
 from trolley_env.planning.errors import PlanningError
@@ -117,13 +120,20 @@ def pose_findings(probe: Probe, config: EnvConfig, now: float) -> list[Finding]:
     return out
 
 
-def formation_finding(probe: Probe, scenario: Scenario, config: EnvConfig) -> tuple[Finding, dict[str, Any]]:
-    """The measured formation against the scenario's queue, and its numbers (m, deg)."""
+def measured_state(probe: Probe) -> NDArray[np.float64] | None:
+    """The system state ``(6,)`` from the robots' last poses the probe received, or None when one has none."""
     last = [p.last for p in probe.poses]
     if last[0] is None or last[1] is None:
-        return Finding("formation", "PROBLEM", "not measured: a robot's poses are missing", "see its poses"), {}
+        return None
     poses = [(p.x, p.y, p.yaw) for p in (last[0], last[1])]
-    state = state_from_chassis_poses(poses, (probe.link.leader_faces_backward, False))
+    return state_from_chassis_poses(poses, (probe.link.leader_faces_backward, False))
+
+
+def formation_finding(probe: Probe, scenario: Scenario, config: EnvConfig) -> tuple[Finding, dict[str, Any]]:
+    """The measured formation against the scenario's queue, and its numbers (m, deg)."""
+    state = measured_state(probe)
+    if state is None:
+        return Finding("formation", "PROBLEM", "not measured: a robot's poses are missing", "see its poses"), {}
     l_ref, length = model.reference_distance(scenario.trolleys), float(model.distance(state))
     phi = [math.degrees(a) for a in model.steering_angles(state)]
     numbers = {"L_m": length, "L_ref_m": l_ref, "phi_deg": phi, "trolleys": scenario.trolleys}
@@ -142,11 +152,10 @@ def start_finding(probe: Probe, scenario: Scenario, config: EnvConfig) -> Findin
     """Whether a reset could plan from where the robots stand (as ``reset`` does on the robots,
     :func:`~trolley_env.planning.starts.plan_from`): not within the goal's radius, and a path leads from
     there. ``None`` when a robot's poses are missing (the formation finding says so)."""
-    last = [p.last for p in probe.poses]
-    if last[0] is None or last[1] is None:
+    state = measured_state(probe)
+    if state is None:
         return None
-    poses = [(p.x, p.y, p.yaw) for p in (last[0], last[1])]
-    pose = model.system_pose(state_from_chassis_poses(poses, (probe.link.leader_faces_backward, False)))
+    pose = model.system_pose(state)
     try:
         plan_from(scenario, (float(pose[0]), float(pose[1]), float(pose[2])), config)
     except PlanningError as err:
