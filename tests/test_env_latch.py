@@ -46,9 +46,9 @@ class _StopCounter:
         self.inner.stop()
 
 
-@pytest.mark.parametrize("end", ["distance_break", "time_limit"])
-def test_an_ended_episode_is_latched_until_reset(end: str) -> None:
-    """After any episode end, step() stops the robots again, applies nothing and raises; reset() unlatches."""
+def _counting_factory():  # type: ignore[no-untyped-def]
+    """A backend factory for gym.make whose PyBullet backends are wrapped in :class:`_StopCounter`, and the list
+    of the counters it made."""
     from trolley_env.backends.pybullet_sim import PyBulletBackend
 
     counters: list[_StopCounter] = []
@@ -57,6 +57,13 @@ def test_an_ended_episode_is_latched_until_reset(end: str) -> None:
         counters.append(_StopCounter(PyBulletBackend(config)))
         return counters[-1]
 
+    return factory, counters
+
+
+@pytest.mark.parametrize("end", ["distance_break", "time_limit"])
+def test_an_ended_episode_is_latched_until_reset(end: str) -> None:
+    """After any episode end, step() stops the robots again, applies nothing and raises; reset() unlatches."""
+    factory, counters = _counting_factory()
     config = {"termination": {"time_limit_s": 1.0}} if end == "time_limit" else None
     env = gym.make("TrolleyQueue-v0", scenario="straight", config=config, backend=factory)
     env.reset(seed=0)
@@ -81,15 +88,9 @@ def test_inside_the_shield_a_wrappers_time_limit_stops_and_latches_too(limit: st
     """gym.make(..., max_episode_steps=5) truncates in gymnasium's TimeLimit, which the env never sees: inside the
     shield the env is ended for it (the robots stopped once, nothing applied after, step() raises), as its own
     ends are; an end of the env's own (termination.time_limit_s) keeps its reason and its one stop."""
-    from trolley_env.backends.pybullet_sim import PyBulletBackend
     from trolley_env.wrappers import SafetyShield
 
-    counters: list[_StopCounter] = []
-
-    def factory(config, render_mode):  # type: ignore[no-untyped-def]
-        counters.append(_StopCounter(PyBulletBackend(config)))
-        return counters[-1]
-
+    factory, counters = _counting_factory()
     kwargs = {"max_episode_steps": 5} if limit == "gym.make" else {"config": {"termination": {"time_limit_s": 0.5}}}
     env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight", backend=factory, **kwargs))
     env.reset(seed=0)
