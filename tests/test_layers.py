@@ -18,7 +18,7 @@ PACKAGES = ("trolley_env", "baselines", "agents")
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("trolley_env", "trolley_env.strict", "trolley_env.files", "trolley_env.compiled", "trolley_env.model", "trolley_env.config"),
     ("trolley_env.scenarios", "trolley_env.tracking", "trolley_env.velocity", "trolley_env.randomization",
-     "trolley_env.planning", "trolley_env.observation"),
+     "trolley_env.planning", "trolley_env.observation", "trolley_env.actions"),
     ("trolley_env.safety",),
     ("trolley_env.backends",),
     ("trolley_env.real",),

@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env import model
 from trolley_env.config import ConfigError
-from trolley_env.env import Command
+from trolley_env.actions import Command
 from trolley_env.safety import SafetyConfig, certify
 from trolley_env.wrappers import SafetyShield, shield_config
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path as FilePath
 from typing import Any, SupportsFloat
 
@@ -16,6 +15,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from trolley_env import model, outcome
+from trolley_env.actions import Command, command_from
 from trolley_env.backends.base import Backend, BackendError, Measurement
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
@@ -23,27 +23,10 @@ from trolley_env.observation import ObservationBuilder, Snapshot
 from trolley_env.planning import Path, build_map, plan
 from trolley_env.planning.starts import check_start, plan_from, plannable_random_hall
 from trolley_env.planning.occupancy import Footprint
-from trolley_env.scenarios import RandomHalls, Scenario, scenario_spec
+from trolley_env.scenarios import RandomHalls, Scenario, scenario_option, scenario_spec
 from trolley_env.tracking import PathProgress
 
 BackendFactory = Callable[[EnvConfig, "str | None"], Backend]
-
-
-@dataclass(frozen=True, eq=False)
-class Command:
-    """A physical travel-frame command ``[v0, w0, v1, w1]`` (m/s, rad/s), shape ``(4,)``, float64.
-
-    ``env.step(Command(u))`` applies ``u`` exactly, with no round trip through the float32 normalised
-    action: what a safety filter certified is what the backend receives. Entries outside the limits
-    are clipped (and flagged, as for normalised actions); non-finite or wrong-shaped ``u`` raise
-    ``ValueError``. :class:`~trolley_env.wrappers.SafetyShield` steps its env this way; wrappers between
-    the shield and the env must pass the action through unchanged.
-    """
-
-    u: NDArray[np.float64]
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "u", model.finite_vector(self.u, 4, "Command.u [v0, w0, v1, w1]"))
 
 
 def _default_backend(config: EnvConfig, render_mode: str | None) -> Backend:
@@ -78,7 +61,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     Out-of-range actions are clipped (``info["action_clipped"]``); non-finite or wrong-shaped
     actions raise ``ValueError`` after commanding zero velocity (:meth:`halt`: the robots brake, the
     episode goes on). ``step(Command(u))`` takes a physical float64 command instead
-    (:class:`Command`), applied exactly: the safety shield uses it.
+    (:class:`~trolley_env.actions.Command`), applied exactly: the safety shield uses it.
 
     ## Observation Space
     ``Box((16 + 4 K [+ 11],), float32)`` with ``K = config.observation.lookahead_points`` (5 by default: 36
@@ -231,7 +214,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def _reset(self, options: dict[str, Any] | None) -> tuple[NDArray[np.float32], dict[str, Any]]:
         """:meth:`reset` after the seeding and the latch."""
-        spec = self._asked_scenario(options)  # the env's own until this reset succeeds
+        spec = scenario_option(options, self._scenario)  # the env's own until this reset succeeds
         start = time.perf_counter()
         can_place = getattr(self._backend, "can_place", True)
         if can_place or not isinstance(spec, Scenario):
@@ -271,7 +254,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def step(
         self, action: NDArray[np.float32] | Command
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
-        """Apply ``action`` (normalised, or a physical :class:`Command`) for one control period:
+        """Apply ``action`` (normalised, or a physical :class:`~trolley_env.actions.Command`) for one control period:
         ``(observation, reward, terminated, truncated, info)``, as the class docstring describes."""
         if self._closed:
             raise RuntimeError("the env is closed: make a new one (gym.make) to step again")
@@ -281,20 +264,11 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             with contextlib.suppress(BackendError):
                 self._backend.stop()
             raise RuntimeError(f"the episode has ended ({self._ended}); call reset() before step()")
-        if isinstance(action, Command):  # physical, applied exactly (inside the limits)
-            command = np.clip(action.u, -self._scale, self._scale)
-            a, clipped = action.u / self._scale, command / self._scale
-            action_clipped = bool((clipped != a).any())
-        else:
-            try:
-                a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
-            except ValueError:
-                self.halt()  # a policy that emits NaN must not leave the robots on their last command
-                raise
-            values = a.tolist()
-            clipped_values = [min(max(v, -1.0), 1.0) for v in values]  # np.clip(a, -1, 1): the same floats
-            clipped, action_clipped = np.array(clipped_values), clipped_values != values
-            command = clipped * self._scale
+        try:
+            command, clipped, action_clipped = command_from(action, self._scale)
+        except ValueError:
+            self.halt()  # a policy that emits NaN must not leave the robots on their last command
+            raise
         assert self._plant is not None
         s_before = self._plant.errors.s
         fault = fault_message = None
@@ -404,22 +378,6 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reference_distance(self) -> float:
         """``L_ref`` (m) of the current episode's queue."""
         return self._l_ref
-
-    def _asked_scenario(self, options: Any) -> Scenario | RandomHalls:
-        """The scenario ``reset``'s ``options`` ask for (``{"scenario": ...}``), else the env's.
-
-        Raises:
-            ValueError: ``options`` is not a mapping, or has another key.
-            ConfigError: the scenario is not one (``scenario_spec``).
-        """
-        if options is None:
-            return self._scenario
-        if not isinstance(options, Mapping):
-            raise ValueError(f"options must be a mapping such as {{'scenario': 'u_turn'}}, or None; got {options!r}")
-        unknown = sorted(map(str, set(options) - {"scenario"}))
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
-        return scenario_spec(options["scenario"]) if "scenario" in options else self._scenario
 
     def _scenario_and_path(self, spec: Scenario | RandomHalls) -> tuple[Scenario, Path, bool]:
         """The episode's scenario, its path, and whether this call planned it (False: the cached plan).

@@ -24,7 +24,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, Union
 
 import numpy as np
@@ -293,6 +293,23 @@ def scenario_spec(spec: ScenarioSpec, trolleys: int | None = None) -> Scenario |
         return RandomHalls(trolleys if trolleys is not None else (int(count) if count else None))
     scenario = load_scenario(spec)
     return scenario if trolleys is None else scenario.with_trolleys(trolleys)
+
+
+def scenario_option(options: Any, current: Scenario | RandomHalls) -> Scenario | RandomHalls:
+    """The scenario a reset's ``options`` ask for (``{"scenario": ...}``), else ``current``.
+
+    Raises:
+        ValueError: ``options`` is not a mapping (or None), or has another key.
+        ConfigError: the scenario is not one (:func:`scenario_spec`).
+    """
+    if options is None:
+        return current
+    if not isinstance(options, Mapping):
+        raise ValueError(f"options must be a mapping such as {{'scenario': 'u_turn'}}, or None; got {options!r}")
+    unknown = sorted(map(str, set(options) - {"scenario"}))
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
+    return scenario_spec(options["scenario"]) if "scenario" in options else current
 
 
 def _place(

@@ -12,7 +12,7 @@ Each step the shield scales the policy's normalised action to a physical command
 (clipped to the limits, as the env would), filters it with :func:`trolley_env.safety.certify`, the same
 filter as the reference stack, on the state of the last ``info["state"]`` (never the observation, so the
 shield works under ``VecNormalize``, inside SB3 vector envs and around the real-robot env), and steps
-the env with :class:`~trolley_env.env.Command` ``(u_safe)``: the certified float64 command reaches the
+the env with :class:`~trolley_env.actions.Command` ``(u_safe)``: the certified float64 command reaches the
 backend exactly. The policy keeps its own action (SB3 stores what it sampled); put ``Monitor`` *outside*
 the shield so it logs the penalized reward.
 """
@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from trolley_env import model
 from trolley_env.config import ConfigError, default_config_file, from_dict, layered_data
-from trolley_env.env import Command
+from trolley_env.actions import Command
 from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify, check_band
 from trolley_env.scenarios import Scenario, scenario_spec
 
@@ -116,7 +116,7 @@ class SafetyShield(
 
     Args:
         env: a ``TrolleyQueue-v0`` or ``TrolleyQueueReal-v0`` env (any wrappers around it must pass the
-            :class:`~trolley_env.env.Command` action through unchanged, e.g. ``gym.make``'s own).
+            :class:`~trolley_env.actions.Command` action through unchanged, e.g. ``gym.make``'s own).
         config: the filter's parameters (see :func:`shield_config`): DT-CLF and CBF on/off
             (``enable_clf``, ``enable_cbf``), ``mode`` centralized/decentralized, and ``split_fallback``,
             what the decentralized CBF does when one robot's share is infeasible while the constraints

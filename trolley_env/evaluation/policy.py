@@ -2,7 +2,7 @@
 
 A policy is any object with ``reset(info, env)`` (called after every ``env.reset``, with the reset info and
 the env) and ``act(obs, info) -> action`` (the env's action: a normalised ``(4,)`` array, or a
-:class:`~trolley_env.env.Command`). Nothing here knows any particular policy. Optional members, read when
+:class:`~trolley_env.actions.Command`). Nothing here knows any particular policy. Optional members, read when
 present:
 
 * ``name`` (str): the policy's label in figures (default: its class name);
@@ -49,7 +49,7 @@ class Policy(Protocol):
 
     def act(self, obs: Any, info: Mapping[str, Any]) -> Any:
         """The action for ``obs`` and the last ``info``: a normalised ``(4,)`` array or a
-        :class:`~trolley_env.env.Command`."""
+        :class:`~trolley_env.actions.Command`."""
         ...
 
 
