@@ -45,6 +45,7 @@ from baselines.mpc import MpcResult, MpcTracker
 from trolley_env import model
 from trolley_env.config import ConfigError, EnvConfig, check_field
 from trolley_env.planning import Path, plan_with_stats
+from trolley_env.actions import Command
 from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
 
 FloatArray = NDArray[np.float64]
@@ -171,6 +172,7 @@ class ReferencePolicy:
         self.l_ref = self.tracker.l_ref
         self.planner_ms: float | None = None
         self._hint: int | None = None
+        self._exact = False  # act returns Command(u_safe, certified=True), set at reset
 
     @classmethod
     def for_env(
@@ -216,6 +218,9 @@ class ReferencePolicy:
         self.counts = Counter()
         self._hint = None
         self._pipeline = CommandPipeline(self.config.safety)  # the commands sent: the robust filter's prediction
+        # on robots that move only on certified commands, the certified command itself (the simulation's
+        # results were made with the normalised action, float32)
+        self._exact = bool(getattr(env.unwrapped, "requires_certified", False)) if env is not None else False
 
     def _check_env(self, env: gym.Env[Any, Any] | None) -> None:
         """Refuse an env whose control period or limits are not the ones this policy was fitted to."""
@@ -228,8 +233,10 @@ class ReferencePolicy:
                 f"w_max {theirs.limits.w_max} rad/s: make it with ReferencePolicy.for_env(env)"
             )
 
-    def act(self, obs: Any, info: Mapping[str, Any]) -> NDArray[np.float32]:
-        """The normalised action ``(4,)`` float32 in ``[-1, 1]`` for the measured ``info["state"]``.
+    def act(self, obs: Any, info: Mapping[str, Any]) -> NDArray[np.float32] | Command:
+        """The normalised action ``(4,)`` float32 in ``[-1, 1]`` for the measured ``info["state"]``; on an env
+        that moves its robots only on certified commands (``env.unwrapped.requires_certified``, the real
+        robots'), the certified command itself, ``Command(u_safe, certified=True)``.
 
         ``obs`` is not used (the stack works on the state). Never raises on solver failures or a bad state;
         see the class docstring for the fallbacks.
@@ -252,7 +259,7 @@ class ReferencePolicy:
         self._pipeline.push(u_safe)
         self._count(result, report)
         self._record(start, state, result, report)
-        return self._normalised(u_safe)
+        return self._action(u_safe)
 
     def _solve_mpc(self, state: FloatArray) -> MpcResult:
         """The tracker's solve; any exception becomes a counted stop (the tracker itself never raises)."""
@@ -277,7 +284,7 @@ class ReferencePolicy:
 
     def _stop(
         self, start: float, state: FloatArray, reason: str, result: MpcResult | None = None
-    ) -> NDArray[np.float32]:
+    ) -> NDArray[np.float32] | Command:
         """Record and return a stop command (a fault other than a solver failure)."""
         self.counts["stop_fallback"] += 1
         zeros = np.zeros(4)
@@ -307,7 +314,7 @@ class ReferencePolicy:
                 step_ms=(time.perf_counter() - start) * 1e3,
             )
         )
-        return np.zeros(4, dtype=np.float32)
+        return self._action(zeros)
 
     def _record(self, start: float, state: FloatArray, result: MpcResult, report: SafetyReport) -> None:
         cfg = self.config.safety
@@ -336,7 +343,10 @@ class ReferencePolicy:
             )
         )
 
-    def _normalised(self, command: FloatArray) -> NDArray[np.float32]:
+    def _action(self, command: FloatArray) -> NDArray[np.float32] | Command:
+        """What :meth:`act` returns for ``command`` (m/s, rad/s): certified and exact, or normalised float32."""
+        if self._exact:
+            return Command(command, certified=True)
         return np.clip(command / self._scale, -1.0, 1.0).astype(np.float32)
 
     @property

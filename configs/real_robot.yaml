@@ -17,3 +17,4 @@ connect_timeout_s: 5.0             # s to retry connecting; rmw_zenoh: to wait f
 collision_margin: 0.05             # m, footprint inflation of the hardware collision check (the planner plans with 0.15)
 publish_plan: false                # true: plan (nav_msgs/Path) + goal at each reset on /trolley_env/path, /trolley_env/goal
 publish_queue: false               # true: the estimated trolleys (PoseArray) at reset and every step on /trolley_env/queue_estimated
+require_certified: true            # move the robots only on certified commands (SafetyShield, the reference stack); false: any action

@@ -101,7 +101,11 @@ L_REF = model.reference_distance(5)  #: m, the straight scenario's queue
 
 
 def link_for(endpoint: str, **kw: object) -> LinkConfig:
-    """A link to ``endpoint`` with waits short enough for tests (1 s); ``kw`` sets other fields."""
+    """A link to ``endpoint`` with waits short enough for tests (1 s); ``kw`` sets other fields.
+
+    ``require_certified`` is False unless ``kw`` sets it: these tests drive the link's mechanics with raw
+    actions (test_real_link.py tests the certification gate itself, with the default True)."""
+    kw.setdefault("require_certified", False)
     return LinkConfig(endpoint=endpoint, pose_wait_s=1.0, connect_timeout_s=1.0, **kw)  # type: ignore[arg-type]
 
 

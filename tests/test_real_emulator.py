@@ -41,10 +41,11 @@ SPEED_TOL = 1e-9
 
 
 def real_env(emu: EmulatorProcess, mode: str = "bridge", time_limit_s: float | None = None, **config: object) -> gym.Env:  # type: ignore[type-arg]
-    """TrolleyQueueReal-v0 on ``straight`` against ``emu``."""
+    """TrolleyQueueReal-v0 on ``straight`` against ``emu``, taking raw actions (``require_certified: false``:
+    these tests drive the link's mechanics; the reference stack's and the shield's runs keep the default)."""
     if time_limit_s is not None:
         config["termination"] = {"time_limit_s": time_limit_s}
-    link = {"mode": mode, "endpoint": emu.endpoint}
+    link = {"mode": mode, "endpoint": emu.endpoint, "require_certified": False}
     return gym.make("TrolleyQueueReal-v0", scenario="straight", link=link, config=config or None)
 
 

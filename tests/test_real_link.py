@@ -363,7 +363,7 @@ def test_interpreter_exit_sends_zero_twists() -> None:
     fake = FakeRobots(link_for(free_endpoint()))
     script = (
         "import gymnasium as gym, numpy as np, trolley_env\n"
-        f"env = gym.make('TrolleyQueueReal-v0', link={{'endpoint': {fake.link.endpoint!r}}})\n"
+        f"env = gym.make('TrolleyQueueReal-v0', link={{'endpoint': {fake.link.endpoint!r}, 'require_certified': False}})\n"
         "env.reset(seed=0)\n"
         "env.step(np.full(4, 0.5, np.float32))\n"
         "print('driving', flush=True)\n"  # and exit without close()

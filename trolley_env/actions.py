@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from trolley_env import model
 
-__all__ = ["Command", "command_from"]
+__all__ = ["Command", "command_from", "is_certified"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,9 +26,14 @@ class Command:
     are clipped (and flagged, as for normalised actions); non-finite or wrong-shaped ``u`` raise
     ``ValueError``. :class:`~trolley_env.wrappers.SafetyShield` steps its env this way; wrappers between
     the shield and the env must pass the action through unchanged.
+
+    ``certified`` says that a safety filter (:func:`trolley_env.safety.certify`) produced ``u``: the shield
+    and the reference stack mark their commands so. A backend that moves real robots
+    (``TrolleyQueueReal-v0``, link key ``require_certified``) refuses every other action.
     """
 
     u: NDArray[np.float64]
+    certified: bool = False  #: ``u`` came out of a safety filter
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "u", model.finite_vector(self.u, 4, "Command.u [v0, w0, v1, w1]"))
@@ -59,3 +64,8 @@ def command_from(
     clipped_values = [min(max(v, -1.0), 1.0) for v in values]  # np.clip(a, -1, 1): the same floats
     clipped = np.array(clipped_values)
     return clipped * scale, clipped, clipped_values != values
+
+
+def is_certified(action: Any) -> bool:
+    """Whether ``action`` is a :class:`Command` a safety filter marked ``certified``."""
+    return isinstance(action, Command) and action.certified is True

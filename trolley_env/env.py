@@ -15,7 +15,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from trolley_env import model, outcome
-from trolley_env.actions import Command, command_from
+from trolley_env.actions import Command, command_from, is_certified
 from trolley_env.backends.base import Backend, BackendError, Measurement
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
@@ -61,7 +61,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     Out-of-range actions are clipped (``info["action_clipped"]``); non-finite or wrong-shaped
     actions raise ``ValueError`` after commanding zero velocity (:meth:`halt`: the robots brake, the
     episode goes on). ``step(Command(u))`` takes a physical float64 command instead
-    (:class:`~trolley_env.actions.Command`), applied exactly: the safety shield uses it.
+    (:class:`~trolley_env.actions.Command`), applied exactly: the safety shield uses it, marked
+    ``certified``. A backend with ``requires_certified`` (the real robots', by default) moves only on
+    certified commands: any other action is refused as a non-finite one is (:attr:`requires_certified`).
 
     ## Observation Space
     ``Box((16 + 4 K [+ 11],), float32)`` with ``K = config.observation.lookahead_points`` (5 by default: 36
@@ -266,6 +268,12 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise RuntimeError(f"the episode has ended ({self._ended}); call reset() before step()")
         try:
             command, clipped, action_clipped = command_from(action, self._scale)
+            if self.requires_certified and not is_certified(action):
+                raise ValueError(
+                    f"{type(self._backend).__name__} moves the robots only on certified commands (the link's "
+                    "require_certified): step the env through SafetyShield, or act with a policy that certifies "
+                    f"its commands (the reference stack); got an uncertified {type(action).__name__}"
+                )
         except ValueError:
             self.halt()  # a policy that emits NaN must not leave the robots on their last command
             raise
@@ -373,6 +381,13 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def backend(self) -> Backend:
         """The backend that moves the robots."""
         return self._backend
+
+    @property
+    def requires_certified(self) -> bool:
+        """True: :meth:`step` moves the robots only on a :class:`~trolley_env.actions.Command` marked
+        ``certified`` (the backend's ``requires_certified``: the real robots' by default), and refuses any
+        other action as it refuses a non-finite one (zero velocity, ``ValueError``, the episode goes on)."""
+        return bool(getattr(self._backend, "requires_certified", False))
 
     @property
     def reference_distance(self) -> float:

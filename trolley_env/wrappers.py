@@ -12,7 +12,7 @@ Each step the shield scales the policy's normalised action to a physical command
 (clipped to the limits, as the env would), filters it with :func:`trolley_env.safety.certify`, the same
 filter as the reference stack, on the state of the last ``info["state"]`` (never the observation, so the
 shield works under ``VecNormalize``, inside SB3 vector envs and around the real-robot env), and steps
-the env with :class:`~trolley_env.actions.Command` ``(u_safe)``: the certified float64 command reaches the
+the env with :class:`~trolley_env.actions.Command` ``(u_safe, certified=True)``: the certified float64 command reaches the
 backend exactly. The policy keeps its own action (SB3 stores what it sampled); put ``Monitor`` *outside*
 the shield so it logs the penalized reward.
 """
@@ -212,7 +212,7 @@ class SafetyShield(
         except ValueError:
             self.env.unwrapped.halt()  # type: ignore[attr-defined]  # a bad action stops the robots
             raise
-        obs, reward, terminated, truncated, info = self.env.step(Command(u_safe))
+        obs, reward, terminated, truncated, info = self.env.step(Command(u_safe, certified=True))
         flag_clipped(info, action)  # clipped to [-1, 1] here, before the filter (the env only sees u_safe)
         self._pipeline.push(info.get("command", u_safe))  # what the env applied (clamped to its limits)
         self._take_state(info)

@@ -77,6 +77,8 @@ class RealBackend:
 
     def __init__(self, config: EnvConfig, link: LinkConfig) -> None:
         self.config, self.link = config, link
+        #: the env refuses every action but a certified Command (link ``require_certified``)
+        self.requires_certified = link.require_certified
         self._session: zenoh.Session | None = None  # first, so close() works if connecting fails
         self._plan: live.PlanPublisher | None = None
         self._queue: live.QueuePublisher | None = None

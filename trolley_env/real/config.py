@@ -74,6 +74,9 @@ class LinkConfig:
     #: publish the queue where the measured robot poses place it (geometry_msgs/PoseArray,
     #: model.nominal_trolley_poses) at reset and after every step, on trolley_env/queue_estimated
     publish_queue: bool = False
+    #: move the robots only on commands a safety filter certified (SafetyShield's, the reference stack's:
+    #: :class:`~trolley_env.actions.Command` marked ``certified``); false lets any action through
+    require_certified: bool = True
 
     def __post_init__(self) -> None:
         check_field(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")
