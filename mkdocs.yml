@@ -22,10 +22,10 @@ theme:
       primary: indigo
       toggle: {icon: material/brightness-4, name: Light mode}
 
-# Snippets and the generator are sources, not pages.
+# Snippets, the generator and its table modules are sources, not pages.
 exclude_docs: |
   results/
-  gen_results.py
+  *.py
 
 validation:
   omitted_files: warn

@@ -145,3 +145,25 @@ def test_a_closed_env_refuses_to_step_and_to_be_copied() -> None:
     with pytest.raises(BackendError, match="closed"):
         env.reset(seed=1)
     env.close()  # idempotent
+
+
+def test_a_time_limit_of_gym_make_stops_and_latches_without_the_shield_too() -> None:
+    """gym.make(..., max_episode_steps=5) alone: gymnasium's TimeLimit truncates outside the env, and the
+    ``EpisodeEnd`` wrapper gym.make puts around it ends the env's episode (the robots stopped once, the sixth
+    command never applied, step() raises), as the shield does."""
+    factory, counters = _counting_factory()
+    env = gym.make("TrolleyQueue-v0", scenario="straight", backend=factory, max_episode_steps=5)
+    env.reset(seed=0)
+    forward = np.array([0.5, 0.0, 0.5, 0.0], dtype=np.float32)
+    for _ in range(5):
+        _, _, terminated, truncated, _ = env.step(forward)
+    assert truncated and not terminated
+    backend = counters[0]
+    assert len(backend.commands) == 5 and backend.stops == 1
+    with pytest.raises(RuntimeError, match=r"episode has ended \(ended by a wrapper: truncated\); call reset"):
+        env.step(forward)
+    assert len(backend.commands) == 5 and backend.stops == 2  # nothing applied; zeros again
+    env.reset(seed=1)
+    env.step(forward)
+    assert len(backend.commands) == 6
+    env.close()

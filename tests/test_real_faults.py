@@ -270,6 +270,29 @@ def test_rejected_poses_are_counted_by_reason_and_reported(fault: str) -> None:
         fake.close()
 
 
+def test_a_reset_after_the_mocap_clock_stepped_back_accepts_the_poses_again() -> None:
+    """Stamps are ordered within an episode: after robot 0's mocap clock stepped back 5 s (its poses rejected as
+    going backwards, ``rejected_pose``), the next reset takes the poses that keep coming, and steps go on."""
+    fake = FakeRobots(link_for(free_endpoint()))
+    backend = RealBackend(EnvConfig(), fake.link)
+    try:
+        scenario = load_scenario("straight")
+        backend.reset(scenario, np.zeros(6))
+        backend.step(np.zeros(4))
+        fake.rewind_s[0] = 5.0
+        with pytest.raises(BackendError) as err:
+            for _ in range(10):
+                backend.step(np.zeros(4))
+        assert err.value.reason == "rejected_pose", str(err.value)
+        backend.reset(scenario, np.zeros(6))  # raised no_pose before: every pose older than the last episode's
+        for _ in range(3):
+            backend.step(np.zeros(4))
+        assert backend.rejected_by_reason[1]["backwards"] == 0
+    finally:
+        backend.close()
+        fake.close()
+
+
 def test_rejected_poses_end_the_episode_as_rejected_pose() -> None:
     """The env ends the episode with the backend's reason, ``rejected_pose``, not ``stale_pose``."""
     fake = FakeRobots(link_for(free_endpoint()))
@@ -393,3 +416,20 @@ def test_the_backend_does_not_step_after_a_failed_reset() -> None:
     finally:
         backend.close()
         fake.close()
+
+
+def test_sigterm_stops_an_evaluation_cli_as_ctrl_c_does() -> None:
+    """``kill PID`` raises KeyboardInterrupt inside the CLIs' run (run_cli), so the env's close stops the robots at
+    once and the bag closes, instead of the process ending with the robots on their last command; the previous
+    handler is back afterwards."""
+    import os
+    import signal
+
+    from trolley_env.evaluation.outputs import sigterm_as_interrupt
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt, match="signal 15"):
+        with sigterm_as_interrupt():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)  # the handler runs at the next bytecode
+    assert signal.getsignal(signal.SIGTERM) is before

@@ -271,6 +271,19 @@ def test_nothing_listening_is_a_clear_error() -> None:
     assert ".rs:" not in str(err.value)  # zenoh's reason, without the line of its Rust source
 
 
+def test_an_endpoint_in_use_is_a_clear_error_without_zenoh_source_lines() -> None:
+    """Zenoh's listener error names two lines of its Rust source, one inside brackets (``... (os error 98) at
+    .../tcp.rs:61.]``) and one at the end: neither is in the message."""
+    endpoint = free_endpoint()
+    first = wire.open_session(endpoint, listen=True)
+    try:
+        with pytest.raises(ConnectionError, match=f"cannot listen on the Zenoh endpoint {endpoint}") as err:
+            wire.open_session(endpoint, listen=True)
+        assert ".rs:" not in str(err.value), str(err.value)
+    finally:
+        first.close()
+
+
 def test_step_info_reports_duration_and_overrun(robots: FakeRobots) -> None:
     env = real_env(robots)
     env.reset(seed=0)

@@ -359,3 +359,15 @@ def test_the_shield_can_show_the_policy_its_correction() -> None:
     assert info["shield"]["intervened"] and np.any(obs[-4:] != 0.0) and env.observation_space.contains(obs)
     env.close()
     plain.close()
+
+
+def test_a_halt_on_a_bad_action_enters_the_robust_pipeline() -> None:
+    """A NaN action stops the robots (zeros sent); the robust filter's pipeline records those zeros, so its next
+    prediction does not replay the command the halt cancelled."""
+    env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight"), config={"cbf": "robust"})
+    env.reset(seed=0)
+    env.step(np.array([0.8, 0.3, 0.8, 0.3], dtype=np.float32))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.0, 0.0, 0.0], dtype=np.float32))
+    assert np.array_equal(env._pipeline.commands[-1], np.zeros(4))
+    env.close()

@@ -161,3 +161,17 @@ def test_wrapped_envs_are_remade_from_their_spec() -> None:
     assert first[0] == first[1]
     env.close()
     again.close()
+
+
+def test_the_mix_draws_on_a_stream_of_its_own() -> None:
+    """ScenarioMix's draw and the env's np_random of one reset seed are independent streams: on one generator
+    per seed the mix's choice of "random" fixed the hall's first draw, its trolley count (only 6-8 of 3-8)."""
+    env = ScenarioMix(gym.make("TrolleyQueue-v0"), ["straight", "random"], seed_step=1)
+    env.reset(seed=0)
+    counts = set()
+    for _ in range(40):
+        scenario = env.reset()[1]["scenario"]
+        if scenario.name.startswith("random_hall"):
+            counts.add(scenario.trolleys)
+    env.close()
+    assert min(counts) <= 5 and max(counts) >= 6, counts

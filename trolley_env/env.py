@@ -90,8 +90,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``progress`` (arc length gained per step over ``v_max dt``), ``tracking`` (minus squared
     lateral error), ``heading`` (minus squared heading error), ``formation`` (minus squared
     normalised distance error and steering angles over the break limit), ``effort`` (minus mean
-    squared action), ``success`` (once, at the goal), ``failure`` (once, at a break, a collision or a fault:
-    ``stale_pose``, ``link_lost``, ``backend_error``).
+    squared action), ``success`` (once, at the goal), ``failure`` (once, at any end but the goal: a break, a collision
+    or a fault such as ``stale_pose``, ``rejected_pose``, ``link_lost``, ``backend_error``).
 
     ## Starting State
     The system pose at the scenario's start, perturbed uniformly by ``config.start`` (position
@@ -111,8 +111,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     other than ``ValueError`` that escapes ``step`` (a ``KeyboardInterrupt`` among them) stops the robots and
     latches the same way; a ``reset()`` that raises during an episode stops its robots.
     A wrapper's end (gymnasium's ``TimeLimit`` of ``gym.make(..., max_episode_steps=N)``) the env never
-    sees: :meth:`end_episode` ends it so, which :class:`~trolley_env.wrappers.SafetyShield` calls on every
-    end it passes up; without it, use ``termination.time_limit_s``.
+    sees: :meth:`end_episode` ends it so, which :class:`~trolley_env.wrappers.EpisodeEnd` (outermost on every
+    ``gym.make`` of the registered ids) and :class:`~trolley_env.wrappers.SafetyShield` call on every end they
+    pass up.
 
     ## The plant and the sensor
     The break checks, the goal check, the reward, ``cost``, ``L_error`` and ``phi`` are the *plant's*:

@@ -142,7 +142,7 @@ class SafetyShield(
 
     At the episode's end it also has ``episode_intervention_rate`` (share of steps with an intervention),
     ``episode_cbf_rate`` (share of steps the CBF stage changed the command; the DT-CLF corrects by
-    millimetres per second whenever the distance error does not halve, so it is active on most steps of
+    millimetres per second whenever ``e^2`` does not halve (``|e|`` shrinking by ``sqrt(1 - c)``), so it is active on most steps of
     a moving system) and ``episode_mean_correction``. Reset info has ``info["shield"]`` with the config used.
     """
 
@@ -211,6 +211,8 @@ class SafetyShield(
             u_nominal, u_safe, report = self.certify(action)
         except ValueError:
             self.env.unwrapped.halt()  # type: ignore[attr-defined]  # a bad action stops the robots
+            if self._state is not None:  # zeros are what the robots now hold: the robust prediction replays them
+                self._pipeline.push(np.zeros(4))
             raise
         obs, reward, terminated, truncated, info = self.env.step(Command(u_safe, certified=True))
         flag_clipped(info, action)  # clipped to [-1, 1] here, before the filter (the env only sees u_safe)
@@ -263,8 +265,35 @@ class SafetyShield(
         self._state = np.asarray(info["state"], dtype=float)
 
 
+class EpisodeEnd(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
+    """Ends the env's episode (:meth:`~trolley_env.env.TrolleyQueueEnv.end_episode`: the robots stopped, ``step()``
+    latched until ``reset()``) at every end passed up from below it, a wrapper's too.
+
+    ``gym.make`` puts it outermost on both registered envs (``additional_wrappers``), outside gymnasium's
+    ``TimeLimit`` of ``max_episode_steps=N``, whose truncation the env itself never sees: without it a further
+    ``step()`` would drive the robots on. The env's own ends are already latched (their reason is kept).
+    """
+
+    def __init__(self, env: gym.Env[Any, Any]) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if terminated or truncated:
+            end = getattr(self.env.unwrapped, "end_episode", None)
+            if end is not None:
+                end(f"ended by a wrapper: {'truncated' if truncated else 'terminated'}")
+        return obs, reward, terminated, truncated, info
+
+
+#: the spawn key of :class:`ScenarioMix`'s stream of a reset seed (the env's ``np_random`` is the seed's root stream)
+MIX_STREAM = 0x5CE
+
 class ScenarioMix(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
-    """Draws one of ``scenarios`` uniformly at every reset, from its own RNG (seeded by ``reset(seed=...)``).
+    """Draws one of ``scenarios`` uniformly at every reset, from its own RNG (seeded by ``reset(seed=...)``, on a
+    stream independent of the env's ``np_random`` of the same seed: the same generator would tie the draw to the
+    env's first draws, e.g. a random hall's trolley count to the scenario drawn).
 
     ``set_scenarios`` switches the set (a curriculum stage); a single scenario is set once and kept.
     ``seeded_resets`` records every reset that received a seed, as ``(seed, scenario drawn)`` (a training
@@ -300,8 +329,8 @@ class ScenarioMix(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorAr
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         if seed is None and self._next_seed is not None:
             seed = self._next_seed
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
+        if seed is not None:  # a stream of its own: np.random.default_rng(seed) would replay the env's draws
+            self._rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(MIX_STREAM,)))
             self._next_seed = int(seed) + self.seed_step if self.seed_step else None
         options = dict(options or {})
         if "scenario" not in options and (self._switch or len(self._specs) > 1):

@@ -9,9 +9,12 @@ Both CLIs take the same output options (:func:`add_output_args`), checked before
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
-from collections.abc import Callable, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -192,18 +195,40 @@ def run_cli(
     status 2; Ctrl-C gives 130 (:func:`interrupted`). Returns the exit status."""
     outputs: Outputs | None = None
     writing = False
+    with sigterm_as_interrupt():
+        try:
+            outputs = checked = checked_outputs(args, reads)  # before anything runs
+            plan = prepare()
+            run = collect(lambda: plan.episodes(checked))
+            writing = True
+            text, failed = report(plan.head, run, plan.label, checked)
+        except errors as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            return interrupted(None if outputs is None else outputs.record, writing)
+        return finish(text, run, failed)
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Inside it, SIGTERM (``kill PID``, ``timeout``, ``docker stop``, systemd) stops a run as Ctrl-C does: the
+    env's ``close`` sends zero twists at once, the bag closes with an ABORTED event, exit 130. Python's default
+    for SIGTERM ends the process on the spot, leaving the robots on their last command until their ``cmd_vel``
+    timeout and the episode's bag unwritten. The previous handler is back afterwards. Main thread only (where
+    Python runs signal handlers); elsewhere it changes nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        outputs = checked = checked_outputs(args, reads)  # before anything runs
-        plan = prepare()
-        run = collect(lambda: plan.episodes(checked))
-        writing = True
-        text, failed = report(plan.head, run, plan.label, checked)
-    except errors as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return interrupted(None if outputs is None else outputs.record, writing)
-    return finish(text, run, failed)
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
 
 
 def collect(run_episodes: Callable[[], list[EpisodeLog]]) -> list[EpisodeLog] | EvaluationAborted:

@@ -208,6 +208,7 @@ class RealBackend:
         if self.link.mode == "rmw_zenoh":
             graph.require_cmd_vel_subscribers(self._require_open(), self.link, self.link.connect_timeout_s)
         began = time.monotonic()
+        self.intake.restart()  # stamps ordered within an episode: a mocap clock stepped back does not lock resets out
         while True:
             try:
                 fresh, ages = self.intake.poses(since=began)

@@ -108,6 +108,19 @@ class PoseIntake:
             while (sample := subscriber.try_recv()) is not None:
                 self._take(robot, sample, since, now)
 
+    def restart(self) -> None:
+        """Begin a new episode's intake (:meth:`RealBackend.reset`): take the buffered samples, then forget each
+        robot's last accepted pose and its rejections, so this episode's poses are judged against each other only.
+
+        Without it, a mocap clock stepped back (an NTP step, a restarted tracker) during or between episodes
+        left every later pose older than the last one accepted: rejected as going backwards, and every reset
+        of the env failing with ``no_pose`` while the poses kept coming. The first pose after this is dated at
+        this read, the earliest it can have arrived.
+        """
+        self.read()
+        self.fresh = [None, None]
+        self.recent = [Rejections(), Rejections()]
+
     def _take(self, robot: int, sample: zenoh.Sample, since: float, now: float) -> None:
         """Accept or reject one pose ``sample`` of ``robot`` read at ``now``, the previous read at ``since`` (s)."""
         try:

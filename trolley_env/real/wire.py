@@ -246,7 +246,7 @@ def open_session(endpoint: str, *, listen: bool, timeout_s: float = 0.0) -> zeno
         except zenoh.ZError as err:
             if listen or time.monotonic() >= deadline:
                 verb = "listen on" if listen else "connect to"
-                reason = re.sub(r"\s+at \S+\.rs:\d+\.?$", "", str(err)).strip()  # zenoh's own source line
+                reason = re.sub(r"\s+at \S+\.rs:\d+\.?(?=\]|$)", "", str(err)).strip()  # zenoh's source lines
                 raise ConnectionError(f"cannot {verb} the Zenoh endpoint {endpoint}: {reason}") from None
             time.sleep(0.1)
 
