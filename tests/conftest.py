@@ -91,3 +91,27 @@ def robots(request: pytest.FixtureRequest) -> Iterator[FakeRobots]:
         subscribe_in_graph(fake)
     yield fake
     fake.close()
+
+
+_EXIT_STATUS: list[int] = []
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    _EXIT_STATUS.append(int(exitstatus))
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Exit even when a failed test left a Zenoh session open: its callback threads are not daemons, and the
+    interpreter would wait for them for ever after the summary (seen when a change broke the real-robot tests:
+    the run hung instead of failing). Names the threads it leaves behind."""
+    import os
+    import sys
+    import threading
+
+    alive = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon and t.is_alive()]
+    if alive and _EXIT_STATUS:
+        names = ", ".join(sorted({t.name for t in alive}))
+        print(f"\nconftest: {len(alive)} non-daemon thread(s) still running ({names}): exiting", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS[-1])

@@ -284,6 +284,10 @@ def test_yaml_numbers_read_as_text_and_directories_say_why(tmp_path: Path) -> No
     path.write_text("robot: {mass: 4e1}\n")  # YAML 1.1: a string
     with pytest.raises(ConfigError, match=r"robot.mass: must be a number, got '4e1' \(.*write it as 4.0e1"):
         load_config(path)
+    path.write_text("robot: {mass: '40'}\n")  # quoted: text, and not for the exponent's reason
+    with pytest.raises(ConfigError, match=r"robot.mass: must be a number, got '40' \(a number in quotes is text") as err:
+        load_config(path)
+    assert "exponent" not in str(err.value)
     with pytest.raises(ConfigError, match="is a directory, not a YAML file"):
         load_config(tmp_path)
 

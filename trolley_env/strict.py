@@ -112,13 +112,16 @@ def from_dict(cls: type[T], data: Any, prefix: str = "", unlisted: tuple[str, ..
 
 
 def _yaml_number_hint(value: Any) -> str:
-    """Why a number may have come as a string: YAML 1.1 (PyYAML) reads ``4e1`` as one; ``4.0e1`` is a float."""
+    """Why a number may have come as a string: YAML 1.1 (PyYAML) reads ``4e1`` as one (``4.0e1`` is a float),
+    and a quoted number is one."""
     if isinstance(value, str):
         try:
             float(value)
         except ValueError:
             return ""
-        return " (YAML reads an exponent without a decimal point as text: write it as 4.0e1, not 4e1)"
+        if "e" in value.lower() and "inf" not in value.lower():
+            return " (YAML reads an exponent without a decimal point as text: write it as 4.0e1, not 4e1)"
+        return " (a number in quotes is text: write it without the quotes)"
     return ""
 
 

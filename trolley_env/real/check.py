@@ -25,8 +25,9 @@ It connects as the env would (a Zenoh client of ``link.endpoint`` with the env's
 
 The exit status is 0 only when everything is ready; 1 when it is not, after the list of problems,
 each with what to do about it; 2 for bad input. It never moves the robots: the only twists it
-sends are zeros (when it closes). ``--json FILE`` writes the same as one JSON object (``ready``,
-``findings``, ``problems``, ``graph``, ``poses``, ``formation``, ``matching``).
+sends are zeros (when it closes). ``--json FILE`` writes the same as one JSON object: always ``ready``,
+``findings`` and ``problems``; once the link is up also ``poses``, ``formation`` and ``matching``, and under
+``rmw_zenoh`` ``graph``.
 """
 
 from __future__ import annotations
