@@ -168,7 +168,9 @@ def readme_block() -> str:
         "([robustness](docs/robustness.md)); and each PPO config trained on independent seeds, evaluated on 100 "
         "held-out halls no seed trained or was tuned on "
         "([training PPO](docs/training-ppo.md#five-independent-seeds-of-each-config); `ppo` trains without the "
-        "shield and is not in the sweep). The paper's three "
+        "shield and is not in the sweep). The sweep's PPO rows are the shipped runs of `agents/pretrained/` (seed 0 "
+        "of the study's first round, trained with two torch threads), not one of the five seeds of the last column. "
+        "The paper's three "
         "scenarios, ablations and timings: [benchmarks](docs/benchmarks.md).",
         T.readme_headline(summary, T.sweep_policy_order(), seeds),
         "PPO's action is a correction on a pure-pursuit tracker's command (`action.mode: residual` in each "
