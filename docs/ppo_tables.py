@@ -1,5 +1,6 @@
 """The PPO tables of ``docs/gen_results.py``: every policy on the same held-out episodes, the training runs,
-and the independent seeds of each config (``benchmarks/bench_ppo_seeds.py``). Standard library only."""
+and the independent seeds of each config (``benchmarks/bench_ppo_seeds.py``). The standard library, and the
+package's own interval (:func:`trolley_env.evaluation.stats.wilson`, scipy's) for the seeds' pooled episodes."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from trolley_env.evaluation.stats import wilson
 
 from result_tables import RESULTS, _join, kilo, load, machine_line, num, pct, plural, table
 
@@ -143,6 +146,7 @@ def ppo_seeds_table(data: dict[str, Any], shield: bool = True) -> str:
             shown = [f"{pct(r['iqm'])} [{pct(r['low'])}, {pct(r['high'])}]" for r in rates]
             iqm_cells += [shown[0], " / ".join(shown[1:]), "-", "-", "-", "-"]
         rows.append([world, f"IQM of {len(w['seeds'])} seeds [95% bootstrap]", *iqm_cells])
+        rows.append([world, f"{len(w['seeds'])} seeds' episodes pooled [95% Wilson]", *_pooled_cells(w["seeds"], sets)])
         rows.append([world, "reference stack, same episodes", *cells(w["reference"])])
         if "tracker" in w:
             where = "in the shield" if shield else "no shield"
@@ -155,6 +159,20 @@ def ppo_seeds_table(data: dict[str, Any], shield: bool = True) -> str:
             "them). "
             "Worlds: `own` is the run's training world, `nominal` the same with its randomization off.")
     return _join(lead, *parts, machine_line(data))
+
+
+def _pooled_cells(seeds: Sequence[dict[str, Any]], sets: Sequence[str]) -> list[str]:
+    """The seeds' episodes of each set pooled: successes of all episodes with the Wilson 95% interval (it bounds
+    the rate where the seeds' bootstrap, every seed alike, has no width), and the summed ends."""
+    out = []
+    for label in sets:
+        episodes = sum(r[label]["episodes"] for r in seeds)
+        successes = sum(round(r[label]["success_rate"] * r[label]["episodes"]) for r in seeds)
+        interval = wilson(successes, episodes)
+        ends = " / ".join(str(sum(r[label][k] for r in seeds)) for k in ("breaks", "collisions", "timeouts"))
+        out += [f"{successes} of {episodes}: {pct(interval['rate'])} [{pct(interval['low'])}, {pct(interval['high'])}]",
+                ends, "-", "-", "-", "-"]
+    return out
 
 
 #: Issue 17's attempts before the shipped config, in order: what each changed (the page cannot read that from
