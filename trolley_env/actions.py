@@ -40,7 +40,7 @@ class Command:
 
 
 def command_from(
-    action: Any, scale: NDArray[np.float64]
+    action: Any, scale: NDArray[np.float64], certified_only: str | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
     """``(command, clipped, action_clipped)`` of a step's ``action``.
 
@@ -48,14 +48,23 @@ def command_from(
         action: a normalised action (4 finite numbers; entries outside ``[-1, 1]`` are clipped) or a
             :class:`Command` (entries outside the limits are clipped).
         scale: the limits ``[v_max, w_max, v_max, w_max]`` (m/s, rad/s), ``(4,)``.
+        certified_only: the name of a backend that moves its robots only on certified commands (the env's
+            ``requires_certified``), or None: any action.
 
     Returns:
         The command to apply ``(4,)`` (m/s, rad/s), the clipped action normalised by ``scale`` ``(4,)``
         (what the reward's effort term and the observation see), and whether any entry was clipped.
 
     Raises:
-        ValueError: a normalised action that is not 4 finite numbers, named.
+        ValueError: a normalised action that is not 4 finite numbers, or, with ``certified_only``, an action
+            that is not a certified :class:`Command`; named.
     """
+    if certified_only is not None and not is_certified(action):
+        raise ValueError(
+            f"{certified_only} moves the robots only on certified commands (the link's require_certified): "
+            "step the env through SafetyShield, or act with a policy that certifies its commands (the reference "
+            f"stack); got an uncertified {type(action).__name__}"
+        )
     if isinstance(action, Command):  # physical, applied exactly (inside the limits)
         command = np.clip(action.u, -scale, scale)
         a, clipped = action.u / scale, command / scale

@@ -15,13 +15,13 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from trolley_env import model, outcome
-from trolley_env.actions import Command, command_from, is_certified
+from trolley_env.actions import Command, command_from
 from trolley_env.backends.base import Backend, BackendError, Measurement
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.observation import ObservationBuilder, Snapshot
 from trolley_env.planning import Path, build_map, plan
-from trolley_env.planning.starts import check_start, plan_from, plannable_random_hall
+from trolley_env.planning.starts import check_start, perturbed_start, plan_from, plannable_random_hall
 from trolley_env.planning.occupancy import Footprint
 from trolley_env.scenarios import RandomHalls, Scenario, scenario_option, scenario_spec
 from trolley_env.tracking import PathProgress
@@ -226,7 +226,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             scenario, planned = spec, False
         planner_ms = (time.perf_counter() - start) * 1e3 if planned else None
         self._l_ref = model.reference_distance(scenario.trolleys)
-        self._measurement = self._backend.reset(scenario, self._start_state(scenario))
+        self._measurement = self._backend.reset(scenario, perturbed_start(scenario, self._l_ref, self.config.start, self.np_random))
         if not can_place:  # the robots are where they are: plan from there
             start = time.perf_counter()
             pose = model.system_pose(self._measurement.state)
@@ -268,13 +268,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 self._backend.stop()
             raise RuntimeError(f"the episode has ended ({self._ended}); call reset() before step()")
         try:
-            command, clipped, action_clipped = command_from(action, self._scale)
-            if self.requires_certified and not is_certified(action):
-                raise ValueError(
-                    f"{type(self._backend).__name__} moves the robots only on certified commands (the link's "
-                    "require_certified): step the env through SafetyShield, or act with a policy that certifies "
-                    f"its commands (the reference stack); got an uncertified {type(action).__name__}"
-                )
+            gate = type(self._backend).__name__ if self.requires_certified else None
+            command, clipped, action_clipped = command_from(action, self._scale, gate)
         except ValueError:
             self.halt()  # a policy that emits NaN must not leave the robots on their last command
             raise
@@ -409,13 +404,6 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             assert self._cached_plan is not None
             return (*self._cached_plan, planned)
         return (*plannable_random_hall(self.np_random, spec.trolleys, self.config), True)
-
-    def _start_state(self, scenario: Scenario) -> NDArray[np.float64]:
-        noise = self.config.start
-        dxy = self.np_random.uniform(-noise.position_noise, noise.position_noise, 2)
-        dyaw = math.radians(self.np_random.uniform(-noise.yaw_noise_deg, noise.yaw_noise_deg))
-        pose = np.array([scenario.start[0] + dxy[0], scenario.start[1] + dxy[1], scenario.start[2] + dyaw])
-        return model.state_from_pose(pose, self._l_ref)
 
     def _digest(self, m: Measurement) -> tuple[Snapshot, Snapshot]:
         """The measured and the plant's snapshot of one measurement (one object when there is no true state)."""

@@ -10,8 +10,10 @@ import dataclasses
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
-from trolley_env.config import EnvConfig
+from trolley_env import model
+from trolley_env.config import EnvConfig, StartConfig
 from trolley_env.planning.errors import PlanningError, format_pose
 from trolley_env.planning.path import Path
 from trolley_env.planning.planner import plan
@@ -42,6 +44,17 @@ def goal_gap(scenario: Scenario, pose: tuple[float, float, float]) -> float:
     """How far (m) the system ``pose``'s midpoint is from ``scenario``'s goal: within ``goal_radius`` an
     episode ends at its first step."""
     return math.hypot(pose[0] - scenario.goal[0], pose[1] - scenario.goal[1])
+
+
+def perturbed_start(
+    scenario: Scenario, l_ref: float, noise: StartConfig, rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """The state ``(6,)`` an episode starts from: ``scenario``'s start pose moved uniformly by ``noise``
+    (position +- ``position_noise`` m on each axis, yaw +- ``yaw_noise_deg``), the robots ``l_ref`` (m) apart."""
+    dxy = rng.uniform(-noise.position_noise, noise.position_noise, 2)
+    dyaw = math.radians(rng.uniform(-noise.yaw_noise_deg, noise.yaw_noise_deg))
+    pose = np.array([scenario.start[0] + dxy[0], scenario.start[1] + dxy[1], scenario.start[2] + dyaw])
+    return model.state_from_pose(pose, l_ref)
 
 
 def check_start(scenario: Scenario) -> None:
