@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -92,3 +93,20 @@ def test_the_seed_study_trains_evaluates_and_tabulates(tmp_path: Path) -> None:
                            cwd=bench)
     assert again.returncode == 0, again.stderr
     assert json.loads(cache.read_text())["episodes"]["model_sha256"] != json.loads(first)["episodes"]["model_sha256"]
+
+
+def test_sigterm_stops_an_evaluation_cli_as_ctrl_c_does() -> None:
+    """``kill PID`` raises KeyboardInterrupt inside the CLIs' run (run_cli), so the env's close stops the robots at
+    once and the bag closes, instead of the process ending with the robots on their last command; the previous
+    handler is back afterwards."""
+    import os
+    import signal
+
+    from trolley_env.evaluation.outputs import sigterm_as_interrupt
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt, match="signal 15"):
+        with sigterm_as_interrupt():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)  # the handler runs at the next bytecode
+    assert signal.getsignal(signal.SIGTERM) is before

@@ -417,19 +417,3 @@ def test_the_backend_does_not_step_after_a_failed_reset() -> None:
         backend.close()
         fake.close()
 
-
-def test_sigterm_stops_an_evaluation_cli_as_ctrl_c_does() -> None:
-    """``kill PID`` raises KeyboardInterrupt inside the CLIs' run (run_cli), so the env's close stops the robots at
-    once and the bag closes, instead of the process ending with the robots on their last command; the previous
-    handler is back afterwards."""
-    import os
-    import signal
-
-    from trolley_env.evaluation.outputs import sigterm_as_interrupt
-
-    before = signal.getsignal(signal.SIGTERM)
-    with pytest.raises(KeyboardInterrupt, match="signal 15"):
-        with sigterm_as_interrupt():
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(1.0)  # the handler runs at the next bytecode
-    assert signal.getsignal(signal.SIGTERM) is before
