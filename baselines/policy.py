@@ -221,6 +221,12 @@ class ReferencePolicy:
         # on robots that move only on certified commands, the certified command itself (the simulation's
         # results were made with the normalised action, float32)
         self._exact = bool(getattr(env.unwrapped, "requires_certified", False)) if env is not None else False
+        if self._exact and not self.config.safety.enable_cbf:
+            raise ConfigError(
+                "ReferencePolicy: this env moves its robots only on certified commands (the link's require_certified), "
+                "and the stack without its CBF stage (--no-cbf, safety.enable_cbf: false) certifies none; switch the "
+                "CBF on, or use a link with require_certified: false (wheels off the ground)"
+            )
 
     def _check_env(self, env: gym.Env[Any, Any] | None) -> None:
         """Refuse an env whose control period or limits are not the ones this policy was fitted to."""
@@ -346,7 +352,7 @@ class ReferencePolicy:
     def _action(self, command: FloatArray) -> NDArray[np.float32] | Command:
         """What :meth:`act` returns for ``command`` (m/s, rad/s): certified and exact, or normalised float32."""
         if self._exact:
-            return Command(command, certified=True)
+            return Command(command, certified=self.config.safety.enable_cbf)
         return np.clip(command / self._scale, -1.0, 1.0).astype(np.float32)
 
     @property

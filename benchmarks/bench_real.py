@@ -31,6 +31,7 @@ from baselines.policy import load_controller_config
 from common import emulator_process, run_cli, run_stamp
 from trolley_env.config import load_config
 from trolley_env.factory import REAL_ID
+from trolley_env.evaluation.outputs import sigterm_as_interrupt
 from trolley_env.files import output_file, write_json
 
 EmulatorProcess = emulator_process().EmulatorProcess
@@ -118,7 +119,8 @@ def main() -> None:
     parser.add_argument("--json", type=output_file, metavar="FILE", help="write the results as JSON")
     args = parser.parse_args()
     print(HEADER, flush=True)
-    out = run(args.scenarios, args.modes, args.conditions, args.ppo)
+    with sigterm_as_interrupt():  # kill PID unwinds as Ctrl-C: the emulator child stopped, not left on its port
+        out = run(args.scenarios, args.modes, args.conditions, args.ppo)
     for name, sim in out["sim"].items():
         e = sim["distance_error_cm"]
         print(

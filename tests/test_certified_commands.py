@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
-from baselines.policy import ReferencePolicy
+from baselines.policy import ReferencePolicy, load_controller_config
 from trolley_env.actions import Command, is_certified
-from trolley_env.config import EnvConfig
+from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.real.config import LinkConfig, load_link_config
 from trolley_env.wrappers import SafetyShield
 from tests.conftest import KinematicBackend
@@ -109,3 +109,40 @@ def test_the_gate_is_the_backends_and_the_reference_stack_passes_it() -> None:
     ungated = ReferencePolicy()  # without an env, or on one that takes raw actions: the normalised float32 action
     ungated.reset(reset_info)
     assert ungated.act(obs, info).dtype == np.float32
+
+
+def _gated_env() -> tuple[gym.Env, list[Any]]:  # type: ignore[type-arg]
+    built: list[Any] = []
+
+    def factory(config: EnvConfig, render_mode: str | None) -> GatedBackend:
+        built.append(GatedBackend(config, render_mode))
+        return built[-1]
+
+    return gym.make("TrolleyQueue-v0", scenario="straight", backend=factory), built
+
+
+def test_a_filter_without_its_cbf_certifies_nothing() -> None:
+    """With the CBF stage off nothing enforces the formation's constraints: the shield's commands are not
+    certified (refused: a full-speed split is never applied), and the reference stack refuses such an env."""
+    env, built = _gated_env()
+    shielded = SafetyShield(env, config={"enable_clf": False, "enable_cbf": False})
+    shielded.reset(seed=0)
+    with pytest.raises(ValueError, match="only on certified commands.*uncertified Command"):
+        shielded.step(np.array([1.0, 0.0, -1.0, 0.0], np.float32))  # the robots driven apart at full speed
+    assert built[0].commands == []
+    env.close()
+    env, _ = _gated_env()
+    obs, info = env.reset(seed=0)
+    policy = ReferencePolicy.for_env(env, load_controller_config(None).with_modules(cbf=False))
+    with pytest.raises(ConfigError, match="without its CBF stage"):
+        policy.reset(info, env)
+    env.close()
+
+
+def test_a_certified_command_cannot_be_changed_after_it_was_made() -> None:
+    u = np.array([0.1, 0.0, 0.1, 0.0])
+    command = Command(u, certified=True)
+    u[:] = [0.6, 1.0, -0.6, 1.0]  # the caller's array is not the command's
+    np.testing.assert_array_equal(command.u, [0.1, 0.0, 0.1, 0.0])
+    with pytest.raises(ValueError, match="read-only"):
+        command.u[0] = 0.6

@@ -110,3 +110,24 @@ def test_sigterm_stops_an_evaluation_cli_as_ctrl_c_does() -> None:
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(1.0)  # the handler runs at the next bytecode
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_second_sigterm_does_not_cut_the_first_ones_cleanup_short() -> None:
+    """``kill PID`` twice (an impatient operator, a supervisor's retry): the second SIGTERM, while the first one's
+    KeyboardInterrupt closes the env and the bag, is ignored, so the cleanup finishes."""
+    import os
+    import signal
+
+    from trolley_env.evaluation.outputs import sigterm_as_interrupt
+
+    cleaned = []
+    with pytest.raises(KeyboardInterrupt, match="signal 15"):
+        with sigterm_as_interrupt():
+            try:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(1.0)
+            finally:  # env.close(), recorder.close()
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.1)
+                cleaned.append(True)
+    assert cleaned == [True]

@@ -27,16 +27,20 @@ class Command:
     ``ValueError``. :class:`~trolley_env.wrappers.SafetyShield` steps its env this way; wrappers between
     the shield and the env must pass the action through unchanged.
 
-    ``certified`` says that a safety filter (:func:`trolley_env.safety.certify`) produced ``u``: the shield
-    and the reference stack mark their commands so. A backend that moves real robots
-    (``TrolleyQueueReal-v0``, link key ``require_certified``) refuses every other action.
+    ``certified`` says that a safety filter (:func:`trolley_env.safety.certify`) with its CBF stage on produced
+    ``u``: the shield and the reference stack mark their commands so (not with ``enable_cbf: false``, where
+    nothing enforces the formation's constraints). A backend that moves real robots (``TrolleyQueueReal-v0``,
+    link key ``require_certified``) refuses every other action. ``u`` is a read-only copy: a certified command
+    cannot be changed after the filter made it.
     """
 
     u: NDArray[np.float64]
     certified: bool = False  #: ``u`` came out of a safety filter
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "u", model.finite_vector(self.u, 4, "Command.u [v0, w0, v1, w1]"))
+        u = model.finite_vector(self.u, 4, "Command.u [v0, w0, v1, w1]").copy()  # not the caller's array
+        u.setflags(write=False)
+        object.__setattr__(self, "u", u)
 
 
 def command_from(
@@ -63,7 +67,7 @@ def command_from(
         raise ValueError(
             f"{certified_only} moves the robots only on certified commands (the link's require_certified): "
             "step the env through SafetyShield, or act with a policy that certifies its commands (the reference "
-            f"stack); got an uncertified {type(action).__name__}"
+            f"stack), with its CBF stage on; got an uncertified {type(action).__name__}"
         )
     if isinstance(action, Command):  # physical, applied exactly (inside the limits)
         command = np.clip(action.u, -scale, scale)

@@ -214,7 +214,9 @@ class SafetyShield(
             if self._state is not None:  # zeros are what the robots now hold: the robust prediction replays them
                 self._pipeline.push(np.zeros(4))
             raise
-        obs, reward, terminated, truncated, info = self.env.step(Command(u_safe, certified=True))
+        # certified only when the CBF ran: with it off nothing enforced the formation's constraints
+        certified = self.safety_config.enable_cbf
+        obs, reward, terminated, truncated, info = self.env.step(Command(u_safe, certified=certified))
         flag_clipped(info, action)  # clipped to [-1, 1] here, before the filter (the env only sees u_safe)
         self._pipeline.push(info.get("command", u_safe))  # what the env applied (clamped to its limits)
         self._take_state(info)

@@ -210,21 +210,28 @@ def run_cli(
         return finish(text, run, failed)
 
 
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Inside it, SIGTERM (``kill PID``, ``timeout``, ``docker stop``, systemd) stops a run as Ctrl-C does: the
     env's ``close`` sends zero twists at once, the bag closes with an ABORTED event, exit 130. Python's default
     for SIGTERM ends the process on the spot, leaving the robots on their last command until their ``cmd_vel``
-    timeout and the episode's bag unwritten. The previous handler is back afterwards. Main thread only (where
-    Python runs signal handlers); elsewhere it changes nothing."""
+    timeout and the episode's bag unwritten. Only the first SIGTERM interrupts: a repeated one while the stop
+    and the bag's closing run is ignored (else it would cut them short; SIGKILL still ends the process). The
+    previous handler is back afterwards. Main thread only (where Python runs signal handlers); elsewhere it
+    changes nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    before = signal.signal(signal.SIGTERM, _interrupt)
+    fired = False
+
+    def interrupt(signum: int, frame: Any) -> None:
+        nonlocal fired
+        if fired:  # the first one's cleanup is under way: let it finish
+            return
+        fired = True
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    before = signal.signal(signal.SIGTERM, interrupt)
     try:
         yield
     finally:
