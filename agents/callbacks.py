@@ -24,6 +24,8 @@ from trolley_env.files import write_whole
 
 #: SB3's ``tb_log_name`` of the runs: their TensorBoard events go to ``OUT/tb/ppo_1``
 TB_NAME = "ppo"
+#: the observation statistics ``best_model.zip`` was evaluated with, saved beside it
+BEST_NORMALIZE_FILE = "best_vecnormalize.pkl"
 
 
 class _PurgingTensorBoard(TensorBoardOutputFormat):
@@ -145,13 +147,27 @@ class TrolleyEvalCallback(EvalCallback):
         self.eval_env.seed(self.eval_seed)
         self._ends = []
         model = self.model
+        best = self.best_mean_reward
         self.model = eval_model(model, self.eval_env)  # type: ignore[assignment]
         try:
             keep_going = super()._on_step()
         finally:
             self.model = model
+        if self.best_mean_reward > best:
+            self._save_best_normalization()
         self._record()
+        # EvalCallback has dumped its own eval/ values at this step already; without a dump of ours, these
+        # would go out with the rollout's next dump, at the step its rollout ends (or the next evaluation's)
+        self.logger.dump(self.num_timesteps)
         return keep_going
+
+    def _save_best_normalization(self) -> None:
+        """``best_vecnormalize.pkl`` beside ``best_model.zip``: the statistics the best model was evaluated with
+        (``vecnormalize.pkl`` holds the ones at the end of training, not the best model's)."""
+        normalization = self.model.get_vec_normalize_env()
+        if normalization is not None and self.best_model_save_path is not None:
+            path = Path(self.best_model_save_path, BEST_NORMALIZE_FILE)
+            write_whole(path, lambda tmp: normalization.save(str(tmp)))
 
     def continue_from(self, step: int) -> None:
         """A run resumed at ``step``: the evaluations up to it are kept (``evaluations.npz`` and
@@ -172,6 +188,7 @@ class TrolleyEvalCallback(EvalCallback):
             best_all = max((float(np.mean(r)) for r in data_results), default=-np.inf)
             if best_all > best_kept and self.best_model_save_path is not None:  # best_model.zip: a dropped one's
                 Path(self.best_model_save_path, "best_model.zip").unlink(missing_ok=True)
+                Path(self.best_model_save_path, BEST_NORMALIZE_FILE).unlink(missing_ok=True)
                 best_kept = -np.inf  # the next evaluation writes it again
             self.best_mean_reward = best_kept
         if self.history_path.exists():
@@ -209,6 +226,11 @@ class CurriculumCallback(BaseCallback):
         super().__init__()
         self.config = config
         self._current: tuple[str, ...] | None = None
+
+    def _on_training_start(self) -> None:
+        # the stage the training envs were built with (train_ppo: stage_scenarios of the start step), so a
+        # bound crossed within the first vec step still switches them
+        self._current = self.config.stage_scenarios(self.num_timesteps)
 
     def _on_step(self) -> bool:
         wanted = self.config.stage_scenarios(self.num_timesteps)

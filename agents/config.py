@@ -205,7 +205,7 @@ class TrainConfig:
     @property
     def worker_seeds(self) -> tuple[int, ...]:
         """The first reset seed of each training worker: ``seed * SEED_STRIDE + i`` for worker ``i``."""
-        return self.resumed_worker_seeds(0)
+        return tuple(self.seed * SEED_STRIDE + i for i in range(self.n_envs))  # resume 0, unchecked: __post_init__ names the field
 
     def resumed_worker_seeds(self, resumes: int) -> tuple[int, ...]:
         """The workers' seeds after the run's ``resumes``-th resume (0: its start, :attr:`worker_seeds`): the
@@ -218,7 +218,14 @@ class TrainConfig:
         first = resumes * self.n_envs
         if first + self.n_envs > SEED_STRIDE:
             raise ConfigError(f"resume {resumes}: the run's {SEED_STRIDE} worker seeds are used up")
-        return tuple(self.seed * SEED_STRIDE + first + i for i in range(self.n_envs))
+        seeds = tuple(self.seed * SEED_STRIDE + first + i for i in range(self.n_envs))
+        bound = min(self.eval.seed, HELD_OUT_SEED)
+        if seeds[-1] >= bound:  # eval.seed inside the run's block: the start's seeds are checked, not a resume's
+            raise ConfigError(
+                f"resume {resumes}: the workers' seeds {seeds[0]}..{seeds[-1]} would reach the held-out episodes "
+                f"(eval.seed={self.eval.seed}, agents.evaluate's {HELD_OUT_SEED:,})"
+            )
+        return seeds
 
     def stage_scenarios(self, step: int) -> tuple[str, ...]:
         """The scenarios to train on at environment step ``step``."""
@@ -279,6 +286,9 @@ def check_ppo_kwargs(ppo: dict[str, Any]) -> None:
         check_field(act in ACTIVATIONS, "ppo.policy_kwargs.activation_fn", f"must be one of {ACTIVATIONS}, got {act!r}")
     arch = kwargs.get("net_arch")
     if arch is not None:
+        extra = sorted(map(str, set(arch) - {"pi", "vf"})) if isinstance(arch, dict) else []
+        # SB3 reads only pi and vf (a "v" or "qf" would leave that network with no hidden layer, silently)
+        check_field(not extra, "ppo.policy_kwargs.net_arch", f"unknown key(s) {', '.join(extra)}; only pi and vf")
         lists = [arch.get("pi", []), arch.get("vf", [])] if isinstance(arch, dict) else [arch]
         check_field(
             all(isinstance(layers, list) and all(_layer_size(n) for n in layers) for layers in lists),

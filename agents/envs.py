@@ -17,7 +17,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import trolley_env  # noqa: F401  (registers the envs)
-from trolley_env.config import EnvConfig, load_config
+from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.factory import LinkSource
 from trolley_env.factory import make_env as make_any_env
 from trolley_env.residual import TrackerResidual
@@ -72,7 +72,12 @@ def with_action(env: gym.Env[Any, Any], config: TrainConfig) -> gym.Env[Any, Any
     action = config.action
     if action.mode == "direct":
         return env
-    return TrackerResidual(env, action.residual_scale, action.tracker_speed, action.tracker_lookahead)
+    try:
+        return TrackerResidual(env, action.residual_scale, action.tracker_speed, action.tracker_lookahead)
+    except ValueError as err:  # a value that needs the env to check (tracker_speed <= v_max), or not finite
+        field_of = {"scale": "residual_scale", "speed": "tracker_speed", "lookahead": "tracker_lookahead"}
+        word, _, rest = str(err).partition(" ")
+        raise ConfigError(f"action.{field_of.get(word, word)}: {rest}") from None
 
 
 def env_factory(
@@ -95,7 +100,11 @@ def vec_env(thunks: Sequence[Callable[[], gym.Env[Any, Any]]], kind: str) -> Vec
     episode's bootstrapped value included): the same training bit for bit (``tests/test_agents.py``).
     """
     if kind == "subproc" and len(thunks) > 1:
-        return SubprocVecEnv(list(thunks), start_method="forkserver")
+        try:
+            return SubprocVecEnv(list(thunks), start_method="forkserver")
+        except (EOFError, ConnectionError):  # a worker died building its env: its error (a bad config), not the pipe's
+            thunks[0]().close()
+            raise
     if kind in VEC_ENVS:
         return DummyVecEnv(list(thunks))
     raise ValueError(f"vec env kind must be one of {', '.join(VEC_ENVS)}, got {kind!r}")

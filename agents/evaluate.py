@@ -118,7 +118,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.robust_cbf and args.shield is False:
         parser.error("--robust-cbf: not allowed with --no-shield (it is the shield's CBF)")
     model = Path(args.model)  # its run files are the run's inputs: no output may land on them
-    reads = {"--model": run_files(model) if model.is_dir() else [model]}
+    # a .zip reads its folder's run files too (load_policy)
+    reads = {"--model": run_files(model) if model.is_dir() else [model, *run_files(model.parent)]}
     return run_cli(args, lambda: _plan(args), (*BAD_INPUT, ValueError), reads)
 
 

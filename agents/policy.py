@@ -22,6 +22,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from agents.archive import check_sb3_archive
+from agents.callbacks import BEST_NORMALIZE_FILE
 from agents.config import TrainConfig, load_run_config
 from agents.envs import make_env, shielded, with_action
 from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
@@ -111,7 +112,7 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         raise OSError(f"--model {path}: no {MODEL_FILE} there" if path.is_dir() else f"--model {path}: no such file")
     config_path = folder / CONFIG_FILE
     if not config_path.is_file():
-        raise ConfigError(f"--model {path}: no {CONFIG_FILE} beside {MODEL_FILE} (a run folder of agents.train_ppo "
+        raise ConfigError(f"--model {path}: no {CONFIG_FILE} beside {zip_path.name} (a run folder of agents.train_ppo "
                           "holds both): without it the observations and actions the model was trained on are unknown")
     config, env_config = _run_env_config(load_run_config(config_path), folder)
     try:
@@ -121,10 +122,10 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         raise ConfigError(f"--model {path}: {zip_path.name} is not a model agents.train_ppo saved whole "
                           f"({str(err).removeprefix('Error: ') or type(err).__name__}): train the run again") from None
     normalizer = None
-    stats = folder / NORMALIZE_FILE
+    stats = folder / stats_file(zip_path)
     if config.normalize.enabled and not stats.is_file():
-        raise ConfigError(f"--model {path}: the run normalised its observations, but {NORMALIZE_FILE} (their "
-                          f"statistics) is missing beside {MODEL_FILE}")
+        raise ConfigError(f"--model {path}: the run normalised its observations, but {stats.name} (their "
+                          f"statistics) is missing beside {zip_path.name}")
     if stats.is_file():
         shield = config.shield.enabled  # the stack's observation space: the shield and the action mode may extend it
         placeholder = DummyVecEnv([lambda: make_env(config, ("straight",), shield=shield, env_config=env_config)])
@@ -132,12 +133,18 @@ def load_policy(path: str | Path) -> LoadedPolicy:
             normalizer = VecNormalize.load(str(stats), placeholder)
         except Exception as err:  # pickle raises what the bytes make it raise (a damaged or foreign file)
             placeholder.close()
-            raise ConfigError(f"--model {path}: {NORMALIZE_FILE} cannot be read ({type(err).__name__}: {err}): "
+            raise ConfigError(f"--model {path}: {stats.name} cannot be read ({type(err).__name__}: {err}): "
                               "the run folder is damaged; copy the file again from where the run was trained") from None
         normalizer.training = False
         normalizer.norm_reward = False
         placeholder.close()
     return LoadedPolicy(model, normalizer, config, path, env_config, shield=config.shield.enabled)
+
+
+def stats_file(zip_path: Path) -> str:
+    """The observation statistics that belong to a run folder's model ``zip_path``: ``best_vecnormalize.pkl``
+    for ``best_model.zip`` (saved with it at its evaluation), else ``vecnormalize.pkl`` (the end of training)."""
+    return BEST_NORMALIZE_FILE if zip_path.name == "best_model.zip" else NORMALIZE_FILE
 
 
 def _run_env_config(config: TrainConfig, folder: Path) -> tuple[TrainConfig, EnvConfig]:

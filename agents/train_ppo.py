@@ -12,7 +12,8 @@ One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everyth
   worker ``i``, :attr:`~agents.config.TrainConfig.worker_seeds`; checked against what the workers report
   once SB3 has reset them), so runs of different ``--seed`` share no worker seed;
 * ``eval_history.csv`` (success, break, collision and intervention rates on held-out seeds) and
-  ``evaluations.npz`` (SB3's), ``best_model.zip``; ``learning_curve.png`` of that history, drawn by the CLI
+  ``evaluations.npz`` (SB3's), ``best_model.zip`` with ``best_vecnormalize.pkl`` (the statistics it was evaluated
+  with); ``learning_curve.png`` of that history, drawn by the CLI
   (:func:`train` and :func:`resume` return the model and write data only);
 * ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard);
 * ``resumes.json`` after a ``--resume`` (:func:`resume`): each resume's step and worker seeds.

@@ -63,6 +63,7 @@ def test_shipped_training_configs_load(name: str) -> None:
         ({"ppo": {"n_step": 128}}, "n_step"),
         ({"ppo": {"seed": 3}}, "seed"),
         ({"ppo": {"policy_kwargs": {"activation_fn": "sigmoid"}}}, "activation_fn"),
+        ({"ppo": {"policy_kwargs": {"net_arch": {"pi": [8], "v": [8]}}}}, r"net_arch: unknown key\(s\) v"),
         ({"n_envs": 0}, "n_envs"),
         ({"seed": 20000}, "seed"),
         ({"seed": 1000}, "seed"),  # worker seeds 1,000,000.. are agents.evaluate's held-out episodes
@@ -372,3 +373,104 @@ def test_the_progress_bar_counts_the_steps_training_really_takes() -> None:
         callback = ProgressCallback(asked)
         callback.init_callback(model)  # type: ignore[arg-type]
         assert callback.steps_to_run() == runs
+
+
+def _short_episodes(tmp_path: Path) -> str:
+    """An env config whose episodes time out after 3 s (30 steps): evaluations that take no time."""
+    env_yaml = tmp_path / "env.yaml"
+    env_yaml.write_text(yaml.safe_dump({"termination": {"time_limit_s": 3.0}}))
+    return str(env_yaml)
+
+
+@pytest.mark.slow
+def test_evaluations_inside_a_rollout_log_every_rate_at_their_step_and_keep_the_best_models_statistics(
+    tmp_path: Path,
+) -> None:
+    """Evaluations every 64 steps, rollouts of 128: every eval/ scalar at the evaluation's step (the break,
+    collision and intervention rates once went out with the rollout's dump, at 128 and 256 twice each); and
+    best_model.zip loads with the statistics it was evaluated with (best_vecnormalize.pkl), not the final ones."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    data = {
+        "scenarios": ["straight"],
+        "env_config": _short_episodes(tmp_path),
+        "eval": {"every_steps": 64, "episodes": 1},
+        "timesteps": 256,
+        "n_envs": 2,
+        "checkpoint_every": 10**6,
+        "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
+    }
+    out = tmp_path / "run"
+    train_ppo.train(load_train_config(data), out)
+    events = EventAccumulator(str(out / "tb" / "ppo_1"))
+    events.Reload()
+    for key in ("success_rate", "break_rate", "collision_rate", "intervention_rate"):
+        assert [e.step for e in events.Scalars(f"eval/{key}")] == [64, 128, 192, 256], key
+    history = read_history(out / "eval_history.csv")
+    assert [e.value for e in events.Scalars("eval/intervention_rate")] == pytest.approx(history["intervention_rate"])
+    with np.load(out / "evaluations.npz") as npz:
+        best_step = int(npz["timesteps"][int(np.argmax(npz["results"].mean(axis=1)))])
+    best = agents_evaluate.load_policy(out / "best_model.zip")
+    final = agents_evaluate.load_policy(out)
+    assert best.normalizer is not None and final.normalizer is not None
+    # 2 first observations, then 2 per vec step
+    assert (round(best.normalizer.obs_rms.count), round(final.normalizer.obs_rms.count)) == (2 + best_step, 2 + 256)
+    (out / "best_vecnormalize.pkl").unlink()  # a run folder from before the file: refused, named
+    with pytest.raises(ConfigError, match="best_vecnormalize.pkl .*missing beside best_model.zip"):
+        agents_evaluate.load_policy(out / "best_model.zip")
+
+
+class _ScenarioSpy(BaseCallback):
+    """The training workers' scenarios when training ends."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.at_end: list[Any] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self.at_end = self.training_env.get_attr("scenarios")
+
+
+def test_a_stage_bound_inside_the_first_vec_step_still_switches_the_curriculum(tmp_path: Path) -> None:
+    """2 workers: the first callback step is at step 2, past a bound at 1; the workers once kept the first stage."""
+    data = {
+        "curriculum": [{"scenarios": ["straight"], "until_steps": 1}, {"scenarios": ["right_angle"]}],
+        "eval": {"every_steps": 10**6, "episodes": 1},
+        "timesteps": 32,
+        "n_envs": 2,
+        "checkpoint_every": 10**6,
+        "ppo": {"n_steps": 16, "batch_size": 32, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
+    }
+    spy = _ScenarioSpy()
+    train_ppo.train(load_train_config(data), tmp_path / "run", callbacks=[spy])
+    assert spy.at_end == [("right_angle",)] * 2
+
+
+def test_an_action_setting_the_env_refuses_names_the_field() -> None:
+    """tracker_speed above the env's v_max: a ConfigError naming action.tracker_speed (train_ppo exits 2),
+    not TrackerResidual's ValueError about "speed"."""
+    config = load_train_config({"action": {"tracker_speed": 99.0}})
+    with pytest.raises(ConfigError, match=r"action\.tracker_speed: must lie in \(0, v_max="):
+        make_env(config, ("straight",), shield=False)
+
+
+def test_evaluating_a_zip_protects_its_run_folders_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--model RUN/model.zip reads RUN/config.yaml (and the statistics): no output may overwrite them."""
+    run = tmp_path / "run"
+    shutil.copytree(ROOT / "agents" / "pretrained" / "ppo_shielded", run)
+    before = (run / "config.yaml").read_bytes()
+    assert agents_evaluate.main(["--model", str(run / "model.zip"), "--json", str(run / "config.yaml")]) == 2
+    assert "which the run reads" in capsys.readouterr().err
+    assert (run / "config.yaml").read_bytes() == before
+
+
+def test_a_bad_config_in_worker_processes_names_its_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """vec_env subproc: the workers die building their envs; the error is theirs (once "[Errno 104] Connection
+    reset by peer", the pipe's)."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"scenarios": ["nosuch"], "vec_env": "subproc", "n_envs": 2}))
+    assert train_ppo.main(["--config", str(bad), "--out", str(tmp_path / "run")]) == 2
+    assert "error: unknown scenario 'nosuch'" in capsys.readouterr().err

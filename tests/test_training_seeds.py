@@ -16,8 +16,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents import evaluate as agents_evaluate
 from agents import train_ppo
-from agents.config import HELD_OUT_SEED, TrainConfig, load_train_config
+from agents.config import HELD_OUT_SEED, EvalSettings, TrainConfig, load_train_config
 from agents.envs import make_env
+from trolley_env.config import ConfigError
 from trolley_env.wrappers import ScenarioMix
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -175,3 +176,11 @@ def test_the_mix_draws_on_a_stream_of_its_own() -> None:
             counts.add(scenario.trolleys)
     env.close()
     assert min(counts) <= 5 and max(counts) >= 6, counts
+
+
+def test_a_resume_never_gives_the_workers_the_held_out_seeds() -> None:
+    """eval.seed inside the run's block of 1000: the start is below it, and so must every resume be."""
+    config = TrainConfig(seed=0, n_envs=4, eval=EvalSettings(seed=100))
+    assert config.resumed_worker_seeds(24) == (96, 97, 98, 99)
+    with pytest.raises(ConfigError, match=r"resume 25: the workers' seeds 100\.\.103 would reach the held-out"):
+        config.resumed_worker_seeds(25)
