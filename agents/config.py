@@ -9,8 +9,11 @@ rl-baselines3-zoo, checked against ``PPO.__init__``'s signature.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
+import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -332,6 +335,45 @@ def load_run_config(path: str | Path) -> TrainConfig:
 
     Keys a record lacks (fields added since: ``action`` before the residual, ``vec_env``, ``torch_threads``)
     take the dataclass defaults, which were what those runs trained with; no shipped file is laid beneath.
+    Scenario files the run copied into its folder (:func:`with_scenario_copies`) are read from there, from
+    any working directory.
     """
     read_yaml(path)  # a missing file or bad YAML names the file
-    return load_yaml_config(TrainConfig, path)
+    folder = Path(path).parent
+    config = load_yaml_config(TrainConfig, path)
+
+    def in_folder(entry: str) -> str:
+        copy = folder / entry
+        return str(copy.resolve()) if entry.startswith(f"{SCENARIO_FOLDER}/") and copy.is_file() else entry
+
+    return map_scenarios(config, in_folder)
+
+
+#: the run folder's copies of the scenario files it trains on, which its ``config.yaml`` names
+SCENARIO_FOLDER = "scenarios"
+
+
+def map_scenarios(config: TrainConfig, fn: Callable[[str], str]) -> TrainConfig:
+    """``config`` with ``fn`` applied to every scenario entry (``scenarios`` and each curriculum stage's)."""
+    stages = tuple(dataclasses.replace(s, scenarios=tuple(map(fn, s.scenarios))) for s in config.curriculum)
+    return dataclasses.replace(config, scenarios=tuple(map(fn, config.scenarios)), curriculum=stages)
+
+
+def with_scenario_copies(config: TrainConfig, out: Path) -> TrainConfig:
+    """Copy every scenario file ``config`` names (an entry :func:`trolley_env.scenarios.load_scenario` reads as
+    a file) into ``out/scenarios/``, and return the config naming the copies (``scenarios/<i>_<name>``,
+    relative to ``out``), so the run folder loads and resumes from any working directory."""
+    copies: dict[str, str] = {}
+
+    def copied(entry: str) -> str:
+        path = Path(entry)
+        if not (path.suffix in (".yaml", ".yml") or path.is_file()):
+            return entry  # a built-in, random or random:N
+        if entry not in copies:
+            name = f"{SCENARIO_FOLDER}/{len(copies)}_{path.name}"
+            (out / SCENARIO_FOLDER).mkdir(exist_ok=True)
+            shutil.copyfile(path, out / name)
+            copies[entry] = name
+        return copies[entry]
+
+    return map_scenarios(config, copied)

@@ -15,6 +15,7 @@ One run folder (``--out``, default ``runs/<config name>_seed<K>``) holds everyth
   ``evaluations.npz`` (SB3's), ``best_model.zip`` with ``best_vecnormalize.pkl`` (the statistics it was evaluated
   with); ``learning_curve.png`` of that history, drawn by the CLI
   (:func:`train` and :func:`resume` return the model and write data only);
+* ``scenarios/``: copies of the scenario files the config names (its ``config.yaml`` names the copies);
 * ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard);
 * ``resumes.json`` after a ``--resume`` (:func:`resume`): each resume's step and worker seeds.
 
@@ -62,7 +63,7 @@ from agents.callbacks import (
     WorkerSeedsCallback,
     resumed_logger,
 )
-from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs
+from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs, with_scenario_copies
 from agents.envs import env_factory, vec_env
 from trolley_env.config import ConfigError, config_to_dict, load_config
 from trolley_env.files import check_folder, make_folder, write_text_whole, write_whole
@@ -135,7 +136,8 @@ def _write_run_files(config: TrainConfig, out: Path, command: str) -> None:
     """The run folder's config files; a previous run's history and worker seeds removed."""
     make_folder(out, "--out")
     env_config = load_config(config.env_config)
-    (out / CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
+    recorded = with_scenario_copies(config, out)  # its scenario files copied in: it loads from anywhere
+    (out / CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(recorded), sort_keys=False))
     (out / ENV_CONFIG_FILE).write_text(yaml.safe_dump(config_to_dict(env_config), sort_keys=False))
     if command:
         (out / "command.txt").write_text(command + "\n")

@@ -16,9 +16,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents import evaluate as agents_evaluate
 from agents import train_ppo
-from agents.config import HELD_OUT_SEED, EvalSettings, TrainConfig, load_train_config
+from agents.config import HELD_OUT_SEED, EvalSettings, TrainConfig, load_run_config, load_train_config
 from agents.envs import make_env
 from trolley_env.config import ConfigError
+from trolley_env.scenarios import Scenario, scenario_spec
 from trolley_env.wrappers import ScenarioMix
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -184,3 +185,30 @@ def test_a_resume_never_gives_the_workers_the_held_out_seeds() -> None:
     assert config.resumed_worker_seeds(24) == (96, 97, 98, 99)
     with pytest.raises(ConfigError, match=r"resume 25: the workers' seeds 100\.\.103 would reach the held-out"):
         config.resumed_worker_seeds(25)
+
+
+def test_a_run_folder_keeps_its_scenario_files_and_loads_from_anywhere(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, short_scenario: Path
+) -> None:
+    """A run trained on scenario files names its copies in ``config.yaml`` (``scenarios/<i>_<name>``), and
+    ``load_run_config`` reads them from the run folder, whatever the working directory; built-ins and random
+    are left as they are, and a file named twice is copied once."""
+    monkeypatch.chdir(short_scenario.parent)
+    config = load_train_config({
+        "scenarios": [short_scenario.name, "random"],
+        "curriculum": [{"scenarios": ["straight", short_scenario.name], "until_steps": 1000},
+                       {"scenarios": [short_scenario.name, "random"]}],
+    })
+    out = tmp_path / "run"
+    train_ppo._write_run_files(config, out, "")
+    assert sorted(p.name for p in (out / "scenarios").iterdir()) == ["0_short.yaml"]
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    short_scenario.unlink()  # the original is gone: only the run's copy can be read
+    loaded = load_run_config(out / train_ppo.CONFIG_FILE)
+    copy = str((out / "scenarios" / "0_short.yaml").resolve())
+    assert loaded.scenarios == (copy, "random")
+    assert loaded.curriculum[0].scenarios == ("straight", copy)
+    scenario = scenario_spec(loaded.scenarios[0])
+    assert isinstance(scenario, Scenario) and scenario.name == "short"
