@@ -24,6 +24,8 @@ from trolley_env.files import write_whole
 
 #: SB3's ``tb_log_name`` of the runs: their TensorBoard events go to ``OUT/tb/ppo_1``
 TB_NAME = "ppo"
+#: SB3's ``EvalCallback`` model of the best evaluation, in the run folder
+BEST_MODEL_FILE = "best_model.zip"
 #: the observation statistics ``best_model.zip`` was evaluated with, saved beside it
 BEST_NORMALIZE_FILE = "best_vecnormalize.pkl"
 
@@ -187,7 +189,7 @@ class TrolleyEvalCallback(EvalCallback):
             best_kept = max((float(np.mean(r)) for r in self.evaluations_results), default=-np.inf)
             best_all = max((float(np.mean(r)) for r in data_results), default=-np.inf)
             if best_all > best_kept and self.best_model_save_path is not None:  # best_model.zip: a dropped one's
-                Path(self.best_model_save_path, "best_model.zip").unlink(missing_ok=True)
+                Path(self.best_model_save_path, BEST_MODEL_FILE).unlink(missing_ok=True)
                 Path(self.best_model_save_path, BEST_NORMALIZE_FILE).unlink(missing_ok=True)
                 best_kept = -np.inf  # the next evaluation writes it again
             self.best_mean_reward = best_kept

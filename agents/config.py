@@ -22,6 +22,7 @@ from trolley_env.config import (
     ConfigError, check_field, default_config_file, load_layered, load_yaml_config, read_yaml,
 )
 from trolley_env.factory import ENV_IDS
+from trolley_env.scenarios import names_a_file
 
 #: PPO arguments the training script sets itself.
 RESERVED_PPO_KEYS = ("policy", "env", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model")
@@ -208,7 +209,11 @@ class TrainConfig:
     @property
     def worker_seeds(self) -> tuple[int, ...]:
         """The first reset seed of each training worker: ``seed * SEED_STRIDE + i`` for worker ``i``."""
-        return tuple(self.seed * SEED_STRIDE + i for i in range(self.n_envs))  # resume 0, unchecked: __post_init__ names the field
+        return self._seed_block(0)  # unchecked: __post_init__ names the field
+
+    def _seed_block(self, first: int) -> tuple[int, ...]:
+        """The workers' seeds ``seed * SEED_STRIDE + first + i``."""
+        return tuple(self.seed * SEED_STRIDE + first + i for i in range(self.n_envs))
 
     def resumed_worker_seeds(self, resumes: int) -> tuple[int, ...]:
         """The workers' seeds after the run's ``resumes``-th resume (0: its start, :attr:`worker_seeds`): the
@@ -221,7 +226,7 @@ class TrainConfig:
         first = resumes * self.n_envs
         if first + self.n_envs > SEED_STRIDE:
             raise ConfigError(f"resume {resumes}: the run's {SEED_STRIDE} worker seeds are used up")
-        seeds = tuple(self.seed * SEED_STRIDE + first + i for i in range(self.n_envs))
+        seeds = self._seed_block(first)
         bound = min(self.eval.seed, HELD_OUT_SEED)
         if seeds[-1] >= bound:  # eval.seed inside the run's block: the start's seeds are checked, not a resume's
             raise ConfigError(
@@ -360,15 +365,14 @@ def map_scenarios(config: TrainConfig, fn: Callable[[str], str]) -> TrainConfig:
 
 
 def with_scenario_copies(config: TrainConfig, out: Path) -> TrainConfig:
-    """Copy every scenario file ``config`` names (an entry :func:`trolley_env.scenarios.load_scenario` reads as
-    a file) into ``out/scenarios/``, and return the config naming the copies (``scenarios/<i>_<name>``,
+    """Copy every scenario file ``config`` names (an entry :func:`trolley_env.scenarios.names_a_file`) into ``out/scenarios/``, and return the config naming the copies (``scenarios/<i>_<name>``,
     relative to ``out``), so the run folder loads and resumes from any working directory."""
     copies: dict[str, str] = {}
 
     def copied(entry: str) -> str:
-        path = Path(entry)
-        if not (path.suffix in (".yaml", ".yml") or path.is_file()):
+        if entry == "random" or entry.startswith("random:") or not names_a_file(entry):
             return entry  # a built-in, random or random:N
+        path = Path(entry)
         if entry not in copies:
             name = f"{SCENARIO_FOLDER}/{len(copies)}_{path.name}"
             (out / SCENARIO_FOLDER).mkdir(exist_ok=True)

@@ -22,7 +22,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from agents.archive import check_sb3_archive
-from agents.callbacks import BEST_NORMALIZE_FILE
+from agents.callbacks import BEST_MODEL_FILE, BEST_NORMALIZE_FILE
 from agents.config import TrainConfig, load_run_config
 from agents.envs import make_env, shielded, with_action
 from agents.train_ppo import CONFIG_FILE, ENV_CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE
@@ -144,7 +144,7 @@ def load_policy(path: str | Path) -> LoadedPolicy:
 def stats_file(zip_path: Path) -> str:
     """The observation statistics that belong to a run folder's model ``zip_path``: ``best_vecnormalize.pkl``
     for ``best_model.zip`` (saved with it at its evaluation), else ``vecnormalize.pkl`` (the end of training)."""
-    return BEST_NORMALIZE_FILE if zip_path.name == "best_model.zip" else NORMALIZE_FILE
+    return BEST_NORMALIZE_FILE if zip_path.name == BEST_MODEL_FILE else NORMALIZE_FILE
 
 
 def _run_env_config(config: TrainConfig, folder: Path) -> tuple[TrainConfig, EnvConfig]:

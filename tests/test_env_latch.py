@@ -83,28 +83,33 @@ def test_an_ended_episode_is_latched_until_reset(end: str) -> None:
     env.close()
 
 
-@pytest.mark.parametrize("limit", ["gym.make", "env"])
-def test_inside_the_shield_a_wrappers_time_limit_stops_and_latches_too(limit: str) -> None:
-    """gym.make(..., max_episode_steps=5) truncates in gymnasium's TimeLimit, which the env never sees: inside the
-    shield the env is ended for it (the robots stopped once, nothing applied after, step() raises), as its own
-    ends are; an end of the env's own (termination.time_limit_s) keeps its reason and its one stop."""
+@pytest.mark.parametrize(("stack", "limit"), [("shield", "gym.make"), ("shield", "env"), ("bare", "gym.make")])
+def test_a_wrappers_time_limit_stops_and_latches_as_the_envs_own_does(stack: str, limit: str) -> None:
+    """gym.make(..., max_episode_steps=5) truncates in gymnasium's TimeLimit, which the env never sees: the
+    ``EpisodeEnd`` wrapper gym.make puts around it, and the shield, end the env's episode for it (the robots
+    stopped once, the sixth command never applied, step() raises and stops them again), as its own ends are; an
+    end of the env's own (termination.time_limit_s) keeps its reason and its one stop. After a reset it drives."""
     from trolley_env.wrappers import SafetyShield
 
     factory, counters = _counting_factory()
     kwargs = {"max_episode_steps": 5} if limit == "gym.make" else {"config": {"termination": {"time_limit_s": 0.5}}}
-    env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight", backend=factory, **kwargs))
+    env = gym.make("TrolleyQueue-v0", scenario="straight", backend=factory, **kwargs)
+    if stack == "shield":
+        env = SafetyShield(env)
     env.reset(seed=0)
     forward = np.array([0.5, 0.0, 0.5, 0.0], dtype=np.float32)
     for _ in range(5):
         _, _, terminated, truncated, _ = env.step(forward)
     assert truncated and not terminated
     backend = counters[0]
-    applied = len(backend.commands)
-    assert applied == 5 and backend.stops == 1
+    assert len(backend.commands) == 5 and backend.stops == 1
     reason = "ended by a wrapper: truncated" if limit == "gym.make" else "time_limit"
     with pytest.raises(RuntimeError, match=f"episode has ended \\({reason}\\); call reset"):
         env.step(forward)
-    assert len(backend.commands) == applied  # the sixth command never reached the robots
+    assert len(backend.commands) == 5 and backend.stops == 2  # the sixth command never reached the robots; zeros
+    env.reset(seed=1)
+    env.step(forward)
+    assert len(backend.commands) == 6
     env.close()
 
 
@@ -145,25 +150,3 @@ def test_a_closed_env_refuses_to_step_and_to_be_copied() -> None:
     with pytest.raises(BackendError, match="closed"):
         env.reset(seed=1)
     env.close()  # idempotent
-
-
-def test_a_time_limit_of_gym_make_stops_and_latches_without_the_shield_too() -> None:
-    """gym.make(..., max_episode_steps=5) alone: gymnasium's TimeLimit truncates outside the env, and the
-    ``EpisodeEnd`` wrapper gym.make puts around it ends the env's episode (the robots stopped once, the sixth
-    command never applied, step() raises), as the shield does."""
-    factory, counters = _counting_factory()
-    env = gym.make("TrolleyQueue-v0", scenario="straight", backend=factory, max_episode_steps=5)
-    env.reset(seed=0)
-    forward = np.array([0.5, 0.0, 0.5, 0.0], dtype=np.float32)
-    for _ in range(5):
-        _, _, terminated, truncated, _ = env.step(forward)
-    assert truncated and not terminated
-    backend = counters[0]
-    assert len(backend.commands) == 5 and backend.stops == 1
-    with pytest.raises(RuntimeError, match=r"episode has ended \(ended by a wrapper: truncated\); call reset"):
-        env.step(forward)
-    assert len(backend.commands) == 5 and backend.stops == 2  # nothing applied; zeros again
-    env.reset(seed=1)
-    env.step(forward)
-    assert len(backend.commands) == 6
-    env.close()

@@ -226,7 +226,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             scenario, planned = spec, False
         planner_ms = (time.perf_counter() - start) * 1e3 if planned else None
         self._l_ref = model.reference_distance(scenario.trolleys)
-        self._measurement = self._backend.reset(scenario, perturbed_start(scenario, self._l_ref, self.config.start, self.np_random))
+        start_state = perturbed_start(scenario, self._l_ref, self.config.start, self.np_random)
+        self._measurement = self._backend.reset(scenario, start_state)
         if not can_place:  # the robots are where they are: plan from there
             start = time.perf_counter()
             pose = model.system_pose(self._measurement.state)

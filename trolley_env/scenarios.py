@@ -246,6 +246,13 @@ def builtin_names() -> list[str]:
     return sorted(p.stem for p in _builtin_dir().glob("*.yaml"))
 
 
+def names_a_file(spec: str | Path) -> bool:
+    """Whether :func:`load_scenario` reads ``spec`` as a scenario file: a ``.yaml``/``.yml`` path, or a file
+    that exists (else a built-in name)."""
+    path = Path(spec)
+    return path.suffix in (".yaml", ".yml") or path.is_file()
+
+
 def load_scenario(spec: str | Path | Scenario | dict[str, Any]) -> Scenario:
     """A scenario from a built-in name (``u_turn``, ``u_turn_mirror``), a YAML path, or a mapping."""
     if isinstance(spec, Scenario):
@@ -254,7 +261,7 @@ def load_scenario(spec: str | Path | Scenario | dict[str, Any]) -> Scenario:
         return scenario_from_dict(spec)
     text = str(spec)
     path = Path(text)
-    if path.suffix in (".yaml", ".yml") or path.is_file():
+    if names_a_file(text):
         data = read_yaml(path)  # its errors name the file already
         try:
             return scenario_from_dict(data)

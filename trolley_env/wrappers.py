@@ -244,8 +244,7 @@ class SafetyShield(
             "cbf_satisfied": report.cbf_satisfied,
         }
         if terminated or truncated:  # a wrapper's end too (a TimeLimit below): the robots stop, the env latches
-            ending = "truncated" if truncated else "terminated"
-            self.env.unwrapped.end_episode(f"ended by a wrapper: {ending}")  # type: ignore[attr-defined]
+            end_env_episode(self.env, truncated)
             shield["episode_intervention_rate"] = self._interventions / self._steps
             shield["episode_cbf_rate"] = self._cbf_interventions / self._steps
             shield["episode_mean_correction"] = self._correction_sum / self._steps
@@ -283,14 +282,21 @@ class EpisodeEnd(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArg
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         if terminated or truncated:
-            end = getattr(self.env.unwrapped, "end_episode", None)
-            if end is not None:
-                end(f"ended by a wrapper: {'truncated' if truncated else 'terminated'}")
+            end_env_episode(self.env, truncated)
         return obs, reward, terminated, truncated, info
+
+
+def end_env_episode(env: gym.Env[Any, Any], truncated: bool) -> None:
+    """End the episode of the env under ``env`` (``end_episode``: the robots stopped, ``step()`` latched) for an
+    end a wrapper passed up; an env without ``end_episode`` is left as it is."""
+    end = getattr(env.unwrapped, "end_episode", None)
+    if end is not None:
+        end(f"ended by a wrapper: {'truncated' if truncated else 'terminated'}")
 
 
 #: the spawn key of :class:`ScenarioMix`'s stream of a reset seed (the env's ``np_random`` is the seed's root stream)
 MIX_STREAM = 0x5CE
+
 
 class ScenarioMix(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
     """Draws one of ``scenarios`` uniformly at every reset, from its own RNG (seeded by ``reset(seed=...)``, on a
