@@ -9,7 +9,9 @@ variables make this machine pick the kernels another CPU would:
 * ``MKL_ENABLE_INSTRUCTIONS=SSE4_2``: MKL's, where a library uses it;
 * ``NPY_DISABLE_CPU_FEATURES=X86_V3``: numpy's own SIMD loops as on an x86-64 CPU without AVX2 (its float64
   ``tanh`` and float32 transcendentals, among others, round differently). An AVX-512 CPU's loops (numpy's
-  float64 ``sin``, ``cos``, ``exp``, ...) cannot be had on a machine without AVX-512.
+  float64 ``sin``, ``cos``, ``exp``, ...) cannot be had on a machine without AVX-512;
+* ``GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA,-FMA4,-AVX``: glibc's libm as on a CPU without AVX2 and FMA;
+* ``ci_second_run``: all of these at once, as ``.ci/run``'s second run of the suite sets them.
 
 Each setting runs the first ``--seeds`` seeds of every cell of a sweep file in its own process (a plain loop of
 :func:`trolley_env.evaluation.sweep.grid.episode_row`, no Ray); rows are compared with the ``native`` setting's and, with
@@ -41,6 +43,9 @@ from trolley_env.files import output_file, write_json
 from trolley_env.strict import positive_int
 
 ROOT = Path(__file__).resolve().parents[1]
+#: glibc's libm (``exp``, ``sin``, ... called by numpy's scalar paths, CasADi and PyBullet) as on a CPU without
+#: AVX2 and FMA: its other code paths round differently
+LIBM_BASELINE = "glibc.cpu.hwcaps=-AVX2,-FMA,-FMA4,-AVX"
 SETTINGS: dict[str, dict[str, str]] = {
     "native": {},
     "aten_default": {"ATEN_CPU_CAPABILITY": "default"},
@@ -48,9 +53,13 @@ SETTINGS: dict[str, dict[str, str]] = {
     "blas_prescott": {"OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
     "all_other": {"ATEN_CPU_CAPABILITY": "default", "OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
     "numpy_baseline": {"NPY_DISABLE_CPU_FEATURES": "X86_V3"},
+    "libm_baseline": {"GLIBC_TUNABLES": LIBM_BASELINE},
+    "ci_second_run": {"ATEN_CPU_CAPABILITY": "default", "OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2",
+                      "NPY_DISABLE_CPU_FEATURES": "X86_V3", "GLIBC_TUNABLES": LIBM_BASELINE},
 }
 EXACT = ("termination", "success", "steps")
-KERNEL_VARIABLES = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE", "MKL_ENABLE_INSTRUCTIONS", "NPY_DISABLE_CPU_FEATURES")
+KERNEL_VARIABLES = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE", "MKL_ENABLE_INSTRUCTIONS", "NPY_DISABLE_CPU_FEATURES",
+                    "GLIBC_TUNABLES")
 
 
 def _worker(config_path: str, seeds: int, out: str) -> None:

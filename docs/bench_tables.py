@@ -338,6 +338,6 @@ def eval_workers_table(data: dict[str, Any]) -> str:
     rows = [[f"{settings['episodes']} episodes ({s['steps']:,} steps)", num(s["seconds_1"][0], 1),
              num(s["seconds_n"][0], 1), _ci(s["ratio"]), "yes" if s["same_episodes"] else "**no**"]]
     header = ["evaluation", "1 env s", f"{n} workers s", "speed-up [95%]", "same episodes, bit for bit"]
-    lead = (f"`benchmarks/bench_eval.py`: the shipped `{PurePath(settings['run']).name}` run's held-out "
+    lead = (f"`benchmarks/bench_eval.py`: the `{PurePath(settings['run']).name}` run shipped that day, its held-out "
             f"evaluation, {settings['rounds']} paired rounds, {data['date'][:10]}.")
     return _join(lead, table(header, rows), machine_line(data))

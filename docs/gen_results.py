@@ -168,8 +168,8 @@ def readme_block() -> str:
         "([robustness](docs/robustness.md)); and each PPO config trained on independent seeds, evaluated on 100 "
         "held-out halls no seed trained or was tuned on "
         "([training PPO](docs/training-ppo.md#five-independent-seeds-of-each-config); `ppo` trains without the "
-        "shield and is not in the sweep). The sweep's PPO rows are the shipped runs of `agents/pretrained/` (seed 0 "
-        "of the study's first round, trained with two torch threads), not one of the five seeds of the last column. "
+        "shield and is not in the sweep). The sweep's PPO rows are the shipped runs of `agents/pretrained/`, seed 0 "
+        "of each config's five seeds. "
         "The paper's three "
         "scenarios, ablations and timings: [benchmarks](docs/benchmarks.md).",
         T.readme_headline(summary, T.sweep_policy_order(), seeds),

@@ -21,7 +21,7 @@ PRETRAINED_RANDOMIZED = ROOT / "agents" / "pretrained" / "ppo_shielded_randomize
 PRETRAINED_UNSHIELDED = ROOT / "agents" / "pretrained" / "ppo_unshielded"
 SHIPPED = [PRETRAINED, PRETRAINED_RANDOMIZED, PRETRAINED_UNSHIELDED]
 SHIPPED_IDS = ["nominal", "randomized", "unshielded"]
-#: bound on the true max |L - L_ref| (m) in the episodes below: measured 1.2-1.8 cm on 2026-12-24 (the break is at
+#: bound on the true max |L - L_ref| (m) in the episodes below: measured 0.9-1.7 cm on 2026-12-24 (the break is at
 #: 5 cm); across CPUs such maxima moved by at most 0.05 cm (docs/reproducibility.md), so 3 cm fails only a policy
 #: that holds the formation worse
 MAX_L_ERROR = 0.03

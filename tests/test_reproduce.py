@@ -15,21 +15,20 @@ with AVX2) over the robustness sweep's 1000 + 1000 nominal PPO episodes, the sam
 rerunning the Intel-era revision on the AMD machine: the same steps and termination as today's code there).
 Across those CPUs two PPO episodes of 2000 changed their termination (a goal and a time-out swapped, both
 at the CBF's boundary); a row of this test could flip likewise (~0.4% of runs on a new CPU). Those spreads are
-the direct-action PPO runs' (shipped until 2026-12-18). The residual runs shipped since have not met a second
-processor; a stand-in was measured (``benchmarks/bench_perturbation.py``, ``benchmarks/results/perturbation.json``,
-docs/reproducibility.md): every entry of their PPO action times 1 + e, 1-4 float32 ulps, random sign, on 250
-robustness-sweep halls per policy and world. No outcome changed in 1000 episodes, one ended a step earlier,
-and the largest changes were 0.0050 cm of distance error (a measured maximum), 0.0062 deg of steering angle
-and 0.036 of the intervention rate: at most 3.3% of the distance tolerances below, 0.25% of the angle's and 24%
-of the intervention rate's (a
-residual policy's command is mostly the tracker's, float64 numpy that torch does not touch, plus 0.3 of the
-network's output). It perturbs the network's output only, not numpy's or PyBullet's kernels. ``.ci/run`` runs
+the direct-action PPO runs' (shipped until 2026-12-18). The residual runs shipped since (seed 0 of the
+five-seed study since 2026-12-24) have not met a second processor; a stand-in was measured
+(``benchmarks/bench_perturbation.py``, ``benchmarks/results/perturbation.json``, docs/reproducibility.md): every
+entry of their PPO action times 1 + e, 1-4 float32 ulps, random sign, on 250 robustness-sweep halls per policy
+and world. No outcome and no step count changed in 1000 episodes, and the largest changes were 0.0066 cm of
+distance error (a measured maximum), 0.0040 deg of steering angle and 0.039 of the intervention rate: at most
+4.4% of the distance tolerances below, 0.2% of the angle's and 26% of the intervention rate's (a residual
+policy's command is mostly the tracker's, float64 numpy that torch does not touch, plus 0.3 of the network's
+output). It perturbs the network's output only, not numpy's or PyBullet's kernels. ``.ci/run`` runs
 these tests a second time with ``ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2
 OPENBLAS_CORETYPE=Prescott NPY_DISABLE_CPU_FEATURES=X86_V3 GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA,-FMA4,-AVX``,
 the kernels another processor would pick (with the whole suite), and a third
-time with ``ATEN_CPU_CAPABILITY=avx2`` (on the AMD machine the torch, MKL, OpenBLAS and numpy settings moved
-no episode: ``benchmarks/results/reproducibility_kernels.json``; the libm setting, added 2026-12-24, was not part
-of that measurement, only of a passing suite).
+time with ``ATEN_CPU_CAPABILITY=avx2`` (on the AMD machine none of these settings, alone or all together,
+moved any of 50 sweep episodes, 5 seeds per cell: ``benchmarks/results/reproducibility_kernels.json``).
 """
 
 from __future__ import annotations

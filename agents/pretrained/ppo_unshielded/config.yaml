@@ -21,10 +21,13 @@ eval:
   every_steps: 25000
   episodes: 30
   seed: 10000000
+  workers: 1
 timesteps: 100000
 n_envs: 4
+vec_env: dummy
 seed: 0
 checkpoint_every: 50000
+torch_threads: 1
 ppo:
   n_steps: 512
   batch_size: 256
