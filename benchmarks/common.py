@@ -101,12 +101,13 @@ class TreeError(RuntimeError):
 def run_cli(main: Callable[[], object]) -> None:
     """A benchmark script's entry point: ``main()``, with bad input (a config or scenario error, a missing
     file or run folder, a failed subprocess, a lost robot link) printed as ``error: ...`` and exit status 2
-    instead of a traceback, and Ctrl-C as exit status 130; a bug keeps its traceback."""
+    instead of a traceback, and Ctrl-C as exit status 130 (a SIGTERM taken as Ctrl-C: 143); a bug keeps its
+    traceback."""
     try:
         status = main()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM where the script takes it so (sigterm_as_interrupt)
         print("\nstopped", file=sys.stderr)
-        raise SystemExit(130) from None
+        raise SystemExit(getattr(stop, "status", 130)) from None  # trolley_env's Terminated: 143
     except (OSError, subprocess.CalledProcessError, ValueError, RuntimeError) as err:
         if not _bad_input(err):
             raise

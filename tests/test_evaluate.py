@@ -358,6 +358,28 @@ def test_flags_not_given_keep_the_controller_files_modules(tmp_path: FilePath) -
     assert result["modules"] == {"clf": True, "cbf": True, "cbf_mode": "decentralized", "cbf_variant": "robust"}
 
 
+def test_sigterm_stops_an_evaluation_cli_with_exit_143(
+    tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``kill PID`` during the episodes: the run unwinds as on Ctrl-C (nothing written, no traceback) but exits
+    with 143, as a shell reports a process SIGTERM ended, and says which signal stopped it."""
+    import os
+    import signal
+    import time
+
+    def sigterm(*args: Any, **kwargs: Any) -> Any:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5.0)  # the handler raises at the next bytecode
+        raise AssertionError("SIGTERM did not stop the run")
+
+    monkeypatch.setattr(baselines.evaluate, "evaluate", sigterm)
+    out = tmp_path / "r.json"
+    assert baselines.evaluate.main(["--scenario", "straight", "--json", str(out)]) == 143
+    captured = capsys.readouterr()
+    assert captured.out == "" and "stopped (SIGTERM): no results written\n" in captured.err
+    assert not out.exists()
+
+
 def test_ctrl_c_stops_either_cli_with_exit_130_and_no_traceback(
     tmp_path: FilePath, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -192,7 +192,7 @@ def run_cli(
     """An evaluation CLI after its arguments are parsed: the outputs checked (:func:`checked_outputs`, with the
     files ``reads`` names as the run's inputs), then ``prepare()`` (its configs, policy and checks), the
     episodes, the report (:func:`report`, :func:`finish`). ``errors`` print ``error: ...`` and give exit
-    status 2; Ctrl-C gives 130 (:func:`interrupted`). Returns the exit status."""
+    status 2; Ctrl-C gives 130, SIGTERM 143 (:func:`interrupted`). Returns the exit status."""
     outputs: Outputs | None = None
     writing = False
     with sigterm_as_interrupt():
@@ -205,20 +205,31 @@ def run_cli(
         except errors as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
-        except KeyboardInterrupt:
-            return interrupted(None if outputs is None else outputs.record, writing)
+        except KeyboardInterrupt as stop:
+            return interrupted(None if outputs is None else outputs.record, writing, stop)
         return finish(text, run, failed)
+
+
+#: exit status of a run Ctrl-C stopped: 128 + SIGINT, as a shell reports it
+INTERRUPTED_STATUS = 130
+
+
+class Terminated(KeyboardInterrupt):
+    """A SIGTERM taken as Ctrl-C by :func:`sigterm_as_interrupt`: it unwinds as a ``KeyboardInterrupt`` does
+    (the env's ``close`` stops the robots, the bag closes); the run's exit status is :attr:`status`."""
+
+    status = 128 + int(signal.SIGTERM)  #: 143, as a shell reports a process SIGTERM ended
 
 
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Inside it, SIGTERM (``kill PID``, ``timeout``, ``docker stop``, systemd) stops a run as Ctrl-C does: the
-    env's ``close`` sends zero twists at once, the bag closes with an ABORTED event, exit 130. Python's default
-    for SIGTERM ends the process on the spot, leaving the robots on their last command until their ``cmd_vel``
-    timeout and the episode's bag unwritten. Only the first SIGTERM interrupts: a repeated one while the stop
-    and the bag's closing run is ignored (else it would cut them short; SIGKILL still ends the process). The
-    previous handler is back afterwards. Main thread only (where Python runs signal handlers); elsewhere it
-    changes nothing."""
+    env's ``close`` sends zero twists at once, the bag closes with an ABORTED event, exit 143
+    (:class:`Terminated`). Python's default for SIGTERM ends the process on the spot, leaving the robots on
+    their last command until their ``cmd_vel`` timeout and the episode's bag unwritten. Only the first SIGTERM
+    interrupts: a repeated one while the stop and the bag's closing run is ignored (else it would cut them
+    short; SIGKILL still ends the process). The previous handler is back afterwards. Main thread only (where
+    Python runs signal handlers); elsewhere it changes nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -229,7 +240,7 @@ def sigterm_as_interrupt() -> Iterator[None]:
         if fired:  # the first one's cleanup is under way: let it finish
             return
         fired = True
-        raise KeyboardInterrupt(f"signal {signum}")
+        raise Terminated(f"signal {signum}")
 
     before = signal.signal(signal.SIGTERM, interrupt)
     try:
@@ -259,16 +270,18 @@ def finish(text: str, run: Sequence[EpisodeLog] | EvaluationAborted, failed: Seq
     return 2 if failed or isinstance(run, EvaluationAborted) else 0
 
 
-def interrupted(record: Path | None, writing: bool = False) -> int:
-    """An evaluation CLI stopped by Ctrl-C (the env's ``close`` has stopped the robots): says what was kept,
-    no traceback; returns the exit code 130 (128 + SIGINT, as shells report it). ``writing``: the stop came
-    while the outputs were being written (each is written whole: those before the stop are there)."""
+def interrupted(record: Path | None, writing: bool = False, stop: KeyboardInterrupt | None = None) -> int:
+    """An evaluation CLI stopped by Ctrl-C or SIGTERM (``stop``; the env's ``close`` has stopped the robots):
+    says what was kept, no traceback; returns the exit status (130 for Ctrl-C, 143 for SIGTERM:
+    :class:`Terminated`). ``writing``: the stop came while the outputs were being written (each is written
+    whole: those before the stop are there)."""
     started = record is not None and record.is_dir() and any(record.iterdir())  # the bag opens with the run
     kept = f"; the bag in {record} holds the run up to the stop" if started else ""
     what = ("while the outputs were written: those written before the stop are whole, the rest missing"
             if writing else "no results written")
-    print(f"\nstopped (Ctrl-C): {what}{kept}", file=sys.stderr)
-    return 130
+    how = "SIGTERM" if isinstance(stop, Terminated) else "Ctrl-C"
+    print(f"\nstopped ({how}): {what}{kept}", file=sys.stderr)
+    return getattr(stop, "status", INTERRUPTED_STATUS)
 
 
 def summary_table(summary: dict[str, Any], label: str) -> str:
