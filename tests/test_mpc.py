@@ -300,6 +300,9 @@ from trolley_env.planning.path import Path
 t = np.linspace(0.0, np.pi, 95)
 path = Path.from_poses(np.c_[3 * np.sin(t), 3 * (1 - np.cos(t)), model.wrap_angle(t)])
 tracker = MpcTracker(MpcConfig(solver=sys.argv[1], fallback_solver=None))
+# Python raises KeyboardInterrupt on SIGINT only if SIGINT was not ignored when it started, and a process started
+# in the background by a non-interactive shell (nohup, `cmd &` in a script, some CI runners) inherits it ignored
+signal.signal(signal.SIGINT, signal.default_int_handler)
 x = model.state_from_pose([0.0, 0.2, 0.0], tracker.l_ref)
 seen = collections.Counter()
 for delay in np.linspace(0.0002, 0.003, 40):
