@@ -22,7 +22,7 @@ from trolley_env.config import (
     ConfigError, check_field, default_config_file, load_layered, load_yaml_config, read_yaml,
 )
 from trolley_env.factory import ENV_IDS
-from trolley_env.scenarios import names_a_file
+from trolley_env.scenarios import names_a_file, names_random_halls
 
 #: PPO arguments the training script sets itself.
 RESERVED_PPO_KEYS = ("policy", "env", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model")
@@ -365,12 +365,13 @@ def map_scenarios(config: TrainConfig, fn: Callable[[str], str]) -> TrainConfig:
 
 
 def with_scenario_copies(config: TrainConfig, out: Path) -> TrainConfig:
-    """Copy every scenario file ``config`` names (an entry :func:`trolley_env.scenarios.names_a_file`) into ``out/scenarios/``, and return the config naming the copies (``scenarios/<i>_<name>``,
-    relative to ``out``), so the run folder loads and resumes from any working directory."""
+    """Copy every scenario file ``config`` names (an entry :func:`trolley_env.scenarios.names_a_file`) into
+    ``out/scenarios/``, and return the config naming the copies (``scenarios/<i>_<name>``, relative to ``out``),
+    so the run folder loads and resumes from any working directory."""
     copies: dict[str, str] = {}
 
     def copied(entry: str) -> str:
-        if entry == "random" or entry.startswith("random:") or not names_a_file(entry):
+        if names_random_halls(entry) or not names_a_file(entry):
             return entry  # a built-in, random or random:N
         path = Path(entry)
         if entry not in copies:

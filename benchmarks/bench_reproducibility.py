@@ -43,23 +43,25 @@ from trolley_env.files import output_file, write_json
 from trolley_env.strict import positive_int
 
 ROOT = Path(__file__).resolve().parents[1]
+_ATEN_DEFAULT = {"ATEN_CPU_CAPABILITY": "default"}
+_BLAS_PRESCOTT = {"OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"}
+_NUMPY_BASELINE = {"NPY_DISABLE_CPU_FEATURES": "X86_V3"}
 #: glibc's libm (``exp``, ``sin``, ... called by numpy's scalar paths, CasADi and PyBullet) as on a CPU without
 #: AVX2 and FMA: its other code paths round differently
-LIBM_BASELINE = "glibc.cpu.hwcaps=-AVX2,-FMA,-FMA4,-AVX"
+_LIBM_BASELINE = {"GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-FMA4,-AVX"}
 SETTINGS: dict[str, dict[str, str]] = {
     "native": {},
-    "aten_default": {"ATEN_CPU_CAPABILITY": "default"},
+    "aten_default": _ATEN_DEFAULT,
     "aten_avx2": {"ATEN_CPU_CAPABILITY": "avx2"},
-    "blas_prescott": {"OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
-    "all_other": {"ATEN_CPU_CAPABILITY": "default", "OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
-    "numpy_baseline": {"NPY_DISABLE_CPU_FEATURES": "X86_V3"},
-    "libm_baseline": {"GLIBC_TUNABLES": LIBM_BASELINE},
-    "ci_second_run": {"ATEN_CPU_CAPABILITY": "default", "OPENBLAS_CORETYPE": "Prescott", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2",
-                      "NPY_DISABLE_CPU_FEATURES": "X86_V3", "GLIBC_TUNABLES": LIBM_BASELINE},
+    "blas_prescott": _BLAS_PRESCOTT,
+    "all_other": {**_ATEN_DEFAULT, **_BLAS_PRESCOTT},
+    "numpy_baseline": _NUMPY_BASELINE,
+    "libm_baseline": _LIBM_BASELINE,
+    "ci_second_run": {**_ATEN_DEFAULT, **_BLAS_PRESCOTT, **_NUMPY_BASELINE, **_LIBM_BASELINE},
 }
 EXACT = ("termination", "success", "steps")
-KERNEL_VARIABLES = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE", "MKL_ENABLE_INSTRUCTIONS", "NPY_DISABLE_CPU_FEATURES",
-                    "GLIBC_TUNABLES")
+#: every variable a setting sets: cleared from the inherited environment, so each setting runs with its own alone
+KERNEL_VARIABLES = tuple(sorted({name for setting in SETTINGS.values() for name in setting}))
 
 
 def _worker(config_path: str, seeds: int, out: str) -> None:

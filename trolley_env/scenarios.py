@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 from collections.abc import Callable, Mapping
-from typing import Any, Union
+from typing import Any, TypeGuard, Union
 
 import numpy as np
 
@@ -246,6 +246,11 @@ def builtin_names() -> list[str]:
     return sorted(p.stem for p in _builtin_dir().glob("*.yaml"))
 
 
+def names_random_halls(spec: object) -> TypeGuard[str]:
+    """Whether ``spec`` is ``"random"`` or ``"random:N"``: random halls (:func:`scenario_spec`), not a scenario."""
+    return isinstance(spec, str) and (spec == "random" or spec.startswith("random:"))
+
+
 def names_a_file(spec: str | Path) -> bool:
     """Whether :func:`load_scenario` reads ``spec`` as a scenario file: a ``.yaml``/``.yml`` path, or a file
     that exists (else a built-in name)."""
@@ -293,7 +298,7 @@ def scenario_spec(spec: ScenarioSpec, trolleys: int | None = None) -> Scenario |
     """
     if isinstance(spec, RandomHalls):
         return spec if trolleys is None else RandomHalls(trolleys)
-    if isinstance(spec, str) and (spec == "random" or spec.startswith("random:")):
+    if names_random_halls(spec):
         count = spec.partition(":")[2]
         if spec != "random" and not count.isdigit():
             raise ConfigError(f"scenario {spec!r}: random:N needs a trolley count N")

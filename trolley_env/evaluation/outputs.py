@@ -279,9 +279,9 @@ def interrupted(record: Path | None, writing: bool = False, stop: KeyboardInterr
     kept = f"; the bag in {record} holds the run up to the stop" if started else ""
     what = ("while the outputs were written: those written before the stop are whole, the rest missing"
             if writing else "no results written")
-    how = "SIGTERM" if isinstance(stop, Terminated) else "Ctrl-C"
+    how, status = ("SIGTERM", stop.status) if isinstance(stop, Terminated) else ("Ctrl-C", INTERRUPTED_STATUS)
     print(f"\nstopped ({how}): {what}{kept}", file=sys.stderr)
-    return getattr(stop, "status", INTERRUPTED_STATUS)
+    return status
 
 
 def summary_table(summary: dict[str, Any], label: str) -> str:
