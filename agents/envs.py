@@ -20,7 +20,7 @@ import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.factory import LinkSource
 from trolley_env.factory import make_env as make_any_env
-from trolley_env.residual import TrackerResidual
+from trolley_env.residual import ResidualArgumentError, TrackerResidual
 from trolley_env.scenarios import scenario_spec
 from trolley_env.wrappers import SafetyShield, ScenarioMix
 
@@ -74,10 +74,9 @@ def with_action(env: gym.Env[Any, Any], config: TrainConfig) -> gym.Env[Any, Any
         return env
     try:
         return TrackerResidual(env, action.residual_scale, action.tracker_speed, action.tracker_lookahead)
-    except ValueError as err:  # a value that needs the env to check (tracker_speed <= v_max), or not finite
+    except ResidualArgumentError as err:  # a value that needs the env to check (tracker_speed <= v_max), or not finite
         field_of = {"scale": "residual_scale", "speed": "tracker_speed", "lookahead": "tracker_lookahead"}
-        word, _, rest = str(err).partition(" ")
-        raise ConfigError(f"action.{field_of.get(word, word)}: {rest}") from None
+        raise ConfigError(f"action.{field_of[err.argument]}: {err.reason}") from None
 
 
 def env_factory(

@@ -30,6 +30,16 @@ from trolley_env.tracking import PursuitTracker
 from trolley_env.wrappers import appended_space, flag_clipped
 
 
+class ResidualArgumentError(ValueError):
+    """A :class:`TrackerResidual` argument out of range: ``argument`` names it (``scale``, ``speed``,
+    ``lookahead``), ``reason`` says what it must be; the message is both."""
+
+    def __init__(self, argument: str, reason: str) -> None:
+        super().__init__(f"{argument} {reason}")
+        self.argument = argument
+        self.reason = reason
+
+
 class TrackerResidual(
     gym.Wrapper[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]],
     gym.utils.RecordConstructorArgs,
@@ -49,12 +59,12 @@ class TrackerResidual(
         gym.utils.RecordConstructorArgs.__init__(self, scale=scale, speed=speed, lookahead=lookahead)
         gym.Wrapper.__init__(self, env)
         if not (math.isfinite(scale) and scale > 0):
-            raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
+            raise ResidualArgumentError("scale", f"must be a finite number > 0, got {scale!r}")
         limits = env.unwrapped.config.limits  # type: ignore[attr-defined]
         if speed is not None and not (0 < speed <= limits.v_max):
-            raise ValueError(f"speed must lie in (0, v_max={limits.v_max}] m/s, got {speed!r}")
+            raise ResidualArgumentError("speed", f"must lie in (0, v_max={limits.v_max}] m/s, got {speed!r}")
         if not (math.isfinite(lookahead) and lookahead > 0):
-            raise ValueError(f"lookahead must be a finite number > 0 m, got {lookahead!r}")
+            raise ResidualArgumentError("lookahead", f"must be a finite number > 0 m, got {lookahead!r}")
         self.scale = float(scale)
         self.tracker = PursuitTracker(limits.v_max, limits.w_max, limits.v_max if speed is None else speed, lookahead)
         self._limits = np.array(limits.command_scale)
