@@ -120,13 +120,17 @@ class TrolleyEvalCallback(EvalCallback):
     episodes, and the policy acts on each env's observation alone (:class:`RowwisePredictor`), so they
     are the same to the last bit. Each evaluation appends a row to ``history_path`` (CSV, :data:`HISTORY_COLUMNS`) and
     records ``eval/success_rate``, ``eval/break_rate``, ``eval/collision_rate``,
-    ``eval/intervention_rate`` in the logger (TensorBoard).
+    ``eval/intervention_rate`` in the logger (TensorBoard). It evaluates at the first step at or past each
+    multiple of ``every_steps`` (environment steps, all workers together), as the checkpoints fall: on that
+    multiple when ``n_envs`` divides it.
     """
 
-    def __init__(self, *args: Any, eval_seed: int, history_path: Path, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
+    def __init__(self, *args: Any, every_steps: int, eval_seed: int, history_path: Path, **kwargs: Any) -> None:
+        super().__init__(*args, eval_freq=1, **kwargs)  # every_steps decides; EvalCallback's n_calls test passes
+        self.every_steps = every_steps
         self.eval_seed = eval_seed
         self.history_path = history_path
+        self._next = every_steps
         self._ends: list[dict[str, Any]] = []
 
     def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
@@ -143,9 +147,9 @@ class TrolleyEvalCallback(EvalCallback):
             )
 
     def _on_step(self) -> bool:
-        evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
-        if not evaluating:
-            return super()._on_step()
+        if self.num_timesteps < self._next:
+            return True
+        self._next = (self.num_timesteps // self.every_steps + 1) * self.every_steps
         self.eval_env.seed(self.eval_seed)
         self._ends = []
         model = self.model
@@ -176,6 +180,7 @@ class TrolleyEvalCallback(EvalCallback):
         ``eval_history.csv`` cut after it, the best mean return among them kept for ``best_model.zip``); the
         later ones, of the training that was lost, are dropped and done again. If a dropped one had saved
         ``best_model.zip``, the file is removed, and the first evaluation after the resume saves it again."""
+        self._next = (step // self.every_steps + 1) * self.every_steps
         npz = Path(f"{self.log_path}.npz")
         if self.log_path is not None and npz.exists():
             with np.load(npz) as data:

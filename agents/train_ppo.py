@@ -163,7 +163,6 @@ def _model(config: TrainConfig, train_env: VecEnv, out: Path) -> PPO:
 def _callbacks(config: TrainConfig, out: Path, eval_env: VecEnv, start: Start) -> list[BaseCallback]:
     """The script's callbacks: the worker-seed check, held-out evaluation, checkpoints, progress, curriculum.
     A resumed run's evaluations and checkpoints fall on the steps an uninterrupted run's would."""
-    every = max(config.eval.every_steps // config.n_envs, 1)
     if start.step:
         seeds = WorkerSeedsCallback(start.seeds, out / RESUMES_FILE, resumed_at=start.step)
     else:
@@ -171,7 +170,7 @@ def _callbacks(config: TrainConfig, out: Path, eval_env: VecEnv, start: Start) -
     evaluation = TrolleyEvalCallback(
         eval_env,
         n_eval_episodes=config.eval.episodes,
-        eval_freq=every,
+        every_steps=config.eval.every_steps,
         log_path=str(out),
         best_model_save_path=str(out),
         deterministic=True,
@@ -182,7 +181,6 @@ def _callbacks(config: TrainConfig, out: Path, eval_env: VecEnv, start: Start) -
     checkpoints = RolloutCheckpoint(config.checkpoint_every, out / CHECKPOINTS, start.step)
     if start.step:
         evaluation.continue_from(start.step)
-        evaluation.n_calls = start.step // config.n_envs  # it counts calls, one per vec step
     callbacks: list[BaseCallback] = [seeds, evaluation, checkpoints, ProgressCallback(config.timesteps)]
     if config.curriculum:
         callbacks.append(CurriculumCallback(config))

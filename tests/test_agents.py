@@ -420,6 +420,25 @@ def test_evaluations_inside_a_rollout_log_every_rate_at_their_step_and_keep_the_
         agents_evaluate.load_policy(out / "best_model.zip")
 
 
+def test_with_workers_that_do_not_divide_the_interval_evaluations_fall_at_its_multiples(tmp_path: Path) -> None:
+    """3 workers, evaluations every 64 steps: at the first step at or past each multiple (66, 129, 192), as the
+    checkpoints fall; they once fell every 21 vec steps, at 63, 126 and 189, before the steps the config names."""
+    data = {
+        "scenarios": ["straight"],
+        "env_config": _short_episodes(tmp_path),
+        "eval": {"every_steps": 64, "episodes": 1},
+        "timesteps": 198,
+        "n_envs": 3,
+        "checkpoint_every": 10**6,
+        "ppo": {"n_steps": 66, "batch_size": 66, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
+    }
+    out = tmp_path / "run"
+    train_ppo.train(load_train_config(data), out)
+    assert read_history(out / "eval_history.csv")["timesteps"].tolist() == [66, 129, 192]
+    with np.load(out / "evaluations.npz") as npz:
+        assert npz["timesteps"].tolist() == [66, 129, 192]
+
+
 class _ScenarioSpy(BaseCallback):
     """The training workers' scenarios when training ends."""
 
