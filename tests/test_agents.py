@@ -382,6 +382,22 @@ def _short_episodes(tmp_path: Path) -> str:
     return str(env_yaml)
 
 
+def _train_evaluating_every_64(tmp_path: Path, timesteps: int, n_envs: int, n_steps: int) -> Path:
+    """A tiny run on ``straight`` evaluating one episode every 64 steps; returns its folder."""
+    data = {
+        "scenarios": ["straight"],
+        "env_config": _short_episodes(tmp_path),
+        "eval": {"every_steps": 64, "episodes": 1},
+        "timesteps": timesteps,
+        "n_envs": n_envs,
+        "checkpoint_every": 10**6,
+        "ppo": {"n_steps": n_steps, "batch_size": n_steps, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
+    }
+    out = tmp_path / "run"
+    train_ppo.train(load_train_config(data), out)
+    return out
+
+
 @pytest.mark.slow
 def test_evaluations_inside_a_rollout_log_every_rate_at_their_step_and_keep_the_best_models_statistics(
     tmp_path: Path,
@@ -391,17 +407,7 @@ def test_evaluations_inside_a_rollout_log_every_rate_at_their_step_and_keep_the_
     best_model.zip loads with the statistics it was evaluated with (best_vecnormalize.pkl), not the final ones."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    data = {
-        "scenarios": ["straight"],
-        "env_config": _short_episodes(tmp_path),
-        "eval": {"every_steps": 64, "episodes": 1},
-        "timesteps": 256,
-        "n_envs": 2,
-        "checkpoint_every": 10**6,
-        "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
-    }
-    out = tmp_path / "run"
-    train_ppo.train(load_train_config(data), out)
+    out = _train_evaluating_every_64(tmp_path, timesteps=256, n_envs=2, n_steps=64)
     events = EventAccumulator(str(out / "tb" / "ppo_1"))
     events.Reload()
     for key in ("success_rate", "break_rate", "collision_rate", "intervention_rate"):
@@ -423,17 +429,7 @@ def test_evaluations_inside_a_rollout_log_every_rate_at_their_step_and_keep_the_
 def test_with_workers_that_do_not_divide_the_interval_evaluations_fall_at_its_multiples(tmp_path: Path) -> None:
     """3 workers, evaluations every 64 steps: at the first step at or past each multiple (66, 129, 192), as the
     checkpoints fall; they once fell every 21 vec steps, at 63, 126 and 189, before the steps the config names."""
-    data = {
-        "scenarios": ["straight"],
-        "env_config": _short_episodes(tmp_path),
-        "eval": {"every_steps": 64, "episodes": 1},
-        "timesteps": 198,
-        "n_envs": 3,
-        "checkpoint_every": 10**6,
-        "ppo": {"n_steps": 66, "batch_size": 66, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}},
-    }
-    out = tmp_path / "run"
-    train_ppo.train(load_train_config(data), out)
+    out = _train_evaluating_every_64(tmp_path, timesteps=198, n_envs=3, n_steps=66)
     assert read_history(out / "eval_history.csv")["timesteps"].tolist() == [66, 129, 192]
     with np.load(out / "evaluations.npz") as npz:
         assert npz["timesteps"].tolist() == [66, 129, 192]
