@@ -218,8 +218,9 @@ def resume(out: Path, callbacks: Sequence[BaseCallback] = ()) -> PPO:
     The model (weights, optimizer state, step count) and the observation statistics come from the
     checkpoint; the workers reset from the next seeds of the run's block (``resumes.json`` records each
     resume's step and seeds); the evaluations after the checkpoint are dropped and done again at the same
-    steps. Not the same training to the last bit as an uninterrupted run: the workers' episodes and the
-    random generators start afresh at the checkpoint.
+    steps. Not the same training to the last bit as an uninterrupted run: the workers' episodes start afresh
+    at the checkpoint, and python's, numpy's and torch's generators from the resume's first worker seed (not the
+    run's seed, whose draws the run made at its start).
 
     Raises:
         ConfigError: ``out`` holds no run config, a finished run (``model.zip``), or no checkpoint.
@@ -283,6 +284,9 @@ def _learn(config: TrainConfig, out: Path, start: Start, command: str, callbacks
         else:
             model = PPO.load(start.model, env=train_env, device="cpu", tensorboard_log=str(out / "tb"))
             model.set_logger(resumed_logger(out / "tb", start.step))
+            # PPO.load has reseeded python, numpy and torch with the run's seed, which would draw the start's
+            # exploration noise again: the resume's own seed, its first worker seed (unique in the run's block)
+            model.set_random_seed(start.seeds[0])
         seed_workers(train_env, start.seeds)  # PPO(seed=K) and PPO.load have just set them to K + i
         callback = CallbackList([*_callbacks(config, out, eval_env, start), *callbacks])
         began = time.perf_counter()

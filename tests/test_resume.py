@@ -3,6 +3,7 @@ refused, named."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 import shutil
@@ -10,10 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from agents import train_ppo
+from agents.config import load_train_config
 
 from tests.agents_helpers import tiny_config
 
@@ -83,3 +87,30 @@ def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys
     with pytest.raises(SystemExit):
         train_ppo.main(["--resume", str(stopped), "--seed", "4"])
     assert "--seed cannot change it" in capsys.readouterr().err
+
+
+class _SeedSpy(BaseCallback):
+    """torch's seed when training starts."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.torch_seed: int | None = None
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_start(self) -> None:
+        self.torch_seed = torch.initial_seed()
+
+
+def test_a_resume_draws_from_its_own_seed_not_the_runs_again(tmp_path: Path) -> None:
+    """The run starts its generators from its seed (3); a resume from its first worker seed (3002, recorded in
+    resumes.json): PPO.load once reseeded them with 3, drawing the run's first exploration noise again."""
+    out = tmp_path / "run"
+    spies = [_SeedSpy(), _SeedSpy()]
+    config = dataclasses.replace(load_train_config(tiny_config(tmp_path, True)), seed=3)
+    train_ppo.train(config, out, callbacks=[spies[0]])
+    (out / "model.zip").unlink()
+    train_ppo.resume(out, callbacks=[spies[1]])
+    seeds = json.loads((out / "resumes.json").read_text())[0]["worker_seeds"]
+    assert [spy.torch_seed for spy in spies] == [3, seeds[0]] == [3, 3002]
