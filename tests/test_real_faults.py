@@ -1,5 +1,5 @@
-"""TrolleyQueueReal-v0 against a fake robot side in this process: after an episode end nothing moves, each
-robot is stopped on its own when the other's publisher fails, and rejected poses are counted by reason."""
+"""TrolleyQueueReal-v0 against a fake robot side in this process: after an episode end nothing moves, and each
+robot is stopped on its own when the other's publisher fails (rejected poses: tests/test_real_rejected_poses.py)."""
 
 from __future__ import annotations
 
@@ -222,93 +222,6 @@ def test_a_failing_publisher_in_step_still_stops_the_other_robot(broken: int, mo
 
 
 # ---------------------------------------------------------------------------- rejected poses, counted and reported
-@pytest.mark.parametrize("fault", ["backwards", "undecodable", "repeated_stamp", "rejected_then_stopped"])
-def test_rejected_poses_are_counted_by_reason_and_reported(fault: str) -> None:
-    """Poses that keep coming but are rejected end as ``rejected_pose``, counted by reason and named in the
-    message; a repeated stamp (not rejected) and poses that stopped after a few rejected ones as ``stale_pose``."""
-    fake = FakeRobots(link_for(free_endpoint()))
-    backend = RealBackend(EnvConfig(), fake.link)
-    try:
-        backend.reset(load_scenario("straight"), np.zeros(6))
-        backend.step(np.zeros(4))
-        assert backend.rejected == [0, 0]
-        if fault == "backwards":
-            fake.rewind_s[0] = 5.0  # robot 0's mocap clock steps back 5 s: its poses are older than the last
-        elif fault in ("undecodable", "rejected_then_stopped"):
-            fake.garbage[0] = True
-        else:
-            fake.repeat_stamp = True  # a frozen tracker: the same stamp again is not new, and not rejected
-        if fault == "rejected_then_stopped":  # a few bad samples (10 ms apart), then the mocap dies
-            time.sleep(0.035)
-            fake.streaming = False
-        with pytest.raises(BackendError) as err:
-            for _ in range(10):
-                backend.step(np.zeros(4))
-        message = str(err.value)
-        rejected = fault in ("backwards", "undecodable")
-        assert err.value.reason == ("rejected_pose" if rejected else "stale_pose"), message
-        assert "no fresh pose of robot 0" in message, message
-        assert message.startswith("rejected poses: " if rejected else "stale pose: "), message
-        assert ("its poses kept coming but were rejected" in message) == rejected, message
-        counts = backend.rejected_by_reason
-        assert counts[1] == {"bad_attachment": 0, "undecodable": 0, "backwards": 0}
-        assert backend.rejected == [sum(counts[0].values()), 0]
-        if fault == "repeated_stamp":
-            assert backend.rejected == [0, 0] and "rejected" not in message
-            return
-        kind = "backwards" if fault == "backwards" else "undecodable"
-        other = "undecodable" if fault == "backwards" else "backwards"
-        # rejected: 0.3 s or more of a 100 Hz stream went bad before the stale timeout, 10 leaves room for a loaded
-        # machine; stopped: the 35 ms of bad samples sent before the stream stopped (a stalled thread sends fewer)
-        assert counts[0][kind] >= (10 if rejected else 1) and counts[0][other] == 0 and counts[0]["bad_attachment"] == 0
-        if not rejected:
-            assert counts[0][kind] <= 6, counts
-        why = "their stamps went backwards" if fault == "backwards" else "their payload is not a CDR PoseStamped"
-        assert f"{counts[0][kind]} poses of robot 0 were rejected since its last accepted one: {why}" in message
-    finally:
-        backend.close()
-        fake.close()
-
-
-def test_a_reset_after_the_mocap_clock_stepped_back_accepts_the_poses_again() -> None:
-    """Stamps are ordered within an episode: after robot 0's mocap clock stepped back 5 s (its poses rejected as
-    going backwards, ``rejected_pose``), the next reset takes the poses that keep coming, and steps go on."""
-    fake = FakeRobots(link_for(free_endpoint()))
-    backend = RealBackend(EnvConfig(), fake.link)
-    try:
-        scenario = load_scenario("straight")
-        backend.reset(scenario, np.zeros(6))
-        backend.step(np.zeros(4))
-        fake.rewind_s[0] = 5.0
-        with pytest.raises(BackendError) as err:
-            for _ in range(10):
-                backend.step(np.zeros(4))
-        assert err.value.reason == "rejected_pose", str(err.value)
-        backend.reset(scenario, np.zeros(6))  # raised no_pose before: every pose older than the last episode's
-        for _ in range(3):
-            backend.step(np.zeros(4))
-        assert backend.rejected_by_reason[1]["backwards"] == 0
-    finally:
-        backend.close()
-        fake.close()
-
-
-def test_rejected_poses_end_the_episode_as_rejected_pose() -> None:
-    """The env ends the episode with the backend's reason, ``rejected_pose``, not ``stale_pose``."""
-    fake = FakeRobots(link_for(free_endpoint()))
-    try:
-        env = real_env(fake)
-        env.reset(seed=0)
-        env.step(step_action(1))
-        fake.rewind_s[1] = 5.0  # the follower's mocap clock steps back
-        for k in range(2, 12):
-            _, _, terminated, _, info = env.step(step_action(k))
-            if terminated:
-                break
-        assert terminated and info["termination"] == "rejected_pose" and not info["is_success"]
-        env.close()
-    finally:
-        fake.close()
 
 
 # ---------------------------------------------------------------------------- a bad action stops the robots
