@@ -23,6 +23,7 @@ COMMANDS = (
     "baselines.sweep",
     "trolley_env.real.emulator",
     "trolley_env.real.check",
+    "trolley_env.real.bag_recover",
 )
 
 

@@ -331,11 +331,13 @@ class BagRecorder:
         self._episode = None
         self._next_ns = last + (1 if self.wall_clock else round(EPISODE_GAP_S * _NS))  # the wall clock as it is
         self._flush()
+        self.bag.checkpoint()  # in the file now: a process killed later leaves it to bag_recover
 
     def _failed(self, reason: str, detail: str) -> None:
         """A FAILED event now (after everything queued): making the env or a reset raised."""
         self._event(bag.EVENT_FAILED, max(time.time_ns(), self._next_ns, self._latest_ns()), reason, detail)
         self._flush()
+        self.bag.checkpoint()
 
     def _flush(self) -> None:
         """Write every queued message, in time order."""

@@ -24,10 +24,8 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
-import re
 import threading
 import time
-from io import BytesIO
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -35,8 +33,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string
 from rosbags.typesys import get_types_from_msg
 from rosbags.typesys.store import Typestore
 
@@ -45,6 +41,7 @@ from trolley_env.backends.queue_dynamics import JOINT_HINGE0
 from trolley_env.config import ConfigError
 from trolley_env.files import cannot_write_in
 from trolley_env.real import graph, wire
+from trolley_env.real.bag_storage import DistroWriter
 from trolley_env.real.config import POSE_TYPE, LinkConfig
 
 FloatArray = NDArray[np.float64]
@@ -111,8 +108,8 @@ string[] infeasible          # why not: clf, cbf, cbf_split, cbf_constraint
 #: distributions whose bags are version 8: their rosbag2 writes 5 and 7 (rosbags cannot) and reads 8 (a string
 #: ``offered_qos_profiles``), not 9; Jazzy and later write and read 9
 _VERSION_8 = ("humble", "iron")
-#: distributions whose rosbag2 has no type hashes (Humble's), so its MCAP channels carry no ``topic_type_hash``
-_NO_TYPE_HASH = ("humble",)
+#: s between the emulator's bag checkpoints: a killed emulator loses at most this much of its recording
+CHECKPOINT_S = 1.0
 #: the plan's live publishers (:mod:`trolley_env.real.live`): reliable, volatile, the last plan only
 PLAN_QOS = graph.Qos(graph.RELIABLE, graph.VOLATILE, graph.KEEP_LAST, 1)
 #: the project's other topics (queue, shield, events; the estimated queue's live publisher): rclcpp's default ``QoS(10)``
@@ -132,7 +129,7 @@ def bag_typestore(ros_distro: str) -> Typestore:
     return store
 
 
-def check_record_dir(path: str | Path) -> Path:
+def check_record_dir(path: str | Path, what: str = "--record") -> Path:
     """``path`` as a :class:`~pathlib.Path`, checked as a bag directory to be: absent or empty, and writable.
 
     Proves it can be written by creating it (and its missing parents) and a probe file, then removes what it
@@ -140,14 +137,14 @@ def check_record_dir(path: str | Path) -> Path:
     :class:`BagWriter` creates the bag there when it opens.
 
     Raises:
-        ConfigError: naming ``--record``: ``path`` is a file, a directory that is not empty, or cannot be
-            created or written.
+        ConfigError: naming ``what`` (the option or argument that gave ``path``): ``path`` is a file, a
+            directory that is not empty, or cannot be created or written.
     """
     out = Path(path)
     if out.exists() and not out.is_dir():
-        raise ConfigError(f"--record {out}: exists and is not a directory")
+        raise ConfigError(f"{what} {out}: exists and is not a directory")
     if out.is_dir() and any(out.iterdir()):
-        raise ConfigError(f"--record {out}: exists and is not empty (a bag is never overwritten)")
+        raise ConfigError(f"{what} {out}: exists and is not empty (a bag is never overwritten)")
     made = [d for d in (out, *out.parents) if not d.exists()]  # deepest first
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -159,7 +156,7 @@ def check_record_dir(path: str | Path) -> Path:
             with contextlib.suppress(OSError):
                 folder.rmdir()
     if why is not None:
-        raise ConfigError(f"--record {out}: cannot write: {why}")
+        raise ConfigError(f"{what} {out}: cannot write: {why}")
     return out
 
 
@@ -186,51 +183,6 @@ def rosbags_qos(qos: graph.Qos) -> Qos:
         QosHistory(qos.history), qos.depth, QosReliability(qos.reliability), QosDurability(qos.durability),
         _INFINITE, _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False,
     )
-
-
-class TypeHashMcapWriter(McapWriter):
-    """rosbags' MCAP storage whose channels carry the type's RIHS01 hash as ``topic_type_hash`` beside their
-    ``offered_qos_profiles``, as rosbag2's MCAP plugin writes them since Iron (``MCAPStorage::create_topic``
-    puts the topic's ``type_description_hash`` there), for readers that match a channel to a live topic by hash;
-    rosbags writes the QoS only."""
-
-    def add_connection(self, connection: Any, offered_qos_profiles: str) -> None:
-        metadata = BytesIO()
-        for key, value in (("offered_qos_profiles", offered_qos_profiles), ("topic_type_hash", connection.digest)):
-            write_string(metadata, key)
-            write_string(metadata, value)
-        self.channels.append(
-            Channel(connection.id, connection.msgtype, connection.topic, connection.ext.serialization_format,
-                    metadata.getvalue())
-        )
-        self.channel_stats[connection.id] = 0
-        write_channel(self.chunk.bio, self.channels[-1], self.schemas)
-
-
-class DistroWriter(Writer):
-    """rosbags' MCAP writer that names ``ros_distro`` (rosbags writes ``rosbags``) in ``metadata.yaml`` and
-    in the MCAP file's ``rosbag2`` metadata record (``serialized_metadata``), where rosbag2 keeps it, and, but
-    for Humble's bags, each channel's ``topic_type_hash`` (:class:`TypeHashMcapWriter`)."""
-
-    def __init__(self, path: Path, version: int, ros_distro: str) -> None:
-        super().__init__(path, version=8 if version == 8 else 9, storage_plugin=StoragePlugin.MCAP)
-        self.ros_distro = ros_distro
-        if ros_distro not in _NO_TYPE_HASH:
-            self.STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: TypeHashMcapWriter}
-
-    def close(self) -> None:
-        storage = self.storage
-        assert storage is not None
-        close_storage = storage.close
-        storage.close = lambda version, text: close_storage(version, self._named(text))  # type: ignore[method-assign]
-        super().close()
-        tmp = self.metapath.with_suffix(".yaml.tmp")
-        tmp.write_text(self._named(self.metapath.read_text()))
-        tmp.replace(self.metapath)
-
-    def _named(self, metadata: str) -> str:
-        """``metadata`` (rosbag2's YAML) with the ``ros_distro`` line naming the distribution."""
-        return re.sub(r"(?m)^(\s*)ros_distro: rosbags$", rf"\g<1>ros_distro: {self.ros_distro}", metadata)
 
 
 class BagWriter:
@@ -278,6 +230,13 @@ class BagWriter:
             when = time.time_ns() if stamp_ns is None else int(stamp_ns)
             writer.write(connection, max(0, when), cdr)
             self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def checkpoint(self) -> None:
+        """Everything written so far into the file and synced (:meth:`DistroWriter.checkpoint`): a process killed
+        after it leaves those messages for :func:`~trolley_env.real.bag_recover.recover_bag`. Nothing once closed."""
+        with self._lock:
+            if not self._closed:
+                self._open().checkpoint()
 
     def _open(self) -> DistroWriter:
         if self._writer is None:
@@ -372,14 +331,19 @@ class LinkRecorder:
         self._cmd_topics = [full_topic(link, t) for t in link.cmd_vel_topics]
         self._pose_topics = [full_topic(link, t) for t in link.pose_topics]
         self._queue_topic = full_topic(link, QUEUE_TOPIC)
+        self._checkpointed = time.monotonic()
 
     def cmd_vel(self, robot: int, payload: bytes) -> None:
         """A ``cmd_vel`` sample ``robot`` accepted (CDR of ``link.cmd_vel_type``)."""
         self.bag.write_cdr(self._cmd_topics[robot], self.link.cmd_vel_type, payload)
 
     def pose(self, robot: int, payload: bytes) -> None:
-        """A mocap pose of ``robot`` that went out (CDR ``PoseStamped``)."""
+        """A mocap pose of ``robot`` that went out (CDR ``PoseStamped``); at most :data:`CHECKPOINT_S` after
+        the last, what the bag holds goes into the file (:meth:`BagWriter.checkpoint`)."""
         self.bag.write_cdr(self._pose_topics[robot], POSE_TYPE, payload)
+        if time.monotonic() - self._checkpointed >= CHECKPOINT_S:
+            self.bag.checkpoint()
+            self._checkpointed = time.monotonic()
 
     def queue(self, poses: FloatArray | None, stamp_ns: int) -> None:
         """The trolleys' poses ``(N, 3)`` (m, m, rad) at ``stamp_ns`` (the mocap's stamp, ns); None: nothing."""

@@ -11,7 +11,8 @@ from typing import Any
 import yaml
 from rosbags.highlevel import AnyReader
 
-from trolley_env.real.bag import DistroWriter, check_record_dir, clear_for_rosbags
+from trolley_env.real.bag import check_record_dir, clear_for_rosbags
+from trolley_env.real.bag_storage import DistroWriter
 
 
 def shift_bag(src: str | Path, dst: str | Path, offset_ns: int, namespace: str = "") -> Path:
