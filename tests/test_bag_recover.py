@@ -21,6 +21,7 @@ from trolley_env.config import ConfigError
 from trolley_env.real import bag_recover
 from trolley_env.real.bag import EVENT_START, EVENT_TERMINATION, BagWriter
 from trolley_env.real.bag_shift import shift_bag
+from trolley_env.real.bag_storage import UNFINISHED_FILE
 from trolley_env.real.config import LinkConfig
 
 REPO = Path(__file__).resolve().parents[1]
@@ -55,7 +56,8 @@ def test_a_killed_evaluation_keeps_its_finished_episodes(tmp_path: Path, short_s
     proc = subprocess.run([sys.executable, "-c", KILLED_IN_EPISODE_2, *args, str(killed), "--episodes", "3"],
                           cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == -9, proc.stderr
-    assert [p.name for p in killed.iterdir()] == ["killed.mcap"]
+    assert sorted(p.name for p in killed.iterdir()) == ["killed.mcap", UNFINISHED_FILE]
+    assert "python -m trolley_env.real.bag_recover" in (killed / UNFINISHED_FILE).read_text()  # says what to do
     with pytest.raises(Exception), AnyReader([killed]):  # noqa: B017 - rosbags' own error, whichever it raises
         pass
     assert bag_recover.main([str(killed), str(recovered)]) == 0
@@ -68,7 +70,7 @@ def test_a_killed_evaluation_keeps_its_finished_episodes(tmp_path: Path, short_s
     meta = yaml.safe_load((recovered / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["custom_data"]["trolley_env.recovered_from"] == str(killed / "killed.mcap")
     assert bag_recover.main([str(killed), str(tmp_path / "again")]) == 0  # the killed folder is left as it was
-    assert [p.name for p in killed.iterdir()] == ["killed.mcap"]
+    assert sorted(p.name for p in killed.iterdir()) == ["killed.mcap", UNFINISHED_FILE]
 
 
 def test_a_killed_emulator_keeps_its_recording_up_to_its_last_second(tmp_path: Path) -> None:
@@ -92,26 +94,33 @@ def test_a_killed_emulator_keeps_its_recording_up_to_its_last_second(tmp_path: P
 
 
 def test_recovery_refuses_what_it_cannot_recover(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """A complete bag, a folder without one MCAP file, and an MCAP this project did not write: exit 2, named."""
+    """A complete bag, a folder without one MCAP file, one this project was not writing, a damaged sidecar, an OUT
+    in use: refused (exit 2), named, nothing made."""
     complete = tmp_path / "complete"
     writer = BagWriter(complete, LinkConfig())
     writer.close()
     assert bag_recover.main([str(complete), str(tmp_path / "a")]) == 2
     assert "is a complete bag (it has metadata.yaml): nothing to recover" in capsys.readouterr().err
-    empty = tmp_path / "empty"
+    empty = tmp_path / "empty"  # the sidecar, no MCAP file
     empty.mkdir()
+    (empty / UNFINISHED_FILE).write_text("version: 9\nros_distro: jazzy\ncustom_data: {}\n")
     assert bag_recover.main([str(empty), str(tmp_path / "b")]) == 2
     assert "expected one .mcap file in the bag directory, found 0" in capsys.readouterr().err
-    foreign = tmp_path / "foreign"
+    foreign = tmp_path / "foreign"  # an MCAP file this project was not writing
     foreign.mkdir()
-    (foreign / "foreign.mcap").write_bytes((complete / "complete.mcap").read_bytes()[:8] + b"\x00" * 4)
-    with pytest.raises(ConfigError, match="no 'trolley_env' record at its start: not a bag trolley_env wrote"):
-        bag_recover.recover_bag(foreign, tmp_path / "c")
+    (foreign / "foreign.mcap").write_bytes((complete / "complete.mcap").read_bytes())
+    (complete / "metadata.yaml").rename(tmp_path / "metadata.yaml")
+    for folder in (foreign, complete):  # a closed bag's metadata.yaml lost: the sidecar went when it closed
+        with pytest.raises(ConfigError, match=f"no {UNFINISHED_FILE}: not a bag directory trolley_env was writing"):
+            bag_recover.recover_bag(folder, tmp_path / "c")
     assert not (tmp_path / "c").exists()  # nothing made in its place
+    (complete / UNFINISHED_FILE).write_text("version: 9\n")
+    with pytest.raises(ConfigError, match="expected version, ros_distro and custom_data"):
+        bag_recover.recover_bag(complete, tmp_path / "c")
+    (complete / UNFINISHED_FILE).write_text("version: 9\nros_distro: jazzy\ncustom_data: {}\n")
     target = tmp_path / "full"
     target.mkdir()
     (target / "x").write_text("")
-    (complete / "metadata.yaml").unlink()
     with pytest.raises(ConfigError, match=f"OUT {target}: exists and is not empty"):
         bag_recover.recover_bag(complete, target)
     assert os.listdir(target) == ["x"]

@@ -2,20 +2,20 @@
 
 ``python -m trolley_env.real.bag_recover DIR OUT``. A process killed with ``kill -9`` (or by the out-of-memory
 killer, or a power cut) never closes its bag: ``DIR`` has an MCAP file without its summary and no
-``metadata.yaml``, which ``ros2 bag``, Foxglove and rosbags do not open. Every bag this project writes puts what it
-recorded into the file as closed chunks at each :meth:`~trolley_env.real.bag_storage.DistroWriter.checkpoint` (each
-episode's end; every second on the emulator's side) and names its version, distribution and custom data in its
-first record (:data:`~trolley_env.real.bag_storage.RECOVERY_RECORD`). :func:`recover_bag` reads the file from its
-start up to where it stops being whole and writes those messages, their channels, QoS and type hashes as a complete
-bag ``OUT``; ``DIR`` is left as it is. The episode under way when the process died was still in memory: it is not
-in the file, nor in the recovered bag.
+``metadata.yaml``, which ``ros2 bag``, Foxglove and rosbags do not open. Every bag this project writes puts what
+it recorded into the file as closed chunks at each :meth:`~trolley_env.real.bag_storage.DistroWriter.checkpoint`
+(each episode's end; every second on the emulator's side), and keeps its version, distribution and custom data in
+:data:`~trolley_env.real.bag_storage.UNFINISHED_FILE` beside it until it closes. :func:`recover_bag` reads the
+file from its start up to where it stops being whole and writes those messages, their channels, QoS and type
+hashes as a complete bag ``OUT``; ``DIR`` is left as it is. The episode under way when the process died was
+still in memory: it is not in the file, nor in the recovered bag.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import json
+import shutil
 import struct
 import sys
 from collections.abc import Iterator, Sequence
@@ -23,13 +23,14 @@ from pathlib import Path
 from typing import Any
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Header, Message, Metadata, Schema
+from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
+import yaml
 from rosbags.rosbag2.metadata import parse_qos
 
 from trolley_env.config import ConfigError
 from trolley_env.real.bag import bag_typestore, check_record_dir, clear_for_rosbags
-from trolley_env.real.bag_storage import RECOVERY_RECORD, DistroWriter
+from trolley_env.real.bag_storage import UNFINISHED_FILE, DistroWriter
 
 
 def recover_bag(src: str | Path, dst: str | Path) -> dict[str, int]:
@@ -39,32 +40,37 @@ def recover_bag(src: str | Path, dst: str | Path) -> dict[str, int]:
     Returns the number of messages recovered per topic.
 
     Raises:
-        ConfigError: ``src`` is a complete bag, holds no MCAP file, or was not written by this project
-            (no :data:`~trolley_env.real.bag_storage.RECOVERY_RECORD`); ``dst`` is not a usable bag directory.
+        ConfigError: ``src`` is a complete bag, has no :data:`~trolley_env.real.bag_storage.UNFINISHED_FILE`
+            (not a bag this project was writing) or not one MCAP file; ``dst`` is not a usable bag directory.
     """
     source = Path(src)
     if (source / "metadata.yaml").exists():
         raise ConfigError(f"{source} is a complete bag (it has metadata.yaml): nothing to recover")
-    files = sorted(source.glob("*.mcap")) if source.is_dir() else []
+    if not (source / UNFINISHED_FILE).is_file():
+        raise ConfigError(f"{source}: no {UNFINISHED_FILE}: not a bag directory trolley_env was writing (or one "
+                          "written before 2026-12-24), which this cannot recover")
+    files = sorted(source.glob("*.mcap"))
     if len(files) != 1:
         raise ConfigError(f"{source}: expected one .mcap file in the bag directory, found {len(files)}")
+    about = yaml.safe_load((source / UNFINISHED_FILE).read_text())
+    if not (isinstance(about, dict) and {"version", "ros_distro", "custom_data"} <= set(about)):
+        raise ConfigError(f"{source / UNFINISHED_FILE}: expected version, ros_distro and custom_data, got {about!r}")
     out = check_record_dir(dst, "OUT")
-    with files[0].open("rb") as fh:
-        records = _whole_records(fh)
-        first = next((r for r in records if not isinstance(r, Header)), None)  # the record after the header
-        if not (isinstance(first, Metadata) and first.name == RECOVERY_RECORD):
-            raise ConfigError(f"{files[0]}: no {RECOVERY_RECORD!r} record at its start: not a bag trolley_env "
-                              "wrote (or one written before 2026-12-24), which this cannot recover")
-        clear_for_rosbags(out)
-        writer = DistroWriter(out, int(first.metadata["version"]), first.metadata["ros_distro"])
-        custom = {**json.loads(first.metadata["custom_data"]), "trolley_env.recovered_from": str(files[0])}
-        for key, value in custom.items():
-            writer.set_custom_data(key, str(value))
-        writer.open()
-        try:
-            return _copy_messages(records, writer)
-        finally:
+    clear_for_rosbags(out)
+    writer = DistroWriter(out, int(about["version"]), str(about["ros_distro"]))
+    for key, value in {**about["custom_data"], "trolley_env.recovered_from": str(files[0])}.items():
+        writer.set_custom_data(key, str(value))
+    writer.open()
+    try:
+        with files[0].open("rb") as fh:
+            counts = _copy_messages(_whole_records(fh), writer)
+    except BaseException:  # nothing half-done in OUT's place
+        with contextlib.suppress(Exception):
             writer.close()
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    writer.close()
+    return counts
 
 
 def _whole_records(fh: Any) -> Iterator[Any]:

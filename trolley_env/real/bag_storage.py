@@ -3,30 +3,38 @@ rosbags' writer as rosbag2 writes a distribution's bags, and made to survive a p
 
 rosbags' writer keeps the messages of its open chunk (up to 1 MiB) in memory and writes the MCAP summary and
 ``metadata.yaml`` when it closes, so a ``kill -9`` leaves nothing readable. :meth:`DistroWriter.checkpoint`
-(after every recorded episode, and every second on the emulator's side) closes the chunk and syncs the file,
-and the file opens with a ``trolley_env`` metadata record naming the bag's version, distribution and custom
-data: what :func:`~trolley_env.real.bag_recover.recover_bag` needs to make a whole bag of what such a file
-holds.
+(after every recorded episode, and every second on the emulator's side) closes the chunk and syncs the file;
+while the bag is open, :data:`UNFINISHED_FILE` beside it names its version, distribution and custom data (and
+says how to recover it), and closing the bag removes it: what
+:func:`~trolley_env.real.bag_recover.recover_bag` needs to make a whole bag of what such a file holds. The MCAP
+file itself is as rosbags writes it (its records, indexes and statistics), a sidecar rather than a record of
+its own.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from io import BytesIO
 from pathlib import Path
 from typing import Any
 
+import yaml
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_record, write_string, write_uint32
+from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string
+
+from trolley_env.files import write_text_whole
 
 #: distributions whose rosbag2 has no type hashes (Humble's), so its MCAP channels carry no ``topic_type_hash``
 NO_TYPE_HASH = ("humble",)
-#: name of the MCAP metadata record at the start of every bag: ``version``, ``ros_distro`` and ``custom_data``
-#: (JSON), so a file whose summary and ``metadata.yaml`` were never written can be made whole again
-RECOVERY_RECORD = "trolley_env"
-_METADATA_OPCODE = 0x0C  #: MCAP's Metadata record
+#: in the bag directory while the bag is open (YAML: ``version``, ``ros_distro``, ``custom_data``); closing the
+#: bag removes it, so a directory that still has it holds a bag its process never closed
+UNFINISHED_FILE = "trolley_env_unfinished.yaml"
+_UNFINISHED_NOTE = """\
+# This bag was not closed: the process writing it was killed. Its MCAP file has no summary and there is no
+# metadata.yaml; what it holds, up to the last checkpoint (each episode's end), can be made a complete bag with
+#   python -m trolley_env.real.bag_recover THIS_DIRECTORY NEW_DIRECTORY
+"""
 
 
 class TypeHashMcapWriter(McapWriter):
@@ -60,21 +68,10 @@ class DistroWriter(Writer):
             self.STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: TypeHashMcapWriter}
 
     def open(self) -> None:
-        """Open the bag; its first record after the MCAP header names what :data:`RECOVERY_RECORD` says (set the
-        custom data before)."""
+        """Open the bag and write :data:`UNFINISHED_FILE` beside it (set the custom data before)."""
         super().open()
-        storage = self._storage()
-        fields = {"version": str(self.version), "ros_distro": self.ros_distro,
-                  "custom_data": json.dumps(self.custom_data)}
-        entries = BytesIO()
-        for key, value in fields.items():
-            write_string(entries, key)
-            write_string(entries, value)
-        record = BytesIO()
-        write_string(record, RECOVERY_RECORD)
-        write_uint32(record, len(entries.getvalue()))
-        record.write(entries.getvalue())
-        write_record(storage.bio, _METADATA_OPCODE, record)
+        fields = {"version": self.version, "ros_distro": self.ros_distro, "custom_data": dict(self.custom_data)}
+        write_text_whole(self.path / UNFINISHED_FILE, _UNFINISHED_NOTE + yaml.safe_dump(fields, sort_keys=False))
 
     def checkpoint(self) -> None:
         """Put every message written so far into the file, as a closed chunk, and sync it to the disk: a process
@@ -100,6 +97,7 @@ class DistroWriter(Writer):
         tmp = self.metapath.with_suffix(".yaml.tmp")
         tmp.write_text(self._named(self.metapath.read_text()))
         tmp.replace(self.metapath)
+        (self.path / UNFINISHED_FILE).unlink(missing_ok=True)  # the bag is whole
 
     def _named(self, metadata: str) -> str:
         """``metadata`` (rosbag2's YAML) with the ``ros_distro`` line naming the distribution."""
