@@ -150,3 +150,143 @@ def test_a_closed_env_refuses_to_step_and_to_be_copied() -> None:
     with pytest.raises(BackendError, match="closed"):
         env.reset(seed=1)
     env.close()  # idempotent
+
+
+@pytest.mark.parametrize(
+    ("stack", "kwargs", "message"),
+    [
+        ("bare", {"seed": -1}, "Seed must be greater or equal to zero"),  # gymnasium's own check, in the env
+        ("mix", {"seed": -1}, "reset seed must be a non-negative integer or None, got -1"),
+        ("mix", {"seed": "abc"}, "reset seed must be a non-negative integer or None, got 'abc'"),
+        ("mix", {"options": "x"}, "reset options must be a mapping"),
+    ],
+)
+def test_a_reset_refused_before_the_env_plans_stops_the_robots_and_latches(
+    stack: str, kwargs: dict[str, object], message: str
+) -> None:
+    """A reset refused on its seed or options, in the env before its own checks or in ScenarioMix before the env
+    is reached, stops the running episode's robots and latches as any failed reset does (they once drove on
+    and the next step applied its command), with an error that names what was wrong."""
+    from trolley_env.wrappers import ScenarioMix
+
+    factory, counters = _counting_factory()
+    env: gym.Env = gym.make("TrolleyQueue-v0", scenario="straight", backend=factory)  # type: ignore[type-arg]
+    if stack == "mix":
+        env = ScenarioMix(env, ["straight"])
+    env.reset(seed=0)
+    forward = np.array([0.5, 0.0, 0.5, 0.0], dtype=np.float32)
+    env.step(forward)
+    backend = counters[0]
+    with pytest.raises(Exception, match=message):
+        env.reset(**kwargs)  # type: ignore[arg-type]
+    assert backend.stops == 1  # the robots were stopped
+    with pytest.raises(RuntimeError, match=r"episode has ended \(the last reset\(\) failed\)"):
+        env.step(forward)
+    assert len(backend.commands) == 1  # the old episode's next command never applied
+    env.reset(seed=1)
+    env.step(forward)
+    assert len(backend.commands) == 2
+    env.close()
+
+
+@pytest.mark.parametrize("where", ["shield_certify", "shield_report", "residual_report"])
+def test_an_interrupt_inside_a_wrappers_step_stops_the_robots_and_latches(
+    where: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A Ctrl-C that lands in a wrapper's step (the shield's QP before the env steps, its bookkeeping after, the
+    residual's tracker after) stops the robots and latches the env as one inside the env's own step does: it
+    once left the robots on their command and the next step drove on."""
+    import trolley_env.wrappers
+    from trolley_env.residual import TrackerResidual
+    from trolley_env.wrappers import SafetyShield
+
+    factory, counters = _counting_factory()
+    env: gym.Env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight", backend=factory))  # type: ignore[type-arg]
+    if where.startswith("residual"):
+        env = TrackerResidual(env)
+    env.reset(seed=0)
+    forward = np.array([0.5, 0.0, 0.5, 0.0], dtype=np.float32)
+    env.step(forward)
+
+    def ctrl_c(*args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt
+
+    target = {"shield_certify": (trolley_env.wrappers, "certify"), "shield_report": (SafetyShield, "_take_state"),
+              "residual_report": (TrackerResidual, "_observe")}[where]
+    monkeypatch.setattr(*target, ctrl_c)
+    backend = counters[0]
+    with pytest.raises(KeyboardInterrupt):
+        env.step(forward)
+    applied = len(backend.commands)
+    assert applied == (1 if where == "shield_certify" else 2) and backend.stops == 1
+    monkeypatch.undo()
+    with pytest.raises(RuntimeError, match=r"episode has ended \(interrupted by KeyboardInterrupt\)"):
+        env.step(forward)
+    assert len(backend.commands) == applied and backend.stops == 2
+    env.reset(seed=1)
+    env.step(forward)
+    assert len(backend.commands) == applied + 1
+    env.close()
+
+
+def test_an_interrupt_in_the_stop_at_an_episodes_end_stops_the_robots_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ctrl-C inside the stop at an episode's end (the time limit): the env stops the robots once more before
+    the interrupt goes on, since it may have cut the first stop short; the end's reason is kept."""
+    factory, counters = _counting_factory()
+    env = gym.make("TrolleyQueue-v0", scenario="straight", config={"termination": {"time_limit_s": 0.3}},
+                   backend=factory)
+    env.reset(seed=0)
+    backend = counters[0]
+    stop = backend.stop
+
+    def ctrl_c_once() -> None:
+        monkeypatch.setattr(backend, "stop", stop)
+        stop()  # counted
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(backend, "stop", ctrl_c_once)
+    with pytest.raises(KeyboardInterrupt):
+        run(env, [0.5, 0.0, 0.5, 0.0], 10)
+    assert len(backend.commands) == 3 and backend.stops == 2
+    with pytest.raises(RuntimeError, match=r"episode has ended \(time_limit\)"):
+        env.step(np.zeros(4, dtype=np.float32))
+    env.close()
+
+
+def test_a_close_cut_short_still_refuses_to_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ctrl-C inside close() (in its stop): the env is closed all the same, step() refuses (it once stepped
+    on, the backend's session still open)."""
+    env = make()
+    env.reset(seed=0)
+    backend = env.unwrapped.backend  # type: ignore[attr-defined]
+    close = backend.close
+
+    def ctrl_c() -> None:
+        monkeypatch.setattr(backend, "close", close)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(backend, "close", ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        env.close()
+    with pytest.raises(RuntimeError, match="the env is closed"):
+        env.step(np.zeros(4, dtype=np.float32))
+    env.close()  # the backend's own close, this time
+
+
+def test_a_measurement_that_fails_after_the_imperfect_world_stepped_latches(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A ValueError from the imperfect world's measurement, after the plant has moved, is not a refused command
+    (which leaves the episode running): it comes up as a RuntimeError and the episode is stopped and latched."""
+    from trolley_env.backends.imperfect import ImperfectBackend
+
+    env = make(config={"randomization": {"enabled": True, "pose_noise": [0.01, 0.01]}})
+    env.reset(seed=0)
+
+    def bad_sense(*args: object) -> None:
+        raise ValueError("a bad measurement")
+
+    monkeypatch.setattr(ImperfectBackend, "_sense", bad_sense)
+    with pytest.raises(RuntimeError, match="measurement failed after the step: a bad measurement"):
+        env.step(np.zeros(4, dtype=np.float32))
+    with pytest.raises(RuntimeError, match=r"episode has ended \(interrupted by RuntimeError\)"):
+        env.step(np.zeros(4, dtype=np.float32))
+    env.close()

@@ -175,7 +175,8 @@ def test_stop_zeroes_the_other_robot_when_one_put_raises(
     broken: int, failure: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A robot whose put fails does not keep the other from its zero: an error is swallowed (stop never raises
-    on one), a Ctrl-C that lands in one robot's put goes on after the other robot's zero."""
+    on one); a Ctrl-C that lands in one robot's put goes on after the other robot's zero, and the robot it cut
+    short gets its zero once more first (it was once left on its last command)."""
     fake = FakeRobots(link_for(free_endpoint()))
     backend = RealBackend(EnvConfig(), fake.link)
     try:
@@ -192,9 +193,10 @@ def test_stop_zeroes_the_other_robot_when_one_put_raises(
                 backend.stop()
         assert wait_for(lambda: not twists_of(fake.twists, healthy)[-1].moving)
         time.sleep(0.1)
-        assert twists_of(fake.twists, broken)[-1].moving  # its put failed: it never got the zero ...
+        # an error: its put failed, it never got the zero; a Ctrl-C: its zero sent again, after the other's
+        assert twists_of(fake.twists, broken)[-1].moving is (failure == "error")
         last = twists_of(fake.twists, healthy)[-1]
-        assert (last.linear, last.angular) == (0.0, 0.0)  # ... and the other one did all the same
+        assert (last.linear, last.angular) == (0.0, 0.0)  # ... and the other one got its zero all the same
     finally:
         backend.close()
         fake.close()

@@ -209,6 +209,14 @@ def test_bad_link_config_names_the_field(override: dict, field: str) -> None:
         load_link_config(override)
 
 
+@pytest.mark.parametrize("field", ["leader_faces_backward", "publish_plan", "publish_queue", "require_certified"])
+def test_a_link_config_built_directly_refuses_a_switch_that_is_not_a_bool(field: str) -> None:
+    """``LinkConfig(leader_faces_backward="false")`` was truthy: the leader's direction flipped without a word
+    (the YAML loader already refused it)."""
+    with pytest.raises(ConfigError, match=f"{field}: must be True or False, got 'false'"):
+        LinkConfig(**{field: "false"})  # type: ignore[arg-type]
+
+
 @pytest.mark.parametrize("distro", ["humble", "jazzy", "kilted", "lyrical", "rolling"])
 def test_rmw_zenoh_takes_the_distributions_it_is_released_for(distro: str) -> None:
     # ros/rosdistro: rmw_zenoh releases for humble (0.1), jazzy (0.2), kilted (0.6), lyrical (0.10) and rolling

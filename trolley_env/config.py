@@ -17,6 +17,7 @@ from typing import Any
 
 from trolley_env.strict import (
     ConfigError,
+    check_bool,
     check_field,
     check_non_negative,
     check_positive,
@@ -31,8 +32,8 @@ from trolley_env.strict import (
 )
 
 __all__ = [  # the loading names are re-exported: modules and users import them from here
-    "ConfigError", "EnvConfig", "SPEED_ONLY_FIELDS", "check_field", "check_non_negative", "check_positive",
-    "config_to_dict", "default_config_file", "from_dict", "layered_data", "load_config", "load_layered",
+    "ConfigError", "EnvConfig", "SPEED_ONLY_FIELDS", "check_bool", "check_field", "check_non_negative",
+    "check_positive", "config_to_dict", "default_config_file", "from_dict", "layered_data", "load_config", "load_layered",
     "load_yaml_config", "merge", "read_yaml",
 ]
 

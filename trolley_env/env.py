@@ -108,8 +108,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     (``config.termination.time_limit_s``; by default 3 x path length / v_max + 20 s). At every
     episode end the env calls the backend's ``stop()``. The episode is then latched: ``step()``
     before the next ``reset()`` stops the robots again (zero velocity) and raises ``RuntimeError``. An exception
-    other than ``ValueError`` that escapes ``step`` (a ``KeyboardInterrupt`` among them) stops the robots and
-    latches the same way; a ``reset()`` that raises during an episode stops its robots.
+    other than ``ValueError`` that escapes ``step`` (a ``KeyboardInterrupt`` among them, in the env or in the
+    package's wrappers) stops the robots and latches the same way; a ``reset()`` that raises during an episode
+    stops its robots.
     A wrapper's end (gymnasium's ``TimeLimit`` of ``gym.make(..., max_episode_steps=N)``) the env never
     sees: :meth:`end_episode` ends it so, which :class:`~trolley_env.wrappers.EpisodeEnd` (outermost on every
     ``gym.make`` of the registered ids) and :class:`~trolley_env.wrappers.SafetyShield` call on every end they
@@ -202,12 +203,12 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """Plan and start an episode (Starting State above); ``options``: ``{"scenario": ...}`` for another
         scenario from now on. ``(observation, info)``; raises on bad options or no plan, latched until a reset
         succeeds."""
-        super().reset(seed=seed)
         running = self._ended is None and self._snapshot is not None  # an episode under way: its robots may move
-        # a reset that raises (bad options, no plan, a broken formation, a dead link) leaves no episode to
-        # step: latched, as after a termination, until a reset succeeds
+        # a reset that raises (a bad seed or options, no plan, a broken formation, a dead link) leaves no episode
+        # to step: latched, as after a termination, until a reset succeeds
         self._ended = "the last reset() failed"
         try:
+            super().reset(seed=seed)
             return self._reset(options)
         except BaseException:
             if running:  # the episode's last command must not stay in force: the robots stop
@@ -293,9 +294,13 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise
 
     def _abort(self, err: BaseException) -> None:
-        """:meth:`end_episode` on ``err`` raised inside a step (a ``KeyboardInterrupt`` among them)."""
+        """:meth:`end_episode` on ``err`` raised inside a step (a ``KeyboardInterrupt`` among them); on an episode
+        the step had already ended, the robots stopped again (``err`` may have cut that end's own stop short)."""
         with contextlib.suppress(Exception):  # err is what the caller must see
-            self.end_episode(f"interrupted by {type(err).__name__}")
+            if self._ended is None:
+                self.end_episode(f"interrupted by {type(err).__name__}")
+            else:
+                self.halt()
 
     def _finish_step(
         self,
@@ -339,8 +344,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._backend.stop()
 
     def end_episode(self, reason: str) -> None:
-        """End the episode as the env's own ends do, for a wrapper that ended it (``reason``): the robots
-        stopped, ``step()`` latched until ``reset()``. An episode already ended keeps its reason (no new stop)."""
+        """End the episode as the env's own ends do, for a wrapper that ended it or whose step or reset failed
+        (``reason``): the robots stopped, ``step()`` latched until ``reset()``. An episode already ended keeps
+        its reason (no new stop: its end stopped the robots, and a latched step stops them again)."""
         if self._ended is None:
             self._ended = reason
             self.halt()
@@ -354,11 +360,12 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:
-        """Stop the robots and release the backend; idempotent (``step`` raises after it)."""
+        """Stop the robots and release the backend; idempotent (``step`` raises after it, even when the close
+        itself was cut short)."""
+        self._closed = True
         backend = getattr(self, "_backend", None)
         if backend is not None:
             backend.close()
-        self._closed = True
         super().close()
 
     def __getstate__(self) -> dict[str, Any]:

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from trolley_env import model
 from trolley_env.planning import Path
 from trolley_env.tracking import PursuitTracker
-from trolley_env.wrappers import appended_space, flag_clipped
+from trolley_env.wrappers import appended_space, ends_on_error, flag_clipped
 
 
 class ResidualArgumentError(ValueError):
@@ -81,17 +81,19 @@ class TrackerResidual(
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         if self._path is None:
             raise RuntimeError("call reset() before step()")
-        try:
-            a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
-        except ValueError:
-            self.env.unwrapped.halt()  # type: ignore[attr-defined]  # a bad action stops the robots
-            raise
-        sent = np.clip(self._u / self._limits + self.scale * np.clip(a, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
-        u_tracker = self._u.copy()
-        obs, reward, terminated, truncated, info = self.env.step(sent)
-        flag_clipped(info, a)  # clipped to [-1, 1] here; the env and the shield below only see the sum
-        info["tracker"] = {"u_tracker": u_tracker, "action": sent}
-        return self._observe(obs, info), reward, terminated, truncated, info
+        with ends_on_error(self.env, passing=(ValueError,)):  # a Ctrl-C here too stops the robots and latches
+            try:
+                a = model.finite_vector(action, 4, "action [v0, w0, v1, w1]")
+            except ValueError:
+                self.env.unwrapped.halt()  # type: ignore[attr-defined]  # a bad action stops the robots
+                raise
+            sent = np.clip(self._u / self._limits + self.scale * np.clip(a, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
+            u_tracker = self._u.copy()
+            obs, reward, terminated, truncated, info = self.env.step(sent)
+        with ends_on_error(self.env):  # the command went out: whatever fails now ends the episode
+            flag_clipped(info, a)  # clipped to [-1, 1] here; the env and the shield below only see the sum
+            info["tracker"] = {"u_tracker": u_tracker, "action": sent}
+            return self._observe(obs, info), reward, terminated, truncated, info
 
     def _observe(self, obs: NDArray[np.float32], info: dict[str, Any]) -> NDArray[np.float32]:
         """``obs`` with the tracker's next normalised command appended (computed on the measured state)."""

@@ -49,6 +49,14 @@ def check_non_negative(obj: Any, *names: str) -> None:
         check_field(math.isfinite(value) and value >= 0, name, f"must be a finite number >= 0, got {value!r}")
 
 
+def check_bool(obj: Any, *names: str) -> None:
+    """Raise :class:`ConfigError` naming the first of ``obj``'s fields ``names`` that is not a bool (a dataclass
+    built directly, not from YAML: ``"false"`` is truthy)."""
+    for name in names:
+        value = getattr(obj, name)
+        check_field(isinstance(value, bool), name, f"must be True or False, got {value!r}")
+
+
 T = TypeVar("T")
 
 

@@ -19,9 +19,10 @@ the shield so it logs the penalized reward.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path as FilePath
 from typing import Any, SupportsFloat
 
@@ -206,17 +207,35 @@ class SafetyShield(
     def step(
         self, action: NDArray[np.float32]
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
-        """Certify ``action`` and step the env with the safe command; ``info["shield"]`` says what changed."""
-        try:
-            u_nominal, u_safe, report = self.certify(action)
-        except ValueError:
-            self.env.unwrapped.halt()  # type: ignore[attr-defined]  # a bad action stops the robots
-            if self._state is not None:  # zeros are what the robots now hold: the robust prediction replays them
-                self._pipeline.push(np.zeros(4))
-            raise
-        # certified only when the CBF ran: with it off nothing enforced the formation's constraints
-        certified = self.safety_config.enable_cbf
-        obs, reward, terminated, truncated, info = self.env.step(Command(u_safe, certified=certified))
+        """Certify ``action`` and step the env with the safe command; ``info["shield"]`` says what changed. An
+        error but a refused action's ``ValueError`` (a Ctrl-C in the QP, say) stops the robots and latches the env."""
+        with ends_on_error(self.env, passing=(ValueError,)):
+            try:
+                u_nominal, u_safe, report = self.certify(action)
+            except ValueError:
+                self.env.unwrapped.halt()  # type: ignore[attr-defined]  # a bad action stops the robots
+                if self._state is not None:  # zeros are what the robots now hold: the robust prediction replays them
+                    self._pipeline.push(np.zeros(4))
+                raise
+            # certified only when the CBF ran: with it off nothing enforced the formation's constraints
+            certified = self.safety_config.enable_cbf
+            stepped = self.env.step(Command(u_safe, certified=certified))
+        with ends_on_error(self.env):  # the command went out: whatever fails now ends the episode
+            return self._reported(action, u_nominal, u_safe, report, *stepped)
+
+    def _reported(
+        self,
+        action: NDArray[np.float32],
+        u_nominal: NDArray[np.float64],
+        u_safe: NDArray[np.float64],
+        report: SafetyReport,
+        obs: NDArray[np.float32],
+        reward: SupportsFloat,
+        terminated: bool,
+        truncated: bool,
+        info: dict[str, Any],
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        """:meth:`step`'s result once the env has stepped on ``u_safe``: the shield's info, penalty, observation."""
         flag_clipped(info, action)  # clipped to [-1, 1] here, before the filter (the env only sees u_safe)
         self._pipeline.push(info.get("command", u_safe))  # what the env applied (clamped to its limits)
         self._take_state(info)
@@ -280,9 +299,10 @@ class EpisodeEnd(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArg
         gym.Wrapper.__init__(self, env)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        if terminated or truncated:
-            end_env_episode(self.env, truncated)
+        with ends_on_error(self.env, passing=(ValueError,)):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            if terminated or truncated:
+                end_env_episode(self.env, truncated)
         return obs, reward, terminated, truncated, info
 
 
@@ -292,6 +312,28 @@ def end_env_episode(env: gym.Env[Any, Any], truncated: bool) -> None:
     end = getattr(env.unwrapped, "end_episode", None)
     if end is not None:
         end(f"ended by a wrapper: {'truncated' if truncated else 'terminated'}")
+
+
+@contextlib.contextmanager
+def ends_on_error(
+    env: gym.Env[Any, Any], passing: tuple[type[BaseException], ...] = (), reason: str | None = None
+) -> Iterator[None]:
+    """A wrapper's step or reset inside it: any exception but those ``passing`` (a step's ``ValueError``: an
+    action refused before anything moved, the episode goes on) ends the episode of the env under ``env``
+    (``end_episode``: the robots stopped, ``step()`` latched until ``reset()``, with ``reason``, by default
+    ``interrupted by`` the exception's type) before it goes on up, as an error inside the env's own step does: a
+    ``KeyboardInterrupt`` in a wrapper's bookkeeping must not leave the robots on their command with the
+    episode steppable. An episode that has ended already is left as it is."""
+    try:
+        yield
+    except passing:
+        raise
+    except BaseException as err:
+        end = getattr(env.unwrapped, "end_episode", None)
+        if end is not None:
+            with contextlib.suppress(Exception):  # err is what the caller must see
+                end(reason or f"interrupted by {type(err).__name__}")
+        raise
 
 
 #: the spawn key of :class:`ScenarioMix`'s stream of a reset seed (the env's ``np_random`` is the seed's root stream)
@@ -335,16 +377,31 @@ class ScenarioMix(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorAr
         self._switch = True
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Draw the episode's scenario and reset the env with it (class docstring). A reset that raises, here or
+        in the env, leaves the env latched with its robots stopped, as the env's own failed reset does.
+
+        Raises:
+            ValueError: ``seed`` is not a non-negative integer or None, or ``options`` not a mapping or None.
+        """
+        with ends_on_error(self.env, reason="the last reset() failed"):  # the env's own failed reset's reason
+            if seed is not None and not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)
+                                         and seed >= 0):
+                raise ValueError(f"reset seed must be a non-negative integer or None, got {seed!r}")
+            if options is not None and not isinstance(options, Mapping):
+                raise ValueError(f"reset options must be a mapping such as {{'scenario': 'u_turn'}}, or None; got "
+                                 f"{options!r}")
+            return self._reset(None if seed is None else int(seed), dict(options or {}))
+
+    def _reset(self, seed: int | None, options: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
         if seed is None and self._next_seed is not None:
             seed = self._next_seed
         if seed is not None:  # a stream of its own: np.random.default_rng(seed) would replay the env's draws
-            self._rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(MIX_STREAM,)))
-            self._next_seed = int(seed) + self.seed_step if self.seed_step else None
-        options = dict(options or {})
+            self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(MIX_STREAM,)))
+            self._next_seed = seed + self.seed_step if self.seed_step else None
         if "scenario" not in options and (self._switch or len(self._specs) > 1):
             options["scenario"] = self._specs[int(self._rng.integers(len(self._specs)))]
             self._switch = False
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:
-            self.seeded_resets.append((int(seed), info.get("scenario")))
+            self.seeded_resets.append((seed, info.get("scenario")))
         return obs, info

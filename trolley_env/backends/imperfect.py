@@ -111,12 +111,15 @@ class ImperfectBackend:
         active_from = max(start + self._jitter + self._levels["dead_time_s"], start, self._commands[-1][0])
         self._commands.append((active_from, u))
         truth = self.inner.step(self._average_command(start, end))
-        self._time = end
-        self._history.append((end, truth.state.copy(), truth.velocity.copy()))
-        self._jitter = self._draw_jitter(rng)
-        state, velocity = self._sense(rng)
-        if self._estimator is not None:
-            velocity = self._estimator.update(state, end)
+        try:
+            self._time = end
+            self._history.append((end, truth.state.copy(), truth.velocity.copy()))
+            self._jitter = self._draw_jitter(rng)
+            state, velocity = self._sense(rng)
+            if self._estimator is not None:
+                velocity = self._estimator.update(state, end)
+        except ValueError as err:  # the plant has moved: not a refused command (the env's ValueError), the env latches
+            raise RuntimeError(f"the imperfect world's measurement failed after the step: {err}") from err
         info = {**truth.info, "true_state": truth.state.copy()}
         return Measurement(state, velocity, truth.time, truth.collision, info)
 

@@ -161,12 +161,15 @@ class RealBackend:
         """Publish a zero twist to each robot at once, each its own attempt (no-op once closed; never raises
         but a ``KeyboardInterrupt`` or ``SystemExit`` that lands in it, after both robots were tried).
 
-        A robot whose publisher fails does not keep the other from getting its zero.
+        A robot whose publisher fails does not keep the other from getting its zero; one whose zero an interrupt
+        cut short gets it once more, after the other's, before the interrupt goes on (a second interrupt then
+        goes up at once).
         """
         if self._session is None:
             return
         stamp = time.time_ns()
         interrupt: BaseException | None = None
+        cut_short = []
         for robot in range(len(self._publishers)):
             try:
                 self._publish_robot(robot, 0.0, 0.0, stamp)
@@ -174,6 +177,10 @@ class RealBackend:
                 pass
             except BaseException as err:  # a Ctrl-C or SystemExit: the other robot's zero first, then it goes on
                 interrupt = interrupt or err
+                cut_short.append(robot)
+        for robot in cut_short:
+            with contextlib.suppress(Exception):
+                self._publish_robot(robot, 0.0, 0.0, stamp)
         if interrupt is not None:
             raise interrupt
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from trolley_env.config import (
+    check_bool,
     check_field,
     check_non_negative,
     check_positive,
@@ -119,6 +120,7 @@ class LinkConfig:
         )
         check_positive(self, "stale_timeout_periods", "pose_wait_s", "connect_timeout_s")
         check_non_negative(self, "collision_margin")
+        check_bool(self, "leader_faces_backward", "publish_plan", "publish_queue", "require_certified")
 
     def topic(self, name: str) -> str:
         """``name`` with the namespace prefixed, no leading or trailing slash."""
