@@ -255,4 +255,5 @@ def test_sim_pose_estimate_velocity_matches_the_truth() -> None:
         obs[source] = o[5:9]
         env.close()
     assert obs["truth"][0] > 0.5  # moving at ~0.36 m/s over v_max = 0.6
+    # over the limits: 0.0039 measured (AMD EPYC, 2026-12-24), the finite difference's lag at constant speed; 0.03
     np.testing.assert_allclose(obs["pose_estimate"], obs["truth"], atol=0.03)

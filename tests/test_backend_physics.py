@@ -253,6 +253,7 @@ def test_sideways_push_holds_below_grip_and_slides_above(grip: float) -> None:
         push = RobotConfig().drive_force_max  # the follower's traction limit, below the default grip
         if grip_limit(grip) > push:
             assert pushed < 0.02 and abs(sim.diagnostics()["lateral_speed"][0]) < 1e-3  # holds, no creep
+            # N: 250.001 against 250 measured (AMD EPYC, 2026-12-24); 5% for the contact solver on another CPU
             assert forces[-1] == pytest.approx(push, rel=0.05)
         else:
             assert pushed > 0.08  # slides

@@ -166,7 +166,8 @@ def test_summary_statistics_are_those_of_the_absolute_distance_error() -> None:
     assert result["distance_error_cm"]["std"] == pytest.approx(np.std(err_cm))
     assert result["distance_error_cm"]["max"] == pytest.approx(np.max(err_cm))
     np.testing.assert_allclose(result["phi_max_deg"], np.degrees(np.max(np.abs(log.phi[1:]), axis=0)))
-    np.testing.assert_allclose(log.commands, log.records["u_safe"], atol=1e-6)  # the env applied u_safe
+    # the env applied u_safe, handed over as a normalised float32 action: float32 rounding, 3e-8 m/s at 0.6 m/s
+    np.testing.assert_allclose(log.commands, log.records["u_safe"], atol=1e-6)
     assert result["within_safe_band"] and result["fallbacks"]["mpc_fallback"] == 0
 
 

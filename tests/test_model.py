@@ -167,8 +167,24 @@ def test_step_is_euler_of_state_derivative() -> None:
     np.testing.assert_allclose(model.wrap_angle(nxt[[2, 5]] - expected[[2, 5]]), 0.0, atol=1e-12)
 
 
+def _numpy_arctan2_is_libm() -> bool:
+    """Whether numpy's float64 ``arctan2`` runs its baseline loop here, which calls libm's ``atan2`` (what
+    ``math.atan2`` calls): on AVX-512 numpy has a loop of its own (SVML, documented up to 4 ulp apart)."""
+    from numpy.lib.introspect import opt_func_info
+
+    loops = {info["current"] for f in opt_func_info(func_name="^arctan2$", signature="^d").values()
+             for info in f.values()}
+    return all(loop.startswith("baseline") for loop in loops)
+
+
+#: rad: how far an angle from ``arctan2`` may move where numpy's loop is not libm's (4 ulp of pi, plus the wrap)
+ATAN2_TOL = 8 * float(np.spacing(np.pi))
+
+
 def test_one_state_fast_paths_equal_the_batched_functions_bit_for_bit() -> None:
-    """The one-state paths (Python floats) do the batched (numpy) path's operations: equal, not just close.
+    """The one-state paths (Python floats) do the batched (numpy) path's operations: equal, not just close;
+    the angles, from ``arctan2``, bit for bit where numpy's ``arctan2`` is libm's (AMD's AVX2, the baseline),
+    else within :data:`ATAN2_TOL` (Intel's AVX-512).
 
     Includes headings near +-pi and coincident-ish robots, where a different formula would show."""
     rng = np.random.default_rng(11)
@@ -176,10 +192,18 @@ def test_one_state_fast_paths_equal_the_batched_functions_bit_for_bit() -> None:
     xs[:, [2, 5]] = rng.uniform(-np.pi, np.pi, (500, 2))
     xs[:50, [2, 5]] = np.pi - rng.uniform(0, 1e-12, (50, 2))
     xs[50:100, 3:5] = xs[50:100, 0:2] + rng.normal(0, 1e-9, (50, 2))
+    exact = _numpy_arctan2_is_libm()
     for fn in (model.distance, model.queue_yaw, model.system_pose, model.steering_angles):
         batched = np.asarray(fn(xs))
         single = np.array([fn(x) for x in xs])
-        assert np.array_equal(single, batched), fn.__name__
+        if exact or fn is model.distance:  # hypot: no arctan2
+            assert np.array_equal(single, batched), fn.__name__
+        else:  # angles near +-pi may land on either side of the wrap: compare them wrapped
+            diff = single - batched
+            if fn is model.system_pose:
+                assert np.array_equal(single[:, :2], batched[:, :2]), fn.__name__
+                diff = diff[:, 2]
+            np.testing.assert_allclose(model.wrap_angle(diff), 0.0, rtol=0.0, atol=ATAN2_TOL, err_msg=fn.__name__)
     angles = rng.uniform(-20.0, 20.0, 1000)
     assert np.array_equal([model.wrap_angle(float(a)) for a in angles], model.wrap_angle(angles))
     assert all(type(model.wrap_angle(float(a))) is float for a in angles[:5])

@@ -68,6 +68,8 @@ def test_symbolic_model_matches_numpy_step() -> None:
         u0 = rng.uniform(-1.0, 1.0, 4)
         got = np.asarray(step(x0, u0)).ravel()
         want = model.step(x0, u0, 0.1)
+        # CasADi's and numpy's sin/cos of the same Euler step: measured 0 m and 4.4e-16 rad apart (AMD EPYC,
+        # 2026-12-24); 1e-12 leaves room for another CPU's trig loops (a few ulps of the 5 m, pi range)
         np.testing.assert_allclose(got[[0, 1, 3, 4]], want[[0, 1, 3, 4]], atol=1e-12)
         np.testing.assert_allclose(model.wrap_angle(got[[2, 5]] - want[[2, 5]]), 0.0, atol=1e-12)
 
@@ -80,9 +82,11 @@ def test_prediction_is_the_numpy_rollout_and_keeps_terminal_distance(fresh: MpcT
     x = state
     for k, u in enumerate(result.controls):
         x = model.step(x, u, fresh.config.dt)
+        # the solver's states are the numpy rollout of its controls: 1.1e-16 m measured; 1e-9 m for ten steps of
+        # another CPU's trig
         np.testing.assert_allclose(result.states[k + 1, [0, 1, 3, 4]], x[[0, 1, 3, 4]], atol=1e-9)
     assert model.distance(result.states[-1]) == pytest.approx(L_REF, abs=1e-4)  # (7d) to the solver's tol, as below
-    np.testing.assert_allclose(result.target, [0.6, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(result.target, [0.6, 0.0, 0.0], atol=1e-9)  # the path's pose: exact here
 
 
 def test_straight_path_converges_from_lateral_offset(fresh: MpcTracker) -> None:
@@ -150,6 +154,7 @@ def test_wrapped_yaw_tracking_across_pi(tracker: MpcTracker) -> None:
     states, _ = track_kinematic(tracker, path, model.state_from_pose([0.0, 0.2, np.pi - 0.05], L_REF), 200)
     assert goal_distance(path, states[-1]) <= 0.3
     lateral = lateral_errors(path, states)
+    # converged: 0.00062 m measured at the end (AMD EPYC, 2026-12-24); 0.003 m, a closed loop's room
     assert abs(lateral[0]) == pytest.approx(0.2, abs=0.01) and np.abs(lateral[-10:]).max() < 0.003
 
 
@@ -159,7 +164,7 @@ def test_slows_down_and_stops_at_the_path_end(fresh: MpcTracker) -> None:
     assert goal_distance(path, states[-1]) < 0.01
     assert np.abs(results[-1].u0).max() < 1e-3
     speeds = np.array([r.u0[0] for r in results])
-    assert speeds.max() > 0.5 and np.all(np.diff(speeds[60:]) <= 1e-6)
+    assert speeds.max() > 0.5 and np.all(np.diff(speeds[60:]) <= 1e-6)  # non-increasing: rises of 2e-19 measured
 
 
 def test_warm_start_reduces_iterations() -> None:
@@ -201,7 +206,7 @@ def test_infeasible_problem_falls_back_to_the_shifted_plan_then_stops() -> None:
     trk.l_ref = 10.0  # impossible: L cannot grow by 8 m within N dt = 1 s
     result = trk.solve(model.step(state, first.u0, 0.1), path, first.nearest_index)
     assert not result.success and result.fallback == "shifted" and result.solver == ""
-    np.testing.assert_allclose(result.u0, first.controls[1])
+    assert np.array_equal(result.u0, first.controls[1])  # the shifted plan is the last one's next control, a copy
     assert trk.fallback_count == 1
     for _ in range(trk.config.horizon):
         result = trk.solve(state, path, None)

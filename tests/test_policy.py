@@ -125,6 +125,7 @@ def test_module_switches_change_the_command(u_turn: tuple[Scenario, Path]) -> No
     assert full.clf_active and not np.allclose(full.u_clf, full.u_mpc)
     np.testing.assert_allclose(no_cbf.u_safe, no_cbf.u_clf)
     assert full.cbf_active[0] and not np.allclose(full.u_safe, full.u_clf)
+    # residuals to 1e-9, the exact solvers' feasibility tolerance
     assert no_cbf.cbf_residuals[0] > 0.0 >= full.cbf_residuals[0] - 1e-9  # the CBF is what makes it hold
     assert none.clf_residual > 0.0 and no_cbf.clf_residual <= 1e-9  # the CLF is what makes it hold
     assert not np.allclose(out["centralized"].u_safe, full.u_safe)  # the decentralized shares differ

@@ -235,7 +235,7 @@ def test_episodes_follow_each_other_in_one_bag_and_the_shield_reports_every_step
         for log, episode in zip(logs, (messages[:cut], messages[cut:])):
             check_episode(episode, log.steps, log.termination, queue=True, source="shield")
             reports = [m.data for m in episode if m.topic == "/trolley_env/shield"]
-            np.testing.assert_allclose([r.u_safe for r in reports], log.commands, atol=1e-9)
+            np.testing.assert_array_equal([r.u_safe for r in reports], log.commands)  # float64 through CDR: exact
 
 
 def test_an_exception_inside_an_episode_ends_it_with_an_aborted_event(tmp_path: Path, short_scenario: Path) -> None:
@@ -279,7 +279,8 @@ def test_an_aborted_episode_of_a_policy_with_its_own_filter_keeps_its_filter_rep
         twists = [m.data for m in messages if m.topic == "/robot1/cmd_vel"]
         assert [r.step for r in reports] == [0, 1, 2] and {r.source for r in reports} == {"policy"}
         assert len(twists) == 3
-        np.testing.assert_allclose([r.u_safe for r in reports], stack.episode_records()["u_safe"], atol=1e-12)
+        # float64 through CDR: exact
+        np.testing.assert_array_equal([r.u_safe for r in reports], stack.episode_records()["u_safe"])
 
 
 def test_agents_evaluate_records_the_shielded_ppo_policy(

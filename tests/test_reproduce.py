@@ -59,11 +59,14 @@ RESULTS = ROOT / "benchmarks" / "results"
 #: Control steps an episode may end earlier or later on another CPU: +-1 measured (25 of 2000 PPO episodes),
 #: 0.1 s each.
 STEP_SLACK = 2
+STEP_S = 1.0 / load_config(None).control_hz  #: s, one control period
 #: metric -> (absolute tolerance in the metric's unit, relative tolerance); a value passes within either.
 #: Largest difference measured between the two CPUs in one episode whose outcome held, in brackets
 #: (docs/reproducibility.md).
 TOLERANCE: dict[str, tuple[float, float]] = {
-    "time_s": (0.2, 0.0),  # s: the step slack
+    # s: the step slack; time_s sums 0.1 s a step, so two steps apart can be 0.2 and some 1e-14 s (22.400000000000048
+    # against 22.200000000000045): the slack's 0.2 s alone would pass one step only
+    "time_s": (STEP_SLACK * STEP_S + 1e-9, 0.0),
     "distance_error_cm_mean": (0.05, 0.0),  # cm [0.0078]
     "distance_error_cm_max": (0.15, 0.0),  # cm [0.047]
     "distance_error_cm_max_measured": (0.15, 0.0),  # cm: as the true maximum (equal at nominal physics)
@@ -99,6 +102,14 @@ def local_ray() -> Iterator[None]:
 
 def test_tolerances_cover_every_metric() -> None:
     assert set(METRICS) == set(TOLERANCE) | set(EXACT) | {"steps"}
+
+
+def test_the_step_slack_is_the_same_in_steps_and_in_seconds() -> None:
+    """Two steps apart pass and three fail, counted in steps or in the summed time (whose last bits once made
+    two steps apart fail, where the steps passed)."""
+    assert same_within("steps", "224", "222") and not same_within("steps", "225", "222")
+    assert same_within("time_s", "22.40000000000005", "22.200000000000045")
+    assert not same_within("time_s", "22.50000000000005", "22.200000000000045")
 
 
 def test_the_robustness_rows_reproduce(local_ray: None, tmp_path: Path) -> None:

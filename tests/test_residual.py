@@ -28,6 +28,7 @@ def test_tracker_residual_sends_the_tracker_plus_the_scaled_action() -> None:
     assert env.observation_space.contains(obs)
     tracker = obs[-4:].copy()  # the tracker's next command, normalised, in the observation
     _, _, _, _, info = env.step(np.zeros(4, np.float32))
+    # the observation and the action are float32, the tracker's command float64: 6e-8 at values <= 1
     np.testing.assert_allclose(info["tracker"]["action"], tracker, atol=1e-6)
     np.testing.assert_allclose(info["tracker"]["u_tracker"] / [0.6, 1.0, 0.6, 1.0], tracker, atol=1e-6)
     obs, _, _, _, info = env.step(np.array([-1.0, 0.0, -1.0, 0.0], np.float32))
@@ -55,7 +56,7 @@ def test_tracker_residual_flags_an_action_out_of_range() -> None:
     _, _, _, _, info = env.step(np.array([5.0, 0.0, 0.0, 0.0], np.float32))
     assert info["action_clipped"] is True
     u_tracker = info["tracker"]["u_tracker"] / np.array([0.6, 1.0, 0.6, 1.0])
-    np.testing.assert_allclose(info["tracker"]["action"][0], min(u_tracker[0] + 0.3, 1.0), atol=1e-6)
+    np.testing.assert_allclose(info["tracker"]["action"][0], min(u_tracker[0] + 0.3, 1.0), atol=1e-6)  # float32 action
     env.close()
 
 def _straight_path(length: float = 10.0) -> RefPath:

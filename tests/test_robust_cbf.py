@@ -37,6 +37,7 @@ def test_robust_cbf_keeps_the_band_on_a_lagged_plant(mode: str, u_nominal: tuple
 def test_both_variants_hold_on_the_model_they_were_written_for() -> None:
     # an (almost) lag-free plant: the paper's filter holds, the robust one too
     for config in (SafetyConfig(), SafetyConfig(cbf="robust", actuator_tau_s=0.0)):
+        # deg: 50.00000008 measured (the band's 50 deg, the 1e-4 s lag); 0.05 for another CPU's trig in the loop
         assert lagged_plant_max_phi(config, (0.5, 1.0, 0.5, -0.3), tau=1e-4, dead=0.0) <= 50.05
 
 

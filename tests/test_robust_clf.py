@@ -101,7 +101,8 @@ def test_shield_hands_the_applied_commands_to_the_robust_filter() -> None:
     for _ in range(4):
         _, _, _, _, info = env.step(np.array([1.0, 0.5, 0.8, -0.5], dtype=np.float32))
         applied.append(info["command"])
-    np.testing.assert_allclose(env._pipeline.commands, np.array(applied[-env.safety_config.pipeline_length :]))
+    # the pipeline holds copies of the applied commands: exact
+    np.testing.assert_array_equal(env._pipeline.commands, np.array(applied[-env.safety_config.pipeline_length :]))
     env.reset(seed=1)
     assert env._pipeline.commands is None  # a new episode starts at rest
     env.close()

@@ -79,7 +79,9 @@ def test_default_shield_holds_the_distance_where_the_decentralized_split_does_no
     it undoes the DT-CLF even on the model. The default (centralized, speed corrections 10x dearer) holds."""
     _, l_default = _kinematic_extremes(None, kinematic_backend)
     _, l_split = _kinematic_extremes(PAPER_DECENTRALIZED, kinematic_backend)
-    assert l_default < 0.005
+    # m: 0.0040 measured (AMD EPYC, 2026-12-24), the split 0.0227. A closed loop of 1600 random steps moves with
+    # another CPU's sin/cos; 0.01 leaves it 2.5x and stays under half the split's
+    assert l_default < 0.01
     assert l_split > 2 * l_default
 
 
@@ -136,7 +138,9 @@ def test_shield_is_idempotent_and_the_backend_gets_u_safe_exactly() -> None:
         action = rng.uniform(-1, 1, 4).astype(np.float32)
         _, u_safe, report = env.certify(action)
         _, u_again, _ = env.certify((u_safe / scale).astype(np.float64))
-        np.testing.assert_allclose(u_again, u_safe, atol=1e-9)  # certifying a certified command changes nothing
+        # certifying a certified command changes nothing; u_safe / scale * scale may round in the last bit, which
+        # the exact solvers carry through: 1e-9 m/s, rad/s
+        np.testing.assert_allclose(u_again, u_safe, atol=1e-9)
         _, _, terminated, truncated, info = env.step(action)
         np.testing.assert_array_equal(received[-1], info["shield"]["u_safe"])
         np.testing.assert_array_equal(info["command"], info["shield"]["u_safe"])
@@ -177,7 +181,7 @@ def test_info_every_step_and_episode_summary(kinematic_backend: Any) -> None:
         assert shield["u_nominal"].shape == (4,) and shield["u_safe"].shape == (4,) and shield["cbf_active"].shape == (2,)
         assert shield["intervened"] == bool(np.any(shield["u_safe"] != shield["u_nominal"]))
         expected = np.linalg.norm((shield["u_safe"] - shield["u_nominal"]) / [0.6, 1.0, 0.6, 1.0])
-        assert shield["correction"] == pytest.approx(expected)
+        assert shield["correction"] == expected  # the shield's own formula on the same floats: exact
     last = infos[-1]["shield"]
     rate = np.mean([i["shield"]["intervened"] for i in infos])
     assert last["episode_intervention_rate"] == pytest.approx(rate)
@@ -260,7 +264,8 @@ def test_dummy_and_subproc_vec_envs_agree() -> None:
             rewards.append(r)
             u_safe.append([i["shield"]["u_safe"] for i in infos])
         venv.close()
-        # DummyVecEnv keeps rewards in a float32 buffer, SubprocVecEnv passes the env's floats: compare as float32
+        # DummyVecEnv keeps rewards in a float32 buffer, SubprocVecEnv passes the env's floats: compare as float32;
+        # exact: the same machine, and the forked workers inherit the process's kernel settings
         results.append((np.array(obs), np.array(rewards, dtype=np.float32), np.array(u_safe)))
     for a, b in zip(*results):
         np.testing.assert_array_equal(a, b)
@@ -355,7 +360,8 @@ def test_the_shield_can_show_the_policy_its_correction() -> None:
     assert env.observation_space.contains(obs) and np.all(obs[-4:] == 0.0)
     obs, _, _, _, info = env.step(np.array([1.0, 1.0, -1.0, -1.0], dtype=np.float32))  # a command the filter changes
     scale = np.array([0.6, 1.0, 0.6, 1.0])
-    np.testing.assert_allclose(obs[-4:], (info["shield"]["u_safe"] - info["shield"]["u_nominal"]) / scale, atol=1e-6)
+    correction = (info["shield"]["u_safe"] - info["shield"]["u_nominal"]) / scale
+    np.testing.assert_allclose(obs[-4:], correction, atol=1e-6)  # the observation is float32: 1e-7 at values <= 2
     assert info["shield"]["intervened"] and np.any(obs[-4:] != 0.0) and env.observation_space.contains(obs)
     env.close()
     plain.close()

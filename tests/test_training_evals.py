@@ -102,6 +102,7 @@ def test_evaluations_inside_a_rollout_log_every_rate_at_their_step_and_keep_the_
     for key in ("success_rate", "break_rate", "collision_rate", "intervention_rate"):
         assert [e.step for e in events.Scalars(f"eval/{key}")] == [64, 128, 192, 256], key
     history = read_history(out / "eval_history.csv")
+    # TensorBoard stores float32: the CSV's float64 within approx's default 1e-6 relative
     assert [e.value for e in events.Scalars("eval/intervention_rate")] == pytest.approx(history["intervention_rate"])
     with np.load(out / "evaluations.npz") as npz:
         best_step = int(npz["timesteps"][int(np.argmax(npz["results"].mean(axis=1)))])

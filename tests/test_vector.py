@@ -202,7 +202,7 @@ def test_make_vec_autoreset_conventions_with_the_shield(mode: str, autoreset: Au
 @pytest.mark.parametrize("autoreset", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_async_steps_what_sync_steps(autoreset: AutoresetMode) -> None:
     """The worker processes give, under the same seed, the sync env's observations, rewards, ends, states and
-    final observations, bit for bit."""
+    final observations, bit for bit: the same machine, and the forked workers inherit the process's kernels."""
     for sync_step, async_step in zip(vector_trace("sync", autoreset), vector_trace("async", autoreset), strict=True):
         assert data_equivalence(sync_step[:-1], async_step[:-1], exact=True)
         sync_info, async_info = sync_step[-1], async_step[-1]

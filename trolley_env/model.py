@@ -111,7 +111,8 @@ def distance(x: ArrayLike) -> FloatArray | float:
 
 
 def _yaw(x0: float, y0: float, x1: float, y1: float) -> float:
-    """:func:`queue_yaw` of one state in Python floats: ``math.atan2`` is the same libm call as ``np.arctan2``."""
+    """:func:`queue_yaw` of one state in Python floats: ``math.atan2`` is the libm call numpy's baseline
+    ``arctan2`` loop makes (bit for bit on AVX2 and older CPUs; numpy's AVX-512 loop may differ in the last ulps)."""
     return math.atan2(y0 - y1, x0 - x1)
 
 
