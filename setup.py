@@ -51,7 +51,8 @@ setup(
         "rl": ["stable-baselines3>=2.3", "torch>=2.3", "tensorboard>=2.10"],
         # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped;
         # zenoh 1.5 is the first with Publisher.matching_status (the preflight's and reset's subscriber check)
-        "real": ["eclipse-zenoh>=1.5", "rosbags>=0.11.3", "xxhash>=3.0"],
+        # (mcap: python -m trolley_env.real.bag_recover reads a killed run's MCAP file record by record)
+        "real": ["eclipse-zenoh>=1.5", "rosbags>=0.11.3", "xxhash>=3.0", "mcap>=1.1"],
         # evaluation sweeps on Ray (trolley_env.evaluation.sweep); in "test" too
         "scale": ["ray[default]>=2.9"],
         # the documentation site (mkdocs build --strict; docs/gen_results.py writes its result tables)

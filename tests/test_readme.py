@@ -74,3 +74,30 @@ def test_constraints_pin_every_dependency_within_setup_py() -> None:
         assert req.specifier.contains(pins[name]), f"constraints.txt pins {req.name}=={pins[name]}, setup.py: {req}"
     guide = (README.parent / "docs" / "reproducibility.md").read_text()
     assert 'python -m pip install torch==2.13.0 -c constraints.txt -e ".[rl,test,docs]"' in guide
+
+
+def test_the_real_extra_has_every_package_the_robot_link_imports() -> None:
+    """``pip install -e ".[real]"`` is all a lab installs (docs/real-robots.md): every third-party package a
+    module of ``trolley_env.real`` imports, function bodies included, is a requirement of the package or of
+    its ``real`` extra (``bag_recover``'s ``mcap`` once was in ``test`` only)."""
+    import ast
+    import importlib.metadata
+    import sys
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    imported: set[str] = set()
+    for module in (README.parent / "trolley_env" / "real").glob("*.py"):
+        for node in ast.walk(ast.parse(module.read_text())):
+            if isinstance(node, ast.Import):
+                imported.update(alias.name.split(".")[0] for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                imported.add(node.module.split(".")[0])
+    third_party = imported - set(sys.stdlib_module_names) - {"trolley_env", "__future__"}
+    distributions = importlib.metadata.packages_distributions()
+    needed = {canonicalize_name(d) for name in third_party for d in distributions[name]}
+    requirements = [Requirement(r) for r in importlib.metadata.requires("trolley-env") or []]
+    allowed = {canonicalize_name(r.name) for r in requirements
+               if r.marker is None or r.marker.evaluate({"extra": "real"})}
+    assert needed and needed <= allowed, sorted(needed - allowed)
