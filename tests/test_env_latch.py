@@ -290,3 +290,32 @@ def test_a_measurement_that_fails_after_the_imperfect_world_stepped_latches(monk
     with pytest.raises(RuntimeError, match=r"episode has ended \(interrupted by RuntimeError\)"):
         env.step(np.zeros(4, dtype=np.float32))
     env.close()
+
+
+def test_a_residual_reset_cut_short_steps_nothing_on_the_old_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ctrl-C in TrackerResidual's reset after the env's reset (in its tracker): the wrapper refuses to step
+    (it once stepped the new episode on the last one's tracker command) and the env is latched as after a
+    failed reset."""
+    from trolley_env.residual import TrackerResidual
+
+    factory, counters = _counting_factory()
+    env = TrackerResidual(gym.make("TrolleyQueue-v0", scenario="straight", backend=factory))
+    env.reset(seed=0)
+    env.step(np.zeros(4, dtype=np.float32))
+
+    def ctrl_c(*args: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(TrackerResidual, "_observe", ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        env.reset(seed=1)
+    monkeypatch.undo()
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
+        env.step(np.zeros(4, dtype=np.float32))
+    with pytest.raises(RuntimeError, match=r"episode has ended \(the last reset\(\) failed\)"):
+        env.unwrapped.step(np.zeros(4, dtype=np.float32))
+    assert len(counters[0].commands) == 1
+    env.reset(seed=2)
+    env.step(np.zeros(4, dtype=np.float32))
+    assert len(counters[0].commands) == 2
+    env.close()

@@ -74,9 +74,12 @@ class TrackerResidual(
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        obs, info = self.env.reset(seed=seed, options=options)
+        self._path = None  # until this reset succeeds: no step on the last episode's path or command
+        with ends_on_error(self.env, reason="the last reset() failed"):  # the env's episode too, if it began
+            obs, info = self.env.reset(seed=seed, options=options)
+            observed = self._observe(obs, info, info["path"])
         self._path = info["path"]
-        return self._observe(obs, info), info
+        return observed, info
 
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         if self._path is None:
@@ -93,12 +96,11 @@ class TrackerResidual(
         with ends_on_error(self.env):  # the command went out: whatever fails now ends the episode
             flag_clipped(info, a)  # clipped to [-1, 1] here; the env and the shield below only see the sum
             info["tracker"] = {"u_tracker": u_tracker, "action": sent}
-            return self._observe(obs, info), reward, terminated, truncated, info
+            return self._observe(obs, info, self._path), reward, terminated, truncated, info
 
-    def _observe(self, obs: NDArray[np.float32], info: dict[str, Any]) -> NDArray[np.float32]:
-        """``obs`` with the tracker's next normalised command appended (computed on the measured state)."""
-        assert self._path is not None
+    def _observe(self, obs: NDArray[np.float32], info: dict[str, Any], path: Path) -> NDArray[np.float32]:
+        """``obs`` with the tracker's next normalised command along ``path`` appended (on the measured state)."""
         state = np.asarray(info["state"], dtype=float)
         s = float(info["progress_measured"])  # the env's projection of this measured pose onto the path
-        self._u = self.tracker.command(state, self._path, s, float(model.distance(state)))
+        self._u = self.tracker.command(state, path, s, float(model.distance(state)))
         return np.concatenate([obs, (self._u / self._limits).astype(np.float32)]).astype(np.float32)
