@@ -32,6 +32,7 @@ def test_tracker_residual_sends_the_tracker_plus_the_scaled_action() -> None:
     np.testing.assert_allclose(info["tracker"]["action"], tracker, atol=1e-6)
     np.testing.assert_allclose(info["tracker"]["u_tracker"] / [0.6, 1.0, 0.6, 1.0], tracker, atol=1e-6)
     obs, _, _, _, info = env.step(np.array([-1.0, 0.0, -1.0, 0.0], np.float32))
+    # the float32 action against float64 arithmetic: approx's 1e-6 relative covers float32's 6e-8
     assert info["tracker"]["action"][0] == pytest.approx(np.clip(info["tracker"]["u_tracker"][0] / 0.6 - 0.5, -1, 1))
     done, steps = False, 0
     while not done:  # the tracker alone, inside the shield, reaches the goal of this scenario
@@ -111,7 +112,7 @@ def test_pursuit_tracker_never_stops_when_its_target_is_behind() -> None:
     path = _straight_path()
     backwards = np.array([2.0, 0.0, math.pi, 0.8, 0.0, math.pi])  # both facing against the path
     u = tracker.command(backwards, path, 1.4, 1.2)
-    np.testing.assert_allclose(u[[0, 2]], [0.3, 0.3])
+    np.testing.assert_allclose(u[[0, 2]], [0.3, 0.3])  # the tracker's floor speed, float64: rtol 1e-7
     assert np.all(np.abs(u[[1, 3]]) > 0.0)  # and turning back toward it
     past_end = np.array([10.5, 0.0, 0.0, 9.3, 0.0, 0.0])  # beyond the path's end: straight on, full speed
     np.testing.assert_allclose(tracker.command(past_end, path, 9.9, 1.2), [0.6, 0.0, 0.6, 0.0], atol=1e-9)
