@@ -100,18 +100,25 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     _EXIT_STATUS.append(int(exitstatus))
 
 
+@pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config: pytest.Config) -> None:
-    """Exit even when a failed test left a Zenoh session open: its callback threads are not daemons, and the
+    """End the test process here, after pytest's report, with pytest's exit status, skipping the interpreter's
+    finalization: a failed test may leave a Zenoh session open, whose callback threads are not daemons, and the
     interpreter would wait for them for ever after the summary (seen when a change broke the real-robot tests:
-    the run hung instead of failing). Names the threads it leaves behind."""
+    the run hung instead of failing); and native libraries' threads (Zenoh's runtime, torch's, PyBullet's, Ray's)
+    can crash the finalization itself: on 2026-12-24 one CI run ended in a segmentation fault after all 1211
+    tests had passed, with no traceback (four more runs of the suite that day did not), which failed CI.
+    Names the non-daemon threads it leaves behind."""
     import os
     import sys
     import threading
 
+    if not _EXIT_STATUS:  # pytest stopped before the session ran (a usage error): its own exit path
+        return
     alive = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon and t.is_alive()]
-    if alive and _EXIT_STATUS:
+    if alive:
         names = ", ".join(sorted({t.name for t in alive}))
         print(f"\nconftest: {len(alive)} non-daemon thread(s) still running ({names}): exiting", file=sys.stderr)
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(_EXIT_STATUS[-1])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(_EXIT_STATUS[-1])
