@@ -307,6 +307,19 @@ def scenario_spec(spec: ScenarioSpec, trolleys: int | None = None) -> Scenario |
     return scenario if trolleys is None else scenario.with_trolleys(trolleys)
 
 
+def reset_options(options: Any) -> dict[str, Any]:
+    """A reset's ``options`` as a new dict (``{}`` for None).
+
+    Raises:
+        ValueError: ``options`` is not a mapping (or None).
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise ValueError(f"reset options must be a mapping such as {{'scenario': 'u_turn'}}, or None; got {options!r}")
+    return dict(options)
+
+
 def scenario_option(options: Any, current: Scenario | RandomHalls) -> Scenario | RandomHalls:
     """The scenario a reset's ``options`` ask for (``{"scenario": ...}``), else ``current``.
 
@@ -314,14 +327,11 @@ def scenario_option(options: Any, current: Scenario | RandomHalls) -> Scenario |
         ValueError: ``options`` is not a mapping (or None), or has another key.
         ConfigError: the scenario is not one (:func:`scenario_spec`).
     """
-    if options is None:
-        return current
-    if not isinstance(options, Mapping):
-        raise ValueError(f"options must be a mapping such as {{'scenario': 'u_turn'}}, or None; got {options!r}")
-    unknown = sorted(map(str, set(options) - {"scenario"}))
+    chosen = reset_options(options)
+    unknown = sorted(map(str, set(chosen) - {"scenario"}))
     if unknown:
         raise ValueError(f"unknown reset option(s) {unknown}; the only option is 'scenario'")
-    return scenario_spec(options["scenario"]) if "scenario" in options else current
+    return scenario_spec(chosen["scenario"]) if "scenario" in chosen else current
 
 
 def _place(

@@ -34,7 +34,7 @@ from trolley_env import model
 from trolley_env.config import ConfigError, default_config_file, from_dict, layered_data
 from trolley_env.actions import Command
 from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify, check_band
-from trolley_env.scenarios import Scenario, scenario_spec
+from trolley_env.scenarios import Scenario, reset_options, scenario_spec
 
 ShieldConfigSource = SafetyConfig | Mapping[str, Any] | str | FilePath | None
 #: SafetyConfig fields that follow the env (its control period and command limits), never a shield config
@@ -309,9 +309,14 @@ class EpisodeEnd(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArg
 def end_env_episode(env: gym.Env[Any, Any], truncated: bool) -> None:
     """End the episode of the env under ``env`` (``end_episode``: the robots stopped, ``step()`` latched) for an
     end a wrapper passed up; an env without ``end_episode`` is left as it is."""
+    _end_episode(env, f"ended by a wrapper: {'truncated' if truncated else 'terminated'}")
+
+
+def _end_episode(env: gym.Env[Any, Any], reason: str) -> None:
+    """``end_episode(reason)`` of the env under ``env``, if it has one."""
     end = getattr(env.unwrapped, "end_episode", None)
     if end is not None:
-        end(f"ended by a wrapper: {'truncated' if truncated else 'terminated'}")
+        end(reason)
 
 
 @contextlib.contextmanager
@@ -329,10 +334,8 @@ def ends_on_error(
     except passing:
         raise
     except BaseException as err:
-        end = getattr(env.unwrapped, "end_episode", None)
-        if end is not None:
-            with contextlib.suppress(Exception):  # err is what the caller must see
-                end(reason or f"interrupted by {type(err).__name__}")
+        with contextlib.suppress(Exception):  # err is what the caller must see
+            _end_episode(env, reason or f"interrupted by {type(err).__name__}")
         raise
 
 
@@ -387,10 +390,7 @@ class ScenarioMix(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorAr
             if seed is not None and not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)
                                          and seed >= 0):
                 raise ValueError(f"reset seed must be a non-negative integer or None, got {seed!r}")
-            if options is not None and not isinstance(options, Mapping):
-                raise ValueError(f"reset options must be a mapping such as {{'scenario': 'u_turn'}}, or None; got "
-                                 f"{options!r}")
-            return self._reset(None if seed is None else int(seed), dict(options or {}))
+            return self._reset(None if seed is None else int(seed), reset_options(options))
 
     def _reset(self, seed: int | None, options: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
         if seed is None and self._next_seed is not None:

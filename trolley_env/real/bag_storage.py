@@ -76,17 +76,13 @@ class DistroWriter(Writer):
     def checkpoint(self) -> None:
         """Put every message written so far into the file, as a closed chunk, and sync it to the disk: a process
         killed after this leaves them for :func:`~trolley_env.real.bag_recover.recover_bag`."""
-        storage = self._storage()
+        storage = self.storage
+        if not isinstance(storage, McapWriter):
+            raise RuntimeError("the bag is not open")
         if storage.chunk.bio.tell():
             storage.close_chunk()
         storage.bio.flush()
         os.fsync(storage.bio.fileno())
-
-    def _storage(self) -> Any:
-        storage = self.storage
-        if not isinstance(storage, McapWriter):
-            raise RuntimeError("the bag is not open")
-        return storage
 
     def close(self) -> None:
         storage = self.storage
