@@ -119,6 +119,23 @@ def test_tokens_parse_back_into_entities() -> None:
     assert node is not None and node.node == "/trolley_env" and node.topic is None and node.msgtype is None
 
 
+@pytest.mark.parametrize("extra", ["/backends:cuda:device%3A0;cpu:", "/backends:", "/x/y"])
+def test_a_token_with_chunks_after_its_own_parses_as_rmw_zenoh_reads_it(extra: str) -> None:
+    """Lyrical and Rolling 0.12 tokens of types with Buffer fields end in a backends chunk (escaped as
+    rmw_zenoh's escape_backend_field does: ``%3A`` for ``:``); rmw_zenoh's Entity::make reads the mandatory
+    chunks of any token (13 for a publisher or subscription, 9 for a node) and refuses an empty chunk."""
+    link = LinkConfig(mode="rmw_zenoh", ros_distro="rolling")
+    key = graph.token_key(link, ZID, "ctrl", 4, graph.PUBLISHER, "robot0/cmd_vel", TWIST, graph.RMW_ZENOH_DEFAULT)
+    plain, longer = graph.parse_token(key), graph.parse_token(key + extra)
+    assert plain is not None and longer is not None
+    assert (longer.topic, longer.msgtype, longer.type_hash, longer.qos) == (
+        plain.topic, plain.msgtype, plain.type_hash, plain.qos
+    )
+    node = graph.parse_token(f"@ros2_lv/0/{ZID}/0/0/NN/%/%/trolley_env{extra}")
+    assert node is not None and node.node == "/trolley_env" and node.topic is None
+    assert graph.parse_token(key + "/") is None and graph.parse_token(key + "//x") is None  # an empty chunk
+
+
 @pytest.mark.parametrize(
     "key",
     [

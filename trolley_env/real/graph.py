@@ -230,12 +230,19 @@ class Entity:
 
 
 def parse_token(key: str) -> Entity | None:
-    """The :class:`Entity` of a liveliness key; None for keys rmw_zenoh would refuse (wrong shape)."""
+    """The :class:`Entity` of a liveliness key; None for keys rmw_zenoh would refuse (wrong shape).
+
+    A token may go on after its mandatory chunks (9 for a node, 13 for a publisher or subscription): rmw_zenoh
+    from Lyrical (0.10) and Rolling 0.12 on adds ``backends:<name>:<metadata>;...`` for message types with
+    ``Buffer`` fields (``KeyexprIndex::Backends`` in its ``liveliness_utils.cpp``, whose ``Entity::make`` reads
+    the mandatory chunks of any token and refuses only fewer, or an empty one); so does this, as nothing after
+    them concerns the link.
+    """
     parts = key.split("/")
-    if len(parts) not in (9, 13) or parts[0] != ADMIN_SPACE or not all(parts):
+    if len(parts) < 9 or parts[0] != ADMIN_SPACE or not all(parts):
         return None
     kind = parts[5]
-    if (kind == NODE) != (len(parts) == 9) or kind not in (NODE, PUBLISHER, SUBSCRIPTION):
+    if kind not in (NODE, PUBLISHER, SUBSCRIPTION) or (kind != NODE and len(parts) < 13):
         return None
     names = [p.replace("%", "/") for p in parts[7:9]]
     if kind == NODE:
