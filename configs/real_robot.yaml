@@ -15,6 +15,7 @@ stale_timeout_periods: 3.0         # no fresh pose from a robot for 3 control pe
 pose_wait_s: 2.0                   # reset waits this long for fresh poses of both robots (s)
 connect_timeout_s: 5.0             # s to retry connecting; rmw_zenoh: to wait for the robots' cmd_vel subscriptions
 collision_margin: 0.05             # m, footprint inflation of the hardware collision check (the planner plans with 0.15)
+max_pose_tilt_deg: 20.0            # deg; a pose tilted further from the z axis is rejected (the mocap must stream Z-up)
 publish_plan: false                # true: plan (nav_msgs/Path) + goal at each reset on /trolley_env/path, /trolley_env/goal
 publish_queue: false               # true: the estimated trolleys (PoseArray) at reset and every step on /trolley_env/queue_estimated
 require_certified: true            # move the robots only on certified commands (SafetyShield, the reference stack); false: any action

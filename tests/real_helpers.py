@@ -185,7 +185,8 @@ class FakeRobots:
     ``state`` is the travel-frame state the poses show (the leader's chassis yaw is ``th0 + pi``);
     ``streaming`` False freezes the mocap; ``repeat_stamp`` keeps publishing one stamp (a frozen tracker);
     ``rewind_s[i]`` (s) sets robot i's stamps back by that much (a mocap clock stepped back: its poses
-    are older than the ones already sent); ``garbage[i]`` sends robot i bytes that are no PoseStamped.
+    are older than the ones already sent); ``garbage[i]`` sends robot i bytes that are no PoseStamped;
+    ``up_axis[i]`` ``"y"`` sends robot i's poses as a Y-up motion capture streams them (``wire.encode_pose``).
     """
 
     link: LinkConfig
@@ -196,6 +197,7 @@ class FakeRobots:
     repeat_stamp: bool = False
     rewind_s: list[float] = field(default_factory=lambda: [0.0, 0.0])
     garbage: list[bool] = field(default_factory=lambda: [False, False])
+    up_axis: list[str] = field(default_factory=lambda: ["z", "z"])
     twists: list[Twist] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -232,7 +234,7 @@ class FakeRobots:
                 x, y, th = self.state[3 * i : 3 * i + 3]
                 yaw = th + math.pi if (i == 0 and self.link.leader_faces_backward) else th
                 payload = b"\x00\x01\x00\x00garbage" if self.garbage[i] else wire.encode_pose(
-                    x, y, yaw, stamp, self.link.ros_distro
+                    x, y, yaw, stamp, self.link.ros_distro, up_axis=self.up_axis[i]
                 )
                 self._pubs[i].put(payload, time.time_ns())
 

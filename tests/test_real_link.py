@@ -171,7 +171,7 @@ def test_poses_without_attachment_are_dropped_under_rmw_zenoh() -> None:
             assert min(backend.rejected) > 10
             for robot in range(2):  # all of them for the attachment, none for another reason
                 assert backend.rejected_by_reason[robot] == {
-                    "bad_attachment": backend.rejected[robot], "undecodable": 0, "backwards": 0
+                    "bad_attachment": backend.rejected[robot], "undecodable": 0, "backwards": 0, "tilted": 0
                 }
             assert "poses of robot 0 were rejected since its last accepted one: they carry no valid rmw_zenoh" in str(
                 err.value

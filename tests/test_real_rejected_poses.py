@@ -1,5 +1,5 @@
 """TrolleyQueueReal-v0 against a fake robot side in this process: poses the backend rejects (stamps going
-backwards, undecodable, repeated) are counted by reason and reported, and end the episode as ``rejected_pose``."""
+backwards, undecodable, tilted off the z axis, repeated) are counted by reason and reported, and end the episode as ``rejected_pose``."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from trolley_env.scenarios import load_scenario
 from tests.real_helpers import FakeRobots, free_endpoint, link_for, real_env, step_action
 
 
-@pytest.mark.parametrize("fault", ["backwards", "undecodable", "repeated_stamp", "rejected_then_stopped"])
+@pytest.mark.parametrize("fault", ["backwards", "undecodable", "tilted", "repeated_stamp", "rejected_then_stopped"])
 def test_rejected_poses_are_counted_by_reason_and_reported(fault: str) -> None:
     """Poses that keep coming but are rejected end as ``rejected_pose``, counted by reason and named in the
     message; a repeated stamp (not rejected) and poses that stopped after a few rejected ones as ``stale_pose``."""
@@ -29,6 +29,8 @@ def test_rejected_poses_are_counted_by_reason_and_reported(fault: str) -> None:
             fake.rewind_s[0] = 5.0  # robot 0's mocap clock steps back 5 s: its poses are older than the last
         elif fault in ("undecodable", "rejected_then_stopped"):
             fake.garbage[0] = True
+        elif fault == "tilted":
+            fake.up_axis[0] = "y"  # robot 0's rigid body streamed Y-up: on its side, 90 deg from the z axis
         else:
             fake.repeat_stamp = True  # a frozen tracker: the same stamp again is not new, and not rejected
         if fault == "rejected_then_stopped":  # a few bad samples (10 ms apart), then the mocap dies
@@ -38,25 +40,28 @@ def test_rejected_poses_are_counted_by_reason_and_reported(fault: str) -> None:
             for _ in range(10):
                 backend.step(np.zeros(4))
         message = str(err.value)
-        rejected = fault in ("backwards", "undecodable")
+        rejected = fault in ("backwards", "undecodable", "tilted")
         assert err.value.reason == ("rejected_pose" if rejected else "stale_pose"), message
         assert "no fresh pose of robot 0" in message, message
         assert message.startswith("rejected poses: " if rejected else "stale pose: "), message
         assert ("its poses kept coming but were rejected" in message) == rejected, message
         counts = backend.rejected_by_reason
-        assert counts[1] == {"bad_attachment": 0, "undecodable": 0, "backwards": 0}
+        assert counts[1] == {"bad_attachment": 0, "undecodable": 0, "backwards": 0, "tilted": 0}
         assert backend.rejected == [sum(counts[0].values()), 0]
         if fault == "repeated_stamp":
             assert backend.rejected == [0, 0] and "rejected" not in message
             return
-        kind = "backwards" if fault == "backwards" else "undecodable"
-        other = "undecodable" if fault == "backwards" else "backwards"
+        kind = fault if fault in ("backwards", "tilted") else "undecodable"
+        others = {"backwards", "undecodable", "tilted", "bad_attachment"} - {kind}
         # rejected: 0.3 s or more of a 100 Hz stream went bad before the stale timeout, 10 leaves room for a loaded
         # machine; stopped: the 35 ms of bad samples sent before the stream stopped (a stalled thread sends fewer)
-        assert counts[0][kind] >= (10 if rejected else 1) and counts[0][other] == 0 and counts[0]["bad_attachment"] == 0
+        assert counts[0][kind] >= (10 if rejected else 1) and all(counts[0][other] == 0 for other in others), counts
         if not rejected:
             assert counts[0][kind] <= 6, counts
-        why = "their stamps went backwards" if fault == "backwards" else "their payload is not a CDR PoseStamped"
+        why = {
+            "backwards": "their stamps went backwards",
+            "tilted": "they are tilted from the world's z axis by more than the link's max_pose_tilt_deg",
+        }.get(kind, "their payload is not a CDR PoseStamped")
         assert f"{counts[0][kind]} poses of robot 0 were rejected since its last accepted one: {why}" in message
     finally:
         backend.close()

@@ -69,6 +69,9 @@ class LinkConfig:
     #: inflation (m) of the planner's footprint for the collision check on the measured pose; the
     #: planner plans with planner.margin (0.15 m) and tracking uses some of it, so less here
     collision_margin: float = 0.05
+    #: a pose whose chassis z axis is further than this from the world's (deg) is rejected: the robots stand on
+    #: a floor, so a larger tilt means the motion capture streams another up axis (Motive's default is Y-up)
+    max_pose_tilt_deg: float = 20.0
     #: publish each episode's plan (nav_msgs/Path) and goal (PoseStamped) on the link at reset, on the bag's
     #: topics (trolley_env/path, trolley_env/goal), for RViz or Foxglove on the robots' network
     publish_plan: bool = False
@@ -120,6 +123,11 @@ class LinkConfig:
         )
         check_positive(self, "stale_timeout_periods", "pose_wait_s", "connect_timeout_s")
         check_non_negative(self, "collision_margin")
+        check_field(
+            isinstance(self.max_pose_tilt_deg, (int, float)) and not isinstance(self.max_pose_tilt_deg, bool)
+            and 0 < self.max_pose_tilt_deg < 90,
+            "max_pose_tilt_deg", f"must be a number of degrees in (0, 90), got {self.max_pose_tilt_deg!r}",
+        )
         check_bool(self, "leader_faces_backward", "publish_plan", "publish_queue", "require_certified")
 
     def topic(self, name: str) -> str:

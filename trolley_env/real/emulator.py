@@ -3,7 +3,7 @@
     python -m trolley_env.real.emulator [--scenario S] [--link FILE] [--mode M] [--endpoint E]
         [--pose-rate HZ] [--pose-noise M | --noise-mm X] [--yaw-noise-deg D | --noise-deg D]
         [--latency-s S | --latency-ms X] [--drop P] [--freeze-after S] [--env-config FILE] [--seed K]
-        [--ros-distro D] [--start-offset M]
+        [--ros-distro D] [--start-offset M] [--up-axis {z,y}]
 
 It listens on the link's endpoint in Zenoh router mode, as ``zenoh-bridge-ros2dds`` or
 ``rmw_zenohd`` would, and plays both robots and the motion capture:
@@ -30,7 +30,8 @@ It listens on the link's endpoint in Zenoh router mode, as ``zenoh-bridge-ros2dd
   with the faults of :class:`FaultConfig` (SI, the units and names of the simulated imperfections,
   ``EnvConfig.randomization``): Gaussian noise (``--pose-noise`` m on x and y, ``--yaw-noise-deg`` on
   yaw), a fixed latency (``--latency-s``) and random dropouts (probability ``--drop`` per pose message);
-  ``--freeze-after S`` stops the poses after S s (a motion-capture fault, for rehearsals and tests).
+  ``--freeze-after S`` stops the poses after S s (a motion-capture fault, for rehearsals and tests);
+  ``--up-axis y`` streams them Y-up, as OptiTrack Motive does by default (the env rejects them as tilted).
   ``--noise-mm``, ``--noise-deg`` and ``--latency-ms`` are the same faults in mm, deg and ms.
 
 ``--record DIR`` writes what went over the link as a rosbag2 bag (MCAP): every ``cmd_vel`` accepted, every
@@ -114,9 +115,11 @@ class FaultConfig:
     latency_s: float = 0.0  #: how long each pose message is held back before it goes out (s)
     drop: float = 0.0  #: probability that a pose message is not sent (-)
     freeze_after_s: float | None = None  #: physics time after which no more poses go out (s); None: never
+    up_axis: str = "z"  #: the up axis of the poses' frame: "z", or "y" (a Y-up motion capture: wire.encode_pose)
 
     def __post_init__(self) -> None:
         check_field(0.0 <= self.drop < 1.0, "drop", f"must be a probability in [0, 1), got {self.drop!r}")
+        check_field(self.up_axis in ("z", "y"), "up_axis", f"must be 'z' or 'y', got {self.up_axis!r}")
         for name in ("pose_noise", "yaw_noise_deg", "latency_s"):
             value = getattr(self, name)
             check_field(math.isfinite(value) and value >= 0, name, f"must be a number >= 0, got {value!r}")
@@ -234,7 +237,7 @@ class Emulator:
             yaw += self._rng.normal(0.0, math.radians(f.yaw_noise_deg)) if f.yaw_noise_deg else 0.0
             if f.drop and self._rng.random() < f.drop:
                 continue
-            out.append((i, wire.encode_pose(x, y, yaw, stamp_ns, self.link.ros_distro)))
+            out.append((i, wire.encode_pose(x, y, yaw, stamp_ns, self.link.ros_distro, up_axis=f.up_axis)))
         return out
 
     @property
@@ -342,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability of dropping a pose message")
     parser.add_argument("--freeze-after", type=non_negative_float, metavar="S", help="stop publishing poses after S s")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of noise and dropouts")
+    parser.add_argument("--up-axis", choices=("z", "y"), default="z", help="the poses' up axis (y: as Motive's default)")
     parser.add_argument("--record", metavar="DIR", help="write the link's traffic as a rosbag2 bag (MCAP) to DIR")
     return parser
 
@@ -351,7 +355,9 @@ def fault_config(args: argparse.Namespace) -> FaultConfig:
     pose_noise = args.pose_noise if args.noise_mm is None else args.noise_mm / 1000.0
     latency = args.latency_s if args.latency_ms is None else args.latency_ms / 1000.0
     try:
-        return FaultConfig(pose_noise or 0.0, args.yaw_noise_deg or 0.0, latency or 0.0, args.drop, args.freeze_after)
+        return FaultConfig(
+            pose_noise or 0.0, args.yaw_noise_deg or 0.0, latency or 0.0, args.drop, args.freeze_after, args.up_axis
+        )
     except ConfigError as err:
         raise ConfigError(f"faults: {err}") from None
 

@@ -1,7 +1,8 @@
 """The real link's pose intake: each robot's freshest mocap pose, its arrival, and the samples rejected.
 
 A pose is fresh while a pose with a newer stamp came from its robot within ``stale_timeout_s``; a sample
-that cannot be read or whose stamp goes backwards is rejected and counted per robot and reason. When a
+that cannot be read, whose stamp goes backwards or that is tilted from the world's z axis (a motion capture
+streaming another up axis) is rejected and counted per robot and reason. When a
 robot's poses stop, :meth:`PoseIntake.poses` raises ``stale_pose``; when they still come but are all
 rejected, ``rejected_pose``. :class:`~trolley_env.real.backend.RealBackend` reads it before each publish
 and while it waits out the control period.
@@ -26,6 +27,8 @@ REJECT_REASONS = {
     "bad_attachment": "they carry no valid rmw_zenoh attachment",
     "undecodable": "their payload is not a CDR PoseStamped with finite numbers",
     "backwards": "their stamps went backwards, older than the robot's last accepted pose",
+    "tilted": "they are tilted from the world's z axis by more than the link's max_pose_tilt_deg: the motion "
+    "capture streams another up axis than z (set it to Z-up: Motive's streaming settings, Up Axis)",
 }
 
 
@@ -134,6 +137,9 @@ class PoseIntake:
             self._reject(robot, "undecodable", str(err), since)
             return
         self._tap(robot, payload)  # every readable pose, the ones whose stamps go backwards too
+        if pose.tilt > math.radians(self.link.max_pose_tilt_deg):
+            self._reject(robot, "tilted", f"tilted {math.degrees(pose.tilt):.0f} deg from the z axis", since)
+            return
         last = self.fresh[robot]
         if last is None:  # the first pose: dated at the earliest it can have arrived
             self.fresh[robot] = FreshPose(pose, since)

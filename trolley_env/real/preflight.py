@@ -86,6 +86,14 @@ def _no_poses(probe: Probe, robot: int, key: str, rejected: str) -> Finding:
             f"no pose on '{key}'{rejected}, but {seen} on '{probe.other_keys[robot]}', the key of mode {other}",
             f"the robots' side speaks {other}: set mode: {other} in the link file",
         )
+    if "tilted" in rejected:
+        return Finding(
+            f"pose robot{robot}", "PROBLEM",
+            f"no pose on '{key}'{rejected}: tilted more than max_pose_tilt_deg "
+            f"({probe.link.max_pose_tilt_deg:g} deg) from the world's z axis",
+            "the motion capture streams another up axis: set it to Z-up (OptiTrack Motive: the streaming "
+            "settings' Up Axis, Y-up by default), so the poses' x, y and yaw are the floor's",
+        )
     fix = "start the motion capture (vrpn_mocap), check the rigid body's name and pose_topics"
     if probe.link.mode == "bridge":
         fix += ", and that the bridge config's allow.publishers has the topic"

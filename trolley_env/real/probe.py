@@ -38,12 +38,15 @@ class PoseStats:
     last: wire.PlanarPose | None = None
 
     def take(self, sample: zenoh.Sample, link: LinkConfig) -> None:
-        """Accept or refuse one pose sample as the env does (attachment, CDR, stamps going forward)."""
+        """Accept or refuse one pose sample as the env does (attachment, CDR, tilt, stamps going forward)."""
         arrived, wall = time.monotonic(), time.time()
         try:
             pose = wire.decode_pose(wire.sample_payload(sample, link), link.ros_distro)
         except ValueError as err:
             self._refuse("bad_attachment" if "attachment" in str(err) else "undecodable")
+            return
+        if pose.tilt > math.radians(link.max_pose_tilt_deg):
+            self._refuse("tilted")
             return
         if self.last is not None and pose.stamp <= self.last.stamp:
             self._refuse("repeated_stamp" if pose.stamp == self.last.stamp else "backwards")

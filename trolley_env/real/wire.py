@@ -143,41 +143,65 @@ def decode_twist(payload: bytes, msgtype: str, ros_distro: str) -> tuple[float, 
     return float(twist.linear.x), float(twist.angular.z)
 
 
-def encode_pose(x: float, y: float, yaw: float, stamp_ns: int, ros_distro: str, frame_id: str = "world") -> bytes:
-    """CDR of a planar ``PoseStamped``: position (m), yaw (rad) as a z-axis quaternion, stamp (ns)."""
+def encode_pose(
+    x: float, y: float, yaw: float, stamp_ns: int, ros_distro: str, frame_id: str = "world", up_axis: str = "z"
+) -> bytes:
+    """CDR of a planar ``PoseStamped``: position (m), yaw (rad) as a z-axis quaternion, stamp (ns).
+
+    ``up_axis="y"`` writes the same pose as a Y-up motion capture streams it (OptiTrack Motive's default up
+    axis): position ``(x, 0, -y)`` and the orientation turned -90 deg about x, so the body's z axis lies along
+    the frame's y axis, a robot on its side to a reader that expects Z-up (:attr:`PlanarPose.tilt` 90 deg).
+    """
     store = typestore(ros_distro)
     t = store.types
+    half = 0.5 * yaw
+    if up_axis == "z":
+        position, quaternion = (x, y, 0.0), (0.0, 0.0, math.sin(half), math.cos(half))
+    elif up_axis == "y":  # q_x(-90 deg) * q_z(yaw)
+        c, s = math.sqrt(0.5), math.sin(half)
+        position, quaternion = (x, 0.0, -y), (-c * math.cos(half), c * s, c * s, c * math.cos(half))
+    else:
+        raise ValueError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
     pose = t["geometry_msgs/msg/Pose"](
-        position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
-        orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw)),
+        position=t["geometry_msgs/msg/Point"](*(float(v) for v in position)),
+        orientation=t["geometry_msgs/msg/Quaternion"](*(float(v) for v in quaternion)),
     )
     return bytes(store.serialize_cdr(t[POSE_TYPE](header=header(store, stamp_ns, frame_id), pose=pose), POSE_TYPE))
 
 
 @dataclass(frozen=True)
 class PlanarPose:
-    """A decoded mocap pose: ``x, y`` (m), ``yaw`` (rad) of the chassis in the world frame, ``stamp`` (s)."""
+    """A decoded mocap pose: ``x, y`` (m), ``yaw`` (rad) of the chassis in the world frame, ``stamp`` (s), and
+    ``tilt`` (rad), the angle between the chassis' z axis and the world's (0 for a robot on a level floor, 90 deg
+    when the motion capture streams another up axis than z)."""
 
     x: float
     y: float
     yaw: float
     stamp: float
+    tilt: float = 0.0
 
 
 def decode_pose(payload: bytes, ros_distro: str) -> PlanarPose:
-    """The planar part of a CDR ``PoseStamped`` (yaw from the quaternion).
+    """The planar part of a CDR ``PoseStamped`` (yaw and tilt from the normalised quaternion).
 
     Raises:
-        ValueError: the payload is not a PoseStamped, or its numbers are not finite.
+        ValueError: the payload is not a PoseStamped, its numbers are not finite, or its quaternion is zero.
     """
     try:
         message = typestore(ros_distro).deserialize_cdr(payload, POSE_TYPE)
     except Exception as err:  # rosbags raises several types for truncated or foreign bytes
         raise ValueError(f"not a CDR {POSE_TYPE} ({len(payload)} bytes): {err}") from None
     p, q = message.pose.position, message.pose.orientation
+    norm2 = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w
+    if not norm2 > 0.0:  # NaN too
+        raise ValueError(f"the pose's quaternion is not a rotation: {(q.x, q.y, q.z, q.w)}")
     yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-    pose = PlanarPose(float(p.x), float(p.y), yaw, message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec)
-    if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw, pose.stamp)):
+    up_z = 1.0 - 2.0 * (q.x * q.x + q.y * q.y) / norm2  # the z component of the chassis' z axis
+    tilt = math.acos(min(1.0, max(-1.0, up_z)))
+    stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
+    pose = PlanarPose(float(p.x), float(p.y), yaw, stamp, tilt)
+    if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw, pose.stamp, pose.tilt)):
         raise ValueError(f"non-finite pose {pose}")
     return pose
 
