@@ -24,7 +24,8 @@ from common import machine_info, run_cli, run_stamp
 from trolley_env.config import EnvConfig
 from trolley_env.files import output_file, write_json
 from trolley_env.planning import PlanningError, plan_with_stats
-from trolley_env.scenarios import Scenario, builtin_names, load_scenario, random_hall
+from trolley_env.halls import random_hall
+from trolley_env.scenarios import Scenario, builtin_names, load_scenario
 from trolley_env.strict import positive_int
 
 

@@ -15,7 +15,8 @@ from tests.backend_helpers import OBSTACLES, assert_same_traces, bits, drive_tra
 from trolley_env.backends import pybullet_scene as scene
 from trolley_env.backends.pybullet_sim import PyBulletBackend
 from trolley_env.config import ConfigError, EnvConfig, load_config
-from trolley_env.scenarios import CylinderObstacle, MapSpec, Scenario, builtin_names, load_scenario, random_hall
+from trolley_env.halls import random_hall
+from trolley_env.scenarios import CylinderObstacle, MapSpec, Scenario, builtin_names, load_scenario
 
 
 def config(kind: str) -> EnvConfig:

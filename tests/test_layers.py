@@ -17,7 +17,7 @@ PACKAGES = ("trolley_env", "baselines", "agents")
 #: Layers from the bottom up; a module may import its own layer and those below. Longest prefix wins.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("trolley_env", "trolley_env.strict", "trolley_env.files", "trolley_env.compiled", "trolley_env.model", "trolley_env.config"),
-    ("trolley_env.scenarios", "trolley_env.tracking", "trolley_env.velocity", "trolley_env.randomization",
+    ("trolley_env.scenarios", "trolley_env.halls", "trolley_env.tracking", "trolley_env.velocity", "trolley_env.randomization",
      "trolley_env.planning", "trolley_env.observation", "trolley_env.actions"),
     ("trolley_env.safety",),
     ("trolley_env.backends",),

@@ -26,7 +26,8 @@ from trolley_env.config import EnvConfig
 from trolley_env.planning import path_kernels as kernels
 from trolley_env.planning.path import Path
 from trolley_env.planning.planner import plan
-from trolley_env.scenarios import load_scenario, random_hall
+from trolley_env.halls import random_hall
+from trolley_env.scenarios import load_scenario
 from trolley_env.tracking import PathProgress, to_frame
 
 

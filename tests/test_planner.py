@@ -27,7 +27,8 @@ from trolley_env.planning import (
     plan_with_stats,
 )
 from trolley_env.planning.curves import chain_ends, dubins_candidates, dubins_length, reeds_shepp_candidates
-from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario, load_scenario, random_hall
+from trolley_env.halls import random_hall
+from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario, load_scenario
 
 BUILTINS = ["straight", "right_angle", "u_turn"]
 CONFIG = EnvConfig()

@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from trolley_env.config import ConfigError
+from trolley_env.halls import random_hall
 from trolley_env.scenarios import (
     MAX_TROLLEYS,
     MIN_TROLLEYS,
@@ -19,7 +20,6 @@ from trolley_env.scenarios import (
     Scenario,
     builtin_names,
     load_scenario,
-    random_hall,
     scenario_from_dict,
     scenario_spec,
 )
@@ -144,8 +144,21 @@ def test_scenario_spec_reads_every_way_a_cli_names_a_scenario() -> None:
         scenario_spec("random:five")
     with pytest.raises(ConfigError, match="trolleys"):
         scenario_spec("random:0")
-    with pytest.raises(ConfigError, match="unknown scenario 'nowhere'"):
+    with pytest.raises(ConfigError, match="unknown scenario 'nowhere'") as err:
         scenario_spec("nowhere")
+    assert "or 'random' / 'random:N' (random halls)" in str(err.value)  # what an env's scenario also takes
+
+
+@pytest.mark.parametrize("name", ["random", "random:5"])
+def test_one_fixed_scenario_is_not_random_halls(name: str) -> None:
+    """load_scenario (the emulator's and the preflight check's --scenario: robots standing in one place) says
+    why random halls are not one scenario, instead of listing 'random' among the names it takes."""
+    with pytest.raises(ConfigError, match="random halls are drawn per episode, by the env") as err:
+        load_scenario(name)
+    assert "a built-in (right_angle, straight, u_turn, each also as NAME_mirror) or a scenario file" in str(err.value)
+    with pytest.raises(ConfigError) as err:
+        load_scenario("nowhere")
+    assert "random" not in str(err.value)
 
 
 def test_env_takes_random_n_halls() -> None:

@@ -17,14 +17,15 @@ from trolley_env.config import EnvConfig, StartConfig
 from trolley_env.planning.errors import PlanningError, format_pose
 from trolley_env.planning.path import Path
 from trolley_env.planning.planner import plan
-from trolley_env.scenarios import Scenario, random_hall
+from trolley_env.halls import random_hall
+from trolley_env.scenarios import Scenario
 
 #: How many random halls ``scenario="random"`` draws before giving up on a plannable one.
 RANDOM_ATTEMPTS = 20
 
 
 def plannable_random_hall(rng: np.random.Generator, trolleys: int | None, config: EnvConfig) -> tuple[Scenario, Path]:
-    """A random hall drawn from ``rng`` (:func:`~trolley_env.scenarios.random_hall`) and its plan: the first of
+    """A random hall drawn from ``rng`` (:func:`~trolley_env.halls.random_hall`) and its plan: the first of
     :data:`RANDOM_ATTEMPTS` draws that plans.
 
     Raises:
