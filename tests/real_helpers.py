@@ -114,9 +114,12 @@ def real_env(fake: "FakeRobots", **config: object) -> gym.Env:  # type: ignore[t
     return gym.make("TrolleyQueueReal-v0", scenario="straight", link=fake.link, config=config or None)
 
 
-def wait_for_twists(fake: "FakeRobots", count: int, timeout: float = 1.0) -> None:
-    """Wait until ``fake`` has received ``count`` cmd_vel samples, or ``timeout`` (s)."""
-    wait_for(lambda: len(fake.twists) >= count, timeout)
+def wait_for_twists(fake: "FakeRobots", count: int, timeout: float = 5.0) -> None:
+    """Wait until ``fake`` has received ``count`` cmd_vel samples; fail the test if they do not come within
+    ``timeout`` (s: Zenoh's delivery on a loaded machine, returned from as soon as they are there)."""
+    assert wait_for(lambda: len(fake.twists) >= count, timeout), (
+        f"only {len(fake.twists)} of {count} cmd_vel samples arrived within {timeout} s"
+    )
 
 
 def subscribe_in_graph(fake: "FakeRobots", link: LinkConfig | None = None) -> "FakeRobots":

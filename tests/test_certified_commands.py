@@ -51,7 +51,8 @@ def test_the_robots_refuse_raw_actions_with_zeros_and_move_on_certified_ones() -
         n = len(fake.twists)
         shielded.step(FORWARD)
         wait_for_twists(fake, n + 2)
-        assert all(abs(t.linear) > 0.1 for t in fake.twists[n:])
+        moved = {t.robot: abs(t.linear) for t in fake.twists[n:]}
+        assert sorted(moved) == [0, 1] and min(moved.values()) > 0.1, moved  # both robots, moving
     finally:
         env.close()
         fake.close()
@@ -66,7 +67,7 @@ def test_link_require_certified_false_lets_raw_actions_through() -> None:
         n = len(fake.twists)
         env.step(FORWARD)
         wait_for_twists(fake, n + 2)
-        assert all(abs(t.linear) == pytest.approx(0.3) for t in fake.twists[n:])
+        assert {t.robot: abs(t.linear) for t in fake.twists[n:]} == {0: pytest.approx(0.3), 1: pytest.approx(0.3)}
     finally:
         env.close()
         fake.close()

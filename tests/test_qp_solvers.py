@@ -184,10 +184,18 @@ def test_polytope_projection_relaxed_problem_matches_osqp() -> None:
         got = project_onto_polytope(t, w, rows.tolist(), rhs.tolist(), lower, upper)
         if got.feasible:
             continue
+        x = np.array(got.x)
+        # on the relaxed rows and in the bounds (the tolerances of test_polytope_projection_matches_osqp's
+        # relaxed case), so a cheaper point that ignored the rows cannot pass the cost check below
+        assert np.all(x >= lower) and np.all(x <= upper)
+        assert np.max(rows @ x - rhs) <= got.relaxation + 1e-8
         ref, status = osqp_projection(t, w, rows, rhs + got.relaxation + 1e-9, lower, upper)
         if status != "solved":
             continue
-        assert w @ (np.array(got.x) - t) ** 2 <= w @ (ref - t) ** 2 + 1e-6  # OSQP's stop at eps 1e-10, with margin
+        # the same projection as OSQP's on the rows relaxed by that slack: measured over these 100 instances (AMD
+        # EPYC, 2026-12-25) at most 8.1e-9 relative (8.5e-8 absolute, costs ~10), the rows 1.0e-9 over the slack;
+        # rel 1e-6 covers OSQP's stop at eps 1e-10 and the 1e-9 it was given beyond the slack
+        assert w @ (x - t) ** 2 == pytest.approx(w @ (ref - t) ** 2, rel=1e-6, abs=1e-6)
         compared += 1
 
 

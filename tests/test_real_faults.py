@@ -145,7 +145,9 @@ def test_a_slow_policy_with_live_poses_is_not_stale(robots: FakeRobots) -> None:
     time.sleep(0.5)  # the policy takes 5 control periods; the mocap keeps publishing
     _, _, terminated, _, info = env.step(step_action(2))
     assert not terminated, info.get("termination")
-    assert info["overrun_s"] > 0.3 and info["pose_age_s"] < 0.05  # fresh poses read during the step's wait
+    # fresh poses read during the step's wait (every 10 ms from the fake mocap; 0.1 s, one control period, leaves
+    # a loaded machine's thread stalls room), not the pose from before the pause
+    assert info["overrun_s"] > 0.3 and info["pose_age_s"] < 0.1
     wait_for(lambda: len(moving_speeds(robots.twists, 1)) >= 2)
     assert moving_speeds(robots.twists, 1) == expected_speeds(2)
     env.close()
@@ -192,9 +194,12 @@ def test_stop_zeroes_the_other_robot_when_one_put_raises(
             with pytest.raises(KeyboardInterrupt):
                 backend.stop()
         assert wait_for(lambda: not twists_of(fake.twists, healthy)[-1].moving)
-        time.sleep(0.1)
         # an error: its put failed, it never got the zero; a Ctrl-C: its zero sent again, after the other's
-        assert twists_of(fake.twists, broken)[-1].moving is (failure == "error")
+        if failure == "error":
+            time.sleep(0.1)  # a zero that was sent would be here by now
+            assert twists_of(fake.twists, broken)[-1].moving
+        else:
+            assert wait_for(lambda: not twists_of(fake.twists, broken)[-1].moving, 5.0)
         last = twists_of(fake.twists, healthy)[-1]
         assert (last.linear, last.angular) == (0.0, 0.0)  # ... and the other one got its zero all the same
     finally:

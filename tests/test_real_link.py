@@ -26,6 +26,7 @@ from tests.real_helpers import (
     link_for,
     real_env,
     subscribe_in_graph,
+    wait_for,
     wait_for_twists,
 )
 
@@ -239,9 +240,12 @@ def test_frozen_poses_end_the_episode_as_stale_pose(fault: str) -> None:
         assert info["fault"].startswith("stale pose: no fresh pose of robot")  # the backend's own words
         assert time.monotonic() - t < 0.3 + 0.4  # 3 control periods, plus slack for a loaded machine
         assert reward < -10  # the failure penalty
-        time.sleep(0.1)  # delivery
-        last = {t.robot: (t.linear, t.angular) for t in fake.twists}  # each robot's last twist
-        assert last == {0: (0.0, 0.0), 1: (0.0, 0.0)}  # stopped at once
+        def last() -> dict[int, tuple[float, float]]:  # each robot's last twist
+            return {t.robot: (t.linear, t.angular) for t in fake.twists}
+
+        assert wait_for(lambda: last() == {0: (0.0, 0.0), 1: (0.0, 0.0)}, 5.0), last()  # stopped (once delivered)
+        time.sleep(0.1)
+        assert last() == {0: (0.0, 0.0), 1: (0.0, 0.0)}  # and nothing moved them after
         env.close()
     finally:
         fake.close()
@@ -293,7 +297,9 @@ def test_step_info_reports_duration_and_overrun(robots: FakeRobots) -> None:
         assert info["step_duration_s"] == pytest.approx(0.1, abs=0.02) and info["overrun_s"] == 0.0
     time.sleep(0.15)  # a slow policy
     _, _, _, _, info = env.step(np.zeros(4, np.float32))
-    assert info["overrun_s"] > 0.04 and info["pose_age_s"] < 0.05
+    # the poses come every 10 ms: one read within the step's last control period (0.1 s) is fresh, whatever a
+    # loaded machine does to the fake mocap's thread for a few tens of ms
+    assert info["overrun_s"] > 0.04 and info["pose_age_s"] < 0.1
     env.close()
 
 

@@ -261,8 +261,10 @@ def test_estimator_recovers_a_steady_turn_with_the_leader_backward() -> None:
         ]
         out = est.update(state_from_chassis_poses(poses), t)
     np.testing.assert_allclose(out[[1, 3]], [w, w], rtol=1e-6)
-    assert out[0] == pytest.approx(v, rel=1e-3)  # forward travel is positive although the chassis backs up
-    assert out[2] == pytest.approx(v, rel=0.2)  # (robot 1 is shifted, not on the same circle)
+    # both robots run the same circle (robot 1's shifted 2 m along x): a pose difference over dt is the arc's
+    # chord, (w dt)^2 / 24 = 3.75e-7 relative shorter than the arc; 1e-5 leaves libm's last bits room
+    assert out[0] == pytest.approx(v, rel=1e-5)  # forward travel is positive although the chassis backs up
+    assert out[2] == pytest.approx(v, rel=1e-5)
 
 
 def test_estimator_filters_and_holds_on_repeated_stamps() -> None:

@@ -111,7 +111,7 @@ def _load() -> dict[str, Any]:
         return json.load(f)
 
 
-EPISODES = _load()["episodes"] if FIXTURE.exists() else []
+EPISODES = _load()["episodes"]  # a missing fixture fails collection: it must not turn into an empty, skipped test
 
 
 def max_deviation(recorded: dict[str, Any], replayed: dict[str, Any]) -> dict[str, float]:

@@ -116,3 +116,13 @@ def test_pursuit_tracker_never_stops_when_its_target_is_behind() -> None:
     assert np.all(np.abs(u[[1, 3]]) > 0.0)  # and turning back toward it
     past_end = np.array([10.5, 0.0, 0.0, 9.3, 0.0, 0.0])  # beyond the path's end: straight on, full speed
     np.testing.assert_allclose(tracker.command(past_end, path, 9.9, 1.2), [0.6, 0.0, 0.6, 0.0], atol=1e-9)
+    # never, anywhere: robots at random poses around the path, facing anywhere, at any progress
+    rng = np.random.default_rng(0)
+    speeds = set()
+    for _ in range(2000):
+        state = np.concatenate([[*rng.uniform(-3, 13, 1), *rng.uniform(-4, 4, 1), rng.uniform(-math.pi, math.pi)]
+                                for _ in range(2)])
+        u = tracker.command(state, path, float(rng.uniform(0, path.length)), 1.2)
+        speeds.update(np.round(u[[0, 2]], 12).tolist())
+        assert np.all(np.abs(u[[1, 3]]) <= 1.0)
+    assert speeds == {0.3, 0.6}  # the cruise speed, or the floor while the target is behind: never zero

@@ -30,6 +30,8 @@ def test_robust_cbf_keeps_the_band_on_a_lagged_plant(mode: str, u_nominal: tuple
     r_cbf = (10.0, 1.0, 10.0, 1.0)
     paper = SafetyConfig(mode=mode, r_cbf=r_cbf)
     robust = SafetyConfig(mode=mode, r_cbf=r_cbf, cbf="robust", actuator_tau_s=TAU, dead_time_s=DEAD)
+    # measured (AMD EPYC, 2026-12-25): the paper's 53.2-57.1 deg, the robust 49.00-49.01 deg, over the four cases;
+    # the margins (2 deg, 1 deg) are far beyond what another CPU's last bits do to a 6 s closed loop
     assert lagged_plant_max_phi(paper, u_nominal) > 51.0
     assert lagged_plant_max_phi(robust, u_nominal) <= 50.0
 
@@ -99,6 +101,10 @@ def test_agents_robust_cbf_reaches_the_shield() -> None:
     env = SafetyShield(gym.make("TrolleyQueue-v0", scenario="straight"), config=config.shield.config)
     env.reset(seed=0)
     assert env.safety_config.cbf == "robust"
-    for _ in range(3):  # the shield hands its last command to the robust CBF
-        env.step(np.array([1.0, 1.0, 1.0, 1.0], dtype=np.float32))
+    applied = []
+    for _ in range(3):  # the shield hands the commands it applied to the robust CBF's prediction
+        _, _, _, _, info = env.step(np.array([1.0, 1.0, 1.0, 1.0], dtype=np.float32))
+        applied.append(info["command"])
+    # copies of the applied commands, oldest first: exact
+    np.testing.assert_array_equal(env._pipeline.commands, np.array(applied[-env.safety_config.pipeline_length :]))
     env.close()
