@@ -36,13 +36,14 @@ def slow_episode(policy: Any, scenario: str, condition: Any, seed: int) -> dict[
 
 
 def crashing_episode(policy: Any, scenario: str, condition: Any, seed: int) -> dict[str, Any]:
-    """Kills its worker process for seed 11 after 0.5 s (a crash in native code), else :func:`fake_episode`.
+    """Kills its worker process for seed 11 after 1.5 s (a crash in native code), else :func:`fake_episode`.
 
     (The wait lets the reply of the call before it leave the worker: an actor that dies at once can take
-    that reply with it, and the pool then charges that call, the oldest unfinished one, for the death.)
+    that reply with it, and the pool then charges that call, the oldest unfinished one, for the death; 1.5 s,
+    not less, as a loaded 2-core machine can hold Ray's reply back for a while.)
     """
     if seed == 11:
-        time.sleep(0.5)
+        time.sleep(1.5)
         os._exit(3)
     return fake_episode(policy, scenario, condition, seed)
 

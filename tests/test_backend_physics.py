@@ -116,6 +116,7 @@ def test_driving_apart_breaks_the_queue(backend: PyBulletBackend) -> None:
     assert distance_error(trace[-1], 5) > TOLERANCE
     diag = backend.diagnostics()
     holding = backend.config.coupling.holding_force
+    # the fastener yields at its holding force: the tension saturates there (to rounding: approx's 1e-6 relative)
     assert np.max(diag["coupling_tension"]) == pytest.approx(holding)
     assert np.max(diag["coupling_slip"]) > 0.01
 

@@ -5,9 +5,11 @@ episodes bit for bit, and ``auto`` picks the simple one for worlds of few static
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import pybullet
 import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
@@ -44,13 +46,33 @@ def test_auto_picks_simple_for_few_static_bodies_and_the_tree_for_many() -> None
     assert scene.broadphase("simple", pillars(40)) == "simple" and scene.broadphase("dbvt", MapSpec()) == "dbvt"
 
 
+#: ``resetSimulation``'s flags for each broadphase: what PyBullet is really told (the label alone proves nothing)
+FLAGS = {"simple": pybullet.RESET_USE_SIMPLE_BROADPHASE, "dbvt": 0}
+
+
+def spy_on_resets(backend: PyBulletBackend) -> list[int]:
+    """The flags of every ``resetSimulation`` ``backend`` makes from now on (a world build), in order."""
+    client, flags = backend.client, []
+    reset = client.resetSimulation
+
+    def recording(*args: Any, **kwargs: Any) -> Any:
+        flags.append(args[0] if args else kwargs.get("flags", 0))
+        return reset(*args, **kwargs)
+
+    client.resetSimulation = recording  # an instance attribute: BulletClient's __getattr__ is not asked
+    return flags
+
+
 def test_the_backend_builds_the_world_with_the_broadphase_it_reports() -> None:
+    assert FLAGS["simple"] != 0
     backend = PyBulletBackend(EnvConfig())
+    flags = spy_on_resets(backend)
     try:
         for spec, expected in ((MapSpec(), "simple"), (pillars(30), "dbvt")):
             scenario = Scenario("row", 5, (0.0, 0.0, 0.0), (9.0, 0.0, 0.0), map=spec)
             drive_trace(backend, scenario, np.zeros((1, 4)), (0.0, 0.0))
-            assert backend.broadphase == expected
+            assert backend.broadphase == expected and flags[-1] == FLAGS[expected], flags
+        assert flags == [FLAGS["simple"], FLAGS["dbvt"]]  # one build per map, each with its own broadphase
     finally:
         backend.close()
 
@@ -61,7 +83,10 @@ def backends() -> Iterator[dict[str, PyBulletBackend]]:
     every_step = {f"{kind}_every_step": PyBulletBackend(config(kind)) for kind in ("dbvt", "simple")}
     for backend in every_step.values():
         backend.contact_slack = np.inf  # a contact query at every physics step: every contact seen
+    resets = {name: spy_on_resets(backend) for name, backend in (made | every_step).items()}
     yield made | every_step
+    for name, flags in resets.items():  # the comparisons really were between the two broadphases
+        assert flags and set(flags) == {FLAGS[name.removesuffix("_every_step")]}, (name, flags)
     for backend in (made | every_step).values():
         backend.close()
 
@@ -105,6 +130,7 @@ def test_env_episodes_are_the_same_with_either_broadphase() -> None:
     """Random halls under noisy commands: observations, rewards, terminations and info the same bit for bit."""
     envs = {kind: gym.make("TrolleyQueue-v0", scenario="random", config={"physics": {"broadphase": kind}})
             for kind in ("dbvt", "simple")}
+    resets = {kind: spy_on_resets(env.unwrapped.backend) for kind, env in envs.items()}
     endings = []
     try:
         for seed in range(4):
@@ -125,6 +151,7 @@ def test_env_episodes_are_the_same_with_either_broadphase() -> None:
             for a, b in zip(runs["dbvt"][0], runs["simple"][0]):
                 np.testing.assert_array_equal(bits(a), bits(b))
             endings.append(runs["simple"][1])
+        assert {kind: set(flags) for kind, flags in resets.items()} == {k: {FLAGS[k]} for k in resets}  # each its own
     finally:
         for env in envs.values():
             env.close()

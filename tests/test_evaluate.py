@@ -162,6 +162,8 @@ def test_summary_statistics_are_those_of_the_absolute_distance_error() -> None:
     result, log = summarize(logs), logs[0]
     err_cm = 100.0 * np.abs(log.l_error[1:])
     assert result["steps"] == log.steps == len(err_cm) == len(log.records["u_safe"])
+    # the same floats summed in another order at most (approx's 1e-6 relative is ulps here); a signed error's
+    # statistics, the bug this guards against, differ from these by far more
     assert result["distance_error_cm"]["mean"] == pytest.approx(np.mean(err_cm))
     assert result["distance_error_cm"]["std"] == pytest.approx(np.std(err_cm))
     assert result["distance_error_cm"]["max"] == pytest.approx(np.max(err_cm))

@@ -18,7 +18,8 @@ import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env.observation import HEAD, ObservationBuilder, Snapshot, fill
-from trolley_env.tracking import PathProgress
+from tests.test_path_kernels import assert_trig_outputs_equal
+from trolley_env.tracking import PathProgress, to_frame
 
 
 def reference_observation(
@@ -26,7 +27,9 @@ def reference_observation(
     goal: tuple[float, ...], progress: PathProgress,
 ) -> np.ndarray:
     """``ObservationBuilder.__call__`` before the kernel, without its final cast to float32: numpy into a
-    float64 buffer, clipped."""
+    float64 buffer, clipped. The lookahead block is the path kernel's (:meth:`PathProgress.lookahead`, the
+    one :func:`fill` reads too), so this reference checks ``fill``'s placing and clipping bit for bit;
+    :func:`lookahead_block_is_numpys` checks that block against numpy's frames."""
     cfg, pose, errors, out = builder.config, snap.pose, snap.errors, np.empty(builder.space.shape)
     c, s = math.cos(pose[2]), math.sin(pose[2])
     gx, gy = goal[0] - pose[0], goal[1] - pose[1]
@@ -48,6 +51,17 @@ def reference_observation(
     return out
 
 
+def lookahead_block_is_numpys(builder: ObservationBuilder, out: np.ndarray, pose: np.ndarray, progress: PathProgress
+                              ) -> None:
+    """The observation's lookahead entries against numpy's ``to_frame(pose, path.pose_at(s + spacing k))``
+    (the path kernels' own reference, test_path_kernels.py), bit for bit where numpy's trig is libm's, else
+    within its TRIG_TOL; then clipped as the observation clips them."""
+    k, spacing = builder.config.observation.lookahead_points, builder.config.observation.lookahead_spacing
+    frames = to_frame(pose, progress.path.pose_at(progress.s + spacing * np.arange(1, k + 1))).ravel()
+    low, high = builder.space.low[HEAD : HEAD + 4 * k], builder.space.high[HEAD : HEAD + 4 * k]
+    assert_trig_outputs_equal(out[HEAD : HEAD + 4 * k], np.minimum(np.maximum(frames, low), high))
+
+
 def checked_episode(env: Any, seed: int, steps: int) -> int:
     """Run one episode of smoothed random actions with every observation checked against the reference;
     the number of observations checked."""
@@ -64,6 +78,7 @@ def checked_episode(env: Any, seed: int, steps: int) -> int:
             new, old = builder(*args), reference_observation(builder, *args)
             assert builder._out.tobytes() == old.tobytes(), (builder._out, old)  # float64, before the cast
             assert new.dtype == np.float32 and new.tobytes() == old.astype(np.float32).tobytes()
+            lookahead_block_is_numpys(builder, builder._out, args[0].pose, args[4])
             checked[0] += 1
             return new
 

@@ -264,6 +264,7 @@ def test_swept_check_sees_between_samples() -> None:
 def test_dubins_and_reeds_shepp_candidates() -> None:
     rng = np.random.default_rng(2)
     radius = 1.3
+    with_forward = 0
     for _ in range(100):
         start = tuple(rng.uniform(-3.0, 3.0, 3))
         goal = (*rng.uniform(-3.0, 3.0, 2), rng.uniform(-math.pi, math.pi))
@@ -276,10 +277,17 @@ def test_dubins_and_reeds_shepp_candidates() -> None:
         assert dubins_length(np.array([start]), goal, radius)[0] == pytest.approx(shortest)
         forward = reeds_shepp_candidates(start, goal, radius, forward_only=True)
         if forward:  # all-forward Reeds-Shepp paths are Dubins paths
+            with_forward += 1
             assert shortest <= sum(p.length for p in forward[0]) + 1e-9
-        for pieces in reeds_shepp_candidates(start, goal, radius, forward_only=False)[:3]:
+            assert all(p.direction == 1 for pieces in forward for p in pieces)
+        both_ways = reeds_shepp_candidates(start, goal, radius, forward_only=False)
+        assert both_ways  # a Reeds-Shepp path joins any two poses
+        lengths = [sum(p.length for p in pieces) for pieces in both_ways]
+        assert lengths == sorted(lengths) and lengths[0] <= shortest + 1e-9  # reversing never makes it longer
+        for pieces in both_ways[:3]:
             end = chain_ends(start, pieces)[-1]
-            assert math.dist(end[:2], goal[:2]) < 1e-6
+            assert math.dist(end[:2], goal[:2]) < 1e-6 and abs(wrap_angle(end[2] - goal[2])) < 1e-6
+    assert with_forward >= 20  # the forward-only branch was exercised (34 of these 100 pose pairs have a CSC word)
 
 
 def test_planner_config_validation() -> None:

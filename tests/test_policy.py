@@ -119,11 +119,11 @@ def test_module_switches_change_the_command(u_turn: tuple[Scenario, Path]) -> No
         switched.act(None, {"state": state})
         out[name] = switched.records[-1]
     full, no_clf, no_cbf, none = out["full"], out["no-clf"], out["no-cbf"], out["none"]
-    np.testing.assert_allclose(none.u_safe, none.u_mpc)  # nothing filters
+    np.testing.assert_array_equal(none.u_safe, none.u_mpc)  # nothing filters: the same floats, passed through
     assert math.isnan(none.clf_ms) and math.isnan(none.cbf_ms)
-    np.testing.assert_allclose(no_clf.u_clf, no_clf.u_mpc)
+    np.testing.assert_array_equal(no_clf.u_clf, no_clf.u_mpc)
     assert full.clf_active and not np.allclose(full.u_clf, full.u_mpc)
-    np.testing.assert_allclose(no_cbf.u_safe, no_cbf.u_clf)
+    np.testing.assert_array_equal(no_cbf.u_safe, no_cbf.u_clf)
     assert full.cbf_active[0] and not np.allclose(full.u_safe, full.u_clf)
     # residuals to 1e-9, the exact solvers' feasibility tolerance
     assert no_cbf.cbf_residuals[0] > 0.0 >= full.cbf_residuals[0] - 1e-9  # the CBF is what makes it hold
@@ -141,8 +141,9 @@ def test_a_failing_mpc_falls_back_and_is_counted(u_turn: tuple[Scenario, Path]) 
         state = model.step(state, failing.records[-1].u_safe, 0.1)
     assert failing.counts["mpc_fallback"] == 5
     assert all(r.mpc_fallback in ("stop", "shifted") and r.mpc_solver == "" for r in failing.records)
-    # The filter still acts on the fallback command: the stop becomes a motion that shrinks the distance error.
-    assert abs(model.distance(state) - L_REF) < 0.02
+    # The filter still acts on the fallback command: the stop becomes a motion that shrinks the distance error
+    # (from 2 cm to 0.355 cm in these 5 steps, measured; standing still would leave it at 2 cm).
+    assert abs(model.distance(state) - L_REF) < 0.01
 
 
 def test_an_mpc_exception_becomes_a_counted_stop(

@@ -14,7 +14,7 @@ import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env import model
 from trolley_env.config import EnvConfig, RewardConfig
 from trolley_env.observation import Snapshot
-from trolley_env.outcome import termination
+from trolley_env.outcome import reward_terms, termination
 from trolley_env.planning import plan
 from trolley_env.scenarios import load_scenario
 from trolley_env.tracking import PathErrors, PathProgress
@@ -140,9 +140,16 @@ def test_success_and_failure_are_paid_once(kinematic_backend: Any) -> None:
 def test_full_speed_progress_outweighs_the_shaping_penalties() -> None:
     """The weights' intent (README, Reward): driving at full speed 0.5 m off the path, 0.3 rad off its
     heading, 2 cm off L_ref with both robots at 40 deg still earns more than standing still on it."""
-    w = RewardConfig()
-    moving = w.progress - w.tracking * 0.5**2 - w.heading * 0.3**2 - w.formation * (0.4**2 + (40 / 60) ** 2) - w.effort
-    assert moving > 0.8
+    config = EnvConfig()
+    off = Snapshot(np.zeros(3), np.radians([40.0, -40.0]), 0.02, PathErrors(0, 0.0, 0.5, 0.3))
+    full_speed = config.limits.v_max * config.dt  # m of progress in one step
+    moving = reward_terms(config, off, full_speed, np.ones(4), None)  # the env's own reward
+    on_path = Snapshot(np.zeros(3), np.zeros(2), 0.0, PathErrors(0, 0.0, 0.0, 0.0))
+    standing = reward_terms(config, on_path, 0.0, np.zeros(4), None)
+    assert sum(standing.values()) == 0.0
+    assert sum(moving.values()) > 0.8  # 1 - 0.25 w_tracking - 0.09 w_heading - 0.604 w_formation - w_effort
+    w = RewardConfig()  # each term as the README's Reward section writes it
+    assert moving["formation"] == pytest.approx(-w.formation * (0.4**2 + (40 / 60) ** 2), rel=1e-12)
 
 
 def _snapshot(l_error: float = 0.0, phi_deg: tuple[float, float] = (0.0, 0.0), xy: tuple[float, float] = (0.0, 0.0)

@@ -106,6 +106,9 @@ def test_evaluations_inside_a_rollout_log_every_rate_at_their_step_and_keep_the_
     assert [e.value for e in events.Scalars("eval/intervention_rate")] == pytest.approx(history["intervention_rate"])
     with np.load(out / "evaluations.npz") as npz:
         best_step = int(npz["timesteps"][int(np.argmax(npz["results"].mean(axis=1)))])
+    # here the best is at 64 (mean returns 29.163, 29.160, 29.154, 29.155, AMD EPYC, 2026-12-25), so the best
+    # model's statistics differ from the final ones; the near-tie may fall elsewhere under another CPU's kernels,
+    # and at 256 the check below still holds, with the best's and the final statistics then the same
     best = agents_evaluate.load_policy(out / "best_model.zip")
     final = agents_evaluate.load_policy(out)
     assert best.normalizer is not None and final.normalizer is not None
