@@ -321,7 +321,10 @@ def _save(model: PPO, train_env: VecEnv, out: Path, minutes: float, start: Start
         line = (timing.read_text() if timing.exists() else "") + f"resumed at {start.step}: {line}"
     write_text_whole(timing, line)
     write_whole(out / MODEL_FILE, model.save)
-    print(f"trained {model.num_timesteps:,} steps in {minutes:.1f} min -> {out}", file=sys.stderr)
+    done = f"trained {model.num_timesteps - start.step:,} steps in {minutes:.1f} min"
+    if start.step:
+        done += f" (resumed at {start.step:,}: {model.num_timesteps:,} in all)"
+    print(f"{done} -> {out}", file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:

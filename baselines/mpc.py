@@ -140,16 +140,17 @@ class MpcTracker:
 
         Raises:
             ValueError: ``state`` is not a finite array of shape ``(6,)``.
-            KeyboardInterrupt: a Ctrl-C landed inside the solve (never read as a failed solve).
+            KeyboardInterrupt: a Ctrl-C (or, under a Python SIGTERM handler, a SIGTERM: what that handler
+                raises) landed inside the solve (never read as a failed solve).
         """
         start = time.perf_counter()
-        with _ctrl_c_raised() as interrupted:
+        with _interrupts_raised() as interrupted:
             return self._solve(start, state, path, progress_hint, interrupted)
 
     def _solve(
         self, start: float, state: ArrayLike, path: Path, progress_hint: int | None, interrupted: Callable[[], bool]
     ) -> MpcResult:
-        """:meth:`solve`'s body, under its Ctrl-C guard (``interrupted``: a Ctrl-C came; stop trying solvers)."""
+        """:meth:`solve`'s body, under its signal guard (``interrupted``: a signal came; stop trying solvers)."""
         x0 = model.finite_vector(state, 6, "state")
         if not isinstance(path, Path):
             path = Path.from_poses(np.asarray(path, dtype=float))
@@ -241,38 +242,56 @@ class MpcTracker:
 
 
 @contextmanager
-def _ctrl_c_raised() -> Iterator[Callable[[], bool]]:
-    """Raise a Ctrl-C that lands inside the block as ``KeyboardInterrupt``, whatever CasADi made of it.
+def _interrupts_raised() -> Iterator[Callable[[], bool]]:
+    """Raise a Ctrl-C or a SIGTERM that lands inside the block as its handler would, whatever CasADi made of it.
 
-    CasADi's own signal check catches the ``KeyboardInterrupt``: sqpmethod turns it into a ``RuntimeError``,
-    IPOPT into a failed solve's ``NonIpopt_Exception_Thrown``, a function call or a conversion into a
-    ``None`` result, which would otherwise read as a failed solve and let the run go on. The block gets a
-    callable that says whether a Ctrl-C came (to stop early); on leaving, a noted Ctrl-C raises, in place of
-    any exception it caused. Only where Python's default Ctrl-C handler is in place, in the main thread
-    (elsewhere nothing changes).
+    CasADi's own signal check catches the exception a Python signal handler raises: sqpmethod turns it into a
+    ``RuntimeError``, IPOPT into a failed solve's ``NonIpopt_Exception_Thrown``, a function call or a conversion
+    into a ``None`` result, which would otherwise read as a failed solve and let the run go on (a SIGTERM then
+    even lost for good: the evaluation CLIs' handler, :func:`~trolley_env.evaluation.outputs.sigterm_as_interrupt`,
+    takes only the first). Inside the block each signal is only noted (and a ``KeyboardInterrupt`` raised to cut
+    the solve short); the block gets a callable that says whether one came (to stop trying solvers); on leaving,
+    a noted Ctrl-C raises ``KeyboardInterrupt`` and a noted SIGTERM calls the handler that was in place, each in
+    place of any exception it caused. Ctrl-C only where Python's default handler is in place, SIGTERM only where
+    a Python handler is; in the main thread (elsewhere nothing changes).
     """
-    if threading.current_thread() is not threading.main_thread() or (
-        signal.getsignal(signal.SIGINT) is not signal.default_int_handler
-    ):
+    if threading.current_thread() is not threading.main_thread():
         yield lambda: False
         return
-    noted: list[bool] = []
+    guarded = {signal.SIGINT: signal.getsignal(signal.SIGINT), signal.SIGTERM: signal.getsignal(signal.SIGTERM)}
+    if guarded[signal.SIGINT] is not signal.default_int_handler:
+        del guarded[signal.SIGINT]
+    if not callable(guarded[signal.SIGTERM]):  # the default (end the process) or ignored: nothing to relay
+        del guarded[signal.SIGTERM]
+    noted: list[tuple[int, object]] = []
 
     def note(signum: int, frame: object) -> None:
-        noted.append(True)
+        noted.append((signum, frame))
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGINT, note)
+    for signum in guarded:
+        signal.signal(signum, note)
     try:
         yield lambda: bool(noted)
     except BaseException:
-        if noted:
-            raise KeyboardInterrupt from None
-        raise
+        if not noted:
+            raise
     finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for signum, handler in guarded.items():
+            signal.signal(signum, handler)
     if noted:
-        raise KeyboardInterrupt
+        _raise_noted(noted[0], guarded)
+
+
+def _raise_noted(first: tuple[int, object], handlers: dict[int, object]) -> None:
+    """Raise what the first noted signal's own handler raises (``KeyboardInterrupt`` for a Ctrl-C)."""
+    signum, frame = first
+    handler = handlers[signum]
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt from None
+    assert callable(handler)
+    handler(signum, frame)  # sigterm_as_interrupt's raises Terminated
+    raise KeyboardInterrupt from None  # a handler that returned: stop the run all the same
 
 
 def track_kinematic(

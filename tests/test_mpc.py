@@ -297,40 +297,48 @@ def test_the_tracker_loads_the_path_kernels_its_solves_call() -> None:
 
 
 CTRL_C_IN_SOLVES = """
-import collections, os, signal, sys, threading, time
+import collections, contextlib, os, signal, sys, threading, time
 import numpy as np
 from baselines.mpc import MpcConfig, MpcTracker
 from trolley_env import model
+from trolley_env.evaluation.outputs import Terminated, sigterm_as_interrupt
 from trolley_env.planning.path import Path
 t = np.linspace(0.0, np.pi, 95)
 path = Path.from_poses(np.c_[3 * np.sin(t), 3 * (1 - np.cos(t)), model.wrap_angle(t)])
 tracker = MpcTracker(MpcConfig(solver=sys.argv[1], fallback_solver=None))
+signum = getattr(signal, sys.argv[2])
 # Python raises KeyboardInterrupt on SIGINT only if SIGINT was not ignored when it started, and a process started
 # in the background by a non-interactive shell (nohup, `cmd &` in a script, some CI runners) inherits it ignored
 signal.signal(signal.SIGINT, signal.default_int_handler)
 x = model.state_from_pose([0.0, 0.2, 0.0], tracker.l_ref)
 seen = collections.Counter()
 for delay in np.linspace(0.0002, 0.003, 40):
-    try:
-        timer = threading.Timer(delay, os.kill, (os.getpid(), signal.SIGINT))
-        timer.start()
-        result = tracker.solve(x, path)
-        seen["solved" if result.success else "failed: " + result.status] += 1
-        timer.join()
-        time.sleep(0.005)
-    except KeyboardInterrupt:
-        seen["interrupted"] += 1
+    # SIGTERM as the evaluation CLIs take it (each trial its own, as each run has its one first SIGTERM)
+    with sigterm_as_interrupt() if signum == signal.SIGTERM else contextlib.nullcontext():
+        try:
+            timer = threading.Timer(delay, os.kill, (os.getpid(), signum))
+            timer.start()
+            result = tracker.solve(x, path)
+            seen["solved" if result.success else "failed: " + result.status] += 1
+            timer.join()
+            time.sleep(0.005)
+        except KeyboardInterrupt as err:
+            seen["interrupted" if isinstance(err, Terminated) == (signum == signal.SIGTERM) else "wrong type"] += 1
+            timer.join()
 print(dict(seen))
 """
 
 
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("solver", ["sqpmethod", "ipopt"])
-def test_ctrl_c_inside_a_solve_stops_the_run(solver: str) -> None:
-    """A Ctrl-C that lands inside a solve raises KeyboardInterrupt: CasADi's own signal check caught it, and
-    the solve read as failed (IPOPT's NonIpopt_Exception_Thrown, sqpmethod's RuntimeError), so the fallback
-    'rescued' it and the run went on. Forty Ctrl-Cs at spread times: none leaves a failed solve behind."""
+def test_ctrl_c_inside_a_solve_stops_the_run(solver: str, signame: str) -> None:
+    """A Ctrl-C that lands inside a solve raises KeyboardInterrupt, and a SIGTERM under the evaluation CLIs'
+    handler its Terminated (exit 143): CasADi's own signal check caught them, and the solve read as failed
+    (IPOPT's NonIpopt_Exception_Thrown, sqpmethod's RuntimeError), so the fallback 'rescued' it and the run went
+    on (a SIGTERM then lost for good: the handler takes only the first, so `kill PID` left the run going). Forty
+    signals at spread times: none leaves a failed solve behind, each raises its own exception."""
     root = FilePath(__file__).resolve().parents[1]
-    run = subprocess.run([sys.executable, "-c", CTRL_C_IN_SOLVES, solver], capture_output=True, text=True,
+    run = subprocess.run([sys.executable, "-c", CTRL_C_IN_SOLVES, solver, signame], capture_output=True, text=True,
                          timeout=300, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
     assert run.returncode == 0, run.stderr[-2000:]
     seen = eval(run.stdout.strip())  # a dict literal printed by the script

@@ -45,6 +45,7 @@ def test_a_stopped_run_resumes_from_its_latest_checkpoint(tmp_path: Path, capsys
     assert train_ppo.main(["--resume", str(stopped)]) == 0
     err = capsys.readouterr().err
     assert "resuming" in err and "skipped the checkpoint at step 768 (" in err and "not a whole SB3 model" in err
+    assert "trained 512 steps in " in err and "(resumed at 512: 1,024 in all)" in err  # what this process trained
     for name in ("ppo_768_steps.zip", "ppo_vecnormalize_768_steps.pkl"):
         (checkpoints / name).unlink()
     assert json.loads((stopped / "resumes.json").read_text()) == [{"step": 512, "worker_seeds": [3002, 3003]}]

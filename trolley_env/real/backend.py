@@ -229,7 +229,8 @@ class RealBackend:
                     notes = "".join(intake.recent[i].note(i) for i in missing)
                     raise BackendError(
                         f"no fresh pose of {keys} within {self.link.pose_wait_s} s after reset (is the motion "
-                        f"capture publishing, mode={self.link.mode!r}, endpoint {self.link.endpoint}?){notes}",
+                        f"capture publishing, mode={self.link.mode!r}, endpoint {self.link.endpoint}? the preflight "
+                        f"check, python -m trolley_env.real.check, names a robots' side in the other mode){notes}",
                         "no_pose",
                     ) from err
                 self._wait_until(time.monotonic() + _POLL_S)
