@@ -132,3 +132,25 @@ def test_a_second_sigterm_does_not_cut_the_first_ones_cleanup_short() -> None:
                 time.sleep(0.1)
                 cleaned.append(True)
     assert cleaned == [True]
+
+
+def test_a_sigterm_after_the_grace_interrupts_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A first SIGTERM whose exception was lost (swallowed by a native library, as CasADi's solvers did) must not
+    make the run deaf to SIGTERM: one after :data:`SIGTERM_GRACE_S` interrupts again."""
+    import os
+    import signal
+
+    from trolley_env.evaluation import outputs
+
+    monkeypatch.setattr(outputs, "SIGTERM_GRACE_S", 0.2)
+    with pytest.raises(KeyboardInterrupt, match="signal 15"):
+        with outputs.sigterm_as_interrupt():
+            try:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(1.0)
+            except KeyboardInterrupt:
+                pass  # lost on its way: the run goes on
+            time.sleep(0.5)  # past the grace (the first SIGTERM cut the sleep above short)
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)
+            pytest.fail("the second SIGTERM did not interrupt")

@@ -14,6 +14,7 @@ import json
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -221,25 +222,32 @@ class Terminated(KeyboardInterrupt):
     status = 128 + int(signal.SIGTERM)  #: 143, as a shell reports a process SIGTERM ended
 
 
+#: a SIGTERM this soon (s) after the one that interrupted the run is its cleanup's to survive; a later one interrupts
+#: again (the first one's exception was lost: a native library swallowed it)
+SIGTERM_GRACE_S = 5.0
+
+
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Inside it, SIGTERM (``kill PID``, ``timeout``, ``docker stop``, systemd) stops a run as Ctrl-C does: the
     env's ``close`` sends zero twists at once, the bag closes with an ABORTED event, exit 143
     (:class:`Terminated`). Python's default for SIGTERM ends the process on the spot, leaving the robots on
-    their last command until their ``cmd_vel`` timeout and the episode's bag unwritten. Only the first SIGTERM
-    interrupts: a repeated one while the stop and the bag's closing run is ignored (else it would cut them
-    short; SIGKILL still ends the process). The previous handler is back afterwards. Main thread only (where
-    Python runs signal handlers); elsewhere it changes nothing."""
+    their last command until their ``cmd_vel`` timeout and the episode's bag unwritten. A repeated SIGTERM within
+    :data:`SIGTERM_GRACE_S` of the one that interrupted is ignored, while the stop and the bag's closing run (else
+    it would cut them short; SIGKILL still ends the process); a later one interrupts again, in case the first
+    one's exception was swallowed on its way (CasADi's solvers did so: ``baselines.mpc`` now relays it). The
+    previous handler is back afterwards. Main thread only (where Python runs signal handlers); elsewhere it
+    changes nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    fired = False
+    fired_at: list[float] = []
 
     def interrupt(signum: int, frame: Any) -> None:
-        nonlocal fired
-        if fired:  # the first one's cleanup is under way: let it finish
+        now = time.monotonic()
+        if fired_at and now - fired_at[-1] < SIGTERM_GRACE_S:  # the first one's cleanup is under way: let it finish
             return
-        fired = True
+        fired_at.append(now)
         raise Terminated(f"signal {signum}")
 
     before = signal.signal(signal.SIGTERM, interrupt)
