@@ -10,7 +10,7 @@ A scenario file is YAML (DESIGN.md 5)::
     map:                          # optional; open floor when absent
       bounds: [-2.0, -6.0, 18.0, 6.0]   # xmin, ymin, xmax, ymax (m); the border is a wall
       obstacles:
-        - {type: box, center: [6.0, 8.0], size: [2.0, 1.0], yaw: 0.0}   # yaw in deg
+        - {type: box, center: [6.0, 4.0], size: [2.0, 1.0], yaw: 0.0}   # yaw in deg
         - {type: cylinder, center: [9.0, 1.0], radius: 0.4}
 
 Inside Python every angle is in radians. Built-in scenarios (``straight``, ``right_angle``,
