@@ -264,19 +264,22 @@ def _interrupts_raised() -> Iterator[Callable[[], bool]]:
     if not callable(guarded[signal.SIGTERM]):  # the default (end the process) or ignored: nothing to relay
         del guarded[signal.SIGTERM]
     noted: list[tuple[int, object]] = []
+    restoring: list[bool] = []
 
     def note(signum: int, frame: object) -> None:
         noted.append((signum, frame))
-        raise KeyboardInterrupt
+        if not restoring:  # while the handlers are put back it only notes: raised once they are
+            raise KeyboardInterrupt
 
-    for signum in guarded:
-        signal.signal(signum, note)
     try:
+        for signum in guarded:  # inside the try: a signal between the two still gets its handler back
+            signal.signal(signum, note)
         yield lambda: bool(noted)
     except BaseException:
         if not noted:
             raise
     finally:
+        restoring.append(True)
         for signum, handler in guarded.items():
             signal.signal(signum, handler)
     if noted:

@@ -345,3 +345,42 @@ def test_ctrl_c_inside_a_solve_stops_the_run(solver: str, signame: str) -> None:
     assert not any(k.startswith("failed") for k in seen), seen
     assert seen.get("interrupted", 0) >= 20, seen
 
+
+def test_a_sigterm_while_the_guard_puts_the_handlers_back_is_raised_as_the_clis_handler_would(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A SIGTERM in the moment the solve's signal guard restores the handlers (SIGINT's back, SIGTERM's not yet)
+    raised a plain KeyboardInterrupt from inside the restore and left the guard's handler installed: exit 130 for
+    a SIGTERM, and the CLI's grace for a repeated SIGTERM bypassed (found by a signal audit). It is noted, the
+    handlers all go back, and then the CLI's handler raises its Terminated."""
+    import signal
+
+    from baselines import mpc
+    from trolley_env.evaluation.outputs import Terminated, sigterm_as_interrupt
+
+    real, armed = signal.signal, [True]
+
+    def spy(signum: int, handler: object) -> object:
+        if armed[0] and signum == signal.SIGINT and handler is signal.default_int_handler:  # SIGINT restored
+            armed[0] = False
+            os.kill(os.getpid(), signal.SIGTERM)  # lands before the SIGTERM handler is back
+        return real(signum, handler)
+
+    with sigterm_as_interrupt():
+        cli_handler = signal.getsignal(signal.SIGTERM)
+        monkeypatch.setattr(signal, "signal", spy)
+        raised: BaseException | None = None
+        try:  # caught here, whatever it is: a bare KeyboardInterrupt would stop pytest itself
+            with mpc._interrupts_raised():
+                pass  # a solve that finished
+        except BaseException as err:
+            raised = err
+        monkeypatch.undo()
+        assert type(raised) is Terminated, repr(raised)
+        assert not armed[0]  # the SIGTERM was sent inside the restore
+        assert signal.getsignal(signal.SIGTERM) is cli_handler
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        os.kill(os.getpid(), signal.SIGTERM)  # a repeated kill PID, within the grace: ignored
+        for _ in range(1000):
+            pass
+
