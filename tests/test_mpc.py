@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from typing import Any
 import subprocess
 import sys
 from dataclasses import replace
@@ -355,10 +356,22 @@ def test_a_sigterm_while_the_guard_puts_the_handlers_back_is_raised_as_the_clis_
     handlers all go back, and then the CLI's handler raises its Terminated."""
     import signal
 
+    real, armed = signal.signal, [True]
+    # the guard relays Ctrl-C only under Python's default handler, which a process started with SIGINT ignored
+    # (nohup, `cmd &` in a script, some CI runners) does not have: put it in place for this test
+    previous_int = real(signal.SIGINT, signal.default_int_handler)
+    try:
+        _guard_restore_race(monkeypatch, real, armed)
+    finally:
+        real(signal.SIGINT, previous_int)
+
+
+def _guard_restore_race(monkeypatch: pytest.MonkeyPatch, real: Any, armed: list[bool]) -> None:
+    """The body of the test above, under Python's default Ctrl-C handler."""
+    import signal
+
     from baselines import mpc
     from trolley_env.evaluation.outputs import Terminated, sigterm_as_interrupt
-
-    real, armed = signal.signal, [True]
 
     def spy(signum: int, handler: object) -> object:
         if armed[0] and signum == signal.SIGINT and handler is signal.default_int_handler:  # SIGINT restored
