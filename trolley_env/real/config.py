@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -129,6 +130,10 @@ class LinkConfig:
             "max_pose_tilt_deg", f"must be a number of degrees in (0, 90), got {self.max_pose_tilt_deg!r}",
         )
         check_bool(self, "leader_faces_backward", "publish_plan", "publish_queue", "require_certified")
+
+    def pose_tilted(self, tilt: float) -> bool:
+        """Whether a pose tilted ``tilt`` (rad) from the world's z axis is past ``max_pose_tilt_deg``."""
+        return tilt > math.radians(self.max_pose_tilt_deg)
 
     def topic(self, name: str) -> str:
         """``name`` with the namespace prefixed, no leading or trailing slash."""

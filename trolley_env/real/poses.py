@@ -137,7 +137,7 @@ class PoseIntake:
             self._reject(robot, "undecodable", str(err), since)
             return
         self._tap(robot, payload)  # every readable pose, the ones whose stamps go backwards too
-        if pose.tilt > math.radians(self.link.max_pose_tilt_deg):
+        if self.link.pose_tilted(pose.tilt):
             self._reject(robot, "tilted", f"tilted {math.degrees(pose.tilt):.0f} deg from the z axis", since)
             return
         last = self.fresh[robot]

@@ -45,7 +45,7 @@ class PoseStats:
         except ValueError as err:
             self._refuse("bad_attachment" if "attachment" in str(err) else "undecodable")
             return
-        if pose.tilt > math.radians(link.max_pose_tilt_deg):
+        if link.pose_tilted(pose.tilt):
             self._refuse("tilted")
             return
         if self.last is not None and pose.stamp <= self.last.stamp:
