@@ -107,3 +107,20 @@ def vec_env(thunks: Sequence[Callable[[], gym.Env[Any, Any]]], kind: str) -> Vec
     if kind in VEC_ENVS:
         return DummyVecEnv(list(thunks))
     raise ValueError(f"vec env kind must be one of {', '.join(VEC_ENVS)}, got {kind!r}")
+
+
+def stop_workers(venv: VecEnv, wait_s: float = 5.0) -> None:
+    """After a stop (Ctrl-C, SIGTERM) inside ``venv``'s step: a ``SubprocVecEnv``'s workers are terminated and
+    its pipes closed, and ``venv.close()`` then does nothing more. Its own ``close`` would first read the
+    pending replies, but a stop can land between a reply's length and its body: the pipe is then out of
+    step and that read waits forever. In-process envs are left to ``close``."""
+    inner = venv.unwrapped
+    if not isinstance(inner, SubprocVecEnv) or inner.closed:
+        return
+    for process in inner.processes:
+        process.terminate()
+    for process in inner.processes:
+        process.join(wait_s)
+    for remote in inner.remotes:
+        remote.close()
+    inner.closed = True

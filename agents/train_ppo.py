@@ -64,8 +64,9 @@ from agents.callbacks import (
     resumed_logger,
 )
 from agents.config import TrainConfig, load_run_config, load_train_config, ppo_kwargs, with_scenario_copies
-from agents.envs import env_factory, vec_env
+from agents.envs import env_factory, stop_workers, vec_env
 from trolley_env.config import ConfigError, config_to_dict, load_config
+from trolley_env.evaluation.outputs import sigterm_as_interrupt, stop_signal
 from trolley_env.files import check_folder, make_folder, write_text_whole, write_whole
 from trolley_env.planning import PlanningError
 from trolley_env.strict import non_negative_int, positive_int
@@ -261,7 +262,8 @@ def _latest_checkpoint(out: Path, config: TrainConfig) -> tuple[int, Path, Path]
         except (OSError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError, ConfigError) as err:
             print(f"--resume: skipped the checkpoint at step {step:,} ({err})", file=sys.stderr)
     raise ConfigError(f"--resume {out}: no checkpoint that loads in {out / CHECKPOINTS} (one is saved every "
-                      f"{config.checkpoint_every:,} steps): train the run again into a new folder")
+                      f"{config.checkpoint_every:,} steps): train the run again, into a new folder or into this "
+                      f"one once {out / CHECKPOINTS} is removed")
 
 
 def _learn(config: TrainConfig, out: Path, start: Start, command: str, callbacks: Sequence[BaseCallback]) -> PPO:
@@ -293,6 +295,9 @@ def _learn(config: TrainConfig, out: Path, start: Start, command: str, callbacks
         model.learn(config.timesteps - start.step, callback=callback, tb_log_name=TB_NAME,
                     reset_num_timesteps=start.model is None)
         _save(model, train_env, out, (time.perf_counter() - began) / 60.0, start)
+    except KeyboardInterrupt:
+        stop_workers(train_env)  # its close() could wait forever on a pipe the stop left out of step
+        raise
     finally:
         torch.set_num_threads(threads)
         train_env.close()
@@ -353,40 +358,43 @@ def main(argv: Sequence[str] | None = None) -> int:
         if given:
             parser.error(f"--resume: continues the run's own config.yaml; {', '.join(given)} cannot change it")
     folder = None if args.resume is None else Path(args.resume)
-    try:
-        if folder is not None:
-            resume(folder)
+    with sigterm_as_interrupt():  # kill PID stops it as Ctrl-C does: the workers closed, exit 143
+        try:
+            if folder is not None:
+                resume(folder)
+                _plot_history(folder)
+                return 0
+            config = load_train_config(args.config)
+            overrides = {
+                k: v
+                for k, v in (("timesteps", args.timesteps), ("seed", args.seed), ("n_envs", args.n_envs))
+                if v is not None
+            }
+            if overrides:
+                config = load_train_config({**config_to_dict(config), **overrides})
+            folder = Path(args.out or f"runs/{Path(args.config).stem}_seed{config.seed}")
+            command = "python -m agents.train_ppo " + shlex.join(sys.argv[1:] if argv is None else list(argv))
+            train(config, folder, command)
             _plot_history(folder)
-            return 0
-        config = load_train_config(args.config)
-        overrides = {
-            k: v
-            for k, v in (("timesteps", args.timesteps), ("seed", args.seed), ("n_envs", args.n_envs))
-            if v is not None
-        }
-        if overrides:
-            config = load_train_config({**config_to_dict(config), **overrides})
-        folder = Path(args.out or f"runs/{Path(args.config).stem}_seed{config.seed}")
-        command = "python -m agents.train_ppo " + shlex.join(sys.argv[1:] if argv is None else list(argv))
-        train(config, folder, command)
-        _plot_history(folder)
-    except (ConfigError, PlanningError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\nstopped: {_what_next(folder)}", file=sys.stderr)
-        return 130
-    return 0
+        except (ConfigError, PlanningError, OSError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as stop:
+            how, status = stop_signal(stop)
+            print(f"\nstopped ({how}): {_what_next(folder)}", file=sys.stderr)
+            return status
+        return 0
 
 
 def _what_next(folder: Path | None) -> str:
-    """What a run stopped by Ctrl-C can do: ``--resume`` once ``folder`` holds a checkpoint, else start again."""
+    """What a run stopped by Ctrl-C or SIGTERM can do: ``--resume`` once ``folder`` holds a checkpoint, else
+    start again."""
     if folder is None:
         return "nothing was trained"
     if any((folder / CHECKPOINTS).glob("ppo_*_steps.zip")):
         return f"--resume {folder} continues from its latest checkpoint"
     return (f"no checkpoint in {folder} yet (the first comes at checkpoint_every steps): the same command starts "
-            "the run over there")
+            "the run over in it")
 
 
 if __name__ == "__main__":

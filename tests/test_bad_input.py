@@ -355,11 +355,11 @@ def test_ctrl_c_before_the_first_checkpoint_says_to_start_over_and_after_it_to_r
 
     monkeypatch.setattr(train_ppo, "train", ctrl_c)
     assert train_ppo.main(["--config", str(ROOT / "configs" / "ppo_shielded.yaml"), "--out", str(out)]) == 130
-    assert f"stopped: no checkpoint in {out} yet" in capsys.readouterr().err
+    assert f"stopped (Ctrl-C): no checkpoint in {out} yet" in capsys.readouterr().err
     (out / "checkpoints").mkdir()
     (out / "checkpoints" / "ppo_50000_steps.zip").write_bytes(b"")
     assert train_ppo.main(["--config", str(ROOT / "configs" / "ppo_shielded.yaml"), "--out", str(out)]) == 130
-    assert f"stopped: --resume {out} continues from its latest checkpoint" in capsys.readouterr().err
+    assert f"stopped (Ctrl-C): --resume {out} continues from its latest checkpoint" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(("ppo", "match"), [

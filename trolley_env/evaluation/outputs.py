@@ -287,9 +287,15 @@ def interrupted(record: Path | None, writing: bool = False, stop: KeyboardInterr
     kept = f"; the bag in {record} holds the run up to the stop" if started else ""
     what = ("while the outputs were written: those written before the stop are whole, the rest missing"
             if writing else "no results written")
-    how, status = ("SIGTERM", stop.status) if isinstance(stop, Terminated) else ("Ctrl-C", INTERRUPTED_STATUS)
+    how, status = stop_signal(stop)
     print(f"\nstopped ({how}): {what}{kept}", file=sys.stderr)
     return status
+
+
+def stop_signal(stop: KeyboardInterrupt | None) -> tuple[str, int]:
+    """What stopped a run, as the CLIs name it, and the exit status it gives: ``("SIGTERM", 143)`` for a
+    :class:`Terminated`, else ``("Ctrl-C", 130)``."""
+    return ("SIGTERM", stop.status) if isinstance(stop, Terminated) else ("Ctrl-C", INTERRUPTED_STATUS)
 
 
 def summary_table(summary: dict[str, Any], label: str) -> str:
