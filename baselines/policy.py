@@ -281,12 +281,7 @@ class ReferencePolicy:
             self.counts["mpc_fallback"] += 1
         elif result.solver != self.config.mpc.solver:
             self.counts["mpc_solver_rescue"] += 1
-        if self.config.safety.enable_clf and not report.clf_feasible:
-            self.counts["clf_infeasible"] += 1
-        if self.config.safety.enable_cbf and not report.cbf_feasible:
-            self.counts["cbf_infeasible"] += 1
-        if report.cbf_fallback:
-            self.counts["cbf_split_fallback"] += 1
+        self.counts.update(report.events)  # a disabled stage is feasible: it counts nothing
 
     def _stop(
         self, start: float, state: FloatArray, reason: str, result: MpcResult | None = None

@@ -139,6 +139,7 @@ class SafetyShield(
     | ``feasible`` | both stages could meet their constraints |
     | ``infeasible`` | ``[]`` or the reasons: ``clf``, ``cbf_split`` (a robot's share, resolved by the
       ``split_fallback``), ``cbf_constraint`` (the CBF rows cannot be met together: least violating) |
+    | ``events`` | the same, as an episode's summary counts them: :attr:`~trolley_env.safety.SafetyReport.events` |
     | ``clf_satisfied``, ``cbf_satisfied`` | the conditions hold for ``u_safe`` on the model |
 
     At the episode's end it also has ``episode_intervention_rate`` (share of steps with an intervention),
@@ -259,6 +260,7 @@ class SafetyShield(
             "cbf_changed": cbf_changed,
             "feasible": report.clf_feasible and report.cbf_feasible,
             "infeasible": infeasible,
+            "events": report.events,
             "clf_satisfied": report.clf_satisfied,
             "cbf_satisfied": report.cbf_satisfied,
         }

@@ -207,7 +207,7 @@ def _shield_records(infos: list[dict[str, Any]]) -> tuple[dict[str, NDArray[Any]
         "correction": np.array([s["correction"] for s in shielded]),
         "cbf_changed": np.array([s["cbf_changed"] for s in shielded]),
     }
-    counts = Counter(reason for s in shielded for reason in s["infeasible"])
+    counts = Counter(event for s in shielded for event in s["events"])  # the names the reference policy counts
     return records, counts, [s["u_nominal"] for s in shielded]
 
 

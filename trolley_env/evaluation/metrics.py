@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env.evaluation.episode import EpisodeLog
+from trolley_env.safety.report import INFEASIBILITY_EVENTS
 
 #: Terminations that count as a formation break.
 BREAKS = ("distance_break", "angle_break")
@@ -47,9 +48,9 @@ METRICS = (
     "cbf_violated_steps",
     "intervention_rate",
 )
-#: Event counts of a policy that the summary reports under ``fallbacks`` (0 when it never had one).
-FALLBACKS = ("mpc_fallback", "mpc_solver_rescue", "clf_infeasible", "cbf_infeasible", "cbf_split_fallback",
-             "stop_fallback")
+#: Event counts that the summary reports under ``fallbacks`` (0 when it never had one): the reference policy's
+#: solver fallbacks and stops, and the safety filter's infeasibilities (the policy's own filter, or the shield's)
+FALLBACKS = ("mpc_fallback", "mpc_solver_rescue", *INFEASIBILITY_EVENTS, "stop_fallback")
 
 
 def episode_metrics(log: EpisodeLog) -> dict[str, Any]:

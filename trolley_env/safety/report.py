@@ -21,6 +21,10 @@ from trolley_env.safety.clf import ClfOutcome, clf_residual
 from trolley_env.safety.config import SafetyConfig
 
 
+#: the names :attr:`SafetyReport.events` gives the filter's infeasibilities
+INFEASIBILITY_EVENTS = ("clf_infeasible", "cbf_infeasible", "cbf_split_fallback")
+
+
 @dataclass(frozen=True, eq=False)
 class SafetyReport:
     """What :func:`~trolley_env.safety.certify` did. Commands are ``[v0, w0, v1, w1]`` (m/s, rad/s), shape ``(4,)``.
@@ -53,6 +57,14 @@ class SafetyReport:
     cbf_time_ms: float  #: CBF stage: rows, barriers and the QP(s) (ms)
     total_time_ms: float  #: the whole call, validation and report included (ms)
     tolerance: float  #: the feasibility tolerance used
+
+    @property
+    def events(self) -> tuple[str, ...]:
+        """The step's infeasibility events, under the names an episode's summary counts them by
+        (:data:`~trolley_env.evaluation.metrics.FALLBACKS`): ``clf_infeasible``, ``cbf_infeasible`` (least
+        violating), ``cbf_split_fallback`` (a robot's share was, the centralized QP decided the step)."""
+        flags = (not self.clf_feasible, not self.cbf_feasible, self.cbf_fallback)
+        return tuple(name for name, flag in zip(INFEASIBILITY_EVENTS, flags) if flag)
 
     @property
     def clf_satisfied(self) -> bool:
