@@ -224,10 +224,14 @@ def test_killed_emulator_ends_the_episode_within_the_timeout() -> None:
 
 
 def test_frozen_mocap_ends_the_episode_as_stale_pose() -> None:
-    with EmulatorProcess("--scenario", "straight", "--freeze-after", "1.0") as emu:
+    """The mocap freezes during the episode (2 s after the emulator started: at about step 18 of 30)."""
+    warm = gym.make("TrolleyQueue-v0", scenario="straight")  # the env's compiled kernels loaded before the clock
+    warm.reset(seed=0)  # runs: a first make in a fresh process took 1.1-1.6 s, 0.2 s once they are loaded
+    warm.close()
+    with EmulatorProcess("--scenario", "straight", "--freeze-after", "2.0") as emu:
         tap = CmdVelTap(LinkConfig(endpoint=emu.endpoint))
         env = real_env(emu)
-        env.reset(seed=0)  # the emulator has run for well under 1 s
+        env.reset(seed=0)  # the emulator has run for well under 2 s
         for k in range(1, 31):
             _, _, terminated, truncated, info = env.step(step_action(k))
             if terminated or truncated:
