@@ -193,6 +193,7 @@ def test_the_check_is_not_ready_when_nothing_subscribes_to_cmd_vel(
         assert "start the robot's controller" in problem["fix"] and "/robot1/cmd_vel is in the bridge config's" in (
             problem["fix"]
         )
+        assert problem["fix"].endswith("the bridge was started with ROS_DISTRO set to the robots' distro")
     else:
         assert items["subscribers robot1"] == "ok"  # the graph alone would have passed
         assert "the ROS graph shows /diff_drive_controller subscribing" in problem["detail"]

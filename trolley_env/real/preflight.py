@@ -96,7 +96,8 @@ def _no_poses(probe: Probe, robot: int, key: str, rejected: str) -> Finding:
         )
     fix = "start the motion capture (vrpn_mocap), check the rigid body's name and pose_topics"
     if probe.link.mode == "bridge":
-        fix += ", and that the bridge config's allow.publishers has the topic"
+        fix += (", that the bridge config's allow.publishers has the topic and that the bridge was started with "
+                "ROS_DISTRO set to the robots' distro")
     fix += f"; and that the robots' side runs mode {probe.link.mode} (under {other} its keys differ: none matches)"
     return Finding(f"pose robot{robot}", "PROBLEM", f"no pose on '{key}'{rejected}", fix)
 
@@ -237,7 +238,8 @@ def matching_finding(
         fix = (
             "start the robot's controller (the bridge routes the topic only while a ROS node subscribes to it); "
             f"check that /{link.topic(link.cmd_vel_topics[robot])} is in the bridge config's allow.subscribers and "
-            "the bridge's domain and namespace are the link's"
+            "the bridge's domain and namespace are the link's, and that the bridge was started with ROS_DISTRO set "
+            "to the robots' distro"
         )
     else:
         subs = ", ".join(s.node for s in route.matching)
