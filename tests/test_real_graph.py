@@ -226,6 +226,40 @@ def test_a_mismatching_subscription_beside_a_matching_one_is_named(controller: s
                           "set ros_distro to the robots' distribution (humble) in the link file; then stop the others")
 
 
+def test_a_ros2_topic_echo_alone_is_not_a_robot() -> None:
+    """The guide's own test step leaves ``ros2 topic echo /robot0/cmd_vel`` running: with the controller not
+    remapped (or not started), the echo alone matches the env's key; it must not pass for the robot."""
+    link = LinkConfig(mode="rmw_zenoh", ros_distro="jazzy")
+    route = graph.cmd_vel_routes([_subscription("jazzy", node=ECHO_NODE)], link, own_zid=ZID)[0]
+    assert route.matching and not route.mismatching and route.robot_side == ()
+    assert route.problem(link, 0.1) == (
+        f"only the ROS 2 command line subscribes to /robot0/cmd_vel (/{ECHO_NODE}) after 0.1 s: no robot's "
+        "controller does, so no command would drive a robot"
+    )
+    assert route.fix(link).startswith("start the robot's controller (a ros2 topic echo is not one) on rmw_zenoh")
+    beside = graph.cmd_vel_routes([_subscription("jazzy", node=ECHO_NODE), _subscription("jazzy")], link, ZID)[0]
+    assert [s.node for s in beside.robot_side] == ["/diff_drive_controller"] and beside.problem(link, 0.1) is None
+
+
+def test_require_cmd_vel_subscribers_waits_past_an_echo_and_refuses_it() -> None:
+    """Only ``ros2 topic echo`` nodes on both topics: reset waits its whole timeout for a controller, then fails
+    with ``no_subscriber`` naming the command line."""
+    link = LinkConfig(endpoint=free_endpoint(), mode="rmw_zenoh", connect_timeout_s=1.0)
+    fake = FakeRobots(link)
+    tokens = _declare_robot_side(fake, "jazzy", node=ECHO_NODE)
+    session = wire.open_session(link.endpoint, listen=False, timeout_s=5.0)
+    try:
+        began = time.monotonic()
+        with pytest.raises(BackendError) as err:
+            graph.require_cmd_vel_subscribers(session, link, timeout_s=1.0)
+        assert err.value.reason == "no_subscriber" and time.monotonic() - began >= 1.0
+        assert f"only the ROS 2 command line subscribes to /robot1/cmd_vel (/{ECHO_NODE})" in str(err.value)
+    finally:
+        session.close()
+        tokens.undeclare()
+        fake.close()
+
+
 def _declare_robot_side(
     fake: FakeRobots, distro: str, node: str = "diff_drive_controller", session: zenoh.Session | None = None
 ) -> graph.GraphTokens:

@@ -38,6 +38,8 @@ ADMIN_SPACE = "@ros2_lv"
 NODE, PUBLISHER, SUBSCRIPTION = "NN", "MP", "MS"
 #: the default security enclave
 ROOT_ENCLAVE = "/"
+#: the node names of the ROS 2 command line (ros2cli's ``_ros2cli_<pid>``, e.g. ``ros2 topic echo``): never a robot
+CLI_NODE_PREFIX = "_ros2cli"
 
 # rmw's QoS enums (ros2/rmw, rmw/include/rmw/types.h)
 RELIABLE, BEST_EFFORT = 1, 2  #: rmw_qos_reliability_policy_e
@@ -294,6 +296,12 @@ class CmdVelRoute:
         """The subscriptions with another type or type hash: the env's commands never reach them."""
         return tuple(s for s in self.subscriptions if s not in self.matching)
 
+    @property
+    def robot_side(self) -> tuple[Entity, ...]:
+        """The subscriptions that are not the ROS 2 command line's (``ros2 topic echo`` runs as
+        ``_ros2cli_<pid>``): one of them is the robot's controller."""
+        return tuple(s for s in self.subscriptions if not s.node_name.startswith(CLI_NODE_PREFIX))
+
     def problem(self, link: LinkConfig, waited_s: float) -> str | None:
         """What is wrong with this route after waiting ``waited_s`` (s); None when every subscription to the
         topic receives the env's commands (and there is one).
@@ -308,7 +316,12 @@ class CmdVelRoute:
                 "receive the env's commands"
             )
         if not self.mismatching:
-            return None
+            if self.robot_side:
+                return None
+            return (
+                f"only the ROS 2 command line subscribes to {self.topic} ({', '.join(s.node for s in self.matching)}) "
+                f"after {waited_s:.1f} s: no robot's controller does, so no command would drive a robot"
+            )
         theirs = "; ".join(
             f"{s.node} subscribes with {s.msgtype}, type hash {describe_hash(s.msgtype or '', s.type_hash or '')}"
             for s in self.mismatching
@@ -327,9 +340,10 @@ class CmdVelRoute:
 
     def fix(self, link: LinkConfig) -> str:
         """What to do about :meth:`problem`."""
-        if not self.subscriptions:
+        if not self.mismatching and not self.robot_side:
+            echo = " (a ros2 topic echo is not one)" if self.subscriptions else ""
             return (
-                f"start the robot's controller on rmw_zenoh, ROS_DOMAIN_ID {link.domain_id}, with its cmd_vel "
+                f"start the robot's controller{echo} on rmw_zenoh, ROS_DOMAIN_ID {link.domain_id}, with its cmd_vel "
                 f"remapped to {self.topic} (or set cmd_vel_topics), and its router connected to this one"
             )
         types = sorted({s.msgtype for s in self.mismatching if s.msgtype} - {self.msgtype})
@@ -364,11 +378,12 @@ def cmd_vel_routes(entities: list[Entity], link: LinkConfig, own_zid: str) -> li
 
 
 def wait_for_cmd_vel_subscribers(session: zenoh.Session, link: LinkConfig, timeout_s: float) -> list[CmdVelRoute]:
-    """The ``cmd_vel`` routes once every topic has a subscription (of any hash), or after ``timeout_s`` (s)."""
+    """The ``cmd_vel`` routes once every topic has a subscription (of any hash) other than the ROS 2 command
+    line's, or after ``timeout_s`` (s)."""
     began, own = time.monotonic(), str(session.zid())
     while True:
         routes = cmd_vel_routes(read_graph(session, link.domain_id, timeout_s=max(0.5, timeout_s)), link, own)
-        if all(r.subscriptions for r in routes) or time.monotonic() - began >= timeout_s:
+        if all(r.robot_side for r in routes) or time.monotonic() - began >= timeout_s:
             return routes
         time.sleep(0.05)
 
@@ -379,7 +394,7 @@ def require_cmd_vel_subscribers(session: zenoh.Session, link: LinkConfig, timeou
     Raises:
         BackendError: ``type_hash_mismatch`` (a node subscribes with another type or type hash, even beside
             one that matches: the node, both hashes and their distributions named) or ``no_subscriber`` (none
-            within ``timeout_s``).
+            within ``timeout_s``, or only the ROS 2 command line's: a ``ros2 topic echo`` is not a robot).
     """
     began = time.monotonic()
     routes = wait_for_cmd_vel_subscribers(session, link, timeout_s)
