@@ -1,7 +1,8 @@
 """How far the shipped PPO policies' closed loop moves when the network's output changes in its last float32 bits.
 
-A stand-in for another CPU (``tests/test_reproduce.py``): torch picks its kernels by processor, and
-``ATEN_CPU_CAPABILITY=default`` moves a 64x64 tanh MLP's output in its 7th digit. Here every entry of the PPO
+A stand-in for another CPU (``tests/test_reproduce.py``): torch picks its kernels by processor, and an AVX-512
+CPU's moved the PPO rows (docs/reproducibility.md), while the settings this machine can take do not move the
+policy's forward pass (``bench_torch_kernels.py``). Here every entry of the PPO
 action a residual policy returns (before :class:`~trolley_env.residual.TrackerResidual` adds 0.3 of it to the
 pursuit tracker's command, inside the shield) is multiplied by ``1 + e``, ``e`` drawn independently per entry
 with a random sign and a magnitude uniform in ``[LOW, HIGH] * 2**-23`` (float32 ulps; a seeded RNG per
