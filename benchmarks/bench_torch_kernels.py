@@ -106,7 +106,8 @@ def main() -> None:
     rows = compare()
     print("| setting | quantity | same as native | largest difference |\n|---|---|---|---|")
     for r in rows:
-        print(f"| {r['setting']} | {r['quantity']} | {'yes' if r['same_as_native'] else 'no'} | {r['max_abs_diff']:.3g} |")
+        same = "yes" if r["same_as_native"] else "no"
+        print(f"| {r['setting']} | {r['quantity']} | {same} | {r['max_abs_diff']:.3g} |")
     if args.json:
         write_json(args.json, json.dumps({**run_stamp(), "torch": _torch_version(), "rows": rows}, indent=2) + "\n")
 
