@@ -10,8 +10,6 @@ rl-baselines3-zoo, checked against ``PPO.__init__``'s signature.
 from __future__ import annotations
 
 import dataclasses
-import inspect
-import math
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,15 +17,15 @@ from pathlib import Path
 from typing import Any
 
 from trolley_env.config import (
-    ConfigError, check_field, default_config_file, load_layered, load_yaml_config, read_yaml,
+    ConfigError, check_field, default_config_file, load_config, load_layered, load_yaml_config, read_yaml,
 )
 from trolley_env.factory import ENV_IDS
+from trolley_env.residual import ResidualArgumentError, check_tracker_speed
+from trolley_env.safety.env_step import shield_config_for
+
+from agents.ppo_checks import check_ppo_kwargs
 from trolley_env.scenarios import names_a_file, names_random_halls
 
-#: PPO arguments the training script sets itself.
-RESERVED_PPO_KEYS = ("policy", "env", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model")
-#: ``policy_kwargs.activation_fn`` names and the torch modules they stand for.
-ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu")
 #: Training worker ``i`` of a run with ``seed`` first resets with seed ``seed * SEED_STRIDE + i``; at most
 #: this many workers, so runs of different seeds never share a worker seed.
 SEED_STRIDE = 1000
@@ -250,66 +248,6 @@ class TrainConfig:
         return tuple(dict.fromkeys(s for stage in self.curriculum for s in stage.scenarios))
 
 
-#: ``ppo`` numbers with a range (low, high, whether low itself is allowed, in words), checked when the config
-#: loads (SB3 takes any of them and fails in the middle of training, a NaN in the policy's distribution, or
-#: trains nothing); a type SB3 checks itself
-PPO_RANGES = {
-    "gamma": (0.0, 1.0, True, "a discount in [0, 1]"),
-    "gae_lambda": (0.0, 1.0, True, "in [0, 1]"),
-    "learning_rate": (0.0, 1.0, False, "a rate in (0, 1]"),
-    "clip_range": (0.0, math.inf, False, "> 0"),
-    "ent_coef": (0.0, math.inf, True, ">= 0"),
-    "vf_coef": (0.0, math.inf, True, ">= 0"),
-    "max_grad_norm": (0.0, math.inf, False, "> 0"),
-    "target_kl": (0.0, math.inf, False, "> 0 (or absent: no early stop)"),
-}
-#: ``ppo`` keys that must be whole numbers >= 1 (SB3 takes 0 and fails mid-training, or divides by it)
-PPO_COUNTS = ("n_epochs", "n_steps", "batch_size", "stats_window_size")
-#: ``ppo`` keys that must be true or false
-PPO_FLAGS = ("normalize_advantage", "use_sde")
-
-
-def check_ppo_kwargs(ppo: dict[str, Any]) -> None:
-    """Raise :class:`ConfigError` for a ``ppo`` key PPO does not take, or one the script sets itself, or a
-    number out of its range (:data:`PPO_RANGES`), or layer sizes that are not positive integers."""
-    from stable_baselines3 import PPO
-
-    allowed = set(inspect.signature(PPO.__init__).parameters) - {"self", *RESERVED_PPO_KEYS}
-    unknown = sorted(set(ppo) - allowed)
-    if unknown:
-        raise ConfigError(f"ppo: unknown or reserved key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
-    for key, (low, high, low_ok, why) in PPO_RANGES.items():
-        value = ppo.get(key)
-        if value is not None and not isinstance(value, bool) and isinstance(value, (int, float)):
-            inside = (low <= value if low_ok else low < value) and value <= high and math.isfinite(value)
-            check_field(inside, f"ppo.{key}", f"must be {why}, got {value!r}")
-    for key in (k for k in PPO_COUNTS if k in ppo):
-        check_field(_layer_size(ppo[key]), f"ppo.{key}", f"must be an integer >= 1, got {ppo[key]!r}")
-    for key in (k for k in PPO_FLAGS if k in ppo):
-        check_field(isinstance(ppo[key], bool), f"ppo.{key}", f"must be true or false, got {ppo[key]!r}")
-    kwargs = ppo.get("policy_kwargs", {})
-    check_field(isinstance(kwargs, dict), "ppo.policy_kwargs", f"must be a mapping, got {kwargs!r}")
-    act = kwargs.get("activation_fn")
-    if act is not None:
-        check_field(act in ACTIVATIONS, "ppo.policy_kwargs.activation_fn", f"must be one of {ACTIVATIONS}, got {act!r}")
-    arch = kwargs.get("net_arch")
-    if arch is not None:
-        extra = sorted(map(str, set(arch) - {"pi", "vf"})) if isinstance(arch, dict) else []
-        # SB3 reads only pi and vf (a "v" or "qf" would leave that network with no hidden layer, silently)
-        check_field(not extra, "ppo.policy_kwargs.net_arch", f"unknown key(s) {', '.join(extra)}; only pi and vf")
-        lists = [arch.get("pi", []), arch.get("vf", [])] if isinstance(arch, dict) else [arch]
-        check_field(
-            all(isinstance(layers, list) and all(_layer_size(n) for n in layers) for layers in lists),
-            "ppo.policy_kwargs.net_arch",
-            f"must be a list of layer sizes > 0 (or pi/vf lists of them), got {arch!r}",
-        )
-
-
-def _layer_size(n: Any) -> bool:
-    """Whether ``n`` is a layer size: an integer > 0 (not a bool)."""
-    return isinstance(n, int) and not isinstance(n, bool) and n > 0
-
-
 def ppo_kwargs(config: TrainConfig) -> dict[str, Any]:
     """The ``ppo`` mapping as PPO keyword arguments (``activation_fn`` names turned into torch modules)."""
     import torch.nn as nn
@@ -331,8 +269,33 @@ DEFAULT_TRAIN_FILE = "ppo_shielded.yaml"
 def load_train_config(source: str | Path | dict[str, Any] | TrainConfig) -> TrainConfig:
     """A :class:`TrainConfig` by the one defaults rule: the packaged ``configs/ppo_shielded.yaml`` is the
     default, and a YAML path or a mapping overrides its keys (nested sections key by key); a config is used as
-    it is. Strict: errors name the field and the file."""
-    return load_layered(TrainConfig, source, default_config_file(DEFAULT_TRAIN_FILE), "training config")
+    it is. Strict: errors name the field and the file, those that need the env config included
+    (:func:`check_against_env`)."""
+    config = load_layered(TrainConfig, source, default_config_file(DEFAULT_TRAIN_FILE), "training config")
+    check_against_env(config)
+    return config
+
+
+def check_against_env(config: TrainConfig) -> None:
+    """The fields only the env config can check, checked before any env is built: the env config itself, the
+    shield's config on that env's control period and limits (an unknown or out-of-range key), the
+    residual tracker's speed within the env's ``v_max``.
+
+    Raises:
+        ConfigError: naming the field.
+    """
+    env = load_config(config.env_config)
+    shield_config_for(config.shield.config, env)  # a run trained outside it may be evaluated inside it
+    try:
+        check_tracker_speed(config.action.tracker_speed, env.limits.v_max)
+    except ResidualArgumentError as err:
+        raise action_error(err) from None
+
+
+def action_error(err: ResidualArgumentError) -> ConfigError:
+    """``err`` (a :class:`~trolley_env.residual.TrackerResidual` argument) as the ``action`` field it came from."""
+    field_of = {"scale": "residual_scale", "speed": "tracker_speed", "lookahead": "tracker_lookahead"}
+    return ConfigError(f"action.{field_of[err.argument]}: {err.reason}")
 
 
 def load_run_config(path: str | Path) -> TrainConfig:

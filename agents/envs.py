@@ -17,14 +17,14 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import trolley_env  # noqa: F401  (registers the envs)
-from trolley_env.config import ConfigError, EnvConfig, load_config
+from trolley_env.config import EnvConfig, load_config
 from trolley_env.factory import LinkSource
 from trolley_env.factory import make_env as make_any_env
 from trolley_env.residual import ResidualArgumentError, TrackerResidual
 from trolley_env.scenarios import scenario_spec
 from trolley_env.wrappers import SafetyShield, ScenarioMix
 
-from agents.config import VEC_ENVS, TrainConfig
+from agents.config import VEC_ENVS, TrainConfig, action_error
 
 #: Keys of ``info`` that ``Monitor`` copies into the episode record (and so into SB3's ``ep_info_buffer``).
 MONITOR_KEYS = ("is_success",)
@@ -75,8 +75,7 @@ def with_action(env: gym.Env[Any, Any], config: TrainConfig) -> gym.Env[Any, Any
     try:
         return TrackerResidual(env, action.residual_scale, action.tracker_speed, action.tracker_lookahead)
     except ResidualArgumentError as err:  # a value that needs the env to check (tracker_speed <= v_max), or not finite
-        field_of = {"scale": "residual_scale", "speed": "tracker_speed", "lookahead": "tracker_lookahead"}
-        raise ConfigError(f"action.{field_of[err.argument]}: {err.reason}") from None
+        raise action_error(err) from None
 
 
 def env_factory(

@@ -358,8 +358,12 @@ def test_a_stage_bound_inside_the_first_vec_step_still_switches_the_curriculum(t
 
 def test_an_action_setting_the_env_refuses_names_the_field() -> None:
     """tracker_speed above the env's v_max: a ConfigError naming action.tracker_speed (train_ppo exits 2),
-    not TrackerResidual's ValueError about "speed"."""
-    config = load_train_config({"action": {"tracker_speed": 99.0}})
+    not TrackerResidual's ValueError about "speed": as the config loads, and from the env of a config made
+    in code (which no load checked)."""
+    with pytest.raises(ConfigError, match=r"action\.tracker_speed: must lie in \(0, v_max="):
+        load_train_config({"action": {"tracker_speed": 99.0}})
+    loaded = load_train_config({})
+    config = dataclasses.replace(loaded, action=dataclasses.replace(loaded.action, tracker_speed=99.0))
     with pytest.raises(ConfigError, match=r"action\.tracker_speed: must lie in \(0, v_max="):
         make_env(config, ("straight",), shield=False)
 

@@ -40,6 +40,12 @@ class ResidualArgumentError(ValueError):
         self.reason = reason
 
 
+def check_tracker_speed(speed: float | None, v_max: float) -> None:
+    """Raise :class:`ResidualArgumentError` (``speed``) unless ``speed`` is None or in ``(0, v_max]`` (m/s)."""
+    if speed is not None and not (0 < speed <= v_max):
+        raise ResidualArgumentError("speed", f"must lie in (0, v_max={v_max}] m/s, got {speed!r}")
+
+
 class TrackerResidual(
     gym.Wrapper[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]],
     gym.utils.RecordConstructorArgs,
@@ -61,8 +67,7 @@ class TrackerResidual(
         if not (math.isfinite(scale) and scale > 0):
             raise ResidualArgumentError("scale", f"must be a finite number > 0, got {scale!r}")
         limits = env.unwrapped.config.limits  # type: ignore[attr-defined]
-        if speed is not None and not (0 < speed <= limits.v_max):
-            raise ResidualArgumentError("speed", f"must lie in (0, v_max={limits.v_max}] m/s, got {speed!r}")
+        check_tracker_speed(speed, limits.v_max)
         if not (math.isfinite(lookahead) and lookahead > 0):
             raise ResidualArgumentError("lookahead", f"must be a finite number > 0 m, got {lookahead!r}")
         self.scale = float(scale)

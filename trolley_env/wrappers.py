@@ -23,7 +23,6 @@ import contextlib
 import dataclasses
 import math
 from collections.abc import Iterator, Mapping, Sequence
-from pathlib import Path as FilePath
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -31,19 +30,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trolley_env import model
-from trolley_env.config import ConfigError, default_config_file, from_dict, layered_data
 from trolley_env.actions import Command
-from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify, check_band
+from trolley_env.safety import CommandPipeline, SafetyConfig, SafetyReport, certify
+from trolley_env.safety.env_step import ShieldConfigSource, shield_config_for
 from trolley_env.scenarios import Scenario, reset_options, scenario_spec
-
-ShieldConfigSource = SafetyConfig | Mapping[str, Any] | str | FilePath | None
-#: SafetyConfig fields that follow the env (its control period and command limits), never a shield config
-ENV_STEP_FIELDS = ("dt", "v_max", "w_max")
-
-
-def default_shield_path() -> FilePath:
-    """The packaged ``configs/shield.yaml``."""
-    return FilePath(default_config_file("shield.yaml"))
 
 
 def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyConfig:
@@ -61,31 +51,7 @@ def shield_config(source: ShieldConfigSource, env: gym.Env[Any, Any]) -> SafetyC
     env_config = getattr(env.unwrapped, "config", None)
     if env_config is None:
         raise TypeError(f"SafetyShield needs a TrolleyQueue env (with .config), got {env.unwrapped!r}")
-    if isinstance(source, SafetyConfig):
-        return check_band(_with_env_step(source, env_config), env_config.termination.angle_limit_deg, "the SafetyConfig")
-    data, where = layered_data(source, default_shield_path(), "shield config", ENV_STEP_FIELDS,
-                               "they follow the env: its control period and command limits")
-    env_step = {k: getattr(SafetyConfig.from_env(env_config), k) for k in ENV_STEP_FIELDS}
-    try:
-        config = from_dict(SafetyConfig, {**data, **env_step}, unlisted=ENV_STEP_FIELDS)
-    except ConfigError as err:
-        raise ConfigError(f"{where}: {err}") from None
-    return check_band(config, env_config.termination.angle_limit_deg, where)
-
-
-def _with_env_step(config: SafetyConfig, env_config: Any) -> SafetyConfig:
-    """``config`` with the env's ``dt`` (s) and command limits (m/s, rad/s); warns about each one it changes."""
-    env_values = {k: getattr(SafetyConfig.from_env(env_config), k) for k in ENV_STEP_FIELDS}
-    changed = {k: v for k, v in env_values.items() if getattr(config, k) != v}
-    if not changed:
-        return config
-    gym.logger.warn(
-        "SafetyShield: the SafetyConfig's "
-        + ", ".join(f"{k}={getattr(config, k)!r}" for k in changed)
-        + " differ from the env's; the shield uses the env's "
-        + ", ".join(f"{k}={v!r}" for k, v in changed.items())
-    )
-    return dataclasses.replace(config, **changed)
+    return shield_config_for(source, env_config)
 
 
 def appended_space(box: gym.spaces.Box, bound: float) -> gym.spaces.Box:
