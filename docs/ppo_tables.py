@@ -281,4 +281,6 @@ def ppo_vs_tracker_table(reports: Sequence[dict[str, Any]]) -> str:
                          span([x["breaks"] for x in r], 0),
                          span([x["distance_error_cm"]["mean"] for x in r], 3),
                          span([x["time_to_goal_s"] for x in r], 1)])
-    return table(["config", "policy", "success", "breaks", "mean abs(L - L_ref) (cm)", "time to goal (s)"], rows)
+    # a run that fails halls has its time to goal over fewer (and perhaps easier) ones: the header says so
+    return table(["config", "policy", "success", "breaks", "mean abs(L - L_ref) (cm)",
+                  "time to goal (s), over the halls it reached"], rows)

@@ -51,7 +51,8 @@ def test_shipped_policies_reach_the_u_turn_goal_in_their_world(run: Path) -> Non
     policy = agents_evaluate.load_policy(run)
     assert policy.config.action.mode == "residual"
     assert policy.config.shield.enabled == (run != PRETRAINED_UNSHIELDED)
-    logs = agents_evaluate.evaluate(policy, ["u_turn"], True, policy.env_config, episodes=2, progress=False)
+    logs = agents_evaluate.evaluate(policy, ["u_turn"], policy.config.shield.enabled, policy.env_config, episodes=2,
+                                    progress=False)  # the unshielded run without the shield: as it trained
     assert all(log.success for log in logs), [log.termination for log in logs]
     assert max(np.max(np.abs(log.l_error)) for log in logs) < MAX_L_ERROR
 
@@ -69,6 +70,29 @@ def test_shipped_policy_is_small_and_complete(run: Path) -> None:
     action = policy.act(obs)
     assert action.shape == (4,) and np.all(np.isfinite(action))
     env.close()
+
+
+#: the mean |action| below which a shipped residual policy would be the tracker alone: an untrained network of
+#: the same architecture (SB3's initialisation, seed 0) gave 0.005-0.006 on the episode below, the shipped runs
+#: 0.19-0.28 (measured 2026-12-25), so a shipped model that lost its training fails it
+LEARNED_RESIDUAL = 0.05
+
+
+@pytest.mark.parametrize("run", SHIPPED, ids=SHIPPED_IDS)
+def test_the_shipped_policies_are_trained_not_the_tracker_alone(run: Path) -> None:
+    """The tracker alone reaches these goals too (a zero residual), so reaching them tells a trained model from
+    an untrained one nothing: its residual does."""
+    policy = agents_evaluate.load_policy(run)
+    env = policy.wrap_env(gym.make("TrolleyQueue-v0", scenario="u_turn", config=policy.env_config))
+    obs, _ = env.reset(seed=0)
+    actions, done = [], False
+    while not done:
+        actions.append(policy.act(obs))
+        obs, _, terminated, truncated, info = env.step(actions[-1])
+        done = terminated or truncated
+    env.close()
+    assert info["termination"] == "goal_reached"
+    assert float(np.mean(np.abs(actions))) > LEARNED_RESIDUAL
 
 
 def test_a_run_that_observed_the_shields_correction_drives_without_the_shield() -> None:
