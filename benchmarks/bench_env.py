@@ -31,7 +31,7 @@ Per unit each worker times:
 Only paired ratios count (the VM's speed swings from one second to the next): per scenario the ratio
 new/old of each round's pair, its median and a bootstrap 95% interval over rounds (target >= 2x); the
 same ratio per CPU second of the worker is shown next to it (less sensitive to other jobs on the host).
-``--json`` writes ``rows`` (the new tree alone, in the schema of ``results/env.json``), ``paired`` (the
+``--json`` writes ``rows`` (the new tree alone, as ``docs/bench_tables.py``'s ``env_table`` reads them), ``paired`` (the
 tables) and ``units`` (every unit's raw timings), with the machine, the date and both trees.
 
 Usage::
@@ -247,7 +247,7 @@ def summarize(units: list[dict[str, Any]], scenarios: list[str]) -> list[dict[st
 
 
 def single_rows(units: list[dict[str, Any]], scenarios: list[str], tag: str = "new") -> list[dict[str, Any]]:
-    """One tree's rows in the schema of ``env.json`` (``docs/gen_results.py``'s ``env_table``), pooled over rounds."""
+    """One tree's rows as ``docs/bench_tables.py``'s ``env_table`` reads them, pooled over rounds."""
     rows = []
     for scenario in scenarios:
         mine = [u[tag] for u in units if u["scenario"] == scenario]
@@ -315,7 +315,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     stamp = run_stamp()
     print_tables(rows, trees, stamp)
     settings = {k: v for k, v in vars(args).items() if k not in ("json", "worker")}
-    # "rows": the new tree alone in env.json's schema; "paired": the side-by-side summary; "units": raw data
+    # "rows": the new tree alone (docs' env table); "paired": the side-by-side summary; "units": raw data
     result = {
         **stamp,
         "trees": trees,

@@ -1,4 +1,5 @@
-"""PPO with and without the shield against the reference stack: the README's comparison table.
+"""PPO with and without the shield against the reference stack: the comparison table of docs/training-ppo.md
+("Every policy on the same held-out episodes").
 
 Rows: a PPO run trained without the shield (evaluated without and inside it), a run trained inside the
 shield (evaluated inside and without it), and the reference stack (MPC -> DT-CLF -> CBF). Columns per

@@ -125,7 +125,7 @@ def _benchmark_snippets() -> list[Snippet]:
         Snippet("modules.md", (r + "mpc.json", r + "safety.json"),
                 lambda: B.modules_table(load(RESULTS / "mpc.json"), load(RESULTS / "safety.json"))),
         Snippet("certify_stages.md", (r + "safety.json",), lambda: B.certify_stages_table(load(RESULTS / "safety.json"))),
-        Snippet("env.md", (r + "env.json",), lambda: B.env_table(load(RESULTS / "env.json"))),
+        Snippet("env.md", (r + "env_speed.json",), lambda: B.env_table(load(RESULTS / "env_speed.json"))),
         Snippet("env_speed.md", (r + "env_speed.json",), lambda: B.env_speed_table(load(RESULTS / "env_speed.json"))),
         Snippet("env_floor.md", (r + "env_speed.json",), lambda: B.env_floor_table(load(RESULTS / "env_speed.json"))),
         Snippet("broadphase.md", (r + "broadphase.json",),

@@ -157,7 +157,7 @@ def robustness_table(summary: dict[str, Any], policy_order: Sequence[str] = ()) 
 
 
 def readme_headline(summary: dict[str, Any], policy_order: Sequence[str], reports: Sequence[dict[str, Any]]) -> str:
-    """The README's one results table: per policy, the robustness sweep's nominal / randomized cells (success,
+    """The README's first results table: per policy, the robustness sweep's nominal / randomized cells (success,
     breaks and the worst of the plant's state over 1000 halls each) and, for a PPO config, its independent seeds
     in their training world (the IQM of held-out success with its interval, the breaks of all seeds)."""
     cells: dict[str, dict[str, dict[str, Any]]] = {}

@@ -2,7 +2,7 @@
 
 What moves between processors and why (``docs/reproducibility.md``, ``benchmarks/bench_reproducibility.py``):
 torch picks its kernels by CPU (AVX-512, AVX2, default), so the PPO policy's output moves in its last float32
-bits, and the closed loop amplifies that. The reference stack (numpy, CasADi, PyBullet) agreed to 2.5e-15
+bits, and the closed loop amplifies that. The reference stack (numpy, CasADi, PyBullet) agreed to 2.4e-15
 relative on an Intel Xeon and an AMD EPYC (3000 episodes, the same steps and terminations), but another
 architecture (aarch64: other SIMD kernels, fused multiply-adds in PyBullet's build) need not be. So every policy is held to the same rule:
 
