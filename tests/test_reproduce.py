@@ -14,7 +14,10 @@ The tolerances are 3-6x the largest spread measured between two CPUs (an Intel X
 with AVX2) over the robustness sweep's 1000 + 1000 nominal PPO episodes, the same code on both (checked by
 rerunning the Intel-era revision on the AMD machine: the same steps and termination as today's code there).
 Across those CPUs two PPO episodes of 2000 changed their termination (a goal and a time-out swapped, both
-at the CBF's boundary); a row of this test could flip likewise (~0.4% of runs on a new CPU). Those spreads are
+at the CBF's boundary); a row of this test could flip likewise only if it sat at such a boundary, and none does:
+the ten committed rows of seed 5000 all reach the goal, their largest max |phi| 56.2 deg of the 60 deg break
+(the reference stack without its CBF, randomized; the PPO rows at most 49.9) and their largest max |L - L_ref|
+3.45 of 5 cm, 4.7x and 33x the largest changes measured across the two CPUs (0.81 deg, 0.047 cm). Those spreads are
 the direct-action PPO runs' (shipped until 2026-12-18). The residual runs shipped since (seed 0 of the
 five-seed study since 2026-12-24) have not met a second processor; a stand-in was measured
 (``benchmarks/bench_perturbation.py``, ``benchmarks/results/perturbation.json``, docs/reproducibility.md): every
@@ -36,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -95,9 +99,16 @@ def same_within(column: str, new: Any, old: Any) -> bool:
 
 @pytest.fixture(scope="module")
 def local_ray() -> Iterator[None]:
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # never a cluster left running
-    yield
-    ray.shutdown()
+    """Ray in this process, from the repository: the sweep file names its worlds' configs and its runs relative
+    to it (as users run it), and Ray's workers start in the driver's working directory of ``ray.init``."""
+    before = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # never a cluster left
+        yield
+        ray.shutdown()
+    finally:
+        os.chdir(before)
 
 
 def test_tolerances_cover_every_metric() -> None:

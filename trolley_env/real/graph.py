@@ -86,6 +86,9 @@ CMD_VEL_PUBLISHER = Qos(RELIABLE, VOLATILE, KEEP_LAST, 1)
 POSE_SUBSCRIPTION = Qos(BEST_EFFORT, VOLATILE, KEEP_LAST, 64)
 #: ``rclcpp::SensorDataQoS`` (``rmw_qos_profile_sensor_data``), what ``vrpn_mocap`` publishes poses with
 SENSOR_DATA = Qos(BEST_EFFORT, VOLATILE, KEEP_LAST, 5)
+#: the reliability, durability and history values rmw_zenoh's ``str_to_qos_*`` maps read (rmw's enums: system
+#: default, the two kinds, unknown); a token with another one is refused as it refuses it
+QOS_POLICY_VALUES = ("0", "1", "2", "3")
 
 
 def qos_string(qos: Qos) -> str:
@@ -104,21 +107,29 @@ def qos_string(qos: Qos) -> str:
 
 
 def parse_qos(text: str) -> Qos:
-    """The :class:`Qos` of a token's QoS chunk (empty fields: rmw_zenoh's defaults); ValueError if malformed."""
+    """The :class:`Qos` of a token's QoS chunk (empty fields: rmw_zenoh's defaults); ValueError if malformed.
+
+    As rmw_zenoh's ``keyexpr_to_qos`` reads it: at least 6 fields, of at least 2, 2, 2 and 3 components from the
+    history on (more are ignored, so a later format's additions still parse), each policy one of the values
+    rmw_zenoh maps (:data:`QOS_POLICY_VALUES`), each number a whole number.
+    """
     parts = text.split(":")
-    history = parts[2].split(",") if len(parts) == 6 else []
-    if len(history) != 2 or any(len(p.split(",")) != n for p, n in zip(parts[3:], (2, 2, 3))):
+    fields = [p.split(",") for p in parts[2:6]]
+    if len(parts) < 6 or any(len(f) < n for f, n in zip(fields, (2, 2, 2, 3))):
+        raise ValueError(f"not an rmw_zenoh QoS: {text!r}")
+    history = fields[0]
+    policies = (parts[0], parts[1], history[0])
+    numbers = (history[1], *fields[1][:2], *fields[2][:2], *fields[3][:3])  # the liveliness kind a number too
+    whole = all(n.isascii() and n.isdigit() for n in numbers if n)
+    if any(p and p not in QOS_POLICY_VALUES for p in policies) or not whole:
         raise ValueError(f"not an rmw_zenoh QoS: {text!r}")
     d = RMW_ZENOH_DEFAULT
-    try:
-        return Qos(
-            int(parts[0]) if parts[0] else d.reliability,
-            int(parts[1]) if parts[1] else d.durability,
-            int(history[0]) if history[0] else d.history,
-            int(history[1]) if history[1] else d.depth,
-        )
-    except ValueError:
-        raise ValueError(f"not an rmw_zenoh QoS: {text!r}") from None
+    return Qos(
+        int(parts[0]) if parts[0] else d.reliability,
+        int(parts[1]) if parts[1] else d.durability,
+        int(history[0]) if history[0] else d.history,
+        int(history[1]) if history[1] else d.depth,
+    )
 
 
 def mangle(name: str) -> str:
