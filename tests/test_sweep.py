@@ -56,8 +56,13 @@ def local_ray() -> Iterator[None]:
     ray.shutdown()
 
 
-def test_smoke_sweep_writes_rows_and_summary(local_ray: None, tmp_path: Path) -> None:
+def test_smoke_sweep_writes_rows_and_summary(
+    local_ray: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["--config", str(SMOKE), "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr()  # stdout one JSON document, the table for people on stderr
+    assert json.loads(printed.out) == {"out": str(tmp_path), "episodes": 8}
+    assert "| policy | scenario | physics | episodes |" in printed.err
     rows = read_rows(tmp_path / EPISODES_FILE)
     assert len(rows) == 8 and list(rows[0]) == list(ROW_COLUMNS)
     assert len({r[HASH_COLUMN] for r in rows}) == 4  # one fingerprint per grid cell

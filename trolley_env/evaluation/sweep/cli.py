@@ -54,6 +54,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:  # the rows that finished are in the file, whole
         print(f"\nstopped: the finished episodes are in {out / EPISODES_FILE}; --resume runs the rest", file=sys.stderr)
         return 130
-    print(markdown_table(summary["cells"]))
-    print(json.dumps({"out": str(out), "episodes": summary["episodes"]}))
+    print(markdown_table(summary["cells"]), file=sys.stderr)  # the table for people, as the evaluation CLIs do
+    print(json.dumps({"out": str(out), "episodes": summary["episodes"]}))  # stdout: one JSON document
     return 0

@@ -28,7 +28,7 @@ from trolley_env.strict import default_config_file
 
 EPISODES_FILE = "episodes.csv"
 SUMMARY_FILE = "summary.json"
-TABLE_FILE = "summary.md"  #: the summary as a Markdown table (the README's robustness table)
+TABLE_FILE = "summary.md"  #: the summary as a Markdown table (what the CLI prints)
 LOCK_FILE = ".sweep.lock"  #: held while a sweep writes into its folder (:func:`sweep_lock`)
 HASH_COLUMN = "cell_hash"  #: the grid cell's fingerprint (:func:`cell_fingerprints`)
 #: Columns of ``episodes.csv``: :data:`trolley_env.evaluation.sweep.grid.COLUMNS` with :data:`HASH_COLUMN` after the cell.

@@ -87,7 +87,7 @@ def _rate(stats: dict[str, Any]) -> str:
 
 
 def markdown_table(cells: Sequence[dict[str, Any]]) -> str:
-    """The summary's cells as the README's robustness table (Markdown), one row per cell."""
+    """The summary's cells as a Markdown table (``OUT/summary.md``, the CLI's stderr), one row per cell."""
     lines = [
         "| policy | scenario | physics | episodes | success | breaks | collisions | max abs(phi) (deg) "
         "| episodes above 50 deg | steps above 50 deg | mean / max abs(L - L_ref) (cm) | time to goal (s) |",
