@@ -103,7 +103,7 @@ def test_the_tokens_say_the_qos_really_used() -> None:
 
 
 @pytest.mark.parametrize("text", ["", "::,:,:,:", "x::,:,:,:,,", "::1:,:,:,,", "::,:,:,:,:", "5::,:,:,:,,",
-                                  "::,x:,:,:,,", "::,:1.5,:,:,,"])
+                                  "::4,:,:,:,,", "::,:,:,:2,,", "::,x:,:,:,,", "::,:1.5,:,:,,"])
 def test_malformed_qos_is_refused(text: str) -> None:
     """What rmw_zenoh's keyexpr_to_qos refuses: too few fields or components, a policy value it does not map, a
     number that is not a whole number."""
@@ -111,7 +111,8 @@ def test_malformed_qos_is_refused(text: str) -> None:
         graph.parse_qos(text)
 
 
-@pytest.mark.parametrize(("text", "depth"), [("::,:,:,:,,,", 42), ("::,:,:,:,,:later", 42), ("2::,5,x:,:,:,,", 5)])
+@pytest.mark.parametrize(("text", "depth"), [("::,:,:,:,,,", 42), ("::,:,:,:,,:later", 42), ("2::,5,x:,:,:,,", 5),
+                                             ("4:4:,:,:,:5,,", 42)])  # best available: rmw_zenoh's later releases
 def test_qos_with_more_than_its_components_parses_as_rmw_zenoh_reads_it(text: str, depth: int) -> None:
     """keyexpr_to_qos checks each field's components at least, so a later format's additions still parse: a
     controller's token of a newer rmw_zenoh must not vanish from the graph (a misleading no_subscriber)."""

@@ -32,6 +32,10 @@ import zenoh
 
 from trolley_env.backends.base import BackendError
 from trolley_env.real.config import RMW_ZENOH_DISTROS, LinkConfig
+from trolley_env.real.qos import (  # noqa: F401  (graph.Qos, graph.RMW_ZENOH_DEFAULT, ... as they were)
+    BEST_EFFORT, CMD_VEL_PUBLISHER, KEEP_ALL, KEEP_LAST, POSE_SUBSCRIPTION, QOS_POLICY_VALUES, RELIABLE,
+    RMW_ZENOH_DEFAULT, SENSOR_DATA, TRANSIENT_LOCAL, VOLATILE, Qos, parse_qos, qos_string,
+)
 from trolley_env.real.wire import dds_type_name, distros_with_hash, entity_gid, type_hash
 
 ADMIN_SPACE = "@ros2_lv"
@@ -40,97 +44,6 @@ NODE, PUBLISHER, SUBSCRIPTION = "NN", "MP", "MS"
 ROOT_ENCLAVE = "/"
 #: the node names of the ROS 2 command line (ros2cli's ``_ros2cli_<pid>``, e.g. ``ros2 topic echo``): never a robot
 CLI_NODE_PREFIX = "_ros2cli"
-
-# rmw's QoS enums (ros2/rmw, rmw/include/rmw/types.h)
-RELIABLE, BEST_EFFORT = 1, 2  #: rmw_qos_reliability_policy_e
-TRANSIENT_LOCAL, VOLATILE = 1, 2  #: rmw_qos_durability_policy_e
-KEEP_LAST, KEEP_ALL = 1, 2  #: rmw_qos_history_policy_e
-_NAMES = {
-    "reliability": {1: "reliable", 2: "best effort"},
-    "durability": {1: "transient local", 2: "volatile"},
-    "history": {1: "keep last", 2: "keep all"},
-}
-
-
-@dataclass(frozen=True)
-class Qos:
-    """The QoS of a publisher or subscription as a token carries it (rmw enum values, depth in samples).
-
-    Deadline, lifespan, liveliness and its lease are always rmw_zenoh's defaults (infinite, automatic):
-    nothing here sets them, and rmw_zenoh turns the unspecified ones of a ROS profile into these.
-    """
-
-    reliability: int = RELIABLE
-    durability: int = VOLATILE
-    history: int = KEEP_LAST
-    depth: int = 42
-
-    def __str__(self) -> str:
-        n = _NAMES
-        history = n["history"].get(self.history, str(self.history))
-        depth = f" {self.depth}" if self.history == KEEP_LAST else ""
-        return (
-            f"{n['reliability'].get(self.reliability, self.reliability)}, "
-            f"{n['durability'].get(self.durability, self.durability)}, {history}{depth}"
-        )
-
-
-#: rmw_zenoh's default profile (``rmw_zenoh_cpp/src/detail/qos.cpp``; durability volatile since rmw_zenoh
-#: 0.1.2 on Humble, 0.2.3 on Jazzy and 0.5.0 on Rolling, transient local before): what a ROS profile's
-#: system defaults become, e.g. the ``SystemDefaultsQoS`` subscription of ``diff_drive_controller`` to
-#: ``~/cmd_vel``
-RMW_ZENOH_DEFAULT = Qos(RELIABLE, VOLATILE, KEEP_LAST, 42)
-#: the env's cmd_vel publishers: reliable, never kept or republished (an old command must not reach a robot)
-CMD_VEL_PUBLISHER = Qos(RELIABLE, VOLATILE, KEEP_LAST, 1)
-#: the env's pose subscriptions: best effort as the mocap publishes, a ring of 64 samples between two reads
-POSE_SUBSCRIPTION = Qos(BEST_EFFORT, VOLATILE, KEEP_LAST, 64)
-#: ``rclcpp::SensorDataQoS`` (``rmw_qos_profile_sensor_data``), what ``vrpn_mocap`` publishes poses with
-SENSOR_DATA = Qos(BEST_EFFORT, VOLATILE, KEEP_LAST, 5)
-#: the reliability, durability and history values rmw_zenoh's ``str_to_qos_*`` maps read (rmw's enums: system
-#: default, the two kinds, unknown); a token with another one is refused as it refuses it
-QOS_POLICY_VALUES = ("0", "1", "2", "3")
-
-
-def qos_string(qos: Qos) -> str:
-    """The token's QoS chunk: each field empty where it equals :data:`RMW_ZENOH_DEFAULT` (``qos_to_keyexpr``).
-
-    ``reliability:durability:history,depth:deadline_s,deadline_ns:lifespan_s,lifespan_ns:``
-    ``liveliness,lease_s,lease_ns``; e.g. :data:`SENSOR_DATA` is ``2::,5:,:,:,,``.
-    """
-    d = RMW_ZENOH_DEFAULT
-    fields = [
-        "" if qos.reliability == d.reliability else str(qos.reliability),
-        "" if qos.durability == d.durability else str(qos.durability),
-        ("" if qos.history == d.history else str(qos.history)) + "," + ("" if qos.depth == d.depth else str(qos.depth)),
-    ]
-    return ":".join([*fields, ",", ",", ",,"])
-
-
-def parse_qos(text: str) -> Qos:
-    """The :class:`Qos` of a token's QoS chunk (empty fields: rmw_zenoh's defaults); ValueError if malformed.
-
-    As rmw_zenoh's ``keyexpr_to_qos`` reads it: at least 6 fields, of at least 2, 2, 2 and 3 components from the
-    history on (more are ignored, so a later format's additions still parse), each policy one of the values
-    rmw_zenoh maps (:data:`QOS_POLICY_VALUES`), each number a whole number.
-    """
-    parts = text.split(":")
-    fields = [p.split(",") for p in parts[2:6]]
-    if len(parts) < 6 or any(len(f) < n for f, n in zip(fields, (2, 2, 2, 3))):
-        raise ValueError(f"not an rmw_zenoh QoS: {text!r}")
-    history = fields[0]
-    policies = (parts[0], parts[1], history[0])
-    numbers = (history[1], *fields[1][:2], *fields[2][:2], *fields[3][:3])  # the liveliness kind a number too
-    whole = all(n.isascii() and n.isdigit() for n in numbers if n)
-    if any(p and p not in QOS_POLICY_VALUES for p in policies) or not whole:
-        raise ValueError(f"not an rmw_zenoh QoS: {text!r}")
-    d = RMW_ZENOH_DEFAULT
-    return Qos(
-        int(parts[0]) if parts[0] else d.reliability,
-        int(parts[1]) if parts[1] else d.durability,
-        int(history[0]) if history[0] else d.history,
-        int(history[1]) if history[1] else d.depth,
-    )
-
 
 def mangle(name: str) -> str:
     """A ROS name as one key chunk: every ``/`` becomes ``%`` (``/robot0/cmd_vel`` -> ``%robot0%cmd_vel``)."""
@@ -315,7 +228,7 @@ class CmdVelRoute:
 
     def problem(self, link: LinkConfig, waited_s: float) -> str | None:
         """What is wrong with this route after waiting ``waited_s`` (s); None when every subscription to the
-        topic receives the env's commands (and there is one).
+        topic receives the env's commands and one of them is not the ROS 2 command line's (:attr:`robot_side`).
 
         A subscription with another type hash is a problem even beside one that matches: the graph cannot tell
         which node is the robot's controller (a ``ros2 topic echo`` of one distribution beside a controller of
