@@ -22,9 +22,9 @@ from trolley_env.config import (
 from trolley_env.factory import ENV_IDS
 from trolley_env.residual import ResidualArgumentError, check_tracker_speed
 from trolley_env.safety.env_step import shield_config_for
+from trolley_env.scenarios import names_a_file, names_random_halls
 
 from agents.ppo_checks import check_ppo_kwargs
-from trolley_env.scenarios import names_a_file, names_random_halls
 
 #: Training worker ``i`` of a run with ``seed`` first resets with seed ``seed * SEED_STRIDE + i``; at most
 #: this many workers, so runs of different seeds never share a worker seed.

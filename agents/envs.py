@@ -120,6 +120,9 @@ def stop_workers(venv: VecEnv, wait_s: float = 5.0) -> None:
         process.terminate()
     for process in inner.processes:
         process.join(wait_s)
+        if process.is_alive():  # deaf to SIGTERM (stuck in native code): SIGKILL
+            process.kill()
+            process.join()
     for remote in inner.remotes:
         remote.close()
     inner.closed = True

@@ -42,7 +42,8 @@ def check_ppo_kwargs(ppo: dict[str, Any]) -> None:
     allowed = set(inspect.signature(PPO.__init__).parameters) - {"self", *RESERVED_PPO_KEYS}
     unknown = sorted(set(ppo) - allowed)
     if unknown:
-        raise ConfigError(f"ppo: unknown or reserved key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+        raise ConfigError(f"ppo: unknown or reserved key(s) {', '.join(unknown)}; "
+                          f"allowed: {', '.join(sorted(allowed))}")
     for key, (low, high, low_ok, why) in PPO_RANGES.items():
         value = ppo.get(key)
         if value is not None and not isinstance(value, bool) and isinstance(value, (int, float)):

@@ -295,8 +295,10 @@ def _learn(config: TrainConfig, out: Path, start: Start, command: str, callbacks
         model.learn(config.timesteps - start.step, callback=callback, tb_log_name=TB_NAME,
                     reset_num_timesteps=start.model is None)
         _save(model, train_env, out, (time.perf_counter() - began) / 60.0, start)
-    except KeyboardInterrupt:
-        stop_workers(train_env)  # its close() could wait forever on a pipe the stop left out of step
+    except KeyboardInterrupt:  # their close() could wait forever on a pipe the stop left out of step
+        for venv in (train_env, eval_env):
+            if venv is not None:
+                stop_workers(venv)
         raise
     finally:
         torch.set_num_threads(threads)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from common import run_cli
 from trolley_env.config import load_config
-from trolley_env.strict import non_negative_int, positive_int
+from trolley_env.strict import non_negative_int, positive_int, read_yaml
 
 from agents.config import load_train_config
 
@@ -34,9 +34,11 @@ ROOT = HERE.parent
 
 def _randomized(config: str) -> bool:
     """Whether the config trains in a randomized world (its evaluation then also runs at nominal physics)."""
-    train = load_train_config(ROOT / "configs" / f"{config}.yaml")
-    env_file = None if train.env_config is None else ROOT / train.env_config  # relative to the repository
-    return load_config(env_file).randomization.enabled
+    data = read_yaml(ROOT / "configs" / f"{config}.yaml")
+    if data.get("env_config"):  # relative to the repository, wherever the study runs from
+        data["env_config"] = str(ROOT / data["env_config"])
+    train = load_train_config(data)
+    return load_config(train.env_config).randomization.enabled
 
 
 def _job(config: str, seed: int, out: Path, args: argparse.Namespace) -> str:

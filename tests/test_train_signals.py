@@ -27,10 +27,12 @@ def _group_alive(pgid: int) -> bool:
 @pytest.mark.slow
 def test_a_sigterm_stops_training_as_ctrl_c_does_and_leaves_no_worker(tmp_path: Path) -> None:
     """Before: Python's default SIGTERM ended the process on the spot (no hint, its SubprocVecEnv workers left to
-    notice their pipe closing). Now the run unwinds: the workers are closed (no process of its group is left)."""
+    notice their pipe closing). Now the run unwinds: the training and the evaluation workers are stopped (no
+    process of its group is left)."""
     config = tiny_config(tmp_path, shield=True)
     data = yaml.safe_load(config.read_text())
     data.update(timesteps=1_000_000, vec_env="subproc", checkpoint_every=500_000)  # it is stopped long before
+    data["eval"]["workers"] = 2  # the held-out evaluations in worker processes too (they run every 512 steps)
     config.write_text(yaml.safe_dump(data))
     out = tmp_path / "run"
     child = subprocess.Popen(
