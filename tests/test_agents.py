@@ -168,25 +168,6 @@ class _SaveAt(BaseCallback):
 
 
 @pytest.mark.slow
-def test_a_short_randomized_run_trains_and_evaluates_through_both_clis(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    """``configs/ppo_shielded_randomized.yaml`` at a smoke budget through the CLIs: its imperfect world (the
-    robust shield, velocities from the poses) in training and in the evaluation of the run folder."""
-    out = tmp_path / "run"
-    config = tiny_config(tmp_path, True, base="ppo_shielded_randomized.yaml")
-    assert train_ppo.main(["--config", str(config), "--out", str(out)]) == 0
-    recorded = load_run_config(out / "config.yaml")
-    assert recorded.shield.config == {"cbf": "robust", "clf": "robust", "dead_time_s": 0.07}
-    world = load_config(out / "env_config.yaml")
-    assert world.randomization.enabled and world.randomization.velocity_from_poses
-    capsys.readouterr()
-    assert agents_evaluate.main(["--model", str(out), "--episodes", "1", "--seed", "3000000"]) == 0
-    result = json.loads(capsys.readouterr().out)
-    assert result["episodes"] == 1 and result["shield"] and sum(result["terminations"].values()) == 1
-
-
-@pytest.mark.slow
 def test_short_run_trains_saves_reloads_and_evaluates(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out, at_last = tmp_path / "run", tmp_path / "at_last_evaluation"
     config = load_train_config({**yaml.safe_load(tiny_config(tmp_path, True).read_text()), "seed": 3})

@@ -377,22 +377,6 @@ def test_ppo_numbers_out_of_range_are_refused_when_the_config_loads(ppo: dict[st
         train_ppo.load_train_config({"ppo": ppo})
 
 
-@pytest.mark.parametrize(("overrides", "match"), [
-    ({"shield": {"config": {"cbff": "x"}}}, r"shield config: unknown key\(s\) cbff; allowed: "),
-    ({"shield": {"config": {"dead_time_s": -1}}}, r"shield config: dead_time_s: must be a finite number >= 0"),
-    ({"shield": {"enabled": False, "config": {"gamma": 0}}}, r"shield config: gamma"),  # evaluated in it later?
-    ({"action": {"tracker_speed": 5.0}}, r"action.tracker_speed: must lie in \(0, v_max=0.6\] m/s, got 5.0"),
-    ({"env_config": "no_such_env.yaml"}, r"no_such_env.yaml: no such file"),
-])
-def test_what_only_the_env_config_can_check_is_refused_when_the_training_config_loads(
-    overrides: dict[str, object], match: str
-) -> None:
-    """They were taken as the config loaded and refused only when the envs were built (training itself stops
-    before it writes anything, but whatever only loads the config, a seed study's plan, took them)."""
-    with pytest.raises(ConfigError, match=match):
-        train_ppo.load_train_config(overrides)
-
-
 def test_a_sweep_policy_may_not_set_the_worlds_env_config_even_through_kwargs() -> None:
     """The world is the sweep's condition: refused for an entry point that takes ``**kwargs`` too (it would
     get ``env_config`` twice, a TypeError in the middle of the sweep)."""

@@ -174,7 +174,7 @@ def run_episode(
     records, counts, nominal = _shield_records(run.infos) if shield is not None else ({}, Counter(), None)
     own = dict(getattr(policy, "episode_records", dict)())
     records.update(own)
-    counts.update(getattr(policy, "episode_counts", dict)())
+    counts.update(getattr(policy, "episode_counts", dict)())  # a policy with its own filter inside a shield: summed
     if "u_nominal" in own:
         nominal = own["u_nominal"]
     elif nominal is None:  # no filter: the policy's command is what the env applied (clipped)

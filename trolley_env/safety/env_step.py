@@ -31,7 +31,8 @@ def shield_config_for(source: ShieldConfigSource, env_config: EnvConfig) -> Safe
     """The shield's :class:`SafetyConfig` for an env of ``env_config``
     (:func:`trolley_env.wrappers.shield_config`, which takes the env), before any env is built."""
     if isinstance(source, SafetyConfig):
-        return check_band(_with_env_step(source, env_config), env_config.termination.angle_limit_deg, "the SafetyConfig")
+        limit = env_config.termination.angle_limit_deg
+        return check_band(_with_env_step(source, env_config), limit, "the SafetyConfig")
     data, where = layered_data(source, default_shield_path(), "shield config", ENV_STEP_FIELDS,
                                "they follow the env: its control period and command limits")
     env_step = {k: getattr(SafetyConfig.from_env(env_config), k) for k in ENV_STEP_FIELDS}
