@@ -15,7 +15,7 @@ import subprocess
 import sys
 from typing import Any
 
-from common import rss_mb, run_cli, run_stamp
+from common import revision_tree, rss_mb, run_cli, run_stamp
 
 from trolley_env.files import output_file, write_json
 from trolley_env.strict import positive_int
@@ -71,7 +71,8 @@ def main() -> None:
         print(f"| {name} | {r['imported_mb']:.0f} | {r['made_mb']:.0f} | {r['stepped_mb']:.0f} "
               f"| {'yes' if r['met'] else 'no'} |")
     if args.json:
-        write_json(args.json, json.dumps({**run_stamp(), "rows": rows}, indent=2) + "\n")
+        result = {**run_stamp(), "tree": revision_tree("WORKTREE")[1], "rows": rows}
+        write_json(args.json, json.dumps(result, indent=2) + "\n")
 
 
 if __name__ == "__main__":

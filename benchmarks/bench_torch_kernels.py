@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from common import run_cli, run_stamp
+from common import revision_tree, run_cli, run_stamp
 
 from trolley_env.files import output_file, write_json
 
@@ -109,7 +109,8 @@ def main() -> None:
         same = "yes" if r["same_as_native"] else "no"
         print(f"| {r['setting']} | {r['quantity']} | {same} | {r['max_abs_diff']:.3g} |")
     if args.json:
-        write_json(args.json, json.dumps({**run_stamp(), "torch": _torch_version(), "rows": rows}, indent=2) + "\n")
+        result = {**run_stamp(), "tree": revision_tree("WORKTREE")[1], "torch": _torch_version(), "rows": rows}
+        write_json(args.json, json.dumps(result, indent=2) + "\n")
 
 
 def _torch_version() -> str:
