@@ -27,7 +27,7 @@ QUEUE = {"/trolley_env/queue": "geometry_msgs/msg/PoseArray"}
 QUEUE_ESTIMATED = {"/trolley_env/queue_estimated": "geometry_msgs/msg/PoseArray"}  # the real robots'
 INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE (rmw/types.h)
 #: each topic's offered QoS: (reliability, durability, history, depth), rmw's enum names (version 9) and values
-#: (8): the env's cmd_vel publishers (graph.CMD_VEL_PUBLISHER), vrpn_mocap's SensorDataQoS (depth 5, best
+#: (8): the env's cmd_vel publishers (qos.CMD_VEL_PUBLISHER), vrpn_mocap's SensorDataQoS (depth 5, best
 #: effort), the live plan's publishers (bag.PLAN_QOS), rclcpp's QoS(10) for topics nobody publishes
 QOS = {"cmd_vel": ("reliable", "volatile", "keep_last", 1), "pose": ("best_effort", "volatile", "keep_last", 5),
        "path": ("reliable", "volatile", "keep_last", 1), "goal": ("reliable", "volatile", "keep_last", 1),

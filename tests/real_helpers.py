@@ -17,7 +17,7 @@ import numpy as np
 
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env import model
-from trolley_env.real import graph, wire
+from trolley_env.real import graph, qos, wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
 from tests.emulator_process import EmulatorProcess, free_endpoint
 
@@ -128,7 +128,7 @@ def subscribe_in_graph(fake: "FakeRobots", link: LinkConfig | None = None) -> "F
     link = link or fake.link
     tokens = graph.GraphTokens(fake.session, dataclasses.replace(link, mode="rmw_zenoh"), "diff_drive_controller")
     for topic in link.cmd_vel_topics:
-        tokens.subscription(topic, link.cmd_vel_type, graph.RMW_ZENOH_DEFAULT)
+        tokens.subscription(topic, link.cmd_vel_type, qos.RMW_ZENOH_DEFAULT)
     fake.graph_tokens = tokens  # type: ignore[attr-defined]  # kept alive: a dropped token is undeclared
     return fake
 

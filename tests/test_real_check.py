@@ -15,7 +15,7 @@ from tests.real_helpers import CmdVelTap, EmulatorProcess, FakeRobots, free_endp
 from tests.real_helpers import wait_for
 from trolley_env import model
 from trolley_env.config import EnvConfig
-from trolley_env.real import check, graph
+from trolley_env.real import check, graph, qos
 from trolley_env.real.config import LinkConfig
 from trolley_env.real.emulator import cmd_vel_out_topic
 from trolley_env.real.preflight import cmd_vel_out_of, pose_findings
@@ -212,7 +212,7 @@ def test_cmd_vel_out_is_found_for_each_robot_in_the_graph() -> None:
     def entity(node: str, kind: str, topic: str) -> graph.Entity:
         namespace, _, name = node.rpartition("/")
         key = graph.token_key(link, "z" + node.replace("/", ""), name, 1, kind, topic.strip("/"),
-                              "geometry_msgs/msg/TwistStamped", graph.RMW_ZENOH_DEFAULT)
+                              "geometry_msgs/msg/TwistStamped", qos.RMW_ZENOH_DEFAULT)
         parsed = graph.parse_token(key)
         assert parsed is not None
         return replace(parsed, namespace=namespace or "/")

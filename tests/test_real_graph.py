@@ -12,6 +12,7 @@ import zenoh
 from trolley_env.backends.base import BackendError
 from trolley_env.config import EnvConfig
 from trolley_env.real import check, graph, wire
+from trolley_env.real import qos as token_qos
 from trolley_env.real.backend import RealBackend
 from trolley_env.real.config import POSE_TYPE, LinkConfig
 from trolley_env.scenarios import load_scenario
@@ -32,7 +33,7 @@ def test_token_keys_follow_rmw_zenoh() -> None:
     link = LinkConfig(mode="rmw_zenoh")
     assert graph.token_key(link, ZID, "trolley_env", 0, graph.NODE) == f"@ros2_lv/0/{ZID}/0/0/NN/%/%/trolley_env"
     key = graph.token_key(
-        link, ZID, "trolley_env", 1, graph.PUBLISHER, "robot0/cmd_vel", TWIST, graph.CMD_VEL_PUBLISHER
+        link, ZID, "trolley_env", 1, graph.PUBLISHER, "robot0/cmd_vel", TWIST, token_qos.CMD_VEL_PUBLISHER
     )
     assert key == (
         f"@ros2_lv/0/{ZID}/0/1/MP/%/%/trolley_env/%robot0%cmd_vel/"
@@ -43,7 +44,8 @@ def test_token_keys_follow_rmw_zenoh() -> None:
 def test_token_keys_carry_domain_namespace_and_humble_hash() -> None:
     link = LinkConfig(mode="rmw_zenoh", domain_id=7, namespace="lab1", ros_distro="humble")
     key = graph.token_key(
-        link, ZID, "trolley_env", 3, graph.SUBSCRIPTION, "vrpn_mocap/robot0/pose", POSE_TYPE, graph.POSE_SUBSCRIPTION
+        link, ZID, "trolley_env", 3, graph.SUBSCRIPTION, "vrpn_mocap/robot0/pose", POSE_TYPE,
+        token_qos.POSE_SUBSCRIPTION,
     )
     parts = key.split("/")
     assert parts[:9] == ["@ros2_lv", "7", ZID, "0", "3", "MS", "%", "%lab1", "trolley_env"]
@@ -57,7 +59,7 @@ def test_token_keys_carry_domain_namespace_and_humble_hash() -> None:
 def test_token_key_refuses_unknown_kinds_and_missing_topics() -> None:
     link = LinkConfig(mode="rmw_zenoh")
     with pytest.raises(ValueError, match="entity kind"):
-        graph.token_key(link, ZID, "n", 1, "XX", "a", "geometry_msgs/msg/Twist", graph.RMW_ZENOH_DEFAULT)
+        graph.token_key(link, ZID, "n", 1, "XX", "a", "geometry_msgs/msg/Twist", token_qos.RMW_ZENOH_DEFAULT)
     with pytest.raises(ValueError, match="topic, message type and QoS"):
         graph.token_key(link, ZID, "n", 1, graph.PUBLISHER)
     with pytest.raises(ValueError, match="topic, message type and QoS"):
@@ -77,29 +79,30 @@ def test_token_key_refuses_unknown_kinds_and_missing_topics() -> None:
         # rclcpp::SystemDefaultsQoS() adapted by rmw_zenoh's best_available_qos (qos.cpp): every field the
         # default; diff_drive_controller subscribes ~/cmd_vel with it (ros-controls/ros2_controllers
         # diff_drive_controller/src/diff_drive_controller.cpp, humble and jazzy branches)
-        (graph.RMW_ZENOH_DEFAULT, "::,:,:,:,,"),
+        (token_qos.RMW_ZENOH_DEFAULT, "::,:,:,:,,"),
         # rmw_qos_profile_sensor_data (ros2/rmw rmw/include/rmw/qos_profiles.h, rolling): KEEP_LAST 5, BEST_EFFORT,
         # VOLATILE; vrpn_mocap publishes poses with rclcpp::SensorDataQoS() (alvinsunyixiao/vrpn_mocap
         # src/tracker.cpp, main, 1.1.0: sensor_data_qos defaults to true)
-        (graph.SENSOR_DATA, "2::,5:,:,:,,"),
-        (graph.CMD_VEL_PUBLISHER, "::,1:,:,:,,"),  # the env's cmd_vel: reliable, volatile, keep last 1
-        (graph.POSE_SUBSCRIPTION, "2::,64:,:,:,,"),  # the env's poses: best effort, its ring of 64 samples
-        (graph.Qos(graph.RELIABLE, graph.TRANSIENT_LOCAL, graph.KEEP_LAST, 1), ":1:,1:,:,:,,"),  # a latched topic
-        (graph.Qos(graph.BEST_EFFORT, graph.VOLATILE, graph.KEEP_ALL, 42), "2::2,:,:,:,,"),
+        (token_qos.SENSOR_DATA, "2::,5:,:,:,,"),
+        (token_qos.CMD_VEL_PUBLISHER, "::,1:,:,:,,"),  # the env's cmd_vel: reliable, volatile, keep last 1
+        (token_qos.POSE_SUBSCRIPTION, "2::,64:,:,:,,"),  # the env's poses: best effort, its ring of 64 samples
+        # a latched topic
+        (token_qos.Qos(token_qos.RELIABLE, token_qos.TRANSIENT_LOCAL, token_qos.KEEP_LAST, 1), ":1:,1:,:,:,,"),
+        (token_qos.Qos(token_qos.BEST_EFFORT, token_qos.VOLATILE, token_qos.KEEP_ALL, 42), "2::2,:,:,:,,"),
     ],
 )
-def test_qos_strings_follow_rmw_zenoh(qos: graph.Qos, text: str) -> None:
-    assert graph.qos_string(qos) == text
-    assert graph.parse_qos(text) == qos
+def test_qos_strings_follow_rmw_zenoh(qos: token_qos.Qos, text: str) -> None:
+    assert token_qos.qos_string(qos) == text
+    assert token_qos.parse_qos(text) == qos
 
 
 def test_the_tokens_say_the_qos_really_used() -> None:
-    assert (graph.CMD_VEL_PUBLISHER.reliability, graph.CMD_VEL_PUBLISHER.depth) == (graph.RELIABLE, 1)
-    assert graph.POSE_SUBSCRIPTION.reliability == graph.BEST_EFFORT  # what vrpn_mocap's SensorDataQoS offers
+    assert (token_qos.CMD_VEL_PUBLISHER.reliability, token_qos.CMD_VEL_PUBLISHER.depth) == (token_qos.RELIABLE, 1)
+    assert token_qos.POSE_SUBSCRIPTION.reliability == token_qos.BEST_EFFORT  # what vrpn_mocap's SensorDataQoS offers
     from trolley_env.real import backend
 
-    assert backend._BUFFER == graph.POSE_SUBSCRIPTION.depth  # the subscriber's ring channel is that deep
-    assert str(graph.SENSOR_DATA) == "best effort, volatile, keep last 5"
+    assert backend._BUFFER == token_qos.POSE_SUBSCRIPTION.depth  # the subscriber's ring channel is that deep
+    assert str(token_qos.SENSOR_DATA) == "best effort, volatile, keep last 5"
 
 
 @pytest.mark.parametrize("text", ["", "::,:,:,:", "x::,:,:,:,,", "::1:,:,:,,", "::,:,:,:,:", "5::,:,:,:,,",
@@ -108,7 +111,7 @@ def test_malformed_qos_is_refused(text: str) -> None:
     """What rmw_zenoh's keyexpr_to_qos refuses: too few fields or components, a policy value it does not map, a
     number that is not a whole number."""
     with pytest.raises(ValueError, match="not an rmw_zenoh QoS"):
-        graph.parse_qos(text)
+        token_qos.parse_qos(text)
 
 
 @pytest.mark.parametrize(("text", "depth"), [("::,:,:,:,,,", 42), ("::,:,:,:,,:later", 42), ("2::,5,x:,:,:,,", 5),
@@ -116,16 +119,17 @@ def test_malformed_qos_is_refused(text: str) -> None:
 def test_qos_with_more_than_its_components_parses_as_rmw_zenoh_reads_it(text: str, depth: int) -> None:
     """keyexpr_to_qos checks each field's components at least, so a later format's additions still parse: a
     controller's token of a newer rmw_zenoh must not vanish from the graph (a misleading no_subscriber)."""
-    assert graph.parse_qos(text).depth == depth
+    assert token_qos.parse_qos(text).depth == depth
 
 
 def test_tokens_parse_back_into_entities() -> None:
     link = LinkConfig(mode="rmw_zenoh", namespace="lab1")
-    key = graph.token_key(link, ZID, "ctrl", 4, graph.SUBSCRIPTION, "robot0/cmd_vel", TWIST, graph.RMW_ZENOH_DEFAULT)
+    key = graph.token_key(link, ZID, "ctrl", 4, graph.SUBSCRIPTION, "robot0/cmd_vel", TWIST,
+                          token_qos.RMW_ZENOH_DEFAULT)
     entity = graph.parse_token(key)
     assert entity is not None
     assert (entity.zid, entity.kind, entity.node, entity.topic) == (ZID, "MS", "/lab1/ctrl", "/lab1/robot0/cmd_vel")
-    assert (entity.msgtype, entity.type_hash, entity.qos) == (TWIST, TWIST_HASH, graph.RMW_ZENOH_DEFAULT)
+    assert (entity.msgtype, entity.type_hash, entity.qos) == (TWIST, TWIST_HASH, token_qos.RMW_ZENOH_DEFAULT)
     node = graph.parse_token(f"@ros2_lv/0/{ZID}/0/0/NN/%/%/trolley_env")
     assert node is not None and node.node == "/trolley_env" and node.topic is None and node.msgtype is None
 
@@ -136,7 +140,7 @@ def test_a_token_with_chunks_after_its_own_parses_as_rmw_zenoh_reads_it(extra: s
     rmw_zenoh's escape_backend_field does: ``%3A`` for ``:``); rmw_zenoh's Entity::make reads the mandatory
     chunks of any token (13 for a publisher or subscription, 9 for a node) and refuses an empty chunk."""
     link = LinkConfig(mode="rmw_zenoh", ros_distro="rolling")
-    key = graph.token_key(link, ZID, "ctrl", 4, graph.PUBLISHER, "robot0/cmd_vel", TWIST, graph.RMW_ZENOH_DEFAULT)
+    key = graph.token_key(link, ZID, "ctrl", 4, graph.PUBLISHER, "robot0/cmd_vel", TWIST, token_qos.RMW_ZENOH_DEFAULT)
     plain, longer = graph.parse_token(key), graph.parse_token(key + extra)
     assert plain is not None and longer is not None
     assert (longer.topic, longer.msgtype, longer.type_hash, longer.qos) == (
@@ -168,7 +172,7 @@ def _subscription(
 ) -> graph.Entity:
     """A controller's (or ``node``'s) cmd_vel subscription on ``distro`` as its token says it (parsed back)."""
     link = LinkConfig(mode="rmw_zenoh", ros_distro=distro)
-    qos = graph.RMW_ZENOH_DEFAULT
+    qos = token_qos.RMW_ZENOH_DEFAULT
     key = graph.token_key(link, zid, node, 2, graph.SUBSCRIPTION, "robot0/cmd_vel", msgtype, qos)
     entity = graph.parse_token(key)
     assert entity is not None
@@ -279,7 +283,7 @@ def _declare_robot_side(
     link = LinkConfig(mode="rmw_zenoh", ros_distro=distro)
     tokens = graph.GraphTokens(session or fake.session, link, node)
     for topic in fake.link.cmd_vel_topics:
-        tokens.subscription(topic, fake.link.cmd_vel_type, graph.RMW_ZENOH_DEFAULT)
+        tokens.subscription(topic, fake.link.cmd_vel_type, token_qos.RMW_ZENOH_DEFAULT)
     return tokens
 
 

@@ -43,7 +43,7 @@ from trolley_env import model
 from trolley_env.backends.base import BackendError, Measurement
 from trolley_env.config import EnvConfig
 from trolley_env.planning import build_map
-from trolley_env.real import graph, live, wire
+from trolley_env.real import graph, live, qos, wire
 from trolley_env.real.config import POSE_TYPE, LinkConfig
 from trolley_env.real.poses import FreshPose, PoseIntake
 from trolley_env.scenarios import Scenario
@@ -53,7 +53,7 @@ FloatArray = NDArray[np.float64]
 #: how often reset and step read the pose subscribers while they wait (s)
 _POLL_S = 0.005
 #: samples a pose subscriber buffers between two reads (the oldest are dropped), as its token says
-_BUFFER = graph.POSE_SUBSCRIPTION.depth
+_BUFFER = qos.POSE_SUBSCRIPTION.depth
 #: the env's ROS node name in rmw_zenoh's graph
 NODE_NAME = "trolley_env"
 #: ``tap(topic, msgtype, cdr, log_ns)``: a message that went over the link: ``topic`` the link's name
@@ -96,13 +96,13 @@ class RealBackend:
             raise BackendError(f"{err} (is the bridge, rmw_zenohd or the emulator running?)", "link_lost") from None
         self._graph = graph.GraphTokens(self._session, link, NODE_NAME)  # rmw_zenoh: in `ros2 topic list`
         topics, msgtype = link.cmd_vel_topics, link.cmd_vel_type
-        gids = [self._graph.publisher(t, msgtype, graph.CMD_VEL_PUBLISHER) for t in topics]
+        gids = [self._graph.publisher(t, msgtype, qos.CMD_VEL_PUBLISHER) for t in topics]
         # each with the GID of its token, as rmw_zenoh's attachments carry it
         self._publishers = [wire.TopicPublisher(self._session, link, t, msgtype, g) for t, g in zip(topics, gids)]
         #: the poses as they come (:class:`~trolley_env.real.poses.PoseIntake`: freshness, rejections)
         self.intake = PoseIntake(self._session, link, self.stale_timeout_s, _BUFFER, self._tap_pose)
         for topic in link.pose_topics:
-            self._graph.subscription(topic, POSE_TYPE, graph.POSE_SUBSCRIPTION)
+            self._graph.subscription(topic, POSE_TYPE, qos.POSE_SUBSCRIPTION)
         self._plan = live.PlanPublisher(self._session, link, self._graph) if link.publish_plan else None
         if link.publish_queue:
             self._queue = live.QueuePublisher(self._session, link, self._graph, config.trolley.length)

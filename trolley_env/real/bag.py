@@ -40,7 +40,8 @@ from trolley_env.backends.base import BackendError
 from trolley_env.backends.queue_dynamics import JOINT_HINGE0
 from trolley_env.config import ConfigError
 from trolley_env.files import cannot_write_in
-from trolley_env.real import graph, wire
+from trolley_env.real import wire
+from trolley_env.real import qos as token_qos
 from trolley_env.real.bag_storage import DistroWriter
 from trolley_env.real.config import POSE_TYPE, LinkConfig
 
@@ -111,9 +112,9 @@ _VERSION_8 = ("humble", "iron")
 #: s between the emulator's bag checkpoints: a killed emulator loses at most this much of its recording
 CHECKPOINT_S = 1.0
 #: the plan's live publishers (:mod:`trolley_env.real.live`): reliable, volatile, the last plan only
-PLAN_QOS = graph.Qos(graph.RELIABLE, graph.VOLATILE, graph.KEEP_LAST, 1)
+PLAN_QOS = token_qos.Qos(token_qos.RELIABLE, token_qos.VOLATILE, token_qos.KEEP_LAST, 1)
 #: the project's other topics (queue, shield, events; the estimated queue's live publisher): rclcpp's default ``QoS(10)``
-DEFAULT_QOS = graph.Qos(graph.RELIABLE, graph.VOLATILE, graph.KEEP_LAST, 10)
+DEFAULT_QOS = token_qos.Qos(token_qos.RELIABLE, token_qos.VOLATILE, token_qos.KEEP_LAST, 10)
 #: ``RMW_DURATION_INFINITE`` (s, ns): the deadline, lifespan and liveliness lease of every profile here
 _INFINITE = QosTime(9223372036, 854775807)
 
@@ -166,17 +167,17 @@ def clear_for_rosbags(path: Path) -> None:
         path.rmdir()
 
 
-def offered_qos(link: LinkConfig, topic: str) -> graph.Qos:
+def offered_qos(link: LinkConfig, topic: str) -> token_qos.Qos:
     """The QoS the publisher of ``topic`` (a bag's full name) offers on ``link``: the env's ``cmd_vel``
-    publishers (:data:`~trolley_env.real.graph.CMD_VEL_PUBLISHER`), ``vrpn_mocap``'s ``SensorDataQoS``
-    (:data:`~trolley_env.real.graph.SENSOR_DATA`), the plan's (:data:`PLAN_QOS`), else :data:`DEFAULT_QOS`."""
-    offers = {full_topic(link, t): graph.CMD_VEL_PUBLISHER for t in link.cmd_vel_topics}
-    offers.update({full_topic(link, t): graph.SENSOR_DATA for t in link.pose_topics})
+    publishers (:data:`~trolley_env.real.token_qos.CMD_VEL_PUBLISHER`), ``vrpn_mocap``'s ``SensorDataQoS``
+    (:data:`~trolley_env.real.token_qos.SENSOR_DATA`), the plan's (:data:`PLAN_QOS`), else :data:`DEFAULT_QOS`."""
+    offers = {full_topic(link, t): token_qos.CMD_VEL_PUBLISHER for t in link.cmd_vel_topics}
+    offers.update({full_topic(link, t): token_qos.SENSOR_DATA for t in link.pose_topics})
     offers.update({full_topic(link, t): PLAN_QOS for t in (PATH_TOPIC, GOAL_TOPIC)})
     return offers.get(topic, DEFAULT_QOS)
 
 
-def rosbags_qos(qos: graph.Qos) -> Qos:
+def rosbags_qos(qos: token_qos.Qos) -> Qos:
     """``qos`` as rosbags writes it into ``offered_qos_profiles`` (the same rmw enum values; deadline, lifespan
     and lease infinite, liveliness automatic: what rmw_zenoh gives a profile that does not set them)."""
     return Qos(

@@ -64,7 +64,8 @@ from trolley_env.config import ConfigError, EnvConfig, check_field, load_config
 from trolley_env.real import wire
 from trolley_env.real.bag import LinkRecorder, trolley_poses
 from trolley_env.real.config import MODES, POSE_TYPE, ROS_DISTROS, LinkConfig, load_link_config
-from trolley_env.real.graph import RMW_ZENOH_DEFAULT, SENSOR_DATA, GraphTokens
+from trolley_env.real.graph import GraphTokens
+from trolley_env.real.qos import RMW_ZENOH_DEFAULT, SENSOR_DATA
 from trolley_env.scenarios import Scenario, load_scenario
 from trolley_env.strict import non_negative_float, non_negative_int
 

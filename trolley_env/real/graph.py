@@ -32,10 +32,7 @@ import zenoh
 
 from trolley_env.backends.base import BackendError
 from trolley_env.real.config import RMW_ZENOH_DISTROS, LinkConfig
-from trolley_env.real.qos import (  # noqa: F401  (graph.Qos, graph.RMW_ZENOH_DEFAULT, ... as they were)
-    BEST_EFFORT, CMD_VEL_PUBLISHER, KEEP_ALL, KEEP_LAST, POSE_SUBSCRIPTION, QOS_POLICY_VALUES, RELIABLE,
-    RMW_ZENOH_DEFAULT, SENSOR_DATA, TRANSIENT_LOCAL, VOLATILE, Qos, parse_qos, qos_string,
-)
+from trolley_env.real.qos import Qos, parse_qos, qos_string
 from trolley_env.real.wire import dds_type_name, distros_with_hash, entity_gid, type_hash
 
 ADMIN_SPACE = "@ros2_lv"

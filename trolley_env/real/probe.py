@@ -16,7 +16,7 @@ from typing import Any
 import zenoh
 
 from trolley_env.config import ConfigError
-from trolley_env.real import graph, wire
+from trolley_env.real import graph, qos, wire
 from trolley_env.real.config import MODES, POSE_TYPE, LinkConfig
 
 #: the check's ROS node name in rmw_zenoh's graph (the env's is ``trolley_env``)
@@ -120,13 +120,13 @@ class Probe:
         self.session = wire.open_session(link.endpoint, listen=False, timeout_s=link.connect_timeout_s)
         self.tokens = graph.GraphTokens(self.session, link, NODE_NAME)
         topics, msgtype, declared = link.cmd_vel_topics, link.cmd_vel_type, time.monotonic()
-        gids = [self.tokens.publisher(t, msgtype, graph.CMD_VEL_PUBLISHER) for t in topics]
+        gids = [self.tokens.publisher(t, msgtype, qos.CMD_VEL_PUBLISHER) for t in topics]
         self.publishers = [wire.TopicPublisher(self.session, link, t, msgtype, g) for t, g in zip(topics, gids)]
         self.poses = [PoseStats(wire.topic_key(link, t, POSE_TYPE, any_hash=True)) for t in link.pose_topics]
-        ring = graph.POSE_SUBSCRIPTION.depth
+        ring = qos.POSE_SUBSCRIPTION.depth
         self._subs = [self.session.declare_subscriber(p.key, zenoh.handlers.RingChannel(ring)) for p in self.poses]
         for topic in link.pose_topics:
-            self.tokens.subscription(topic, POSE_TYPE, graph.POSE_SUBSCRIPTION)
+            self.tokens.subscription(topic, POSE_TYPE, qos.POSE_SUBSCRIPTION)
         self.matches = [MatchWatch(p.key, declared) for p in self.publishers]
         #: poses per robot on the other link mode's keys (a link file set to the wrong mode sees them only there)
         self.other_mode, self.other_keys = _other_mode_keys(link)
