@@ -28,7 +28,8 @@ from trolley_env.planning import (
 )
 from trolley_env.planning.curves import chain_ends, dubins_candidates, dubins_length, reeds_shepp_candidates
 from trolley_env.halls import random_hall
-from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, Scenario, load_scenario
+from trolley_env.planning.starts import EpisodePlans
+from trolley_env.scenarios import BoxObstacle, CylinderObstacle, MapSpec, RandomHalls, Scenario, load_scenario
 
 BUILTINS = ["straight", "right_angle", "u_turn"]
 CONFIG = EnvConfig()
@@ -353,3 +354,19 @@ def test_robots_that_cannot_be_placed_plan_from_where_they_stand_or_say_where() 
     with pytest.raises(PlanningError, match=r"the robots stand at \(.*\), 108.00 m from straight.s goal \(each episode "
                                             r"starts where they stand\): start .* is outside the map bounds"):
         plan_from(straight, outside, config)
+
+
+def test_episode_plans_reuse_a_fixed_scenarios_plan_only() -> None:
+    plans = EpisodePlans(EnvConfig())
+    straight, u_turn = load_scenario("straight"), load_scenario("u_turn")
+    first = plans.plan(straight, np.random.default_rng(0))
+    again = plans.plan(straight, np.random.default_rng(1))
+    assert first[2] and not again[2] and again[1] is first[1]  # planned once, the same Path object after
+    assert plans.plan(u_turn, np.random.default_rng(0))[2]  # another scenario plans
+    assert plans.plan(straight, np.random.default_rng(0))[2]  # and the first plans again after it
+    halls = [plans.plan(RandomHalls(), np.random.default_rng(seed)) for seed in (0, 0, 1)]
+    assert all(planned for _, _, planned in halls)  # a random hall plans at every call, drawn from the generator
+    assert halls[0][0] == halls[1][0] and halls[0][0] != halls[2][0]
+    inside = dataclasses.replace(straight, start=(straight.goal[0], straight.goal[1], 0.0))
+    with pytest.raises(PlanningError, match="goal_radius"):
+        plans.plan(inside, np.random.default_rng(0))

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
-import trolley_env.env
 import trolley_env.planning.starts
 from trolley_env import model
 from trolley_env.backends.base import BackendError
@@ -206,9 +205,9 @@ def test_reset_with_a_broken_formation_says_what_is_off(state: np.ndarray, messa
 def test_reset_plans_from_the_measured_pose(robots: FakeRobots, monkeypatch: pytest.MonkeyPatch) -> None:
     robots.state = model.state_from_pose([0.3, -0.2, math.radians(5.0)], L_REF)
     starts: list[tuple[float, float, float]] = []
-    real_plan = trolley_env.env.plan
-    for module in (trolley_env.env, trolley_env.planning.starts):  # any plan the reset makes, either way
-        monkeypatch.setattr(module, "plan", lambda sc, cfg: starts.append(sc.start) or real_plan(sc, cfg))
+    real_plan = trolley_env.planning.starts.plan  # every plan a reset makes goes through this module
+    counted = lambda sc, cfg: starts.append(sc.start) or real_plan(sc, cfg)  # noqa: E731
+    monkeypatch.setattr(trolley_env.planning.starts, "plan", counted)
     env = real_env(robots)
     _, info = env.reset(seed=0)
     assert starts == [pytest.approx((0.3, -0.2, math.radians(5.0)), abs=1e-6)]  # once, from the measured pose

@@ -18,7 +18,7 @@ from trolley_env.backends.base import BackendError
 from trolley_env.config import ConfigError, EnvConfig
 from trolley_env.real import wire
 from trolley_env.real.backend import RealBackend
-from trolley_env.real.emulator import FaultConfig
+from trolley_env.real.mocap_faults import FaultConfig
 from trolley_env.scenarios import load_scenario
 
 #: float64 rounding of the quaternion's products and acos near 0 and 90 deg (rad); a wrong axis is off by 90 deg

@@ -127,7 +127,7 @@ def test_a_run_against_the_emulator_is_recorded_on_both_sides(tmp_path: Path, sh
         out = {m.raw for m in received if m.topic == pose}
         mine = [m for m in sent if m.topic == pose]
         # each read no earlier than its stamp: both are this machine's wall clock in ns, and the emulator never
-        # stamps a pose ahead of its clock (trolley_env/real/emulator.py, mocap_stamp_ns)
+        # stamps a pose ahead of its clock (trolley_env/real/mocap_faults.py, mocap_stamp_ns)
         assert all(m.raw in out and stamp_ns(m.data) <= m.log_ns for m in mine)
         period = mocap_period_ns(received, pose)  # 100 Hz from the 120 Hz physics ticks: 8.3 ms apart mostly
         assert len(mine) > 5 * steps and abs(mocap_period_ns(sent, pose) - period) < 1e5 and period < 0.02e9

@@ -12,9 +12,9 @@ import pytest
 
 import trolley_env  # noqa: F401  (registers the envs)
 from trolley_env import model
-from trolley_env.config import EnvConfig, RewardConfig
+from trolley_env.config import EnvConfig, RewardConfig, load_config
 from trolley_env.observation import Snapshot
-from trolley_env.outcome import reward_terms, termination
+from trolley_env.outcome import max_steps, reward_terms, termination
 from trolley_env.planning import plan
 from trolley_env.scenarios import load_scenario
 from trolley_env.tracking import PathErrors, PathProgress
@@ -176,3 +176,13 @@ def test_termination_thresholds_and_precedence() -> None:
         (_snapshot(phi_deg=(90.0, 0.0), xy=at_goal), False, "angle_break"),
     ]
     assert [termination(config, snap, collision, scenario) for snap, collision, _ in cases] == [c[2] for c in cases]
+
+
+def test_the_step_limit_defaults_to_three_times_the_path_at_full_speed() -> None:
+    cfg = EnvConfig()  # 3 x 12 m / 0.6 m/s + 20 s = 80 s: 800 steps at 10 Hz
+    assert max_steps(cfg, 12.0) == math.ceil((3.0 * 12.0 / cfg.limits.v_max + 20.0) * cfg.control_hz)
+    assert max_steps(load_config({"termination": {"time_limit_s": 0.55}}), 12.0) == math.ceil(0.55 * cfg.control_hz)
+    env = gym.make("TrolleyQueue-v0", scenario="straight")
+    _, info = env.reset(seed=0)
+    assert env.unwrapped._max_steps == max_steps(cfg, info["path"].length)
+    env.close()

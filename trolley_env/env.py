@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import Callable
 from pathlib import Path as FilePath
@@ -19,9 +18,9 @@ from trolley_env.actions import Command, command_from
 from trolley_env.backends.base import Backend, BackendError, Measurement
 from trolley_env.backends.imperfect import ImperfectBackend
 from trolley_env.config import EnvConfig, load_config
-from trolley_env.observation import ObservationBuilder, Snapshot
-from trolley_env.planning import Path, build_map, plan
-from trolley_env.planning.starts import check_start, perturbed_start, plan_from, plannable_random_hall
+from trolley_env.observation import ObservationBuilder, Snapshot, snapshot
+from trolley_env.planning import Path, build_map
+from trolley_env.planning.starts import EpisodePlans, perturbed_start, plan_from
 from trolley_env.planning.occupancy import Footprint
 from trolley_env.scenarios import RandomHalls, Scenario, scenario_option, scenario_spec
 from trolley_env.tracking import PathProgress
@@ -117,28 +116,24 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     pass up.
 
     ## The plant and the sensor
-    The break checks, the goal check, the reward, ``cost``, ``L_error`` and ``phi`` are the *plant's*:
-    the true state of the simulated system (a queue splits by its true geometry, not by what the motion
-    capture says). The observation and ``info["state"]``, which the policy and the safety shield use,
-    are what a robot *measures*. The two differ only with ``config.randomization`` on (noisy, late
-    poses, :mod:`trolley_env.backends.imperfect`); the true state is then ``info["true_state"]``. On
-    ``TrolleyQueueReal-v0`` the measured state is all there is, and everything is judged on it.
-    When a backend fault ends the episode, ``info["fault"]`` has the backend's message.
+    The break and goal checks, the reward, ``cost``, ``L_error`` and ``phi`` are the *plant's*, the true state of
+    the simulated system (a queue splits by its true geometry, not by what the motion capture says); the
+    observation and ``info["state"]``, which the policy and the safety shield use, are what a robot *measures*.
+    They differ only with ``config.randomization`` on (noisy, late poses, :mod:`trolley_env.backends.imperfect`).
+    On ``TrolleyQueueReal-v0`` the measured state is all there is, and everything is judged on it.
 
     ## Info
-    ``state`` (6,) the *measured* state; ``L_error`` (m) and ``phi`` (2,) rad of the *plant*, and
-    ``L_error_measured``, ``phi_measured`` the same from the measured state (equal to them without
-    randomization); ``termination`` (when terminated),
-    ``is_success``, ``cost`` (1.0 outside the soft safe set of ``config.cost`` and on a step that terminates
-    other than at the goal: a break, a collision, a fault; else 0.0; the plant's),
-    ``reward_terms``, ``action_clipped``, ``command`` (the applied ``[v0, w0, v1, w1]``),
-    ``progress`` (m; the plant's arc length along the path) and ``progress_measured`` (m; the measured
-    pose's, what the observation uses), ``time`` (s), plus the backend's per-step ``Measurement.info`` (on hardware
-    ``step_duration_s``, ``overrun_s``, ...); at reset also ``path`` (a :class:`~trolley_env.planning.Path`),
-    ``scenario`` (a :class:`~trolley_env.scenarios.Scenario`) and ``planner_ms`` (the planning time
-    of this reset, ms; None when a fixed scenario's plan was reused). With ``config.randomization``
-    on, the reset info also has ``physics`` (the episode's draws) and every info ``true_state`` (6,),
-    the plant's state (:mod:`trolley_env.backends.imperfect`).
+    ``state`` (6,) the *measured* state, and with ``config.randomization`` on ``true_state`` (6,) the plant's;
+    ``L_error`` (m) and ``phi`` (2,) rad of the *plant*, ``L_error_measured``, ``phi_measured`` the same measured
+    (equal without randomization); ``termination`` (when terminated), ``is_success``, ``cost`` (1.0 outside the
+    soft safe set of ``config.cost`` and on a step that terminates other than at the goal: a break, a collision,
+    a fault; else 0.0; the plant's), ``reward_terms``, ``action_clipped``, ``command`` (the applied
+    ``[v0, w0, v1, w1]``), ``progress`` (m; the plant's arc length along the path) and ``progress_measured``
+    (m; the measured pose's, what the observation uses), ``time`` (s), ``fault`` (the backend's message, when a
+    fault ended the episode), plus the backend's per-step ``Measurement.info`` (on hardware ``step_duration_s``,
+    ``overrun_s``, ...); at reset also ``path`` (a :class:`~trolley_env.planning.Path`), ``scenario`` (a
+    :class:`~trolley_env.scenarios.Scenario`), ``planner_ms`` (this reset's planning time, ms; None when a fixed
+    scenario's plan was reused) and with randomization ``physics`` (the episode's draws).
 
     ## Arguments
     ``gym.make("TrolleyQueue-v0", scenario="u_turn", render_mode=None, config=None)``:
@@ -169,7 +164,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.config.control_hz}
         self._scenario: Scenario | RandomHalls = scenario_spec(scenario)
-        self._cached_plan: tuple[Scenario, Path] | None = None  # a fixed scenario plans once
+        self._plans = EpisodePlans(self.config)  # a fixed scenario plans once
         self._scale = np.array(self.config.limits.command_scale)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self._observe = ObservationBuilder(self.config)
@@ -222,7 +217,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         start = time.perf_counter()
         can_place = getattr(self._backend, "can_place", True)
         if can_place or not isinstance(spec, Scenario):
-            scenario, path, planned = self._scenario_and_path(spec)
+            scenario, path, planned = self._plans.plan(spec, self.np_random)
         else:  # planned below, from where the robots are
             scenario, planned = spec, False
         planner_ms = (time.perf_counter() - start) * 1e3 if planned else None
@@ -248,10 +243,7 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._steps = 0
         self._ended = None
         self._scenario = spec  # an option's scenario stays for the next resets
-        limit = self.config.termination.time_limit_s
-        if limit is None:
-            limit = 3.0 * path.length / self.config.limits.v_max + 20.0
-        self._max_steps = int(math.ceil(limit * self.config.control_hz))
+        self._max_steps = outcome.max_steps(self.config, path.length)
         info = self._info(None)
         info.update(path=path, scenario=scenario, planner_ms=planner_ms)
         return self._observation(), info
@@ -335,10 +327,9 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def halt(self) -> None:
         """Command zero velocity at once: the robots brake under their limits; the episode is not ended.
 
-        ``step`` calls it before it raises on an action that is not 4 finite numbers (and
-        :class:`~trolley_env.wrappers.SafetyShield` likewise), so a bad action stops the robots instead of
-        leaving them on their last command until their controllers' timeouts. A backend that is gone has
-        nothing left to stop.
+        ``step`` (and :class:`~trolley_env.wrappers.SafetyShield`) calls it before raising on an action that is
+        not 4 finite numbers, so the robots do not stay on their last command until their controllers' timeouts.
+        A backend that is gone has nothing left to stop.
         """
         with contextlib.suppress(BackendError):
             self._backend.stop()
@@ -398,31 +389,12 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """``L_ref`` (m) of the current episode's queue."""
         return self._l_ref
 
-    def _scenario_and_path(self, spec: Scenario | RandomHalls) -> tuple[Scenario, Path, bool]:
-        """The episode's scenario, its path, and whether this call planned it (False: the cached plan).
-
-        Raises:
-            PlanningError: no path, or a start within the goal's radius (:func:`~.starts.check_start`).
-        """
-        if isinstance(spec, Scenario):
-            check_start(spec)
-            planned = self._cached_plan is None or self._cached_plan[0] != spec
-            if planned:
-                self._cached_plan = (spec, plan(spec, self.config))
-            assert self._cached_plan is not None
-            return (*self._cached_plan, planned)
-        return (*plannable_random_hall(self.np_random, spec.trolleys, self.config), True)
-
     def _digest(self, m: Measurement) -> tuple[Snapshot, Snapshot]:
         """The measured and the plant's snapshot of one measurement (one object when there is no true state)."""
         assert self._progress is not None and self._plant_progress is not None
-        sensed = self._snap(m.state, self._progress)
+        sensed = snapshot(m.state, self._l_ref, self._progress)
         true_state = m.info.get("true_state")
-        return sensed, sensed if true_state is None else self._snap(true_state, self._plant_progress)
-
-    def _snap(self, state: NDArray[np.float64], progress: PathProgress) -> Snapshot:
-        pose, phi, length = model.pose_angles_distance(state)
-        return Snapshot(pose=pose, phi=phi, l_error=length - self._l_ref, errors=progress.update(pose))
+        return sensed, sensed if true_state is None else snapshot(true_state, self._l_ref, self._plant_progress)
 
     def _info(self, ending: str | None) -> dict[str, Any]:
         assert self._plant is not None and self._snapshot is not None and self._measurement is not None

@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from trolley_env import model
 from trolley_env.compiled import jit
 from trolley_env.config import EnvConfig
 from trolley_env.planning.occupancy import OccupancyMap
@@ -41,6 +42,13 @@ class Snapshot:
     phi: FloatArray
     l_error: float
     errors: PathErrors
+
+
+def snapshot(state: FloatArray, l_ref: float, progress: PathProgress) -> Snapshot:
+    """The :class:`Snapshot` of ``state`` (6,) for a queue whose reference distance is ``l_ref`` (m); moves
+    ``progress``'s projection onto the path to the state's system pose."""
+    pose, phi, length = model.pose_angles_distance(state)
+    return Snapshot(pose=pose, phi=phi, l_error=length - l_ref, errors=progress.update(pose))
 
 
 def clearance_probes(length: float, width: float) -> FloatArray:

@@ -39,6 +39,15 @@ def termination(config: EnvConfig, plant: Snapshot, collision: bool, scenario: S
     return None
 
 
+def max_steps(config: EnvConfig, path_length: float) -> int:
+    """The episode's limit in control steps: ``config.termination.time_limit_s``, by default 3 x ``path_length``
+    (m) / ``v_max`` + 20 s."""
+    limit = config.termination.time_limit_s
+    if limit is None:
+        limit = 3.0 * path_length / config.limits.v_max + 20.0
+    return int(math.ceil(limit * config.control_hz))
+
+
 def reward_terms(
     config: EnvConfig, plant: Snapshot, progress: float, action: NDArray[np.float64], ending: str | None
 ) -> dict[str, float]:

@@ -1,7 +1,8 @@
 """Where an episode's plan starts: a random hall that can be planned, or the pose the robots stand at.
 
-The env plans every episode through one of these (or its cached plan of a fixed scenario): a simulated
-episode starts at its scenario's start; robots that cannot be placed start where they stand.
+The env plans every episode through :class:`EpisodePlans` (a fixed scenario once, a random hall at every
+reset) or :func:`plan_from`: a simulated episode starts at its scenario's start; robots that cannot be placed
+start where they stand.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from trolley_env.planning.errors import PlanningError, format_pose
 from trolley_env.planning.path import Path
 from trolley_env.planning.planner import plan
 from trolley_env.halls import random_hall
-from trolley_env.scenarios import Scenario
+from trolley_env.scenarios import RandomHalls, Scenario
 
 #: How many random halls ``scenario="random"`` draws before giving up on a plannable one.
 RANDOM_ATTEMPTS = 20
@@ -39,6 +40,31 @@ def plannable_random_hall(rng: np.random.Generator, trolleys: int | None, config
         except PlanningError as err:
             errors.append(str(err))
     raise PlanningError(f"no plannable random hall in {RANDOM_ATTEMPTS} draws; last: {errors[-1]}")
+
+
+class EpisodePlans:
+    """The scenario and path of each episode: a fixed scenario planned once and its plan reused while the
+    scenario stays the same, a random hall drawn and planned at every reset."""
+
+    def __init__(self, config: EnvConfig) -> None:
+        self._config = config
+        self._cached: tuple[Scenario, Path] | None = None  # the last fixed scenario and its plan
+
+    def plan(self, spec: Scenario | RandomHalls, rng: np.random.Generator) -> tuple[Scenario, Path, bool]:
+        """The episode's scenario, its path, and whether this call planned it (False: the cached plan); a random
+        hall is drawn from ``rng``.
+
+        Raises:
+            PlanningError: no path, or a start within the goal's radius (:func:`check_start`).
+        """
+        if not isinstance(spec, Scenario):
+            return (*plannable_random_hall(rng, spec.trolleys, self._config), True)
+        check_start(spec)
+        planned = self._cached is None or self._cached[0] != spec
+        if planned:
+            self._cached = (spec, plan(spec, self._config))
+        assert self._cached is not None
+        return (*self._cached, planned)
 
 
 def goal_gap(scenario: Scenario, pose: tuple[float, float, float]) -> float:

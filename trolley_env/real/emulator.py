@@ -25,9 +25,10 @@ It listens on the link's endpoint in Zenoh router mode, as ``zenoh-bridge-ros2dd
   than the env's, no command arrives and the env's reset names both hashes;
 * it publishes ``PoseStamped`` chassis poses (world frame, m; the leader's chassis faces backward)
   at ``--pose-rate`` Hz, each sampled once the physics time of the state it shows has come and stamped
-  with that time on the wall clock, never after the clock's now (:func:`mocap_stamp_ns`: ``vrpn_mocap``
-  stamps a pose with ``now()`` as it receives it; on a shared clock no pose arrives before its stamp),
-  with the faults of :class:`FaultConfig` (SI, the units and names of the simulated imperfections,
+  with that time on the wall clock, never after the clock's now
+  (:func:`~trolley_env.real.mocap_faults.mocap_stamp_ns`: ``vrpn_mocap`` stamps a pose with ``now()`` as it
+  receives it; on a shared clock no pose arrives before its stamp), with the faults of
+  :class:`~trolley_env.real.mocap_faults.FaultConfig` (SI, the units and names of the simulated imperfections,
   ``EnvConfig.randomization``): Gaussian noise (``--pose-noise`` m on x and y, ``--yaw-noise-deg`` on
   yaw), a fixed latency (``--latency-s``) and random dropouts (probability ``--drop`` per pose message);
   ``--freeze-after S`` stops the poses after S s (a motion-capture fault, for rehearsals and tests);
@@ -60,11 +61,12 @@ import zenoh
 
 from trolley_env import model
 from trolley_env.backends.pybullet_sim import PyBulletBackend
-from trolley_env.config import ConfigError, EnvConfig, check_field, load_config
+from trolley_env.config import ConfigError, EnvConfig, load_config
 from trolley_env.real import wire
 from trolley_env.real.bag import LinkRecorder, trolley_poses
 from trolley_env.real.config import MODES, POSE_TYPE, ROS_DISTROS, LinkConfig, load_link_config
 from trolley_env.real.graph import GraphTokens
+from trolley_env.real.mocap_faults import FaultConfig, mocap_stamp_ns, noisy_poses
 from trolley_env.real.qos import RMW_ZENOH_DEFAULT, SENSOR_DATA
 from trolley_env.scenarios import Scenario, load_scenario
 from trolley_env.strict import non_negative_float, non_negative_int
@@ -83,17 +85,6 @@ CONTROLLER_RATE_HZ = 50.0
 CONTROLLER = "diff_drive_controller"
 
 
-def mocap_stamp_ns(wall0_ns: int, sim_time: float, now_ns: int) -> int:
-    """The stamp (wall clock, ns) of a pose of the state at ``sim_time`` (s after ``wall0_ns``) sampled at ``now_ns``.
-
-    The state's time on the wall clock, but never after ``now_ns`` (the emulator's clock as the pose is
-    sampled, before any ``--latency-s`` holds it back): ``vrpn_mocap`` stamps each pose with ``now()`` as
-    it receives it, so a pose's stamp never lies in the future of a clock shared with the receiver, and
-    the latency fault shows as stamps that much older than the arrival.
-    """
-    return min(wall0_ns + round(sim_time * 1e9), now_ns)
-
-
 def cmd_vel_out_topic(cmd_vel_topic: str) -> str:
     """The controller's ``~/cmd_vel_out`` for a ``cmd_vel`` topic (no leading slash).
 
@@ -104,26 +95,6 @@ def cmd_vel_out_topic(cmd_vel_topic: str) -> str:
     if parent.rpartition("/")[2] != CONTROLLER:
         parent = f"{parent}/{CONTROLLER}" if parent else CONTROLLER
     return f"{parent}/cmd_vel_out"
-
-
-@dataclasses.dataclass(frozen=True)
-class FaultConfig:
-    """What the emulated motion capture does wrong, in SI and with the names of the simulated
-    imperfections (``EnvConfig.randomization``'s sensing factors, at one level instead of a range)."""
-
-    pose_noise: float = 0.0  #: std of the Gaussian noise on each published x and y (m)
-    yaw_noise_deg: float = 0.0  #: std of the Gaussian noise on each published heading (deg)
-    latency_s: float = 0.0  #: how long each pose message is held back before it goes out (s)
-    drop: float = 0.0  #: probability that a pose message is not sent (-)
-    freeze_after_s: float | None = None  #: physics time after which no more poses go out (s); None: never
-    up_axis: str = "z"  #: the up axis of the poses' frame: "z", or "y" (a Y-up motion capture: wire.encode_pose)
-
-    def __post_init__(self) -> None:
-        check_field(0.0 <= self.drop < 1.0, "drop", f"must be a probability in [0, 1), got {self.drop!r}")
-        check_field(self.up_axis in ("z", "y"), "up_axis", f"must be 'z' or 'y', got {self.up_axis!r}")
-        for name in ("pose_noise", "yaw_noise_deg", "latency_s"):
-            value = getattr(self, name)
-            check_field(math.isfinite(value) and value >= 0, name, f"must be a number >= 0, got {value!r}")
 
 
 class Emulator:
@@ -229,17 +200,15 @@ class Emulator:
 
     def _pose_messages(self, stamp_ns: int) -> list[tuple[int, bytes]]:
         """The mocap messages (robot, CDR) of the current state, after noise and dropouts."""
-        f, out = self.faults, []
+        chassis = []
         for i in range(2):
             x, y, theta = self._state[3 * i : 3 * i + 3]
-            yaw, _, _ = model.travel_to_chassis(float(theta), 0.0, 0.0, self._faces[i])
-            x += self._rng.normal(0.0, f.pose_noise) if f.pose_noise else 0.0
-            y += self._rng.normal(0.0, f.pose_noise) if f.pose_noise else 0.0
-            yaw += self._rng.normal(0.0, math.radians(f.yaw_noise_deg)) if f.yaw_noise_deg else 0.0
-            if f.drop and self._rng.random() < f.drop:
-                continue
-            out.append((i, wire.encode_pose(x, y, yaw, stamp_ns, self.link.ros_distro, up_axis=f.up_axis)))
-        return out
+            chassis.append((x, y, model.travel_to_chassis(float(theta), 0.0, 0.0, self._faces[i])[0]))
+        distro, up_axis = self.link.ros_distro, self.faults.up_axis
+        return [
+            (i, wire.encode_pose(x, y, yaw, stamp_ns, distro, up_axis=up_axis))
+            for i, x, y, yaw in noisy_poses(chassis, self.faults, self._rng)
+        ]
 
     @property
     def pose_keys(self) -> list[str]:
