@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from trolley_env.config import ConfigError
+from trolley_env.evaluation.outputs import stop_signal
 from trolley_env.evaluation.sweep.grid import load_sweep_config
 from trolley_env.evaluation.sweep.rows import EPISODES_FILE, read_rows
 from trolley_env.evaluation.sweep.run import run_sweep
@@ -35,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI; returns the exit status (0 ok, 2 bad input, 130 stopped by Ctrl-C)."""
+    """The CLI; returns the exit status (0 ok, 2 bad input, 130 stopped by Ctrl-C, 143 by SIGTERM; either way the
+    rows that finished are kept, whole)."""
     args = build_parser().parse_args(argv)
     out = Path(args.out or "sweeps")
     try:
@@ -51,9 +53,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # the rows that finished are in the file, whole
-        print(f"\nstopped: the finished episodes are in {out / EPISODES_FILE}; --resume runs the rest", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as stop:  # the rows that finished are in the file, whole
+        name, status = stop_signal(stop)
+        print(f"\nstopped ({name}): the finished episodes are in {out / EPISODES_FILE}; --resume runs the rest",
+              file=sys.stderr)
+        return status
     print(markdown_table(summary["cells"]), file=sys.stderr)  # the table for people, as the evaluation CLIs do
     print(json.dumps({"out": str(out), "episodes": summary["episodes"]}))  # stdout: one JSON document
     return 0

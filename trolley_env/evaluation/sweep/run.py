@@ -25,7 +25,8 @@ cluster with ``--address`` (``auto`` or ``ray://host:10001``). Ray is the option
   distance (tracking) error, max |phi|, share of steps above 50 deg, time to goal (:mod:`.summary`);
   ``OUT/plots/``: rates per cell, max |phi| and success against each randomized factor.
 
-A tqdm bar on stderr shows episodes done, failures and the ETA. Bad input prints ``error: ...``, exits 2.
+A tqdm bar on stderr shows episodes done, failures and the ETA. Bad input prints ``error: ...``, exits 2; SIGTERM
+stops it as Ctrl-C does (the finished rows kept, whole).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from typing import Any
 from tqdm import tqdm
 
 from trolley_env.config import ConfigError
+from trolley_env.evaluation.outputs import sigterm_as_interrupt
 from trolley_env.evaluation.sweep.grid import SweepConfig, check_policies, empty_row, episode_row
 from trolley_env.evaluation.sweep.pool import EpisodePool
 from trolley_env.evaluation.sweep.rows import (
@@ -182,7 +184,9 @@ def _run_rows(
     todo = [c for c in config.cells() if cell_key(c) not in finished]
     if not todo:
         return
-    with ray_session(address, workers) if pool is None else nullcontext(None) as ray:
+    # SIGTERM stops the dispatch as Ctrl-C does (the rows that finished stay whole, Ray shuts down); installed
+    # once Ray is up, as ray.init sets a SIGTERM handler of its own that would exit on the spot
+    with ray_session(address, workers) if pool is None else nullcontext(None) as ray, sigterm_as_interrupt():
         if retried and (dropped := drop_failed_rows(path)):  # only once Ray is up: a refused run keeps them
             print(f"{path}: {dropped} failed row(s) dropped; their episodes run again", file=sys.stderr)
         writer = RowWriter(path, fresh=not done)  # a file without rows has nothing to keep, maybe an old header
