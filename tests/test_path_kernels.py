@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from tests.backend_helpers import bits
+from trolley_env import model
 from trolley_env.config import EnvConfig
 from trolley_env.planning import path_kernels as kernels
 from trolley_env.planning.path import Path
@@ -142,6 +143,31 @@ def test_progress_update_and_lookahead_are_the_numpy_errors_and_frames(paths: li
             count, spacing = int(rng.integers(1, 8)), float(rng.uniform(0.1, 1.0))
             reference = to_frame(pose, path.pose_at(progress.s + spacing * np.arange(1, count + 1)))
             assert_trig_outputs_equal(progress.lookahead(pose, count, spacing), reference)
+
+
+def test_follow_is_the_models_geometry_and_update_bit_for_bit(paths: list[Path]) -> None:
+    """``PathProgress.follow(state)`` (one compiled call) against its reference, :func:`model.pose_angles_distance`
+    then :meth:`PathProgress.update`: exact on any CPU (the geometry's atan2 and hypot are libm's in both, the
+    errors the same :func:`path_kernels.track`), on states near the path, far, beyond its ends, at any yaw."""
+    rng = np.random.default_rng(4)
+    checked = 0
+    for path in paths:
+        followed, updated = PathProgress(path), PathProgress(path)
+        for pose in probe_poses(rng, path, 40):
+            length = float(rng.choice([1e-6, 0.5, 1.98, 2.4, 40.0]))
+            state = model.state_from_pose(pose, length) + rng.normal(0.0, [0.02, 0.02, 2.0] * 2)  # yaws beyond pi
+            geometry, errors = followed.follow(state)
+            pose_ref, phi_ref, length_ref = model.pose_angles_distance(state)
+            expected = updated.update(pose_ref)
+            assert bits(geometry[:6]).tolist() == bits(np.concatenate([pose_ref, phi_ref, [length_ref]])).tolist()
+            assert (errors.index, bits(errors.s), bits(errors.lateral), bits(errors.heading)) == (
+                expected.index, bits(expected.s), bits(expected.lateral), bits(expected.heading))
+            assert (followed.index, bits(followed.s)) == (updated.index, bits(updated.s))
+            assert bits(geometry[6:]).tolist() == bits(np.array([errors.s, errors.lateral, errors.heading])).tolist()
+            checked += 1
+    assert checked == 40 * len(paths)
+    with pytest.raises(ValueError, match="shape \\(6,\\)"):
+        PathProgress(paths[0]).follow(np.zeros(5))
 
 
 def test_numpys_trig_is_libms_on_avx2_and_baseline_cpus() -> None:

@@ -15,7 +15,6 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from trolley_env import model
 from trolley_env.compiled import jit
 from trolley_env.config import EnvConfig
 from trolley_env.planning.occupancy import OccupancyMap
@@ -47,8 +46,8 @@ class Snapshot:
 def snapshot(state: FloatArray, l_ref: float, progress: PathProgress) -> Snapshot:
     """The :class:`Snapshot` of ``state`` (6,) for a queue whose reference distance is ``l_ref`` (m); moves
     ``progress``'s projection onto the path to the state's system pose."""
-    pose, phi, length = model.pose_angles_distance(state)
-    return Snapshot(pose=pose, phi=phi, l_error=length - l_ref, errors=progress.update(pose))
+    geometry, errors = progress.follow(state)  # model.pose_angles_distance and progress.update, in one call
+    return Snapshot(pose=geometry[0:3], phi=geometry[3:5], l_error=geometry[5].item() - l_ref, errors=errors)
 
 
 def clearance_probes(length: float, width: float) -> FloatArray:
@@ -134,6 +133,7 @@ class ObservationBuilder:
         path = Path.from_poses(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
         progress = PathProgress(path)
         errors = progress.update(np.zeros(3))
+        progress.follow(np.array([1.0, 0.0, 0.0, -1.0, 0.0, 0.0]))
         extra = np.zeros(self.space.shape[0] - HEAD - 4 * self.config.observation.lookahead_points)
         fill(self._out, self._low, self._high, np.zeros(3), np.zeros(2), np.zeros(4), self._scale, np.zeros(4),
              1.0, 0.0, errors.lateral, errors.heading, 0.0, 0.0, path.table, progress.s,

@@ -54,6 +54,19 @@ class PathProgress:
         self.index, self.s, lateral, heading = kernels.track(path.table, path.segments, _floats(pose), start, stop)
         return PathErrors(index=self.index, s=self.s, lateral=lateral, heading=heading)
 
+    def follow(self, state: NDArray[np.float64]) -> tuple[NDArray[np.float64], PathErrors]:
+        """:meth:`update` at the system pose of ``state`` (6,), with the state's geometry, in one compiled call
+        (:func:`path_kernels.track_state`): ``(geometry (9,), errors)``, the geometry's rows ``[x, y, psi,
+        phi_0, phi_1, L, s, lateral, heading]`` (m, rad), the values of :func:`trolley_env.model.pose_angles_distance`
+        and :meth:`update` bit for bit."""
+        state = _floats(state)
+        if state.shape != (6,):
+            raise ValueError(f"follow takes one state of shape (6,), got {state.shape}")
+        out, path = np.empty(9), self.path
+        self.index = kernels.track_state(path.table, path.segments, state, self.index, self.back, self.ahead, out)
+        self.s, lateral, heading = out[6:].tolist()
+        return out, PathErrors(index=self.index, s=self.s, lateral=lateral, heading=heading)
+
     def errors(self, pose: NDArray[np.float64]) -> PathErrors:
         """Errors of ``pose`` ``(3,)`` against the path pose at the current projection."""
         ref = self.path.pose_at(self.s)

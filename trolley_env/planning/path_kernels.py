@@ -87,6 +87,38 @@ def track(
 
 
 @jit
+def window(index: int, back: int, ahead: int, poses: int) -> tuple[int, int]:
+    """:meth:`Path.segment_window` ``(start, stop)`` of ``max(0, index - back)`` and ``back + ahead`` on a path of
+    ``poses`` poses (:class:`~trolley_env.tracking.PathProgress`'s search window around segment ``index``)."""
+    last = poses - 1
+    start = max(0, index - back)
+    stop = min(last, start + back + ahead)
+    start = min(max(start, 0), last - 1)
+    return start, max(stop, start + 1)
+
+
+@jit
+def track_state(
+    table: FloatArray, segments: FloatArray, state: FloatArray, index: int, back: int, ahead: int, out: FloatArray
+) -> int:
+    """:func:`track` of the system pose of ``state`` (6,) in the :func:`window` around segment ``index``, and the
+    state's geometry, into ``out`` (9,): ``[x (m), y (m), psi (rad), phi_0, phi_1 (rad), L (m), s (m),
+    lateral (m), heading (rad)]``; returns the projection's segment.
+
+    The geometry is :func:`trolley_env.model.pose_angles_distance`'s, operation for operation (the midpoint,
+    ``psi = atan2``, the wrapped steering angles, ``np.hypot``: libm's calls, as numpy's and ``math``'s; the
+    tests compare it with the model bit for bit).
+    """
+    x0, y0, th0, x1, y1, th1 = state[0], state[1], state[2], state[3], state[4], state[5]
+    psi = math.atan2(y0 - y1, x0 - x1)
+    out[0], out[1], out[2] = 0.5 * (x0 + x1), 0.5 * (y0 + y1), psi
+    out[3], out[4], out[5] = wrap(th0 - psi), wrap(th1 - psi), np.hypot(x0 - x1, y0 - y1)
+    start, stop = window(index, back, ahead, table.shape[1])
+    segment, out[6], out[7], out[8] = track(table, segments, out[0:3], start, stop)
+    return segment
+
+
+@jit
 def lookahead(out: FloatArray, table: FloatArray, pose: FloatArray, s: float, spacing: float) -> None:
     """Into ``out`` (K, 4): the path poses at ``s + spacing * (1 .. K)`` in the frame of ``pose`` (3,), rows
     ``[x (m), y (m), sin(dyaw), cos(dyaw)]`` (:func:`trolley_env.tracking.to_frame`)."""
