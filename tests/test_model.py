@@ -243,3 +243,26 @@ def test_nominal_trolley_poses_nest_the_queue_between_the_robots() -> None:
     np.testing.assert_allclose(turned[:, 2], np.pi / 2, rtol=0, atol=1e-15)
     with pytest.raises(ValueError, match="one state"):
         model.nominal_trolley_poses(np.zeros((2, 6)), n, length)
+
+
+@pytest.mark.parametrize(
+    "value",
+    [np.array([0.1, -0.7, 1e-30, 3.0], np.float32), np.array([0.1, -0.7, 1e-300, 3.0]), [1, 2, 3, 4], (0.5, 0, -1, 2),
+     np.arange(4), np.array([0.1, 0.2, 0.3, 0.4])[::-1], np.array([[0.1, 0.2, 0.3, 0.4]])[0, :]],
+)
+def test_finite_floats_are_finite_vectors_values(value: object) -> None:
+    """The fast path (a float32 or float64 array) and the general one give the same Python floats, bit for bit."""
+    floats = model.finite_floats(value, 4, "u")
+    assert all(type(v) is float for v in floats)
+    assert np.array(floats).view(np.int64).tolist() == model.finite_vector(value, 4, "u").view(np.int64).tolist()
+
+
+@pytest.mark.parametrize(
+    "value, match",
+    [(np.array([0.1, np.nan, 0.0, 0.0], np.float32), "finite"), (np.array([np.inf, 0.0, 0.0, 0.0]), "finite"),
+     (np.zeros(5), "shape"), (np.zeros((2, 2)), "shape"), (["a", 1, 2, 3], "real numbers"),
+     (np.array([True, False, True, True]), "real numbers"), (np.zeros(4, np.complex128), "real numbers")],
+)
+def test_finite_floats_refuse_what_finite_vector_refuses(value: object, match: str) -> None:
+    with pytest.raises(ValueError, match=f"u must .*{match}"):
+        model.finite_floats(value, 4, "u")

@@ -73,7 +73,7 @@ def command_from(
         command = np.clip(action.u, -scale, scale)
         a, clipped = action.u / scale, command / scale
         return command, clipped, bool((clipped != a).any())
-    values = model.finite_vector(action, 4, "action [v0, w0, v1, w1]").tolist()
+    values = model.finite_floats(action, 4, "action [v0, w0, v1, w1]")
     clipped_values = [min(max(v, -1.0), 1.0) for v in values]  # np.clip(a, -1, 1): the same floats
     clipped = np.array(clipped_values)
     return clipped * scale, clipped, clipped_values != values

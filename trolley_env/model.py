@@ -68,6 +68,17 @@ def finite_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     return arr
 
 
+def finite_floats(value: ArrayLike, size: int, name: str) -> list[float]:
+    """:func:`finite_vector` as a list of Python floats; a fast path for a finite float32 or float64 ``(size,)``
+    array (the hot path of every step). Anything else goes through ``finite_vector``, which raises its
+    ``ValueError``: the same inputs pass, with the same values."""
+    if type(value) is np.ndarray and value.shape == (size,) and value.dtype.char in "fd":
+        floats: list[float] = value.tolist()  # a float32's value, exactly, as astype(float) gives it
+        if all(map(math.isfinite, floats)):
+            return floats
+    return finite_vector(value, size, name).tolist()
+
+
 def _state(x: ArrayLike) -> FloatArray:
     arr = np.asarray(x, dtype=float)
     if arr.shape[-1:] != (6,):

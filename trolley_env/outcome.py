@@ -56,15 +56,17 @@ def reward_terms(
     w, term = config.reward, config.termination
     l_err = plant.l_error / term.distance_tolerance
     limit = math.radians(term.angle_limit_deg)
-    phi0, phi1 = (p / limit for p in plant.phi.tolist())
-    a = [v * v for v in action.tolist()]  # x * x, as numpy squares (pow(x, 2) can differ in the last bit)
-    # np.mean written out: the same products and sums, in numpy's order, at a fraction of its cost
+    phi0, phi1 = plant.phi.tolist()
+    phi0, phi1 = phi0 / limit, phi1 / limit
+    a0, a1, a2, a3 = action.tolist()
+    # np.mean of the squares written out: x * x, as numpy squares (pow(x, 2) can differ in the last bit), and
+    # the sums in numpy's order, at a fraction of its cost
     return {
         "progress": w.progress * progress / (config.limits.v_max * config.dt),
         "tracking": -w.tracking * plant.errors.lateral**2,
         "heading": -w.heading * plant.errors.heading**2,
         "formation": -w.formation * (l_err**2 + (phi0 * phi0 + phi1 * phi1) / 2),
-        "effort": -w.effort * ((((a[0] + a[1]) + a[2]) + a[3]) / 4),
+        "effort": -w.effort * ((((a0 * a0 + a1 * a1) + a2 * a2) + a3 * a3) / 4),
         "success": w.success if ending == "goal_reached" else 0.0,
         "failure": -w.failure if ending not in (None, "goal_reached") else 0.0,
     }

@@ -22,7 +22,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -287,24 +287,34 @@ def _end_episode(env: gym.Env[Any, Any], reason: str) -> None:
         end(reason)
 
 
-@contextlib.contextmanager
 def ends_on_error(
     env: gym.Env[Any, Any], passing: tuple[type[BaseException], ...] = (), reason: str | None = None
-) -> Iterator[None]:
+) -> _EndsOnError:
     """A wrapper's step or reset inside it: any exception but those ``passing`` (a step's ``ValueError``: an
     action refused before anything moved, the episode goes on) ends the episode of the env under ``env``
     (``end_episode``: the robots stopped, ``step()`` latched until ``reset()``, with ``reason``, by default
     ``interrupted by`` the exception's type) before it goes on up, as an error inside the env's own step does: a
     ``KeyboardInterrupt`` in a wrapper's bookkeeping must not leave the robots on their command with the
     episode steppable. An episode that has ended already is left as it is."""
-    try:
-        yield
-    except passing:
-        raise
-    except BaseException as err:
-        with contextlib.suppress(Exception):  # err is what the caller must see
-            _end_episode(env, reason or f"interrupted by {type(err).__name__}")
-        raise
+    return _EndsOnError(env, passing, reason)
+
+
+class _EndsOnError:
+    """:func:`ends_on_error`'s context manager (a class: a few times cheaper per step than a generator's)."""
+
+    __slots__ = ("env", "passing", "reason")
+
+    def __init__(self, env: gym.Env[Any, Any], passing: tuple[type[BaseException], ...], reason: str | None) -> None:
+        self.env, self.passing, self.reason = env, passing, reason
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind: type[BaseException] | None, err: BaseException | None, tb: Any) -> bool:
+        if err is not None and not isinstance(err, self.passing):
+            with contextlib.suppress(Exception):  # err is what the caller must see
+                _end_episode(self.env, self.reason or f"interrupted by {type(err).__name__}")
+        return False  # the exception goes on up
 
 
 #: the spawn key of :class:`ScenarioMix`'s stream of a reset seed (the env's ``np_random`` is the seed's root stream)

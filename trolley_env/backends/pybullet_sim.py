@@ -84,18 +84,6 @@ FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
 
 
-def _command(value: Any) -> list[float]:
-    """:func:`model.finite_vector` of a 4-vector, as a list; a fast path for a finite float64 ``(4,)`` array.
-
-    Anything else goes through ``finite_vector``, which raises its ``ValueError``: the same inputs pass.
-    """
-    if type(value) is np.ndarray and value.shape == (4,) and value.dtype == np.float64:
-        u: list[float] = value.tolist()
-        if all(map(math.isfinite, u)):
-            return u
-    return model.finite_vector(value, 4, "command").tolist()
-
-
 def _yaw(quaternion: tuple[float, float, float, float]) -> float:
     """Yaw (rad) of an ``(x, y, z, w)`` quaternion."""
     x, y, z, w = quaternion
@@ -302,7 +290,7 @@ class PyBulletBackend:
             BackendError: the backend is closed or was never reset.
         """
         p = self._require_client()
-        u = _command(command)
+        u = model.finite_floats(command, 4, "command")
         dynamics = self._dynamics
         if dynamics is None:
             raise BackendError("step() before reset()")
