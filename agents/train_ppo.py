@@ -351,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI; returns the exit status (0 ok, 2 bad input)."""
+    """The CLI; returns the exit status (0 ok, 2 bad input, 130 stopped by Ctrl-C, 143 by SIGTERM)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.resume is not None:
@@ -367,11 +367,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 _plot_history(folder)
                 return 0
             config = load_train_config(args.config)
-            overrides = {
-                k: v
-                for k, v in (("timesteps", args.timesteps), ("seed", args.seed), ("n_envs", args.n_envs))
-                if v is not None
-            }
+            pairs = (("timesteps", args.timesteps), ("seed", args.seed), ("n_envs", args.n_envs))
+            overrides = {k: v for k, v in pairs if v is not None}
             if overrides:
                 config = load_train_config({**config_to_dict(config), **overrides})
             folder = Path(args.out or f"runs/{Path(args.config).stem}_seed{config.seed}")

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from trolley_env import model, outcome
 from trolley_env.actions import Command, command_from
 from trolley_env.backends.base import Backend, BackendError, Measurement
-from trolley_env.backends.imperfect import ImperfectBackend
+from trolley_env.backends.imperfect import with_imperfections
 from trolley_env.config import EnvConfig, load_config
 from trolley_env.observation import ObservationBuilder, Snapshot, snapshot
 from trolley_env.planning import Path, build_map
@@ -170,13 +170,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._observe = ObservationBuilder(self.config)
         self._observe.load_kernels()  # here, not inside the first episode's clock
         self.observation_space = self._observe.space
-        self._backend = (backend or _default_backend)(self.config, render_mode)
-        if self.config.randomization.enabled:  # draws from np_random, so reset(seed=...) repeats them
-            try:
-                self._backend = ImperfectBackend(self._backend, self.config, lambda: self.np_random)
-            except BaseException:  # a config this backend cannot run: its connection or world closed, not left
-                self._backend.close()
-                raise
+        inner = (backend or _default_backend)(self.config, render_mode)  # randomized: draws from np_random,
+        self._backend = with_imperfections(inner, self.config, lambda: self.np_random)  # as reset(seed) seeds it
         self._path: Path | None = None
         self._progress: PathProgress | None = None  # the measured pose's projection (the observation)
         self._plant_progress: PathProgress | None = None  # the true pose's (reward, goal), when they differ
@@ -379,9 +374,8 @@ class TrolleyQueueEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     @property
     def requires_certified(self) -> bool:
-        """True: :meth:`step` moves the robots only on a :class:`~trolley_env.actions.Command` marked
-        ``certified`` (the backend's ``requires_certified``: the real robots' by default), and refuses any
-        other action as it refuses a non-finite one (zero velocity, ``ValueError``, the episode goes on)."""
+        """True: :meth:`step` moves the robots only on a ``certified`` :class:`~trolley_env.actions.Command` (the
+        backend's ``requires_certified``: the real robots' by default), refusing others as a non-finite action."""
         return bool(getattr(self._backend, "requires_certified", False))
 
     @property

@@ -1,7 +1,7 @@
 """An imperfect world around any backend: drawn physics, noisy and late poses, dead time and jitter.
 
 :class:`ImperfectBackend` wraps the backend of ``TrolleyQueue-v0`` when ``config.randomization.enabled``
-(the env does the wrapping; nothing else changes, so with the section off the env is exactly today's). It
+(the env does the wrapping, :func:`with_imperfections`; with the section off the env is exactly today's). It
 is one focused layer between the controller and the world, written once for every backend, because the
 imperfections are properties of the *link* (sensing, timing, actuation), not of a simulator:
 
@@ -183,3 +183,16 @@ class ImperfectBackend:
         if name == "inner":  # not set yet (a failed __init__): no recursion
             raise AttributeError(name)
         return getattr(self.inner, name)
+
+
+def with_imperfections(inner: Backend, config: EnvConfig, rng: Callable[[], np.random.Generator]) -> Backend:
+    """``inner`` inside an :class:`ImperfectBackend` when ``config.randomization`` is on (its draws from ``rng()``),
+    else ``inner`` itself. A config that ``inner`` cannot run closes it (its connection or world is not left
+    open) and raises."""
+    if not config.randomization.enabled:
+        return inner
+    try:
+        return ImperfectBackend(inner, config, rng)
+    except BaseException:
+        inner.close()
+        raise
