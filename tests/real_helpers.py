@@ -100,6 +100,16 @@ def wait_for(condition: Callable[[], bool], timeout: float = 2.0) -> bool:
 L_REF = model.reference_distance(5)  #: m, the straight scenario's queue
 
 
+def alive_keys(session: Any, domain_id: int, expected: int, timeout_s: float = 3.0) -> list[str]:
+    """The ROS graph's token keys (:func:`graph.graph_keys`) once there are ``expected`` of them, or at the timeout."""
+    deadline = time.monotonic() + timeout_s
+    keys = graph.graph_keys(session, domain_id)
+    while len(keys) != expected and time.monotonic() < deadline:
+        time.sleep(0.05)
+        keys = graph.graph_keys(session, domain_id)
+    return keys
+
+
 def link_for(endpoint: str, **kw: object) -> LinkConfig:
     """A link to ``endpoint`` with waits short enough for tests (1 s); ``kw`` sets other fields.
 
