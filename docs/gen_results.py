@@ -65,13 +65,15 @@ RANDOMIZED_RUNS = ("ppo_shielded_randomized_seed0", "ppo_shielded_randomized_see
 #: ``run_wall_time.py``'s JSONs of 1M-step runs, a row each, newest first.
 TRAIN_WALL = ("train_wall_1M_4dbd77d.json", "train_wall_1M_9522802.json", "train_wall_1M_in_process.json",
               "train_wall_1M.json", "train_wall_1M_before.json")
-#: ``bench_train.py``'s JSONs, a row each: each tree's own config (four times: 06e1bc3, the code of 2026-12-25,
-#: 0eb707a with the simple broadphase, e5a7c75, then 9522802 with the compiled observation), the baseline's in
-#: both trees, then one revision's envs in worker processes against in the training process.
-TRAIN_SPEED = ("train_speed_06e1bc3.json", "train_speed_0eb707a.json", "train_speed.json", "train_speed_9522802.json",
-               "train_speed_same_config.json", "train_speed_vec_env.json")
-#: ``bench_env.py --baseline 8664a5b``'s run on the code of 2026-12-25 (the speed table's is 7d6a026's)
-ENV_SPEED_NOW = "env_speed_06e1bc3.json"
+#: ``bench_train.py``'s JSONs, a row each: each tree's own config (five times: 3bbed51 with the compiled snapshot
+#: and 06e1bc3, the code of 2026-12-25, 0eb707a with the simple broadphase, e5a7c75, then 9522802 with the
+#: compiled observation), the baseline's in both trees, then one revision's envs in worker processes against in
+#: the training process.
+TRAIN_SPEED = ("train_speed_3bbed51.json", "train_speed_06e1bc3.json", "train_speed_0eb707a.json", "train_speed.json",
+               "train_speed_9522802.json", "train_speed_same_config.json", "train_speed_vec_env.json")
+#: ``bench_env.py --baseline 8664a5b``'s run on the code of 2026-12-25, with the compiled snapshot (the speed
+#: table's is 7d6a026's; the morning's, 06e1bc3, is quoted in the text)
+ENV_SPEED_NOW = "env_speed_3bbed51.json"
 
 #: The configs whose five independent seeds ``benchmarks/bench_ppo_seeds.py`` evaluated (issue 17), and
 #: whether each trains and runs inside the shield (its tracker-alone row then did too).
