@@ -199,7 +199,8 @@ def steering_angles(x: ArrayLike) -> FloatArray:
 
 def pose_angles_distance(x: ArrayLike) -> tuple[FloatArray, FloatArray, float]:
     """:func:`system_pose` ``(3,)``, :func:`steering_angles` ``(2,)`` rad and :func:`distance` (m) of one state
-    ``(6,)`` in one pass: the same operations on the same Python floats, so the same values bit for bit."""
+    ``(6,)`` in one pass: the same operations on the same Python floats, so the same values bit for bit. The env's
+    step computes them compiled (:meth:`~trolley_env.tracking.PathProgress.follow`), tested against this."""
     x = _state(x)
     if x.ndim != 1:
         raise ValueError(f"pose_angles_distance takes one state of shape (6,), got {x.shape}")

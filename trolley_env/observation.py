@@ -132,8 +132,7 @@ class ObservationBuilder:
         load_path_kernels()
         path = Path.from_poses(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
         progress = PathProgress(path)
-        errors = progress.update(np.zeros(3))
-        progress.follow(np.array([1.0, 0.0, 0.0, -1.0, 0.0, 0.0]))
+        _, errors = progress.follow(np.array([1.0, 0.0, 0.0, -1.0, 0.0, 0.0]))  # the step's snapshot kernel
         extra = np.zeros(self.space.shape[0] - HEAD - 4 * self.config.observation.lookahead_points)
         fill(self._out, self._low, self._high, np.zeros(3), np.zeros(2), np.zeros(4), self._scale, np.zeros(4),
              1.0, 0.0, errors.lateral, errors.heading, 0.0, 0.0, path.table, progress.s,
