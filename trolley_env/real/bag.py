@@ -169,8 +169,8 @@ def clear_for_rosbags(path: Path) -> None:
 
 def offered_qos(link: LinkConfig, topic: str) -> token_qos.Qos:
     """The QoS the publisher of ``topic`` (a bag's full name) offers on ``link``: the env's ``cmd_vel``
-    publishers (:data:`~trolley_env.real.token_qos.CMD_VEL_PUBLISHER`), ``vrpn_mocap``'s ``SensorDataQoS``
-    (:data:`~trolley_env.real.token_qos.SENSOR_DATA`), the plan's (:data:`PLAN_QOS`), else :data:`DEFAULT_QOS`."""
+    publishers (:data:`~trolley_env.real.qos.CMD_VEL_PUBLISHER`), ``vrpn_mocap``'s ``SensorDataQoS``
+    (:data:`~trolley_env.real.qos.SENSOR_DATA`), the plan's (:data:`PLAN_QOS`), else :data:`DEFAULT_QOS`."""
     offers = {full_topic(link, t): token_qos.CMD_VEL_PUBLISHER for t in link.cmd_vel_topics}
     offers.update({full_topic(link, t): token_qos.SENSOR_DATA for t in link.pose_topics})
     offers.update({full_topic(link, t): PLAN_QOS for t in (PATH_TOPIC, GOAL_TOPIC)})
