@@ -79,6 +79,8 @@ def test_the_pose_subscriptions_keep_as_many_samples_as_their_tokens_say() -> No
             depths = {token_qos.parse_qos(k.split("/")[12]).depth for k in tokens}
             assert len(tokens) == 2 and depths == {64}
             time.sleep(2.0)  # ~200 poses per robot, more than the depth, and nothing reads them
+            robots.streaming = False  # a pose arriving while the ring drains would be counted too (CI saw 65)
+            time.sleep(0.3)  # the last ones in flight land: the rings are full and stay so
             for subscriber in backend.intake.subscribers:
                 held = 0
                 while subscriber.handler.try_recv() is not None:
