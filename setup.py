@@ -52,7 +52,9 @@ setup(
         # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped;
         # zenoh 1.5 is the first with Publisher.matching_status (the preflight's and reset's subscriber check)
         # (mcap: python -m trolley_env.real.bag_recover reads a killed run's MCAP file record by record)
-        "real": ["eclipse-zenoh>=1.5", "rosbags>=0.11.3", "xxhash>=3.0", "mcap>=1.1"],
+        # (rosbags <0.12: trolley_env.real.bag_storage builds on its MCAP writer's module, storage_mcap, whose
+        # names are not public API; the recording tests pass with 0.11.3 and 0.11.9)
+        "real": ["eclipse-zenoh>=1.5", "rosbags>=0.11.3,<0.12", "xxhash>=3.0", "mcap>=1.1"],
         # evaluation sweeps on Ray (trolley_env.evaluation.sweep); in "test" too
         "scale": ["ray[default]>=2.9"],
         # the documentation site (mkdocs build --strict; docs/gen_results.py writes its result tables)
@@ -72,7 +74,7 @@ setup(
             "tensorboard>=2.10",
             "ray[default]>=2.9",
             "eclipse-zenoh>=1.5",
-            "rosbags>=0.11.3",
+            "rosbags>=0.11.3,<0.12",
             "xxhash>=3.0",  # rmw_zenoh's GIDs (trolley_env.real.wire.entity_gid)
             # reading the --record bags back without ROS (tests/test_recording.py)
             "mcap>=1.1",
