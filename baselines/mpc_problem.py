@@ -71,10 +71,12 @@ class MpcConfig:
         for name, allowed in (("solver", SOLVERS), ("fallback_solver", (*SOLVERS, None))):
             value = getattr(self, name)
             check_field(value in allowed, name, f"must be one of {', '.join(SOLVERS)}, got {value!r}")
+        check_field(self.qpsol in QP_SOLVERS, "qpsol", f"must be one of {', '.join(QP_SOLVERS)}, got {self.qpsol!r}")
         check_field(
-            self.qpsol in QP_SOLVERS and ca.has_conic(self.qpsol),
+            ca.has_conic(self.qpsol),
             "qpsol",
-            f"must be an available one of {', '.join(QP_SOLVERS)}, got {self.qpsol!r}",
+            f"{self.qpsol!r} is not in the CasADi installed ({ca.__version__}; its wheels ship daqp from 3.6.6): "
+            f"upgrade casadi or choose another of {', '.join(QP_SOLVERS)}",
         )
 
 

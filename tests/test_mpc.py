@@ -259,6 +259,14 @@ def test_bad_config_names_the_field(field: str, value: object) -> None:
         MpcConfig(**{field: value})
 
 
+def test_a_qp_solver_the_installed_casadi_lacks_is_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    """CasADi's wheels before 3.6.6 have no daqp plugin: the config says so instead of failing in the first solve."""
+    monkeypatch.setattr(ca, "has_conic", lambda name: name != "daqp")
+    with pytest.raises(ConfigError, match=r"qpsol: 'daqp' is not in the CasADi installed .*upgrade casadi"):
+        MpcConfig(qpsol="daqp")
+    assert MpcConfig(qpsol="qrqp").qpsol == "qrqp"
+
+
 def test_qp_solvers_and_ipopt_agree_on_random_problems() -> None:
     """sqpmethod with daqp, with qrqp, and IPOPT find the same plan from cold starts."""
     cfg = MpcConfig(tol=1e-8)
