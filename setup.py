@@ -34,29 +34,29 @@ setup(
         "agents": ["pretrained/*/*"],
     },
     install_requires=[
-        "numpy>=1.24",
+        "numpy>=2.0",  # the shipped policies' statistics (vecnormalize.pkl) are numpy 2 pickles
         "numba>=0.60",
-        "scipy>=1.10",
-        "gymnasium>=1.0",
-        "pybullet>=3.2.5",
+        "scipy>=1.13",  # the first built for numpy 2
+        "gymnasium>=1.1",  # make_vec's autoreset modes (gymnasium.vector.AutoresetMode)
+        "pybullet>=3.2.7",  # the first wheel built for numpy 2
         "pyelftools>=0.29",  # finds PyBullet's C API in its module (trolley_env/backends/bullet_capi.py)
         "pyyaml>=6.0",
         "rsplan>=1.0.10",
-        "casadi>=3.6",
-        "matplotlib>=3.7",
+        "casadi>=3.6.6",  # the first wheels with the daqp QP plugin (configs/controller.yaml's qpsol)
+        "matplotlib>=3.8.4",  # the first for numpy 2
         "tqdm>=4.60",
     ],
     extras_require={
         # PPO: install torch==2.13.0 (the CPU build) first, see README.
-        "rl": ["stable-baselines3>=2.3", "torch>=2.3", "tensorboard>=2.10"],
+        "rl": ["stable-baselines3>=2.6", "torch>=2.3", "tensorboard>=2.10"],  # SB3 2.6: numpy 2 and gymnasium 1.1
         # the robot link (TrolleyQueueReal-v0, the emulator); in "test" too, so no link test is skipped;
         # zenoh 1.5 is the first with Publisher.matching_status (the preflight's and reset's subscriber check)
         # (mcap: python -m trolley_env.real.bag_recover reads a killed run's MCAP file record by record)
         # (rosbags <0.12: trolley_env.real.bag_storage builds on its MCAP writer's module, storage_mcap, whose
         # names are not public API; the recording tests pass with 0.11.3 and 0.11.9)
-        "real": ["eclipse-zenoh>=1.5", "rosbags>=0.11.3,<0.12", "xxhash>=3.0", "mcap>=1.1"],
+        "real": ["eclipse-zenoh>=1.5", "rosbags>=0.11.3,<0.12", "xxhash>=3.0", "mcap>=1.2.1"],
         # evaluation sweeps on Ray (trolley_env.evaluation.sweep); in "test" too
-        "scale": ["ray[default]>=2.9"],
+        "scale": ["ray[default]>=2.40"],
         # the documentation site (mkdocs build --strict; docs/gen_results.py writes its result tables)
         "docs": [
             "mkdocs>=1.6",
@@ -69,16 +69,16 @@ setup(
             "pytest>=7",
             "pytest-timeout>=2",
             "psutil>=5",
-            "osqp>=0.6",
-            "stable-baselines3>=2.3",
+            "osqp>=1.0",  # the tests build its solver with the algebra argument
+            "stable-baselines3>=2.6",
             "tensorboard>=2.10",
-            "ray[default]>=2.9",
+            "ray[default]>=2.40",  # 2.9 imports pkg_resources, which setuptools no longer has
             "eclipse-zenoh>=1.5",
             "rosbags>=0.11.3,<0.12",
             "xxhash>=3.0",  # rmw_zenoh's GIDs (trolley_env.real.wire.entity_gid)
             # reading the --record bags back without ROS (tests/test_recording.py)
-            "mcap>=1.1",
-            "mcap-ros2-support>=0.5",
+            "mcap>=1.2.1",  # 1.1 installs a top-level "tests" package over this one's
+            "mcap-ros2-support>=0.5.5",  # the same up to 0.5.3
         ],
     },
 )

@@ -76,6 +76,36 @@ def test_constraints_pin_every_dependency_within_setup_py() -> None:
     assert 'python -m pip install torch==2.13.0 -c constraints.txt -e ".[rl,test,docs]"' in guide
 
 
+def test_the_lowest_versions_are_setup_pys_lower_bounds() -> None:
+    """``constraints-min.txt`` pins each requirement of the package and its ``rl``, ``real``, ``scale`` and
+    ``test`` extras to its lower bound in setup.py (the environment docs/reproducibility.md runs the suite in),
+    but those the file names as not tried at their floor: a bound raised or added without it fails here."""
+    import importlib.metadata
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+    from packaging.version import Version
+
+    text = (README.parent / "constraints-min.txt").read_text()
+    pins = {canonicalize_name(n): Version(v) for n, v in re.findall(r"(?m)^([\w.-]+)==(\S+)$", text)}
+    untried = {"torch", "tensorboard", "pytest", "pytest-timeout", "psutil"}  # the file's own list
+    assert all(name in text for name in untried)
+    floors: dict[str, set[Version]] = {}
+    for req in map(Requirement, importlib.metadata.requires("trolley-env") or []):
+        if req.marker is not None and req.marker.evaluate({"extra": "docs"}):
+            continue
+        name = canonicalize_name(req.name)
+        if name in untried:
+            continue
+        lower = [Version(s.version) for s in req.specifier if s.operator == ">="]
+        assert len(lower) == 1, f"setup.py: {req} needs one lower bound"
+        floors.setdefault(name, set()).update(lower)
+        assert req.specifier.contains(str(pins.get(name, lower[0]))), f"{req} refuses its floor {pins.get(name)}"
+    assert floors == {name: {version} for name, version in pins.items()}
+    guide = (README.parent / "docs" / "reproducibility.md").read_text()
+    assert "-c constraints-min.txt" in guide
+
+
 def test_the_real_extra_has_every_package_the_robot_link_imports() -> None:
     """``pip install -e ".[real]"`` is all a lab installs (docs/real-robots.md): every third-party package a
     module of ``trolley_env.real`` imports, function bodies included, is a requirement of the package or of
