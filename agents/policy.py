@@ -34,6 +34,16 @@ from trolley_env.wrappers import correction_space
 CBF_CHOICES = CBF_VARIANTS
 
 
+def _no_schedule(_progress_remaining: float) -> float:
+    """A training schedule's stand-in for a model that only acts."""
+    return 0.0
+
+
+#: what ``PPO.load`` takes instead of unpickling the training schedules (cloudpickled closures, which another
+#: Python or SB3 may not read back), as rl-baselines3-zoo's ``enjoy`` does: acting never uses them
+INFERENCE_OBJECTS: dict[str, Any] = {"learning_rate": 0.0, "lr_schedule": _no_schedule, "clip_range": _no_schedule}
+
+
 @dataclass
 class LoadedPolicy:
     """A PPO model with its observation normalisation and the run's training config; a
@@ -117,7 +127,7 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     config, env_config = _run_env_config(load_run_config(config_path), folder)
     try:
         check_sb3_archive(zip_path)
-        model = PPO.load(zip_path, device="cpu")
+        model = PPO.load(zip_path, device="cpu", custom_objects=INFERENCE_OBJECTS)
     except (OSError, ValueError, KeyError, AssertionError, EOFError, zipfile.BadZipFile) as err:
         raise ConfigError(f"--model {path}: {zip_path.name} is not a model agents.train_ppo saved whole "
                           f"({str(err).removeprefix('Error: ') or type(err).__name__}): train the run again") from None

@@ -3,9 +3,15 @@ and drive from any working directory."""
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import json
+import pickle
+import shutil
+import warnings
+import zipfile
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -153,3 +159,35 @@ def test_an_env_config_with_other_observations_is_refused_naming_both_sizes() ->
         policy.env_config.observation, lookahead_points=3))
     with pytest.raises(ConfigError, match=r"the run observes \(44,\) values, this env gives \(36,\)"):
         make_eval_env(policy, ["straight"], other)
+
+
+class _ForeignPickle:
+    """Unpickles as another Python's or SB3's closure may: a TypeError (here from ``int("1", 2, 3)``)."""
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return int, ("1", 2, 3)
+
+
+def test_a_model_whose_training_schedules_cannot_be_read_still_acts(tmp_path: Path) -> None:
+    """The training schedules in ``model.zip`` are cloudpickled closures; acting never uses them, so loading
+    does not unpickle them (SB3 would warn "Could not deserialize object lr_schedule") and acts as before."""
+    run = tmp_path / "run"
+    shutil.copytree(PRETRAINED, run)
+    with zipfile.ZipFile(PRETRAINED / "model.zip") as src, zipfile.ZipFile(run / "model.zip", "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "data":
+                fields = json.loads(data)
+                for key in ("lr_schedule", "clip_range"):
+                    fields[key][":serialized:"] = base64.b64encode(pickle.dumps(_ForeignPickle())).decode()
+                data = json.dumps(fields).encode()
+            dst.writestr(item, data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        policy = agents_evaluate.load_policy(run)
+    shipped = agents_evaluate.load_policy(PRETRAINED)
+    env = make_env(policy.config, ["u_turn"], policy.config.shield.enabled)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    assert np.array_equal(policy.act(obs), shipped.act(obs))  # the same weights and statistics, in one process
+
