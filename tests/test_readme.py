@@ -48,6 +48,21 @@ def test_ci_runs_the_readmes_two_set_up_commands() -> None:
     assert any(line.startswith("ATEN_CPU_CAPABILITY=avx2 " + commands[1]) and "reproduce" in line for line in ci), ci
 
 
+def constraint_pins(file: str) -> dict[str, str]:
+    """The pins of a constraints file at the repository's root, by canonical name: every line but comments is
+    one exact ``name==version``, each package pinned once."""
+    from packaging.utils import canonicalize_name
+
+    lines = [line for line in (README.parent / file).read_text().splitlines() if line and line[0] != "#"]
+    pins: dict[str, str] = {}
+    for line in lines:
+        name, _, version = line.partition("==")
+        assert version and " " not in line, f"{file}: not an exact pin: {line!r}"
+        assert canonicalize_name(name) not in pins, f"{file}: {name} pinned twice"
+        pins[canonicalize_name(name)] = version
+    return pins
+
+
 def test_constraints_pin_every_dependency_within_setup_py() -> None:
     """``constraints.txt`` (the versions the committed results were checked with, docs/reproducibility.md) pins
     each package once, exactly, and pins every requirement of the package and its extras to a version that
@@ -57,13 +72,7 @@ def test_constraints_pin_every_dependency_within_setup_py() -> None:
     from packaging.requirements import Requirement
     from packaging.utils import canonicalize_name
 
-    lines = [line for line in (README.parent / "constraints.txt").read_text().splitlines() if line and line[0] != "#"]
-    pins: dict[str, str] = {}
-    for line in lines:
-        name, _, version = line.partition("==")
-        assert version and " " not in line, f"not an exact pin: {line!r}"
-        assert canonicalize_name(name) not in pins, f"{name} pinned twice"
-        pins[canonicalize_name(name)] = version
+    pins = constraint_pins("constraints.txt")
     requirements = [Requirement(r) for r in importlib.metadata.requires("trolley-env") or []]
     assert len(requirements) > 20
     for req in requirements:
@@ -87,7 +96,7 @@ def test_the_lowest_versions_are_setup_pys_lower_bounds() -> None:
     from packaging.version import Version
 
     text = (README.parent / "constraints-min.txt").read_text()
-    pins = {canonicalize_name(n): Version(v) for n, v in re.findall(r"(?m)^([\w.-]+)==(\S+)$", text)}
+    pins = {name: Version(version) for name, version in constraint_pins("constraints-min.txt").items()}
     untried = {"torch", "tensorboard", "pytest", "pytest-timeout", "psutil"}  # the file's own list
     assert all(name in text for name in untried)
     floors: dict[str, set[Version]] = {}
