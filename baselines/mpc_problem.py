@@ -68,10 +68,12 @@ class MpcConfig:
             "v_min",
             f"must lie in [-v_max, v_max), got {self.v_min!r}",
         )
-        for name, allowed in (("solver", SOLVERS), ("fallback_solver", (*SOLVERS, None))):
+        for name, choices, optional in (
+            ("solver", SOLVERS, False), ("fallback_solver", SOLVERS, True), ("qpsol", tuple(QP_SOLVERS), False)
+        ):
             value = getattr(self, name)
-            check_field(value in allowed, name, f"must be one of {', '.join(SOLVERS)}, got {value!r}")
-        check_field(self.qpsol in QP_SOLVERS, "qpsol", f"must be one of {', '.join(QP_SOLVERS)}, got {self.qpsol!r}")
+            allowed = value in choices or (optional and value is None)
+            check_field(allowed, name, f"must be one of {', '.join(choices)}, got {value!r}")
         check_field(
             ca.has_conic(self.qpsol),
             "qpsol",

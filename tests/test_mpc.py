@@ -251,6 +251,7 @@ def test_progress_hint_keeps_the_search_on_its_own_leg(fresh: MpcTracker) -> Non
         ("v_min", 0.7),
         ("solver", "osqp"),
         ("qpsol", "ipopt"),
+        ("qpsol", ["daqp"]),  # unhashable: a ConfigError too, not the TypeError of a dict lookup
         ("lookahead", float("nan")),
     ],
 )

@@ -190,4 +190,3 @@ def test_a_model_whose_training_schedules_cannot_be_read_still_acts(tmp_path: Pa
     obs, _ = env.reset(seed=0)
     env.close()
     assert np.array_equal(policy.act(obs), shipped.act(obs))  # the same weights and statistics, in one process
-
