@@ -62,6 +62,14 @@ RANDOMIZED_RUNS = ("ppo_shielded_randomized_seed0", "ppo_shielded_randomized_see
                    "ppo_shielded_randomized_seed2", "attempt3_randomized_paper_clf_seed0")
 
 
+#: ``compare_runs.py``'s JSONs: the five-seed study retrained on an AVX-512 CPU against the committed study, and
+#: its one run that differed retrained there with numpy's AVX2 loops
+RERUNS = ("ppo_rerun_avx512", "ppo_rerun_avx512_numpy_avx2")
+
+#: ``bench_reproducibility.py``'s JSONs: kernel settings on the AVX2 VM, that VM against the Intel Xeon's rows,
+#: an AVX-512 AMD EPYC against the committed rows
+REPRODUCIBILITY = ("reproducibility_kernels.json", "reproducibility_cpus.json", "reproducibility_avx512.json")
+
 #: ``run_wall_time.py``'s JSONs of 1M-step runs, a row each, newest first.
 TRAIN_WALL = ("train_wall_1M_4dbd77d.json", "train_wall_1M_9522802.json", "train_wall_1M_in_process.json",
               "train_wall_1M.json", "train_wall_1M_before.json")
@@ -98,6 +106,8 @@ def _ppo_snippets() -> list[Snippet]:
                 lambda: P.pretrained_table([ROOT / "agents" / "pretrained" / n for n in P.PRETRAINED])),
         Snippet("ppo_attempts.md", (r + "ppo_runs/", r + "ppo_seeds_ppo_shielded.json"),
                 lambda: P.ppo_attempts_table(_runs(*P.ATTEMPTS), load(RESULTS / "ppo_seeds_ppo_shielded.json"))),
+        *[Snippet(f"{name}.md", (f"{r}{name}.json",), lambda name=name: P.rerun_table(load(RESULTS / f"{name}.json"), list(SEED_CONFIGS)))
+          for name in RERUNS],
         Snippet("ppo_runs_nominal.md", (r + "ppo_runs/",), lambda: P.ppo_runs_table(_runs(*NOMINAL_RUNS))),
         Snippet("ppo_runs_randomized.md", (r + "ppo_runs/",), lambda: P.ppo_runs_table(_runs(*RANDOMIZED_RUNS))),
         Snippet("robustness.md", (r + "sweep_robustness/summary.json", "configs/sweeps/robustness.yaml"),
@@ -150,9 +160,8 @@ def _benchmark_snippets() -> list[Snippet]:
                 lambda: T.old_timeouts_table(load(RESULTS / "old_timeouts.json"))),
         Snippet("perturbation.md", (r + "perturbation.json",),
                 lambda: T.perturbation_table(load(RESULTS / "perturbation.json"))),
-        Snippet("reproducibility.md", (r + "reproducibility_kernels.json", r + "reproducibility_cpus.json"),
-                lambda: T.reproducibility_table([load(RESULTS / "reproducibility_kernels.json"),
-                                               load(RESULTS / "reproducibility_cpus.json")])),
+        Snippet("reproducibility.md", tuple(r + n for n in REPRODUCIBILITY),
+                lambda: T.reproducibility_table([load(RESULTS / n) for n in REPRODUCIBILITY])),
         Snippet("layers.md", ("tests/test_layers.py",),
                 lambda: T.layers_table((ROOT / "tests" / "test_layers.py").read_text())),
     ]

@@ -284,3 +284,41 @@ def ppo_vs_tracker_table(reports: Sequence[dict[str, Any]]) -> str:
     # a run that fails halls has its time to goal over fewer (and perhaps easier) ones: the header says so
     return table(["config", "policy", "success", "breaks", "mean abs(L - L_ref) (cm)",
                   "time to goal (s), over the halls it reached"], rows)
+
+
+
+def _rerun_outcome(world: str, h: dict[str, Any]) -> str:
+    """One world's held-out outcome of a rerun row: success per set and the breaks, the committed run's too
+    where the evaluations differ."""
+
+    def text(i: int) -> str:
+        sets = h["headline"]
+        rates = ", ".join(f"{name} {pct(figures['success_rate'][i])}" for name, figures in sets.items())
+        return f"{rates}, {plural(sum(f['breaks'][i] for f in sets.values()), 'break')}"
+
+    return f"{world}: {text(0)}" + ("" if h["equal"] else f" (committed: {text(1)})")
+
+
+def rerun_table(data: dict[str, Any], order: Sequence[str] = ()) -> str:
+    """``benchmarks/compare_runs.py``: a retrained study's runs against the committed ones, one row each, the
+    configs named in ``order`` first (each run folder is ``CONFIG_seedK``)."""
+    rank = {name: i for i, name in enumerate(order)}
+
+    def key(row: dict[str, Any]) -> tuple[int, str]:
+        config, _, seed = row["run"].rpartition("_seed")
+        return rank.get(config, len(rank)), f"{config}_{int(seed):06d}" if seed.isdigit() else row["run"]
+
+    rows = []
+    for r in sorted(data["rows"], key=key):
+        w, history, held = r["weights"], r["history"]["differ"], r["heldout"]
+        rows.append([
+            f"`{r['run']}`",
+            "-" if w is None else ("equal" if w["equal"] else f"up to {num(w['max_abs_diff'], 2)} apart"),
+            "every column equal" if not history else "all but " + ", ".join(history),
+            f"{sum(h['equal'] for h in held.values())} of {len(held)}" if held else "not evaluated",
+            "; ".join(_rerun_outcome(file.split("_")[1], h) for file, h in held.items()) or "-",  # heldout_WORLD_*
+            r["training_time"].split(" for ")[0],
+        ])
+    header = ["run", "policy weights", "training-time evaluations equal (eval_history.csv)",
+              "held-out evaluations equal to the last digit", "held-out success and breaks", "training time"]
+    return _join(table(header, rows), machine_line(data))
