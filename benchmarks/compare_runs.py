@@ -34,6 +34,7 @@ import numpy as np
 
 from common import rows_result, run_cli
 
+from agents.archive import check_sb3_archive
 from trolley_env.files import output_file, write_json
 
 #: the figures of an evaluation set that :func:`compare_heldout` puts side by side, [new, committed]
@@ -41,9 +42,11 @@ HEADLINE = ("success_rate", "breaks", "collisions", "timeouts", "distance_error_
 
 
 def policy_tensors(model: Path) -> dict[str, np.ndarray]:
-    """The policy's tensors of an SB3 ``model.zip``, by name, as float64 arrays."""
+    """The policy's tensors of an SB3 ``model.zip``, by name, as float64 arrays (a damaged or cut-short model
+    is a ``ConfigError`` naming it, :func:`agents.archive.check_sb3_archive`)."""
     import torch
 
+    check_sb3_archive(model)
     with zipfile.ZipFile(model) as archive:
         state = torch.load(io.BytesIO(archive.read("policy.pth")), weights_only=True)
     return {name: tensor.double().numpy() for name, tensor in state.items()}
@@ -55,7 +58,7 @@ def compare_weights(new: Path, committed: Path) -> dict[str, Any]:
     if a.keys() != b.keys() or any(a[k].shape != b[k].shape for k in a):
         return {"equal": False, "max_abs_diff": None, "note": "the two policies have other tensors"}
     diff = max(float(np.max(np.abs(a[k] - b[k]), initial=0.0)) for k in a)
-    return {"equal": all(np.array_equal(a[k], b[k]) for k in a), "max_abs_diff": diff}
+    return {"equal": diff == 0.0, "max_abs_diff": diff}  # a NaN anywhere makes diff NaN: not equal
 
 
 def _csv_rows(path: Path) -> list[dict[str, str]]:
@@ -101,7 +104,6 @@ def compare_heldout(new: Path, committed: Path) -> dict[str, Any]:
     sets = [name for name in a["result"] if isinstance(a["result"][name], dict) and name in b["result"]]
     headline = {s: {k: [_pick(a["result"][s], k), _pick(b["result"][s], k)] for k in HEADLINE} for s in sets}
     return {"equal": not differ, "differ": differ, "headline": headline}
-
 
 
 def compare_run(new: Path, committed: Path) -> dict[str, Any]:

@@ -286,7 +286,6 @@ def ppo_vs_tracker_table(reports: Sequence[dict[str, Any]]) -> str:
                   "time to goal (s), over the halls it reached"], rows)
 
 
-
 def _rerun_outcome(world: str, h: dict[str, Any]) -> str:
     """One world's held-out outcome of a rerun row: success per set and the breaks, the committed run's too
     where the evaluations differ."""

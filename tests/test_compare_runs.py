@@ -89,3 +89,14 @@ def test_studies_with_no_run_in_common_are_an_error(tmp_path: Path) -> None:
         capture_output=True, text=True, timeout=120, cwd=ROOT,
     )
     assert done.returncode == 2 and "have no run folder in common" in done.stderr, done.stderr
+
+
+def test_a_cut_short_model_is_named(tmp_path: Path) -> None:
+    _copy_run(tmp_path / "committed", "run")
+    model = _copy_run(tmp_path / "new", "run") / "model.zip"
+    model.write_bytes(model.read_bytes()[:30000])  # a copy that stopped part way
+    done = subprocess.run(
+        [sys.executable, "benchmarks/compare_runs.py", str(tmp_path / "new"), str(tmp_path / "committed")],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )
+    assert done.returncode == 2 and f"{model}: not a whole" in done.stderr, done.stderr
